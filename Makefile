@@ -1,0 +1,27 @@
+# make test: create .venv, install btfdome with its test extras, run the test suite.
+# make demo: the same install, then the demo (a material, compression, evaluation, renders).
+PYTHON ?= python3.11
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: test demo bench clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+demo: $(STAMP)
+	$(BIN)/python -m pipeline.demo --out demo-out
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/render_material.py
+	$(BIN)/python benchmarks/compress_large.py
+
+clean:
+	rm -rf $(VENV) demo-out bench-out

@@ -1,0 +1,86 @@
+"""The `btfdome` command: one subcommand per stage, `main(argv) -> int`.
+
+Every subcommand prints a human summary on stdout (or one JSON object with
+`--json`), progress bars on stderr, and exits 0 on success or 2 with one
+line on stderr when the input is wrong.
+"""
+
+import argparse
+import json
+import sys
+
+from acquisition import __version__
+from acquisition.errors import BtfdomeError
+from pipeline.commands import COMMANDS
+
+__all__ = ["main", "build_parser"]
+
+EXIT_OK, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 2, 130
+
+
+class _UsageError(Exception):
+    def __init__(self, prog, message):
+        super().__init__(f"{prog}: error: {message} (see {prog} --help)")
+
+
+class _Parser(argparse.ArgumentParser):
+    """An argparse parser that reports usage errors as one line, through `main`."""
+
+    def error(self, message):
+        raise _UsageError(self.prog, message)
+
+
+def build_parser():
+    parser = _Parser(prog="btfdome", description="From the measurement dome to a finished BTF.",
+                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"btfdome {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    for name, module in COMMANDS.items():
+        p = sub.add_parser(name, help=module.HELP, description=module.HELP, epilog=module.EXAMPLES,
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
+        module.add_arguments(p)
+        p.add_argument("--json", action="store_true", help="print one JSON object with the results on stdout")
+        p.set_defaults(run=module.run)
+    return parser
+
+
+def _jsonable(value):
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    if hasattr(value, "__fspath__"):
+        return str(value)
+    return value
+
+
+def main(argv=None):
+    """Run the command line; returns the exit code."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except _UsageError as e:
+        print(e, file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if args.command is None:
+        parser.print_help(sys.stderr)
+        return EXIT_BAD_INPUT
+    try:
+        result, summary = args.run(args)
+    except BtfdomeError as e:
+        print(f"btfdome {args.command}: error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print(f"btfdome {args.command}: interrupted; no partial output was left behind", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    if args.json:
+        print(json.dumps(_jsonable(result)))
+    else:
+        print(summary)
+    return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())

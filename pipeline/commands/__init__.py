@@ -1,0 +1,14 @@
+"""Subcommands of `btfdome`: each module has HELP, EXAMPLES, add_arguments(parser), run(args)."""
+
+from pipeline.commands import compress, evaluate, info, material, render
+from pipeline.commands import import_ as import_cmd
+
+#: Subcommand name -> module, in the order `btfdome --help` lists them.
+COMMANDS = {
+    "material": material,
+    "import": import_cmd,
+    "compress": compress,
+    "evaluate": evaluate,
+    "render": render,
+    "info": info,
+}

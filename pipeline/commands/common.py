@@ -1,0 +1,40 @@
+"""Argument types shared by the subcommands; each turns bad text into a one-line error."""
+
+import argparse
+
+from acquisition.measurement import Region
+
+__all__ = ["size_type", "region_type", "positive_int", "add_output"]
+
+
+def size_type(text):
+    """'WxH' -> (H, W)."""
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not WIDTHxHEIGHT in texels (e.g. 512x512)") from None
+    if w <= 0 or h <= 0:
+        raise argparse.ArgumentTypeError(f"size '{text}' must be positive")
+    return h, w
+
+
+def region_type(text):
+    try:
+        return Region.parse(text)
+    except Exception as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def positive_int(text):
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a whole number") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"{value} must be positive")
+    return value
+
+
+def add_output(parser, help_text):
+    parser.add_argument("--out", required=True, help=help_text)
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing output (only once complete)")

@@ -1,0 +1,195 @@
+"""Compression of a measurement into a compressed BTF: log range reduction and truncated SVD.
+
+The data matrix has one row per (view, light, channel) and one column per
+texel: L = log(A + eps) ~ U S V^T with k components (the paper's
+representation). Two methods:
+
+- `exact`: the whole matrix in memory, LAPACK SVD; the reference, for small data.
+- `randomized`: Halko, Martinsson and Tropp's randomized range finder with
+  power iterations, streaming over texel tiles so that memory is bounded by
+  a few tiles whatever the measurement's size. Passes over the data:
+  1 (range) + power iterations + 1 (projected Gram) + 1 (write SV).
+"""
+
+import os
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+
+from acquisition import __version__
+from acquisition.errors import DataError, InputError
+from acquisition.measurement import Region, check_radiance
+from acquisition.progress import progress_bar
+from synthesis.btf import BTFWriter
+
+__all__ = ["compress", "log_matrix", "choose_eps", "exact_svd", "METHODS", "EPS_RELATIVE"]
+
+METHODS = ("auto", "exact", "randomized")
+#: eps of the range reduction, relative to the mean radiance of the measurement.
+EPS_RELATIVE = 1e-3
+#: Images sampled to estimate the mean radiance for eps.
+EPS_SAMPLE_IMAGES = 16
+#: Largest matrix (bytes, float32) that `auto` compresses with the in-memory exact SVD.
+EXACT_MAX_BYTES = 64 * 2**20
+#: Memory for one tile's data matrix (bytes, float32); tiles shrink until they fit.
+DEFAULT_BLOCK_BYTES = 128 * 2**20
+DEFAULT_OVERSAMPLE = 16
+DEFAULT_POWER_ITERATIONS = 2
+
+
+def log_matrix(block, eps):
+    """(n_views, n_lights, h, w, 3) radiance -> (n_views * n_lights * 3, h * w) float32 log values."""
+    nv, nl, h, w, c = block.shape
+    rows = np.ascontiguousarray(np.asarray(block, np.float32).transpose(0, 1, 4, 2, 3)).reshape(nv * nl * c, h * w)
+    return np.log(rows + np.float32(eps))
+
+
+def choose_eps(measurement, region):
+    """EPS_RELATIVE times the mean radiance of a few evenly spread images of the region."""
+    n = measurement.n_views * measurement.n_lights
+    picks = np.unique(np.linspace(0, n - 1, min(n, EPS_SAMPLE_IMAGES)).round().astype(int))
+    rows, cols = region.slices
+    means = [float(measurement.radiance[i // measurement.n_lights, i % measurement.n_lights, rows, cols].mean())
+             for i in picks]
+    mean = float(np.mean(means))
+    if not np.isfinite(mean):
+        raise DataError(f"{measurement.path}: radiance contains NaN or infinite values; fix the source data")
+    if mean <= 0:
+        raise DataError(f"{measurement.path}: the sampled images are all black; nothing to compress")
+    return EPS_RELATIVE * mean
+
+
+def exact_svd(L, k):
+    """Truncated SVD of an in-memory matrix: U (rows, k), S (k,), SV = S V^T (k, cols), float64."""
+    u, s, vt = np.linalg.svd(np.asarray(L, np.float64), full_matrices=False)
+    return u[:, :k], s[:k], s[:k, None] * vt[:k]
+
+
+def _tile_side(n_rows, tile, block_bytes):
+    side = tile
+    while side > 8 and n_rows * side * side * 4 > block_bytes:
+        side //= 2
+    return side
+
+
+class _TileStream:
+    """Passes over the log data matrix, one texel tile at a time, on a few threads."""
+
+    def __init__(self, measurement, region, eps, tile, workers, progress):
+        self.measurement, self.region, self.eps = measurement, region, eps
+        self.tiles = measurement.tiles(region, tile)
+        self.workers, self.progress = workers, progress
+        self.passes = 0
+
+    def block(self, t):
+        data = self.measurement.read_region(t)
+        check_radiance(data, f"{self.measurement.path} texels x={t.x}..{t.x + t.w - 1}, y={t.y}..{t.y + t.h - 1}")
+        return log_matrix(data, self.eps)
+
+    def map(self, fn, desc):
+        """Yield fn(index, tile, L_tile) for every tile, in order."""
+        self.passes += 1
+        work = lambda it: fn(it[0], it[1], self.block(it[1]))
+        with ThreadPoolExecutor(self.workers) as pool:
+            yield from progress_bar(pool.map(work, enumerate(self.tiles)), total=len(self.tiles),
+                                    desc=desc, enabled=self.progress, unit="tile")
+
+
+def _randomized_svd(stream, n_rows, k, oversample, power_iterations, seed):
+    """U (rows, k) and S (k,) of the streamed matrix, float64."""
+    width = min(k + oversample, n_rows)
+    total = power_iterations + 2
+
+    def sketch(i, t, L):
+        omega = np.random.default_rng([seed, i]).standard_normal((L.shape[1], width), dtype=np.float32)
+        return (L @ omega).astype(np.float64)
+
+    y = sum(stream.map(sketch, f"compress: range 1/{total}"))
+    q = np.linalg.qr(y)[0]
+    for it in range(power_iterations):
+        q32 = q.astype(np.float32)
+        y = sum(stream.map(lambda i, t, L: (L @ (L.T @ q32)).astype(np.float64),
+                           f"compress: power {it + 2}/{total}"))
+        q = np.linalg.qr(y)[0]
+    q32 = q.astype(np.float32)
+
+    def gram(i, t, L):
+        b = (q32.T @ L).astype(np.float64)
+        return b @ b.T
+
+    g = sum(stream.map(gram, f"compress: gram {total}/{total}"))
+    lam, w = np.linalg.eigh(g)
+    order = np.argsort(lam)[::-1][:k]
+    return q @ w[:, order], np.sqrt(np.clip(lam[order], 0.0, None))
+
+
+def compress(measurement, out, *, components=64, region=None, method="auto", eps=None, seed=0,
+             oversample=DEFAULT_OVERSAMPLE, power_iterations=DEFAULT_POWER_ITERATIONS,
+             block_bytes=DEFAULT_BLOCK_BYTES, workers=None, overwrite=False, progress=True):
+    """Compress `measurement` (or a region of it) into a compressed BTF at `out`.
+
+    Returns a dict of figures: method, components, eps, singular_values,
+    passes, seconds.
+    """
+    start = time.perf_counter()
+    if method not in METHODS:
+        raise InputError(f"unknown compression method '{method}'; choose one of {', '.join(METHODS)}")
+    region = region or Region.full(measurement.height, measurement.width)
+    region.check_inside(measurement.height, measurement.width, f"the measurement {measurement.path.name}")
+    n_rows = measurement.n_views * measurement.n_lights * 3
+    n_cols = region.w * region.h
+    limit = min(n_rows, n_cols)
+    if not 1 <= components <= limit:
+        raise InputError(f"--components {components} is not possible here: use 1 to {limit} "
+                         f"(rows {n_rows} = views x lights x 3, texels {n_cols})")
+    if eps is None:
+        eps = choose_eps(measurement, region)
+    elif not eps > 0:
+        raise InputError(f"eps must be positive, got {eps}")
+    if method == "auto":
+        method = "exact" if n_rows * n_cols * 4 <= EXACT_MAX_BYTES else "randomized"
+    workers = workers or min(2, os.cpu_count() or 1)
+    tile = _tile_side(n_rows, measurement.tile, block_bytes)
+    stream = _TileStream(measurement, region, eps, tile, workers, progress)
+
+    if method == "exact":
+        L = np.empty((n_rows, region.h, region.w), np.float32)
+        for t, block in zip(stream.tiles, stream.map(lambda i, t, L_t: L_t, "compress: read")):
+            L[:, t.y - region.y:t.y - region.y + t.h, t.x - region.x:t.x - region.x + t.w] = \
+                block.reshape(n_rows, t.h, t.w)
+        U, S, SV = exact_svd(L.reshape(n_rows, n_cols), components)
+        del L
+    else:
+        U, S = _randomized_svd(stream, n_rows, components, oversample, power_iterations, seed)
+
+    U32 = U.astype(np.float32)
+    provenance = {
+        "stage": "compress",
+        "source": str(measurement.path),
+        "source_provenance": measurement.provenance,
+        "method": method,
+        "components": components,
+        "eps": eps,
+        "seed": seed,
+        "btfdome_version": __version__,
+    }
+    with BTFWriter(out, U32.reshape(measurement.n_views, measurement.n_lights, 3, components),
+                   (region.h, region.w), measurement.view_dirs, measurement.light_dirs, eps,
+                   texel_pitch_mm=measurement.texel_pitch_mm, color_space=measurement.color_space,
+                   provenance=provenance, extra_attrs={"source_region": region.as_list()},
+                   tile=measurement.tile, overwrite=overwrite) as writer:
+        if method == "exact":
+            writer.SV[:] = SV.reshape(components, region.h, region.w)
+        else:
+            for t, sv in stream.map(lambda i, t, L: (t, U32.T @ L), "compress: write"):
+                writer.SV[:, t.y - region.y:t.y - region.y + t.h, t.x - region.x:t.x - region.x + t.w] = \
+                    sv.reshape(components, t.h, t.w)
+    return {
+        "method": method,
+        "components": components,
+        "eps": eps,
+        "singular_values": [float(s) for s in S],
+        "passes": stream.passes,
+        "seconds": time.perf_counter() - start,
+    }

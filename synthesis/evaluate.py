@@ -1,0 +1,70 @@
+"""Error measures: the paper's average ABRDF RMSE (Eq. 11) in linear radiance.
+
+E = (1 / |P|) sum over texels p of sqrt( (1 / (3 n_v n_l)) sum over views v,
+lights l and channels c of (rho(p, v, l, c) - rho_ref(p, v, l, c))^2 ),
+the root-mean-square error of each texel's ABRDF, averaged over texels.
+"""
+
+import numpy as np
+
+from acquisition.errors import DataError, InputError
+from acquisition.measurement import Region
+from acquisition.progress import progress_bar
+
+__all__ = ["abrdf_rmse", "check_same_directions", "reference_offset", "DIRECTION_TOLERANCE_DEG"]
+
+#: Largest angle between corresponding directions of two BTFs that are compared.
+DIRECTION_TOLERANCE_DEG = 0.01
+
+
+def check_same_directions(a, b, what_a, what_b):
+    """Raise `DataError` unless two BTF sources have the same view and light directions."""
+    for kind in ("view", "light"):
+        da, db = getattr(a, f"{kind}_dirs"), getattr(b, f"{kind}_dirs")
+        if len(da) != len(db):
+            raise DataError(f"{what_a} has {len(da)} {kind} directions but {what_b} has {len(db)}; "
+                            "compare BTFs of the same sampling")
+        cos = np.clip(np.sum(da * db, axis=1), -1.0, 1.0)
+        worst = float(np.degrees(np.arccos(cos)).max())
+        if worst > DIRECTION_TOLERANCE_DEG:
+            raise DataError(f"{what_a} and {what_b} have different {kind} directions "
+                            f"(up to {worst:.3g} degrees apart); compare BTFs of the same sampling")
+
+
+def reference_offset(result, reference):
+    """(x, y) of `result`'s texel (0, 0) in `reference`: (0, 0) if equal in size, else its source region."""
+    if (result.height, result.width) == (reference.height, reference.width):
+        return 0, 0
+    src = result.attrs.get("source_region")
+    if src and (src[3], src[2]) == (result.height, result.width):
+        Region(*src).check_inside(reference.height, reference.width, "the reference")
+        return src[0], src[1]
+    raise InputError(f"{result.path.name} is {result.width}x{result.height} texels but the reference "
+                     f"{reference.path.name} is {reference.width}x{reference.height}; they do not cover the same texels")
+
+
+def abrdf_rmse(result, reference, region=None, progress=True):
+    """Average ABRDF RMSE of `result` against `reference` over `region` (of result's grid).
+
+    Both are BTF sources (a measurement or a compressed BTF). Returns a dict:
+    `abrdf_rmse`, `texels`, `reference_rms` (the same average of the
+    reference's own ABRDF RMS, the signal), `relative` (their ratio), `region`.
+    """
+    check_same_directions(result, reference, result.path.name, reference.path.name)
+    ox, oy = reference_offset(result, reference)
+    region = region or Region.full(result.height, result.width)
+    region.check_inside(result.height, result.width, f"{result.path.name}")
+    err_sum = sig_sum = 0.0
+    for t in progress_bar(result.tiles(region), desc="evaluate", enabled=progress, unit="tile"):
+        rec = result.read_region(t).astype(np.float64)
+        ref = reference.read_region(Region(t.x + ox, t.y + oy, t.w, t.h)).astype(np.float64)
+        err_sum += float(np.sqrt(((rec - ref) ** 2).mean(axis=(0, 1, 4))).sum())
+        sig_sum += float(np.sqrt((ref**2).mean(axis=(0, 1, 4))).sum())
+    texels = region.w * region.h
+    return {
+        "abrdf_rmse": err_sum / texels,
+        "texels": texels,
+        "reference_rms": sig_sum / texels,
+        "relative": err_sum / sig_sum if sig_sum > 0 else float("inf"),
+        "region": region.as_list(),
+    }
