@@ -17,7 +17,7 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
 demo: $(STAMP)
-	$(BIN)/python -m pipeline.demo --out demo-out
+	$(BIN)/btfdome demo --out demo-out
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/render_material.py

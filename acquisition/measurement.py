@@ -80,12 +80,13 @@ class Region:
 
 
 def tiles(region, tile):
-    """Regions of at most `tile` x `tile` texels covering `region`, aligned to multiples of `tile`."""
-    for y0 in range(region.y - region.y % tile, region.y + region.h, tile):
-        for x0 in range(region.x - region.x % tile, region.x + region.w, tile):
+    """Regions covering `region`, aligned to a grid of `tile` = (rows, cols) texels (or one int for both)."""
+    th, tw = (tile, tile) if isinstance(tile, int) else tile
+    for y0 in range(region.y - region.y % th, region.y + region.h, th):
+        for x0 in range(region.x - region.x % tw, region.x + region.w, tw):
             y, x = max(y0, region.y), max(x0, region.x)
-            y1 = min(y0 + tile, region.y + region.h)
-            x1 = min(x0 + tile, region.x + region.w)
+            y1 = min(y0 + th, region.y + region.h)
+            x1 = min(x0 + tw, region.x + region.w)
             yield Region(x, y, x1 - x, y1 - y)
 
 
@@ -166,7 +167,7 @@ class Measurement:
     n_lights = property(lambda self: self.radiance.shape[1])
     height = property(lambda self: self.radiance.shape[2])
     width = property(lambda self: self.radiance.shape[3])
-    tile = property(lambda self: self.radiance.chunks[2])
+    tile = property(lambda self: tuple(self.radiance.chunks[2:4]))
     texel_pitch_mm = property(lambda self: self.attrs.get("texel_pitch_mm"))
     color_space = property(lambda self: self.attrs.get("color_space"))
     provenance = property(lambda self: self.attrs.get("provenance", {}))
@@ -219,6 +220,8 @@ class MeasurementWriter:
         height, width = (int(v) for v in size)
         if height <= 0 or width <= 0:
             raise InputError(f"{self.path}: measurement size must be positive, got {width}x{height}")
+        if not (np.isfinite(texel_pitch_mm) and texel_pitch_mm > 0):
+            raise InputError(f"{self.path}: texel pitch must be a positive number of mm, got {texel_pitch_mm}")
         self.shape = (len(self.view_dirs), len(self.light_dirs), height, width, 3)
         self._attrs = {
             "format": MEASUREMENT_FORMAT,

@@ -188,6 +188,8 @@ class MaterialRenderer:
     """Renders images of one material for distant view and light directions in the sample frame."""
 
     def __init__(self, maps, noise=DEFAULT_NOISE, seed=0):
+        if not (np.isfinite(noise) and noise >= 0):
+            raise InputError(f"noise must be a relative standard deviation >= 0, got {noise}")
         self.maps = maps
         self.noise = float(noise)
         self.seed = int(seed)

@@ -67,7 +67,7 @@ class CompressedBTF:
     components = property(lambda self: self.U.shape[3])
     height = property(lambda self: self.SV.shape[1])
     width = property(lambda self: self.SV.shape[2])
-    tile = property(lambda self: self.SV.chunks[1])
+    tile = property(lambda self: tuple(self.SV.chunks[1:3]))
     texel_pitch_mm = property(lambda self: self.attrs.get("texel_pitch_mm"))
     color_space = property(lambda self: self.attrs.get("color_space"))
     provenance = property(lambda self: self.attrs.get("provenance", {}))
@@ -128,7 +128,8 @@ class BTFWriter:
             **(extra_attrs or {}),
         }
         self._dirs = np.asarray(view_dirs, np.float64), np.asarray(light_dirs, np.float64)
-        self._tile = min(tile, self.size[0]), min(tile, self.size[1])
+        th, tw = (tile, tile) if isinstance(tile, int) else tile
+        self._tile = min(th, self.size[0]), min(tw, self.size[1])
         self._atomic = atomic_output(self.path, overwrite)
 
     def __enter__(self):

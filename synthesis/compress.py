@@ -66,11 +66,12 @@ def exact_svd(L, k):
     return u[:, :k], s[:k], s[:k, None] * vt[:k]
 
 
-def _tile_side(n_rows, tile, block_bytes):
-    side = tile
-    while side > 8 and n_rows * side * side * 4 > block_bytes:
-        side //= 2
-    return side
+def _tile_shape(n_rows, tile, block_bytes):
+    """The store's (rows, cols) tile, halved until one tile's matrix fits in `block_bytes`."""
+    th, tw = tile
+    while max(th, tw) > 8 and n_rows * th * tw * 4 > block_bytes:
+        th, tw = max(1, th // 2), max(1, tw // 2)
+    return th, tw
 
 
 class _TileStream:
@@ -150,7 +151,7 @@ def compress(measurement, out, *, components=64, region=None, method="auto", eps
     if method == "auto":
         method = "exact" if n_rows * n_cols * 4 <= EXACT_MAX_BYTES else "randomized"
     workers = workers or min(2, os.cpu_count() or 1)
-    tile = _tile_side(n_rows, measurement.tile, block_bytes)
+    tile = _tile_shape(n_rows, measurement.tile, block_bytes)
     stream = _TileStream(measurement, region, eps, tile, workers, progress)
 
     if method == "exact":

@@ -1,6 +1,6 @@
 """Subcommands of `btfdome`: each module has HELP, EXAMPLES, add_arguments(parser), run(args)."""
 
-from pipeline.commands import compress, evaluate, info, material, render
+from pipeline.commands import compress, demo, evaluate, info, material, render
 from pipeline.commands import import_ as import_cmd
 
 #: Subcommand name -> module, in the order `btfdome --help` lists them.
@@ -11,4 +11,5 @@ COMMANDS = {
     "evaluate": evaluate,
     "render": render,
     "info": info,
+    "demo": demo,
 }

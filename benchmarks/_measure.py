@@ -1,0 +1,48 @@
+"""Run a `btfdome` command in a child process and measure its wall time and peak resident memory."""
+
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+
+_CHILD = (
+    "import resource, sys\n"
+    "from pipeline.cli import main\n"
+    "rc = main(sys.argv[1:])\n"
+    "print('PEAK_RSS_KB', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)\n"
+    "sys.exit(rc)\n"
+)
+
+
+def run_btfdome(*args):
+    """Run `btfdome ARGS --json`; returns (seconds, peak_rss_mb, result dict)."""
+    start = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-c", _CHILD, *map(str, args), "--json"],
+                          capture_output=True, text=True, env={**os.environ, "BTFDOME_PROGRESS": "0"})
+    seconds = time.perf_counter() - start
+    if proc.returncode != 0:
+        raise SystemExit(f"btfdome {' '.join(map(str, args))} failed:\n{proc.stderr}")
+    peak_kb = [int(l.split()[1]) for l in proc.stderr.splitlines() if l.startswith("PEAK_RSS_KB")][0]
+    return seconds, peak_kb / 1024.0, json.loads(proc.stdout)
+
+
+def machine():
+    """One line naming the machine the figures were measured on."""
+    return f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+
+
+def du_bytes(path):
+    """Bytes on disk of a file or folder."""
+    total = 0
+    for root, _, files in os.walk(path):
+        total += sum(os.path.getsize(os.path.join(root, f)) for f in files)
+    return total
+
+
+def table(headers, rows):
+    """A Markdown table as text."""
+    lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+    lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join(lines)

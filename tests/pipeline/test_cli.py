@@ -1,0 +1,158 @@
+"""The command line: results as JSON, and exit code 2 with one line for every user mistake."""
+
+import json
+
+import numpy as np
+import pytest
+import zarr
+
+from acquisition.images import write_exr
+from pipeline.cli import main
+
+
+def run(capsys, *argv):
+    code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def run_json(capsys, *argv):
+    code, out, err = run(capsys, *argv, "--json")
+    assert code == 0, err
+    return json.loads(out)
+
+
+def assert_one_line_error(capsys, *argv, match):
+    code, out, err = run(capsys, *argv)
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert match in lines[0], lines[0]
+    assert "Traceback" not in err and out == ""
+
+
+@pytest.fixture(scope="module")
+def stores(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cli")
+    assert main(["material", "--family", "leather", "--size", "40x32", "--sampling", "dome1-13",
+                 "--seed", "2", "--out", str(d / "m.zarr")]) == 0
+    assert main(["compress", str(d / "m.zarr"), "--components", "16", "--out", str(d / "m.btf")]) == 0
+    return d
+
+
+def test_material_compress_evaluate_render_info(tmp_path, capsys, stores):
+    made = run_json(capsys, "material", "--family", "wood", "--size", "24x16", "--sampling", "dome1-13",
+                    "--out", tmp_path / "w.zarr")
+    assert made["size"] == [24, 16] and made["views"] == 13
+    c = run_json(capsys, "compress", tmp_path / "w.zarr", "--components", "8", "--region", "4,2,16,12",
+                 "--out", tmp_path / "w.btf")
+    assert c["components"] == 8 and len(c["singular_values"]) == 8
+    e = run_json(capsys, "evaluate", tmp_path / "w.btf", "--reference", tmp_path / "w.zarr")
+    assert e["texels"] == 16 * 12 and 0 < e["abrdf_rmse"] < e["reference_rms"]
+    e2 = run_json(capsys, "evaluate", stores / "m.btf", "--reference", stores / "m.zarr", "--region", "0,0,10,10")
+    assert e2["texels"] == 100
+    r = run_json(capsys, "render", stores / "m.btf", "--view", "0,0", "--light", "75,30", "--out", tmp_path / "a.png")
+    assert r["size"] == [40, 32] and (tmp_path / "a.png").stat().st_size > 0
+    run_json(capsys, "render", stores / "m.zarr", "--view", "20,10", "--light", "40,200", "--out", tmp_path / "a.exr")
+    info = run_json(capsys, "info", stores / "m.btf")
+    assert info["kind"] == "compressed BTF" and info["components"] == 16
+    code, out, _ = run(capsys, "info", stores / "m.zarr")
+    assert code == 0 and "measurement, 40x32 texels, 13 views x 13 lights" in out
+
+
+def test_import_command(tmp_path, capsys, rng):
+    folder = tmp_path / "scan"
+    folder.mkdir()
+    dirs = [[0, 0, 1], [0.6, 0, 0.8]]
+    (folder / "directions.json").write_text(json.dumps({"views": dirs, "lights": dirs}))
+    for v in range(2):
+        for l in range(2):
+            write_exr(folder / f"v{v:03d}_l{l:03d}.exr", rng.random((6, 9, 3), dtype=np.float32))
+    r = run_json(capsys, "import", folder, "--out", tmp_path / "m.zarr")
+    assert r == {"out": str(tmp_path / "m.zarr"), "views": 2, "lights": 2, "size": [9, 6]}
+    (folder / "v001_l001.exr").unlink()
+    assert_one_line_error(capsys, "import", folder, "--out", tmp_path / "n.zarr", match="missing")
+    assert not (tmp_path / "n.zarr").exists()
+
+
+def test_bad_input_exits_2_with_one_line(tmp_path, capsys, stores):
+    m, b = stores / "m.zarr", stores / "m.btf"
+    assert_one_line_error(capsys, "compress", tmp_path / "absent.zarr", "--out", tmp_path / "x", match="no such file")
+    (tmp_path / "plain").mkdir()
+    assert_one_line_error(capsys, "compress", tmp_path / "plain", "--out", tmp_path / "x",
+                          match="not a btfdome measurement")
+    assert_one_line_error(capsys, "compress", m, "--region", "30,30,20,20", "--out", tmp_path / "x", match="outside")
+    assert_one_line_error(capsys, "compress", m, "--out", b, match="already exists")
+    assert_one_line_error(capsys, "evaluate", b, "--reference", m, "--region", "0,0,99,1", match="outside")
+    assert_one_line_error(capsys, "material", "--family", "marble", "--size", "8x8", "--out", tmp_path / "x",
+                          match="invalid choice")
+    assert_one_line_error(capsys, "material", "--family", "wood", "--size", "big", "--out", tmp_path / "x",
+                          match="WIDTHxHEIGHT")
+    assert_one_line_error(capsys, "material", "--family", "wood", "--size", "8x8", "--sampling", "dome9",
+                          "--out", tmp_path / "x", match="unknown sampling")
+    assert_one_line_error(capsys, "render", b, "--view", "0,0", "--light", "30", "--out", tmp_path / "x.png",
+                          match="THETA,PHI")
+    assert_one_line_error(capsys, "render", b, "--view", "0,0", "--light", "30,0", "--out", tmp_path / "x.jpg",
+                          match="unknown image type")
+    assert_one_line_error(capsys, "compress", m, "--out", tmp_path / "no" / "dir" / "x.btf", match="does not exist")
+    assert not any(p.name.startswith(".") for p in tmp_path.iterdir())
+
+
+def test_unknown_version_and_nan_radiance_exit_2(tmp_path, capsys, stores):
+    import shutil
+
+    copy = tmp_path / "m.zarr"
+    shutil.copytree(stores / "m.zarr", copy)
+    g = zarr.open_group(str(copy), mode="r+")
+    g["radiance"][3, 4, 5, 6, 0] = np.nan
+    assert_one_line_error(capsys, "compress", copy, "--out", tmp_path / "x.btf", match="NaN")
+    g["radiance"][3, 4, 5, 6, 0] = -1.0
+    assert_one_line_error(capsys, "compress", copy, "--out", tmp_path / "x.btf", match="negative")
+    g.attrs["format_version"] = 7
+    assert_one_line_error(capsys, "info", copy, match="newer than this btfdome reads")
+    assert not (tmp_path / "x.btf").exists()
+
+
+def test_mismatched_directions_exit_2(tmp_path, capsys, stores):
+    assert main(["material", "--family", "leather", "--size", "40x32", "--sampling", "dome1-25",
+                 "--out", str(tmp_path / "m25.zarr")]) == 0
+    capsys.readouterr()
+    assert_one_line_error(capsys, "evaluate", stores / "m.btf", "--reference", tmp_path / "m25.zarr",
+                          match="13 view directions but m25.zarr has 25")
+
+
+def test_an_interrupted_command_leaves_no_output(tmp_path, capsys, monkeypatch):
+    from simulators import materials
+
+    calls = {"n": 0}
+    original = materials.MaterialRenderer.image
+
+    def interrupted(self, *a, **k):
+        calls["n"] += 1
+        if calls["n"] == 40:
+            raise KeyboardInterrupt
+        return original(self, *a, **k)
+
+    monkeypatch.setattr(materials.MaterialRenderer, "image", interrupted)
+    code, _, err = run(capsys, "material", "--family", "wood", "--size", "16x16", "--out", tmp_path / "w.zarr")
+    assert code == 130 and "interrupted" in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_no_command_and_help(capsys):
+    assert main([]) == 2
+    with pytest.raises(SystemExit) as e:
+        main(["compress", "--help"])
+    assert e.value.code == 0
+    assert "examples:" in capsys.readouterr().out
+
+
+def test_demo_writes_its_files(tmp_path, capsys, monkeypatch):
+    from pipeline import demo
+
+    monkeypatch.setitem(demo.DEMO_SIZES, "small", (72, 72))
+    s = run_json(capsys, "demo", "--out", tmp_path / "d")
+    assert s["relative_error"] < 0.05
+    for key in ("measurement", "btf", "renders", "materials"):
+        assert (tmp_path / "d").joinpath(s["files"][key].split("/")[-1]).exists()
+    assert json.loads((tmp_path / "d" / "summary.json").read_text())["abrdf_rmse"] == s["abrdf_rmse"]

@@ -1,0 +1,97 @@
+import numpy as np
+import pytest
+import zarr
+
+from acquisition.errors import DataError, InputError
+from acquisition.measurement import Measurement, MeasurementWriter, Region
+from synthesis.btf import CompressedBTF, from_log
+from synthesis.compress import compress, exact_svd, log_matrix
+from synthesis.evaluate import abrdf_rmse
+
+#: Relative agreement of streamed and exact singular values on a small case.
+SINGULAR_VALUE_RTOL = 1e-4
+#: Largest relative ABRDF error of a simulated material at k = 64 (its noise alone is 1%).
+K64_MAX_RELATIVE_ERROR = 0.03
+
+
+def _low_rank_measurement(path, rng, dirs, size=(30, 40), rank=6):
+    """exp(low-rank) - eps radiance: its log matrix has exactly `rank` components."""
+    nv = len(dirs)
+    u = rng.normal(scale=0.2, size=(nv * nv * 3, rank))
+    z = rng.normal(size=(rank, size[0] * size[1]))
+    z[0] += 3.0
+    values = (np.exp(u @ z) - 0.01).astype(np.float32)
+    assert values.min() >= 0
+    data = values.reshape(nv, nv, 3, *size).transpose(0, 1, 3, 4, 2)
+    with MeasurementWriter(path, dirs, dirs, size, tile=16) as w:
+        for v in range(nv):
+            w.write_view(v, data[v])
+    return Measurement(path), data
+
+
+def test_streaming_randomized_svd_matches_numpy_exact_svd(tmp_path, rng, dome13):
+    m, data = _low_rank_measurement(tmp_path / "m.zarr", rng, dome13[:5])
+    eps = 0.01
+    L = log_matrix(data, eps)
+    _, s_exact, _ = exact_svd(L, 8)
+    streamed = compress(m, tmp_path / "r.btf", components=8, method="randomized", eps=eps,
+                        block_bytes=20 * 1024, progress=False)
+    exact = compress(m, tmp_path / "e.btf", components=8, method="exact", eps=eps, progress=False)
+    assert streamed["passes"] == 5 and exact["passes"] == 1
+    np.testing.assert_allclose(streamed["singular_values"][:6], s_exact[:6], rtol=SINGULAR_VALUE_RTOL)
+    np.testing.assert_allclose(exact["singular_values"], s_exact, rtol=1e-6)
+    # Both reconstruct the log matrix the same way (up to float32 round-off).
+    for name in ("r.btf", "e.btf"):
+        b = CompressedBTF(tmp_path / name)
+        rec = b.U.reshape(-1, 8) @ np.asarray(b.SV[:]).reshape(8, -1)
+        assert np.abs(rec - L).max() < 1e-3 * np.abs(L).max()
+
+
+def test_error_decreases_as_k_grows_and_k64_is_well_below_the_signal(tmp_path, wood_measurement):
+    errors = []
+    for k in (1, 4, 16, 64):
+        compress(wood_measurement, tmp_path / f"k{k}.btf", components=k, progress=False)
+        errors.append(abrdf_rmse(CompressedBTF(tmp_path / f"k{k}.btf"), wood_measurement, progress=False))
+    rmse = [e["abrdf_rmse"] for e in errors]
+    assert all(a > b for a, b in zip(rmse, rmse[1:])), rmse
+    print(f"wood 64x48 dome1-13: ABRDF RMSE by k 1/4/16/64 = {rmse}, relative at k=64 {errors[-1]['relative']:.4f}")
+    assert errors[-1]["relative"] < K64_MAX_RELATIVE_ERROR
+
+
+def test_reconstruction_of_images_and_abrdfs_follows_the_format(tmp_path, wood_measurement):
+    compress(wood_measurement, tmp_path / "w.btf", components=12, progress=False)
+    b = CompressedBTF(tmp_path / "w.btf")
+    sv = np.asarray(b.SV[:])
+    expected = np.exp(np.einsum("ck,khw->hwc", b.U[3, 5], sv)) - b.eps
+    np.testing.assert_allclose(b.image(3, 5), expected, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(b.abrdf(7, 9), np.exp(b.U @ sv[:, 7, 9]) - b.eps, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(b.read_region(Region(9, 7, 1, 1))[:, :, 0, 0], b.abrdf(7, 9), rtol=1e-6)
+    assert from_log(np.zeros(2, np.float32), b.eps).dtype == np.float32
+
+
+def test_region_compression_records_where_it_came_from(tmp_path, wood_measurement):
+    stats = compress(wood_measurement, tmp_path / "r.btf", components=8, region=Region(10, 4, 30, 20),
+                     progress=False)
+    b = CompressedBTF(tmp_path / "r.btf")
+    assert (b.height, b.width) == (20, 30) and b.attrs["source_region"] == [10, 4, 30, 20]
+    r = abrdf_rmse(b, wood_measurement, progress=False)
+    assert r["texels"] == 600 and r["relative"] < 0.1
+    assert stats["components"] == 8
+
+
+def test_impossible_components_and_methods(tmp_path, wood_measurement):
+    with pytest.raises(InputError, match="use 1 to 36"):
+        compress(wood_measurement, tmp_path / "x.btf", components=64, region=Region(0, 0, 6, 6), progress=False)
+    with pytest.raises(InputError, match="exact, randomized"):
+        compress(wood_measurement, tmp_path / "x.btf", method="magic", progress=False)
+    assert not (tmp_path / "x.btf").exists()
+
+
+@pytest.mark.parametrize("method", ["exact", "randomized"])
+def test_nan_found_while_streaming_is_refused_and_nothing_written(tmp_path, rng, dome13, method):
+    m, _ = _low_rank_measurement(tmp_path / "m.zarr", rng, dome13[:3])
+    arr = zarr.open_group(str(m.path), mode="r+")["radiance"]
+    arr[1, 2, 20, 30, 1] = np.nan
+    with pytest.raises(DataError, match="NaN"):
+        compress(Measurement(m.path), tmp_path / "x.btf", components=4, method=method, eps=0.01, progress=False)
+    assert not (tmp_path / "x.btf").exists()

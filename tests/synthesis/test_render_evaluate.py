@@ -1,0 +1,106 @@
+import numpy as np
+import pytest
+
+from acquisition.dome import from_theta_phi, sampling
+from acquisition.errors import DataError, InputError
+from acquisition.images import read_exr, write_png
+from acquisition.measurement import Measurement, MeasurementWriter, Region
+from synthesis.btf import CompressedBTF, open_source
+from synthesis.compress import compress
+from synthesis.evaluate import abrdf_rmse
+from synthesis.render import render_flat, save_render, srgb_encode, tonemap
+
+#: Eq. 11 computed here and by a plain reference must agree this closely (relative).
+RMSE_RTOL = 1e-9
+#: Renders of a measurement and its k = 64 compression differ by at most this relative RMS.
+RENDER_MATCH_RELATIVE_RMS = 0.03
+
+
+def _eq11_reference(a, b):
+    """Plain numpy Eq. 11 on (n_views, n_lights, H, W, 3) arrays."""
+    diff = (a.astype(np.float64) - b) ** 2
+    per_texel = np.sqrt(diff.transpose(2, 3, 0, 1, 4).reshape(a.shape[2] * a.shape[3], -1).mean(axis=1))
+    return per_texel.mean()
+
+
+def _store(path, data, dirs):
+    with MeasurementWriter(path, dirs, dirs, data.shape[2:4], tile=8) as w:
+        for v in range(len(dirs)):
+            w.write_view(v, data[v])
+    return Measurement(path)
+
+
+def test_abrdf_rmse_matches_a_plain_reference(tmp_path, rng, dome13):
+    dirs = dome13[:3]
+    a = rng.random((3, 3, 13, 17, 3), dtype=np.float32)
+    b = a + rng.normal(scale=0.1, size=a.shape).clip(-0.5, 0.5).astype(np.float32) ** 2
+    ma, mb = _store(tmp_path / "a.zarr", a, dirs), _store(tmp_path / "b.zarr", b, dirs)
+    r = abrdf_rmse(ma, mb, progress=False)
+    assert r["texels"] == 13 * 17
+    assert r["abrdf_rmse"] == pytest.approx(_eq11_reference(a, b), rel=RMSE_RTOL)
+    sub = abrdf_rmse(ma, mb, Region(2, 3, 9, 5), progress=False)
+    assert sub["abrdf_rmse"] == pytest.approx(_eq11_reference(a[:, :, 3:8, 2:11], b[:, :, 3:8, 2:11]), rel=RMSE_RTOL)
+    assert abrdf_rmse(ma, ma, progress=False)["abrdf_rmse"] == 0.0
+
+
+def test_evaluation_refuses_what_cannot_be_compared(tmp_path, rng, dome13):
+    a = rng.random((3, 3, 8, 8, 3), dtype=np.float32)
+    ma = _store(tmp_path / "a.zarr", a, dome13[:3])
+    other = _store(tmp_path / "b.zarr", a[:2, :2], dome13[:2])
+    with pytest.raises(DataError, match="3 view directions but b.zarr has 2"):
+        abrdf_rmse(ma, other, progress=False)
+    rotated = _store(tmp_path / "c.zarr", a, dome13[[0, 2, 1]])
+    with pytest.raises(DataError, match="different view directions"):
+        abrdf_rmse(ma, rotated, progress=False)
+    small = _store(tmp_path / "d.zarr", a[:, :, :4], dome13[:3])
+    with pytest.raises(InputError, match="do not cover the same texels"):
+        abrdf_rmse(small, ma, progress=False)
+    with pytest.raises(InputError, match="outside"):
+        abrdf_rmse(ma, ma, Region(4, 4, 8, 8), progress=False)
+
+
+def test_measurement_and_compressed_btf_render_alike(tmp_path, wood_measurement):
+    compress(wood_measurement, tmp_path / "w.btf", components=64, progress=False)
+    btf = CompressedBTF(tmp_path / "w.btf")
+    for view, light in [((0, 0), (0, 0)), ((30, 75), (30, 255)), ((15, 40), (20, 200))]:
+        v, l = from_theta_phi(*view), from_theta_phi(*light)
+        a, b = render_flat(wood_measurement, v, l), render_flat(btf, v, l)
+        rel = np.sqrt(np.mean((a - b) ** 2)) / np.sqrt(np.mean(a**2))
+        assert rel < RENDER_MATCH_RELATIVE_RMS, (view, light, rel)
+
+
+def test_rendering_at_a_sampled_direction_returns_that_image(wood_measurement):
+    d = wood_measurement.view_dirs
+    np.testing.assert_array_equal(render_flat(wood_measurement, d[4], d[7]), wood_measurement.image(4, 7))
+
+
+def test_rendering_between_directions_interpolates(wood_measurement):
+    d = wood_measurement.light_dirs
+    view = wood_measurement.view_dirs[0]
+    mid = (d[1] + d[2]) / np.linalg.norm(d[1] + d[2])
+    img = render_flat(wood_measurement, view, mid)
+    lo = np.minimum(wood_measurement.image(0, 1), wood_measurement.image(0, 2))
+    hi = np.maximum(wood_measurement.image(0, 1), wood_measurement.image(0, 2))
+    assert np.all(img >= lo - 1e-6) and np.all(img <= hi + 1e-6)
+
+
+def test_tonemap_and_outputs(tmp_path, rng):
+    np.testing.assert_allclose(srgb_encode(np.array([0.0, 0.0031308, 1.0, 2.0])), [0, 0.04045, 1, 1], atol=1e-5)
+    img = rng.random((6, 5, 3), dtype=np.float32)
+    assert tonemap(img, 1.0)[0, 0, 0] == int(srgb_encode(img[0, 0, 0]) * 255 + 0.5)
+    save_render(tmp_path / "a.exr", img)
+    np.testing.assert_array_equal(read_exr(tmp_path / "a.exr"), img)
+    assert save_render(tmp_path / "a.png", img) > 0
+    with pytest.raises(InputError, match="already exists"):
+        write_png(tmp_path / "a.png", tonemap(img))
+    with pytest.raises(InputError, match="unknown image type"):
+        save_render(tmp_path / "a.jpg", img)
+
+
+def test_open_source_tells_measurements_from_btfs(tmp_path, wood_measurement):
+    compress(wood_measurement, tmp_path / "w.btf", components=4, progress=False)
+    assert isinstance(open_source(tmp_path / "w.btf"), CompressedBTF)
+    assert isinstance(open_source(wood_measurement.path), Measurement)
+    (tmp_path / "junk").write_text("x")
+    with pytest.raises(InputError, match="neither"):
+        open_source(tmp_path / "junk")
