@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
-from scipy.spatial import Delaunay
+from scipy.spatial import Delaunay, QhullError
 
 from acquisition.errors import InputError
 
@@ -125,7 +125,7 @@ class Sampling:
             return None
         try:
             return Delaunay(self._plane)
-        except Exception:  # collinear samplings (e.g. one ring arc) have no triangles
+        except QhullError:  # collinear samplings (e.g. one ring arc) have no triangles
             return None
 
     def interpolation_weights(self, directions):

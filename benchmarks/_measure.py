@@ -5,7 +5,9 @@ import os
 import platform
 import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 _CHILD = (
     "import resource, sys\n"
@@ -46,3 +48,10 @@ def table(headers, rows):
     lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
     lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
     return "\n".join(lines)
+
+
+def scratch_folder(path=None):
+    """The folder for a benchmark's data: `path` (created) or a new temporary folder."""
+    folder = Path(path or tempfile.mkdtemp(prefix="btfdome-bench-"))
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder

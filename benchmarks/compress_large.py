@@ -10,12 +10,11 @@ Usage: python benchmarks/compress_large.py [--out DIR] [--size 1088x1088] [--kee
 import argparse
 import shutil
 import sys
-import tempfile
 from datetime import date
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _measure import du_bytes, machine, run_btfdome, table  # noqa: E402
+from _measure import du_bytes, machine, run_btfdome, scratch_folder, table  # noqa: E402
 
 TARGET_RSS_MB = 2048.0
 
@@ -27,8 +26,7 @@ def main():
     ap.add_argument("--sampling", default="dome1-25")
     ap.add_argument("--keep", action="store_true", help="keep the measurement and BTF")
     args = ap.parse_args()
-    scratch = Path(args.out or tempfile.mkdtemp(prefix="btfdome-bench-"))
-    scratch.mkdir(parents=True, exist_ok=True)
+    scratch = scratch_folder(args.out)
     m, b = scratch / "large.zarr", scratch / "large.btf"
     render_s, render_rss, made = run_btfdome("material", "--family", "wood", "--size", args.size, "--sampling",
                                              args.sampling, "--out", m, "--overwrite")

@@ -7,12 +7,11 @@ Usage: python benchmarks/render_material.py [--out DIR] [--size 512x512]
 import argparse
 import shutil
 import sys
-import tempfile
 from datetime import date
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _measure import du_bytes, machine, run_btfdome, table  # noqa: E402
+from _measure import du_bytes, machine, run_btfdome, scratch_folder, table  # noqa: E402
 
 TARGET_SECONDS = 60.0
 
@@ -23,8 +22,7 @@ def main():
     ap.add_argument("--size", default="512x512")
     ap.add_argument("--families", default="wood,leather,carpet")
     args = ap.parse_args()
-    scratch = Path(args.out or tempfile.mkdtemp(prefix="btfdome-bench-"))
-    scratch.mkdir(parents=True, exist_ok=True)
+    scratch = scratch_folder(args.out)
     rows = []
     for family in args.families.split(","):
         out = scratch / f"{family}.zarr"
