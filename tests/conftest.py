@@ -1,5 +1,7 @@
 """Shared fixtures: small simulated measurements, made once per test session."""
 
+import zlib
+
 import numpy as np
 import pytest
 
@@ -26,4 +28,4 @@ def wood_measurement(tmp_path_factory, dome13):
 @pytest.fixture
 def rng(request):
     """A generator seeded from the test's name: fresh per test, repeatable across runs."""
-    return np.random.default_rng(abs(hash(request.node.nodeid)) % 2**32)
+    return np.random.default_rng(zlib.crc32(request.node.nodeid.encode()))

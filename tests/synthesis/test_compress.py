@@ -17,11 +17,9 @@ K64_MAX_RELATIVE_ERROR = 0.03
 def _low_rank_measurement(path, rng, dirs, size=(30, 40), rank=6):
     """exp(low-rank) - eps radiance: its log matrix has exactly `rank` components."""
     nv = len(dirs)
-    u = rng.normal(scale=0.2, size=(nv * nv * 3, rank))
-    z = rng.normal(size=(rank, size[0] * size[1]))
-    z[0] += 3.0
-    values = (np.exp(u @ z) - 0.01).astype(np.float32)
-    assert values.min() >= 0
+    u = rng.uniform(0.0, 0.3, size=(nv * nv * 3, rank))
+    z = rng.uniform(0.0, 1.0, size=(rank, size[0] * size[1]))
+    values = (np.exp(u @ z) - 0.01).astype(np.float32)  # u, z >= 0: exp(u z) >= 1 > eps
     data = values.reshape(nv, nv, 3, *size).transpose(0, 1, 3, 4, 2)
     with MeasurementWriter(path, dirs, dirs, size, tile=16) as w:
         for v in range(nv):
