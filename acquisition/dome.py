@@ -128,6 +128,16 @@ class Sampling:
         except QhullError:  # collinear samplings (e.g. one ring arc) have no triangles
             return None
 
+    def covers(self, directions, tolerance_deg=0.5):
+        """Bool (...): inside the sampling's convex hull (disk projection) or within `tolerance_deg` of a sample."""
+        q = np.asarray(directions, dtype=np.float64)
+        shape = q.shape[:-1]
+        q = q.reshape(-1, 3) / np.linalg.norm(q.reshape(-1, 3), axis=1, keepdims=True)
+        near = np.degrees(np.arccos(np.clip(np.max(q @ self.directions.T, axis=1), -1, 1))) <= tolerance_deg
+        tri = self._triangulation
+        inside = tri.find_simplex(_disk_coordinates(q)) >= 0 if tri is not None else np.zeros(len(q), bool)
+        return (near | inside).reshape(shape)
+
     def interpolation_weights(self, directions):
         """Indices and weights (..., 3) that interpolate a function sampled here at the queries.
 

@@ -1,6 +1,6 @@
 """Subcommands of `btfdome`: each module has HELP, EXAMPLES, add_arguments(parser), run(args)."""
 
-from pipeline.commands import compress, demo, evaluate, info, material, render
+from pipeline.commands import compress, constraints, demo, enlarge, evaluate, info, material, render
 from pipeline.commands import import_ as import_cmd
 
 #: Subcommand name -> module, in the order `btfdome --help` lists them.
@@ -8,6 +8,8 @@ COMMANDS = {
     "material": material,
     "import": import_cmd,
     "compress": compress,
+    "constraints": constraints,
+    "enlarge": enlarge,
     "evaluate": evaluate,
     "render": render,
     "info": info,

@@ -156,3 +156,24 @@ def test_demo_writes_its_files(tmp_path, capsys, monkeypatch):
     for key in ("measurement", "btf", "renders", "materials"):
         assert (tmp_path / "d").joinpath(s["files"][key].split("/")[-1]).exists()
     assert json.loads((tmp_path / "d" / "summary.json").read_text())["abrdf_rmse"] == s["abrdf_rmse"]
+
+
+def test_constraints_and_enlarge_commands(tmp_path, capsys):
+    assert main(["material", "--family", "carpet", "--size", "48x48", "--sampling", "dome1-13",
+                 "--out", str(tmp_path / "big.zarr")]) == 0
+    assert main(["compress", str(tmp_path / "big.zarr"), "--components", "32", "--region", "12,12,24,24",
+                 "--out", str(tmp_path / "s.btf")]) == 0
+    capsys.readouterr()
+    c = run_json(capsys, "constraints", tmp_path / "big.zarr", "--kind", "mean", "--out", tmp_path / "mean")
+    assert c["size"] == [48, 48] and c["constraints"] == ["mean view 0.0,0.0"]
+    r = run_json(capsys, "enlarge", tmp_path / "s.btf", tmp_path / "mean", "--size", "48x48", "--sample-at", "12,12",
+                 "--out", tmp_path / "r.btf")
+    assert r["seconds"] > 0 and r["peak_rss_mb"] > 0 and len(r["to_changes"]) == 3
+    e = run_json(capsys, "evaluate", tmp_path / "r.btf", "--reference", tmp_path / "big.zarr")
+    assert e["texels"] == 48 * 48
+    assert_one_line_error(capsys, "enlarge", tmp_path / "s.btf", tmp_path / "mean", "--size", "48x48",
+                          "--sample-at", "40,0", "--out", tmp_path / "x.btf", match="does not fit")
+    assert_one_line_error(capsys, "enlarge", tmp_path / "s.btf", tmp_path / "mean", "--size", "64x64",
+                          "--sample-at", "0,0", "--out", tmp_path / "x.btf", match="on the output's grid")
+    assert_one_line_error(capsys, "constraints", tmp_path / "big.zarr", "--kind", "sideways", "--out",
+                          tmp_path / "x", match="invalid choice")

@@ -1,0 +1,42 @@
+import argparse
+
+from pipeline.commands.common import add_output, positive_int, size_type
+from synthesis.btf import CompressedBTF
+from synthesis.constraints import read_constraint_set
+from synthesis.enlarge import BACKENDS, STAGES, enlarge
+
+HELP = "synthesize the BTF of the whole sample from a compressed sample and a constraint set"
+EXAMPLES = """examples:
+  btfdome enlarge sample.btf random10/ --size 512x512 --sample-at 128,128 --out result.btf
+  btfdome enlarge sample.btf top/ --size 256x256 --sample-at 64,64 --out result.btf --seed 2 --json
+
+--sample-at X,Y is the column and row of the sample's top-left texel in the output."""
+
+
+def _position(text):
+    try:
+        x, y = (int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not X,Y in texels (e.g. 128,128)") from None
+    return x, y
+
+
+def add_arguments(p):
+    p.add_argument("sample", help="compressed BTF of the measured sample")
+    p.add_argument("constraints", help="constraint-set folder on the output's texel grid")
+    p.add_argument("--size", required=True, type=size_type, help="output WIDTHxHEIGHT in texels")
+    p.add_argument("--sample-at", required=True, type=_position, help="X,Y of the sample in the output")
+    p.add_argument("--stages", choices=STAGES, default="to", help="which stages of Algorithm 1 to run")
+    p.add_argument("--backend", choices=BACKENDS, default="auto", help="compute backend (default auto)")
+    p.add_argument("--lambda", dest="lambda_", type=float, default=20000.0, help="control weight (default 20000)")
+    p.add_argument("--patch", type=positive_int, default=8, help="neighbourhood size in texels (default 8)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    add_output(p, "compressed BTF to write (zarr folder)")
+
+
+def run(args):
+    r = enlarge(CompressedBTF(args.sample), read_constraint_set(args.constraints), args.out, size=args.size,
+                sample_at=args.sample_at, stages=args.stages, lambda_=args.lambda_, patch=args.patch,
+                seed=args.seed, backend=args.backend, overwrite=args.overwrite)
+    h, w = args.size
+    return r, f"wrote {args.out}: {w}x{h} texels ({r['stages']}) in {r['seconds']:.1f} s, peak {r['peak_rss_mb']:.0f} MB"

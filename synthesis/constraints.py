@@ -1,0 +1,189 @@
+"""Constraint sets: photographs of the whole large sample on its texel grid.
+
+A constraint is either a `direction` image (radiance for one nominal view
+and light) or a `mean` image (the mean over all lights at one view, the
+paper's Eq. 10). A set is a folder (`format: btfdome.constraints`, version 1):
+
+    constraints.json   {"format", "format_version", "size": [H, W],
+                        "constraints": [{"kind", "view", "light" (direction only),
+                                         "image", "mask" (optional)}], "provenance"}
+    c00.exr ...        linear float RGB (H, W, 3) on the large sample's texel grid
+    c00-mask.png ...   optional 8-bit validity masks (non-zero = valid)
+
+`extract_constraints` makes the ideal sets of the paper's experiments from a
+full measurement of the large sample.
+"""
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from acquisition import __version__
+from acquisition.dome import to_theta_phi
+from acquisition.errors import DataError, FormatError, InputError
+from acquisition.images import read_exr, write_exr
+from acquisition.measurement import check_radiance
+from acquisition.progress import progress_bar
+from acquisition.storage import atomic_output
+
+__all__ = ["Constraint", "ConstraintSet", "read_constraint_set", "write_constraint_set", "extract_constraints",
+           "CONSTRAINT_KINDS", "EXTRACT_KINDS"]
+
+CONSTRAINTS_FORMAT = "btfdome.constraints"
+CONSTRAINTS_VERSION = 1
+CONSTRAINT_KINDS = ("direction", "mean")
+#: Ideal constraint sets of the paper's experiments.
+EXTRACT_KINDS = ("top", "random10", "mean")
+#: A direction within this angle of the normal counts as "top".
+TOP_TOLERANCE_DEG = 0.5
+RANDOM_PAIRS = 9
+
+
+@dataclass
+class Constraint:
+    """One constraint image (H, W, 3) float32 with its nominal directions and validity mask (H, W) bool."""
+
+    kind: str
+    view: np.ndarray
+    image: np.ndarray = field(repr=False)
+    light: np.ndarray = None
+    mask: np.ndarray = field(default=None, repr=False)
+
+    def describe(self):
+        t, p = to_theta_phi(self.view)
+        text = f"{self.kind} view {t:.1f},{p:.1f}"
+        if self.light is not None:
+            t, p = to_theta_phi(self.light)
+            text += f" light {t:.1f},{p:.1f}"
+        return text
+
+
+@dataclass
+class ConstraintSet:
+    """Constraints on one texel grid of `size` (H, W)."""
+
+    size: tuple
+    constraints: list
+    provenance: dict = field(default_factory=dict)
+
+    def __len__(self):
+        return len(self.constraints)
+
+
+def _direction(value, where):
+    d = np.asarray(value, np.float64)
+    if d.shape != (3,) or not np.isfinite(d).all() or not abs(np.linalg.norm(d) - 1.0) < 1e-4 or d[2] < 0:
+        raise FormatError(f"{where}: must be a unit vector [x, y, z] with z >= 0, got {value!r}")
+    return d
+
+
+def read_constraint_set(folder):
+    """Read and check a constraint-set folder; raise `InputError`/`FormatError` naming what is wrong."""
+    folder = Path(folder)
+    index = folder / "constraints.json"
+    if not index.is_file():
+        raise InputError(f"{folder} is not a constraint set (no constraints.json); make one with btfdome constraints")
+    try:
+        meta = json.loads(index.read_text())
+    except json.JSONDecodeError as e:
+        raise FormatError(f"{index}: not valid JSON ({e.msg} at line {e.lineno})") from None
+    if not isinstance(meta, dict) or meta.get("format") != CONSTRAINTS_FORMAT:
+        raise FormatError(f"{index}: not a btfdome constraint set (format must be '{CONSTRAINTS_FORMAT}')")
+    version = meta.get("format_version")
+    if not isinstance(version, int) or version > CONSTRAINTS_VERSION:
+        raise FormatError(f"{index}: format version {version!r} is not one this btfdome reads "
+                          f"(up to {CONSTRAINTS_VERSION}); upgrade btfdome")
+    try:
+        size = tuple(int(v) for v in meta["size"])
+        entries = list(meta["constraints"])
+    except (KeyError, TypeError, ValueError):
+        raise FormatError(f"{index}: needs 'size' [H, W] and a 'constraints' list") from None
+    if not entries:
+        raise FormatError(f"{index}: the constraint list is empty")
+    constraints = []
+    for i, e in enumerate(entries):
+        where = f"{index} constraint {i}"
+        kind = e.get("kind") if isinstance(e, dict) else None
+        if kind not in CONSTRAINT_KINDS:
+            raise FormatError(f"{where}: kind {kind!r} is not one of {', '.join(CONSTRAINT_KINDS)}")
+        view = _direction(e.get("view"), f"{where} view")
+        light = _direction(e.get("light"), f"{where} light") if kind == "direction" else None
+        image_path = folder / str(e.get("image", ""))
+        if not image_path.is_file() or image_path.parent.resolve() != folder.resolve():
+            raise InputError(f"{where}: image {e.get('image')!r} is not a file in {folder}")
+        image = read_exr(image_path)
+        if image.shape[:2] != size:
+            raise DataError(f"{image_path.name} is {image.shape[1]}x{image.shape[0]} texels but the constraint set "
+                            f"is {size[1]}x{size[0]}; every constraint image must be on the set's grid")
+        check_radiance(image, image_path.name)
+        mask = None
+        if e.get("mask"):
+            mask_path = folder / str(e["mask"])
+            raw = cv2.imread(str(mask_path), cv2.IMREAD_GRAYSCALE)
+            if raw is None or raw.shape != size:
+                raise DataError(f"{where}: mask {e['mask']!r} is missing, unreadable or not {size[1]}x{size[0]}")
+            mask = raw > 0
+        constraints.append(Constraint(kind, view, image, light, mask))
+    return ConstraintSet(size, constraints, meta.get("provenance", {}))
+
+
+def write_constraint_set(folder, cset, overwrite=False):
+    """Write a constraint set folder atomically."""
+    entries = []
+    with atomic_output(folder, overwrite) as tmp:
+        tmp.mkdir()
+        for i, c in enumerate(cset.constraints):
+            name = f"c{i:02d}.exr"
+            write_exr(tmp / name, c.image)
+            entry = {"kind": c.kind, "view": np.asarray(c.view).tolist(), "image": name}
+            if c.light is not None:
+                entry["light"] = np.asarray(c.light).tolist()
+            if c.mask is not None:
+                entry["mask"] = f"c{i:02d}-mask.png"
+                cv2.imwrite(str(tmp / entry["mask"]), c.mask.astype(np.uint8) * 255)
+            entries.append(entry)
+        meta = {"format": CONSTRAINTS_FORMAT, "format_version": CONSTRAINTS_VERSION, "size": list(cset.size),
+                "constraints": entries, "provenance": cset.provenance}
+        (tmp / "constraints.json").write_text(json.dumps(meta, indent=1))
+
+
+def _top_index(dirs, what, path):
+    i = int(np.argmax(dirs[:, 2]))
+    if np.degrees(np.arccos(min(1.0, dirs[i, 2]))) > TOP_TOLERANCE_DEG:
+        raise DataError(f"{path} has no {what} direction at the pole (theta 0); top and mean constraints need one")
+    return i
+
+
+def extract_constraints(measurement, kind, seed=0, progress=True):
+    """The paper's ideal constraint sets from a full measurement of the large sample.
+
+    `top`: top view, top light. `random10`: top plus 9 random distinct
+    (view, light) pairs. `mean`: the mean over all lights at the top view.
+    """
+    if kind not in EXTRACT_KINDS:
+        raise InputError(f"unknown constraint kind '{kind}'; choose one of {', '.join(EXTRACT_KINDS)}")
+    m = measurement
+    tv = _top_index(m.view_dirs, "view", m.path)
+    provenance = {"stage": "constraints", "kind": kind, "seed": seed, "source": str(m.path),
+                  "btfdome_version": __version__}
+    if kind == "mean":
+        total = np.zeros((m.height, m.width, 3), np.float64)
+        for l in progress_bar(range(m.n_lights), desc="mean image", enabled=progress, unit="light"):
+            total += m.image(tv, l)
+        c = Constraint("mean", m.view_dirs[tv], (total / m.n_lights).astype(np.float32))
+        return ConstraintSet((m.height, m.width), [c], provenance)
+    tl = _top_index(m.light_dirs, "light", m.path)
+    pairs = [(tv, tl)]
+    if kind == "random10":
+        n_pairs = m.n_views * m.n_lights
+        if n_pairs < RANDOM_PAIRS + 1:
+            raise DataError(f"{m.path} has only {n_pairs} (view, light) pairs; random10 needs 10")
+        rng = np.random.default_rng(seed)
+        others = [p for p in rng.permutation(n_pairs) if p != tv * m.n_lights + tl][:RANDOM_PAIRS]
+        pairs += [(int(p) // m.n_lights, int(p) % m.n_lights) for p in others]
+    constraints = [Constraint("direction", m.view_dirs[v], np.asarray(m.image(v, l), np.float32), m.light_dirs[l])
+                   for v, l in pairs]
+    return ConstraintSet((m.height, m.width), constraints, provenance)

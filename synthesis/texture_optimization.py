@@ -1,0 +1,168 @@
+"""Texture Optimization with a control term (Kwatra et al. 2005; the paper's Eq. 3).
+
+Energy over an output X (H, W, C) synthesized from a sample S (h, w, C):
+E(X) = sum over output patches p on a stride grid of w_p |x_p - s_NN(p)|^2
+       + lambda sum over texels and constrained channels of |x_c - t_c|^2,
+minimized coarse to fine (levels 1/4, 1/2, 1) by alternating an E-step
+(each output patch's nearest sample patch, over PCA-reduced patch vectors;
+patches on a grid of spacing patch/4, as Kwatra's w/4)
+and an M-step (each texel the weighted mean of the votes of the patches
+covering it, pulled to the targets by lambda). The robust weights
+w_p = |x_p - s_NN(p)|^(r - 2) (r = 0.8, Kwatra's IRLS) are normalized to
+mean 1 so that lambda keeps one meaning. The texels where the sample itself
+lies are set to the sample after every M-step.
+
+Channels: the first `n_free` are free (the eigen-textures Z), the rest are
+constrained channels with targets (the weighted log constraint images).
+"""
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+
+from acquisition.progress import progress_bar
+from synthesis.nearest import nearest_numpy
+
+__all__ = ["TOParams", "texture_optimization", "grid_positions"]
+
+
+@dataclass(frozen=True)
+class TOParams:
+    """Parameters of Texture Optimization; levels are downsampling factors, coarse first."""
+
+    patch: int = 8
+    levels: tuple = (4, 2, 1)
+    iterations: tuple = (6, 4, 3)
+    lambda_: float = 20000.0
+    channel_dims: int = 8
+    pca_dims: int = 24
+    robust_r: float = 0.8
+    stride_fraction: float = 0.25
+    max_candidates: int = 40000
+    pca_samples: int = 4000
+    seed: int = 0
+
+
+def grid_positions(size, patch, stride):
+    """Top-left corners 0, stride, ... covering [0, size) with patches, the last flush with the end."""
+    pos = list(range(0, size - patch + 1, stride))
+    if pos[-1] != size - patch:
+        pos.append(size - patch)
+    return np.array(pos)
+
+
+def _resize(image, shape):
+    h, w = shape
+    if image.shape[:2] == (h, w):
+        return image.astype(np.float32, copy=True)
+    down = h < image.shape[0]
+    out = cv2.resize(image.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA if down else cv2.INTER_LINEAR)
+    return out.reshape(h, w, -1)
+
+
+class _Features:
+    """PCA-reduced patch vectors: channels first reduced per texel, then whole patches."""
+
+    def __init__(self, sample, patch, params, rng):
+        self.patch = patch
+        pixels = sample.reshape(-1, sample.shape[2]).astype(np.float64)
+        self.mean = pixels.mean(axis=0)
+        cov = np.cov(pixels - self.mean, rowvar=False)
+        vals, vecs = np.linalg.eigh(cov)
+        self.channels = vecs[:, np.argsort(vals)[::-1][:params.channel_dims]].astype(np.float32)
+        reduced = self._reduce(sample)
+        windows = sliding_window_view(reduced, (patch, patch), axis=(0, 1))
+        n_y, n_x = windows.shape[:2]
+        step = 1
+        while (n_y // step) * (n_x // step) > params.max_candidates:
+            step += 1
+        ys, xs = np.meshgrid(np.arange(0, n_y, step), np.arange(0, n_x, step), indexing="ij")
+        self.cand_y, self.cand_x = ys.ravel(), xs.ravel()
+        vectors = windows[self.cand_y, self.cand_x].reshape(len(self.cand_y), -1)
+        pick = rng.choice(len(vectors), min(len(vectors), params.pca_samples), replace=False)
+        sub = vectors[pick].astype(np.float64)
+        self.patch_mean = sub.mean(axis=0)
+        vals, vecs = np.linalg.eigh(np.cov(sub - self.patch_mean, rowvar=False))
+        dims = min(params.pca_dims, vecs.shape[1])
+        self.basis = vecs[:, np.argsort(vals)[::-1][:dims]].astype(np.float32)
+        self.candidates = self._project(vectors)
+
+    def _reduce(self, image):
+        return ((image.reshape(-1, image.shape[2]) - self.mean) @ self.channels).reshape(
+            image.shape[:2] + (self.channels.shape[1],)).astype(np.float32)
+
+    def _project(self, vectors):
+        return (vectors - self.patch_mean.astype(np.float32)) @ self.basis
+
+    def queries(self, image, gy, gx):
+        windows = sliding_window_view(self._reduce(image), (self.patch, self.patch), axis=(0, 1))
+        return self._project(windows[gy, gx].reshape(len(gy), -1))
+
+
+def _vote(sample, cy, cx, gy, gx, weights, shape, patch):
+    """Weighted mean of the sample patches at (cy, cx) pasted at (gy, gx): (H, W, C) and weight sum (H, W)."""
+    acc = np.zeros(shape + (sample.shape[2],), np.float32)
+    wsum = np.zeros(shape, np.float32)
+    w = weights.astype(np.float32)
+    for dy in range(patch):
+        for dx in range(patch):
+            acc[gy + dy, gx + dx] += w[:, None] * sample[cy + dy, cx + dx]
+            wsum[gy + dy, gx + dx] += w
+    return acc / np.maximum(wsum, 1e-12)[..., None], wsum
+
+
+def _apply_control(x, wsum, target, valid, n_free, lambda_):
+    """M-step's control term on the constrained channels: (w x + lambda t) / (w + lambda) where valid."""
+    lam = lambda_ * valid.astype(np.float32)
+    x[..., n_free:] = (wsum[..., None] * x[..., n_free:] + lam * target) / (wsum[..., None] + lam)
+
+
+def texture_optimization(sample, target, valid, sample_at, n_free, params=TOParams(), nearest=nearest_numpy,
+                         progress=True):
+    """Synthesize X (H, W, C) from `sample` (h, w, C) with targets (H, W, C - n_free) where `valid`.
+
+    `sample_at` (x, y): where the sample lies in the output. Returns X and
+    the per-level lists of relative changes per iteration.
+    """
+    rng = np.random.default_rng(params.seed)
+    H, W = target.shape[:2]
+    h, w = sample.shape[:2]
+    x0, y0 = sample_at
+    X = None
+    history = []
+    for level, iterations in zip(params.levels, params.iterations):
+        shape = (max(1, round(H / level)), max(1, round(W / level)))
+        s_shape = (max(1, round(h / level)), max(1, round(w / level)))
+        S = _resize(sample, s_shape)
+        T = _resize(target, shape)
+        V = _resize(valid.astype(np.float32), shape) > 0.5
+        sy = min(round(y0 / level), shape[0] - s_shape[0])
+        sx = min(round(x0 / level), shape[1] - s_shape[1])
+        patch = max(2, min(params.patch, s_shape[0] // 2, s_shape[1] // 2, shape[0], shape[1]))
+        stride = max(1, round(patch * params.stride_fraction))
+        feats = _Features(S, patch, params, rng)
+        gy, gx = np.meshgrid(grid_positions(shape[0], patch, stride), grid_positions(shape[1], patch, stride),
+                             indexing="ij")
+        gy, gx = gy.ravel(), gx.ravel()
+        if X is None:
+            pick = rng.integers(0, len(feats.cand_y), len(gy))
+            X, wsum = _vote(S, feats.cand_y[pick], feats.cand_x[pick], gy, gx, np.ones(len(gy)), shape, patch)
+        else:
+            X = _resize(X, shape)
+            wsum = np.ones(shape, np.float32)
+        _apply_control(X, wsum, T, V, n_free, params.lambda_)
+        X[sy:sy + s_shape[0], sx:sx + s_shape[1]] = S
+        changes = []
+        for _ in progress_bar(range(iterations), desc=f"TO level 1/{level}", enabled=progress, unit="it"):
+            idx, dist = nearest(feats.queries(X, gy, gx), feats.candidates)
+            weights = (dist + 1e-6) ** ((params.robust_r - 2.0) / 2.0)
+            weights /= weights.mean()
+            X_new, wsum = _vote(S, feats.cand_y[idx], feats.cand_x[idx], gy, gx, weights, shape, patch)
+            _apply_control(X_new, wsum, T, V, n_free, params.lambda_)
+            X_new[sy:sy + s_shape[0], sx:sx + s_shape[1]] = S
+            changes.append(float(np.abs(X_new - X).mean() / max(np.abs(X).mean(), 1e-12)))
+            X = X_new
+        history.append(changes)
+    return X, history

@@ -1,0 +1,69 @@
+import numpy as np
+import pytest
+
+from synthesis.blend import constrained_blend
+from synthesis.constraint_model import ConstraintModel
+from synthesis.constraints import extract_constraints
+from synthesis.nearest import nearest_numpy, nearest_reference
+
+#: Issue 3: after the blend every texel meets its direction constraints to this relative residual.
+RELATIVE_RESIDUAL = 1e-4
+#: The vectorized linear blend and a per-texel KKT reference agree this closely (A A^T has condition ~1e5).
+BLEND_ATOL = 1e-6
+
+
+def _model(sample, truth, kind):
+    cset = extract_constraints(truth, kind, seed=2, progress=False)
+    model = ConstraintModel(sample.U, sample.view_dirs, sample.light_dirs, sample.eps, cset)
+    targets, valid = model.targets(cset)
+    return model, targets.reshape(-1, model.m), valid.reshape(-1, model.m)
+
+
+def _per_texel_reference(b1, b2, A, b, alpha, beta):
+    """Eqs. 4-6 one texel at a time: minimize alpha|x-b1|^2 + beta|x-b2|^2 s.t. A x = b via the KKT system."""
+    k, m = A.shape[1], A.shape[0]
+    out = np.empty_like(b1)
+    for i in range(len(b1)):
+        kkt = np.block([[(alpha + beta) * np.eye(k), A.T], [A, np.zeros((m, m))]])
+        rhs = np.concatenate([alpha * b1[i] + beta * b2[i], b[i]])
+        out[i] = np.linalg.lstsq(kkt, rhs, rcond=None)[0][:k]
+    return out
+
+
+def test_linear_blend_meets_the_constraints_and_matches_the_reference(small_sample, large_truth, rng):
+    model, b, _ = _model(small_sample, large_truth, "random10")
+    n = 50
+    b1 = rng.normal(size=(n, model.k))
+    b2 = rng.normal(size=(n, model.k))
+    x, worst = constrained_blend(b1, b2, model, b[:n], alpha=2.0, beta=1.0)
+    residual = np.abs(model.evaluate(x) - b[:n]).max(axis=1) / np.abs(b[:n]).max(axis=1)
+    assert residual.max() < RELATIVE_RESIDUAL and worst < 1e-6
+    np.testing.assert_allclose(x, _per_texel_reference(b1, b2, model.A, b[:n], 2.0, 1.0), atol=BLEND_ATOL)
+
+
+def test_mean_blend_converges_on_the_nonlinear_constraint(small_sample, large_truth, rng):
+    model, b, _ = _model(small_sample, large_truth, "mean")
+    z = np.asarray(small_sample.SV[:]).reshape(model.k, -1).T[:200]
+    x, worst = constrained_blend(z + rng.normal(scale=0.3, size=z.shape), z, model, b[:200])
+    assert worst < 1e-6
+    assert np.abs(model.evaluate(x) - b[:200]).max() < 1e-6
+
+
+def test_invalid_texels_are_left_alone(small_sample, large_truth, rng):
+    model, b, valid = _model(small_sample, large_truth, "top")
+    z = rng.normal(size=(10, model.k))
+    valid = valid[:10].copy()
+    valid[:5] = False
+    x, _ = constrained_blend(z, z, model, b[:10], valid=valid)
+    np.testing.assert_allclose(x[:5], z[:5])
+    assert np.abs(model.evaluate(x[5:]) - b[5:10]).max() < 1e-8
+
+
+@pytest.mark.parametrize("block", [1, 7, 256])
+def test_blocked_search_matches_the_plain_reference(rng, block):
+    q = rng.normal(size=(97, 12)).astype(np.float32)
+    c = rng.normal(size=(301, 12)).astype(np.float32)
+    idx, dist = nearest_numpy(q, c, block=block)
+    ref_idx, ref_dist = nearest_reference(q, c)
+    np.testing.assert_array_equal(idx, ref_idx)
+    np.testing.assert_allclose(dist, ref_dist, rtol=1e-4, atol=1e-4)

@@ -1,0 +1,64 @@
+import numpy as np
+import pytest
+
+from acquisition.errors import InputError
+from synthesis.btf import CompressedBTF
+from synthesis.constraints import extract_constraints
+from synthesis.enlarge import enlarge
+from synthesis.evaluate import abrdf_rmse
+from synthesis.texture_optimization import grid_positions
+from tests.synthesis.conftest import AT, LARGE, SMALL
+
+
+@pytest.fixture(scope="module")
+def random10(large_truth):
+    return extract_constraints(large_truth, "random10", seed=1, progress=False)
+
+
+def test_grid_positions_cover_the_whole_size():
+    assert grid_positions(20, 8, 2).tolist() == [0, 2, 4, 6, 8, 10, 12]
+    assert grid_positions(21, 8, 4).tolist() == [0, 4, 8, 12, 13]
+
+
+def test_fixed_seed_gives_identical_output_and_the_sample_is_kept(tmp_path, small_sample, random10, large_truth):
+    runs = [enlarge(small_sample, random10, tmp_path / f"r{i}.btf", size=LARGE, sample_at=AT, seed=3, progress=False)
+            for i in range(2)]
+    a, b = (np.asarray(CompressedBTF(tmp_path / f"r{i}.btf").SV[:]) for i in range(2))
+    np.testing.assert_array_equal(a, b)
+    x, y = AT
+    np.testing.assert_allclose(a[:, y:y + SMALL[0], x:x + SMALL[1]], np.asarray(small_sample.SV[:]), atol=1e-6)
+    r = CompressedBTF(tmp_path / "r0.btf")
+    np.testing.assert_array_equal(r.U, small_sample.U)
+    assert r.attrs["sample_at"] == list(AT) and r.provenance["stages"] == "to"
+    assert len(runs[0]["to_changes"]) == 3 and runs[0]["peak_rss_mb"] > 0
+
+
+def test_to_beats_tiling_the_sample(tmp_path, small_sample, random10, large_truth):
+    enlarge(small_sample, random10, tmp_path / "r.btf", size=LARGE, sample_at=AT, progress=False)
+    e_to = abrdf_rmse(CompressedBTF(tmp_path / "r.btf"), large_truth, progress=False)["abrdf_rmse"]
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
+    from baselines import tile
+    from synthesis.btf import BTFWriter
+
+    z = np.asarray(small_sample.SV[:]).transpose(1, 2, 0)
+    with BTFWriter(tmp_path / "t.btf", small_sample.U, LARGE, small_sample.view_dirs, small_sample.light_dirs,
+                   small_sample.eps) as w:
+        w.SV[:] = tile(z, LARGE, AT).transpose(2, 0, 1)
+    e_tile = abrdf_rmse(CompressedBTF(tmp_path / "t.btf"), large_truth, progress=False)["abrdf_rmse"]
+    print(f"64x64 leather random10: TO {e_to:.4f}, tile {e_tile:.4f}")
+    assert e_to < e_tile
+
+
+def test_bad_geometry_is_explained(tmp_path, small_sample, random10):
+    with pytest.raises(InputError, match="smaller than the sample"):
+        enlarge(small_sample, random10, tmp_path / "x", size=(16, 64), sample_at=(0, 0), progress=False)
+    with pytest.raises(InputError, match="does not fit"):
+        enlarge(small_sample, random10, tmp_path / "x", size=LARGE, sample_at=(40, 0), progress=False)
+    with pytest.raises(InputError, match="on the output's grid"):
+        enlarge(small_sample, random10, tmp_path / "x", size=(48, 48), sample_at=(0, 0), progress=False)
+    with pytest.raises(InputError, match="this version builds to"):
+        enlarge(small_sample, random10, tmp_path / "x", size=LARGE, sample_at=AT, stages="full", progress=False)
+    assert not (tmp_path / "x").exists()
