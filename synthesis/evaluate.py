@@ -11,7 +11,8 @@ from acquisition.errors import DataError, InputError
 from acquisition.measurement import Region
 from acquisition.progress import progress_bar
 
-__all__ = ["abrdf_rmse", "check_same_directions", "reference_offset", "DIRECTION_TOLERANCE_DEG"]
+__all__ = ["abrdf_rmse", "blur_measure", "radial_log_spectrum", "check_same_directions", "reference_offset",
+           "DIRECTION_TOLERANCE_DEG"]
 
 #: Largest angle between corresponding directions of two BTFs that are compared.
 DIRECTION_TOLERANCE_DEG = 0.01
@@ -68,3 +69,41 @@ def abrdf_rmse(result, reference, region=None, progress=True):
         "relative": err_sum / sig_sum if sig_sum > 0 else float("inf"),
         "region": region.as_list(),
     }
+
+
+#: (view, light) directions as (theta, phi) degrees at which `blur_measure` compares renders.
+BLUR_PAIRS = (((0, 0), (0, 0)), ((0, 0), (30, 15)), ((30, 15), (30, 195)))
+
+
+def radial_log_spectrum(image):
+    """Radially averaged log power spectrum of the luminance of (H, W, 3): one value per integer radius."""
+    lum = np.asarray(image, np.float64) @ [0.2126, 0.7152, 0.0722]
+    lum = lum - lum.mean()
+    power = np.abs(np.fft.fftshift(np.fft.fft2(lum))) ** 2
+    h, w = lum.shape
+    yy, xx = np.indices((h, w))
+    r = np.hypot(yy - h // 2, xx - w // 2).astype(int)
+    n = min(h, w) // 2
+    sums = np.bincount(r.ravel(), power.ravel(), minlength=n)[1:n]
+    counts = np.bincount(r.ravel(), minlength=n)[1:n]
+    return np.log10(sums / counts + 1e-30)
+
+
+def blur_measure(result, reference, pairs=BLUR_PAIRS):
+    """RMS difference of the radial log power spectra of renders (decades), averaged over `pairs`.
+
+    RMSE rewards blur; this does not: a blurred result loses power at high
+    frequencies and scores worse. Both sources must cover the same texels.
+    """
+    from acquisition.dome import from_theta_phi
+    from synthesis.render import render_flat
+
+    check_same_directions(result, reference, result.path.name, reference.path.name)
+    ox, oy = reference_offset(result, reference)
+    scores = []
+    for view, light in pairs:
+        v, l = from_theta_phi(*view), from_theta_phi(*light)
+        a = render_flat(result, v, l)
+        b = render_flat(reference, v, l)[oy:oy + result.height, ox:ox + result.width]
+        scores.append(np.sqrt(np.mean((radial_log_spectrum(a) - radial_log_spectrum(b)) ** 2)))
+    return float(np.mean(scores))

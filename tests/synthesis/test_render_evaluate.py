@@ -104,3 +104,19 @@ def test_open_source_tells_measurements_from_btfs(tmp_path, wood_measurement):
     (tmp_path / "junk").write_text("x")
     with pytest.raises(InputError, match="neither"):
         open_source(tmp_path / "junk")
+
+
+def test_blur_measure_is_zero_for_itself_and_grows_with_blur(tmp_path, wood_measurement):
+    import cv2
+
+    from synthesis.evaluate import blur_measure, radial_log_spectrum
+
+    assert blur_measure(wood_measurement, wood_measurement) == 0.0
+    img = wood_measurement.image(0, 0)
+    sharp = radial_log_spectrum(img)
+    blurred = radial_log_spectrum(cv2.GaussianBlur(img, (0, 0), 2.0))
+    assert blurred[-5:].mean() < sharp[-5:].mean() - 1.0, "blur removes high-frequency power"
+    data = np.stack([[cv2.GaussianBlur(wood_measurement.image(v, l), (0, 0), 1.5)
+                      for l in range(wood_measurement.n_lights)] for v in range(wood_measurement.n_views)])
+    blurry = _store(tmp_path / "b.zarr", data, wood_measurement.view_dirs)
+    assert blur_measure(blurry, wood_measurement) > 0.3

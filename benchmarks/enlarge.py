@@ -1,0 +1,90 @@
+"""Benchmark: the paper's enlargement experiment on simulated wood, leather and carpet.
+
+For each family and configuration (sample 128x128 in the centre of 256x256,
+the paper's Fig. 3c; 256x256 in 512x512, Fig. 3b): render the whole
+sample's measurement (dome1-13) as ground truth, compress its centre
+(k = 64) as the measured sample, extract the top, random10 and mean
+constraint sets, and compare the methods by average ABRDF RMSE (Eq. 11)
+against the truth, with E_ref (the whole truth compressed at k = 64) and
+the blur measure (RMS difference of radial log power spectra of renders,
+decades). `to` runs through `btfdome enlarge` in a child process for its
+seconds and peak memory; `tile` and `guided-nn` are the baselines of
+benchmarks/baselines.py.
+Usage: python benchmarks/enlarge.py [--configs 128:256,256:512] [--families wood,leather,carpet]
+"""
+
+import argparse
+import shutil
+import sys
+from datetime import date
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _measure import machine, run_btfdome, scratch_folder, table  # noqa: E402
+from baselines import guided_nn, tile  # noqa: E402
+
+from acquisition.measurement import Measurement  # noqa: E402
+from synthesis.btf import BTFWriter, CompressedBTF  # noqa: E402
+from synthesis.constraints import read_constraint_set  # noqa: E402
+from synthesis.evaluate import abrdf_rmse, blur_measure  # noqa: E402
+
+KINDS = ("top", "random10", "mean")
+
+
+def _write(path, sample, z, size):
+    with BTFWriter(path, sample.U, size, sample.view_dirs, sample.light_dirs, sample.eps, overwrite=True) as w:
+        w.SV[:] = np.ascontiguousarray(z.transpose(2, 0, 1))
+    return CompressedBTF(path)
+
+
+def _score(btf, truth):
+    return abrdf_rmse(btf, truth, progress=False)["abrdf_rmse"], blur_measure(btf, truth)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--configs", default="128:256,256:512", help="SAMPLE:OUTPUT sizes")
+    ap.add_argument("--families", default="wood,leather,carpet")
+    ap.add_argument("--out", default=None, help="scratch folder (default: a temporary one)")
+    args = ap.parse_args()
+    scratch = scratch_folder(args.out)
+    rows = []
+    for config in args.configs.split(","):
+        n, N = (int(v) for v in config.split(":"))
+        at = (N - n) // 2
+        for family in args.families.split(","):
+            d = scratch / f"{family}-{N}"
+            d.mkdir(exist_ok=True)
+            run_btfdome("material", "--family", family, "--size", f"{N}x{N}", "--sampling", "dome1-13",
+                        "--out", d / "truth.zarr", "--overwrite")
+            run_btfdome("compress", d / "truth.zarr", "--components", 64, "--out", d / "ref.btf", "--overwrite")
+            run_btfdome("compress", d / "truth.zarr", "--components", 64, "--region", f"{at},{at},{n},{n}",
+                        "--out", d / "sample.btf", "--overwrite")
+            truth = Measurement(d / "truth.zarr")
+            e_ref = abrdf_rmse(CompressedBTF(d / "ref.btf"), truth, progress=False)["abrdf_rmse"]
+            sample = CompressedBTF(d / "sample.btf")
+            z = np.asarray(sample.SV[:]).transpose(1, 2, 0)
+            e_tile, b_tile = _score(_write(d / "tile.btf", sample, tile(z, (N, N), (at, at)), (N, N)), truth)
+            for kind in KINDS:
+                run_btfdome("constraints", d / "truth.zarr", "--kind", kind, "--seed", 1, "--out", d / kind,
+                            "--overwrite")
+                cset = read_constraint_set(d / kind)
+                e_gnn, b_gnn = _score(_write(d / "gnn.btf", sample, guided_nn(sample, cset, z), (N, N)), truth)
+                seconds, rss, _ = run_btfdome("enlarge", d / "sample.btf", d / kind, "--size", f"{N}x{N}",
+                                              "--sample-at", f"{at},{at}", "--stages", "to",
+                                              "--out", d / "to.btf", "--overwrite")
+                e_to, b_to = _score(CompressedBTF(d / "to.btf"), truth)
+                cell = lambda e, b: f"{e:.4f} ({e / e_ref:.2f}x) / {b:.2f}"
+                rows.append([family, f"{n} in {N}", kind, f"{e_ref:.4f}", cell(e_tile, b_tile), cell(e_gnn, b_gnn),
+                             cell(e_to, b_to), f"{seconds:.1f}", f"{rss:.0f}", "not built", "not built"])
+                print(" | ".join(rows[-1]), file=sys.stderr, flush=True)
+            shutil.rmtree(d, ignore_errors=True)
+    print(f"enlarge, {date.today()}, {machine()}; cells: ABRDF RMSE (x E_ref) / blur measure")
+    print(table(["family", "config", "constraints", "E_ref", "tile", "guided-nn", "to", "to seconds",
+                 "to peak RSS MB", "to+ps", "full"], rows))
+
+
+if __name__ == "__main__":
+    main()
