@@ -101,6 +101,12 @@ class Sampling:
         d.setflags(write=False)
         object.__setattr__(self, "directions", d)
 
+    @classmethod
+    def from_directions(cls, name, directions):
+        """A sampling of stored directions (n, 3), normalized to unit length first."""
+        d = np.asarray(directions, dtype=np.float64)
+        return cls(name, d / np.linalg.norm(d, axis=1, keepdims=True))
+
     def __len__(self):
         return len(self.directions)
 

@@ -20,17 +20,13 @@ __all__ = ["ConstraintModel"]
 COVER_TOLERANCE_DEG = 0.5
 
 
-def _sampling(dirs, name):
-    d = np.asarray(dirs, np.float64)
-    return Sampling(name, d / np.linalg.norm(d, axis=1, keepdims=True))
-
-
 class ConstraintModel:
     """Log constraint values and their Jacobian as functions of z, for one sample BTF and constraint set."""
 
     def __init__(self, U, view_dirs, light_dirs, eps, cset):
         self.eps = float(eps)
-        views, lights = _sampling(view_dirs, "sample views"), _sampling(light_dirs, "sample lights")
+        views = Sampling.from_directions("sample views", view_dirs)
+        lights = Sampling.from_directions("sample lights", light_dirs)
         U = np.asarray(U, np.float64)
         self.k = U.shape[3]
         self.linear_rows = []   # (row offset, (3, k)) for direction constraints

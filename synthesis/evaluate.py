@@ -7,9 +7,11 @@ the root-mean-square error of each texel's ABRDF, averaged over texels.
 
 import numpy as np
 
+from acquisition.dome import from_theta_phi
 from acquisition.errors import DataError, InputError
 from acquisition.measurement import Region
 from acquisition.progress import progress_bar
+from synthesis.render import render_flat
 
 __all__ = ["abrdf_rmse", "blur_measure", "radial_log_spectrum", "check_same_directions", "reference_offset",
            "DIRECTION_TOLERANCE_DEG"]
@@ -95,9 +97,6 @@ def blur_measure(result, reference, pairs=BLUR_PAIRS):
     RMSE rewards blur; this does not: a blurred result loses power at high
     frequencies and scores worse. Both sources must cover the same texels.
     """
-    from acquisition.dome import from_theta_phi
-    from synthesis.render import render_flat
-
     check_same_directions(result, reference, result.path.name, reference.path.name)
     ox, oy = reference_offset(result, reference)
     scores = []

@@ -21,15 +21,10 @@ _AUTO_WHITE = 0.9
 _LUMA = np.array([0.2126, 0.7152, 0.0722], np.float32)
 
 
-def _sampling(dirs, name):
-    d = np.asarray(dirs, np.float64)
-    return Sampling(name, d / np.linalg.norm(d, axis=1, keepdims=True))
-
-
 def render_flat(source, view_dir, light_dir):
     """Radiance (H, W, 3) float32 of the flat sample seen from `view_dir`, lit from `light_dir`."""
-    vi, vw = _sampling(source.view_dirs, "views").interpolation_weights(view_dir)
-    li, lw = _sampling(source.light_dirs, "lights").interpolation_weights(light_dir)
+    vi, vw = Sampling.from_directions("views", source.view_dirs).interpolation_weights(view_dir)
+    li, lw = Sampling.from_directions("lights", source.light_dirs).interpolation_weights(light_dir)
     out = np.zeros((source.height, source.width, 3), np.float32)
     for a, wa in zip(vi, vw):
         for b, wb in zip(li, lw):

@@ -1,3 +1,5 @@
+import argparse
+
 from acquisition.dome import parse_theta_phi
 from acquisition.errors import InputError
 from pipeline.commands.common import add_output
@@ -16,8 +18,6 @@ def _angles(text):
     try:
         return parse_theta_phi(text)
     except InputError as e:
-        import argparse
-
         raise argparse.ArgumentTypeError(str(e)) from None
 
 

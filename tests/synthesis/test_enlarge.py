@@ -1,13 +1,19 @@
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from acquisition.errors import InputError
-from synthesis.btf import CompressedBTF
+from synthesis.btf import BTFWriter, CompressedBTF
 from synthesis.constraints import extract_constraints
 from synthesis.enlarge import enlarge
 from synthesis.evaluate import abrdf_rmse
 from synthesis.texture_optimization import grid_positions
 from tests.synthesis.conftest import AT, LARGE, SMALL
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
+from baselines import tile  # noqa: E402  (the baselines live with the benchmarks, by design)
 
 
 @pytest.fixture(scope="module")
@@ -36,13 +42,6 @@ def test_fixed_seed_gives_identical_output_and_the_sample_is_kept(tmp_path, smal
 def test_to_beats_tiling_the_sample(tmp_path, small_sample, random10, large_truth):
     enlarge(small_sample, random10, tmp_path / "r.btf", size=LARGE, sample_at=AT, progress=False)
     e_to = abrdf_rmse(CompressedBTF(tmp_path / "r.btf"), large_truth, progress=False)["abrdf_rmse"]
-    import sys
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
-    from baselines import tile
-    from synthesis.btf import BTFWriter
-
     z = np.asarray(small_sample.SV[:]).transpose(1, 2, 0)
     with BTFWriter(tmp_path / "t.btf", small_sample.U, LARGE, small_sample.view_dirs, small_sample.light_dirs,
                    small_sample.eps) as w:
