@@ -7,9 +7,9 @@ sample's measurement (dome1-13) as ground truth, compress its centre
 constraint sets, and compare the methods by average ABRDF RMSE (Eq. 11)
 against the truth, with E_ref (the whole truth compressed at k = 64) and
 the blur measure (RMS difference of radial log power spectra of renders,
-decades). `to` runs through `btfdome enlarge` in a child process for its
-seconds and peak memory; `tile` and `guided-nn` are the baselines of
-benchmarks/baselines.py.
+decades). `to`, `to+ps` and `full` run through `btfdome enlarge` in a child
+process, for seconds and peak memory (reported for `full`); `tile` and
+`guided-nn` are the baselines of benchmarks/baselines.py.
 Usage: python benchmarks/enlarge.py [--configs 128:256,256:512] [--families wood,leather,carpet]
 """
 
@@ -31,6 +31,7 @@ from synthesis.constraints import read_constraint_set  # noqa: E402
 from synthesis.evaluate import abrdf_rmse, blur_measure  # noqa: E402
 
 KINDS = ("top", "random10", "mean")
+STAGES = ("to", "to+ps", "full")
 
 
 def _write(path, sample, z, size):
@@ -48,7 +49,9 @@ def main():
     ap.add_argument("--configs", default="128:256,256:512", help="SAMPLE:OUTPUT sizes")
     ap.add_argument("--families", default="wood,leather,carpet")
     ap.add_argument("--out", default=None, help="scratch folder (default: a temporary one)")
+    ap.add_argument("--blend-rcond", default=None, help="passed to btfdome enlarge")
     args = ap.parse_args()
+    extra = ["--blend-rcond", args.blend_rcond] if args.blend_rcond else []
     scratch = scratch_folder(args.out)
     rows = []
     for config in args.configs.split(","):
@@ -72,18 +75,22 @@ def main():
                             "--overwrite")
                 cset = read_constraint_set(d / kind)
                 e_gnn, b_gnn = _score(_write(d / "gnn.btf", sample, guided_nn(sample, cset, z), (N, N)), truth)
-                seconds, rss, _ = run_btfdome("enlarge", d / "sample.btf", d / kind, "--size", f"{N}x{N}",
-                                              "--sample-at", f"{at},{at}", "--stages", "to",
-                                              "--out", d / "to.btf", "--overwrite")
-                e_to, b_to = _score(CompressedBTF(d / "to.btf"), truth)
                 cell = lambda e, b: f"{e:.4f} ({e / e_ref:.2f}x) / {b:.2f}"
+                cells, timing = [], {}
+                for stage in STAGES:
+                    timing[stage] = run_btfdome("enlarge", d / "sample.btf", d / kind, "--size", f"{N}x{N}",
+                                                "--sample-at", f"{at},{at}", "--stages", stage, *extra,
+                                                "--out", d / "result.btf", "--overwrite")
+                    cells.append(cell(*_score(CompressedBTF(d / "result.btf"), truth)))
+                seconds, rss, full = timing["full"]
                 rows.append([family, f"{n} in {N}", kind, f"{e_ref:.4f}", cell(e_tile, b_tile), cell(e_gnn, b_gnn),
-                             cell(e_to, b_to), f"{seconds:.1f}", f"{rss:.0f}", "not built", "not built"])
+                             *cells, f"{timing['to'][0]:.1f}", f"{seconds:.1f}", f"{rss:.0f}",
+                             str(len(full["round_changes"]))])
                 print(" | ".join(rows[-1]), file=sys.stderr, flush=True)
             shutil.rmtree(d, ignore_errors=True)
     print(f"enlarge, {date.today()}, {machine()}; cells: ABRDF RMSE (x E_ref) / blur measure")
-    print(table(["family", "config", "constraints", "E_ref", "tile", "guided-nn", "to", "to seconds",
-                 "to peak RSS MB", "to+ps", "full"], rows))
+    print(table(["family", "config", "constraints", "E_ref", "tile", "guided-nn", "to", "to+ps", "full",
+                 "to s", "full s", "full peak RSS MB", "rounds"], rows))
 
 
 if __name__ == "__main__":

@@ -31,16 +31,19 @@ def _masked_residual(model, x, b, valid):
     return r
 
 
-def constrained_blend(b1, b2, model, b, alpha=1.0, beta=1.0, valid=None):
+def constrained_blend(b1, b2, model, b, alpha=1.0, beta=1.0, valid=None, rcond=0.0):
     """Blend (N, k) results b1, b2 so that model.evaluate(x) = b (N, m) where `valid` (N, m).
 
+    `rcond` > 0 truncates the pseudo-inverse of A A^T (linear constraints):
+    directions of A with singular value below sqrt(rcond) times the largest
+    are left unconstrained instead of amplifying noise in the targets.
     Returns x (N, k) float64 and the largest final |residual|.
     """
     x0 = (alpha * np.asarray(b1, np.float64) + beta * np.asarray(b2, np.float64)) / (alpha + beta)
     b = np.asarray(b, np.float64)
     if model.is_linear:
         A = model.A
-        P = np.linalg.pinv(A @ A.T)
+        P = np.linalg.pinv(A @ A.T, rcond=max(rcond, 1e-15), hermitian=True)
         r = _masked_residual(model, x0, b, valid)
         x = x0 - (r @ P.T) @ A
         return x, float(np.abs(_masked_residual(model, x, b, valid)).max())

@@ -4,10 +4,17 @@
    the sample's own log constraint values log C_S(z) (Eq. 2 and Eq. 10).
 2. Texture Optimization on I = [Z ; w log C_S] with targets w log C (the
    photographs), lambda pulling the constrained channels to them (Eq. 3).
-3. (stages to+ps and full: Statistical Synthesis and the constrained blend,
-   alternating until the change is below a tolerance; not yet built.)
+3. `to+ps`: Statistical Synthesis once on the TO result. `full`: rounds of
+   Statistical Synthesis (after = PS(before)) and the constrained blend of
+   before and after (Eqs. 4-6) until the relative change of the
+   eigen-textures is below `tolerance`, at most `max_rounds` rounds.
 4. The constraint channels are dropped; the result is a compressed BTF with
-   the sample's U and the synthesized eigen-textures as SV.
+   the sample's U and the synthesized eigen-textures as SV. The texels where
+   the sample lies are the sample's after every stage.
+
+Inside the sample's region the photographs' targets are replaced by the
+sample's own constraint values: the measured sample is the best knowledge
+there, and so the pinned sample and the blend's constraints agree.
 
 w scales the constraint channels so that their total variance over the
 sample is CONSTRAINT_EMPHASIS times that of the eigen-textures, so that the
@@ -22,15 +29,21 @@ import numpy as np
 
 from acquisition import __version__
 from acquisition.errors import InputError
+from acquisition.progress import progress_bar
+from synthesis.blend import constrained_blend
 from synthesis.btf import BTFWriter
 from synthesis.constraint_model import ConstraintModel
+from synthesis.statistical import PSParams, SampleStatistics, impose_statistics
 from synthesis.texture_optimization import TOParams, texture_optimization
 
 __all__ = ["enlarge", "STAGES", "BACKENDS", "constraint_weight"]
 
-STAGES = ("to",)
+STAGES = ("to", "to+ps", "full")
 #: Total variance of the weighted constraint channels relative to the eigen-textures'.
 CONSTRAINT_EMPHASIS = 16.0
+#: Algorithm 1 stops when the relative mean change of the eigen-textures in a round is below this.
+DEFAULT_TOLERANCE = 1e-3
+DEFAULT_MAX_ROUNDS = 3
 BACKENDS = ("auto", "numpy")
 
 
@@ -52,26 +65,66 @@ def _check_geometry(sample_hw, size, sample_at, cset_size):
                          "they must be on the output's grid")
 
 
-def enlarge(btf, cset, out, *, size, sample_at, stages="to", lambda_=20000.0, patch=8, seed=0,
-            backend="auto", overwrite=False, progress=True):
+def _pin(z, sample_z, sample_at):
+    x, y = sample_at
+    z[y:y + sample_z.shape[0], x:x + sample_z.shape[1]] = sample_z
+
+
+def _blend_rounds(z, z_sample, stats, model, targets, valid, sample_at, tolerance, max_rounds, alpha, beta,
+                  rcond, progress):
+    """Algorithm 1's loop: before -> PS -> blend(before, after), until the change is below `tolerance`."""
+    H, W, k = z.shape
+    changes = []
+    for _ in progress_bar(range(max_rounds), desc="PS + blend rounds", enabled=progress, unit="round"):
+        after = impose_statistics(z, stats, progress=False)
+        blended, _ = constrained_blend(z.reshape(-1, k), after.reshape(-1, k), model,
+                                       targets.reshape(-1, model.m), alpha, beta, valid.reshape(-1, model.m),
+                                       rcond)
+        new = blended.reshape(H, W, k).astype(np.float32)
+        _pin(new, z_sample, sample_at)
+        changes.append(float(np.abs(new - z).mean() / max(np.abs(z).mean(), 1e-12)))
+        z = new
+        if changes[-1] < tolerance:
+            break
+    return z, changes
+
+
+def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, patch=8, seed=0,
+            backend="auto", tolerance=DEFAULT_TOLERANCE, max_rounds=DEFAULT_MAX_ROUNDS, alpha=1.0, beta=1.0,
+            blend_rcond=0.0, overwrite=False, progress=True):
     """Synthesize the whole sample's BTF at `out` (H, W = `size`); returns figures as a dict."""
     start = time.perf_counter()
     if stages not in STAGES:
-        raise InputError(f"unknown --stages '{stages}'; this version builds {', '.join(STAGES)}")
+        raise InputError(f"unknown --stages '{stages}'; choose one of {', '.join(STAGES)}")
     if backend not in BACKENDS:
         raise InputError(f"unknown --backend '{backend}'; choose one of {', '.join(BACKENDS)}")
-    if not lambda_ >= 0 or patch < 2:
-        raise InputError("--lambda must be >= 0 and --patch at least 2")
+    if (not lambda_ >= 0 or patch < 2 or max_rounds < 1 or not tolerance > 0 or not (alpha > 0 and beta >= 0)
+            or not 0 <= blend_rcond < 1):
+        raise InputError("need --lambda >= 0, --patch >= 2, at least one round, a positive tolerance, "
+                         "alpha > 0, beta >= 0 and 0 <= --blend-rcond < 1")
     _check_geometry((btf.height, btf.width), size, sample_at, cset.size)
     model = ConstraintModel(btf.U, btf.view_dirs, btf.light_dirs, btf.eps, cset)
     k = btf.components
     z = np.asarray(btf.SV[:], np.float32).transpose(1, 2, 0)
-    c_sample = model.evaluate(z.reshape(-1, k)).reshape(btf.height, btf.width, model.m)
+    c_sample = model.evaluate(z.reshape(-1, k)).reshape(btf.height, btf.width, model.m).astype(np.float32)
     weight = constraint_weight(z.reshape(-1, k), c_sample.reshape(-1, model.m))
     targets, valid = model.targets(cset)
+    _pin(targets, c_sample, sample_at)
+    _pin(valid, np.ones(c_sample.shape, bool), sample_at)
     sample = np.concatenate([z, weight * c_sample], axis=2).astype(np.float32)
     params = TOParams(patch=patch, lambda_=lambda_, seed=seed)
     X, history = texture_optimization(sample, weight * targets, valid, sample_at, k, params, progress=progress)
+    result = np.ascontiguousarray(X[..., :k])
+    stats_params = PSParams()
+    changes = []
+    if stages != "to":
+        stats = SampleStatistics(z, stats_params)
+        if stages == "to+ps":
+            result = impose_statistics(result, stats, progress=progress)
+            _pin(result, z, sample_at)
+        else:
+            result, changes = _blend_rounds(result, z, stats, model, targets, valid, sample_at, tolerance,
+                                            max_rounds, alpha, beta, blend_rcond, progress)
     provenance = {
         "stage": "enlarge",
         "stages": stages,
@@ -82,18 +135,22 @@ def enlarge(btf, cset, out, *, size, sample_at, stages="to", lambda_=20000.0, pa
         "parameters": {"lambda": lambda_, "patch": patch, "levels": list(params.levels),
                        "iterations": list(params.iterations), "pca_dims": params.pca_dims,
                        "stride_fraction": params.stride_fraction, "constraint_emphasis": CONSTRAINT_EMPHASIS,
-                       "constraint_weight": weight, "seed": seed, "backend": "numpy"},
+                       "constraint_weight": weight, "ps_channels": stats_params.channels,
+                       "ps_iterations": stats_params.iterations, "alpha": alpha, "beta": beta,
+                       "tolerance": tolerance, "max_rounds": max_rounds, "blend_rcond": blend_rcond, "seed": seed, "backend": "numpy"},
+        "round_changes": changes,
         "btfdome_version": __version__,
     }
     with BTFWriter(out, btf.U, size, btf.view_dirs, btf.light_dirs, btf.eps, texel_pitch_mm=btf.texel_pitch_mm,
                    color_space=btf.color_space, provenance=provenance,
                    extra_attrs={"sample_at": list(sample_at)}, overwrite=overwrite) as writer:
-        writer.SV[:] = np.ascontiguousarray(X[..., :k].transpose(2, 0, 1))
+        writer.SV[:] = np.ascontiguousarray(result.transpose(2, 0, 1))
     return {
         "out": str(out),
         "stages": stages,
         "seconds": time.perf_counter() - start,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
         "to_changes": history,
+        "round_changes": changes,
         "constraint_weight": weight,
     }

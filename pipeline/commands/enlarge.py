@@ -3,7 +3,7 @@ import argparse
 from pipeline.commands.common import add_output, positive_int, size_type
 from synthesis.btf import CompressedBTF
 from synthesis.constraints import read_constraint_set
-from synthesis.enlarge import BACKENDS, STAGES, enlarge
+from synthesis.enlarge import BACKENDS, DEFAULT_MAX_ROUNDS, DEFAULT_TOLERANCE, STAGES, enlarge
 
 HELP = "synthesize the BTF of the whole sample from a compressed sample and a constraint set"
 EXAMPLES = """examples:
@@ -26,17 +26,27 @@ def add_arguments(p):
     p.add_argument("constraints", help="constraint-set folder on the output's texel grid")
     p.add_argument("--size", required=True, type=size_type, help="output WIDTHxHEIGHT in texels")
     p.add_argument("--sample-at", required=True, type=_position, help="X,Y of the sample in the output")
-    p.add_argument("--stages", choices=STAGES, default="to", help="which stages of Algorithm 1 to run")
+    p.add_argument("--stages", choices=STAGES, default="full",
+                   help="to (Texture Optimization), to+ps (then Statistical Synthesis once) or full (default: "
+                        "then rounds of Statistical Synthesis and constrained blend)")
     p.add_argument("--backend", choices=BACKENDS, default="auto", help="compute backend (default auto)")
     p.add_argument("--lambda", dest="lambda_", type=float, default=20000.0, help="control weight (default 20000)")
     p.add_argument("--patch", type=positive_int, default=8, help="neighbourhood size in texels (default 8)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--tolerance", type=float, default=DEFAULT_TOLERANCE,
+                   help=f"stop the rounds when the relative change is below this (default {DEFAULT_TOLERANCE})")
+    p.add_argument("--max-rounds", type=positive_int, default=DEFAULT_MAX_ROUNDS,
+                   help=f"at most this many rounds (default {DEFAULT_MAX_ROUNDS})")
+    p.add_argument("--blend-rcond", type=float, default=0.0,
+                   help="truncate the blend's pseudo-inverse below this relative eigenvalue of A A^T "
+                        "(default 0: constraints met exactly; see docs/method.md for noisy photographs)")
     add_output(p, "compressed BTF to write (zarr folder)")
 
 
 def run(args):
     r = enlarge(CompressedBTF(args.sample), read_constraint_set(args.constraints), args.out, size=args.size,
                 sample_at=args.sample_at, stages=args.stages, lambda_=args.lambda_, patch=args.patch,
-                seed=args.seed, backend=args.backend, overwrite=args.overwrite)
+                seed=args.seed, backend=args.backend, tolerance=args.tolerance, max_rounds=args.max_rounds,
+                blend_rcond=args.blend_rcond, overwrite=args.overwrite)
     h, w = args.size
     return r, f"wrote {args.out}: {w}x{h} texels ({r['stages']}) in {r['seconds']:.1f} s, peak {r['peak_rss_mb']:.0f} MB"

@@ -6,11 +6,16 @@ import pytest
 
 from acquisition.errors import InputError
 from synthesis.btf import BTFWriter, CompressedBTF
+from synthesis.constraint_model import ConstraintModel
+from synthesis.statistical import PSParams, SampleStatistics, impose_statistics, statistics_distance
 from synthesis.constraints import extract_constraints
 from synthesis.enlarge import enlarge
 from synthesis.evaluate import abrdf_rmse
 from synthesis.texture_optimization import grid_positions
 from tests.synthesis.conftest import AT, LARGE, SMALL
+
+#: Issue 3: after the blend every texel meets its direction constraints to this relative residual.
+RELATIVE_RESIDUAL = 1e-4
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
 from baselines import tile  # noqa: E402  (the baselines live with the benchmarks, by design)
@@ -27,20 +32,47 @@ def test_grid_positions_cover_the_whole_size():
 
 
 def test_fixed_seed_gives_identical_output_and_the_sample_is_kept(tmp_path, small_sample, random10, large_truth):
-    runs = [enlarge(small_sample, random10, tmp_path / f"r{i}.btf", size=LARGE, sample_at=AT, seed=3, progress=False)
-            for i in range(2)]
+    runs = [enlarge(small_sample, random10, tmp_path / f"r{i}.btf", size=LARGE, sample_at=AT, seed=3,
+                    stages="full", progress=False) for i in range(2)]
     a, b = (np.asarray(CompressedBTF(tmp_path / f"r{i}.btf").SV[:]) for i in range(2))
     np.testing.assert_array_equal(a, b)
     x, y = AT
     np.testing.assert_allclose(a[:, y:y + SMALL[0], x:x + SMALL[1]], np.asarray(small_sample.SV[:]), atol=1e-6)
     r = CompressedBTF(tmp_path / "r0.btf")
     np.testing.assert_array_equal(r.U, small_sample.U)
-    assert r.attrs["sample_at"] == list(AT) and r.provenance["stages"] == "to"
+    assert r.attrs["sample_at"] == list(AT) and r.provenance["stages"] == "full"
     assert len(runs[0]["to_changes"]) == 3 and runs[0]["peak_rss_mb"] > 0
+    assert 1 <= len(runs[0]["round_changes"]) <= 3
+
+
+@pytest.mark.parametrize("kind", ["random10", "mean"])
+def test_after_the_blend_every_texel_meets_its_constraints(tmp_path, small_sample, large_truth, kind):
+    cset = extract_constraints(large_truth, kind, seed=1, progress=False)
+    enlarge(small_sample, cset, tmp_path / "r.btf", size=LARGE, sample_at=AT, stages="full", max_rounds=1,
+            progress=False)
+    r = CompressedBTF(tmp_path / "r.btf")
+    model = ConstraintModel(r.U, r.view_dirs, r.light_dirs, r.eps, cset)
+    targets, _ = model.targets(cset)
+    z = np.asarray(r.SV[:]).transpose(1, 2, 0).reshape(-1, model.k)
+    outside = np.ones(LARGE, bool)
+    outside[AT[1]:AT[1] + SMALL[0], AT[0]:AT[0] + SMALL[1]] = False
+    b = targets.reshape(-1, model.m)[outside.ravel()]
+    residual = np.abs(model.evaluate(z[outside.ravel()]) - b).max(axis=1) / np.abs(b).max(axis=1)
+    assert residual.max() < RELATIVE_RESIDUAL
+
+
+def test_statistical_step_moves_statistics_towards_the_sample(tmp_path, small_sample, random10):
+    enlarge(small_sample, random10, tmp_path / "to.btf", size=LARGE, sample_at=AT, stages="to", progress=False)
+    to = np.asarray(CompressedBTF(tmp_path / "to.btf").SV[:]).transpose(1, 2, 0)
+    stats = SampleStatistics(np.asarray(small_sample.SV[:]).transpose(1, 2, 0), PSParams(n_scales=3))
+    after = impose_statistics(to, stats, progress=False)
+    before_d, after_d = statistics_distance(to, stats), statistics_distance(after, stats)
+    print(f"PS statistics distance {before_d:.4f} -> {after_d:.4f}")
+    assert after_d < 0.8 * before_d
 
 
 def test_to_beats_tiling_the_sample(tmp_path, small_sample, random10, large_truth):
-    enlarge(small_sample, random10, tmp_path / "r.btf", size=LARGE, sample_at=AT, progress=False)
+    enlarge(small_sample, random10, tmp_path / "r.btf", size=LARGE, sample_at=AT, stages="to", progress=False)
     e_to = abrdf_rmse(CompressedBTF(tmp_path / "r.btf"), large_truth, progress=False)["abrdf_rmse"]
     z = np.asarray(small_sample.SV[:]).transpose(1, 2, 0)
     with BTFWriter(tmp_path / "t.btf", small_sample.U, LARGE, small_sample.view_dirs, small_sample.light_dirs,
@@ -58,6 +90,6 @@ def test_bad_geometry_is_explained(tmp_path, small_sample, random10):
         enlarge(small_sample, random10, tmp_path / "x", size=LARGE, sample_at=(40, 0), progress=False)
     with pytest.raises(InputError, match="on the output's grid"):
         enlarge(small_sample, random10, tmp_path / "x", size=(48, 48), sample_at=(0, 0), progress=False)
-    with pytest.raises(InputError, match="this version builds to"):
-        enlarge(small_sample, random10, tmp_path / "x", size=LARGE, sample_at=AT, stages="full", progress=False)
+    with pytest.raises(InputError, match="choose one of to, to.ps, full"):
+        enlarge(small_sample, random10, tmp_path / "x", size=LARGE, sample_at=AT, stages="all", progress=False)
     assert not (tmp_path / "x").exists()
