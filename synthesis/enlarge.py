@@ -33,6 +33,7 @@ from acquisition.progress import progress_bar
 from synthesis.blend import constrained_blend
 from synthesis.btf import BTFWriter
 from synthesis.constraint_model import ConstraintModel
+from synthesis.opencl import BACKENDS, backend_nearest
 from synthesis.statistical import PSParams, SampleStatistics, impose_statistics
 from synthesis.texture_optimization import TOParams, texture_optimization
 
@@ -96,13 +97,12 @@ def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, 
     start = time.perf_counter()
     if stages not in STAGES:
         raise InputError(f"unknown --stages '{stages}'; choose one of {', '.join(STAGES)}")
-    if backend not in BACKENDS:
-        raise InputError(f"unknown --backend '{backend}'; choose one of {', '.join(BACKENDS)}")
     if (not lambda_ >= 0 or patch < 2 or max_rounds < 1 or not tolerance > 0 or not (alpha > 0 and beta >= 0)
             or not 0 <= blend_rcond < 1):
         raise InputError("need --lambda >= 0, --patch >= 2, at least one round, a positive tolerance, "
                          "alpha > 0, beta >= 0 and 0 <= --blend-rcond < 1")
     _check_geometry((btf.height, btf.width), size, sample_at, cset.size)
+    nearest, backend_name = backend_nearest(backend)
     model = ConstraintModel(btf.U, btf.view_dirs, btf.light_dirs, btf.eps, cset)
     k = btf.components
     z = np.asarray(btf.SV[:], np.float32).transpose(1, 2, 0)
@@ -113,7 +113,8 @@ def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, 
     _pin(valid, np.ones(c_sample.shape, bool), sample_at)
     sample = np.concatenate([z, weight * c_sample], axis=2).astype(np.float32)
     params = TOParams(patch=patch, lambda_=lambda_, seed=seed)
-    X, history = texture_optimization(sample, weight * targets, valid, sample_at, k, params, progress=progress)
+    X, history = texture_optimization(sample, weight * targets, valid, sample_at, k, params, nearest=nearest,
+                                      progress=progress)
     result = np.ascontiguousarray(X[..., :k])
     stats_params = PSParams()
     changes = []
@@ -137,7 +138,8 @@ def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, 
                        "stride_fraction": params.stride_fraction, "constraint_emphasis": CONSTRAINT_EMPHASIS,
                        "constraint_weight": weight, "ps_channels": stats_params.channels,
                        "ps_iterations": stats_params.iterations, "alpha": alpha, "beta": beta,
-                       "tolerance": tolerance, "max_rounds": max_rounds, "blend_rcond": blend_rcond, "seed": seed, "backend": "numpy"},
+                       "tolerance": tolerance, "max_rounds": max_rounds, "blend_rcond": blend_rcond,
+                       "seed": seed, "backend": backend_name},
         "round_changes": changes,
         "btfdome_version": __version__,
     }
@@ -153,4 +155,5 @@ def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, 
         "to_changes": history,
         "round_changes": changes,
         "constraint_weight": weight,
+        "backend": backend_name,
     }

@@ -67,3 +67,27 @@ def test_blocked_search_matches_the_plain_reference(rng, block):
     ref_idx, ref_dist = nearest_reference(q, c)
     np.testing.assert_array_equal(idx, ref_idx)
     np.testing.assert_allclose(dist, ref_dist, rtol=1e-4, atol=1e-4)
+
+
+def test_opencl_search_matches_numpy_on_pocl(rng):
+    from synthesis.opencl import OpenCLNearest, find_device
+
+    device = find_device()
+    assert device is not None, "the pocl-binary-distribution wheel provides a CPU OpenCL device"
+    search = OpenCLNearest(device)
+    q = rng.normal(size=(130, 24)).astype(np.float32)
+    c = rng.normal(size=(1000, 24)).astype(np.float32)
+    idx, dist = search(q, c)
+    ref_idx, ref_dist = nearest_numpy(q, c)
+    np.testing.assert_array_equal(idx, ref_idx)
+    np.testing.assert_allclose(dist, ref_dist, rtol=1e-4, atol=1e-4)
+
+
+def test_backends_are_chosen_and_checked():
+    from acquisition.errors import InputError
+    from synthesis.opencl import backend_nearest
+
+    assert backend_nearest("numpy")[1] == "numpy"
+    assert backend_nearest("opencl")[1].startswith("opencl:")
+    with pytest.raises(InputError, match="auto, numpy, opencl"):
+        backend_nearest("cuda")

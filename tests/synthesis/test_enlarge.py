@@ -93,3 +93,13 @@ def test_bad_geometry_is_explained(tmp_path, small_sample, random10):
     with pytest.raises(InputError, match="choose one of to, to.ps, full"):
         enlarge(small_sample, random10, tmp_path / "x", size=LARGE, sample_at=AT, stages="all", progress=False)
     assert not (tmp_path / "x").exists()
+
+
+def test_numpy_and_opencl_backends_agree(tmp_path, small_sample, random10):
+    for backend in ("numpy", "opencl"):
+        r = enlarge(small_sample, random10, tmp_path / f"{backend}.btf", size=LARGE, sample_at=AT, stages="to",
+                    backend=backend, seed=1, progress=False)
+        assert r["backend"].startswith(backend)
+    a, b = (np.asarray(CompressedBTF(tmp_path / f"{n}.btf").SV[:]) for n in ("numpy", "opencl"))
+    # Identical neighbour choices give identical votes; float32 sums may differ in the last bits.
+    np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4)
