@@ -37,9 +37,11 @@ from synthesis.opencl import BACKENDS, backend_nearest
 from synthesis.statistical import PSParams, SampleStatistics, impose_statistics
 from synthesis.texture_optimization import TOParams, texture_optimization
 
-__all__ = ["enlarge", "STAGES", "BACKENDS", "constraint_weight"]
+__all__ = ["enlarge", "STAGES", "BACKENDS", "FINAL_VOTES", "constraint_weight"]
 
 STAGES = ("to", "to+ps", "full")
+#: How the last M-step of Texture Optimization sets a texel: the mean of its votes, or the best single vote.
+FINAL_VOTES = ("mean", "select")
 #: Total variance of the weighted constraint channels relative to the eigen-textures'.
 CONSTRAINT_EMPHASIS = 16.0
 #: Algorithm 1 stops when the relative mean change of the eigen-textures in a round is below this.
@@ -92,9 +94,11 @@ def _blend_rounds(z, z_sample, stats, model, targets, valid, sample_at, toleranc
 
 def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, patch=8, seed=0,
             backend="auto", tolerance=DEFAULT_TOLERANCE, max_rounds=DEFAULT_MAX_ROUNDS, alpha=1.0, beta=1.0,
-            blend_rcond=0.0, overwrite=False, progress=True):
+            blend_rcond=0.0, final_vote="mean", overwrite=False, progress=True):
     """Synthesize the whole sample's BTF at `out` (H, W = `size`); returns figures as a dict."""
     start = time.perf_counter()
+    if final_vote not in FINAL_VOTES:
+        raise InputError(f"unknown --final-vote '{final_vote}'; choose one of {', '.join(FINAL_VOTES)}")
     if stages not in STAGES:
         raise InputError(f"unknown --stages '{stages}'; choose one of {', '.join(STAGES)}")
     if (not lambda_ >= 0 or patch < 2 or max_rounds < 1 or not tolerance > 0 or not (alpha > 0 and beta >= 0)
@@ -112,7 +116,7 @@ def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, 
     _pin(targets, c_sample, sample_at)
     _pin(valid, np.ones(c_sample.shape, bool), sample_at)
     sample = np.concatenate([z, weight * c_sample], axis=2).astype(np.float32)
-    params = TOParams(patch=patch, lambda_=lambda_, seed=seed)
+    params = TOParams(patch=patch, lambda_=lambda_, seed=seed, discrete_final=final_vote == "select")
     X, history = texture_optimization(sample, weight * targets, valid, sample_at, k, params, nearest=nearest,
                                       progress=progress)
     result = np.ascontiguousarray(X[..., :k])
@@ -136,6 +140,7 @@ def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, 
         "parameters": {"lambda": lambda_, "patch": patch, "levels": list(params.levels),
                        "iterations": list(params.iterations), "pca_dims": params.pca_dims,
                        "stride_fraction": params.stride_fraction, "constraint_emphasis": CONSTRAINT_EMPHASIS,
+                       "final_vote": final_vote,
                        "constraint_weight": weight, "ps_channels": stats_params.channels,
                        "ps_iterations": stats_params.iterations, "alpha": alpha, "beta": beta,
                        "tolerance": tolerance, "max_rounds": max_rounds, "blend_rcond": blend_rcond,

@@ -7,7 +7,10 @@ minimized coarse to fine (levels 1/4, 1/2, 1) by alternating an E-step
 (each output patch's nearest sample patch, over PCA-reduced patch vectors;
 patches on a grid of spacing patch/4, as Kwatra's w/4)
 and an M-step (each texel the weighted mean of the votes of the patches
-covering it, pulled to the targets by lambda). The robust weights
+covering it, pulled to the targets by lambda; with `discrete_final`, the
+last M-step instead keeps, per texel, the one proposal that minimizes the
+same energy: sharper, and better where many constraints identify the
+texel, see docs/method.md). The robust weights
 w_p = |x_p - s_NN(p)|^(r - 2) (r = 0.8, Kwatra's IRLS) are normalized to
 mean 1 so that lambda keeps one meaning. The texels where the sample itself
 lies are set to the sample after every M-step.
@@ -40,6 +43,7 @@ class TOParams:
     pca_dims: int = 24
     robust_r: float = 0.8
     stride_fraction: float = 0.25
+    discrete_final: bool = False
     max_candidates: int = 40000
     pca_samples: int = 4000
     seed: int = 0
@@ -113,6 +117,24 @@ def _vote(sample, cy, cx, gy, gx, weights, shape, patch):
     return acc / np.maximum(wsum, 1e-12)[..., None], wsum
 
 
+def _select(sample, cy, cx, gy, gx, weights, mean, wsum, target, valid, n_free, lambda_, patch):
+    """Discrete M-step: per texel, the patch proposal that minimizes the same energy as the mean vote,
+    wsum |z - mean|^2 + lambda |z_c - t|^2 over valid constrained channels: (H, W, C)."""
+    best = mean.copy()
+    best_energy = np.full(mean.shape[:2], np.inf, np.float32)
+    lam = (lambda_ * valid).astype(np.float32)
+    for dy in range(patch):
+        for dx in range(patch):
+            rows, cols = gy + dy, gx + dx
+            z = sample[cy + dy, cx + dx]
+            energy = (wsum[rows, cols] * np.sum((z - mean[rows, cols]) ** 2, axis=1)
+                      + np.sum(lam[rows, cols] * (z[:, n_free:] - target[rows, cols]) ** 2, axis=1))
+            better = energy < best_energy[rows, cols]
+            best_energy[rows[better], cols[better]] = energy[better]
+            best[rows[better], cols[better]] = z[better]
+    return best
+
+
 def _apply_control(x, wsum, target, valid, n_free, lambda_):
     """M-step's control term on the constrained channels: (w x + lambda t) / (w + lambda) where valid."""
     lam = lambda_ * valid.astype(np.float32)
@@ -155,11 +177,14 @@ def texture_optimization(sample, target, valid, sample_at, n_free, params=TOPara
         _apply_control(X, wsum, T, V, n_free, params.lambda_)
         X[sy:sy + s_shape[0], sx:sx + s_shape[1]] = S
         changes = []
-        for _ in progress_bar(range(iterations), desc=f"TO level 1/{level}", enabled=progress, unit="it"):
+        for it in progress_bar(range(iterations), desc=f"TO level 1/{level}", enabled=progress, unit="it"):
             idx, dist = nearest(feats.queries(X, gy, gx), feats.candidates)
             weights = (dist + 1e-6) ** ((params.robust_r - 2.0) / 2.0)
             weights /= weights.mean()
             X_new, wsum = _vote(S, feats.cand_y[idx], feats.cand_x[idx], gy, gx, weights, shape, patch)
+            if params.discrete_final and level == params.levels[-1] and it == iterations - 1:
+                X_new = _select(S, feats.cand_y[idx], feats.cand_x[idx], gy, gx, weights, X_new, wsum, T, V,
+                                n_free, params.lambda_, patch)
             _apply_control(X_new, wsum, T, V, n_free, params.lambda_)
             X_new[sy:sy + s_shape[0], sx:sx + s_shape[1]] = S
             changes.append(float(np.abs(X_new - X).mean() / max(np.abs(X).mean(), 1e-12)))

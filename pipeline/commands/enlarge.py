@@ -3,7 +3,7 @@ import argparse
 from pipeline.commands.common import add_output, positive_int, size_type
 from synthesis.btf import CompressedBTF
 from synthesis.constraints import read_constraint_set
-from synthesis.enlarge import BACKENDS, DEFAULT_MAX_ROUNDS, DEFAULT_TOLERANCE, STAGES, enlarge
+from synthesis.enlarge import BACKENDS, DEFAULT_MAX_ROUNDS, DEFAULT_TOLERANCE, FINAL_VOTES, STAGES, enlarge
 
 HELP = "synthesize the BTF of the whole sample from a compressed sample and a constraint set"
 EXAMPLES = """examples:
@@ -33,6 +33,9 @@ def add_arguments(p):
     p.add_argument("--lambda", dest="lambda_", type=float, default=20000.0, help="control weight (default 20000)")
     p.add_argument("--patch", type=positive_int, default=8, help="neighbourhood size in texels (default 8)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--final-vote", choices=FINAL_VOTES, default="mean",
+                   help="last TO M-step: mean of the votes (default) or the single best vote (sharper; "
+                        "better with many constraints)")
     p.add_argument("--tolerance", type=float, default=DEFAULT_TOLERANCE,
                    help=f"stop the rounds when the relative change is below this (default {DEFAULT_TOLERANCE})")
     p.add_argument("--max-rounds", type=positive_int, default=DEFAULT_MAX_ROUNDS,
@@ -47,6 +50,6 @@ def run(args):
     r = enlarge(CompressedBTF(args.sample), read_constraint_set(args.constraints), args.out, size=args.size,
                 sample_at=args.sample_at, stages=args.stages, lambda_=args.lambda_, patch=args.patch,
                 seed=args.seed, backend=args.backend, tolerance=args.tolerance, max_rounds=args.max_rounds,
-                blend_rcond=args.blend_rcond, overwrite=args.overwrite)
+                blend_rcond=args.blend_rcond, final_vote=args.final_vote, overwrite=args.overwrite)
     h, w = args.size
     return r, f"wrote {args.out}: {w}x{h} texels ({r['stages']}) in {r['seconds']:.1f} s, peak {r['peak_rss_mb']:.0f} MB"

@@ -103,3 +103,15 @@ def test_numpy_and_opencl_backends_agree(tmp_path, small_sample, random10):
     a, b = (np.asarray(CompressedBTF(tmp_path / f"{n}.btf").SV[:]) for n in ("numpy", "opencl"))
     # Identical neighbour choices give identical votes; float32 sums may differ in the last bits.
     np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4)
+
+
+def test_select_final_vote_copies_sample_texels(tmp_path, small_sample, random10):
+    """With the discrete last M-step every texel is one of the sample's eigen-texture vectors."""
+    enlarge(small_sample, random10, tmp_path / "s.btf", size=LARGE, sample_at=AT, stages="to",
+            final_vote="select", progress=False)
+    out = np.asarray(CompressedBTF(tmp_path / "s.btf").SV[:]).reshape(small_sample.components, -1).T
+    sample = np.asarray(small_sample.SV[:]).reshape(small_sample.components, -1).T
+    dist = ((out[:, None, :] - sample[None]) ** 2).sum(-1).min(axis=1)
+    assert dist.max() < 1e-8
+    with pytest.raises(InputError, match="mean, select"):
+        enlarge(small_sample, random10, tmp_path / "x", size=LARGE, sample_at=AT, final_vote="median", progress=False)
