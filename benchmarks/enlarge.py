@@ -49,9 +49,9 @@ def main():
     ap.add_argument("--configs", default="128:256,256:512", help="SAMPLE:OUTPUT sizes")
     ap.add_argument("--families", default="wood,leather,carpet")
     ap.add_argument("--out", default=None, help="scratch folder (default: a temporary one)")
-    ap.add_argument("--blend-rcond", default=None, help="passed to btfdome enlarge")
+    ap.add_argument("--enlarge-args", default="", help="more arguments for btfdome enlarge, e.g. '--final-vote select'")
     args = ap.parse_args()
-    extra = ["--blend-rcond", args.blend_rcond] if args.blend_rcond else []
+    extra = args.enlarge_args.split()
     scratch = scratch_folder(args.out)
     rows = []
     for config in args.configs.split(","):
@@ -88,7 +88,8 @@ def main():
                              str(len(full["round_changes"]))])
                 print(" | ".join(rows[-1]), file=sys.stderr, flush=True)
             shutil.rmtree(d, ignore_errors=True)
-    print(f"enlarge, {date.today()}, {machine()}; cells: ABRDF RMSE (x E_ref) / blur measure")
+    print(f"enlarge, {date.today()}, {machine()}; enlarge arguments: {' '.join(extra) or 'defaults'}; "
+          "cells: ABRDF RMSE (x E_ref) / blur measure")
     print(table(["family", "config", "constraints", "E_ref", "tile", "guided-nn", "to", "to+ps", "full",
                  "to s", "full s", "full peak RSS MB", "rounds"], rows))
 

@@ -18,7 +18,7 @@ __all__ = ["constrained_blend", "GAUSS_NEWTON_ITERATIONS", "RESIDUAL_TOLERANCE"]
 GAUSS_NEWTON_ITERATIONS = 10
 #: Stop the Gauss-Newton iteration when every |residual| (log radiance) is below this.
 RESIDUAL_TOLERANCE = 1e-7
-#: Texels per batch of the nonlinear solve (bounds the (N, m, k) Jacobian).
+#: Texels per batch: bounds the memory of the solve (the (N, m, k) Jacobian of mean constraints).
 BATCH = 8192
 #: Relative Tikhonov term that keeps per-texel J J^T invertible.
 _RIDGE = 1e-12
@@ -39,30 +39,40 @@ def constrained_blend(b1, b2, model, b, alpha=1.0, beta=1.0, valid=None, rcond=0
     are left unconstrained instead of amplifying noise in the targets.
     Returns x (N, k) float64 and the largest final |residual|.
     """
-    x0 = (alpha * np.asarray(b1, np.float64) + beta * np.asarray(b2, np.float64)) / (alpha + beta)
-    b = np.asarray(b, np.float64)
+    b1, b2, b = np.asarray(b1), np.asarray(b2), np.asarray(b)
+    x = np.empty(b1.shape, np.float64)
+    P = None
     if model.is_linear:
         A = model.A
-        P = np.linalg.pinv(A @ A.T, rcond=max(rcond, 1e-15), hermitian=True)
-        r = _masked_residual(model, x0, b, valid)
-        x = x0 - (r @ P.T) @ A
-        return x, float(np.abs(_masked_residual(model, x, b, valid)).max())
-    x = x0.copy()
+        P = np.linalg.pinv(A @ A.T, rcond=max(rcond, 1e-15), hermitian=True) @ A
     worst = 0.0
     for start in range(0, len(x), BATCH):
         sl = slice(start, start + BATCH)
         vb = None if valid is None else valid[sl]
-        for _ in range(GAUSS_NEWTON_ITERATIONS):
-            r = _masked_residual(model, x[sl], b[sl], vb)
-            if np.abs(r).max() < RESIDUAL_TOLERANCE:
-                break
-            J = model.jacobian(x[sl])
-            if vb is not None:
-                J[~vb] = 0.0
-            JJ = J @ J.transpose(0, 2, 1)
-            diag = np.arange(model.m)
-            JJ[:, diag, diag] += _RIDGE * np.trace(JJ, axis1=1, axis2=2)[:, None] + 1e-30
-            y = np.linalg.solve(JJ, r[..., None])
-            x[sl] -= (J.transpose(0, 2, 1) @ y)[..., 0]
-        worst = max(worst, float(np.abs(_masked_residual(model, x[sl], b[sl], vb)).max()))
+        x0 = (alpha * b1[sl].astype(np.float64) + beta * b2[sl].astype(np.float64)) / (alpha + beta)
+        bb = b[sl].astype(np.float64)
+        x[sl] = _project_linear(model, x0, bb, vb, P) if P is not None else _project_gauss_newton(model, x0, bb, vb)
+        worst = max(worst, float(np.abs(_masked_residual(model, x[sl], bb, vb)).max()))
     return x, worst
+
+
+def _project_linear(model, x0, b, valid, P):
+    """x0 - A^T (A A^T)^+ (A x0 - b), with P = (A A^T)^+ A precomputed."""
+    return x0 - _masked_residual(model, x0, b, valid) @ P
+
+
+def _project_gauss_newton(model, x, b, valid):
+    """Repeated minimum-norm steps x - J^T (J J^T)^-1 r(x) until every |r| < RESIDUAL_TOLERANCE."""
+    x = x.copy()
+    for _ in range(GAUSS_NEWTON_ITERATIONS):
+        r = _masked_residual(model, x, b, valid)
+        if np.abs(r).max() < RESIDUAL_TOLERANCE:
+            break
+        J = model.jacobian(x)
+        if valid is not None:
+            J[~valid] = 0.0
+        JJ = J @ J.transpose(0, 2, 1)
+        diag = np.arange(model.m)
+        JJ[:, diag, diag] += _RIDGE * np.trace(JJ, axis1=1, axis2=2)[:, None] + 1e-30
+        x -= (J.transpose(0, 2, 1) @ np.linalg.solve(JJ, r[..., None]))[..., 0]
+    return x

@@ -55,6 +55,15 @@ class ConstraintModel:
             self._A[r:r + 3] = rows
 
     @property
+    def condition(self):
+        """Ratio of the largest to the smallest singular value of the linear rows (1 if there are none)."""
+        rows = np.vstack([r for _, r in self.linear_rows]) if self.linear_rows else None
+        if rows is None:
+            return 1.0
+        sv = np.linalg.svd(rows, compute_uv=False)
+        return float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf")
+
+    @property
     def A(self):
         """(m, k) matrix of the linear rows (zeros where a mean constraint's rows are)."""
         return self._A

@@ -47,6 +47,8 @@ CONSTRAINT_EMPHASIS = 16.0
 #: Algorithm 1 stops when the relative mean change of the eigen-textures in a round is below this.
 DEFAULT_TOLERANCE = 1e-3
 DEFAULT_MAX_ROUNDS = 3
+#: Above this condition number of the direction constraints, exact blending amplifies photo noise.
+ILL_CONDITIONED = 100.0
 BACKENDS = ("auto", "numpy")
 
 
@@ -121,7 +123,11 @@ def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, 
                                       progress=progress)
     result = np.ascontiguousarray(X[..., :k])
     stats_params = PSParams()
-    changes = []
+    changes, warnings = [], []
+    if stages == "full" and blend_rcond == 0 and model.condition > ILL_CONDITIONED:
+        warnings.append(f"the direction constraints are ill-conditioned (condition number {model.condition:.3g}): "
+                        "meeting them exactly amplifies noise in the photographs; consider --blend-rcond 1e-3 "
+                        "(docs/method.md)")
     if stages != "to":
         stats = SampleStatistics(z, stats_params)
         if stages == "to+ps":
@@ -161,4 +167,5 @@ def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, 
         "round_changes": changes,
         "constraint_weight": weight,
         "backend": backend_name,
+        "warnings": warnings,
     }

@@ -30,6 +30,9 @@ from synthesis.nearest import nearest_numpy
 
 __all__ = ["TOParams", "texture_optimization", "grid_positions"]
 
+#: Output patches whose full vectors are held at once while their features are computed.
+QUERY_BATCH = 16384
+
 
 @dataclass(frozen=True)
 class TOParams:
@@ -101,8 +104,13 @@ class _Features:
         return (vectors - self.patch_mean.astype(np.float32)) @ self.basis
 
     def queries(self, image, gy, gx):
+        """Features (n, dims) of the patches of `image` at (gy, gx), built in batches to bound memory."""
         windows = sliding_window_view(self._reduce(image), (self.patch, self.patch), axis=(0, 1))
-        return self._project(windows[gy, gx].reshape(len(gy), -1))
+        out = np.empty((len(gy), self.basis.shape[1]), np.float32)
+        for start in range(0, len(gy), QUERY_BATCH):
+            sl = slice(start, start + QUERY_BATCH)
+            out[sl] = self._project(windows[gy[sl], gx[sl]].reshape(len(gy[sl]), -1))
+        return out
 
 
 def _vote(sample, cy, cx, gy, gx, weights, shape, patch):
@@ -117,7 +125,7 @@ def _vote(sample, cy, cx, gy, gx, weights, shape, patch):
     return acc / np.maximum(wsum, 1e-12)[..., None], wsum
 
 
-def _select(sample, cy, cx, gy, gx, weights, mean, wsum, target, valid, n_free, lambda_, patch):
+def _select(sample, cy, cx, gy, gx, mean, wsum, target, valid, n_free, lambda_, patch):
     """Discrete M-step: per texel, the patch proposal that minimizes the same energy as the mean vote,
     wsum |z - mean|^2 + lambda |z_c - t|^2 over valid constrained channels: (H, W, C)."""
     best = mean.copy()
@@ -183,8 +191,8 @@ def texture_optimization(sample, target, valid, sample_at, n_free, params=TOPara
             weights /= weights.mean()
             X_new, wsum = _vote(S, feats.cand_y[idx], feats.cand_x[idx], gy, gx, weights, shape, patch)
             if params.discrete_final and level == params.levels[-1] and it == iterations - 1:
-                X_new = _select(S, feats.cand_y[idx], feats.cand_x[idx], gy, gx, weights, X_new, wsum, T, V,
-                                n_free, params.lambda_, patch)
+                X_new = _select(S, feats.cand_y[idx], feats.cand_x[idx], gy, gx, X_new, wsum, T, V, n_free,
+                                params.lambda_, patch)
             _apply_control(X_new, wsum, T, V, n_free, params.lambda_)
             X_new[sy:sy + s_shape[0], sx:sx + s_shape[1]] = S
             changes.append(float(np.abs(X_new - X).mean() / max(np.abs(X).mean(), 1e-12)))

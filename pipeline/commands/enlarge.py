@@ -1,4 +1,5 @@
 import argparse
+import sys
 
 from pipeline.commands.common import add_output, positive_int, size_type
 from synthesis.btf import CompressedBTF
@@ -51,5 +52,7 @@ def run(args):
                 sample_at=args.sample_at, stages=args.stages, lambda_=args.lambda_, patch=args.patch,
                 seed=args.seed, backend=args.backend, tolerance=args.tolerance, max_rounds=args.max_rounds,
                 blend_rcond=args.blend_rcond, final_vote=args.final_vote, overwrite=args.overwrite)
+    for warning in r["warnings"]:
+        print(f"btfdome enlarge: warning: {warning}", file=sys.stderr)
     h, w = args.size
     return r, f"wrote {args.out}: {w}x{h} texels ({r['stages']}) in {r['seconds']:.1f} s, peak {r['peak_rss_mb']:.0f} MB"

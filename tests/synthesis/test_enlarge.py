@@ -48,8 +48,10 @@ def test_fixed_seed_gives_identical_output_and_the_sample_is_kept(tmp_path, smal
 @pytest.mark.parametrize("kind", ["random10", "mean"])
 def test_after_the_blend_every_texel_meets_its_constraints(tmp_path, small_sample, large_truth, kind):
     cset = extract_constraints(large_truth, kind, seed=1, progress=False)
-    enlarge(small_sample, cset, tmp_path / "r.btf", size=LARGE, sample_at=AT, stages="full", max_rounds=1,
-            progress=False)
+    run = enlarge(small_sample, cset, tmp_path / "r.btf", size=LARGE, sample_at=AT, stages="full", max_rounds=1,
+                  progress=False)
+    # Ten directions make an ill-conditioned system, and the user is told; one mean image does not.
+    assert bool(run["warnings"]) == (kind == "random10")
     r = CompressedBTF(tmp_path / "r.btf")
     model = ConstraintModel(r.U, r.view_dirs, r.light_dirs, r.eps, cset)
     targets, _ = model.targets(cset)
