@@ -15,8 +15,8 @@ import numpy as np
 
 __all__ = ["constrained_blend", "GAUSS_NEWTON_ITERATIONS", "RESIDUAL_TOLERANCE"]
 
-GAUSS_NEWTON_ITERATIONS = 10
-#: Stop the Gauss-Newton iteration when every |residual| (log radiance) is below this.
+GAUSS_NEWTON_ITERATIONS = 20
+#: Gauss-Newton stops when every |residual| (exact constraints) or every step (soft ones) is below this.
 RESIDUAL_TOLERANCE = 1e-7
 #: Texels per batch: bounds the memory of the solve (the (N, m, k) Jacobian of mean constraints).
 BATCH = 8192
@@ -31,48 +31,68 @@ def _masked_residual(model, x, b, valid):
     return r
 
 
-def constrained_blend(b1, b2, model, b, alpha=1.0, beta=1.0, valid=None, rcond=0.0):
+def constrained_blend(b1, b2, model, b, alpha=1.0, beta=1.0, valid=None, rcond=0.0, noise=0.0, prior=None):
     """Blend (N, k) results b1, b2 so that model.evaluate(x) = b (N, m) where `valid` (N, m).
 
-    `rcond` > 0 truncates the pseudo-inverse of A A^T (linear constraints):
-    directions of A with singular value below sqrt(rcond) times the largest
-    are left unconstrained instead of amplifying noise in the targets.
+    Default: the exact constraint, x nearest to x0 in the Euclidean norm.
+    `rcond` > 0 truncates the pseudo-inverse (directions of A whose
+    eigenvalue of A A^T is below rcond times the largest stay unconstrained).
+    `noise` > 0 makes the constraint soft, as for targets with that standard
+    deviation (log radiance), and `prior` (k,) measures the distance to x0
+    in those per-component variances: the MAP estimate
+    x = x0 + P J^T (J P J^T + noise^2 I)^-1 (b - g(x) + J (x - x0)), iterated
+    (Gauss-Newton) for mean constraints, one step for linear ones.
     Returns x (N, k) float64 and the largest final |residual|.
     """
     b1, b2, b = np.asarray(b1), np.asarray(b2), np.asarray(b)
+    prior = np.ones(model.k) if prior is None else np.asarray(prior, np.float64)
     x = np.empty(b1.shape, np.float64)
-    P = None
+    gain = None
     if model.is_linear:
         A = model.A
-        P = np.linalg.pinv(A @ A.T, rcond=max(rcond, 1e-15), hermitian=True) @ A
+        gain = (prior[:, None] * A.T) @ np.linalg.pinv((A * prior) @ A.T + noise**2 * np.eye(model.m),
+                                                       rcond=max(rcond, 1e-15), hermitian=True)
     worst = 0.0
     for start in range(0, len(x), BATCH):
         sl = slice(start, start + BATCH)
         vb = None if valid is None else valid[sl]
         x0 = (alpha * b1[sl].astype(np.float64) + beta * b2[sl].astype(np.float64)) / (alpha + beta)
         bb = b[sl].astype(np.float64)
-        x[sl] = _project_linear(model, x0, bb, vb, P) if P is not None else _project_gauss_newton(model, x0, bb, vb)
+        if gain is not None:
+            x[sl] = x0 - _masked_residual(model, x0, bb, vb) @ gain.T
+        else:
+            x[sl] = _gauss_newton(model, x0, bb, vb, noise, prior)
         worst = max(worst, float(np.abs(_masked_residual(model, x[sl], bb, vb)).max()))
     return x, worst
 
 
-def _project_linear(model, x0, b, valid, P):
-    """x0 - A^T (A A^T)^+ (A x0 - b), with P = (A A^T)^+ A precomputed."""
-    return x0 - _masked_residual(model, x0, b, valid) @ P
+def _gauss_newton(model, x0, b, valid, noise, prior):
+    """Nonlinear constraints by Gauss-Newton, in the metric of `prior`.
 
-
-def _project_gauss_newton(model, x, b, valid):
-    """Repeated minimum-norm steps x - J^T (J J^T)^-1 r(x) until every |r| < RESIDUAL_TOLERANCE."""
-    x = x.copy()
+    With noise 0: minimum-norm steps from the current x onto the linearized
+    constraint until the residual vanishes (this converges where the plain
+    Gauss-Newton step for the nearest point can oscillate). With noise > 0:
+    the Gauss-Newton iteration of the MAP estimate around x0.
+    """
+    x = x0.copy()
     for _ in range(GAUSS_NEWTON_ITERATIONS):
-        r = _masked_residual(model, x, b, valid)
-        if np.abs(r).max() < RESIDUAL_TOLERANCE:
-            break
         J = model.jacobian(x)
+        r = -_masked_residual(model, x, b, valid)
+        if noise > 0:
+            r += np.einsum("nmk,nk->nm", J, x - x0)
+        elif np.abs(r).max() < RESIDUAL_TOLERANCE:
+            break
         if valid is not None:
             J[~valid] = 0.0
-        JJ = J @ J.transpose(0, 2, 1)
+            r[~valid] = 0.0
+        JP = J * prior
+        M = JP @ J.transpose(0, 2, 1)
         diag = np.arange(model.m)
-        JJ[:, diag, diag] += _RIDGE * np.trace(JJ, axis1=1, axis2=2)[:, None] + 1e-30
-        x -= (J.transpose(0, 2, 1) @ np.linalg.solve(JJ, r[..., None]))[..., 0]
+        M[:, diag, diag] += noise**2 + _RIDGE * np.trace(M, axis1=1, axis2=2)[:, None] + 1e-30
+        step = (JP.transpose(0, 2, 1) @ np.linalg.solve(M, r[..., None]))[..., 0]
+        new = x0 + step if noise > 0 else x + step
+        moved = np.abs(new - x).max()
+        x = new
+        if noise > 0 and moved < RESIDUAL_TOLERANCE:
+            break
     return x

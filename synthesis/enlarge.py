@@ -76,15 +76,16 @@ def _pin(z, sample_z, sample_at):
 
 
 def _blend_rounds(z, z_sample, stats, model, targets, valid, sample_at, tolerance, max_rounds, alpha, beta,
-                  rcond, progress):
+                  rcond, noise, progress):
     """Algorithm 1's loop: before -> PS -> blend(before, after), until the change is below `tolerance`."""
     H, W, k = z.shape
+    prior = z_sample.reshape(-1, k).var(axis=0) if noise > 0 else None
     changes = []
     for _ in progress_bar(range(max_rounds), desc="PS + blend rounds", enabled=progress, unit="round"):
         after = impose_statistics(z, stats, progress=False)
         blended, _ = constrained_blend(z.reshape(-1, k), after.reshape(-1, k), model,
                                        targets.reshape(-1, model.m), alpha, beta, valid.reshape(-1, model.m),
-                                       rcond)
+                                       rcond, noise, prior)
         new = blended.reshape(H, W, k).astype(np.float32)
         _pin(new, z_sample, sample_at)
         changes.append(float(np.abs(new - z).mean() / max(np.abs(z).mean(), 1e-12)))
@@ -96,7 +97,7 @@ def _blend_rounds(z, z_sample, stats, model, targets, valid, sample_at, toleranc
 
 def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, patch=8, seed=0,
             backend="auto", tolerance=DEFAULT_TOLERANCE, max_rounds=DEFAULT_MAX_ROUNDS, alpha=1.0, beta=1.0,
-            blend_rcond=0.0, final_vote="mean", overwrite=False, progress=True):
+            blend_rcond=0.0, blend_noise=0.0, final_vote="mean", overwrite=False, progress=True):
     """Synthesize the whole sample's BTF at `out` (H, W = `size`); returns figures as a dict."""
     start = time.perf_counter()
     if final_vote not in FINAL_VOTES:
@@ -104,9 +105,9 @@ def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, 
     if stages not in STAGES:
         raise InputError(f"unknown --stages '{stages}'; choose one of {', '.join(STAGES)}")
     if (not lambda_ >= 0 or patch < 2 or max_rounds < 1 or not tolerance > 0 or not (alpha > 0 and beta >= 0)
-            or not 0 <= blend_rcond < 1):
+            or not 0 <= blend_rcond < 1 or not blend_noise >= 0):
         raise InputError("need --lambda >= 0, --patch >= 2, at least one round, a positive tolerance, "
-                         "alpha > 0, beta >= 0 and 0 <= --blend-rcond < 1")
+                         "alpha > 0, beta >= 0, 0 <= --blend-rcond < 1 and --blend-noise >= 0")
     _check_geometry((btf.height, btf.width), size, sample_at, cset.size)
     nearest, backend_name = backend_nearest(backend)
     model = ConstraintModel(btf.U, btf.view_dirs, btf.light_dirs, btf.eps, cset)
@@ -124,9 +125,9 @@ def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, 
     result = np.ascontiguousarray(X[..., :k])
     stats_params = PSParams()
     changes, warnings = [], []
-    if stages == "full" and blend_rcond == 0 and model.condition > ILL_CONDITIONED:
+    if stages == "full" and blend_rcond == 0 and blend_noise == 0 and model.condition > ILL_CONDITIONED:
         warnings.append(f"the direction constraints are ill-conditioned (condition number {model.condition:.3g}): "
-                        "meeting them exactly amplifies noise in the photographs; consider --blend-rcond 1e-3 "
+                        "meeting them exactly amplifies noise in the photographs; consider --blend-noise 0.05 "
                         "(docs/method.md)")
     if stages != "to":
         stats = SampleStatistics(z, stats_params)
@@ -135,7 +136,7 @@ def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, 
             _pin(result, z, sample_at)
         else:
             result, changes = _blend_rounds(result, z, stats, model, targets, valid, sample_at, tolerance,
-                                            max_rounds, alpha, beta, blend_rcond, progress)
+                                            max_rounds, alpha, beta, blend_rcond, blend_noise, progress)
     provenance = {
         "stage": "enlarge",
         "stages": stages,
@@ -149,7 +150,7 @@ def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, 
                        "final_vote": final_vote,
                        "constraint_weight": weight, "ps_channels": stats_params.channels,
                        "ps_iterations": stats_params.iterations, "alpha": alpha, "beta": beta,
-                       "tolerance": tolerance, "max_rounds": max_rounds, "blend_rcond": blend_rcond,
+                       "tolerance": tolerance, "max_rounds": max_rounds, "blend_rcond": blend_rcond, "blend_noise": blend_noise,
                        "seed": seed, "backend": backend_name},
         "round_changes": changes,
         "btfdome_version": __version__,

@@ -41,6 +41,9 @@ def add_arguments(p):
                    help=f"stop the rounds when the relative change is below this (default {DEFAULT_TOLERANCE})")
     p.add_argument("--max-rounds", type=positive_int, default=DEFAULT_MAX_ROUNDS,
                    help=f"at most this many rounds (default {DEFAULT_MAX_ROUNDS})")
+    p.add_argument("--blend-noise", type=float, default=0.0,
+                   help="treat the photographs as noisy with this standard deviation in log radiance (e.g. 0.05): "
+                        "soft constraints weighed against the sample's eigen-texture variances (default 0: exact)")
     p.add_argument("--blend-rcond", type=float, default=0.0,
                    help="truncate the blend's pseudo-inverse below this relative eigenvalue of A A^T "
                         "(default 0: constraints met exactly; see docs/method.md for noisy photographs)")
@@ -51,7 +54,8 @@ def run(args):
     r = enlarge(CompressedBTF(args.sample), read_constraint_set(args.constraints), args.out, size=args.size,
                 sample_at=args.sample_at, stages=args.stages, lambda_=args.lambda_, patch=args.patch,
                 seed=args.seed, backend=args.backend, tolerance=args.tolerance, max_rounds=args.max_rounds,
-                blend_rcond=args.blend_rcond, final_vote=args.final_vote, overwrite=args.overwrite)
+                blend_rcond=args.blend_rcond, blend_noise=args.blend_noise, final_vote=args.final_vote,
+                overwrite=args.overwrite)
     for warning in r["warnings"]:
         print(f"btfdome enlarge: warning: {warning}", file=sys.stderr)
     h, w = args.size

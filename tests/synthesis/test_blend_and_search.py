@@ -91,3 +91,27 @@ def test_backends_are_chosen_and_checked():
     assert backend_nearest("opencl")[1].startswith("opencl:")
     with pytest.raises(InputError, match="auto, numpy, opencl"):
         backend_nearest("cuda")
+
+
+def test_soft_blend_is_the_map_estimate(small_sample, large_truth, rng):
+    """noise > 0: x minimizes (x - x0)^T P^-1 (x - x0) + |A x - b|^2 / noise^2 (normal equations per texel)."""
+    model, b, _ = _model(small_sample, large_truth, "random10")
+    n, noise = 20, 0.05
+    prior = rng.uniform(0.1, 2.0, model.k)
+    x0 = rng.normal(size=(n, model.k))
+    x, _ = constrained_blend(x0, x0, model, b[:n], noise=noise, prior=prior)
+    A = model.A
+    lhs = np.diag(1.0 / prior) + A.T @ A / noise**2
+    expected = np.linalg.solve(lhs, (x0 / prior + b[:n] @ A / noise**2).T).T
+    np.testing.assert_allclose(x, expected, atol=1e-8)
+
+
+def test_soft_mean_blend_solves_the_nonlinear_map_problem(small_sample, large_truth, rng):
+    model, b, _ = _model(small_sample, large_truth, "mean")
+    z = np.asarray(small_sample.SV[:]).reshape(model.k, -1).T[:50].astype(np.float64)
+    x0 = z + rng.normal(scale=0.2, size=z.shape)
+    noise = 0.05
+    x, _ = constrained_blend(x0, x0, model, b[:50], noise=noise)
+    # Stationarity of the MAP objective: (x - x0) + J^T (g(x) - b) / noise^2 = 0.
+    grad = (x - x0) + np.einsum("nmk,nm->nk", model.jacobian(x), model.evaluate(x) - b[:50]) / noise**2
+    assert np.abs(grad).max() < 1e-5
