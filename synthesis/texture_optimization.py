@@ -114,15 +114,29 @@ class _Features:
 
 
 def _vote(sample, cy, cx, gy, gx, weights, shape, patch):
-    """Weighted mean of the sample patches at (cy, cx) pasted at (gy, gx): (H, W, C) and weight sum (H, W)."""
-    acc = np.zeros(shape + (sample.shape[2],), np.float32)
-    wsum = np.zeros(shape, np.float32)
-    w = weights.astype(np.float32)
+    """Weighted mean of the sample patches at (cy, cx) pasted at (gy, gx): (H, W, C) and weight sum (H, W).
+
+    For one offset inside the patch the target texels of all patches are
+    distinct, so each offset is one gather (np.take on the flattened sample,
+    into a reused buffer) and one scatter-add by flat index.
+    """
+    H, W = shape
+    h, w, C = sample.shape
+    flat = sample.reshape(-1, C)
+    acc = np.zeros((H * W, C), np.float32)
+    wsum = np.zeros(H * W, np.float32)
+    wts = weights.astype(np.float32)
+    src0, dst0 = cy * w + cx, gy * W + gx
+    buf = np.empty((len(gy), C), np.float32)
     for dy in range(patch):
         for dx in range(patch):
-            acc[gy + dy, gx + dx] += w[:, None] * sample[cy + dy, cx + dx]
-            wsum[gy + dy, gx + dx] += w
-    return acc / np.maximum(wsum, 1e-12)[..., None], wsum
+            np.take(flat, src0 + (dy * w + dx), axis=0, out=buf)
+            buf *= wts[:, None]
+            dst = dst0 + (dy * W + dx)
+            acc[dst] += buf
+            wsum[dst] += wts
+    acc /= np.maximum(wsum, 1e-12)[:, None]
+    return acc.reshape(H, W, C), wsum.reshape(H, W)
 
 
 def _select(sample, cy, cx, gy, gx, mean, wsum, target, valid, n_free, lambda_, patch):
