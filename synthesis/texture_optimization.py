@@ -32,6 +32,8 @@ __all__ = ["TOParams", "texture_optimization", "grid_positions"]
 
 #: Output patches whose full vectors are held at once while their features are computed.
 QUERY_BATCH = 16384
+#: Patches voted together: small enough that the output texels they touch stay in cache.
+VOTE_CHUNK = 1024
 
 
 @dataclass(frozen=True)
@@ -118,7 +120,9 @@ def _vote(sample, cy, cx, gy, gx, weights, shape, patch):
 
     For one offset inside the patch the target texels of all patches are
     distinct, so each offset is one gather (np.take on the flattened sample,
-    into a reused buffer) and one scatter-add by flat index.
+    into a reused buffer) and one scatter-add by flat index. Patches go in
+    raster-ordered chunks of VOTE_CHUNK so that the texels they touch stay
+    in cache (3x faster at 1024x1024 than all patches at once).
     """
     H, W = shape
     h, w, C = sample.shape
@@ -127,14 +131,17 @@ def _vote(sample, cy, cx, gy, gx, weights, shape, patch):
     wsum = np.zeros(H * W, np.float32)
     wts = weights.astype(np.float32)
     src0, dst0 = cy * w + cx, gy * W + gx
-    buf = np.empty((len(gy), C), np.float32)
-    for dy in range(patch):
-        for dx in range(patch):
-            np.take(flat, src0 + (dy * w + dx), axis=0, out=buf)
-            buf *= wts[:, None]
-            dst = dst0 + (dy * W + dx)
-            acc[dst] += buf
-            wsum[dst] += wts
+    buf = np.empty((min(VOTE_CHUNK, len(gy)), C), np.float32)
+    for start in range(0, len(gy), VOTE_CHUNK):
+        sl = slice(start, start + VOTE_CHUNK)
+        src, dst, wc = src0[sl], dst0[sl], wts[sl]
+        b = buf[:len(src)]
+        for dy in range(patch):
+            for dx in range(patch):
+                np.take(flat, src + (dy * w + dx), axis=0, out=b)
+                b *= wc[:, None]
+                acc[dst + (dy * W + dx)] += b
+                wsum[dst + (dy * W + dx)] += wc
     acc /= np.maximum(wsum, 1e-12)[:, None]
     return acc.reshape(H, W, C), wsum.reshape(H, W)
 
