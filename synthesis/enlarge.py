@@ -125,8 +125,9 @@ def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, 
     result = np.ascontiguousarray(X[..., :k])
     stats_params = PSParams()
     changes, warnings = [], []
-    if stages == "full" and blend_rcond == 0 and blend_noise == 0 and model.condition > ILL_CONDITIONED:
-        warnings.append(f"the direction constraints are ill-conditioned (condition number {model.condition:.3g}): "
+    condition = model.condition
+    if stages == "full" and blend_rcond == 0 and blend_noise == 0 and condition > ILL_CONDITIONED:
+        warnings.append(f"the direction constraints are ill-conditioned (condition number {condition:.3g}): "
                         "meeting them exactly amplifies noise in the photographs; consider --blend-noise 0.05 "
                         "(docs/method.md)")
     if stages != "to":

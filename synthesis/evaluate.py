@@ -11,7 +11,7 @@ from acquisition.dome import from_theta_phi
 from acquisition.errors import DataError, InputError
 from acquisition.measurement import Region
 from acquisition.progress import progress_bar
-from synthesis.render import render_flat
+from synthesis.render import LUMA, render_flat
 
 __all__ = ["abrdf_rmse", "blur_measure", "radial_log_spectrum", "check_same_directions", "reference_offset",
            "DIRECTION_TOLERANCE_DEG"]
@@ -79,7 +79,7 @@ BLUR_PAIRS = (((0, 0), (0, 0)), ((0, 0), (30, 15)), ((30, 15), (30, 195)))
 
 def radial_log_spectrum(image):
     """Radially averaged log power spectrum of the luminance of (H, W, 3): one value per integer radius."""
-    lum = np.asarray(image, np.float64) @ [0.2126, 0.7152, 0.0722]
+    lum = np.asarray(image, np.float64) @ LUMA.astype(np.float64)
     lum = lum - lum.mean()
     power = np.abs(np.fft.fftshift(np.fft.fft2(lum))) ** 2
     h, w = lum.shape

@@ -12,6 +12,7 @@ import warnings
 import numpy as np
 
 from acquisition.errors import InputError
+from synthesis.nearest import nearest_numpy
 
 __all__ = ["OpenCLNearest", "find_device", "backend_nearest", "BACKENDS"]
 
@@ -106,8 +107,6 @@ class OpenCLNearest:
 
 def backend_nearest(backend):
     """(search function, backend name) for `auto` (an OpenCL GPU if there is one, else numpy), `numpy`, `opencl`."""
-    from synthesis.nearest import nearest_numpy
-
     if backend not in BACKENDS:
         raise InputError(f"unknown --backend '{backend}'; choose one of {', '.join(BACKENDS)}")
     if backend == "numpy":

@@ -13,12 +13,13 @@ from acquisition.dome import Sampling
 from acquisition.errors import InputError
 from acquisition.images import write_exr, write_png
 
-__all__ = ["render_flat", "tonemap", "auto_exposure", "save_render", "srgb_encode"]
+__all__ = ["render_flat", "tonemap", "auto_exposure", "save_render", "srgb_encode", "LUMA"]
 
 #: The auto exposure maps this percentile of the luminance to `_AUTO_WHITE`.
 _AUTO_PERCENTILE = 99.0
 _AUTO_WHITE = 0.9
-_LUMA = np.array([0.2126, 0.7152, 0.0722], np.float32)
+#: Rec. 709 luminance weights of linear RGB.
+LUMA = np.array([0.2126, 0.7152, 0.0722], np.float32)
 
 
 def render_flat(source, view_dir, light_dir):
@@ -41,7 +42,7 @@ def srgb_encode(linear):
 
 def auto_exposure(image):
     """Scale that maps the 99th percentile of the luminance to 0.9 (1 for a black image)."""
-    level = float(np.percentile(image @ _LUMA, _AUTO_PERCENTILE))
+    level = float(np.percentile(image @ LUMA, _AUTO_PERCENTILE))
     return _AUTO_WHITE / level if level > 0 else 1.0
 
 
