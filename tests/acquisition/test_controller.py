@@ -1,0 +1,165 @@
+"""Contract tests of DomeController against the simulated firmware over a real pseudo-terminal."""
+
+import threading
+
+import pytest
+
+from acquisition.controller import DomeController
+from acquisition.errors import DeviceError, DeviceReset, DeviceTimeout
+from simulators.firmware import Firmware, FirmwareFaults
+from simulators.link import LinkFaults, PtyLink
+
+N_LIGHTS, N_CAMERAS = 13, 13
+#: Short timeouts keep the fault tests quick; the firmware answers within milliseconds.
+TIMEOUT_S = 0.15
+
+
+class Dome:
+    """A firmware whose cameras only record which (camera, light, exposure) were fired."""
+
+    def __init__(self, link_faults=None, firmware_faults=None, watchdog_s=30.0):
+        self.fired = []
+        self.lock = threading.Lock()
+        self.firmware = Firmware(N_LIGHTS, N_CAMERAS, self._fire, faults=firmware_faults, watchdog_s=watchdog_s)
+        self.link = PtyLink(self.firmware, faults=link_faults)
+
+    def _fire(self, cameras, light, exposure_us):
+        with self.lock:
+            self.fired.extend((c, light, exposure_us) for c in cameras)
+
+
+@pytest.fixture
+def dome():
+    d = Dome()
+    with d.link:
+        yield d
+
+
+def _controller(dome, **kw):
+    return DomeController(dome.link.port, timeout_s=TIMEOUT_S, **kw)
+
+
+def test_hello_reports_the_dome(dome):
+    with _controller(dome) as c:
+        assert c.info.n_lights == N_LIGHTS and c.info.n_cameras == N_CAMERAS
+        assert c.info.dome_id == "simdome-1" and c.info.protocol == 1
+        c.ping()
+
+
+def test_lights_and_status(dome):
+    with _controller(dome) as c:
+        c.light(3, True)
+        c.light(5, True)
+        assert c.status()["lights_on"] == "3,5"
+        c.light(3, False)
+        assert c.status()["lights_on"] == "5"
+    assert dome.firmware._lights_on == {}  # leaving the block switched everything off
+
+
+def test_lights_off_after_an_error_in_the_block(dome):
+    with pytest.raises(RuntimeError):
+        with _controller(dome) as c:
+            c.light(2, True)
+            raise RuntimeError("user code failed")
+    assert dome.firmware._lights_on == {}
+
+
+def test_expose_fires_every_camera_once(dome):
+    with _controller(dome) as c:
+        fields = c.expose(4, 2000)
+        assert fields["cams"] == str(N_CAMERAS)
+        c.expose(5, 1000, camera=7)
+    assert sorted(dome.fired) == sorted([(i, 4, 2000) for i in range(N_CAMERAS)] + [(7, 5, 1000)])
+
+
+def test_refused_command_is_a_typed_error(dome):
+    with _controller(dome) as c:
+        with pytest.raises(DeviceError, match="RANGE light 99"):
+            c.light(99, True)
+        with pytest.raises(DeviceError, match="RANGE exposure"):
+            c.expose(0, 99_000_000)
+
+
+def test_garbled_and_dropped_frames_are_retried_without_firing_twice():
+    d = Dome(link_faults=LinkFaults(garble=0.2, drop=0.1, seed=4))
+    with d.link:
+        with DomeController(d.link.port, timeout_s=TIMEOUT_S, retries=12) as c:
+            for light in range(N_LIGHTS):
+                c.expose(light, 500)
+            assert c.stats["retries"] > 0
+    assert sorted(d.fired) == sorted((cam, light, 500) for light in range(N_LIGHTS) for cam in range(N_CAMERAS))
+    assert d.link.frames_garbled > 0 and d.link.frames_dropped > 0
+
+
+def test_a_reset_during_expose_resyncs_and_raises():
+    d = Dome(firmware_faults=FirmwareFaults(reset_at_expose=2))
+    with d.link:
+        with _controller(d) as c:
+            c.light(6, True)
+            c.expose(1, 500)
+            with pytest.raises(DeviceReset, match="rebooted during EXPOSE"):
+                c.expose(2, 500)
+            assert c.stats["resets"] == 1
+            assert d.firmware._lights_on.keys() == {6}  # the host's light state was restored
+            c.expose(2, 500)  # the device works again
+    assert [f for f in d.fired if f[0] == 0] == [(0, 1, 500), (0, 2, 500)]
+
+
+def test_reset_command_waits_for_boot(dome):
+    with _controller(dome) as c:
+        c.light(1, True)
+        c.reset()
+        assert c.stats["resets"] == 1
+        assert c.status()["lights_on"] == "1"
+
+
+def test_an_idle_reset_is_noticed_before_the_next_command(dome):
+    import time
+    with _controller(dome) as c:
+        dome.firmware._reset()
+        time.sleep(0.2)
+        c.ping()
+        assert c.stats["resets"] == 1
+
+
+def test_watchdog_switches_a_forgotten_light_off():
+    import time
+    d = Dome(watchdog_s=0.05)
+    with d.link:
+        with _controller(d) as c:
+            c.light(2, True)
+            time.sleep(0.2)
+            assert c.status()["lights_on"] == "none"
+            assert c.stats["faults"] == 1
+
+
+def test_unknown_port_is_a_one_line_error(tmp_path):
+    with pytest.raises(DeviceError, match="cannot open port"):
+        DomeController(str(tmp_path / "ttyUSB9"))
+
+
+def test_a_device_that_echoes_is_not_a_dome():
+    """loop:// sends our own HELLO back: the answer of a wrong device."""
+    with pytest.raises(DeviceError, match="does not speak the dome protocol"):
+        DomeController("loop://", timeout_s=TIMEOUT_S, retries=1)
+
+
+def test_silent_device_times_out():
+    d = Dome()
+    d.link.start()
+    port = d.link.port
+    d.link._stop.set()  # the firmware stops answering, the pseudo-terminal stays open
+    d.link._thread.join()
+    try:
+        with pytest.raises(DeviceError, match="no dome answered HELLO"):
+            DomeController(port, timeout_s=0.05, retries=1)
+    finally:
+        d.link.stop()
+
+
+def test_timeout_after_bounded_retries(dome):
+    with _controller(dome) as c:
+        dome.link._stop.set()
+        dome.link._thread.join()
+        with pytest.raises(DeviceTimeout, match="after 3 tries"):
+            c._transact("PING", retries=2)
