@@ -9,11 +9,16 @@ representation). Two methods:
   power iterations, streaming over texel tiles so that memory is bounded by
   a few tiles whatever the measurement's size. Passes over the data:
   1 (range) + power iterations + 1 (projected Gram) + 1 (write SV).
+
+Each pass maps a function over the tiles, on local threads or, given a
+`distributed.Client`, as tasks on a dask cluster (`synthesis.distributed`);
+per-tile results are summed in tile order either way.
 """
 
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 
 import numpy as np
 
@@ -22,6 +27,7 @@ from acquisition.errors import DataError, InputError
 from acquisition.measurement import Region, check_radiance
 from acquisition.progress import progress_bar
 from synthesis.btf import BTFWriter
+from synthesis.distributed import ordered_map
 
 __all__ = ["compress", "log_matrix", "choose_eps", "exact_svd", "METHODS", "EPS_RELATIVE"]
 
@@ -74,52 +80,78 @@ def _tile_shape(n_rows, tile, block_bytes):
     return th, tw
 
 
-class _TileStream:
-    """Passes over the log data matrix, one texel tile at a time, on a few threads."""
+def _log_tile(source, t, eps):
+    """One tile's log data matrix (rows, h * w), checked for NaN and negative radiance."""
+    data = source.read_region(t)
+    check_radiance(data, f"{source.path} texels x={t.x}..{t.x + t.w - 1}, y={t.y}..{t.y + t.h - 1}")
+    return log_matrix(data, eps)
 
-    def __init__(self, measurement, region, eps, tile, workers, progress):
-        self.measurement, self.region, self.eps = measurement, region, eps
-        self.tiles = measurement.tiles(region, tile)
-        self.workers, self.progress = workers, progress
+
+def _remote_tile(opener, path, eps, fn, index, t, *shared):
+    """Worker side of a pass: open the source by path, read one tile, apply fn.
+
+    Opened per task rather than cached per worker: opening is a few
+    milliseconds, and a cache would go stale when a file is rewritten.
+    """
+    return fn(index, _log_tile(opener(path), t, eps), *shared)
+
+
+def _read(i, L):
+    return L
+
+
+def _sketch(i, L, seed, width):
+    omega = np.random.default_rng([seed, i]).standard_normal((L.shape[1], width), dtype=np.float32)
+    return (L @ omega).astype(np.float64)
+
+
+def _power(i, L, q32):
+    return (L @ (L.T @ q32)).astype(np.float64)
+
+
+def _gram(i, L, q32):
+    b = (q32.T @ L).astype(np.float64)
+    return b @ b.T
+
+
+def _project(i, L, u32):
+    return u32.T @ L
+
+
+class _TileStream:
+    """Passes over the log data matrix, one texel tile at a time: on local threads or on a dask cluster."""
+
+    def __init__(self, source, region, eps, tile, workers, progress, client=None):
+        self.source, self.region, self.eps = source, region, eps
+        self.tiles = source.tiles(region, tile)
+        self.workers, self.progress, self.client = workers, progress, client
         self.passes = 0
 
-    def block(self, t):
-        data = self.measurement.read_region(t)
-        check_radiance(data, f"{self.measurement.path} texels x={t.x}..{t.x + t.w - 1}, y={t.y}..{t.y + t.h - 1}")
-        return log_matrix(data, self.eps)
-
-    def map(self, fn, desc):
-        """Yield fn(index, tile, L_tile) for every tile, in order."""
+    def map(self, fn, desc, *shared):
+        """Yield fn(index, L_tile, *shared) for every tile, in order."""
         self.passes += 1
-        work = lambda it: fn(it[0], it[1], self.block(it[1]))
+        bar = dict(total=len(self.tiles), desc=desc, enabled=self.progress, unit="tile")
+        if self.client is not None:
+            # Workers get the source's class and absolute path, never its data.
+            opener, path = type(self.source), str(Path(self.source.path).resolve())
+            items = [(opener, path, self.eps, fn, i, t) for i, t in enumerate(self.tiles)]
+            yield from progress_bar(ordered_map(self.client, _remote_tile, items, shared), **bar)
+            return
+        work = lambda it: fn(it[0], _log_tile(self.source, it[1], self.eps), *shared)
         with ThreadPoolExecutor(self.workers) as pool:
-            yield from progress_bar(pool.map(work, enumerate(self.tiles)), total=len(self.tiles),
-                                    desc=desc, enabled=self.progress, unit="tile")
+            yield from progress_bar(pool.map(work, enumerate(self.tiles)), **bar)
 
 
 def _randomized_svd(stream, n_rows, k, oversample, power_iterations, seed):
     """U (rows, k) and S (k,) of the streamed matrix, float64."""
     width = min(k + oversample, n_rows)
     total = power_iterations + 2
-
-    def sketch(i, t, L):
-        omega = np.random.default_rng([seed, i]).standard_normal((L.shape[1], width), dtype=np.float32)
-        return (L @ omega).astype(np.float64)
-
-    y = sum(stream.map(sketch, f"compress: range 1/{total}"))
+    y = sum(stream.map(_sketch, f"compress: range 1/{total}", seed, width))
     q = np.linalg.qr(y)[0]
     for it in range(power_iterations):
-        q32 = q.astype(np.float32)
-        y = sum(stream.map(lambda i, t, L: (L @ (L.T @ q32)).astype(np.float64),
-                           f"compress: power {it + 2}/{total}"))
+        y = sum(stream.map(_power, f"compress: power {it + 2}/{total}", q.astype(np.float32)))
         q = np.linalg.qr(y)[0]
-    q32 = q.astype(np.float32)
-
-    def gram(i, t, L):
-        b = (q32.T @ L).astype(np.float64)
-        return b @ b.T
-
-    g = sum(stream.map(gram, f"compress: gram {total}/{total}"))
+    g = sum(stream.map(_gram, f"compress: gram {total}/{total}", q.astype(np.float32)))
     lam, w = np.linalg.eigh(g)
     order = np.argsort(lam)[::-1][:k]
     return q @ w[:, order], np.sqrt(np.clip(lam[order], 0.0, None))
@@ -127,11 +159,18 @@ def _randomized_svd(stream, n_rows, k, oversample, power_iterations, seed):
 
 def compress(measurement, out, *, components=64, region=None, method="auto", eps=None, seed=0,
              oversample=DEFAULT_OVERSAMPLE, power_iterations=DEFAULT_POWER_ITERATIONS,
-             block_bytes=DEFAULT_BLOCK_BYTES, workers=None, overwrite=False, progress=True):
+             block_bytes=DEFAULT_BLOCK_BYTES, workers=None, client=None, overwrite=False, progress=True):
     """Compress `measurement` (or a region of it) into a compressed BTF at `out`.
 
+    `measurement` is anything with the reading API of `Measurement` (a
+    measurement store, a decoded UBO2014 file). With a `distributed.Client`
+    as `client`, every pass over the data runs as one task per tile on the
+    cluster's workers (each reads its tile from the source's path); without
+    one, on `workers` local threads. Both give the same numbers up to
+    float32 round-off in the per-tile products.
+
     Returns a dict of figures: method, components, eps, singular_values,
-    passes, seconds.
+    passes, seconds, executor.
     """
     start = time.perf_counter()
     if method not in METHODS:
@@ -151,12 +190,13 @@ def compress(measurement, out, *, components=64, region=None, method="auto", eps
     if method == "auto":
         method = "exact" if n_rows * n_cols * 4 <= EXACT_MAX_BYTES else "randomized"
     workers = workers or min(2, os.cpu_count() or 1)
+    executor = f"local threads ({workers})" if client is None else f"dask.distributed ({client.scheduler.address})"
     tile = _tile_shape(n_rows, measurement.tile, block_bytes)
-    stream = _TileStream(measurement, region, eps, tile, workers, progress)
+    stream = _TileStream(measurement, region, eps, tile, workers, progress, client)
 
     if method == "exact":
         L = np.empty((n_rows, region.h, region.w), np.float32)
-        for t, block in zip(stream.tiles, stream.map(lambda i, t, L_t: L_t, "compress: read")):
+        for t, block in zip(stream.tiles, stream.map(_read, "compress: read")):
             L[:, t.y - region.y:t.y - region.y + t.h, t.x - region.x:t.x - region.x + t.w] = \
                 block.reshape(n_rows, t.h, t.w)
         U, S, SV = exact_svd(L.reshape(n_rows, n_cols), components)
@@ -173,6 +213,7 @@ def compress(measurement, out, *, components=64, region=None, method="auto", eps
         "components": components,
         "eps": eps,
         "seed": seed,
+        "executor": executor,
         "btfdome_version": __version__,
     }
     with BTFWriter(out, U32.reshape(measurement.n_views, measurement.n_lights, 3, components),
@@ -183,7 +224,7 @@ def compress(measurement, out, *, components=64, region=None, method="auto", eps
         if method == "exact":
             writer.SV[:] = SV.reshape(components, region.h, region.w)
         else:
-            for t, sv in stream.map(lambda i, t, L: (t, U32.T @ L), "compress: write"):
+            for t, sv in zip(stream.tiles, stream.map(_project, "compress: write", U32)):
                 writer.SV[:, t.y - region.y:t.y - region.y + t.h, t.x - region.x:t.x - region.x + t.w] = \
                     sv.reshape(components, t.h, t.w)
     return {
@@ -193,4 +234,5 @@ def compress(measurement, out, *, components=64, region=None, method="auto", eps
         "singular_values": [float(s) for s in S],
         "passes": stream.passes,
         "seconds": time.perf_counter() - start,
+        "executor": executor,
     }
