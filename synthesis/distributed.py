@@ -21,16 +21,17 @@ CONNECT_TIMEOUT_S = 10
 TASKS_PER_THREAD = 2
 
 
-def connect(address, timeout=CONNECT_TIMEOUT_S):
+def connect(address, timeout=None):
     """A `distributed.Client` for the scheduler at `address` (e.g. tcp://10.0.0.5:8786).
 
-    Raises `InputError` when the scheduler cannot be reached within `timeout` seconds.
+    Raises `InputError` when the scheduler cannot be reached within `timeout`
+    seconds (default CONNECT_TIMEOUT_S).
     """
     # Imported here, not at the top: it costs half a second at the start of every command.
     from distributed import Client
 
     try:
-        return Client(address, timeout=timeout)
+        return Client(address, timeout=CONNECT_TIMEOUT_S if timeout is None else timeout)
     except (OSError, TimeoutError, ValueError, TypeError) as e:
         reason = str(e).splitlines()[0] if str(e) else type(e).__name__
         raise InputError(f"cannot reach the dask scheduler at '{address}' ({reason}); start one with "

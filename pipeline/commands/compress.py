@@ -1,11 +1,16 @@
 from acquisition.measurement import Measurement
 from pipeline.commands.common import add_output, positive_int, region_type
 from synthesis.compress import METHODS, compress
+from synthesis.distributed import connect
 
 HELP = "compress a measurement into a compressed BTF (log range reduction + truncated SVD)"
 EXAMPLES = """examples:
   btfdome compress wood.zarr --components 64 --out wood.btf
-  btfdome compress wood.zarr --components 64 --region 128,128,256,256 --out sample.btf --json"""
+  btfdome compress wood.zarr --components 64 --region 128,128,256,256 --out sample.btf --json
+  btfdome compress wood.zarr --scheduler tcp://10.0.0.5:8786 --out wood.btf
+
+With --scheduler, every pass over the data runs as one task per tile on the
+dask.distributed cluster (workers must see the measurement under the same path)."""
 
 
 def add_arguments(p):
@@ -16,13 +21,20 @@ def add_arguments(p):
                    help="exact (in memory) or randomized (streaming); auto picks by size")
     p.add_argument("--eps", type=float, help="eps of log(value + eps) (default: 1e-3 x mean radiance)")
     p.add_argument("--seed", type=int, default=0, help="seed of the randomized SVD (default 0)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="dask.distributed scheduler to run on (default: local threads)")
     add_output(p, "compressed BTF store to write (zarr folder)")
 
 
 def run(args):
     m = Measurement(args.measurement)
-    stats = compress(m, args.out, components=args.components, region=args.region, method=args.method,
-                     eps=args.eps, seed=args.seed, overwrite=args.overwrite)
+    options = dict(components=args.components, region=args.region, method=args.method, eps=args.eps,
+                   seed=args.seed, overwrite=args.overwrite)
+    if args.scheduler:
+        with connect(args.scheduler) as client:
+            stats = compress(m, args.out, client=client, **options)
+    else:
+        stats = compress(m, args.out, **options)
     result = {"out": args.out, **stats}
     return result, (f"wrote {args.out}: k = {stats['components']} ({stats['method']}, {stats['passes']} passes, "
                     f"{stats['seconds']:.1f} s), eps = {stats['eps']:.3g}")
