@@ -2,6 +2,7 @@
 
 from pipeline.commands import compress, constraints, demo, enlarge, evaluate, info, material, render
 from pipeline.commands import import_ as import_cmd
+from pipeline.commands import export
 
 #: Subcommand name -> module, in the order `btfdome --help` lists them.
 COMMANDS = {
@@ -14,4 +15,5 @@ COMMANDS = {
     "render": render,
     "info": info,
     "demo": demo,
+    "export": export,
 }

@@ -1,23 +1,53 @@
-from acquisition.folder_import import import_image_folder
-from pipeline.commands.common import add_output
+from pathlib import Path
 
-HELP = "import a folder of images v000_l000.exr|png with directions.json as a measurement"
+from acquisition.folder_import import import_image_folder
+from pipeline.commands.common import add_output, positive_int
+from synthesis.distributed import connect
+from synthesis.ubo2014 import import_ubo2014
+
+HELP = "import a folder of images (as a measurement) or a Bonn UBO2014 .btf file (as a compressed BTF)"
 EXAMPLES = """examples:
   btfdome import scans/leather --out leather.zarr
   btfdome import scans/leather --out leather.zarr --texel-pitch-mm 0.1 --json
+  btfdome import UBO_LEATHER01.btf --out leather.btf
 
-The folder holds v{view:03d}_l{light:03d}.exr (linear float) or .png (16-bit linear)
-and directions.json: {"views": [[x,y,z], ...], "lights": [[x,y,z], ...]}, z = surface normal."""
+A folder holds v{view:03d}_l{light:03d}.exr (linear float) or .png (16-bit linear)
+and directions.json: {"views": [[x,y,z], ...], "lights": [[x,y,z], ...]}, z = surface normal.
+
+A file is read as UBO2014 DFMF (signature !DFMF08FCR). Log-RGB files (colour
+model 12, as `btfdome export` writes) are imported exactly; other colour
+models (e.g. 11, the UBO2014 database's) are decoded and re-fitted with
+--components components (default: the file's largest per-channel count)."""
 
 
 def add_arguments(p):
-    p.add_argument("folder", help="folder of images and directions.json")
-    p.add_argument("--texel-pitch-mm", type=float, default=1.0, help="size of one texel in mm (default 1)")
-    add_output(p, "measurement store to write (zarr folder)")
+    p.add_argument("source", help="folder of images and directions.json, or a UBO2014 .btf file")
+    p.add_argument("--texel-pitch-mm", type=float, default=1.0, help="folder: size of one texel in mm (default 1)")
+    p.add_argument("--components", type=positive_int, help="UBO2014 re-fit: number of components k")
+    p.add_argument("--seed", type=int, default=0, help="UBO2014 re-fit: seed of the randomized SVD (default 0)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="UBO2014 re-fit: dask.distributed scheduler to run on")
+    add_output(p, "measurement store (from a folder) or compressed BTF store (from a .btf file) to write")
 
 
 def run(args):
-    nv, nl, h, w = import_image_folder(args.folder, args.out, texel_pitch_mm=args.texel_pitch_mm,
+    if Path(args.source).is_file():
+        return _run_ubo2014(args)
+    nv, nl, h, w = import_image_folder(args.source, args.out, texel_pitch_mm=args.texel_pitch_mm,
                                        overwrite=args.overwrite)
     result = {"out": args.out, "views": nv, "lights": nl, "size": [w, h]}
     return result, f"wrote {args.out}: {w}x{h} texels, {nv} views x {nl} lights"
+
+
+def _run_ubo2014(args):
+    options = dict(components=args.components, overwrite=args.overwrite)
+    if args.scheduler:
+        with connect(args.scheduler) as client:
+            stats = import_ubo2014(args.source, args.out, compress_options={"seed": args.seed, "client": client},
+                                   **options)
+    else:
+        stats = import_ubo2014(args.source, args.out, compress_options={"seed": args.seed}, **options)
+    w, h = stats["size"]
+    result = {"out": args.out, "format": "ubo2014", **stats}
+    return result, (f"wrote {args.out}: {w}x{h} texels, {stats['views']} views x {stats['lights']} lights, "
+                    f"k = {stats['components']} ({stats['mode']}, colour model {stats['color_model']} "
+                    f"{stats['color_model_name']})")
