@@ -11,13 +11,11 @@ Method and measured figures: docs/calibration.md.
 """
 
 from dataclasses import dataclass, field
-from pathlib import Path
-
 import cv2
 import numpy as np
 from scipy.optimize import minimize
 
-from acquisition.errors import DataError, FormatError, InputError
+from acquisition.errors import DataError, InputError
 
 __all__ = [
     "COLORCHECKER24_LAB_D50",
@@ -35,7 +33,6 @@ __all__ = [
     "fit_color_matrix",
     "apply_color_matrix",
     "calibrate_color",
-    "decode_raw_linear",
 ]
 
 #: ColorChecker Classic 24, CIELAB D50 / 2 degrees, X-Rite's 2005 values (the set cv2.ccm
@@ -67,10 +64,8 @@ _LAB_EPS, _LAB_KAPPA = 216.0 / 24389.0, 24389.0 / 27.0
 #: Fraction (linear size) of each detected patch outline whose pixels are averaged: the
 #: outlines reach the patch borders, where the black frame bleeds in.
 PATCH_INNER_FRACTION = 0.6
-#: Pixels at or above this fraction of the decoded maximum count as clipped.
-CLIP_FRACTION = 0.98
-#: Nelder-Mead stopping tolerances (matrix entries, mean Delta E).
-_FIT_XTOL, _FIT_FTOL, _FIT_MAXITER = 1e-7, 1e-7, 20000
+#: Nelder-Mead polish: stopping tolerances (scaled matrix entries, mean Delta E) and iteration cap.
+_FIT_XTOL, _FIT_FTOL, _FIT_MAXITER = 1e-8, 1e-8, 20000
 
 
 def _adaptation(src_white, dst_white):
@@ -154,29 +149,6 @@ def delta_e_2000(lab1, lab2, kl=1.0, kc=1.0, kh=1.0):
     return np.sqrt(tl ** 2 + tc ** 2 + th ** 2 + rt * tc * th)
 
 
-def decode_raw_linear(path):
-    """Decode a camera RAW file to linear float32 (H, W, 3) Rec.709 RGB, 1 = the sensor's white level.
-
-    Private stand-in for `acquisition.raw.decode_linear` (not in the tree yet):
-    LibRaw via rawpy with the camera's white balance, its colour matrix to
-    linear sRGB primaries, no gamma, no brightening, no flip, no automatic
-    maximum, 16-bit output. See docs/calibration.md for why these settings.
-    """
-    import rawpy
-
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: no such file")
-    try:
-        with rawpy.imread(str(path)) as raw:
-            rgb = raw.postprocess(gamma=(1, 1), no_auto_bright=True, output_bps=16, user_flip=0,
-                                  adjust_maximum_thr=0.0, use_camera_wb=True,
-                                  output_color=rawpy.ColorSpace.sRGB)
-    except (rawpy.LibRawError, OSError) as e:
-        raise FormatError(f"{path}: not a RAW file LibRaw can decode ({type(e).__name__}: {e})") from e
-    return rgb.astype(np.float32) / np.float32(65535.0)
-
-
 def _tone_map(linear):
     """8-bit BGR display copy for the detector: scaled to the 99.5th percentile, gamma 1/2.2."""
     top = float(np.percentile(linear, 99.5))
@@ -201,14 +173,15 @@ def find_colorchecker(linear):
     return outlines
 
 
-def patch_colors(linear, outlines, inner=PATCH_INNER_FRACTION):
+def patch_colors(linear, outlines, saturated=None, inner=PATCH_INNER_FRACTION):
     """Mean linear colour (24, 3) and clipped flags (24,) of the patches, from their central part.
 
     Each outline (4, 2) is shrunk towards its centre to `inner` of its size;
-    the mean over the pixels inside is taken. A patch with any pixel at
-    `CLIP_FRACTION` of full scale is flagged clipped.
+    the mean over the pixels inside is taken. A patch with any pixel marked in
+    `saturated` (H, W) bool (e.g. `acquisition.raw.RawImage.saturated`) is flagged clipped.
     """
     linear = np.asarray(linear, dtype=np.float32)
+    saturated = np.zeros(linear.shape[:2], bool) if saturated is None else np.asarray(saturated, dtype=bool)
     colors, clipped = np.zeros((len(outlines), 3)), np.zeros(len(outlines), bool)
     for i, quad in enumerate(outlines):
         centre = quad.mean(axis=0)
@@ -220,7 +193,7 @@ def patch_colors(linear, outlines, inner=PATCH_INNER_FRACTION):
         if len(pixels) == 0:
             raise DataError(f"colour patch {i + 1} covers no pixels; the chart is too small in the image")
         colors[i] = pixels.mean(axis=0)
-        clipped[i] = bool(np.any(pixels >= CLIP_FRACTION))
+        clipped[i] = bool(np.any(saturated[mask > 0]))
     return colors, clipped
 
 
@@ -249,8 +222,10 @@ def fit_color_matrix(camera_rgb, reference_lab=COLORCHECKER24_LAB_D50, model="li
     """Colour matrix from linear camera colours (n, 3) to linear Rec.709, minimizing mean CIEDE2000.
 
     Starts from the linear least-squares fit to the references' linear Rec.709
-    values and refines with Nelder-Mead on the (weighted) mean Delta E 2000 in
-    CIELAB D50, the figure it is judged by. `weights` (n,) >= 0 (0 drops a patch,
+    values and minimizes the (weighted) mean Delta E 2000 in CIELAB D50, the
+    figure it is judged by: BFGS, then a Nelder-Mead polish (the mean of
+    Delta E has kinks where a patch's prediction clips at 0). Columns are
+    scaled to unit mean magnitude first so all entries have similar size. `weights` (n,) >= 0 (0 drops a patch,
     e.g. a clipped one). Returns a `ColorFit` with Delta E for all patches.
     """
     if model not in COLOR_MODELS:
@@ -265,17 +240,23 @@ def fit_color_matrix(camera_rgb, reference_lab=COLORCHECKER24_LAB_D50, model="li
     if np.count_nonzero(w) < (4 if model == "affine" else 3):
         raise DataError("too few usable colour patches to fit a colour matrix")
     design = np.hstack([src, np.ones((len(src), 1))]) if model == "affine" else src
+    scale = np.abs(design[w > 0]).mean(axis=0)
+    if not np.all(scale > 0):
+        raise DataError("a colour channel is zero on every patch; the chart photo is unusable")
+    scaled = design / scale
     target = lab_d50_to_rec709(ref)
     sw = np.sqrt(w)[:, None]
-    start = np.linalg.lstsq(design * sw, target * sw, rcond=None)[0].T
+    start = np.linalg.lstsq(scaled * sw, target * sw, rcond=None)[0].T
 
     def loss(x):
-        pred = design @ x.reshape(start.shape).T
+        pred = scaled @ x.reshape(start.shape).T
         return float(np.sum(w * delta_e_2000(rec709_to_lab_d50(np.maximum(pred, 0.0)), ref)) / w.sum())
 
-    result = minimize(loss, start.ravel(), method="Nelder-Mead",
-                      options={"xatol": _FIT_XTOL, "fatol": _FIT_FTOL, "maxiter": _FIT_MAXITER, "adaptive": True})
-    matrix = result.x.reshape(start.shape) if result.fun <= loss(start.ravel()) else start
+    best = minimize(loss, start.ravel(), method="BFGS")
+    polished = minimize(loss, best.x, method="Nelder-Mead",
+                        options={"xatol": _FIT_XTOL, "fatol": _FIT_FTOL, "maxiter": _FIT_MAXITER, "adaptive": True})
+    x = min((start.ravel(), best.x, polished.x), key=loss)
+    matrix = x.reshape(start.shape) / scale
     delta_e = delta_e_2000(rec709_to_lab_d50(np.maximum(design @ matrix.T, 0.0)), ref)
     return ColorFit(model, matrix, delta_e)
 
@@ -292,16 +273,16 @@ class ColorCalibration:
     image_size: tuple
 
 
-def calibrate_color(linear, model="linear"):
+def calibrate_color(linear, model="linear", saturated=None):
     """Find the chart in linear RGB (H, W, 3) and fit every colour model; `fit` is the one asked for.
 
-    Clipped patches are left out of the fits (their Delta E is still reported).
+    Patches with pixels in `saturated` (H, W) are left out of the fits (their Delta E is still reported).
     """
     linear = np.asarray(linear, dtype=np.float32)
     if linear.ndim != 3 or linear.shape[2] != 3:
         raise DataError(f"colour calibration needs an RGB image, got shape {linear.shape}")
     outlines = find_colorchecker(linear)
-    rgb, clipped = patch_colors(linear, outlines)
+    rgb, clipped = patch_colors(linear, outlines, saturated)
     weights = (~clipped).astype(np.float64)
     fits = {m: fit_color_matrix(rgb, model=m, weights=weights) for m in COLOR_MODELS}
     return ColorCalibration(fits[model], fits, rgb, clipped, outlines, (linear.shape[1], linear.shape[0]))

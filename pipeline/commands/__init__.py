@@ -1,6 +1,7 @@
 """Subcommands of `btfdome`: each module has HELP, EXAMPLES, add_arguments(parser), run(args)."""
 
 from pipeline.commands import compress, constraints, demo, enlarge, evaluate, info, material, render
+from pipeline.commands import calibrate
 from pipeline.commands import import_ as import_cmd
 from pipeline.commands import export
 
@@ -13,6 +14,7 @@ COMMANDS = {
     "enlarge": enlarge,
     "evaluate": evaluate,
     "render": render,
+    "calibrate": calibrate,
     "info": info,
     "demo": demo,
     "export": export,
