@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import serial
 
+from acquisition.dome import sampling
 from acquisition.errors import DeviceError, DeviceReset, DeviceTimeout, ProtocolError
 from acquisition.protocol import SEQ_MODULUS, Command, Err, Event, LineReader, encode, parse_reply
 
@@ -31,6 +32,8 @@ DEFAULT_TIMEOUT_S = 0.5
 DEFAULT_RETRIES = 4
 #: Added to the exposure time for an EXPOSE's timeout (flash recharge, camera latency).
 EXPOSE_MARGIN_S = 1.0
+#: A device that does not name its layout at HELLO is a Dome I (cameras and lights at its 151 positions).
+DEFAULT_LAYOUT = "dome1"
 _READ_TIMEOUT_S = 0.01
 #: Commands that may simply be sent again after a device reset.
 _IDEMPOTENT = {"HELLO", "PING", "LIGHT", "ALLOFF", "STATUS"}
@@ -45,10 +48,19 @@ class DomeInfo:
     protocol: int
     n_lights: int
     n_cameras: int
+    layout: str
 
     def as_dict(self):
         return {"dome_id": self.dome_id, "firmware": self.firmware, "protocol": self.protocol,
-                "n_lights": self.n_lights, "n_cameras": self.n_cameras}
+                "n_lights": self.n_lights, "n_cameras": self.n_cameras, "layout": self.layout}
+
+    def directions(self):
+        """(cameras (n_cameras, 3), lights (n_lights, 3)) unit directions of the dome's layout."""
+        dirs = sampling(self.layout).directions
+        if len(dirs) != self.n_cameras or len(dirs) != self.n_lights:
+            raise DeviceError(f"the dome reports {self.n_cameras} cameras and {self.n_lights} lights, "
+                              f"but its layout {self.layout} has {len(dirs)} positions")
+        return dirs, dirs
 
 
 class DomeController:
@@ -107,7 +119,8 @@ class DomeController:
             raise DeviceError(f"no dome answered HELLO on {self.url} ({e}); is the controller on and the port right?") from None
         try:
             return DomeInfo(reply.fields["dome"], reply.fields["fw"], int(reply.fields["proto"]),
-                            int(reply.fields["lights"]), int(reply.fields["cams"]))
+                            int(reply.fields["lights"]), int(reply.fields["cams"]),
+                            reply.fields.get("layout", DEFAULT_LAYOUT))
         except (KeyError, ValueError):
             raise DeviceError(f"the device on {self.url} answered HELLO with {reply.fields}, "
                               "not dome, fw, proto, lights, cams") from None

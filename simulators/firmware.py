@@ -36,14 +36,16 @@ class FirmwareFaults:
 class Firmware:
     """The controller of a dome with `n_lights` lights and `n_cameras` cameras.
 
-    `fire(cameras, light, exposure_us)` is called for every executed EXPOSE with the
+    `layout` names the sampling (`acquisition.dome`) whose directions are the
+    cameras' and lights' positions, reported at HELLO. `fire(cameras, light, exposure_us)` is called for every executed EXPOSE with the
     list of camera indices; it must not block for long (cameras deliver files on
     their own time). The light is on for the exposure (the firmware sleeps for it).
     """
 
-    def __init__(self, n_lights, n_cameras, fire, *, dome_id="simdome-1", watchdog_s=30.0, faults=None,
-                 clock=time.monotonic, sleep=time.sleep):
+    def __init__(self, n_lights, n_cameras, fire, *, layout=None, dome_id="simdome-1", watchdog_s=30.0,
+                 faults=None, clock=time.monotonic, sleep=time.sleep):
         self.n_lights, self.n_cameras = n_lights, n_cameras
+        self.layout = layout
         self.dome_id = dome_id
         self.watchdog_s = watchdog_s
         self.faults = faults or FirmwareFaults()
@@ -118,8 +120,11 @@ class Firmware:
 
     def _do_hello(self, c):
         _arity(c, 0)
-        return Ok(c.seq, {"dome": self.dome_id, "fw": __version__, "proto": PROTOCOL_VERSION,
-                          "lights": self.n_lights, "cams": self.n_cameras})
+        fields = {"dome": self.dome_id, "fw": __version__, "proto": PROTOCOL_VERSION,
+                  "lights": self.n_lights, "cams": self.n_cameras}
+        if self.layout:
+            fields["layout"] = self.layout
+        return Ok(c.seq, fields)
 
     def _do_ping(self, c):
         _arity(c, 0)

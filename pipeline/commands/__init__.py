@@ -1,6 +1,7 @@
 """Subcommands of `btfdome`: each module has HELP, EXAMPLES, add_arguments(parser), run(args)."""
 
-from pipeline.commands import compress, constraints, demo, enlarge, evaluate, info, material, render
+from pipeline.commands import capture, compress, constraints, demo, enlarge, evaluate, info, material, render
+from pipeline.commands import simulate
 from pipeline.commands import calibrate
 from pipeline.commands import import_ as import_cmd
 from pipeline.commands import export
@@ -14,6 +15,8 @@ COMMANDS = {
     "enlarge": enlarge,
     "evaluate": evaluate,
     "render": render,
+    "simulate": simulate,
+    "capture": capture,
     "calibrate": calibrate,
     "info": info,
     "demo": demo,

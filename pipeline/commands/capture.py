@@ -1,0 +1,103 @@
+import argparse
+
+from acquisition.cameras import DEFAULT_FILE_TIMEOUT_S, HotFolderCamera, camera_folder
+from acquisition.capture import DEFAULT_MAX_ATTEMPTS, run_plan
+from acquisition.controller import DEFAULT_RETRIES, DEFAULT_TIMEOUT_S, DomeController
+from acquisition.dome import parse_theta_phi
+from acquisition.errors import InputError
+from acquisition.plan import DEFAULT_EXPOSURE_US, PLAN_KINDS, constraint_plan, measurement_plan
+from acquisition.session import CaptureSession
+from pipeline.commands.common import positive_int
+
+HELP = "run a capture plan on the dome into a crash-safe, resumable session folder"
+EXAMPLES = """examples:
+  btfdome capture --port /dev/ttyUSB0 --drop-dir /data/tether --plan measurement --sampling dome1 --session wood-s1
+  btfdome capture --port /dev/ttyUSB0 --drop-dir /data/tether --plan measurement --sampling dome1 --session wood-s1 --resume
+  btfdome capture --port /tmp/dome --drop-dir drop --plan constraints --pairs 0,0/0,0 30,90/60,180 --session c1
+  btfdome capture --port /tmp/dome --drop-dir drop --plan constraints --mean-view 0,0 --brackets 3 --session mean1
+
+Each camera's tethering software drops its files into DROP/camNNN/ (NNN = the dome's camera index).
+A shot is journalled (fsync'd) once its file is complete, decodes, and lies in SESSION/raw/.
+After a crash or Ctrl-C, the same command with --resume re-verifies every journalled file and
+takes only the missing or corrupt shots."""
+
+
+def _pair(text):
+    view, sep, light = text.partition("/")
+    try:
+        if not sep:
+            raise InputError(f"'{text}' is not VIEW/LIGHT (each THETA,PHI in degrees)")
+        return parse_theta_phi(view), parse_theta_phi(light)
+    except InputError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def _direction(text):
+    try:
+        return parse_theta_phi(text)
+    except InputError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def add_arguments(p):
+    p.add_argument("--port", required=True, help="serial port URL: /dev/ttyUSB0, a pseudo-terminal, rfc2217://...")
+    p.add_argument("--drop-dir", required=True, help="hot folder root where the cameras' files arrive")
+    p.add_argument("--plan", required=True, choices=PLAN_KINDS, help="what to capture")
+    p.add_argument("--sampling", default="dome1", help="measurement plan: named sampling of views and lights "
+                   "(default dome1)")
+    p.add_argument("--pairs", nargs="+", type=_pair, default=[], metavar="VIEW/LIGHT",
+                   help="constraint plan: view/light pairs, each THETA,PHI/THETA,PHI")
+    p.add_argument("--mean-view", type=_direction, action="append", default=[], metavar="THETA,PHI",
+                   help="constraint plan: every light at this view (for a mean-colour image); repeatable")
+    p.add_argument("--brackets", type=positive_int, default=1, help="exposures per shot, 2 stops apart (default 1)")
+    p.add_argument("--exposure-us", type=positive_int, default=DEFAULT_EXPOSURE_US,
+                   help=f"middle exposure in microseconds (default {DEFAULT_EXPOSURE_US})")
+    p.add_argument("--session", required=True, help="session folder to create (or continue with --resume)")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted session of the same plan")
+    p.add_argument("--file-timeout", type=float, default=DEFAULT_FILE_TIMEOUT_S,
+                   help=f"seconds a camera may take to deliver a file (default {DEFAULT_FILE_TIMEOUT_S:g})")
+    p.add_argument("--command-timeout", type=float, default=DEFAULT_TIMEOUT_S,
+                   help=f"seconds to wait for a reply to a command (default {DEFAULT_TIMEOUT_S:g})")
+    p.add_argument("--retries", type=int, default=DEFAULT_RETRIES,
+                   help=f"retries of an unanswered command (default {DEFAULT_RETRIES})")
+    p.add_argument("--max-attempts", type=positive_int, default=DEFAULT_MAX_ATTEMPTS,
+                   help=f"tries per shot before giving up (default {DEFAULT_MAX_ATTEMPTS})")
+
+
+def _plan(args, info):
+    cameras, lights = info.directions()
+    if args.plan == "measurement":
+        if args.pairs or args.mean_view:
+            raise InputError("--pairs and --mean-view belong to --plan constraints")
+        return measurement_plan(args.sampling, cameras, lights, brackets=args.brackets, exposure_us=args.exposure_us)
+    pairs = list(args.pairs) + [(view, None) for view in args.mean_view]
+    if not pairs:
+        raise InputError("--plan constraints needs --pairs VIEW/LIGHT ... or --mean-view THETA,PHI")
+    return constraint_plan(pairs, cameras, lights, brackets=args.brackets, exposure_us=args.exposure_us)
+
+
+def run(args):
+    for name in ("file_timeout", "command_timeout"):
+        if not getattr(args, name) > 0:
+            raise InputError(f"--{name.replace('_', '-')} must be positive")
+    if args.retries < 0:
+        raise InputError("--retries must be 0 or more")
+    with DomeController(args.port, timeout_s=args.command_timeout, retries=args.retries) as controller:
+        plan = _plan(args, controller.info)
+        if args.resume:
+            session = CaptureSession.resume(args.session, plan)
+        else:
+            session = CaptureSession.create(args.session, plan, controller.info.as_dict())
+        with session:
+            cameras = {i: HotFolderCamera(i, camera_folder(args.drop_dir, i)) for i in sorted(set(plan.cameras))}
+            report = run_plan(controller, session, cameras, file_timeout_s=args.file_timeout,
+                              max_attempts=args.max_attempts)
+        stats = controller.stats
+    result = {"session": args.session, "plan": plan.kind, "plan_id": plan.plan_id, "complete": True,
+              **report.as_dict(), "retries": stats["retries"], "garbled_frames": stats["garbled"],
+              "commands": stats["commands"], "device_resets_seen": stats["resets"]}
+    summary = (f"{args.session}: {plan.describe()}\n"
+               f"  {report.shots} shots taken now, {report.skipped} already done; {report.reshoots} reshoots, "
+               f"{stats['retries']} command retries, {report.resets} device resets, "
+               f"{report.rejected_files} files set aside in rejected/; {report.seconds:.1f} s")
+    return result, summary

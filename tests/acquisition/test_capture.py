@@ -1,0 +1,193 @@
+"""Capture sessions on the simulated dome over a real pseudo-terminal: faults, kills, resumes."""
+
+import json
+import os
+import resource
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+
+import pytest
+
+from acquisition.raw import check_raw
+from acquisition.session import sha256_file
+from pipeline.cli import main
+from simulators.dome import DomeFaults, RecordedShots, RenderedShots, SimulatedDome
+
+N_SHOTS = 169  # dome1-13: 13 cameras x 13 lights
+#: Generous for a loaded 2-core machine; a missed trigger costs this long.
+FILE_TIMEOUT_S = "2"
+COMMAND_TIMEOUT_S = "0.2"
+
+
+@pytest.fixture(scope="module")
+def source(wood_small_dome13):
+    return RenderedShots(wood_small_dome13, camera_size=(160, 120))
+
+
+@pytest.fixture(scope="module")
+def wood_small_dome13(tmp_path_factory):
+    from acquisition.dome import sampling
+    from simulators.materials import render_measurement
+    path = tmp_path_factory.mktemp("dome") / "wood.zarr"
+    dirs = sampling("dome1-13").directions
+    render_measurement("wood", (32, 32), dirs, dirs, path, seed=5, progress=False)
+    return path
+
+
+def _args(dome, drop, session, *extra):
+    return ["capture", "--port", dome.port, "--drop-dir", str(drop), "--plan", "measurement",
+            "--sampling", "dome1-13", "--session", str(session), "--file-timeout", FILE_TIMEOUT_S,
+            "--command-timeout", COMMAND_TIMEOUT_S, "--exposure-us", "2000", "--json", *extra]
+
+
+def _journal(session):
+    return [json.loads(line) for line in (session / "journal.jsonl").read_text().splitlines()]
+
+
+def _check_complete(session, n=N_SHOTS):
+    entries = _journal(session)
+    keys = Counter((e["view"], e["light"], e["bracket"]) for e in entries)
+    assert len(keys) == n and set(keys.values()) == {1}, "every shot exactly once"
+    for e in entries:
+        path = session / e["file"]
+        assert sha256_file(path) == e["sha256"]
+        check_raw(path)
+    assert sorted(p.name for p in (session / "raw").iterdir()) == sorted(os.path.basename(e["file"]) for e in entries)
+    assert json.loads((session / "session.json").read_text())["status"] == "complete"
+    return entries
+
+
+def test_full_plan_with_faults_journals_every_shot_once(source, tmp_path, capsys):
+    faults = DomeFaults(garble=0.05, miss=0.02, reset=6, truncate=(40,), seed=11)
+    with SimulatedDome(source, tmp_path / "drop", faults) as dome:
+        assert main(_args(dome, tmp_path / "drop", tmp_path / "s")) == 0
+        stats = dome.stats()
+    result = json.loads(capsys.readouterr().out)
+    _check_complete(tmp_path / "s")
+    assert result["shots"] == N_SHOTS and result["complete"]
+    assert stats["frames_garbled"] > 0 and result["retries"] > 0
+    assert result["resets"] == 1 and stats["files_truncated"] == 1
+    assert result["reshoots"] >= stats["triggers_missed"] + stats["files_truncated"]
+    assert stats["camera_errors"] == []
+    rejected = list((tmp_path / "s" / "rejected").glob("*IMG_*"))
+    assert len(rejected) >= 1  # the truncated file is kept, not deleted
+
+
+def test_sigkill_in_the_middle_then_resume(source, tmp_path, capsys):
+    with SimulatedDome(source, tmp_path / "drop", DomeFaults(miss=0.02, seed=3)) as dome:
+        session = tmp_path / "s"
+        child = subprocess.Popen([sys.executable, "-m", "pipeline.cli", *_args(dome, tmp_path / "drop", session)],
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and child.poll() is None:
+            journal = session / "journal.jsonl"
+            if journal.exists() and journal.read_text().count("\n") >= 60:
+                break
+            time.sleep(0.02)
+        assert child.poll() is None, child.stderr.read().decode()
+        child.send_signal(signal.SIGKILL)
+        child.wait()
+        child.stderr.close()
+        done_before = len(_journal(session))
+        assert 60 <= done_before < N_SHOTS
+        assert main(_args(dome, tmp_path / "drop", session, "--resume")) == 0
+    result = json.loads(capsys.readouterr().out)
+    entries = _check_complete(session)
+    assert result["skipped"] == done_before and result["shots"] == N_SHOTS - done_before
+    assert len(entries) == N_SHOTS
+
+
+def test_resume_reshoots_missing_and_corrupt_files(source, tmp_path, capsys):
+    with SimulatedDome(source, tmp_path / "drop") as dome:
+        session = tmp_path / "s"
+        assert main(_args(dome, tmp_path / "drop", session)) == 0
+        entries = _journal(session)
+        (session / entries[3]["file"]).unlink()
+        with open(session / entries[10]["file"], "r+b") as f:
+            f.truncate(1000)
+        with open(session / "journal.jsonl", "a") as f:
+            f.write('{"view": 0, "light"')  # a line torn by a crash
+        capsys.readouterr()
+        assert main(_args(dome, tmp_path / "drop", session, "--resume")) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["shots"] == 2 and result["skipped"] == N_SHOTS - 2
+    _check_complete(session)
+
+
+def test_recorded_session_drives_the_dome(source, tmp_path, capsys):
+    with SimulatedDome(source, tmp_path / "drop1") as dome:
+        assert main(_args(dome, tmp_path / "drop1", tmp_path / "first")) == 0
+    recorded = {(e["view"], e["light"]): e["sha256"] for e in _journal(tmp_path / "first")}
+    with SimulatedDome(RecordedShots(tmp_path / "first"), tmp_path / "drop2") as dome:
+        assert main(_args(dome, tmp_path / "drop2", tmp_path / "second")) == 0
+    replayed = {(e["view"], e["light"]): e["sha256"] for e in _check_complete(tmp_path / "second")}
+    assert replayed == recorded
+
+
+def test_dead_camera_stops_with_one_line_and_stays_resumable(source, tmp_path, capsys):
+    session = tmp_path / "s"
+    with SimulatedDome(source, tmp_path / "drop", DomeFaults(dead=(4,))) as dome:
+        code = main(_args(dome, tmp_path / "drop", session, "--file-timeout", "0.3", "--max-attempts", "2"))
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and "cam004" in err and "--resume" in err
+    assert json.loads((session / "session.json").read_text())["status"] == "interrupted"
+    with SimulatedDome(source, tmp_path / "drop") as dome:
+        assert main(_args(dome, tmp_path / "drop", session, "--resume")) == 0
+    _check_complete(session)
+
+
+def _limit_file_size():
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # get EFBIG instead of being killed
+    resource.setrlimit(resource.RLIMIT_FSIZE, (6000, 6000))
+
+
+def test_full_disk_is_one_line_and_resumable(source, tmp_path, capsys):
+    session = tmp_path / "s"
+    with SimulatedDome(source, tmp_path / "drop") as dome:
+        child = subprocess.run([sys.executable, "-m", "pipeline.cli", *_args(dome, tmp_path / "drop", session)],
+                               capture_output=True, text=True, preexec_fn=_limit_file_size, timeout=300)
+        assert child.returncode == 2, child.stderr
+        line = child.stderr.strip()
+        assert len(line.splitlines()) == 1 and "file size limit" in line and "--resume" in line
+        complete_lines = (session / "journal.jsonl").read_text().count("\n")  # the last one may be torn
+        assert 0 < complete_lines < N_SHOTS
+        assert main(_args(dome, tmp_path / "drop", session, "--resume")) == 0
+    _check_complete(session)
+
+
+@pytest.mark.parametrize("damage, message", [
+    (lambda s: s.joinpath("journal.jsonl").write_text(
+        json.dumps({"view": 0, "light": 0, "bracket": 0, "exposure_us": 2000, "camera": "cam000",
+                    "file": "../../etc/passwd", "sha256": "0", "time": ""}) + "\n"), "outside the session"),
+    (lambda s: s.joinpath("session.json").write_text("{}"), "not a btfdome capture session"),
+])
+def test_damaged_sessions_are_refused(source, tmp_path, capsys, damage, message):
+    session = tmp_path / "s"
+    with SimulatedDome(source, tmp_path / "drop") as dome:
+        assert main(_args(dome, tmp_path / "drop", session, "--max-attempts", "1")) == 0
+        damage(session)
+        capsys.readouterr()
+        assert main(_args(dome, tmp_path / "drop", session, "--resume")) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_session_of_another_plan_and_existing_folder(source, tmp_path, capsys):
+    session = tmp_path / "s"
+    with SimulatedDome(source, tmp_path / "drop") as dome:
+        assert main(_args(dome, tmp_path / "drop", session)) == 0
+        capsys.readouterr()
+        assert main(_args(dome, tmp_path / "drop", session, "--resume", "--brackets", "3")) == 2
+        assert "holds another plan" in capsys.readouterr().err
+        assert main(_args(dome, tmp_path / "drop", session)) == 2
+        assert "pass --resume" in capsys.readouterr().err
+
+
+def test_unknown_port_is_exit_2(tmp_path, capsys):
+    code = main(["capture", "--port", str(tmp_path / "ttyUSB7"), "--drop-dir", str(tmp_path), "--plan",
+                 "measurement", "--session", str(tmp_path / "s")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and "cannot open port" in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "s").exists()
