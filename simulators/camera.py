@@ -1,0 +1,484 @@
+"""Simulated dome cameras: perspective views of the sample holder, exposed on a Bayer sensor, saved as DNG.
+
+The scene is the plane z = 0 of the sample frame (metres, sample centre at
+the origin, z the surface normal): the sample's texels in the middle of a
+ChArUco board, the board on a grey background. For each camera pixel the
+renderer undoes the lens distortion, follows the ray to the plane and looks
+up what lies there (the inverse map, so every pixel gets exactly one value and
+nothing is splatted). The sensor then adds what a real one does: vignetting,
+shot noise, read noise, quantization, a black level offset and clipping.
+`docs/imaging.md` documents the models and the holder's coordinates.
+"""
+
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import cv2
+import numpy as np
+
+from acquisition.errors import DataError, InputError
+from simulators.dng import CFA_PATTERNS, write_dng
+from simulators.materials import LIGHT_IRRADIANCE
+
+__all__ = [
+    "DEFAULT_DISTORTION",
+    "FRAME_FILL",
+    "CameraModel",
+    "look_at_camera",
+    "dome_cameras",
+    "SensorModel",
+    "SampleHolder",
+    "render_scene",
+    "expose",
+    "SimulatedCamera",
+]
+
+#: OpenCV (k1, k2, p1, p2, k3): a mild barrel distortion with a little decentring, as of a
+#: real lens of long focal length (about a pixel at the corners of a 240x180 image).
+DEFAULT_DISTORTION = (-0.2, 0.15, 0.0005, -0.0003, 0.0)
+#: Share of the shorter image side the holder's board spans in the tightest view (default focal length).
+FRAME_FILL = 0.9
+#: Undistortion iterations: converged to far below a thousandth of a pixel for the distortions used here.
+_UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 50, 1e-12)
+#: Board texture resolution relative to the camera's footprint: texels per supersampled pixel.
+_BOARD_TEXELS_PER_PIXEL = 2.0
+_MAX_BOARD_PX_PER_MM = 32.0
+_UP_HINT = np.array([0.0, 1.0, 0.0])
+_UP_HINT_FALLBACK = np.array([0.0, 0.0, 1.0])
+#: |cos| between the optical axis and +y above which +y cannot serve as the "up" hint.
+_PARALLEL_COS = 0.999
+
+
+def _read_only(array, shape, what):
+    a = np.array(array, dtype=np.float64)
+    if a.shape != shape or not np.all(np.isfinite(a)):
+        raise InputError(f"camera {what} must be finite with shape {shape}, got {a.shape}")
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class CameraModel:
+    """A pinhole camera with OpenCV lens distortion and its pose.
+
+    Attributes
+    ----------
+    width, height : int
+        Image size in pixels (even, for the Bayer mosaic).
+    K : (3, 3)
+        Intrinsic matrix in pixels; pixel centres at integer coordinates.
+    distortion : (5,)
+        OpenCV k1, k2, p1, p2, k3.
+    R, t : (3, 3), (3,)
+        World (sample frame, metres) to camera: x_cam = R @ x_world + t, camera
+        x right, y down, z forward (OpenCV convention).
+    """
+
+    width: int
+    height: int
+    K: np.ndarray = field(repr=False)
+    distortion: np.ndarray = field(repr=False)
+    R: np.ndarray = field(repr=False)
+    t: np.ndarray = field(repr=False)
+
+    def __post_init__(self):
+        if int(self.width) < 2 or int(self.height) < 2 or int(self.width) % 2 or int(self.height) % 2:
+            raise InputError(f"camera image size must be even and at least 2x2, got {self.width}x{self.height}")
+        object.__setattr__(self, "width", int(self.width))
+        object.__setattr__(self, "height", int(self.height))
+        object.__setattr__(self, "K", _read_only(self.K, (3, 3), "K"))
+        object.__setattr__(self, "distortion", _read_only(self.distortion, (5,), "distortion"))
+        rotation = _read_only(self.R, (3, 3), "R")
+        if not np.allclose(rotation @ rotation.T, np.eye(3), atol=1e-9) or np.linalg.det(rotation) <= 0:
+            raise InputError("camera R must be a rotation matrix (orthonormal, determinant +1)")
+        object.__setattr__(self, "R", rotation)
+        object.__setattr__(self, "t", _read_only(self.t, (3,), "t"))
+
+    @property
+    def centre(self):
+        """(3,) position of the projection centre in the world, metres."""
+        return -self.R.T @ self.t
+
+    def project(self, points_world):
+        """Pixel coordinates (n, 2) of world points (n, 3), lens distortion included."""
+        pts = np.asarray(points_world, dtype=np.float64).reshape(-1, 1, 3)
+        rvec, _ = cv2.Rodrigues(self.R)
+        uv, _ = cv2.projectPoints(pts, rvec, self.t, self.K, self.distortion)
+        return uv.reshape(-1, 2)
+
+    def rays(self, pixels):
+        """World directions (n, 3), unit length, of the rays through pixel coordinates (n, 2)."""
+        uv = np.asarray(pixels, dtype=np.float64).reshape(-1, 1, 2)
+        xy = cv2.undistortPoints(uv, self.K, self.distortion, criteria=_UNDISTORT_CRITERIA).reshape(-1, 2)
+        d = np.column_stack([xy, np.ones(len(xy))]) @ self.R
+        return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+    def plane_points(self, pixels):
+        """Where the rays through pixels (n, 2) meet the plane z = 0: (n, 3), NaN where they miss it."""
+        d = self.rays(pixels)
+        c = self.centre
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = -c[2] / d[:, 2]
+        s = np.where(s > 0, s, np.nan)
+        return c + s[:, None] * d
+
+
+def look_at_camera(position_m, *, width, height, focal_px, distortion=DEFAULT_DISTORTION, target=(0.0, 0.0, 0.0)):
+    """A camera at `position_m` (3,) whose optical axis passes through `target` (3,).
+
+    Image "up" is the world +y direction as the camera sees it, which is well
+    defined everywhere on the dome (a camera straight above sees the texel
+    grid as stored: +x to the right, +y up). Only for an axis along y
+    (a camera on the horizon at azimuth 90 or 270 degrees) world +z is used.
+    The principal point is the image centre.
+    """
+    position = np.asarray(position_m, dtype=np.float64)
+    forward = np.asarray(target, dtype=np.float64) - position
+    norm = np.linalg.norm(forward)
+    if not np.isfinite(norm) or norm < 1e-9:
+        raise InputError(f"camera position {position.tolist()} must differ from its target")
+    forward /= norm
+    if not (np.isfinite(focal_px) and focal_px > 0):
+        raise InputError(f"focal length must be positive pixels, got {focal_px}")
+    up = _UP_HINT if abs(forward @ _UP_HINT) < _PARALLEL_COS else _UP_HINT_FALLBACK
+    down = -(up - (up @ forward) * forward)
+    down /= np.linalg.norm(down)
+    right = np.cross(down, forward)
+    R = np.stack([right, down, forward])
+    K = np.array([[focal_px, 0.0, (width - 1) / 2.0], [0.0, focal_px, (height - 1) / 2.0], [0.0, 0.0, 1.0]])
+    return CameraModel(width, height, K, np.asarray(distortion, dtype=np.float64), R, -R @ position)
+
+
+def dome_cameras(geometry, view_dirs, *, width, height, focal_px=None, holder=None,
+                 distortion=DEFAULT_DISTORTION):
+    """One camera per view direction (n, 3), at `geometry.radius_m` along it, looking at the sample centre.
+
+    All cameras share one lens. Its default focal length makes the holder's
+    board (default `SampleHolder()`) span `FRAME_FILL` of the image in the
+    view where it needs the most room, so it is whole in every view.
+    """
+    dirs = np.asarray(view_dirs, dtype=np.float64).reshape(-1, 3)
+    dirs = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+    if np.any(dirs[:, 2] <= 0):
+        raise InputError("view directions must point above the sample plane (z > 0)")
+    positions = geometry.radius_m * dirs
+    if focal_px is None:
+        holder = holder or SampleHolder()
+        corners = holder.board_corners_world()
+        # Extent of the board at focal length 1 px, relative to half the image size, without distortion.
+        need = 0.0
+        for p in positions:
+            cam = look_at_camera(p, width=width, height=height, focal_px=1.0, distortion=np.zeros(5))
+            x = corners @ cam.R.T + cam.t
+            need = max(need, np.max(np.abs(x[:, 0] / x[:, 2])) / (width / 2.0),
+                       np.max(np.abs(x[:, 1] / x[:, 2])) / (height / 2.0))
+        focal_px = FRAME_FILL / need
+    return [look_at_camera(p, width=width, height=height, focal_px=focal_px, distortion=distortion)
+            for p in positions]
+
+
+@dataclass(frozen=True)
+class SensorModel:
+    """A linear Bayer sensor.
+
+    Attributes
+    ----------
+    full_well_e, read_noise_e : float
+        Electrons at saturation; standard deviation of the read noise, electrons.
+    bits : int
+        ADC resolution; values are stored in 16-bit words.
+    black_level, white_level : int
+        Digital numbers of no light and of the full well (the gain maps one to the other).
+    vignetting : float
+        Relative fall-off at the image corner, 0 = none (cos^4-like profile).
+    cfa : str
+        Bayer layout, a key of `simulators.dng.CFA_PATTERNS`.
+    sensitivity : float
+        Electrons per unit radiance per second at the image centre: radiance
+        0.5 fills half the well in 1/30 s.
+    """
+
+    full_well_e: float = 20000.0
+    read_noise_e: float = 3.0
+    bits: int = 14
+    black_level: int = 512
+    white_level: int = 16383
+    vignetting: float = 0.3
+    cfa: str = "RGGB"
+    sensitivity: float = 6.0e5
+
+    def __post_init__(self):
+        if not (self.full_well_e > 0 and self.read_noise_e >= 0 and self.sensitivity > 0):
+            raise InputError("sensor full well and sensitivity must be positive, read noise >= 0")
+        if not (8 <= self.bits <= 16 and 0 <= self.black_level < self.white_level <= 2**self.bits - 1):
+            raise InputError(f"sensor needs 8..16 bits and 0 <= black < white <= 2^bits - 1, got "
+                             f"{self.bits} bits, black {self.black_level}, white {self.white_level}")
+        if not (0 <= self.vignetting < 1):
+            raise InputError(f"vignetting is a fall-off in [0, 1), got {self.vignetting}")
+        if self.cfa not in CFA_PATTERNS:
+            raise InputError(f"unknown CFA pattern '{self.cfa}'; choose one of {', '.join(CFA_PATTERNS)}")
+
+    @property
+    def gain_dn_per_e(self):
+        """Digital numbers per electron."""
+        return (self.white_level - self.black_level) / self.full_well_e
+
+    def vignetting_map(self, height, width):
+        """Relative illumination (H, W): 1 at the centre, 1 - vignetting at the corners."""
+        return _vignetting_map(height, width, self.vignetting).copy()
+
+    def normalized_signal(self, radiance_image, exposure_s):
+        """Noise-free decoded value (H, W, 3) of a radiance image, before clipping (1 = white level)."""
+        v = self.vignetting_map(*np.shape(radiance_image)[:2])
+        return np.asarray(radiance_image) * (self.sensitivity * exposure_s / self.full_well_e) * v[..., None]
+
+
+@lru_cache(maxsize=16)
+def _vignetting_map(height, width, vignetting):
+    """cos^4 of an angle whose tangent grows linearly with the distance from the centre."""
+    yy, xx = np.mgrid[0:height, 0:width].astype(np.float64)
+    r2 = ((xx - (width - 1) / 2.0) ** 2 + (yy - (height - 1) / 2.0) ** 2) / (((width - 1) / 2.0) ** 2 + ((height - 1) / 2.0) ** 2)
+    tan2_corner = (1.0 - vignetting) ** -0.5 - 1.0  # cos^4 = 1 - vignetting at the corner
+    out = (1.0 / (1.0 + tan2_corner * r2) ** 2).astype(np.float32)
+    out.setflags(write=False)
+    return out
+
+
+@dataclass(frozen=True)
+class SampleHolder:
+    """The sample on a ChArUco board (plane z = 0), sizes in millimetres.
+
+    The board's `squares` (columns, rows) of `square_mm` are centred on the
+    sample; the sample (`sample_size_mm` = width along x, height along y)
+    covers the middle squares and must leave at least one ring of squares
+    free. Albedos are Lambertian reflectances in [0, 1].
+    """
+
+    sample_size_mm: tuple = (40.0, 40.0)
+    squares: tuple = (8, 8)
+    square_mm: float = 10.0
+    marker_mm: float = 7.5
+    dictionary: str = "DICT_4X4_1000"
+    board_black: float = 0.04
+    board_white: float = 0.85
+    background_albedo: float = 0.2
+
+    def __post_init__(self):
+        object.__setattr__(self, "sample_size_mm", tuple(float(v) for v in self.sample_size_mm))
+        object.__setattr__(self, "squares", tuple(int(v) for v in self.squares))
+        if len(self.sample_size_mm) != 2 or min(self.sample_size_mm) <= 0:
+            raise InputError(f"sample size must be two positive millimetres, got {self.sample_size_mm}")
+        if len(self.squares) != 2 or min(self.squares) < 3:
+            raise InputError(f"board needs at least 3x3 squares, got {self.squares}")
+        if not (0 < self.marker_mm < self.square_mm):
+            raise InputError(f"marker ({self.marker_mm} mm) must be smaller than its square ({self.square_mm} mm)")
+        free = [(n - 2) * self.square_mm for n in self.squares]
+        if self.sample_size_mm[0] > free[0] or self.sample_size_mm[1] > free[1]:
+            raise InputError(f"sample {self.sample_size_mm} mm does not leave a ring of squares free on a "
+                             f"{self.squares} board of {self.square_mm} mm squares")
+        if not hasattr(cv2.aruco, self.dictionary) or not self.dictionary.startswith("DICT_"):
+            raise InputError(f"unknown ArUco dictionary '{self.dictionary}' (e.g. DICT_4X4_1000)")
+        if not all(0 <= a <= 1 for a in (self.board_black, self.board_white, self.background_albedo)):
+            raise InputError("albedos must lie in [0, 1]")
+
+    @property
+    def board_size_mm(self):
+        """(width, height) of the board in millimetres."""
+        return self.squares[0] * self.square_mm, self.squares[1] * self.square_mm
+
+    def cv2_board(self):
+        """The `cv2.aruco.CharucoBoard` (sizes in metres) that calibration detects."""
+        dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
+        return cv2.aruco.CharucoBoard(self.squares, self.square_mm / 1000.0, self.marker_mm / 1000.0, dictionary)
+
+    def board_to_world(self):
+        """(R (3, 3), t (3,)) with x_world = R @ x_board + t, both in metres.
+
+        OpenCV's board frame has its origin at the top-left corner of the
+        board image, x along its columns, y along its rows (down) and z into
+        the board; the board image's top edge is the +y edge of the sample.
+        """
+        w, h = (v / 1000.0 for v in self.board_size_mm)
+        return np.diag([1.0, -1.0, -1.0]), np.array([-w / 2.0, h / 2.0, 0.0])
+
+    def board_corners_world(self):
+        """(4, 3) world corners of the board, metres."""
+        w, h = (v / 2000.0 for v in self.board_size_mm)
+        return np.array([[-w, -h, 0.0], [w, -h, 0.0], [w, h, 0.0], [-w, h, 0.0]])
+
+    def board_image(self, px_per_mm):
+        """Albedo float32 (rows, cols) of the board at `px_per_mm`, row 0 at the +y edge."""
+        return _board_albedo(self, float(px_per_mm)).copy()
+
+
+@lru_cache(maxsize=4)
+def _board_albedo(holder, px_per_mm):
+    w, h = holder.board_size_mm
+    size = (int(round(w * px_per_mm)), int(round(h * px_per_mm)))
+    img = holder.cv2_board().generateImage(size, marginSize=0, borderBits=1)
+    out = (holder.board_black + (holder.board_white - holder.board_black) * (img.astype(np.float32) / 255.0))
+    out.setflags(write=False)
+    return out
+
+
+class _SceneGeometry:
+    """What each supersampled pixel of one camera sees on the plane: fixed while the camera does not move."""
+
+    def __init__(self, camera, holder, supersample):
+        if int(supersample) < 1:
+            raise InputError(f"supersample must be a positive integer, got {supersample}")
+        ss = self.supersample = int(supersample)
+        self.shape = (camera.height * ss, camera.width * ss)
+        # Centres of the supersampled pixels in camera pixel coordinates (pixel centres at integers).
+        us = (np.arange(self.shape[1]) + 0.5) / ss - 0.5
+        vs = (np.arange(self.shape[0]) + 0.5) / ss - 0.5
+        uu, vv = np.meshgrid(us, vs)
+        points = camera.plane_points(np.column_stack([uu.ravel(), vv.ravel()])).reshape(self.shape + (3,))
+        hit = np.isfinite(points[..., 0])
+        x_mm = np.where(hit, points[..., 0] * 1000.0, np.inf)
+        y_mm = np.where(hit, points[..., 1] * 1000.0, np.inf)
+        self.points_m = np.where(hit[..., None], points, 0.0)
+        sw, sh = holder.sample_size_mm
+        bw, bh = holder.board_size_mm
+        self.in_sample = (np.abs(x_mm) <= sw / 2.0) & (np.abs(y_mm) <= sh / 2.0)
+        in_board = (np.abs(x_mm) <= bw / 2.0) & (np.abs(y_mm) <= bh / 2.0)
+        # Millimetres from the sample's top-left (-x, +y) corner, for the texture lookup.
+        self.sample_x_mm = np.where(self.in_sample, x_mm + sw / 2.0, 0.0).astype(np.float32)
+        self.sample_y_mm = np.where(self.in_sample, sh / 2.0 - y_mm, 0.0).astype(np.float32)
+        self.sample_size_mm = (sw, sh)
+        footprint_mm = 1000.0 * np.linalg.norm(camera.centre) / (camera.K[0, 0] * ss)
+        ppmm = min(_MAX_BOARD_PX_PER_MM, 2.0 ** np.ceil(np.log2(_BOARD_TEXELS_PER_PIXEL / footprint_mm)))
+        board = _board_albedo(holder, float(ppmm))
+        bx = np.where(in_board, (x_mm + bw / 2.0) * ppmm - 0.5, 0).astype(np.float32)
+        by = np.where(in_board, (bh / 2.0 - y_mm) * ppmm - 0.5, 0).astype(np.float32)
+        board_albedo = cv2.remap(board, bx, by, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        self.albedo = np.where(in_board, board_albedo,
+                               np.where(hit, np.float32(holder.background_albedo), np.float32(0.0))).astype(np.float32)
+        self.albedo[self.in_sample] = 0.0
+        self._maps = {}
+
+    def texel_maps(self, texture_shape):
+        """cv2.remap maps (col, row) into a texture of `texture_shape` (h, w)."""
+        key = tuple(texture_shape)
+        if key not in self._maps:
+            h, w = key
+            sw, sh = self.sample_size_mm
+            self._maps[key] = ((self.sample_x_mm * np.float32(w / sw) - 0.5).astype(np.float32),
+                               (self.sample_y_mm * np.float32(h / sh) - 0.5).astype(np.float32))
+        return self._maps[key]
+
+    def irradiance_factor(self, light_dir, light_pos_m):
+        """LIGHT_IRRADIANCE-relative irradiance on the plane: scalar (distant) or (Hs, Ws) (point light)."""
+        if (light_dir is None) == (light_pos_m is None):
+            raise InputError("give exactly one of light_dir (distant light) and light_pos_m (point light)")
+        if light_dir is not None:
+            l = np.asarray(light_dir, dtype=np.float64)
+            n = np.linalg.norm(l)
+            if l.shape != (3,) or not np.isfinite(n) or n == 0:
+                raise InputError(f"light direction must be a non-zero 3-vector, got {light_dir}")
+            return max(float(l[2] / n), 0.0)
+        p = np.asarray(light_pos_m, dtype=np.float64)
+        if p.shape != (3,) or not np.all(np.isfinite(p)) or p[2] <= 0:
+            raise InputError(f"light position must be a 3-vector above the plane (z > 0), got {light_pos_m}")
+        to_light = p - self.points_m
+        r2 = np.einsum("...k,...k->...", to_light, to_light)
+        cos = to_light[..., 2] / np.sqrt(r2)
+        # Normalized to the irradiance the light gives the sample centre from its distance (inverse square law).
+        return (np.maximum(cos, 0.0) * (p @ p) / r2).astype(np.float32)
+
+    def render(self, texture, light_dir=None, light_pos_m=None):
+        texture = np.asarray(texture, dtype=np.float32)
+        if texture.ndim != 3 or texture.shape[2] != 3 or min(texture.shape[:2]) < 1:
+            raise InputError(f"sample texture must be (h, w, 3), got {texture.shape}")
+        if not np.all(np.isfinite(texture)) or np.any(texture < 0):
+            raise DataError("sample texture has NaN, infinite or negative radiance")
+        shade = self.irradiance_factor(light_dir, light_pos_m)
+        map_col, map_row = self.texel_maps(texture.shape[:2])
+        sample = cv2.remap(texture, map_col, map_row, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        lambert = self.albedo * np.float32(shade * LIGHT_IRRADIANCE / np.pi)
+        image = np.where(self.in_sample[..., None], sample, lambert[..., None])
+        if self.supersample == 1:
+            return image.astype(np.float32)
+        h, w = self.shape[0] // self.supersample, self.shape[1] // self.supersample
+        return cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA).astype(np.float32)
+
+
+def render_scene(camera, holder, sample_texture, light_dir=None, *, light_pos_m=None, supersample=2):
+    """Linear radiance image float32 (H, W, 3) of the holder as `camera` sees it.
+
+    Parameters
+    ----------
+    camera : CameraModel
+    holder : SampleHolder
+    sample_texture : float32 (h, w, 3)
+        Radiance of the sample's texels for this view and light (e.g. one
+        image of a measurement); texel (row, col) covers the sample area with
+        row 0 at the +y edge.
+    light_dir : (3,), optional
+        Direction towards a distant light (irradiance LIGHT_IRRADIANCE facing it).
+    light_pos_m : (3,), optional
+        Position of a point light instead, metres; its irradiance at the sample
+        centre equals that of a distant light from the same direction.
+    supersample : int
+        Rays per pixel along each axis, averaged (box filter).
+
+    The sample texture is used as given (it already holds the light); the
+    board and background are Lambertian and shaded here.
+    """
+    return _SceneGeometry(camera, holder, supersample).render(sample_texture, light_dir, light_pos_m)
+
+
+def _site_channels(shape, cfa):
+    """Colour index (H, W) of each Bayer site."""
+    pattern = np.array(CFA_PATTERNS[cfa]).reshape(2, 2)
+    return np.tile(pattern, (shape[0] // 2, shape[1] // 2))
+
+
+def expose(radiance_image, exposure_s, sensor, rng):
+    """Expose a radiance image (H, W, 3) for `exposure_s` seconds: a uint16 (H, W) Bayer mosaic.
+
+    Electrons = radiance * sensitivity * exposure * vignetting, Poisson
+    distributed and clipped at the full well; then Gaussian read noise, the
+    gain to digital numbers, the black level offset, rounding and clipping to
+    [0, white level].
+    """
+    image = np.asarray(radiance_image, dtype=np.float32)
+    if image.ndim != 3 or image.shape[2] != 3 or image.shape[0] % 2 or image.shape[1] % 2:
+        raise InputError(f"radiance image must be (H, W, 3) with even H and W, got {image.shape}")
+    if not np.all(np.isfinite(image)) or np.any(image < 0):
+        raise DataError("radiance image has NaN, infinite or negative values")
+    if not (np.isfinite(exposure_s) and exposure_s > 0):
+        raise InputError(f"exposure time must be positive seconds, got {exposure_s}")
+    h, w = image.shape[:2]
+    channels = _site_channels((h, w), sensor.cfa)
+    site = np.take_along_axis(image, channels[..., None], axis=2)[..., 0]
+    mean_e = site * (sensor.sensitivity * exposure_s) * _vignetting_map(h, w, sensor.vignetting)
+    electrons = np.minimum(rng.poisson(mean_e.astype(np.float64)), sensor.full_well_e)
+    electrons = electrons + rng.normal(0.0, sensor.read_noise_e, size=electrons.shape)
+    dn = np.rint(sensor.black_level + electrons * sensor.gain_dn_per_e)
+    return np.clip(dn, 0, sensor.white_level).astype(np.uint16)
+
+
+class SimulatedCamera:
+    """One dome camera: renders, exposes and writes a DNG each time the firmware fires it."""
+
+    def __init__(self, name, camera, sensor, holder, *, supersample=2):
+        self.name = str(name)
+        self.camera = camera
+        self.sensor = sensor
+        self.holder = holder
+        self.supersample = int(supersample)
+        self._geometry = None
+
+    def render(self, sample_texture, light_dir=None, *, light_pos_m=None):
+        """Radiance image (H, W, 3) as `render_scene` gives it; the ray geometry is computed once."""
+        if self._geometry is None:
+            self._geometry = _SceneGeometry(self.camera, self.holder, self.supersample)
+        return self._geometry.render(sample_texture, light_dir, light_pos_m)
+
+    def capture(self, sample_texture, light_dir, exposure_s, out_path, rng, *, light_pos_m=None, overwrite=False):
+        """Render, expose and write a DNG to `out_path` (atomically: a hidden temporary name, then rename)."""
+        mosaic = expose(self.render(sample_texture, light_dir, light_pos_m=light_pos_m), exposure_s, self.sensor, rng)
+        write_dng(out_path, mosaic, cfa=self.sensor.cfa, black_level=self.sensor.black_level,
+                  white_level=self.sensor.white_level, exposure_s=exposure_s,
+                  camera=f"btfdome simulated camera {self.name}", overwrite=overwrite)
