@@ -223,8 +223,9 @@ def fit_color_matrix(camera_rgb, reference_lab=COLORCHECKER24_LAB_D50, model="li
 
     Starts from the linear least-squares fit to the references' linear Rec.709
     values and minimizes the (weighted) mean Delta E 2000 in CIELAB D50, the
-    figure it is judged by: BFGS, then a Nelder-Mead polish (the mean of
-    Delta E has kinks where a patch's prediction clips at 0). Columns are
+    figure it is judged by: BFGS, then a Nelder-Mead polish. Predictions are
+    not clipped: the chart's cyan lies outside the Rec.709 gamut (its red is
+    negative), and linear data may carry that. Columns are
     scaled to unit mean magnitude first so all entries have similar size. `weights` (n,) >= 0 (0 drops a patch,
     e.g. a clipped one). Returns a `ColorFit` with Delta E for all patches.
     """
@@ -250,14 +251,14 @@ def fit_color_matrix(camera_rgb, reference_lab=COLORCHECKER24_LAB_D50, model="li
 
     def loss(x):
         pred = scaled @ x.reshape(start.shape).T
-        return float(np.sum(w * delta_e_2000(rec709_to_lab_d50(np.maximum(pred, 0.0)), ref)) / w.sum())
+        return float(np.sum(w * delta_e_2000(rec709_to_lab_d50(pred), ref)) / w.sum())
 
     best = minimize(loss, start.ravel(), method="BFGS")
     polished = minimize(loss, best.x, method="Nelder-Mead",
                         options={"xatol": _FIT_XTOL, "fatol": _FIT_FTOL, "maxiter": _FIT_MAXITER, "adaptive": True})
     x = min((start.ravel(), best.x, polished.x), key=loss)
     matrix = x.reshape(start.shape) / scale
-    delta_e = delta_e_2000(rec709_to_lab_d50(np.maximum(design @ matrix.T, 0.0)), ref)
+    delta_e = delta_e_2000(rec709_to_lab_d50(design @ matrix.T), ref)
     return ColorFit(model, matrix, delta_e)
 
 

@@ -1,0 +1,142 @@
+"""Lights: sphere fit, highlights, reflection, photometric stereo (fast vs reference), intensities, rays."""
+
+import cv2
+import numpy as np
+import pytest
+
+from acquisition.dome import dome1_geometry
+from acquisition.errors import DataError
+from calibration.lights import (
+    Circle,
+    angular_error_deg,
+    dome_light_directions,
+    fit_sphere_mask,
+    highlight_position,
+    light_intensities,
+    mirror_directions,
+    nearest_point_to_rays,
+    photometric_stereo,
+    photometric_stereo_reference,
+    sphere_normals,
+)
+
+CIRCLE_TOLERANCE_PX = 0.02
+HIGHLIGHT_TOLERANCE_PX = 0.05
+PS_TOLERANCE = 1e-9
+#: arccos near 1 turns rounding (1e-16) into ~1e-6 degrees
+SYNTHETIC_NORMAL_DEG = 1e-4
+INTENSITY_TOLERANCE = 1e-9
+#: Our reproduction of the README's naive method under our protocol (docs/calibration.md).
+NAIVE_MEAN_DEG = 5.40
+SUPERSAMPLE = 8
+
+
+def _disc(shape, cx, cy, r):
+    """An anti-aliased disc: each pixel's covered fraction by 8x8 supersampling."""
+    ys, xs = np.indices((shape[0] * SUPERSAMPLE, shape[1] * SUPERSAMPLE))
+    inside = (((xs + 0.5) / SUPERSAMPLE - 0.5 - cx) ** 2 + ((ys + 0.5) / SUPERSAMPLE - 0.5 - cy) ** 2) < r ** 2
+    return inside.reshape(shape[0], SUPERSAMPLE, shape[1], SUPERSAMPLE).mean(axis=(1, 3))
+
+
+def _random_lights(rng, n):
+    d = rng.normal(size=(n, 3)) * [0.5, 0.5, 0.2] + [0, 0, 1]
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def test_sphere_fit_is_subpixel(rng):
+    cx, cy, r = 61.3 + rng.random(), 47.8 + rng.random(), 30.0 + 5 * rng.random()
+    c = fit_sphere_mask((_disc((100, 130), cx, cy, r) * 255).astype(np.uint8))
+    assert abs(c.cx - cx) < CIRCLE_TOLERANCE_PX and abs(c.cy - cy) < CIRCLE_TOLERANCE_PX
+    assert abs(c.r - r) < CIRCLE_TOLERANCE_PX
+    with pytest.raises(DataError, match="empty"):
+        fit_sphere_mask(np.zeros((10, 10), np.uint8))
+
+
+def test_highlight_is_subpixel_even_when_clipped(rng):
+    x0, y0 = 40.0 + rng.random(), 30.0 + rng.random()
+    ys, xs = np.indices((64, 80))
+    spot = np.exp(-((xs - x0) ** 2 + (ys - y0) ** 2) / (2 * 2.0 ** 2))
+    mask = np.ones_like(spot, bool)
+    for clip in (1.0, 0.6):
+        x, y = highlight_position(np.minimum(spot, clip), mask)
+        assert abs(x - x0) < HIGHLIGHT_TOLERANCE_PX and abs(y - y0) < HIGHLIGHT_TOLERANCE_PX
+
+
+def test_reflection_orthographic_and_perspective(rng):
+    circle = Circle(100.0, 80.0, 40.0)
+    lights = _random_lights(rng, 6)
+    # orthographic: the highlight's normal is the half vector of light and view (0, 0, 1)
+    half = lights + [0, 0, 1]
+    half /= np.linalg.norm(half, axis=1, keepdims=True)
+    highlights = np.stack([circle.cx + circle.r * half[:, 0], circle.cy - circle.r * half[:, 1]], axis=1)
+    np.testing.assert_allclose(mirror_directions(highlights, circle), lights, atol=1e-12)
+    # a very long focal length is orthographic in the limit
+    k = np.array([[1e7, 0, circle.cx], [0, 1e7, circle.cy], [0, 0, 1.0]])
+    np.testing.assert_allclose(mirror_directions(highlights, circle, k), lights, atol=1e-4)
+    short = mirror_directions(highlights + 30, Circle(130.0, 110.0, 40.0), k * [[1e-4], [1e-4], [1]])
+    np.testing.assert_allclose(np.linalg.norm(short, axis=1), 1.0, atol=1e-12)
+
+
+def test_photometric_stereo_matches_reference_and_recovers_a_lambertian_sphere(rng):
+    circle = Circle(30.0, 25.0, 20.0)
+    normals, inside = sphere_normals(circle, (52, 61))
+    lights = _random_lights(rng, 8)
+    intensities = rng.uniform(0.5, 1.5, size=8)
+    albedo = 0.7
+    images = albedo * intensities[:, None, None] * np.clip(np.einsum("hwc,nc->nhw", normals, lights), 0, None)
+    images = np.where(inside, images, 0.0)
+    fast = photometric_stereo(images, lights, inside, intensities, low=1e-3, high=2.0)
+    ref = photometric_stereo_reference(images, lights, inside, intensities, low=1e-3, high=2.0)
+    np.testing.assert_allclose(fast[0], ref[0], atol=PS_TOLERANCE, equal_nan=True)
+    np.testing.assert_allclose(fast[1], ref[1], atol=PS_TOLERANCE, equal_nan=True)
+    err = angular_error_deg(fast[0], normals)[inside]
+    assert np.nanmax(err) < SYNTHETIC_NORMAL_DEG and np.mean(np.isfinite(err)) > 0.9
+    got = light_intensities(images, lights, circle, low=1e-3, high=2.0)
+    np.testing.assert_allclose(got, intensities / intensities.mean(), rtol=INTENSITY_TOLERANCE)
+    # random values: every pixel uses its own subset of lights
+    noisy, dirs = rng.random((5, 12, 14)), _random_lights(rng, 5)
+    m = rng.random((12, 14)) > 0.2
+    a = photometric_stereo(noisy, dirs, m, low=0.2, high=0.9)
+    b = photometric_stereo_reference(noisy, dirs, m, low=0.2, high=0.9)
+    np.testing.assert_allclose(a[0], b[0], atol=PS_TOLERANCE, equal_nan=True)
+    assert np.isnan(a[0][~m]).all() and np.isfinite(a[0][m]).any() and np.isnan(a[0][m]).any()
+
+
+def test_rays_and_dome_directions(rng):
+    point = rng.normal(size=3)
+    origins = rng.normal(size=(5, 3))
+    directions = point - origins
+    found, distances = nearest_point_to_rays(origins, directions)
+    np.testing.assert_allclose(found, point, atol=1e-9)
+    np.testing.assert_allclose(distances, 0.0, atol=1e-9)
+    with pytest.raises(DataError, match="parallel"):
+        nearest_point_to_rays(origins, np.tile([0.0, 0.0, 1.0], (5, 1)))
+    geometry = dome1_geometry()
+    at_centre = dome_light_directions(geometry.light_positions, np.zeros(3))
+    np.testing.assert_allclose(at_centre, geometry.light_positions / geometry.radius_m, atol=1e-12)
+    off = dome_light_directions(geometry.light_positions, np.array([[0.05, 0.0, 0.0]]))
+    assert off.shape == (1, len(geometry.light_positions), 3)
+    assert np.all(angular_error_deg(off[0], at_centre) < 5.0)
+
+
+def _read(path):
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED).astype(np.float64) / 255.0
+    return img.mean(axis=2) if img.ndim == 3 else img
+
+
+def test_real_spheres_photometric_stereo(realdata):
+    chrome_mask = _read(realdata / "chrome-sphere" / "chrome.mask.png")
+    circle = fit_sphere_mask(chrome_mask)
+    inside = chrome_mask >= 0.5
+    highlights = [highlight_position(_read(realdata / "chrome-sphere" / f"chrome.{i}.png"), inside) for i in range(12)]
+    lights = mirror_directions(np.array(highlights), circle)
+    assert np.all(lights[:, 2] > 0.5)
+    gray_mask = _read(realdata / "gray-sphere" / "gray.mask.png")
+    gray_circle = fit_sphere_mask(gray_mask)
+    images = np.stack([_read(realdata / "gray-sphere" / f"gray.{i}.png") for i in range(12)])
+    truth, visible = sphere_normals(gray_circle, gray_mask.shape)
+    sel = visible & (gray_mask >= 0.5)
+    intensities = light_intensities(images, lights, gray_circle, sel)
+    normals, _ = photometric_stereo(images, lights, sel, intensities)
+    err = angular_error_deg(normals, truth)[sel]
+    assert np.nanmean(err) < NAIVE_MEAN_DEG
