@@ -34,7 +34,7 @@ def _peak_rss_mb():
 
 def _distributed_compress(m, b):
     """Compress on a fresh 2-worker LocalCluster; returns seconds, client RSS, worker RSS list, stats."""
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
                       memory_limit=WORKER_MEMORY_LIMIT) as cluster, Client(cluster) as client:
         seconds, rss, stats = run_btfdome("compress", m, "--components", 64, "--scheduler",
                                           cluster.scheduler_address, "--out", b, "--overwrite")
