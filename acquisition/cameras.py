@@ -19,7 +19,8 @@ __all__ = ["Camera", "HotFolderCamera", "CorruptFile", "camera_folder", "DEFAULT
 
 #: How long a camera may take to deliver its file after the trigger returned.
 DEFAULT_FILE_TIMEOUT_S = 20.0
-#: A file counts as complete once its size and time stamp are unchanged for this long.
+#: A file counts as complete once its size and time stamp are unchanged for this long (observed
+#: by polling, or read from its modification time when it was last written that long ago).
 SETTLE_S = 0.02
 POLL_S = 0.005
 #: Names tethering programs use while a file is still being written.
@@ -92,7 +93,9 @@ class HotFolderCamera(Camera):
                 first = seen.setdefault(path, (signature, now))
                 if first[0] != signature:
                     seen[path] = (signature, now)
-                elif now - first[1] >= SETTLE_S and stat.st_size > 0:
+                    continue
+                quiet_since = max(now - first[1], time.time() - stat.st_mtime_ns / 1e9)
+                if quiet_since >= SETTLE_S and stat.st_size > 0:
                     try:
                         self._verify(path)
                     except FormatError as e:
