@@ -24,6 +24,7 @@ __all__ = [
     "photometric_stereo_reference",
     "light_intensities",
     "angular_error_deg",
+    "matte_sphere_check",
     "nearest_point_to_rays",
     "dome_light_directions",
 ]
@@ -243,6 +244,24 @@ def angular_error_deg(a, b):
     """Angle in degrees between unit vectors a and b (..., 3); NaN where either is NaN."""
     cos = np.sum(np.asarray(a, dtype=np.float64) * np.asarray(b, dtype=np.float64), axis=-1)
     return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def matte_sphere_check(images, directions, circle, mask, intensities=None):
+    """How well the lights explain a matte sphere: photometric-stereo normals vs the sphere's own.
+
+    images : (n, H, W) linear photos of a matte sphere, one per light; directions : (n, 3);
+    circle, mask : the sphere's outline and (H, W) bool mask; intensities : (n,) or None.
+    Returns {mean, median} angular error in degrees with `intensities`, and
+    {equal_intensities_mean, equal_intensities_median} with all lights equal.
+    """
+    truth, visible = sphere_normals(circle, np.asarray(mask).shape)
+    sel = visible & np.asarray(mask, dtype=bool)
+    out = {}
+    for key, inten in (("", intensities), ("equal_intensities_", None)):
+        normals, _ = photometric_stereo(images, directions, sel, inten)
+        err = angular_error_deg(normals, truth)[sel]
+        out[key + "mean"], out[key + "median"] = float(np.nanmean(err)), float(np.nanmedian(err))
+    return out
 
 
 def nearest_point_to_rays(origins, directions):

@@ -267,7 +267,7 @@ def _lights(args):
         centre = _undistort([[circle.cx, circle.cy]], camera)[0]
         directions = lights.mirror_directions(_undistort(highlights, camera),
                                               lights.Circle(centre[0], centre[1], circle.r), camera[0])
-    intensities = None
+    intensities = check = None
     if args.matte:
         if not args.matte_mask:
             raise InputError("--matte needs --matte-mask, the mask of the matte sphere")
@@ -275,24 +275,31 @@ def _lights(args):
         if len(matte) != len(files):
             raise InputError(f"{len(matte)} matte-sphere photos for {len(files)} lights; give one per light")
         matte_mask = _read(args.matte_mask, gray=True)
-        intensities = lights.light_intensities(np.stack(matte), directions, lights.fit_sphere_mask(matte_mask),
-                                               matte_mask >= lights.MASK_LEVEL * matte_mask.max())
+        matte_circle = lights.fit_sphere_mask(matte_mask)
+        matte_inside = matte_mask >= lights.MASK_LEVEL * matte_mask.max()
+        intensities = lights.light_intensities(np.stack(matte), directions, matte_circle, matte_inside)
+        check = lights.matte_sphere_check(np.stack(matte), directions, matte_circle, matte_inside, intensities)
     section = {
         "frame": "camera: x right, y up, z towards the camera",
         "projection": "orthographic" if camera is None else "perspective (camera section intrinsics)",
         "directions": directions, "intensities": intensities, "positions": None,
         "images": [f.name for f in files], "highlights_px": highlights,
         "sphere_px": {"cx": circle.cx, "cy": circle.cy, "r": circle.r},
+        "matte_check_deg": check,
     }
     update_calibration(out, "lights", section)
     theta = np.degrees(np.arccos(np.clip(directions[:, 2], -1, 1)))
     result = {"out": str(out), "directions": directions, "intensities": intensities,
-              "projection": section["projection"], "sphere_px": section["sphere_px"], "highlights_px": highlights}
+              "projection": section["projection"], "sphere_px": section["sphere_px"], "highlights_px": highlights,
+              "matte_check_deg": check}
     summary = (f"{out}: {len(files)} light directions ({section['projection']}), sphere at "
                f"({circle.cx:.2f}, {circle.cy:.2f}) px, radius {circle.r:.2f} px; angle from the view axis "
                f"{theta.min():.1f} .. {theta.max():.1f} deg")
     if intensities is not None:
-        summary += f"; relative intensities {intensities.min():.3f} .. {intensities.max():.3f}"
+        summary += (f"; relative intensities {intensities.min():.3f} .. {intensities.max():.3f}\n"
+                    f"  check: photometric stereo on the matte sphere gives normals {check['mean']:.2f} deg "
+                    f"(median {check['median']:.2f}) from the sphere's own; with equal intensities "
+                    f"{check['equal_intensities_mean']:.2f} (median {check['equal_intensities_median']:.2f})")
     return result, summary
 
 

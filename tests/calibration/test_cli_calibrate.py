@@ -73,6 +73,7 @@ def test_lights_with_matte_intensities(tmp_path, capsys, realdata):
                  "--sphere-mask", chrome / "chrome.mask.png", "--matte", *[gray / f"gray.{i}.png" for i in range(4)],
                  "--matte-mask", gray / "gray.mask.png", "--out", tmp_path / "c.json")
     assert len(r["intensities"]) == 4 and abs(np.mean(r["intensities"]) - 1) < 1e-9
+    assert 0 < r["matte_check_deg"]["median"] <= r["matte_check_deg"]["mean"] < 20
 
 
 def test_bad_input_exits_2_with_one_line(tmp_path, capsys, realdata):

@@ -13,6 +13,7 @@ from calibration.lights import (
     fit_sphere_mask,
     highlight_position,
     light_intensities,
+    matte_sphere_check,
     mirror_directions,
     nearest_point_to_rays,
     photometric_stereo,
@@ -26,8 +27,6 @@ PS_TOLERANCE = 1e-9
 #: arccos near 1 turns rounding (1e-16) into ~1e-6 degrees
 SYNTHETIC_NORMAL_DEG = 1e-4
 INTENSITY_TOLERANCE = 1e-9
-#: Our reproduction of the README's naive method under our protocol (docs/calibration.md).
-NAIVE_MEAN_DEG = 5.40
 SUPERSAMPLE = 8
 
 
@@ -124,19 +123,32 @@ def _read(path):
     return img.mean(axis=2) if img.ndim == 3 else img
 
 
+def _naive_directions(images, mask):
+    """The realdata README's naive method: mask centroid and area, centroid above 90% of the maximum."""
+    ys, xs = np.nonzero(mask)
+    cx, cy, r = xs.mean(), ys.mean(), np.sqrt(mask.sum() / np.pi)
+    out = []
+    for img in images:
+        img = img * mask
+        hy, hx = np.nonzero(img > 0.9 * img.max())
+        n = np.array([(hx.mean() - cx) / r, -(hy.mean() - cy) / r, 0.0])
+        n[2] = np.sqrt(1 - n[0] ** 2 - n[1] ** 2)
+        out.append(2 * n[2] * n - [0, 0, 1])
+    return np.array(out)
+
+
 def test_real_spheres_photometric_stereo(realdata):
     chrome_mask = _read(realdata / "chrome-sphere" / "chrome.mask.png")
     circle = fit_sphere_mask(chrome_mask)
     inside = chrome_mask >= 0.5
-    highlights = [highlight_position(_read(realdata / "chrome-sphere" / f"chrome.{i}.png"), inside) for i in range(12)]
-    lights = mirror_directions(np.array(highlights), circle)
+    photos = [_read(realdata / "chrome-sphere" / f"chrome.{i}.png") for i in range(12)]
+    lights = mirror_directions(np.array([highlight_position(p, inside) for p in photos]), circle)
     assert np.all(lights[:, 2] > 0.5)
     gray_mask = _read(realdata / "gray-sphere" / "gray.mask.png")
-    gray_circle = fit_sphere_mask(gray_mask)
+    gray_circle, sel = fit_sphere_mask(gray_mask), gray_mask >= 0.5
     images = np.stack([_read(realdata / "gray-sphere" / f"gray.{i}.png") for i in range(12)])
-    truth, visible = sphere_normals(gray_circle, gray_mask.shape)
-    sel = visible & (gray_mask >= 0.5)
     intensities = light_intensities(images, lights, gray_circle, sel)
-    normals, _ = photometric_stereo(images, lights, sel, intensities)
-    err = angular_error_deg(normals, truth)[sel]
-    assert np.nanmean(err) < NAIVE_MEAN_DEG
+    ours = matte_sphere_check(images, lights, gray_circle, sel, intensities)
+    naive = matte_sphere_check(images, _naive_directions(photos, inside), gray_circle, sel)
+    assert ours["mean"] < naive["equal_intensities_mean"] and ours["median"] < naive["equal_intensities_median"]
+    assert ours["equal_intensities_mean"] <= naive["equal_intensities_mean"]
