@@ -43,6 +43,8 @@ _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 50, 1e-1
 #: Board texture resolution relative to the camera's footprint: texels per supersampled pixel.
 _BOARD_TEXELS_PER_PIXEL = 2.0
 _MAX_BOARD_PX_PER_MM = 32.0
+#: Fewest board texture pixels across a marker (OpenCV draws a 4x4 marker with its border in 6 cells).
+_MIN_MARKER_PX = 24.0
 _UP_HINT = np.array([0.0, 1.0, 0.0])
 _UP_HINT_FALLBACK = np.array([0.0, 0.0, 1.0])
 #: |cos| between the optical axis and +y above which +y cannot serve as the "up" hint.
@@ -110,7 +112,8 @@ class CameraModel:
         """World directions (n, 3), unit length, of the rays through pixel coordinates (n, 2)."""
         uv = np.asarray(pixels, dtype=np.float64).reshape(-1, 1, 2)
         xy = cv2.undistortPoints(uv, self.K, self.distortion, criteria=_UNDISTORT_CRITERIA).reshape(-1, 2)
-        d = np.column_stack([xy, np.ones(len(xy))]) @ self.R
+        # [x, y, 1] @ R spelled out: a BLAS call on (n, 3) x (3, 3) is slower than three broadcasts.
+        d = xy[:, :1] * self.R[0] + xy[:, 1:] * self.R[1] + self.R[2]
         return d / np.linalg.norm(d, axis=1, keepdims=True)
 
     def plane_points(self, pixels):
@@ -347,7 +350,8 @@ class _SceneGeometry:
         self.sample_y_mm = np.where(self.in_sample, sh / 2.0 - y_mm, 0.0).astype(np.float32)
         self.sample_size_mm = (sw, sh)
         footprint_mm = 1000.0 * np.linalg.norm(camera.centre) / (camera.K[0, 0] * ss)
-        ppmm = min(_MAX_BOARD_PX_PER_MM, 2.0 ** np.ceil(np.log2(_BOARD_TEXELS_PER_PIXEL / footprint_mm)))
+        ppmm = 2.0 ** np.ceil(np.log2(max(_BOARD_TEXELS_PER_PIXEL / footprint_mm, _MIN_MARKER_PX / holder.marker_mm)))
+        ppmm = min(_MAX_BOARD_PX_PER_MM, ppmm)
         board = _board_albedo(holder, float(ppmm))
         bx = np.where(in_board, (x_mm + bw / 2.0) * ppmm - 0.5, 0).astype(np.float32)
         by = np.where(in_board, (bh / 2.0 - y_mm) * ppmm - 0.5, 0).astype(np.float32)
@@ -438,9 +442,10 @@ def expose(radiance_image, exposure_s, sensor, rng):
     """Expose a radiance image (H, W, 3) for `exposure_s` seconds: a uint16 (H, W) Bayer mosaic.
 
     Electrons = radiance * sensitivity * exposure * vignetting, Poisson
-    distributed and clipped at the full well; then Gaussian read noise, the
-    gain to digital numbers, the black level offset, rounding and clipping to
-    [0, white level].
+    distributed, plus Gaussian read noise; then the gain to digital numbers
+    (the full well maps to the white level), the black level offset,
+    rounding and clipping to [0, white level]. As in most cameras at base ISO
+    the converter clips, so saturated sites read exactly the white level.
     """
     image = np.asarray(radiance_image, dtype=np.float32)
     if image.ndim != 3 or image.shape[2] != 3 or image.shape[0] % 2 or image.shape[1] % 2:
@@ -453,8 +458,7 @@ def expose(radiance_image, exposure_s, sensor, rng):
     channels = _site_channels((h, w), sensor.cfa)
     site = np.take_along_axis(image, channels[..., None], axis=2)[..., 0]
     mean_e = site * (sensor.sensitivity * exposure_s) * _vignetting_map(h, w, sensor.vignetting)
-    electrons = np.minimum(rng.poisson(mean_e.astype(np.float64)), sensor.full_well_e)
-    electrons = electrons + rng.normal(0.0, sensor.read_noise_e, size=electrons.shape)
+    electrons = rng.poisson(mean_e.astype(np.float64)) + rng.normal(0.0, sensor.read_noise_e, size=mean_e.shape)
     dn = np.rint(sensor.black_level + electrons * sensor.gain_dn_per_e)
     return np.clip(dn, 0, sensor.white_level).astype(np.uint16)
 

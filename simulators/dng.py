@@ -38,6 +38,8 @@ _PHOTOMETRIC_CFA = 32803
 _ILLUMINANT_D65 = 21
 _MATRIX_DENOMINATOR = 1_000_000
 _U32_MAX = 2**32 - 1
+#: LibRaw refuses raw images narrower or lower than this.
+_MIN_SIZE = 22
 
 
 def _rational(value):
@@ -59,8 +61,8 @@ def _check(mosaic, cfa, black_level, white_level, exposure_s, color_matrix, as_s
     mosaic = np.asarray(mosaic)
     if mosaic.dtype != np.uint16 or mosaic.ndim != 2:
         raise InputError(f"write_dng wants a uint16 (H, W) mosaic, got {mosaic.dtype} {mosaic.shape}")
-    if mosaic.shape[0] < 2 or mosaic.shape[1] < 2 or mosaic.shape[0] % 2 or mosaic.shape[1] % 2:
-        raise InputError(f"a Bayer mosaic needs even height and width >= 2, got {mosaic.shape}")
+    if min(mosaic.shape) < _MIN_SIZE or mosaic.shape[0] % 2 or mosaic.shape[1] % 2:
+        raise InputError(f"a DNG mosaic needs even height and width of at least {_MIN_SIZE}, got {mosaic.shape}")
     if cfa not in CFA_PATTERNS:
         raise InputError(f"unknown CFA pattern '{cfa}'; choose one of {', '.join(CFA_PATTERNS)}")
     if not (0 <= black_level < white_level <= 65535):
@@ -89,7 +91,8 @@ def write_dng(path, mosaic, *, cfa="RGGB", black_level, white_level, exposure_s,
         `os.replace`, by `acquisition.storage.atomic_output`). An existing
         file is replaced only with `overwrite`.
     mosaic : uint16 (H, W)
-        Raw sensor values in digital numbers, H and W even.
+        Raw sensor values in digital numbers, H and W even and at least 22
+        (LibRaw's smallest raw).
     cfa : str
         Colour of the top-left 2x2 sites, one of `CFA_PATTERNS`.
     black_level, white_level : int
