@@ -1,0 +1,133 @@
+"""Rectify a photograph onto the sample's texel grid, with per-texel directions and validity.
+
+Each texel is the average over s x s sub-texel samples, each interpolated
+bilinearly in the (distorted) photograph, with s chosen from the photograph's
+pixels per texel: when the photo has more pixels than texels, a texel is the
+mean over the pixels it covers (area anti-aliasing); when it has fewer, it is
+a bilinear interpolation. (OpenCV's remap quantizes sample positions to 1/32
+pixel; `rectify_reference` interpolates exactly.) A texel is valid when every one of its samples lies
+inside the photograph, in front of the camera, and on no invalid pixel
+(saturated, masked).
+"""
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from acquisition.errors import InputError
+
+__all__ = ["Rectified", "rectify", "rectify_reference", "pixels_per_texel", "supersampling", "view_directions",
+           "light_directions", "MAX_SUPERSAMPLE"]
+
+#: Sub-texel samples per axis are capped (a texel of more than 16 x 16 pixels is still averaged on 16 x 16).
+MAX_SUPERSAMPLE = 16
+
+
+@dataclass(frozen=True)
+class Rectified:
+    """values float32 (rows, cols, C); valid bool (rows, cols)."""
+
+    values: np.ndarray
+    valid: np.ndarray
+
+
+def pixels_per_texel(camera, grid):
+    """The largest image-space length (pixels) of one texel edge anywhere on the grid."""
+    corners = grid.points(1)[[0, 0, -1, -1], [0, -1, 0, -1]]
+    pitch = grid.pitch_mm / 1000.0
+    ends = camera.project(np.concatenate([corners, corners + [pitch, 0, 0], corners + [0, pitch, 0]]))
+    base = ends[:4]
+    return float(max(np.linalg.norm(ends[4:8] - base, axis=1).max(), np.linalg.norm(ends[8:] - base, axis=1).max()))
+
+
+def supersampling(camera, grid):
+    """Sub-texel samples per axis: about two per photo pixel a texel spans, at least 1."""
+    return int(np.clip(np.ceil(pixels_per_texel(camera, grid)), 1, MAX_SUPERSAMPLE))
+
+
+def _maps(camera, grid, s):
+    points = grid.points(s)
+    uv = camera.project(points).astype(np.float32)
+    in_front = camera.depth(points) > 0
+    w, h = camera.size
+    inside = in_front & (uv[..., 0] >= 0) & (uv[..., 0] <= w - 1) & (uv[..., 1] >= 0) & (uv[..., 1] <= h - 1)
+    return uv, inside
+
+
+def _box(values, s):
+    """Mean over s x s blocks of (rows*s, cols*s, ...)."""
+    if s == 1:
+        return values
+    r, c = values.shape[0] // s, values.shape[1] // s
+    return values.reshape(r, s, c, s, *values.shape[2:]).mean(axis=(1, 3))
+
+
+def _check_image(image, camera, invalid):
+    image = np.asarray(image, dtype=np.float32)
+    if image.ndim == 2:
+        image = image[..., None]
+    if image.ndim != 3 or (image.shape[1], image.shape[0]) != camera.size:
+        raise InputError(f"photo of {image.shape[1::-1] if image.ndim >= 2 else image.shape} pixels does not match "
+                         f"the calibrated camera's {camera.size[0]}x{camera.size[1]}")
+    if invalid is None:
+        invalid = np.zeros(image.shape[:2], bool)
+    invalid = np.asarray(invalid, bool)
+    if invalid.shape != image.shape[:2]:
+        raise InputError(f"invalid-pixel mask {invalid.shape} does not match the photo {image.shape[:2]}")
+    return image, invalid
+
+
+def rectify(image, camera, grid, *, invalid=None, supersample=None):
+    """Map a photo (H, W[, C]) taken by `camera` onto `grid`; `invalid` (H, W) marks unusable pixels."""
+    image, invalid = _check_image(image, camera, invalid)
+    s = supersampling(camera, grid) if supersample is None else int(supersample)
+    uv, inside = _maps(camera, grid, s)
+    channels = [cv2.remap(image[..., c], uv[..., 0], uv[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+                for c in range(image.shape[2])]
+    samples = np.stack(channels, axis=-1)
+    bad = cv2.remap(invalid.astype(np.float32), uv[..., 0], uv[..., 1], cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_REPLICATE) > 0
+    ok = inside & ~bad
+    values = _box(samples, s).astype(np.float32)
+    valid = _box(ok.astype(np.float32), s) == 1.0
+    return Rectified(values, valid)
+
+
+def rectify_reference(image, camera, grid, *, invalid=None, supersample=1):
+    """Plain numpy version of `rectify` (own bilinear interpolation), the reference for tests."""
+    image, invalid = _check_image(image, camera, invalid)
+    s = int(supersample)
+    uv, inside = _maps(camera, grid, s)
+    u = np.clip(uv[..., 0].astype(np.float64), 0, camera.size[0] - 1)
+    v = np.clip(uv[..., 1].astype(np.float64), 0, camera.size[1] - 1)
+    u0 = np.minimum(np.floor(u).astype(int), camera.size[0] - 2)
+    v0 = np.minimum(np.floor(v).astype(int), camera.size[1] - 2)
+    fu, fv = (u - u0)[..., None], (v - v0)[..., None]
+    samples = ((1 - fu) * (1 - fv) * image[v0, u0] + fu * (1 - fv) * image[v0, u0 + 1]
+               + (1 - fu) * fv * image[v0 + 1, u0] + fu * fv * image[v0 + 1, u0 + 1])
+    weights = ((1 - fu) * (1 - fv), fu * (1 - fv), (1 - fu) * fv, fu * fv)
+    neighbours = (invalid[v0, u0], invalid[v0, u0 + 1], invalid[v0 + 1, u0], invalid[v0 + 1, u0 + 1])
+    bad = np.zeros(u.shape, bool)
+    for weight, flag in zip(weights, neighbours):
+        bad |= flag & (weight[..., 0] > 0)
+    ok = inside & ~bad
+    return Rectified(_box(samples, s).astype(np.float32), _box(ok.astype(np.float32), s) == 1.0)
+
+
+def view_directions(camera, grid):
+    """Unit vectors (rows, cols, 3) from each texel centre towards the camera centre."""
+    d = camera.centre - grid.points(1)
+    return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+
+def light_directions(grid, *, direction=None, position_m=None):
+    """Unit vectors (rows, cols, 3) towards a distant light `direction` (3,) or a point light at `position_m`."""
+    if (direction is None) == (position_m is None):
+        raise InputError("give exactly one of a light direction and a light position")
+    if direction is not None:
+        d = np.asarray(direction, dtype=np.float64)
+        d = d / np.linalg.norm(d)
+        return np.broadcast_to(d, grid.shape + (3,)).copy()
+    d = np.asarray(position_m, dtype=np.float64) - grid.points(1)
+    return d / np.linalg.norm(d, axis=-1, keepdims=True)

@@ -1,0 +1,101 @@
+"""Rectification against the simulator's known cameras, and against the numpy reference."""
+
+import numpy as np
+import pytest
+
+from acquisition.dome import dome1_geometry, from_theta_phi
+from acquisition.errors import InputError
+from reprojection.geometry import PinholeCamera, TexelGrid, board_to_world, camera_from_board_pose
+from reprojection.rectify import light_directions, rectify, rectify_reference, supersampling, view_directions
+from simulators.camera import SampleHolder, dome_cameras, render_scene
+
+#: Smooth textures survive render + rectify up to interpolation blur: relative RMS error.
+ROUND_TRIP_RTOL = 0.03
+#: OpenCV remap quantizes positions to 1/32 px; against the exact reference, relative to the value range.
+REFERENCE_ATOL = 0.01
+MASK_AGREEMENT = 0.99
+
+
+def _smooth_texture(rng, shape):
+    import cv2
+    t = rng.random((shape[0] // 4, shape[1] // 4, 3)).astype(np.float32)
+    return 0.2 + 0.6 * cv2.resize(t, shape[::-1], interpolation=cv2.INTER_CUBIC).clip(0, 1)
+
+
+def _camera(model):
+    return PinholeCamera((model.width, model.height), model.K, model.distortion, model.R, model.t)
+
+
+@pytest.mark.parametrize("theta, size", [(0, (320, 240)), (30, (320, 240)), (60, (640, 480))])
+def test_render_then_rectify_gives_the_texture_back(rng, theta, size):
+    holder = SampleHolder(sample_size_mm=(48.0, 48.0), squares=(8, 8), square_mm=8.0, marker_mm=6.0)
+    view = from_theta_phi(theta, 40)
+    model = dome_cameras(dome1_geometry(), view[None], width=size[0], height=size[1], holder=holder)[0]
+    texture = _smooth_texture(rng, (48, 48))
+    image = render_scene(model, holder, texture, from_theta_phi(0, 0), supersample=4)
+    grid = TexelGrid(48, 48, 1.0)
+    result = rectify(image, _camera(model), grid)
+    assert result.valid.all()
+    inner = (slice(2, -2), slice(2, -2))  # edge texels mix with the board
+    err = np.sqrt(np.mean((result.values[inner] - texture[inner]) ** 2)) / texture.mean()
+    assert err < ROUND_TRIP_RTOL
+
+
+def test_matches_the_numpy_reference(rng):
+    model = dome_cameras(dome1_geometry(), from_theta_phi(45, 120)[None], width=200, height=150)[0]
+    camera = _camera(model)
+    image = rng.random((150, 200, 3)).astype(np.float32)
+    invalid = rng.random((150, 200)) < 0.01
+    grid = TexelGrid(30, 40, 1.5)
+    for s in (1, 3):
+        fast = rectify(image, camera, grid, invalid=invalid, supersample=s)
+        ref = rectify_reference(image, camera, grid, invalid=invalid, supersample=s)
+        both = fast.valid & ref.valid
+        assert np.abs(fast.values[both] - ref.values[both]).max() < REFERENCE_ATOL
+        assert np.mean(fast.valid == ref.valid) > MASK_AGREEMENT
+
+
+def test_texels_outside_the_photo_are_invalid():
+    model = dome_cameras(dome1_geometry(), from_theta_phi(0, 0)[None], width=64, height=48)[0]
+    grid = TexelGrid(200, 200, 2.0)  # 40 cm: far larger than the view
+    result = rectify(np.ones((48, 64, 3), np.float32), _camera(model), grid)
+    assert result.valid[100, 100] and not result.valid[0, 0] and not result.valid.all()
+
+
+def test_supersampling_follows_the_pixels_per_texel():
+    model = dome_cameras(dome1_geometry(), from_theta_phi(0, 0)[None], width=640, height=480)[0]
+    camera = _camera(model)
+    assert supersampling(camera, TexelGrid(10, 10, 0.1)) == 1  # texels smaller than pixels
+    assert supersampling(camera, TexelGrid(10, 10, 5.0)) > 2
+
+
+def test_board_pose_convention_matches_the_simulator():
+    holder = SampleHolder()
+    model = dome_cameras(dome1_geometry(), from_theta_phi(37.5, 200)[None], width=320, height=240)[0]
+    R_bw, t_bw = board_to_world(holder.board_size_mm)
+    sim_R, sim_t = holder.board_to_world()
+    np.testing.assert_allclose(R_bw, sim_R)
+    np.testing.assert_allclose(t_bw, sim_t)
+    R_board, t_board = model.R @ R_bw, model.R @ t_bw + model.t
+    camera = camera_from_board_pose((320, 240), model.K, model.distortion, R_board, t_board, holder.board_size_mm)
+    np.testing.assert_allclose(camera.R, model.R, atol=1e-12)
+    np.testing.assert_allclose(camera.t, model.t, atol=1e-12)
+
+
+def test_directions():
+    model = dome_cameras(dome1_geometry(), from_theta_phi(30, 90)[None], width=320, height=240)[0]
+    grid = TexelGrid(20, 20, 2.0)
+    views = view_directions(_camera(model), grid)
+    np.testing.assert_allclose(np.linalg.norm(views, axis=-1), 1)
+    centre_view = views[9:11, 9:11].mean(axis=(0, 1))
+    assert np.degrees(np.arccos(centre_view @ from_theta_phi(30, 90))) < 0.5
+    lights = light_directions(grid, position_m=[0, 0, 1.0])
+    assert lights[0, 0, 0] > 0 and lights[-1, -1, 0] < 0  # towards the centre from either corner
+    with pytest.raises(InputError):
+        light_directions(grid)
+
+
+def test_photo_size_must_match_the_camera():
+    model = dome_cameras(dome1_geometry(), from_theta_phi(0, 0)[None], width=64, height=48)[0]
+    with pytest.raises(InputError, match="does not match"):
+        rectify(np.ones((50, 64, 3)), _camera(model), TexelGrid(4, 4, 1.0))
