@@ -30,6 +30,7 @@ import math
 import re
 import struct
 from pathlib import Path
+from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
@@ -81,11 +82,12 @@ _BAND_VALUES = 1 << 20
 class _Reader:
     """Sequential little-endian reads that turn a short read into a FormatError naming the file."""
 
-    def __init__(self, f, path):
-        self.f, self.path = f, path
+    def __init__(self, f, path, size):
+        self.f, self.path, self.size = f, path, size
 
     def take(self, n, what):
-        data = self.f.read(n)
+        # Checked before reading, so that a damaged length field cannot ask for gigabytes.
+        data = self.f.read(n) if self.f.tell() + n <= self.size else b""
         if len(data) != n:
             raise FormatError(f"{self.path}: file is truncated (ends inside the {what}); "
                               "the download or copy is incomplete")
@@ -189,7 +191,7 @@ class UBO2014File:
             raise InputError(f"{self.path}: no such file")
         size = self.path.stat().st_size
         with open(self.path, "rb") as f:
-            r = _Reader(f, self.path)
+            r = _Reader(f, self.path, size)
             self._read_signature(r)
             self._read_header(r)
             self.channels = [self._read_channel(r, c, size) for c in range(3)]
@@ -403,7 +405,8 @@ def export_ubo2014(btf, out, *, dtype="half", overwrite=False, progress=True):
     np_dtype = _SCALARS[scalar]
     nv, nl, _, k = btf.U.shape
     H, W = btf.height, btf.width
-    xml = f'<btfdome version="{__version__}" eps="{btf.eps!r}" color_space="{btf.color_space}"/>'.encode()
+    xml = (f'<btfdome version={quoteattr(__version__)} eps="{btf.eps!r}" '
+           f'color_space={quoteattr(btf.color_space or "")}/>').encode()
     header = bytearray(SIGNATURE)
     header += _meta_header(btf, xml, [b"R", b"G", b"B"])
     header += struct.pack("<I", nv)

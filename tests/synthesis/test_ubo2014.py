@@ -284,6 +284,10 @@ def test_truncated_foreign_and_unsupported_files_exit_2_with_one_line(tmp_path, 
     for cut in (len(good) - 10, 2000, 300, 12):
         (tmp_path / "cut.btf").write_bytes(good[:cut])
         assert "truncated" in _cli_error(capsys, "import", tmp_path / "cut.btf", "--out", tmp_path / "o.btf")
+    xml_length_at = 10 + 8 + 3 * 80 + 4 + 12 + 4  # after signature, size, version, strings, ppmm, scale, cosine
+    damaged = good[:xml_length_at] + struct.pack("<I", 0xFFFFFFF0) + good[xml_length_at + 4:]
+    (tmp_path / "damaged.btf").write_bytes(damaged)
+    assert "truncated" in _cli_error(capsys, "import", tmp_path / "damaged.btf", "--out", tmp_path / "o.btf")
     (tmp_path / "foreign.btf").write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(100))
     assert "not a UBO2014 DFMF file" in _cli_error(capsys, "import", tmp_path / "foreign.btf", "--out", tmp_path / "o.btf")
     (tmp_path / "fmf.btf").write_bytes(b"!FMF12FCER" + bytes(100))
