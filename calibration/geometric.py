@@ -224,6 +224,14 @@ def _robust_sigma(values):
 
 
 def _fit(detections, size, with_std=False):
+    try:
+        return _fit_opencv(detections, size, with_std)
+    except cv2.error as e:
+        raise DataError(f"camera calibration failed on these views ({e.err}); "
+                        "take more photos with the board at different angles") from e
+
+
+def _fit_opencv(detections, size, with_std):
     objs = [d.object_points for d in detections]
     imgs = [d.image_points.reshape(-1, 1, 2) for d in detections]
     if with_std:
