@@ -97,24 +97,29 @@ def _remote_tile(opener, path, eps, fn, index, t, *shared):
 
 
 def _read(i, L):
+    """The tile's log matrix itself (the exact method gathers them)."""
     return L
 
 
 def _sketch(i, L, seed, width):
+    """L @ Omega_i (rows, width), Omega_i Gaussian from (seed, tile index): the same on any worker."""
     omega = np.random.default_rng([seed, i]).standard_normal((L.shape[1], width), dtype=np.float32)
     return (L @ omega).astype(np.float64)
 
 
 def _power(i, L, q32):
+    """L L^T Q (rows, width): this tile's share of a power iteration."""
     return (L @ (L.T @ q32)).astype(np.float64)
 
 
 def _gram(i, L, q32):
+    """B B^T (width, width) with B = Q^T L: this tile's share of the projected Gram matrix."""
     b = (q32.T @ L).astype(np.float64)
     return b @ b.T
 
 
 def _project(i, L, u32):
+    """U^T L (k, h * w): the tile's eigen-texture values."""
     return u32.T @ L
 
 
