@@ -9,6 +9,7 @@ import numpy as np
 from acquisition.errors import DataError, FormatError, InputError
 from acquisition.images import read_exr
 from acquisition.progress import progress_bar
+from acquisition.raw import decode_linear
 from acquisition.storage import check_output_path
 from calibration import color as color_cal
 from calibration import geometric, lights
@@ -199,9 +200,6 @@ def _camera(args):
 
 def _color(args):
     out = _check_out(args.out)
-    # imported here: only this kind decodes RAW files, and the other kinds must work without LibRaw's stack
-    from acquisition.raw import decode_linear
-
     raw = decode_linear(args.raw)
     cal = color_cal.calibrate_color(raw.rgb, args.model, raw.saturated)
     fit = cal.fit

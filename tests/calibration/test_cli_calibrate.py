@@ -48,7 +48,6 @@ def test_camera_color_lights_pose_build_one_file(tmp_path, capsys, realdata):
     d = np.array(lights["directions"])
     assert d.shape == (3, 3) and np.allclose(np.linalg.norm(d, axis=1), 1.0)
     assert lights["projection"] == "orthographic", "the camera section is of another image size"
-    pytest.importorskip("acquisition.raw")
     color = run_json(capsys, "calibrate", "color", realdata / "raw" / "colorchart.dng", "--out", out)
     assert len(color["delta_e"]) == 24 and color["delta_e_mean"] < 3.11
     photo = realdata / "charuco-lifecam-480" / sorted(p.name for p in (realdata / "charuco-lifecam-480").iterdir())[0]

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from acquisition.raw import decode_linear
 from calibration.color import (
     COLORCHECKER24_LAB_D50,
     apply_color_matrix,
@@ -99,8 +100,7 @@ def test_fit_recovers_a_known_matrix(rng, model):
 
 
 def test_real_chart_beats_plain_ccm(realdata):
-    raw = pytest.importorskip("acquisition.raw")
-    image = raw.decode_linear(realdata / "raw" / "colorchart.dng")
+    image = decode_linear(realdata / "raw" / "colorchart.dng")
     cal = calibrate_color(image.rgb, saturated=image.saturated)
     assert cal.outlines.shape == (24, 4, 2)
     for model, reference in REFERENCE_DE.items():
