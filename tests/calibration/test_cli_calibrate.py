@@ -5,7 +5,6 @@ import shutil
 
 import cv2
 import numpy as np
-import pytest
 
 from calibration.calibfile import load_calibration, update_calibration
 from pipeline.cli import main
