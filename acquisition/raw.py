@@ -28,7 +28,7 @@ _OUTPUT_MAX = 65535.0
 _EXPOSURE_TIME_TAG = 33434
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class RawImage:
     """One decoded RAW photograph.
 
