@@ -7,7 +7,7 @@ worker processes with 1 thread each (`btfdome compress --scheduler`). Reports
 wall time, seconds per GB, peak resident memory of the compressing process
 and of each worker (target: at most 2 GB each), and how closely the two
 runs' singular values agree. Each measurement is deleted before the next.
-Usage: python benchmarks/compress_scaling.py [--out DIR] [--sizes 544,1088,2176] [--local-only]
+Usage: python benchmarks/compress_scaling.py [--out DIR] [--sizes 544,1088,2176] [--executors local,distributed]
 """
 
 import argparse
@@ -47,8 +47,12 @@ def main():
     ap.add_argument("--out", default=None, help="scratch folder (default: a temporary one)")
     ap.add_argument("--sizes", default="544,1088,2176", help="square sizes in texels, comma-separated")
     ap.add_argument("--sampling", default="dome1-25")
-    ap.add_argument("--local-only", action="store_true", help="skip the distributed runs")
+    ap.add_argument("--executors", default="local,distributed",
+                    help="which runs to make per size: local (threads), distributed (LocalCluster), or both")
     args = ap.parse_args()
+    executors = set(args.executors.split(","))
+    if executors - {"local", "distributed"}:
+        ap.error(f"--executors takes local, distributed or both, not '{args.executors}'")
     scratch = scratch_folder(args.out)
     headers = ["texels", "GB on disk", "executor", "seconds", "s per GB", "peak RSS MB (process)",
                "peak RSS MB per worker", f"<= {TARGET_RSS_MB:.0f} MB", "singular values rel. diff"]
@@ -60,19 +64,23 @@ def main():
                                      args.sampling, "--out", m, "--overwrite")
         gb = du_bytes(m) / 1e9
         print(f"{size}x{size}: rendered {gb:.2f} GB on disk in {render_s:.0f} s", flush=True)
-        local_s, local_rss, local = run_btfdome("compress", m, "--components", 64, "--out", b, "--overwrite")
-        ok = "yes" if local_rss <= TARGET_RSS_MB else "NO"
-        rows.append([f"{size}x{size}", f"{gb:.2f}", local["executor"], f"{local_s:.0f}", f"{local_s / gb:.1f}",
-                     f"{local_rss:.0f}", "", ok, ""])
-        print(table(headers, rows[-1:]), flush=True)
-        if not args.local_only:
+        local = None
+        if "local" in executors:
+            local_s, local_rss, local = run_btfdome("compress", m, "--components", 64, "--out", b, "--overwrite")
+            ok = "yes" if local_rss <= TARGET_RSS_MB else "NO"
+            rows.append([f"{size}x{size}", f"{gb:.2f}", local["executor"], f"{local_s:.0f}", f"{local_s / gb:.1f}",
+                         f"{local_rss:.0f}", "", ok, ""])
+            print(table(headers, rows[-1:]), flush=True)
+        if "distributed" in executors:
             dist_s, dist_rss, workers, dist = _distributed_compress(m, b)
-            s_local, s_dist = np.array(local["singular_values"]), np.array(dist["singular_values"])
-            diff = float(np.abs(s_dist - s_local).max() / s_local[0])
+            diff = ""
+            if local is not None:
+                s_local, s_dist = np.array(local["singular_values"]), np.array(dist["singular_values"])
+                diff = f"{float(np.abs(s_dist - s_local).max() / s_local[0]):.1e}"
             ok = "yes" if max(workers + [dist_rss]) <= TARGET_RSS_MB else "NO"
             rows.append([f"{size}x{size}", f"{gb:.2f}", "dask.distributed, 2 workers x 1 thread", f"{dist_s:.0f}",
                          f"{dist_s / gb:.1f}", f"{dist_rss:.0f}", " / ".join(f"{w:.0f}" for w in workers), ok,
-                         f"{diff:.1e}"])
+                         diff])
             print(table(headers, rows[-1:]), flush=True)
         shutil.rmtree(m, ignore_errors=True)
         shutil.rmtree(b, ignore_errors=True)
