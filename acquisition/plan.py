@@ -17,10 +17,11 @@ from acquisition.dome import sampling as named_sampling
 from acquisition.dome import to_theta_phi
 from acquisition.errors import FormatError, InputError
 
-__all__ = ["Shot", "Trigger", "CapturePlan", "measurement_plan", "constraint_plan", "bracket_exposures",
+__all__ = ["Shot", "Trigger", "CapturePlan", "measurement_plan", "constraint_plan", "flatfield_plan",
+           "bracket_exposures",
            "PLAN_KINDS", "DEFAULT_EXPOSURE_US", "BRACKET_STOPS", "DIRECTION_TOLERANCE_DEG"]
 
-PLAN_KINDS = ("measurement", "constraints")
+PLAN_KINDS = ("measurement", "constraints", "flatfield")
 #: Middle exposure of a bracket (1/30 s).
 DEFAULT_EXPOSURE_US = 33_333
 #: Spacing of bracket exposures in stops (factors of 2).
@@ -163,3 +164,13 @@ def constraint_plan(pairs, dome_cameras, dome_lights, *, brackets=1, exposure_us
     return CapturePlan("constraints", "pairs", tuple(views), tuple(lights),
                        _dome_indices(views, dome_cameras, "camera"), _dome_indices(lights, dome_lights, "light"),
                        bracket_exposures(brackets, exposure_us), tuple(sorted(set(index_pairs))))
+
+
+def flatfield_plan(sampling_name, dome_cameras, dome_lights, *, brackets=1, exposure_us=DEFAULT_EXPOSURE_US):
+    """Every camera of `sampling_name` once, with the sampling's first light: for a uniform reference
+    (light panel) in place of the sample, whose radiance does not depend on the dome's lights."""
+    s = named_sampling(sampling_name)
+    return CapturePlan("flatfield", s.name, tuple(map(tuple, s.directions)), (tuple(s.directions[0]),),
+                       _dome_indices(s.directions, dome_cameras, "camera"),
+                       _dome_indices(s.directions[:1], dome_lights, "light"),
+                       bracket_exposures(brackets, exposure_us))

@@ -39,8 +39,8 @@ from simulators.link import LinkFaults, PtyLink
 
 __all__ = ["DomeFaults", "ShotSource", "RenderedShots", "RecordedShots", "SimulatedDome", "layout_of", "holder_for"]
 
-#: The sample holder: a ChArUco board of 8 x 8 squares around the sample, markers 3/4 of a square.
-HOLDER_SQUARES = (8, 8)
+#: The sample holder: a ChArUco board of 10 x 10 squares around the sample, markers 3/4 of a square.
+HOLDER_SQUARES = (10, 10)
 HOLDER_MARKER_FRACTION = 0.75
 
 
@@ -113,17 +113,25 @@ def layout_of(view_dirs, light_dirs):
 
 
 def holder_for(sample_size_mm, squares=HOLDER_SQUARES):
-    """A ChArUco holder of `squares` whose middle squares the sample covers, leaving one ring free."""
-    square_mm = float(np.ceil(max(sample_size_mm) / (min(squares) - 2)))
+    """A ChArUco holder of `squares` whose middle squares the sample covers, leaving two rings of squares
+    free: a ChArUco corner is found from the markers on both sides of it, so the first ring alone gives none."""
+    square_mm = float(np.ceil(max(sample_size_mm) / (min(squares) - 4)))
     return SampleHolder(sample_size_mm=sample_size_mm, squares=squares, square_mm=square_mm,
                         marker_mm=HOLDER_MARKER_FRACTION * square_mm)
 
 
 class RenderedShots(ShotSource):
-    """Photographs of a measurement on a ChArUco sample holder, by one simulated camera per view."""
+    """Photographs of a measurement on a ChArUco sample holder, by one simulated camera per view.
 
-    def __init__(self, measurement_path, *, camera_size=(320, 240), sensor=None):
+    With `flat_radiance`, a uniform reference of that radiance (a light panel, for flat-field
+    calibration) lies where the sample is, in the measurement's size and geometry.
+    """
+
+    def __init__(self, measurement_path, *, camera_size=(320, 240), sensor=None, flat_radiance=None):
         m = self.measurement = Measurement(measurement_path)
+        if flat_radiance is not None and not flat_radiance > 0:
+            raise InputError(f"flat-field reference radiance must be positive, got {flat_radiance}")
+        self.flat_radiance = flat_radiance
         self.layout = layout_of(m.view_dirs, m.light_dirs)
         pitch = m.texel_pitch_mm or 1.0
         self.holder = holder_for((m.width * pitch, m.height * pitch))
@@ -134,7 +142,11 @@ class RenderedShots(ShotSource):
         self._light_dirs = m.light_dirs
 
     def write(self, camera, light, exposure_us, path, rng):
-        texture = self.measurement.image(camera, light)
+        if self.flat_radiance is None:
+            texture = self.measurement.image(camera, light)
+        else:
+            m = self.measurement
+            texture = np.full((m.height, m.width, 3), self.flat_radiance, np.float32)
         self.cameras[camera].capture(texture, self._light_dirs[light], exposure_us / 1e6, path, rng)
         return True
 

@@ -1,7 +1,7 @@
 """Subcommands of `btfdome`: each module has HELP, EXAMPLES, add_arguments(parser), run(args)."""
 
 from pipeline.commands import capture, compress, constraints, demo, enlarge, evaluate, info, material, render
-from pipeline.commands import simulate
+from pipeline.commands import assemble, simulate
 from pipeline.commands import calibrate
 from pipeline.commands import import_ as import_cmd
 from pipeline.commands import export
@@ -17,6 +17,7 @@ COMMANDS = {
     "render": render,
     "simulate": simulate,
     "capture": capture,
+    "assemble": assemble,
     "calibrate": calibrate,
     "info": info,
     "demo": demo,

@@ -5,7 +5,7 @@ from acquisition.capture import DEFAULT_MAX_ATTEMPTS, run_plan
 from acquisition.controller import DEFAULT_RETRIES, DEFAULT_TIMEOUT_S, DomeController
 from acquisition.dome import parse_theta_phi
 from acquisition.errors import InputError
-from acquisition.plan import DEFAULT_EXPOSURE_US, PLAN_KINDS, constraint_plan, measurement_plan
+from acquisition.plan import DEFAULT_EXPOSURE_US, PLAN_KINDS, constraint_plan, flatfield_plan, measurement_plan
 from acquisition.session import CaptureSession
 from pipeline.commands.common import positive_int
 
@@ -15,6 +15,9 @@ EXAMPLES = """examples:
   btfdome capture --port /dev/ttyUSB0 --drop-dir /data/tether --plan measurement --sampling dome1 --session wood-s1 --resume
   btfdome capture --port /tmp/dome --drop-dir drop --plan constraints --pairs 0,0/0,0 30,90/60,180 --session c1
   btfdome capture --port /tmp/dome --drop-dir drop --plan constraints --mean-view 0,0 --brackets 3 --session mean1
+  btfdome capture --port /dev/ttyUSB0 --drop-dir /data/tether --plan flatfield --sampling dome1 --session flat1
+
+--plan flatfield: every camera once, with a uniform reference (light panel) in place of the sample.
 
 Each camera's tethering software drops its files into DROP/camNNN/ (NNN = the dome's camera index).
 A shot is journalled (fsync'd) once its file is complete, decodes, and lies in SESSION/raw/.
@@ -43,8 +46,8 @@ def add_arguments(p):
     p.add_argument("--port", required=True, help="serial port URL: /dev/ttyUSB0, a pseudo-terminal, rfc2217://...")
     p.add_argument("--drop-dir", required=True, help="hot folder root where the cameras' files arrive")
     p.add_argument("--plan", required=True, choices=PLAN_KINDS, help="what to capture")
-    p.add_argument("--sampling", default="dome1", help="measurement plan: named sampling of views and lights "
-                   "(default dome1)")
+    p.add_argument("--sampling", default="dome1", help="measurement and flatfield plans: named sampling of "
+                   "views and lights (default dome1)")
     p.add_argument("--pairs", nargs="+", type=_pair, default=[], metavar="VIEW/LIGHT",
                    help="constraint plan: view/light pairs, each THETA,PHI/THETA,PHI")
     p.add_argument("--mean-view", type=_direction, action="append", default=[], metavar="THETA,PHI",
@@ -66,10 +69,11 @@ def add_arguments(p):
 
 def _plan(args, info):
     cameras, lights = info.directions()
-    if args.plan == "measurement":
+    if args.plan in ("measurement", "flatfield"):
         if args.pairs or args.mean_view:
             raise InputError("--pairs and --mean-view belong to --plan constraints")
-        return measurement_plan(args.sampling, cameras, lights, brackets=args.brackets, exposure_us=args.exposure_us)
+        make = measurement_plan if args.plan == "measurement" else flatfield_plan
+        return make(args.sampling, cameras, lights, brackets=args.brackets, exposure_us=args.exposure_us)
     pairs = list(args.pairs) + [(view, None) for view in args.mean_view]
     if not pairs:
         raise InputError("--plan constraints needs --pairs VIEW/LIGHT ... or --mean-view THETA,PHI")

@@ -36,6 +36,8 @@ def add_arguments(p):
                    help="without --measurement/--recorded: sample size in texels (default 64x64)")
     p.add_argument("--camera-size", type=size_type, default=(240, 320), metavar="WxH",
                    help="simulated camera resolution (default 320x240)")
+    p.add_argument("--flat-radiance", type=float,
+                   help="photograph a uniform reference of this radiance instead of the sample (flat field)")
     p.add_argument("--faults", default="", help="fault injection, e.g. garble=0.05,miss=0.02,reset=80")
     p.add_argument("--seed", type=int, default=1, help="material seed (default 1)")
 
@@ -54,6 +56,8 @@ def _serve(dome):
 
 def run(args):
     faults = DomeFaults.parse(args.faults)
+    if args.recorded and args.flat_radiance is not None:
+        raise InputError("--flat-radiance photographs a rendered reference; it cannot be used with --recorded")
     if Path(args.link).exists() or Path(args.link).is_symlink():
         raise InputError(f"{args.link} already exists; choose another --link or remove it")
     with tempfile.TemporaryDirectory(prefix="btfdome-simulate-") as scratch:
@@ -66,7 +70,7 @@ def run(args):
                 measurement = Path(scratch) / f"{args.family}.zarr"
                 render_measurement(args.family, args.texels, dirs, dirs, measurement, seed=args.seed)
             height, width = args.camera_size
-            source = RenderedShots(measurement, camera_size=(width, height))
+            source = RenderedShots(measurement, camera_size=(width, height), flat_radiance=args.flat_radiance)
         dome = SimulatedDome(source, Path(args.drop_dir), faults, link_path=args.link)
         with dome:
             print(dome.port, flush=True)

@@ -1,0 +1,45 @@
+from acquisition.errors import InputError
+from calibration.calibfile import load_calibration
+from pipeline.commands.common import add_output, size_type
+from reprojection.assemble import SampleLayout, assemble_session
+from reprojection.geometry import TexelGrid
+
+HELP = "assemble a capture session into a measurement (decode, merge brackets, rectify, flat-field)"
+EXAMPLES = """examples:
+  btfdome assemble sessions/wood-s1 --calibration calibration.json --flat-session sessions/flat1 \\
+      --flat-radiance 0.5 --texels 512x512 --pitch-mm 0.2 --squares 8x8 --square-mm 25.4 --out wood.zarr
+
+The sample lies centred on the holder's ChArUco board of --squares x --square-mm (the board the
+camera poses were calibrated with, 'btfdome calibrate pose'); --texels and --pitch-mm give the texel
+grid of the sample region. The flat session is a 'btfdome capture --plan flatfield' of a uniform
+reference of --flat-radiance (e.g. a light panel) in place of the sample, with the same cameras."""
+
+
+def add_arguments(p):
+    p.add_argument("session", help="complete capture session of a measurement plan")
+    p.add_argument("--calibration", required=True, help="calibration.json with camera and extrinsics sections")
+    p.add_argument("--flat-session", required=True, help="complete flatfield session of the same cameras")
+    p.add_argument("--flat-radiance", type=float, required=True, help="radiance of the flat-field reference")
+    p.add_argument("--texels", type=size_type, required=True, metavar="WxH", help="texel grid of the sample")
+    p.add_argument("--pitch-mm", type=float, required=True, help="texel size in mm")
+    p.add_argument("--squares", type=size_type, required=True, metavar="CxR", help="board squares (columns x rows)")
+    p.add_argument("--square-mm", type=float, required=True, help="board square size in mm")
+    add_output(p, "measurement store to write (zarr folder)")
+
+
+def run(args):
+    if not args.square_mm > 0:
+        raise InputError(f"--square-mm must be positive, got {args.square_mm}")
+    calibration = load_calibration(args.calibration)
+    rows, cols = args.texels
+    squares_rows, squares_cols = args.squares
+    board_mm = (squares_cols * args.square_mm, squares_rows * args.square_mm)
+    layout = SampleLayout(TexelGrid(rows, cols, args.pitch_mm), board_mm)
+    if cols * args.pitch_mm > board_mm[0] or rows * args.pitch_mm > board_mm[1]:
+        raise InputError(f"a sample of {cols * args.pitch_mm:g} x {rows * args.pitch_mm:g} mm does not fit on a board "
+                         f"of {board_mm[0]:g} x {board_mm[1]:g} mm; check --texels, --pitch-mm and the board")
+    result = assemble_session(args.session, calibration, layout, args.out, flat_session_dir=args.flat_session,
+                              flat_radiance=args.flat_radiance, overwrite=args.overwrite)
+    summary = (f"wrote {args.out}: {result['views']} views x {result['lights']} lights, {cols}x{rows} texels of "
+               f"{args.pitch_mm:g} mm; {result['invalid_texels']} texels saturated or outside a photo")
+    return result, summary

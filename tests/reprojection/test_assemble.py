@@ -1,0 +1,99 @@
+"""A capture session of the simulated dome, calibrated from its own markers, assembles into the truth."""
+
+import numpy as np
+import pytest
+from scipy.ndimage import gaussian_filter
+
+from acquisition.dome import sampling
+from acquisition.measurement import Measurement
+from acquisition.raw import decode_linear
+from acquisition.session import CaptureSession
+from calibration import geometric
+from calibration.calibfile import load_calibration, update_calibration
+from pipeline.cli import main
+from simulators.dome import RenderedShots, SimulatedDome
+from simulators.materials import render_measurement
+
+#: The simulator's surface is the texture interpolated bilinearly (a triangle filter, variance 1/6
+#: texel^2) and a rectified texel is the mean over its area (a box, variance 1/12): together a blur of
+#: sigma sqrt(1/6 + 1/12) = 0.5 texel, which the comparison applies to the truth.
+SURFACE_BLUR_SIGMA = 0.5
+#: Relative RMSE per image against the blurred truth (shot noise, demosaicing).
+MEAN_RELATIVE_RMSE = 0.025
+MAX_RELATIVE_RMSE = 0.04
+#: Overall scale recovered by the flat field.
+SCALE_RTOL = 0.02
+CAMERA_SIZE = (640, 480)
+FLAT_RADIANCE = 0.5
+
+
+def _capture(source, tmp_path, name, plan):
+    with SimulatedDome(source, tmp_path / f"drop-{name}") as dome:
+        code = main(["capture", "--port", dome.port, "--drop-dir", str(tmp_path / f"drop-{name}"), "--plan", plan,
+                     "--sampling", "dome1-13", "--session", str(tmp_path / name), "--exposure-us", "20000",
+                     "--file-timeout", "10"])
+    assert code == 0
+    return tmp_path / name
+
+
+@pytest.fixture(scope="module")
+def dome_run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("assemble")
+    dirs = sampling("dome1-13").directions
+    render_measurement("leather", (24, 24), dirs, dirs, tmp / "truth.zarr", seed=2, progress=False)
+    source = RenderedShots(tmp / "truth.zarr", camera_size=CAMERA_SIZE)
+    session = _capture(source, tmp, "s", "measurement")
+    flat = _capture(RenderedShots(tmp / "truth.zarr", camera_size=CAMERA_SIZE, flat_radiance=FLAT_RADIANCE), tmp,
+                    "flat", "flatfield")
+    h = source.holder
+    spec = geometric.board_spec("charuco", h.squares, h.square_mm, h.marker_mm, h.dictionary)
+    s = CaptureSession.resume(session, lock=False)
+    images = {v: decode_linear(session / s.entries[(v, 0, 0)]["file"]).rgb[..., ::-1] for v in range(13)}
+    cal = geometric.calibrate_camera([geometric.detect_board(images[v], spec) for v in range(13)],
+                                     [f"cam{v:03d}" for v in range(13)])
+    path = tmp / "calibration.json"
+    intr = cal.intrinsics
+    update_calibration(path, "camera", {"image_size": list(CAMERA_SIZE), "camera_matrix": intr.camera_matrix.tolist(),
+                                        "distortion": intr.distortion.ravel().tolist()})
+    extrinsics = {}
+    for v in range(13):
+        R, t, _ = geometric.board_pose(images[v], spec, intr)
+        extrinsics[f"cam{v:03d}"] = {"R": R.tolist(), "t": t.tolist()}
+    update_calibration(path, "extrinsics", extrinsics)
+    return tmp, session, flat, path, h
+
+
+def _assemble_args(tmp, session, flat, calibration, holder, out):
+    return ["assemble", str(session), "--calibration", str(calibration), "--flat-session", str(flat),
+            "--flat-radiance", str(FLAT_RADIANCE), "--texels", "24x24",
+            "--pitch-mm", str(Measurement(tmp / "truth.zarr").texel_pitch_mm),
+            "--squares", f"{holder.squares[0]}x{holder.squares[1]}", "--square-mm", str(holder.square_mm),
+            "--out", str(out)]
+
+
+def test_assembled_measurement_matches_the_truth(dome_run):
+    tmp, session, flat, calibration, holder = dome_run
+    assert main(_assemble_args(tmp, session, flat, calibration, holder, tmp / "m.zarr")) == 0
+    truth, got = Measurement(tmp / "truth.zarr"), Measurement(tmp / "m.zarr")
+    assert got.radiance.shape == truth.radiance.shape and got.color_space == "camera-rgb"
+    errors, ratios = [], []
+    inner = (slice(1, -1), slice(1, -1))  # edge texels mix with the board around the sample
+    for v in range(13):
+        for li in range(13):
+            blurred = gaussian_filter(truth.image(v, li), (SURFACE_BLUR_SIGMA, SURFACE_BLUR_SIGMA, 0), mode="nearest")
+            x, y = got.image(v, li)[inner], blurred[inner]
+            errors.append(np.sqrt(np.mean((x - y) ** 2)) / y.mean())
+            ratios.append(x.mean() / y.mean())
+    assert np.mean(errors) < MEAN_RELATIVE_RMSE and np.max(errors) < MAX_RELATIVE_RMSE
+    assert abs(np.median(ratios) - 1) < SCALE_RTOL
+
+
+def test_assemble_refuses_missing_poses_and_incomplete_sessions(dome_run, tmp_path, capsys):
+    tmp, session, flat, calibration, holder = dome_run
+    bare = tmp_path / "bare.json"
+    update_calibration(bare, "camera", load_calibration(calibration).document["camera"])
+    assert main(_assemble_args(tmp, session, flat, bare, holder, tmp_path / "m.zarr")) == 2
+    assert "no pose for camera cam000" in capsys.readouterr().err
+    assert main(_assemble_args(tmp, flat, session, calibration, holder, tmp_path / "m.zarr")) == 2
+    assert "flatfield plan where a measurement session is needed" in capsys.readouterr().err
+    assert not (tmp_path / "m.zarr").exists()
