@@ -28,7 +28,9 @@ EXAMPLES = """examples:
 An existing calibration.json is updated: only the section being calibrated is
 replaced (no --overwrite needed); a file of any other format is refused."""
 
-_IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".exr")
+#: Camera RAW files (decoded linearly, e.g. the dome's own shots from a capture session).
+_RAW_SUFFIXES = (".dng", ".cr2", ".cr3", ".nef", ".arw", ".raf", ".orf", ".rw2", ".pef")
+_IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".exr") + _RAW_SUFFIXES
 
 
 def _squares(text):
@@ -128,6 +130,8 @@ def _read(path, gray=False):
         raise InputError(f"{path}: no such file")
     if path.suffix.lower() == ".exr":
         img = read_exr(path)[..., ::-1]
+    elif path.suffix.lower() in _RAW_SUFFIXES:
+        img = decode_linear(path).rgb[..., ::-1]
     else:
         img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
         if img is None:
