@@ -23,21 +23,15 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _measure import machine, run_btfdome, scratch_folder, table  # noqa: E402
-from baselines import guided_nn, tile  # noqa: E402
 
 from acquisition.measurement import Measurement  # noqa: E402
-from synthesis.btf import BTFWriter, CompressedBTF  # noqa: E402
+from synthesis.baselines import guided_nn, tile, write_eigen_textures  # noqa: E402
+from synthesis.btf import CompressedBTF  # noqa: E402
 from synthesis.constraints import read_constraint_set  # noqa: E402
 from synthesis.evaluate import abrdf_rmse, blur_measure  # noqa: E402
 
 KINDS = ("top", "random10", "mean")
 STAGES = ("to", "to+ps", "full")
-
-
-def _write(path, sample, z, size):
-    with BTFWriter(path, sample.U, size, sample.view_dirs, sample.light_dirs, sample.eps, overwrite=True) as w:
-        w.SV[:] = np.ascontiguousarray(z.transpose(2, 0, 1))
-    return CompressedBTF(path)
 
 
 def _score(btf, truth):
@@ -69,12 +63,12 @@ def main():
             e_ref = abrdf_rmse(CompressedBTF(d / "ref.btf"), truth, progress=False)["abrdf_rmse"]
             sample = CompressedBTF(d / "sample.btf")
             z = np.asarray(sample.SV[:]).transpose(1, 2, 0)
-            e_tile, b_tile = _score(_write(d / "tile.btf", sample, tile(z, (N, N), (at, at)), (N, N)), truth)
+            e_tile, b_tile = _score(write_eigen_textures(d / "tile.btf", sample, tile(z, (N, N), (at, at)), overwrite=True), truth)
             for kind in KINDS:
                 run_btfdome("constraints", d / "truth.zarr", "--kind", kind, "--seed", 1, "--out", d / kind,
                             "--overwrite")
                 cset = read_constraint_set(d / kind)
-                e_gnn, b_gnn = _score(_write(d / "gnn.btf", sample, guided_nn(sample, cset, z), (N, N)), truth)
+                e_gnn, b_gnn = _score(write_eigen_textures(d / "gnn.btf", sample, guided_nn(sample, cset, z), overwrite=True), truth)
                 cell = lambda e, b: f"{e:.4f} ({e / e_ref:.2f}x) / {b:.2f}"
                 cells, timing = [], {}
                 for stage in STAGES:

@@ -10,10 +10,10 @@ import json
 import sys
 
 from acquisition import __version__
-from acquisition.errors import BtfdomeError
+from acquisition.errors import BtfdomeError, InputError
 from pipeline.commands import COMMANDS
 
-__all__ = ["main", "build_parser"]
+__all__ = ["main", "build_parser", "run_command"]
 
 EXIT_OK, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 2, 130
 
@@ -54,6 +54,18 @@ def _jsonable(value):
     if hasattr(value, "__fspath__"):
         return str(value)
     return value
+
+
+def run_command(argv):
+    """Run one subcommand in this process: (result dict, summary); raises its errors (usage errors as
+    `InputError`). Multi-stage runs call the stages through this, exactly as a user would type them."""
+    try:
+        args = build_parser().parse_args([str(a) for a in argv])
+    except _UsageError as e:
+        raise InputError(str(e)) from None
+    if args.command is None:
+        raise InputError("no command given")
+    return args.run(args)
 
 
 def main(argv=None):

@@ -1,10 +1,8 @@
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 from acquisition.errors import InputError
+from synthesis.baselines import tile
 from synthesis.btf import BTFWriter, CompressedBTF
 from synthesis.constraint_model import ConstraintModel
 from synthesis.statistical import PSParams, SampleStatistics, impose_statistics, statistics_distance
@@ -16,9 +14,6 @@ from tests.synthesis.conftest import AT, LARGE, SMALL
 
 #: Issue 3: after the blend every texel meets its direction constraints to this relative residual.
 RELATIVE_RESIDUAL = 1e-4
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
-from baselines import tile  # noqa: E402  (the baselines live with the benchmarks, by design)
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""Baselines for the enlargement benchmark (not part of the pipeline).
+"""Baselines the enlargement is compared with (benchmarks/enlarge.py, the demo's report).
 
 - `tile`: the sample repeated with mirroring, placed so that it lies at `sample_at`.
 - `guided-nn`: every output texel takes the sample texel whose 3x3 neighbourhood
@@ -9,11 +9,12 @@ Both return eigen-textures (H, W, k) to write with the sample's U.
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
+from synthesis.btf import BTFWriter, CompressedBTF
 from synthesis.constraint_model import ConstraintModel
 from synthesis.enlarge import constraint_weight
 from synthesis.nearest import nearest_numpy
 
-__all__ = ["tile", "guided_nn"]
+__all__ = ["tile", "guided_nn", "write_eigen_textures"]
 
 
 def _mirror_index(n, period, offset):
@@ -42,3 +43,11 @@ def guided_nn(btf, cset, z):
     query = sliding_window_view(pad(targets), (3, 3), axis=(0, 1)).reshape(H * W, -1)
     idx, _ = nearest_numpy(query, cand)
     return z.reshape(-1, k)[idx].reshape(H, W, k)
+
+
+def write_eigen_textures(path, sample, z, *, overwrite=False):
+    """Write eigen-textures z (H, W, k) with the sample's U as a compressed BTF; returns it opened."""
+    with BTFWriter(path, sample.U, z.shape[:2], sample.view_dirs, sample.light_dirs, sample.eps,
+                   overwrite=overwrite) as w:
+        w.SV[:] = np.ascontiguousarray(np.moveaxis(z, 2, 0))
+    return CompressedBTF(path)

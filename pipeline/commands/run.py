@@ -1,0 +1,41 @@
+from pathlib import Path
+
+from pipeline.dome_run import dome_stages
+from pipeline.run_config import load_run_config
+from pipeline.runner import Runner
+
+HELP = "run every stage from the dome to a finished BTF from a configuration file, resumably"
+EXAMPLES = """examples:
+  btfdome run wood.toml                      # stages into wood.run/
+  btfdome run wood.toml --out /data/runs/wood
+  btfdome run wood.toml --force enlarge      # redo enlarge (and what follows)
+
+A real dome session, step by step (docs/run.md has a complete configuration file):
+  1. Flat field: put the uniform reference (light panel) on the holder and capture it once:
+       btfdome capture --port /dev/ttyUSB0 --drop-dir /data/tether --plan flatfield --sampling dome1 \\
+           --session /data/flat-YYYY-MM-DD
+  2. Put the sample on the holder (centred on the ChArUco board), write the configuration file
+     ([dome] port, drop_dir, sampling; [flatfield] session, radiance; [holder] board; [sample] texels,
+     pitch; [constraints] the photos of the whole sample with their nominal view/light pairs, light
+     positions and board photos for the outside camera; [synthesis] options).
+  3. btfdome run CONFIG.toml: capture (resumable), calibrate the dome cameras from the markers,
+     assemble, compress, calibrate the outside camera, rectify the photos, enlarge, evaluate.
+  4. Interrupted (Ctrl-C, a crash, a power cut)? Run the same command again: finished stages are kept,
+     the capture continues its session, the stage that was running is redone.
+Stages: capture, calibrate-dome, assemble, compress, calibrate-photos, rectify, enlarge, evaluate."""
+
+
+def add_arguments(p):
+    p.add_argument("config", help="run configuration (TOML)")
+    p.add_argument("--out", help="run folder (default: CONFIG without .toml plus .run, beside it)")
+    p.add_argument("--force", metavar="STAGE", help="redo this stage and every stage after it")
+
+
+def run(args):
+    config = load_run_config(args.config)
+    folder = Path(args.out) if args.out else Path(args.config).with_suffix(".run")
+    runner = Runner(folder, dome_stages(config), config, force=args.force)
+    records = runner.run()
+    lines = [f"run {folder}: every stage done"]
+    lines += [f"  {name:16s} {r['seconds']:8.1f} s  {r['peak_rss_mb']:7.0f} MB" for name, r in records.items()]
+    return {"folder": str(folder), "stages": records}, "\n".join(lines)

@@ -1,0 +1,120 @@
+"""The configuration of a `btfdome run`: a TOML file, checked key by key.
+
+Every key is listed in `SCHEMA` with its type and whether it is required; an
+unknown key (a typo) or a wrong type is a one-line `InputError` that names the
+section and key. Paths are relative to the configuration file's folder.
+`docs/run.md` documents the file with an example.
+"""
+
+import tomllib
+from pathlib import Path
+
+from acquisition.errors import InputError
+
+__all__ = ["SCHEMA", "load_run_config", "check_run_config"]
+
+_REQUIRED, _OPTIONAL = True, False
+#: section -> key -> (type, required, default). Types: str, int, float, "path", "paths", "pair", "triples",
+#: "strings"; a nested dict is a sub-section.
+_BOARD = {"squares": ("pair", _REQUIRED, None), "square_mm": (float, _REQUIRED, None),
+          "marker_mm": (float, _OPTIONAL, None), "dictionary": (str, _OPTIONAL, "DICT_4X4_1000")}
+SCHEMA = {
+    "dome": {"port": (str, _REQUIRED, None), "drop_dir": ("path", _REQUIRED, None),
+             "sampling": (str, _OPTIONAL, "dome1"), "brackets": (int, _OPTIONAL, 3),
+             "exposure_us": (int, _OPTIONAL, 33333), "file_timeout_s": (float, _OPTIONAL, 20.0),
+             "command_timeout_s": (float, _OPTIONAL, 0.5)},
+    "flatfield": {"session": ("path", _REQUIRED, None), "radiance": (float, _REQUIRED, None)},
+    "holder": _BOARD,
+    "sample": {"texels": ("pair", _REQUIRED, None), "pitch_mm": (float, _REQUIRED, None)},
+    "constraints": {"photos": ("paths", _REQUIRED, None), "nominal": ("strings", _REQUIRED, None),
+                    "light_positions": ("triples", _REQUIRED, None),
+                    "calibration_photos": ("paths", _REQUIRED, None), "texels": ("pair", _REQUIRED, None),
+                    "sample_at": ("pair", _REQUIRED, None), "holder": _BOARD},
+    "synthesis": {"components": (int, _OPTIONAL, 64), "stages": (str, _OPTIONAL, "full"),
+                  "blend_noise": (float, _OPTIONAL, 0.05), "seed": (int, _OPTIONAL, 0)},
+    "evaluation": {"truth": ("path", _OPTIONAL, None)},
+}
+_OPTIONAL_SECTIONS = ("synthesis", "evaluation")
+
+
+def _value(kind, value, where, base):
+    bad = InputError(f"{where}: expected {kind if isinstance(kind, str) else kind.__name__}, got {value!r}")
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise bad
+        return float(value)
+    if kind in (int, str):
+        if isinstance(value, bool) or not isinstance(value, kind):
+            raise bad
+        return value
+    if kind == "path":
+        if not isinstance(value, str) or not value:
+            raise bad
+        return str((base / value).resolve()) if not Path(value).is_absolute() else value
+    if kind in ("paths", "strings"):
+        if not isinstance(value, list) or not value or not all(isinstance(v, str) and v for v in value):
+            raise InputError(f"{where}: expected a non-empty list of strings")
+        return [_value("path", v, where, base) for v in value] if kind == "paths" else list(value)
+    if kind == "pair":
+        if not (isinstance(value, list) and len(value) == 2 and all(isinstance(v, int) and v >= 0 for v in value)):
+            raise InputError(f"{where}: expected [a, b], two whole numbers, got {value!r}")
+        return list(value)
+    if kind == "triples":
+        if not (isinstance(value, list) and value and all(
+                isinstance(t, list) and len(t) == 3 and all(isinstance(x, (int, float)) for x in t) for t in value)):
+            raise InputError(f"{where}: expected a list of [x, y, z] positions in metres")
+        return [[float(x) for x in t] for t in value]
+    raise AssertionError(kind)
+
+
+def _section(schema, table, where, base):
+    if not isinstance(table, dict):
+        raise InputError(f"{where} must be a table")
+    unknown = sorted(set(table) - set(schema))
+    if unknown:
+        raise InputError(f"{where}: unknown key '{unknown[0]}'; the keys are {', '.join(schema)}")
+    out = {}
+    for key, spec in schema.items():
+        if isinstance(spec, dict):
+            if key not in table:
+                raise InputError(f"{where}: missing table [{where.strip('[]')}.{key}]")
+            out[key] = _section(spec, table[key], f"[{where.strip('[]')}.{key}]", base)
+            continue
+        kind, required, default = spec
+        if key in table:
+            out[key] = _value(kind, table[key], f"{where} {key}", base)
+        elif required:
+            raise InputError(f"{where}: missing key '{key}'")
+        else:
+            out[key] = default
+    return out
+
+
+def check_run_config(document, base):
+    """Validate a parsed TOML document; returns the normalized configuration (paths absolute)."""
+    unknown = sorted(set(document) - set(SCHEMA))
+    if unknown:
+        raise InputError(f"unknown section [{unknown[0]}]; the sections are {', '.join(SCHEMA)}")
+    config = {}
+    for name, schema in SCHEMA.items():
+        if name not in document and name in _OPTIONAL_SECTIONS:
+            document = {**document, name: {}}
+        if name not in document:
+            raise InputError(f"missing section [{name}]")
+        config[name] = _section(schema, document[name], f"[{name}]", Path(base))
+    c = config["constraints"]
+    if len(c["nominal"]) != len(c["photos"]) or len(c["light_positions"]) != len(c["photos"]):
+        raise InputError(f"[constraints]: {len(c['photos'])} photos need as many nominal pairs and light positions "
+                         f"(got {len(c['nominal'])} and {len(c['light_positions'])})")
+    return config
+
+
+def load_run_config(path):
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such configuration file")
+    try:
+        document = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise InputError(f"{path}: not valid TOML ({e})") from None
+    return check_run_config(document, path.parent)
