@@ -9,6 +9,8 @@ paper's Eq. 10). A set is a folder (`format: btfdome.constraints`, version 1):
                                          "image", "mask" (optional)}], "provenance"}
     c00.exr ...        linear float RGB (H, W, 3) on the large sample's texel grid
     c00-mask.png ...   optional 8-bit validity masks (non-zero = valid)
+    c00-view.exr ...   optional per-texel actual view and light directions (unit vectors as RGB = xyz)
+    c00-light.exr ...  of a rectified photograph (keys "actual_view", "actual_light")
 
 `extract_constraints` makes the ideal sets of the paper's experiments from a
 full measurement of the large sample.
@@ -40,17 +42,22 @@ EXTRACT_KINDS = ("top", "random10", "mean")
 #: A direction within this angle of the normal counts as "top".
 TOP_TOLERANCE_DEG = 0.5
 RANDOM_PAIRS = 9
+#: Optional per-texel direction maps of a constraint (`Constraint` fields and constraints.json keys).
+_ACTUAL_KEYS = ("actual_view", "actual_light")
 
 
 @dataclass
 class Constraint:
-    """One constraint image (H, W, 3) float32 with its nominal directions and validity mask (H, W) bool."""
+    """One constraint image (H, W, 3) float32 with its nominal directions and validity mask (H, W) bool;
+    `actual_view`, `actual_light` (H, W, 3): the directions each texel really had in a photograph, if known."""
 
     kind: str
     view: np.ndarray
     image: np.ndarray = field(repr=False)
     light: np.ndarray = None
     mask: np.ndarray = field(default=None, repr=False)
+    actual_view: np.ndarray = field(default=None, repr=False)
+    actual_light: np.ndarray = field(default=None, repr=False)
 
     def describe(self):
         t, p = to_theta_phi(self.view)
@@ -126,8 +133,23 @@ def read_constraint_set(folder):
             if raw is None or raw.shape != size:
                 raise DataError(f"{where}: mask {e['mask']!r} is missing, unreadable or not {size[1]}x{size[0]}")
             mask = raw > 0
-        constraints.append(Constraint(kind, view, image, light, mask))
+        actual = [_direction_map(folder, e, key, size, where) for key in _ACTUAL_KEYS]
+        constraints.append(Constraint(kind, view, image, light, mask, *actual))
     return ConstraintSet(size, constraints, meta.get("provenance", {}))
+
+
+def _direction_map(folder, entry, key, size, where):
+    """The optional per-texel direction map `key` of a constraint entry: (H, W, 3) unit vectors, or None."""
+    if not entry.get(key):
+        return None
+    path = folder / str(entry[key])
+    if not path.is_file() or path.parent.resolve() != folder.resolve():
+        raise InputError(f"{where}: {key} {entry[key]!r} is not a file in {folder}")
+    d = read_exr(path)
+    norm = np.linalg.norm(d, axis=-1)
+    if d.shape[:2] != size or not np.all(np.isfinite(d)) or np.any(np.abs(norm - 1) > 1e-3):
+        raise DataError(f"{where}: {key} {entry[key]!r} must hold unit vectors on the {size[1]}x{size[0]} grid")
+    return d
 
 
 def write_constraint_set(folder, cset, overwrite=False):
@@ -144,6 +166,10 @@ def write_constraint_set(folder, cset, overwrite=False):
             if c.mask is not None:
                 entry["mask"] = f"c{i:02d}-mask.png"
                 cv2.imwrite(str(tmp / entry["mask"]), c.mask.astype(np.uint8) * 255)
+            for key, suffix in zip(_ACTUAL_KEYS, ("view", "light")):
+                if getattr(c, key) is not None:
+                    entry[key] = f"c{i:02d}-{suffix}.exr"
+                    write_exr(tmp / entry[key], getattr(c, key))
             entries.append(entry)
         meta = {"format": CONSTRAINTS_FORMAT, "format_version": CONSTRAINTS_VERSION, "size": list(cset.size),
                 "constraints": entries, "provenance": cset.provenance}
