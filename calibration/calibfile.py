@@ -16,6 +16,7 @@ import numpy as np
 
 from acquisition import __version__
 from acquisition.errors import FormatError, InputError
+from acquisition.jsonable import jsonable
 from acquisition.storage import atomic_output
 
 __all__ = [
@@ -55,21 +56,6 @@ def read_calibration_json(path):
     return doc
 
 
-def _plain(value):
-    """Numpy arrays and scalars as JSON lists and numbers, recursively."""
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _plain(value.tolist())
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, Path):
-        return str(value)
-    return value
-
-
 def update_calibration(path, section, content):
     """Write `content` (a dict) as `section` of the calibration file at `path`, keeping the other sections.
 
@@ -85,7 +71,7 @@ def update_calibration(path, section, content):
     else:
         doc = {"format": FORMAT, "format_version": FORMAT_VERSION}
     doc["format_version"] = FORMAT_VERSION
-    doc[section] = _plain(content)
+    doc[section] = jsonable(content)
     doc.setdefault("software", {})[section] = f"btfdome {__version__}"
     text = json.dumps(doc, indent=1, allow_nan=False)
     with atomic_output(path, overwrite=True) as tmp:

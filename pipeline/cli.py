@@ -12,6 +12,7 @@ import sys
 from acquisition import __version__
 from acquisition.errors import BtfdomeError, InputError
 from pipeline.commands import COMMANDS
+from acquisition.jsonable import jsonable
 
 __all__ = ["main", "build_parser", "run_command"]
 
@@ -42,18 +43,6 @@ def build_parser():
         p.add_argument("--json", action="store_true", help="print one JSON object with the results on stdout")
         p.set_defaults(run=module.run)
     return parser
-
-
-def _jsonable(value):
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if hasattr(value, "tolist"):
-        return value.tolist()
-    if hasattr(value, "__fspath__"):
-        return str(value)
-    return value
 
 
 def run_command(argv):
@@ -88,7 +77,7 @@ def main(argv=None):
         print(f"btfdome {args.command}: interrupted; no partial output was left behind", file=sys.stderr)
         return EXIT_INTERRUPTED
     if args.json:
-        print(json.dumps(_jsonable(result)))
+        print(json.dumps(jsonable(result)))
     else:
         print(summary)
     return EXIT_OK

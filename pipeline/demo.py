@@ -1,96 +1,217 @@
-"""The demo: what exists of the pipeline, on simulated data, into one folder.
+"""The demo: the whole pipeline on the simulated dome, from serial commands to a report.
 
-For now (issue 2): a simulated material measurement, its compression,
-the ABRDF error of the compression, renders of measurement and compressed
-BTF side by side at top and grazing light, and a picture of every family
-under top and grazing light showing self-shadowing.
+Setup (folder DIR/setup, resumable like a run): render the large sample's
+ground truth (a simulated material), start from a flat-field capture of a
+uniform reference on the simulated dome, photograph the whole large sample from
+outside the dome (top light/top view and nine random pairs, as in the paper)
+and a calibration board, with the simulated outside camera (DNG files).
+Then the run (folder DIR/run), exactly the stages of `btfdome run` for a real
+dome (capture over a pseudo-terminal, calibration from the markers, assembly,
+compression, rectification, enlargement), plus what only a simulation can
+do: E_ref of the compressed truth, the per-stage results (to, to+ps) and the
+guided-nn baseline on the same inputs, all evaluated against the truth, and
+the report (DIR/report.html).
 """
 
 import json
-import time
+import os
+import shutil
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from acquisition.dome import from_theta_phi, sampling
-from acquisition.images import write_png
-from acquisition.measurement import Measurement
-from simulators.materials import FAMILIES, MaterialRenderer, render_measurement, surface_maps
+from acquisition.dome import sampling, to_theta_phi
+from acquisition.measurement import Measurement, MeasurementWriter, Region
+from pipeline.dome_run import dome_stages, enlarge_args, invoke
+from pipeline.report import write_report
+from pipeline.runner import Runner, Stage
+from simulators.dome import RenderedShots, SimulatedDome, holder_for
+from simulators.materials import TEXEL_PITCH_MM, render_measurement
+from simulators.outside import photograph_board, photograph_large_sample
+from synthesis.baselines import guided_nn, write_eigen_textures
 from synthesis.btf import CompressedBTF
-from synthesis.compress import compress
-from synthesis.evaluate import abrdf_rmse
-from synthesis.render import auto_exposure, render_flat, tonemap
+from synthesis.constraints import extract_constraints, read_constraint_set
+from synthesis.evaluate import abrdf_rmse, blur_measure
 
-__all__ = ["run_demo", "DEMO_SIZES"]
+__all__ = ["DemoSize", "DEMO_SIZES", "run_demo", "DEMO_SAMPLING"]
 
-#: Texels of the demo material per --size.
-DEMO_SIZES = {"small": (128, 128), "paper": (256, 256)}
-DEMO_SAMPLING = "dome1-25"
-#: (view, light) as (theta, phi) degrees for the side-by-side renders.
-DEMO_RENDERS = {"top": ((0, 0), (0, 0)), "grazing": ((0, 0), (60, 30)), "oblique": ((30, 15), (30, 195))}
-
-
-def _row(images, exposure):
-    gap = np.full((images[0].shape[0], 4, 3), 255, np.uint8)
-    parts = []
-    for img in images:
-        parts += [tonemap(img, exposure), gap]
-    return np.concatenate(parts[:-1], axis=1)
+DEMO_SAMPLING = "dome1-13"
+FLAT_RADIANCE = 0.5
+DOME_CAMERA = (640, 480)
+OUTSIDE_CAMERA = (960, 720)
+BOARD_PHOTOS = 12
+#: Middle exposure of the dome's brackets.
+DOME_EXPOSURE_US = 20000
 
 
-def family_figure(size=(128, 128), seed=1):
-    """8-bit picture: one row per family, top light and grazing (75 degree) light, top view."""
-    rows = []
-    for family in FAMILIES:
-        r = MaterialRenderer(surface_maps(family, size, seed), noise=0.0)
-        top = r.image(from_theta_phi(0, 0), from_theta_phi(0, 0))
-        grazing = r.image(from_theta_phi(0, 0), from_theta_phi(75, 30))
-        rows.append(_row([top, grazing * 2.0], auto_exposure(top)))
-        rows.append(np.full((4, rows[-1].shape[1], 3), 255, np.uint8))
-    return np.concatenate(rows[:-1], axis=0)
+@dataclass(frozen=True)
+class DemoSize:
+    """Large sample (texels), measured sample (texels, in its centre), exposure brackets."""
+
+    large: int
+    sample: int
+    brackets: int
 
 
-def run_demo(out, family="wood", size="small", seed=1, progress=True):
-    """Run the demo into folder `out` (created); returns the summary dict also written to summary.json."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    timings = {}
-    t = time.perf_counter()
-    dirs = sampling(DEMO_SAMPLING).directions
-    measurement_path = out / f"{family}.zarr"
-    render_measurement(family, DEMO_SIZES[size], dirs, dirs, measurement_path, seed=seed,
-                       sampling_name=DEMO_SAMPLING, overwrite=True, progress=progress)
-    timings["material"] = time.perf_counter() - t
-    m = Measurement(measurement_path)
-    t = time.perf_counter()
-    stats = compress(m, out / f"{family}.btf", components=64, overwrite=True, progress=progress)
-    timings["compress"] = time.perf_counter() - t
-    btf = CompressedBTF(out / f"{family}.btf")
-    t = time.perf_counter()
-    error = abrdf_rmse(btf, m, progress=progress)
-    timings["evaluate"] = time.perf_counter() - t
-    renders = []
-    for name, (view, light) in DEMO_RENDERS.items():
-        v, l = from_theta_phi(*view), from_theta_phi(*light)
-        a, b = render_flat(m, v, l), render_flat(btf, v, l)
-        renders.append(_row([a, b, np.abs(a - b) * 10.0], auto_exposure(a)))
-        renders.append(np.full((4, renders[-1].shape[1], 3), 255, np.uint8))
-    write_png(out / "renders.png", np.concatenate(renders[:-1], axis=0), overwrite=True)
-    write_png(out / "materials.png", family_figure(), overwrite=True)
-    summary = {
-        "family": family,
-        "size": list(DEMO_SIZES[size]),
-        "sampling": DEMO_SAMPLING,
-        "components": stats["components"],
-        "abrdf_rmse": error["abrdf_rmse"],
-        "relative_error": error["relative"],
-        "seconds": timings,
-        "files": {
-            "measurement": str(measurement_path),
-            "btf": str(out / f"{family}.btf"),
-            "renders": str(out / "renders.png"),
-            "materials": str(out / "materials.png"),
-        },
+DEMO_SIZES = {"tiny": DemoSize(64, 32, 1), "small": DemoSize(128, 64, 3), "paper": DemoSize(256, 128, 3)}
+
+
+def _setup_stages(family, size, seed):
+    n = size.large
+
+    def truth(r):
+        dirs = sampling(DEMO_SAMPLING).directions
+        render_measurement(family, (n, n), dirs, dirs, r.path("truth.zarr"), seed=seed, sampling_name=DEMO_SAMPLING,
+                           overwrite=True)
+        at = (n - size.sample) // 2
+        invoke(["compress", r.path("truth.zarr"), "--components", 64, "--out", r.path("truth.btf"), "--overwrite"])
+        _crop(r.path("truth.zarr"), Region(at, at, size.sample, size.sample), r.path("sample-truth.zarr"))
+        return {"sample_at": [at, at]}
+
+    def flat(r):
+        source = RenderedShots(r.path("sample-truth.zarr"), camera_size=DOME_CAMERA, flat_radiance=FLAT_RADIANCE)
+        with SimulatedDome(source, r.path("flat-drop")) as dome:
+            return invoke(["capture", "--port", dome.port, "--drop-dir", r.path("flat-drop"), "--plan", "flatfield",
+                           "--sampling", DEMO_SAMPLING, "--exposure-us", DOME_EXPOSURE_US, "--session", r.path("flat")]
+                          + (["--resume"] if r.path("flat/session.json").exists() else []))
+
+    def photos(r):
+        truth = Measurement(r.path("truth.zarr"))
+        ideal = extract_constraints(truth, "random10", seed=seed, progress=False)
+        pairs = [(c.view, c.light) for c in ideal.constraints]
+        holder = holder_for((n * TEXEL_PITCH_MM, n * TEXEL_PITCH_MM))
+        for name in ("photos", "board"):
+            if r.path(name).exists():
+                shutil.rmtree(r.path(name))  # an interrupted attempt: photograph again
+        shots = photograph_large_sample(r.path("truth.zarr"), r.path("photos"), pairs, camera_size=OUTSIDE_CAMERA,
+                                        seed=seed, holder=holder)
+        photograph_board(r.path("board"), holder, camera_size=OUTSIDE_CAMERA, count=BOARD_PHOTOS, seed=seed + 1)
+        return {"photos": [str(s["path"]) for s in shots],
+                "nominal": [_nominal(s["nominal_view"], s["nominal_light"]) for s in shots],
+                "light_positions": [s["light_pos_m"] for s in shots],
+                "holder": {"squares": list(holder.squares), "square_mm": holder.square_mm,
+                           "marker_mm": holder.marker_mm, "dictionary": holder.dictionary}}
+
+    return [Stage("truth", truth, ("truth.zarr", "truth.btf", "sample-truth.zarr"),
+                  f"rendering the ground truth ({family}, {n}x{n} texels, {DEMO_SAMPLING})"),
+            Stage("flatfield", flat, ("flat",), "capturing the flat field on the simulated dome"),
+            Stage("photos", photos, ("photos", "board"), "photographing the whole sample from outside the dome")]
+
+
+def _nominal(view, light):
+    return "/".join(",".join(f"{float(a):.4f}" for a in to_theta_phi(np.asarray(d))) for d in (view, light))
+
+
+def _crop(source, region, out):
+    """The measured sample's truth: `region` of the large truth, as a measurement."""
+    m = Measurement(source)
+    rows, cols = region.slices
+    with MeasurementWriter(out, m.view_dirs, m.light_dirs, (region.h, region.w), texel_pitch_mm=m.texel_pitch_mm,
+                           provenance={"crop_of": str(source), "region": region.as_list()}, overwrite=True) as w:
+        for v in range(m.n_views):
+            w.write_view(v, m.radiance[v, :, rows, cols])
+
+
+def _config(folder, size, setup):
+    sample_mm = size.sample * TEXEL_PITCH_MM
+    holder = holder_for((sample_mm, sample_mm))
+    photos = setup.result("photos")
+    return {
+        "dome": {"port": str(folder / "dome-port"), "drop_dir": str(folder / "drop"), "sampling": DEMO_SAMPLING,
+                 "brackets": size.brackets, "exposure_us": DOME_EXPOSURE_US, "file_timeout_s": 20.0,
+                 "command_timeout_s": 0.5},
+        "flatfield": {"session": str(setup.path("flat")), "radiance": FLAT_RADIANCE},
+        "holder": {"squares": list(holder.squares), "square_mm": holder.square_mm, "marker_mm": holder.marker_mm,
+                   "dictionary": holder.dictionary},
+        "sample": {"texels": [size.sample, size.sample], "pitch_mm": TEXEL_PITCH_MM},
+        "constraints": {"photos": photos["photos"], "nominal": photos["nominal"],
+                        "light_positions": photos["light_positions"],
+                        "calibration_photos": sorted(str(p) for p in setup.path("board").glob("*.dng")),
+                        "texels": [size.large, size.large], "sample_at": setup.result("truth")["sample_at"],
+                        "holder": photos["holder"]},
+        "synthesis": {"components": 64, "stages": "full", "blend_noise": 0.05, "seed": 0},
+        "evaluation": {"truth": str(setup.path("truth.zarr"))},
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+
+
+def _score(path, truth):
+    btf = CompressedBTF(path)
+    return {"abrdf_rmse": abrdf_rmse(btf, truth, progress=False)["abrdf_rmse"], "blur": blur_measure(btf, truth)}
+
+
+def _demo_stages(config, setup):
+    truth_path = setup.path("truth.zarr")
+
+    def variants(r):
+        out = {}
+        for stages in ("to", "to+ps"):
+            name = f"result-{stages.replace('+', '-')}.btf"
+            out[stages] = invoke(enlarge_args(config, r.path("sample.btf"), r.path("constraints"), r.path(name),
+                                              stages))["seconds"]
+        sample = CompressedBTF(r.path("sample.btf"))
+        cset = read_constraint_set(r.path("constraints"))
+        z = np.moveaxis(np.asarray(sample.SV), 0, 2)
+        write_eigen_textures(r.path("guided-nn.btf"), sample, guided_nn(sample, cset, z), overwrite=True)
+        return {"seconds": out}
+
+    def scores(r):
+        truth = Measurement(truth_path)
+        e_ref = abrdf_rmse(CompressedBTF(setup.path("truth.btf")), truth, progress=False)["abrdf_rmse"]
+        results = {"E_ref": e_ref}
+        for method, name in (("guided-nn", "guided-nn.btf"), ("to", "result-to.btf"), ("to+ps", "result-to-ps.btf"),
+                             ("full", "result.btf")):
+            results[method] = _score(r.path(name), truth)
+        return results
+
+    def report(r):
+        s = r.result("scores")
+        errors = [{"method": "E_ref (compressed truth)", "abrdf_rmse": s["E_ref"], "x_eref": "1.00", "blur": None}]
+        errors += [{"method": m, "abrdf_rmse": s[m]["abrdf_rmse"], "x_eref": f"{s[m]['abrdf_rmse'] / s['E_ref']:.2f}",
+                    "blur": s[m]["blur"]} for m in ("guided-nn", "to", "to+ps", "full")]
+        cal = r.result("calibrate-dome")
+        photo_cal = r.result("calibrate-photos")
+        calibration = [
+            ("dome cameras", f"RMS {cal['camera']['rms_px']:.3f} px over {cal['camera']['views_used']} views, "
+                             f"fx {cal['camera']['fx']:.1f}, rejected: {', '.join(cal['camera']['rejected']) or 'none'}"),
+            ("outside camera", f"RMS {photo_cal['rms_px']:.3f} px over {photo_cal['views_used']} board photos, "
+                               f"fx {photo_cal['fx']:.1f}, rejected: {', '.join(photo_cal['rejected']) or 'none'}")]
+        stages = {**setup.records, **{k: v for k, v in r.records.items()}}
+        files = write_report(r.folder.parent, title=f"btfdome demo: {r.config['evaluation']['truth']}",
+                             result=CompressedBTF(r.path("result.btf")), reference=Measurement(truth_path),
+                             errors=errors, stages={k: v for k, v in stages.items() if "seconds" in v},
+                             calibration=calibration, crop_at=tuple(config["constraints"]["sample_at"]),
+                             notes=[f"Full: {s['full']['abrdf_rmse'] / s['E_ref']:.2f} x E_ref; guided-nn "
+                                    f"{s['guided-nn']['abrdf_rmse'] / s['E_ref']:.2f} x E_ref."])
+        return {"files": [str(f) for f in files], "errors": errors}
+
+    return [Stage("variants", variants, ("result-to.btf", "result-to-ps.btf", "guided-nn.btf"),
+                  "the per-stage results and the guided-nn baseline"),
+            Stage("scores", scores, (), "errors against the truth"),
+            Stage("report", report, (), "writing the report")]
+
+
+def run_demo(out, family="wood", size="small", seed=1, force=None, log=print):
+    """Run (or resume) the demo in folder `out`; returns the summary also written to DIR/summary.json."""
+    out = Path(out)
+    demo_size = DEMO_SIZES[size]
+    setup = Runner(out / "setup", _setup_stages(family, demo_size, seed),
+                   {"family": family, "size": size, "seed": seed}, log=log)
+    setup.run()
+    config = _config(out / "run", demo_size, setup)
+    stages = dome_stages(config)
+    runner = Runner(out / "run", stages + _demo_stages(config, setup), config, force=force, log=log)
+    port = Path(config["dome"]["port"])
+    if port.is_symlink():
+        os.unlink(port)  # left behind by a demo that was killed
+    source = RenderedShots(setup.path("sample-truth.zarr"), camera_size=DOME_CAMERA)
+    with SimulatedDome(source, Path(config["dome"]["drop_dir"]), link_path=str(port)):
+        records = runner.run()
+    scores = records["scores"]["result"]
+    summary = {"family": family, "size": size, "report": str(out / "report.html"),
+               "E_ref": scores["E_ref"], "errors": {m: scores[m] for m in ("guided-nn", "to", "to+ps", "full")},
+               "full_x_eref": scores["full"]["abrdf_rmse"] / scores["E_ref"],
+               "stages": {k: {"seconds": v["seconds"], "peak_rss_mb": v["peak_rss_mb"]}
+                          for k, v in {**setup.records, **records}.items()}}
+    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     return summary

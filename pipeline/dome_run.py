@@ -27,9 +27,11 @@ def invoke(argv):
     return run_command(argv)[0]
 
 
-def board_args(board):
-    args = ["--board", "charuco", "--squares", f"{board['squares'][0]}x{board['squares'][1]}",
-            "--square-mm", board["square_mm"], "--dictionary", board["dictionary"]]
+def board_args(board, kind=True):
+    """The ChArUco board's command-line arguments (`--board charuco` too unless `kind` is false)."""
+    args = ["--board", "charuco"] if kind else []
+    args += ["--squares", f"{board['squares'][0]}x{board['squares'][1]}", "--square-mm", board["square_mm"],
+             "--dictionary", board["dictionary"]]
     if board.get("marker_mm") is not None:
         args += ["--marker-mm", board["marker_mm"]]
     return args
@@ -114,8 +116,8 @@ def _rectify(config):
                 "--sample", runner.path("sample.btf"), "--nominal", *c["nominal"],
                 "--texels", f"{c['texels'][0]}x{c['texels'][1]}", "--pitch-mm", config["sample"]["pitch_mm"],
                 "--sample-at", f"{c['sample_at'][0]},{c['sample_at'][1]}",
-                "--light-position", *[",".join(map(str, p)) for p in c["light_positions"]],
-                *board_args(c["holder"]), "--out", runner.path("constraints"), "--overwrite"]
+                *[f"--light-position={p[0]},{p[1]},{p[2]}" for p in c["light_positions"]],
+                *board_args(c["holder"], kind=False), "--out", runner.path("constraints"), "--overwrite"]
         return invoke(args)
     return Stage("rectify", run, ("constraints",), "rectifying the constraint photos")
 

@@ -19,6 +19,7 @@ import psutil
 
 from acquisition import __version__
 from acquisition.errors import FormatError, InputError
+from acquisition.jsonable import jsonable
 
 __all__ = ["Stage", "Runner", "RUN_FORMAT", "RUN_VERSION", "PeakMemory"]
 
@@ -128,7 +129,7 @@ class Runner:
             with PeakMemory() as memory:
                 result = stage.run(self)
             self.records[stage.name] = {"status": "done", "seconds": round(time.perf_counter() - start, 3),
-                                        "peak_rss_mb": round(memory.peak_mb, 1), "result": result,
+                                        "peak_rss_mb": round(memory.peak_mb, 1), "result": jsonable(result),
                                         "outputs": list(stage.outputs)}
             self._write_state()
         return self.records

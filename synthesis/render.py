@@ -1,8 +1,8 @@
-"""Rendering a BTF (measurement or compressed) as a flat sample under a distant light.
+"""Rendering a BTF (measurement or compressed) flat, or wrapped on a cylinder, under a distant light.
 
 Directions between the sampled ones are interpolated: barycentric weights
 over the view sampling times those over the light sampling, applied to the
-linear radiance images (at most 3 x 3 images per render).
+linear radiance images (at most 3 x 3 images per pixel).
 """
 
 from pathlib import Path
@@ -13,7 +13,7 @@ from acquisition.dome import Sampling
 from acquisition.errors import InputError
 from acquisition.images import write_exr, write_png
 
-__all__ = ["render_flat", "tonemap", "auto_exposure", "save_render", "srgb_encode", "LUMA"]
+__all__ = ["render_flat", "render_cylinder", "tonemap", "auto_exposure", "save_render", "srgb_encode", "LUMA"]
 
 #: The auto exposure maps this percentile of the luminance to `_AUTO_WHITE`.
 _AUTO_PERCENTILE = 99.0
@@ -32,6 +32,59 @@ def render_flat(source, view_dir, light_dir):
             if wa * wb > 0:
                 out += np.float32(wa * wb) * np.asarray(source.image(int(a), int(b)), np.float32)
     return out
+
+
+def render_cylinder(source, view_dir, light_dir, height_px=None):
+    """Radiance (P, P, 3) float32 of the sample wrapped on a vertical cylinder (axis = image y), seen from
+    `view_dir` and lit from `light_dir` (world directions; +z towards the default viewer, +y up).
+
+    The texture's width spans the half of the cylinder facing +z (orthographic view), its height the
+    cylinder's height; each pixel uses the directions in its own surface frame (tangent along the texture
+    columns, normal outwards), so the material is seen at every angle from 0 to 90 degrees across the
+    cylinder. Pixels off the cylinder, or where the view is behind the surface, are black; the light
+    below a pixel's horizon gives black.
+    """
+    P = int(height_px or source.height)
+    view = np.asarray(view_dir, float) / np.linalg.norm(view_dir)
+    light = np.asarray(light_dir, float) / np.linalg.norm(light_dir)
+    # Orthographic image plane perpendicular to `view`, +y up, the cylinder of radius 1 centred.
+    up = np.array([0.0, 1.0, 0.0])
+    right = np.cross(up, view)
+    right /= np.linalg.norm(right)
+    uu, yy = np.meshgrid((np.arange(P) + 0.5) / P * 2 - 1, 1 - (np.arange(P) + 0.5) / P * 2)
+    origins = uu[..., None] * right + yy[..., None] * up + 3.0 * view
+    d = -view
+    a = d[0] ** 2 + d[2] ** 2
+    b = 2 * (origins[..., 0] * d[0] + origins[..., 2] * d[2])
+    c = origins[..., 0] ** 2 + origins[..., 2] ** 2 - 1.0
+    disc = b * b - 4 * a * c
+    hit = disc >= 0
+    t = (-b - np.sqrt(np.where(hit, disc, 0))) / (2 * a)
+    points = origins + t[..., None] * d
+    angle = np.arctan2(points[..., 0], points[..., 2])  # 0 facing +z
+    hit &= (np.abs(angle) <= np.pi / 2) & (np.abs(points[..., 1]) <= 1)
+    normal = np.stack([np.sin(angle), np.zeros_like(angle), np.cos(angle)], axis=-1)
+    tangent = np.stack([np.cos(angle), np.zeros_like(angle), -np.sin(angle)], axis=-1)
+    frame = np.stack([tangent, np.broadcast_to(up, tangent.shape), normal], axis=-2)  # rows: local x, y, z
+    local_view = np.einsum("...ij,j->...i", frame, view)
+    local_light = np.einsum("...ij,j->...i", frame, light)
+    hit &= (local_view[..., 2] > 0) & (local_light[..., 2] > 0)
+    cols = np.clip(((angle / np.pi + 0.5) * source.width).astype(int), 0, source.width - 1)
+    rows = np.clip(((1 - points[..., 1]) / 2 * source.height).astype(int), 0, source.height - 1)
+    px = np.flatnonzero(hit)
+    vi, vw = Sampling.from_directions("views", source.view_dirs).interpolation_weights(local_view.reshape(-1, 3)[px])
+    li, lw = Sampling.from_directions("lights", source.light_dirs).interpolation_weights(local_light.reshape(-1, 3)[px])
+    r, c = rows.ravel()[px], cols.ravel()[px]
+    out = np.zeros((P * P, 3), np.float32)
+    for a_slot in range(3):
+        for b_slot in range(3):
+            w = vw[:, a_slot] * lw[:, b_slot]
+            pairs = np.unique(np.stack([vi[:, a_slot], li[:, b_slot]], 1)[w > 0], axis=0)
+            for va, lb in pairs:
+                sel = np.flatnonzero((vi[:, a_slot] == va) & (li[:, b_slot] == lb) & (w > 0))
+                image = np.asarray(source.image(int(va), int(lb)), np.float32)
+                out[px[sel]] += (w[sel, None] * image[r[sel], c[sel]]).astype(np.float32)
+    return out.reshape(P, P, 3)
 
 
 def srgb_encode(linear):

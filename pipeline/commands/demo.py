@@ -1,23 +1,34 @@
 from pipeline.demo import DEMO_SIZES, run_demo
 from simulators.materials import FAMILIES
 
-HELP = "run the pipeline's stages on a simulated material and write renders and a summary"
+HELP = "run the whole pipeline on the simulated dome and write a report"
 EXAMPLES = """examples:
   btfdome demo --out demo-out
   btfdome demo --out demo-out --family carpet --size paper --json
+  btfdome demo --out demo-out --force enlarge     # redo enlarge and what follows
 
-Writes DIR/summary.json, DIR/renders.png (measurement | compressed | 10x difference,
-at top, grazing (60 degree) and oblique light) and DIR/materials.png (every family, top and grazing light)."""
+Stages: render the ground truth; flat field, capture (over a pseudo-terminal), calibration from the
+holder's markers, assembly and compression of the measured sample on the simulated dome; photos of the
+whole sample from outside the dome (top and nine random view/light pairs) and their rectification;
+enlargement; evaluation against the truth. Writes DIR/report.html (with its PNG files) and
+DIR/summary.json. Killed or interrupted? Run the same command again: it resumes.
+Sizes: tiny (64x64 from 32x32, one exposure), small (128x128 from 64x64, 3 brackets; the default),
+paper (256x256 from 128x128, 3 brackets, as the paper's Fig. 3c)."""
 
 
 def add_arguments(p):
-    p.add_argument("--out", required=True, help="folder for the demo's outputs (created; its demo files are replaced)")
+    p.add_argument("--out", required=True, help="folder for the demo (created; resumed if it holds a demo)")
     p.add_argument("--family", choices=list(FAMILIES), default="wood", help="material family (default wood)")
-    p.add_argument("--size", choices=list(DEMO_SIZES), default="small", help="small (128x128) or paper (256x256)")
+    p.add_argument("--size", choices=list(DEMO_SIZES), default="small", help="tiny, small (default) or paper")
+    p.add_argument("--seed", type=int, default=1, help="seed of the material and the photos (default 1)")
+    p.add_argument("--force", metavar="STAGE", help="redo this stage of the run and every stage after it")
 
 
 def run(args):
-    s = run_demo(args.out, args.family, args.size)
-    return s, (f"demo: {s['family']} {s['size'][1]}x{s['size'][0]}, k = {s['components']}: ABRDF RMSE "
-               f"{s['abrdf_rmse']:.4g} ({100 * s['relative_error']:.2f}% of signal)\n"
-               f"report files in {args.out}: summary.json, renders.png, materials.png")
+    s = run_demo(args.out, args.family, args.size, args.seed, force=args.force)
+    e = s["errors"]
+    lines = [f"demo: {s['family']}, {s['size']}: ABRDF RMSE against the truth (E_ref {s['E_ref']:.5f})"]
+    lines += [f"  {m:10s} {e[m]['abrdf_rmse']:.5f} ({e[m]['abrdf_rmse'] / s['E_ref']:.2f} x E_ref), blur "
+              f"{e[m]['blur']:.3f}" for m in e]
+    lines.append(f"report: {s['report']}")
+    return s, "\n".join(lines)
