@@ -202,9 +202,12 @@ def rectify_photo(path, nominal, camera_intrinsics, spec, grid, model, sample_re
     rows, cols = sample_region.slices
     region_valid = valid[rows, cols]
     if region_valid.mean() < MIN_SCALE_FRACTION:
+        lost = ~rectified.valid[rows, cols]
         raise DataError(f"{path.name}: only {100 * region_valid.mean():.0f}% of the measured sample's texels are "
-                        f"usable (need {100 * MIN_SCALE_FRACTION:.0f}%) for the radiometric scale; check "
-                        "--sample-at, the exposure (saturation) and the framing")
+                        f"usable (need {100 * MIN_SCALE_FRACTION:.0f}%) for the radiometric scale: "
+                        f"{100 * lost.mean():.0f}% saturated or outside the photo, "
+                        f"{100 * (~near[rows, cols] & ~lost).mean():.0f}% further than {max_deviation_deg:g} degrees "
+                        "from the nominal directions; check --sample-at, the exposure and the camera calibration")
     predicted = model.radiance_at(views[rows, cols], lights[rows, cols])
     scale = _scale(values[rows, cols], predicted, region_valid)
     values *= scale

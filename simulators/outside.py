@@ -53,6 +53,9 @@ _LENS_AZIMUTHS = 8
 _BOARD_THETA_DEG = (5.0, 50.0)
 _BOARD_DISTANCE = (1.0, 1.25)
 _BOARD_LIGHT = (0.0, 0.0, 1.0)
+#: ... aimed up to this share of the board's size off its centre, so the corners reach the frame's edges
+#: (a distortion fitted only in the middle of the frame extrapolates badly).
+_BOARD_AIM = 0.5
 #: Uniform radiance of the stand-in sample in the calibration photos.
 _BOARD_SAMPLE_RADIANCE = 0.3
 _PHOTOS_INDEX = "photos.json"
@@ -152,7 +155,7 @@ def _auto_exposure(radiance, sensor):
 
 
 def photograph_large_sample(truth_measurement_path, out_dir, pairs, *, camera_size, seed, holder=None,
-                            offset_deg=3.0, exposure_scale=1.0, sensor=None, progress=True):
+                            offset_deg=3.0, exposure_scale=1.0, aim_m=(0.0, 0.0, 0.0), sensor=None, progress=True):
     """Photograph the large sample once per nominal (view, light) pair, from poses `offset_deg` off.
 
     Parameters
@@ -166,6 +169,8 @@ def photograph_large_sample(truth_measurement_path, out_dir, pairs, *, camera_si
     offset_deg : angle between the nominal and the actual direction of the camera and of the light
         (from the sample centre), degrees.
     exposure_scale : multiplies the automatic exposure (above 1 saturates the brightest texels).
+    aim_m : the point (3,) the cameras aim at, metres in the sample frame (off the centre, part of the
+        board may leave the frame).
 
     Returns
     -------
@@ -194,7 +199,7 @@ def photograph_large_sample(truth_measurement_path, out_dir, pairs, *, camera_si
         tmp.mkdir()
         for i, (view, light) in enumerate(progress_bar(nominal, desc="outside photos", unit="photo",
                                                        enabled=progress)):
-            camera = lens.camera(lens.distance_m * offset_direction(view, offset_deg, rng))
+            camera = lens.camera(lens.distance_m * offset_direction(view, offset_deg, rng), target=aim_m)
             flash = np.degrees(np.arccos(np.clip(view @ light, -1, 1))) < FLASH_TOLERANCE_DEG
             light_pos = camera.centre if flash else lens.distance_m * offset_direction(light, offset_deg, rng)
             to_camera = camera.centre - points
@@ -246,7 +251,8 @@ def photograph_board(out_dir, holder, *, camera_size, count, seed, progress=True
         tmp.mkdir()
         for i in progress_bar(range(count), desc="board photos", unit="photo", enabled=progress):
             direction = from_theta_phi(rng.uniform(*_BOARD_THETA_DEG), rng.uniform(0.0, 360.0))
-            camera = lens.camera(lens.distance_m * rng.uniform(*_BOARD_DISTANCE) * direction)
+            aim = rng.uniform(-_BOARD_AIM, _BOARD_AIM, 2) * np.array(holder.board_size_mm) / 1000.0
+            camera = lens.camera(lens.distance_m * rng.uniform(*_BOARD_DISTANCE) * direction, target=(*aim, 0.0))
             radiance = render_scene(camera, holder, texture, _BOARD_LIGHT)
             exposure = _auto_exposure(radiance, sensor)
             name = f"board{i:02d}.dng"

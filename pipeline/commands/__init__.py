@@ -5,6 +5,7 @@ from pipeline.commands import assemble, run, simulate
 from pipeline.commands import calibrate
 from pipeline.commands import import_ as import_cmd
 from pipeline.commands import export
+from pipeline.commands import rectify
 
 #: Subcommand name -> module, in the order `btfdome --help` lists them.
 COMMANDS = {
@@ -19,6 +20,7 @@ COMMANDS = {
     "capture": capture,
     "assemble": assemble,
     "calibrate": calibrate,
+    "rectify": rectify,
     "info": info,
     "run": run,
     "demo": demo,
