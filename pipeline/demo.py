@@ -180,7 +180,7 @@ def _demo_stages(config, setup):
         files = write_report(r.folder.parent, title=f"btfdome demo: {r.config['evaluation']['truth']}",
                              result=CompressedBTF(r.path("result.btf")), reference=Measurement(truth_path),
                              errors=errors, stages={k: v for k, v in stages.items() if "seconds" in v},
-                             calibration=calibration, crop_at=tuple(config["constraints"]["sample_at"]),
+                             calibration=calibration, crop_at=(0, 0),
                              notes=[f"Full: {s['full']['abrdf_rmse'] / s['E_ref']:.2f} x E_ref; guided-nn "
                                     f"{s['guided-nn']['abrdf_rmse'] / s['E_ref']:.2f} x E_ref."])
         return {"files": [str(f) for f in files], "errors": errors}
@@ -191,7 +191,7 @@ def _demo_stages(config, setup):
             Stage("report", report, (), "writing the report")]
 
 
-def run_demo(out, family="wood", size="small", seed=1, force=None, log=print):
+def run_demo(out, family="wood", size="small", seed=1, force=None, log=None):
     """Run (or resume) the demo in folder `out`; returns the summary also written to DIR/summary.json."""
     out = Path(out)
     demo_size = DEMO_SIZES[size]

@@ -28,6 +28,8 @@ CYLINDER_LIGHTS = (("light from the front", (0, 0)), ("light from the side, 60 d
 DIFFERENCE_GAIN = 5.0
 CROP_TEXELS = 32
 CROP_ZOOM = 4
+#: Flat renders of smaller samples are enlarged (nearest texel) to at least this width.
+MIN_RENDER_PX = 256
 _GAP = 4
 
 
@@ -61,15 +63,20 @@ def _contrast_crop(image, at):
     return np.repeat(np.repeat(tonemap(stretched, 1.0), CROP_ZOOM, 0), CROP_ZOOM, 1)
 
 
+def _zoom(image, factor):
+    return np.repeat(np.repeat(image, factor, 0), factor, 1) if factor > 1 else image
+
+
 def render_comparison(result, reference, crop_at):
     """8-bit figure rows: per pair, reference | result | |difference| x gain | crops of both."""
+    zoom = max(1, MIN_RENDER_PX // reference.width)
     rows = []
     for _, view, light in RENDER_PAIRS:
         v, li = from_theta_phi(*view), from_theta_phi(*light)
         ref, res = render_flat(reference, v, li), render_flat(result, v, li)
         exposure = auto_exposure(ref)
-        rows.append(_hstack([tonemap(ref, exposure), tonemap(res, exposure),
-                             tonemap(np.abs(res - ref) * DIFFERENCE_GAIN, exposure),
+        rows.append(_hstack([_zoom(tonemap(ref, exposure), zoom), _zoom(tonemap(res, exposure), zoom),
+                             _zoom(tonemap(np.abs(res - ref) * DIFFERENCE_GAIN, exposure), zoom),
                              _contrast_crop(ref, crop_at), _contrast_crop(res, crop_at)]))
     return _vstack(rows)
 
@@ -105,7 +112,7 @@ def write_report(folder, *, title, result, reference, errors, stages, calibratio
     folder = Path(folder)
     files = {"renders": folder / "report-renders.png", "cylinders": folder / "report-cylinders.png"}
     write_png(files["renders"], render_comparison(result, reference, crop_at), overwrite=True)
-    write_png(files["cylinders"], _cylinders(result, reference, max(128, reference.height)), overwrite=True)
+    write_png(files["cylinders"], _cylinders(result, reference, max(MIN_RENDER_PX, reference.height)), overwrite=True)
     error_rows = [[e["method"], f"{e['abrdf_rmse']:.5f}", e.get("x_eref", ""),
                    "" if e.get("blur") is None else f"{e['blur']:.3f}"] for e in errors]
     stage_rows = [[name, f"{r['seconds']:.1f}", f"{r['peak_rss_mb']:.0f}"] for name, r in stages.items()]

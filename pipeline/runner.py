@@ -9,6 +9,7 @@ the stage's result, its wall time and its peak resident memory (sampled).
 
 import json
 import os
+import sys
 import threading
 import time
 import uuid
@@ -59,6 +60,10 @@ class PeakMemory:
         self.peak_mb = max(self.peak_mb, self._process.memory_info().rss / 2**20)
 
 
+def _log_to_stderr(line):
+    print(line, file=sys.stderr, flush=True)
+
+
 @dataclass
 class Runner:
     """Run `stages` in order in `folder`, resuming; `config` is stored and must not change between runs."""
@@ -67,10 +72,11 @@ class Runner:
     stages: list
     config: dict
     force: str = None
-    log: callable = print
+    log: callable = None
     records: dict = field(default_factory=dict)
 
     def __post_init__(self):
+        self.log = self.log or _log_to_stderr
         self.folder = Path(self.folder)
         names = [s.name for s in self.stages]
         if self.force is not None and self.force not in names:

@@ -1,0 +1,152 @@
+"""End to end at tiny size: the demo on the simulated dome, killed and resumed, and its report's numbers."""
+
+import json
+import re
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from acquisition.measurement import Measurement
+from pipeline.cli import main
+from synthesis.btf import CompressedBTF
+from synthesis.evaluate import abrdf_rmse
+
+#: The report's numbers are the stage outputs' (recomputed here) to this relative tolerance.
+NUMBER_RTOL = 1e-6
+KILL_AFTER_SHOTS = 40
+WAIT_S = 300
+
+
+def _demo(out, *extra):
+    return [sys.executable, "-m", "pipeline.cli", "demo", "--out", str(out), "--size", "tiny", *extra]
+
+
+def _journal_lines(out):
+    journal = out / "run" / "session" / "journal.jsonl"
+    return journal.read_text().count("\n") if journal.exists() else 0
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    """A tiny demo killed (SIGKILL) during capture, then resumed to the end in this process."""
+    out = tmp_path_factory.mktemp("e2e") / "demo"
+    child = subprocess.Popen(_demo(out), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + WAIT_S
+    while time.monotonic() < deadline and child.poll() is None and _journal_lines(out) < KILL_AFTER_SHOTS:
+        time.sleep(0.05)
+    assert child.poll() is None, child.stderr.read().decode()
+    child.send_signal(signal.SIGKILL)
+    child.wait()
+    child.stderr.close()
+    shots_before = _journal_lines(out)
+    assert KILL_AFTER_SHOTS <= shots_before < 169
+    assert main(["demo", "--out", str(out), "--size", "tiny", "--json"]) == 0
+    return out, shots_before
+
+
+def test_killed_capture_resumes_without_losing_or_repeating_shots(demo):
+    out, shots_before = demo
+    entries = [json.loads(l) for l in (out / "run" / "session" / "journal.jsonl").read_text().splitlines()]
+    keys = {(e["view"], e["light"], e["bracket"]) for e in entries}
+    assert len(entries) == len(keys) == 169
+    run = json.loads((out / "run" / "run.json").read_text())
+    assert run["stages"]["capture"]["result"]["skipped"] == shots_before
+
+
+def test_report_numbers_are_the_stage_outputs(demo):
+    out, _ = demo
+    summary = json.loads((out / "summary.json").read_text())
+    truth = Measurement(out / "setup" / "truth.zarr")
+    full = abrdf_rmse(CompressedBTF(out / "run" / "result.btf"), truth, progress=False)["abrdf_rmse"]
+    e_ref = abrdf_rmse(CompressedBTF(out / "setup" / "truth.btf"), truth, progress=False)["abrdf_rmse"]
+    assert summary["errors"]["full"]["abrdf_rmse"] == pytest.approx(full, rel=NUMBER_RTOL)
+    assert summary["E_ref"] == pytest.approx(e_ref, rel=NUMBER_RTOL)
+    gnn = abrdf_rmse(CompressedBTF(out / "run" / "guided-nn.btf"), truth, progress=False)["abrdf_rmse"]
+    assert summary["errors"]["guided-nn"]["abrdf_rmse"] == pytest.approx(gnn, rel=NUMBER_RTOL)
+    html = (out / "report.html").read_text()
+    rows = dict(re.findall(r"<tr><td>([^<]+)</td><td>([0-9.]+)</td>", html))
+    assert float(rows["full"]) == pytest.approx(full, abs=5e-6)
+    assert float(rows["guided-nn"]) == pytest.approx(gnn, abs=5e-6)
+    assert float(rows["E_ref (compressed truth)"]) == pytest.approx(e_ref, abs=5e-6)
+    for name in ("report-renders.png", "report-cylinders.png"):
+        assert (out / name).stat().st_size > 1000
+    assert html.count("data:image/png;base64,") == 2
+    stages = json.loads((out / "run" / "run.json").read_text())["stages"]
+    for name in ("capture", "calibrate-dome", "assemble", "compress", "rectify", "enlarge"):
+        assert f"<td>{name}</td><td>{stages[name]['seconds']:.1f}</td>" in html
+
+
+def test_killed_synthesis_resumes_without_redoing_finished_stages(demo, capsys):
+    out, _ = demo
+    before = json.loads((out / "run" / "run.json").read_text())["stages"]
+    child = subprocess.Popen(_demo(out, "--force", "enlarge"), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                             text=True)
+    for line in child.stderr:
+        if line.startswith("[enlarge]"):
+            time.sleep(0.5)
+            break
+    child.send_signal(signal.SIGKILL)
+    child.wait()
+    child.stderr.close()
+    middle = json.loads((out / "run" / "run.json").read_text())["stages"]
+    assert "enlarge" not in middle and "compress" in middle
+    capsys.readouterr()
+    assert main(["demo", "--out", str(out), "--size", "tiny"]) == 0
+    err = capsys.readouterr().err
+    for name in ("capture", "calibrate-dome", "assemble", "compress", "rectify"):
+        assert f"[{name}] done earlier, kept" in err
+    after = json.loads((out / "run" / "run.json").read_text())["stages"]
+    assert after["compress"] == before["compress"]
+    assert after["enlarge"]["result"]["out"] == before["enlarge"]["result"]["out"]
+
+
+def test_user_mistakes_are_one_line(tmp_path, capsys, demo):
+    out, _ = demo
+    config = tmp_path / "bad.toml"
+    config.write_text('[dome]\nportt = "/dev/ttyUSB0"\n')
+    assert main(["run", str(config)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "unknown key 'portt'" in err
+    config.write_text('[dome\n')
+    assert main(["run", str(config)]) == 2
+    assert "not valid TOML" in capsys.readouterr().err
+    assert main(["demo", "--out", str(tmp_path / "d"), "--family", "velvet"]) == 2
+    assert "invalid choice" in capsys.readouterr().err
+    # A wrong port: the capture stage fails with one line, nothing earlier is touched.
+    good = json.loads((out / "run" / "run.json").read_text())["config"]
+    text = _toml(good, port=str(tmp_path / "ttyUSB9"))
+    (tmp_path / "wrong-port.toml").write_text(text)
+    assert main(["run", str(tmp_path / "wrong-port.toml"), "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("btfdome run: error: cannot open port") and len([l for l in err if "error" in l]) == 1
+    assert json.loads((tmp_path / "run" / "run.json").read_text())["stages"] == {}
+
+
+def _toml(config, port):
+    """The demo's configuration as a TOML file, with another port."""
+    lines = []
+
+    def value(v):
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, list):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        return repr(v)
+
+    for section, table in config.items():
+        table = {**table, "port": port} if section == "dome" else table
+        lines.append(f"[{section}]")
+        subtables = []
+        for k, v in table.items():
+            if isinstance(v, dict):
+                subtables.append((k, v))
+            elif v is not None:
+                lines.append(f"{k} = {value(v)}")
+        for k, sub in subtables:
+            lines.append(f"[{section}.{k}]")
+            lines += [f"{kk} = {value(vv)}" for kk, vv in sub.items() if vv is not None]
+    return "\n".join(lines) + "\n"
