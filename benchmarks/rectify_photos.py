@@ -1,0 +1,91 @@
+"""Accuracy and speed of `btfdome rectify` on simulated outside photos (figures in docs/reprojection.md).
+
+    .venv/bin/python benchmarks/rectify_photos.py --size 64 --camera 640x480 --out /tmp/rectify-bench
+
+Renders a leather truth (dome1-25) of SIZE x SIZE texels, compresses its centre half as the sample,
+calibrates the outside camera from 8 simulated board photos, photographs the large sample at the
+given pairs (3 degrees off nominal) and rectifies with and without the first-order correction;
+prints the relative RMSE of each constraint against the ideal one (the truth at the nominal
+directions, blurred by half a texel as in the tests) and the rectification time.
+"""
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.ndimage import gaussian_filter
+
+from acquisition.dome import sampling
+from acquisition.measurement import Measurement, Region
+from calibration.calibfile import load_calibration
+from pipeline.cli import main
+from reprojection.geometry import TexelGrid
+from reprojection.photos import FLASH, rectify_photos
+from simulators.dome import holder_for
+from simulators.materials import render_measurement
+from simulators.outside import photograph_board, photograph_large_sample
+from synthesis.compress import compress
+from synthesis.constraints import read_constraint_set
+
+#: (view, light) indices into dome1-25 and what they are.
+PAIRS = [(0, 0), (3, 9), (5, 0), (2, 20), (13, 13)]
+NAMES = ["top/top flash", "30/30 opposite", "30 view/top light", "30 view/60 light", "60/60 flash"]
+
+
+def _error(image, mask, ideal):
+    ideal = gaussian_filter(ideal, (0.5, 0.5, 0), mode="nearest")
+    m = mask.copy()
+    m[:1] = m[-1:] = m[:, :1] = m[:, -1:] = False
+    return float(np.sqrt(np.mean((image[m] - ideal[m]) ** 2)) / ideal[m].mean())
+
+
+def run(size, camera_size, out, offset_deg):
+    out.mkdir(parents=True, exist_ok=True)
+    dirs = sampling("dome1-25").directions
+    render_measurement("leather", (size, size), dirs, dirs, out / "truth.zarr", seed=5, progress=False,
+                       overwrite=True)
+    truth = Measurement(out / "truth.zarr")
+    at = size // 4
+    compress(truth, out / "sample.btf", components=32, region=Region(at, at, size // 2, size // 2), progress=False,
+             overwrite=True)
+    pitch = truth.texel_pitch_mm
+    holder = holder_for((size * pitch, size * pitch))
+    for name in ("boards", "shots", "first-order", "none"):
+        if (out / name).exists():
+            raise SystemExit(f"{out / name} exists; give a fresh --out")
+    boards = photograph_board(out / "boards", holder, camera_size=camera_size, count=8, seed=3, progress=False)
+    assert main(["calibrate", "camera", str(boards[0].parent), "--squares", f"{holder.squares[0]}x{holder.squares[1]}",
+                 "--square-mm", str(holder.square_mm), "--marker-mm", str(holder.marker_mm),
+                 "--out", str(out / "calibration.json")]) == 0
+    start = time.perf_counter()
+    shots = photograph_large_sample(out / "truth.zarr", out / "shots", PAIRS, camera_size=camera_size, seed=7,
+                                    holder=holder, offset_deg=offset_deg, progress=False)
+    print(f"simulated {len(shots)} photos in {time.perf_counter() - start:.1f} s")
+    grid = TexelGrid(size, size, pitch)
+    errors = {}
+    for correction in ("none", "first-order"):
+        start = time.perf_counter()
+        r = rectify_photos([s["path"] for s in shots], [(s["nominal_view"], s["nominal_light"]) for s in shots],
+                           load_calibration(out / "calibration.json"), out / "sample.btf", out / correction,
+                           grid=grid, board=holder, light_positions=[FLASH if s["flash"] else s["light_pos_m"]
+                                                                      for s in shots],
+                           sample_at=(at, at), correction=correction, progress=False)
+        print(f"rectify ({correction}): {len(shots)} photos of {camera_size[0]}x{camera_size[1]} px onto "
+              f"{size}x{size} texels in {time.perf_counter() - start:.2f} s (in-call {r['seconds']:.2f} s)")
+        cset = read_constraint_set(out / correction)
+        errors[correction] = [_error(c.image, c.mask, truth.image(v, l)) for c, (v, l) in zip(cset.constraints, PAIRS)]
+    for name, facts, e0, e1 in zip(NAMES, r["photos"], errors["none"], errors["first-order"]):
+        print(f"{name:20s} view off {facts['view_deviation_deg'][1]:.1f} deg max, light off "
+              f"{facts['light_deviation_deg'][1]:.1f}: relative RMSE {e0:.4f} without, {e1:.4f} with correction")
+    print(f"mean: {np.mean(errors['none']):.4f} without, {np.mean(errors['first-order']):.4f} with")
+
+
+if __name__ == "__main__":
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--size", type=int, default=64)
+    p.add_argument("--camera", default="640x480")
+    p.add_argument("--offset-deg", type=float, default=3.0)
+    p.add_argument("--out", type=Path, required=True)
+    a = p.parse_args()
+    run(a.size, tuple(int(v) for v in a.camera.split("x")), a.out, a.offset_deg)
