@@ -398,7 +398,10 @@ class _SceneGeometry:
             raise DataError("sample texture has NaN, infinite or negative radiance")
         shade = self.irradiance_factor(light_dir, light_pos_m)
         map_col, map_row = self.texel_maps(texture.shape[:2])
-        sample = cv2.remap(texture, map_col, map_row, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        # Texels are areas of constant radiance (a measured texel is the mean over its area), so a camera
+        # pixel inside one texel sees exactly that texel's value: nearest-texel lookup, then the supersampling
+        # box filter integrates pixels that straddle texel edges.
+        sample = cv2.remap(texture, map_col, map_row, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
         lambert = self.albedo * np.float32(shade * LIGHT_IRRADIANCE / np.pi)
         image = np.where(self.in_sample[..., None], sample, lambert[..., None])
         if self.supersample == 1:

@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-from scipy.ndimage import gaussian_filter
 
 from acquisition.dome import sampling
 from acquisition.measurement import Measurement
@@ -14,11 +13,8 @@ from pipeline.cli import main
 from simulators.dome import RenderedShots, SimulatedDome
 from simulators.materials import render_measurement
 
-#: The simulator's surface is the texture interpolated bilinearly (a triangle filter, variance 1/6
-#: texel^2) and a rectified texel is the mean over its area (a box, variance 1/12): together a blur of
-#: sigma sqrt(1/6 + 1/12) = 0.5 texel, which the comparison applies to the truth.
-SURFACE_BLUR_SIGMA = 0.5
-#: Relative RMSE per image against the blurred truth (shot noise, demosaicing).
+#: Relative RMSE per image against the truth: shot noise, demosaicing, and camera pixels that straddle
+#: texel edges (measured: mean 1.7%, worst 2.4% at 640x480, about 9 pixels across a texel).
 MEAN_RELATIVE_RMSE = 0.025
 MAX_RELATIVE_RMSE = 0.04
 #: Overall scale recovered by the flat field.
@@ -80,8 +76,7 @@ def test_assembled_measurement_matches_the_truth(dome_run):
     inner = (slice(1, -1), slice(1, -1))  # edge texels mix with the board around the sample
     for v in range(13):
         for li in range(13):
-            blurred = gaussian_filter(truth.image(v, li), (SURFACE_BLUR_SIGMA, SURFACE_BLUR_SIGMA, 0), mode="nearest")
-            x, y = got.image(v, li)[inner], blurred[inner]
+            x, y = got.image(v, li)[inner], truth.image(v, li)[inner]
             errors.append(np.sqrt(np.mean((x - y) ** 2)) / y.mean())
             ratios.append(x.mean() / y.mean())
     assert np.mean(errors) < MEAN_RELATIVE_RMSE and np.max(errors) < MAX_RELATIVE_RMSE

@@ -17,6 +17,8 @@ from simulators.materials import LIGHT_IRRADIANCE
 ROUND_TRIP_PX = 1e-6
 #: Renderer against the numpy reference on the sample: cv2.remap interpolates with 1/32-texel weights.
 REMAP_TOLERANCE = 2e-3
+#: Pixels this close (in texels) to a texel edge are left out of the exact comparison.
+NEAREST_MARGIN = 0.01
 #: ChArUco corners found by OpenCV in a rendered image against their projection: mean offset and RMS, pixels.
 CORNER_BIAS_PX = 0.1
 CORNER_RMS_PX = 0.35
@@ -32,7 +34,7 @@ def _camera(theta, phi, width=240, height=180, focal_px=900.0, **kw):
 
 
 def _smooth_texture(rng, shape=(48, 48)):
-    """Radiance varying by at most ~0.05 between neighbouring texels, so bilinear lookups compare tightly."""
+    """Radiance varying by at most ~0.05 between neighbouring texels, so lookups compare tightly."""
     small = rng.uniform(0.1, 0.9, (shape[0] // 8 + 2, shape[1] // 8 + 2, 3)).astype(np.float32)
     return cv2.resize(small, (shape[1], shape[0]), interpolation=cv2.INTER_CUBIC).clip(0.05, None)
 
@@ -76,16 +78,6 @@ def test_dome_cameras_keep_the_whole_board_in_every_frame():
     assert max(fill) > 0.8 * FRAME_FILL
 
 
-def _bilinear_replicate(image, col, row):
-    """Numpy reference for cv2.remap(INTER_LINEAR, BORDER_REPLICATE) at float coordinates."""
-    h, w = image.shape[:2]
-    c0, r0 = np.floor(col).astype(int), np.floor(row).astype(int)
-    fc, fr = (col - c0)[..., None], (row - r0)[..., None]
-    at = lambda r, c: image[np.clip(r, 0, h - 1), np.clip(c, 0, w - 1)]
-    return ((1 - fr) * ((1 - fc) * at(r0, c0) + fc * at(r0, c0 + 1))
-            + fr * ((1 - fc) * at(r0 + 1, c0) + fc * at(r0 + 1, c0 + 1)))
-
-
 def _undistort_reference(cam, uv):
     """Normalized coordinates of distorted pixels by fixed-point iteration of the OpenCV model."""
     k1, k2, p1, p2, k3 = cam.distortion
@@ -117,9 +109,13 @@ def test_render_matches_a_numpy_reference_on_sample_and_background(rng):
         col = (x_mm + sw / 2) * texture.shape[1] / sw - 0.5
         row = (sh / 2 - y_mm) * texture.shape[0] / sh - 0.5
         inside = (np.abs(x_mm) < sw / 2 - 0.01) & (np.abs(y_mm) < sh / 2 - 0.01)
-        expected = _bilinear_replicate(texture.astype(np.float64), col, row)
-        assert inside.sum() > 1000
-        assert np.max(np.abs(image[inside] - expected[inside])) < REMAP_TOLERANCE
+        expected = texture[np.clip(np.rint(row).astype(int), 0, texture.shape[0] - 1),
+                           np.clip(np.rint(col).astype(int), 0, texture.shape[1] - 1)]
+        # Texels are areas of constant radiance; away from texel edges (where float rounding may pick the
+        # neighbour) a pixel shows its texel's value exactly.
+        clear = inside & (np.abs(col % 1 - 0.5) > NEAREST_MARGIN) & (np.abs(row % 1 - 0.5) > NEAREST_MARGIN)
+        assert clear.sum() > 1000
+        assert np.max(np.abs(image[clear] - expected[clear])) < REMAP_TOLERANCE
         bw, bh = holder.board_size_mm
         outside = (np.abs(x_mm) > bw / 2 + 0.01) | (np.abs(y_mm) > bh / 2 + 0.01)
         background = holder.background_albedo * LIGHT_IRRADIANCE / np.pi * light[2]
