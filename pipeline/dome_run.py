@@ -11,9 +11,6 @@ enlarge          btfdome enlarge RUN/sample.btf RUN/constraints -> RUN/result.bt
 evaluate         btfdome evaluate RUN/result.btf against [evaluation] truth (only when given)
 """
 
-from pathlib import Path
-
-from acquisition.errors import InputError
 from acquisition.session import CaptureSession
 from pipeline.runner import Stage
 
@@ -147,7 +144,5 @@ def dome_stages(config):
     stages = [_capture(config), _calibrate_dome(config), _assemble(config), _compress(config),
               _calibrate_photos(config), _rectify(config), _enlarge(config)]
     if config["evaluation"]["truth"]:
-        if not Path(config["evaluation"]["truth"]).exists():
-            raise InputError(f"[evaluation] truth {config['evaluation']['truth']} does not exist")
         stages.append(_evaluate(config))
     return stages

@@ -14,8 +14,8 @@ from acquisition.errors import InputError
 __all__ = ["SCHEMA", "load_run_config", "check_run_config"]
 
 _REQUIRED, _OPTIONAL = True, False
-#: section -> key -> (type, required, default). Types: str, int, float, "path", "paths", "pair", "triples",
-#: "strings"; a nested dict is a sub-section.
+#: section -> key -> (type, required, default). Types: str, int, float, "path", "existing" (a path that must
+#: exist), "existing paths", "pair", "triples", "strings"; a nested dict is a sub-section.
 _BOARD = {"squares": ("pair", _REQUIRED, None), "square_mm": (float, _REQUIRED, None),
           "marker_mm": (float, _OPTIONAL, None), "dictionary": (str, _OPTIONAL, "DICT_4X4_1000")}
 SCHEMA = {
@@ -23,16 +23,16 @@ SCHEMA = {
              "sampling": (str, _OPTIONAL, "dome1"), "brackets": (int, _OPTIONAL, 3),
              "exposure_us": (int, _OPTIONAL, 33333), "file_timeout_s": (float, _OPTIONAL, 20.0),
              "command_timeout_s": (float, _OPTIONAL, 0.5)},
-    "flatfield": {"session": ("path", _REQUIRED, None), "radiance": (float, _REQUIRED, None)},
+    "flatfield": {"session": ("existing", _REQUIRED, None), "radiance": (float, _REQUIRED, None)},
     "holder": _BOARD,
     "sample": {"texels": ("pair", _REQUIRED, None), "pitch_mm": (float, _REQUIRED, None)},
-    "constraints": {"photos": ("paths", _REQUIRED, None), "nominal": ("strings", _REQUIRED, None),
+    "constraints": {"photos": ("existing paths", _REQUIRED, None), "nominal": ("strings", _REQUIRED, None),
                     "light_positions": ("triples", _REQUIRED, None),
-                    "calibration_photos": ("paths", _REQUIRED, None), "texels": ("pair", _REQUIRED, None),
+                    "calibration_photos": ("existing paths", _REQUIRED, None), "texels": ("pair", _REQUIRED, None),
                     "sample_at": ("pair", _REQUIRED, None), "holder": _BOARD},
     "synthesis": {"components": (int, _OPTIONAL, 64), "stages": (str, _OPTIONAL, "full"),
                   "blend_noise": (float, _OPTIONAL, 0.05), "seed": (int, _OPTIONAL, 0)},
-    "evaluation": {"truth": ("path", _OPTIONAL, None)},
+    "evaluation": {"truth": ("existing", _OPTIONAL, None)},
 }
 _OPTIONAL_SECTIONS = ("synthesis", "evaluation")
 
@@ -51,10 +51,15 @@ def _value(kind, value, where, base):
         if not isinstance(value, str) or not value:
             raise bad
         return str((base / value).resolve()) if not Path(value).is_absolute() else value
-    if kind in ("paths", "strings"):
+    if kind == "existing":
+        path = _value("path", value, where, base)
+        if not Path(path).exists():
+            raise InputError(f"{where}: {path} does not exist")
+        return path
+    if kind in ("existing paths", "strings"):
         if not isinstance(value, list) or not value or not all(isinstance(v, str) and v for v in value):
             raise InputError(f"{where}: expected a non-empty list of strings")
-        return [_value("path", v, where, base) for v in value] if kind == "paths" else list(value)
+        return [_value("existing", v, where, base) for v in value] if kind == "existing paths" else list(value)
     if kind == "pair":
         if not (isinstance(value, list) and len(value) == 2 and all(isinstance(v, int) and v >= 0 for v in value)):
             raise InputError(f"{where}: expected [a, b], two whole numbers, got {value!r}")

@@ -118,16 +118,22 @@ def test_user_mistakes_are_one_line(tmp_path, capsys, demo):
     assert "invalid choice" in capsys.readouterr().err
     # A wrong port: the capture stage fails with one line, nothing earlier is touched.
     good = json.loads((out / "run" / "run.json").read_text())["config"]
-    text = _toml(good, port=str(tmp_path / "ttyUSB9"))
+    text = _toml(good, {"dome": {"port": str(tmp_path / "ttyUSB9")}})
     (tmp_path / "wrong-port.toml").write_text(text)
     assert main(["run", str(tmp_path / "wrong-port.toml"), "--out", str(tmp_path / "run")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].startswith("btfdome run: error: cannot open port") and len([l for l in err if "error" in l]) == 1
     assert json.loads((tmp_path / "run" / "run.json").read_text())["stages"] == {}
+    # A missing calibration target: refused before any stage runs.
+    missing = {"constraints": {"calibration_photos": [str(tmp_path / "board99.dng")]}}
+    (tmp_path / "missing.toml").write_text(_toml(good, missing))
+    assert main(["run", str(tmp_path / "missing.toml"), "--out", str(tmp_path / "run2")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "board99.dng does not exist" in err
 
 
-def _toml(config, port):
-    """The demo's configuration as a TOML file, with another port."""
+def _toml(config, changes):
+    """The demo's configuration as a TOML file, with `changes` ({section: {key: value}}) applied."""
     lines = []
 
     def value(v):
@@ -138,7 +144,7 @@ def _toml(config, port):
         return repr(v)
 
     for section, table in config.items():
-        table = {**table, "port": port} if section == "dome" else table
+        table = {**table, **changes.get(section, {})}
         lines.append(f"[{section}]")
         subtables = []
         for k, v in table.items():
