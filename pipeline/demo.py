@@ -89,7 +89,7 @@ def _setup_stages(family, size, seed):
         photograph_board(r.path("board"), holder, camera_size=OUTSIDE_CAMERA, count=BOARD_PHOTOS, seed=seed + 1)
         return {"photos": [str(s["path"]) for s in shots],
                 "nominal": [_nominal(s["nominal_view"], s["nominal_light"]) for s in shots],
-                "light_positions": [s["light_pos_m"] for s in shots],
+                "light_positions": ["flash" if s["flash"] else s["light_pos_m"] for s in shots],
                 "holder": {"squares": list(holder.squares), "square_mm": holder.square_mm,
                            "marker_mm": holder.marker_mm, "dictionary": holder.dictionary}}
 

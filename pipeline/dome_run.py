@@ -113,10 +113,14 @@ def _rectify(config):
                 "--sample", runner.path("sample.btf"), "--nominal", *c["nominal"],
                 "--texels", f"{c['texels'][0]}x{c['texels'][1]}", "--pitch-mm", config["sample"]["pitch_mm"],
                 "--sample-at", f"{c['sample_at'][0]},{c['sample_at'][1]}",
-                *[f"--light-position={p[0]},{p[1]},{p[2]}" for p in c["light_positions"]],
+                *[f"--light-position={_light(p)}" for p in c["light_positions"]],
                 *board_args(c["holder"], kind=False), "--out", runner.path("constraints"), "--overwrite"]
         return invoke(args)
     return Stage("rectify", run, ("constraints",), "rectifying the constraint photos")
+
+
+def _light(position):
+    return position if position == "flash" else ",".join(map(str, position))
 
 
 def enlarge_args(config, sample, constraints, out, stages):

@@ -15,7 +15,7 @@ __all__ = ["SCHEMA", "load_run_config", "check_run_config"]
 
 _REQUIRED, _OPTIONAL = True, False
 #: section -> key -> (type, required, default). Types: str, int, float, "path", "existing" (a path that must
-#: exist), "existing paths", "pair", "triples", "strings"; a nested dict is a sub-section.
+#: exist), "existing paths", "pair", "lights" ([x, y, z] or "flash"), "strings"; a nested dict is a sub-section.
 _BOARD = {"squares": ("pair", _REQUIRED, None), "square_mm": (float, _REQUIRED, None),
           "marker_mm": (float, _OPTIONAL, None), "dictionary": (str, _OPTIONAL, "DICT_4X4_1000")}
 SCHEMA = {
@@ -27,7 +27,7 @@ SCHEMA = {
     "holder": _BOARD,
     "sample": {"texels": ("pair", _REQUIRED, None), "pitch_mm": (float, _REQUIRED, None)},
     "constraints": {"photos": ("existing paths", _REQUIRED, None), "nominal": ("strings", _REQUIRED, None),
-                    "light_positions": ("triples", _REQUIRED, None),
+                    "light_positions": ("lights", _REQUIRED, None),
                     "calibration_photos": ("existing paths", _REQUIRED, None), "texels": ("pair", _REQUIRED, None),
                     "sample_at": ("pair", _REQUIRED, None), "holder": _BOARD},
     "synthesis": {"components": (int, _OPTIONAL, 64), "stages": (str, _OPTIONAL, "full"),
@@ -64,11 +64,11 @@ def _value(kind, value, where, base):
         if not (isinstance(value, list) and len(value) == 2 and all(isinstance(v, int) and v >= 0 for v in value)):
             raise InputError(f"{where}: expected [a, b], two whole numbers, got {value!r}")
         return list(value)
-    if kind == "triples":
-        if not (isinstance(value, list) and value and all(
-                isinstance(t, list) and len(t) == 3 and all(isinstance(x, (int, float)) for x in t) for t in value)):
-            raise InputError(f"{where}: expected a list of [x, y, z] positions in metres")
-        return [[float(x) for x in t] for t in value]
+    if kind == "lights":
+        if not (isinstance(value, list) and value and all(t == "flash" or (
+                isinstance(t, list) and len(t) == 3 and all(isinstance(x, (int, float)) for x in t)) for t in value)):
+            raise InputError(f"{where}: expected a list of [x, y, z] positions in metres or \"flash\"")
+        return [t if t == "flash" else [float(x) for x in t] for t in value]
     raise AssertionError(kind)
 
 

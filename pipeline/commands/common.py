@@ -4,7 +4,7 @@ import argparse
 
 from acquisition.measurement import Region
 
-__all__ = ["size_type", "region_type", "positive_int", "add_output"]
+__all__ = ["size_type", "region_type", "position_type", "positive_int", "add_output"]
 
 
 def size_type(text):
@@ -16,6 +16,15 @@ def size_type(text):
     if w <= 0 or h <= 0:
         raise argparse.ArgumentTypeError(f"size '{text}' must be positive")
     return h, w
+
+
+def position_type(text):
+    """'X,Y' in texels -> (x, y)."""
+    try:
+        x, y = (int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not X,Y in texels (e.g. 128,128)") from None
+    return x, y
 
 
 def region_type(text):

@@ -1,7 +1,6 @@
-import argparse
 import sys
 
-from pipeline.commands.common import add_output, positive_int, size_type
+from pipeline.commands.common import add_output, position_type, positive_int, size_type
 from synthesis.btf import CompressedBTF
 from synthesis.constraints import read_constraint_set
 from synthesis.enlarge import BACKENDS, DEFAULT_MAX_ROUNDS, DEFAULT_TOLERANCE, FINAL_VOTES, STAGES, enlarge
@@ -14,19 +13,11 @@ EXAMPLES = """examples:
 --sample-at X,Y is the column and row of the sample's top-left texel in the output."""
 
 
-def _position(text):
-    try:
-        x, y = (int(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not X,Y in texels (e.g. 128,128)") from None
-    return x, y
-
-
 def add_arguments(p):
     p.add_argument("sample", help="compressed BTF of the measured sample")
     p.add_argument("constraints", help="constraint-set folder on the output's texel grid")
     p.add_argument("--size", required=True, type=size_type, help="output WIDTHxHEIGHT in texels")
-    p.add_argument("--sample-at", required=True, type=_position, help="X,Y of the sample in the output")
+    p.add_argument("--sample-at", required=True, type=position_type, help="X,Y of the sample in the output")
     p.add_argument("--stages", choices=STAGES, default="full",
                    help="to (Texture Optimization), to+ps (then Statistical Synthesis once) or full (default: "
                         "then rounds of Statistical Synthesis and constrained blend)")

@@ -3,7 +3,7 @@ import argparse
 from acquisition.dome import parse_theta_phi
 from acquisition.errors import InputError
 from calibration.geometric import board_spec
-from pipeline.commands.common import add_output, size_type
+from pipeline.commands.common import add_output, position_type, size_type
 from reprojection.geometry import TexelGrid
 from reprojection.photos import CORRECTIONS, FLASH, MAX_DEVIATION_DEG, rectify_photos
 from synthesis.btf import CompressedBTF
@@ -45,14 +45,6 @@ def _light(text):
     return (x, y, z)
 
 
-def _position(text):
-    try:
-        x, y = (int(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not X,Y in texels (e.g. 128,128)") from None
-    return x, y
-
-
 def add_arguments(p):
     p.add_argument("photos", nargs="+", help="RAW photos of the large sample on its holder (e.g. .dng)")
     p.add_argument("--calibration", required=True, help="calibration.json with the photos' camera section")
@@ -66,7 +58,7 @@ def add_arguments(p):
     lights.add_argument("--flash", action="store_true", help="every photo is lit by a flash at the camera")
     p.add_argument("--texels", required=True, type=size_type, metavar="WxH", help="texel grid of the large sample")
     p.add_argument("--pitch-mm", type=float, help="texel size in mm (default: the sample BTF's)")
-    p.add_argument("--sample-at", required=True, type=_position, help="X,Y of the sample on the large grid")
+    p.add_argument("--sample-at", required=True, type=position_type, help="X,Y of the sample on the large grid")
     p.add_argument("--squares", required=True, type=size_type, metavar="CxR", help="holder board squares")
     p.add_argument("--square-mm", required=True, type=float, help="holder board square size in mm")
     p.add_argument("--marker-mm", type=float, help="ArUco marker size in mm (default 0.75 of the square)")

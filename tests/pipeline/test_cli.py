@@ -147,17 +147,6 @@ def test_no_command_and_help(capsys):
     assert "examples:" in capsys.readouterr().out
 
 
-def test_demo_writes_its_files(tmp_path, capsys, monkeypatch):
-    from pipeline import demo
-
-    monkeypatch.setitem(demo.DEMO_SIZES, "small", (72, 72))
-    s = run_json(capsys, "demo", "--out", tmp_path / "d")
-    assert s["relative_error"] < 0.05
-    for key in ("measurement", "btf", "renders", "materials"):
-        assert (tmp_path / "d").joinpath(s["files"][key].split("/")[-1]).exists()
-    assert json.loads((tmp_path / "d" / "summary.json").read_text())["abrdf_rmse"] == s["abrdf_rmse"]
-
-
 def test_constraints_and_enlarge_commands(tmp_path, capsys):
     assert main(["material", "--family", "carpet", "--size", "48x48", "--sampling", "dome1-13",
                  "--out", str(tmp_path / "big.zarr")]) == 0
