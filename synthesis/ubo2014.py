@@ -118,26 +118,30 @@ def decode_color_model(values, model, mean=None, matrix=None, eps=DRR_EPS):
 
     `mean` (3,) and `matrix` (3, 3, row-major as stored) are used by the PCA
     model only (RGB = c @ matrix + mean); `eps` by the models with a log.
+    For model 0 the result is `values` itself when that is float32.
     """
-    c = np.asarray(values, np.float64)
+    # float32 throughout: a tile holds up to 128 MB of values, float64 copies would triple that.
+    c, eps = np.asarray(values, np.float32), np.float32(eps)
+    yuv, ycocg = _YUV_TO_RGB.astype(np.float32), _YCOCG_TO_RGB.astype(np.float32)
     if model == 0:
         rgb = c
     elif model == 1:
-        rgb = np.tensordot(_YUV_TO_RGB, c, 1)
+        rgb = np.tensordot(yuv, c, 1)
     elif model == 3:
-        rgb = np.tensordot(np.asarray(matrix, np.float64).T, c, 1) + np.reshape(mean, (3,) + (1,) * (c.ndim - 1))
+        offset = np.reshape(np.asarray(mean, np.float32), (3,) + (1,) * (c.ndim - 1))
+        rgb = np.tensordot(np.asarray(matrix, np.float32).T, c, 1) + offset
     elif model == 4:
-        rgb = np.tensordot(_YCOCG_TO_RGB, c, 1)
+        rgb = np.tensordot(ycocg, c, 1)
     elif model == 9:
-        rgb = np.tensordot(_YUV_TO_RGB, np.stack([np.exp(c[0]) - eps, c[1], c[2]]), 1)
+        rgb = np.tensordot(yuv, np.stack([np.exp(c[0]) - eps, c[1], c[2]]), 1)
     elif model == 11:
         y = np.exp(c[0]) - eps
-        rgb = np.tensordot(_YUV_TO_RGB, np.stack([y, c[1] * (y + eps), c[2] * (y + eps)]), 1)
+        rgb = np.tensordot(yuv, np.stack([y, c[1] * (y + eps), c[2] * (y + eps)]), 1)
     elif model == LOG_RGB:
         rgb = np.exp(c) - eps
     else:
         raise FormatError(_unsupported_model_message(model))
-    return rgb.astype(np.float32)
+    return rgb
 
 
 def _unsupported_model_message(model):
