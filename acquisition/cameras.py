@@ -1,10 +1,11 @@
-"""Cameras as the capture loop sees them: arm before a trigger, collect one verified file after.
+"""Cameras as the capture loop sees them: arm before a trigger, collect one complete file after, verify it.
 
 The dome's cameras are triggered by the controller; their files arrive through
 tethering software in a hot folder, one sub-folder per camera
 (`DROP/cam{index:03d}/`). `HotFolderCamera` takes a file only when it is
 complete (its size and time stamp have stopped changing, hidden and temporary
-names are ignored) and it decodes (`acquisition.raw.check_raw`).
+names are ignored); `verify` then checks that it decodes (`acquisition.raw.check_raw`), which the
+capture loop does on a worker thread while the dome takes the next shot.
 """
 
 import time
@@ -41,7 +42,8 @@ class CorruptFile(CameraError):
 
 
 class Camera(ABC):
-    """One camera of the dome: `arm()` before a trigger returns leftover files; `collect()` after it."""
+    """One camera of the dome: `arm()` before a trigger returns leftover files; `collect()` after it
+    returns the new complete file; `verify(path)` checks that a file decodes."""
 
     name: str
     index: int
@@ -52,8 +54,11 @@ class Camera(ABC):
 
     @abstractmethod
     def collect(self, deadline):
-        """The new complete, verified file (Path) by time.monotonic() `deadline`; `CameraError` if none,
-        `CorruptFile` if it does not decode."""
+        """The new complete file (Path) by time.monotonic() `deadline`; `CameraError` if none."""
+
+    @abstractmethod
+    def verify(self, path):
+        """Raise `CorruptFile` unless the file at `path` decodes."""
 
 
 class HotFolderCamera(Camera):
@@ -96,14 +101,16 @@ class HotFolderCamera(Camera):
                     continue
                 quiet_since = max(now - first[1], time.time() - stat.st_mtime_ns / 1e9)
                 if quiet_since >= SETTLE_S and stat.st_size > 0:
-                    try:
-                        self._verify(path)
-                    except FormatError as e:
-                        raise CorruptFile(path, str(e)) from None
                     return path
             if now > deadline:
                 raise CameraError(f"camera {self.name} delivered no file in {self.folder} in time")
             time.sleep(POLL_S)
+
+    def verify(self, path):
+        try:
+            self._verify(path)
+        except FormatError as e:
+            raise CorruptFile(path, str(e)) from None
 
 
 def _mtime(path):

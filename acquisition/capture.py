@@ -2,15 +2,20 @@
 
 For each trigger of the plan (one light, one bracket exposure) the loop arms
 the cameras still missing that shot, fires (one `EXPOSE ... ALL` when every
-camera of the dome is needed, else one EXPOSE per camera), collects each file,
-and journals it. A camera that delivers nothing, or a file that does not
-decode, is shot again (at most `max_attempts` tries per trigger); a device
-reset during EXPOSE re-fires the trigger. Files that arrive outside a shot are
-kept under the session's `rejected/`, never used and never deleted.
+camera of the dome is needed, else one EXPOSE per camera), takes each camera's
+complete file into the session's `incoming/`, and hands it to a verifier
+thread, which decodes it, journals it and moves it into `raw/` while the dome
+takes the next shots. A camera that delivers nothing is shot again at once
+(at most `max_attempts` tries per trigger); a file that does not decode is
+shot again in the next pass over the plan (at most `max_attempts` passes); a
+device reset during EXPOSE re-fires the trigger. Files that arrive outside a
+shot are kept under the session's `rejected/`, never used and never deleted.
 """
 
+import queue
+import threading
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, field, fields
 
 from acquisition.cameras import CorruptFile
 from acquisition.errors import CameraError, DeviceReset
@@ -25,7 +30,8 @@ DEFAULT_MAX_ATTEMPTS = 4
 @dataclass
 class CaptureReport:
     """What one run of the loop did. `shots` counts shots journalled by this run, `skipped`
-    those already verified in the session, `reshoots` shots fired again, `resets` device resets."""
+    those already verified in the session, `reshoots` shots fired again, `resets` device resets,
+    `passes` the passes over the plan (a second one re-shoots files that failed verification)."""
 
     shots: int = 0
     skipped: int = 0
@@ -33,77 +39,146 @@ class CaptureReport:
     resets: int = 0
     rejected_files: int = 0
     triggers: int = 0
+    passes: int = 0
     exposure_s: float = 0.0
     seconds: float = 0.0
+    _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+
+    def add(self, name, n=1):
+        with self._lock:
+            setattr(self, name, getattr(self, name) + n)
 
     def as_dict(self):
-        return asdict(self)
+        return {f.name: getattr(self, f.name) for f in fields(self) if not f.name.startswith("_")}
+
+
+class _Verifier:
+    """A worker thread that verifies, journals and stores staged files in the order they were taken."""
+
+    def __init__(self, session, report, bar):
+        self.session, self.report, self.bar = session, report, bar
+        self.error = None
+        self._queue = queue.Queue()
+        self._thread = threading.Thread(target=self._work, name="verify-shots", daemon=True)
+        self._thread.start()
+
+    def put(self, shot, camera, path):
+        self._raise()
+        self._queue.put((shot, camera, path))
+
+    def join(self):
+        """Wait until every staged file is handled; re-raise a storage error from the worker."""
+        self._queue.join()
+        self._raise()
+
+    def close(self):
+        self._queue.put(None)
+        self._thread.join()
+
+    def _raise(self):
+        if self.error is not None:
+            raise self.error
+
+    def _work(self):
+        while True:
+            job = self._queue.get()
+            try:
+                if job is None:
+                    return
+                if self.error is None:
+                    self._handle(*job)
+            except BaseException as e:  # e.g. a full disk: the main thread raises it at the next put or join
+                self.error = e
+            finally:
+                self._queue.task_done()
+
+    def _handle(self, shot, camera, path):
+        try:
+            camera.verify(path)
+        except CorruptFile as e:
+            self.session.reject(path, str(e))
+            self.report.add("rejected_files")
+            return
+        self.session.record(shot, camera.name, path)
+        self.report.add("shots")
+        self.bar.update(1)
 
 
 def run_plan(controller, session, cameras, *, file_timeout_s, max_attempts=DEFAULT_MAX_ATTEMPTS, progress=True):
     """Capture every shot of `session.plan` still missing. `cameras` maps dome camera index -> Camera.
 
     Returns a `CaptureReport`; raises `CameraError` when a camera fails `max_attempts` times in a row
-    (the session keeps every verified shot and can be resumed).
+    or files keep failing verification (the session keeps every verified shot and can be resumed).
     """
     plan = session.plan
     report = CaptureReport(skipped=len(plan.shots()) - len(session.remaining()))
-    n_dome_cameras = controller.info.n_cameras
     started = time.monotonic()
     bar = progress_bar(total=len(plan.shots()), desc="capture", unit="shot", enabled=progress)
     bar.update(report.skipped)
+    verifier = _Verifier(session, report, bar)
     try:
-        for trigger in plan.triggers():
-            pending = [v for v in trigger.views if (v, trigger.light, trigger.bracket) not in session.entries]
-            attempt = 0
-            while pending:
-                if attempt == max_attempts:
-                    names = ", ".join(cameras[plan.cameras[v]].name for v in pending)
-                    raise CameraError(f"camera(s) {names} delivered no usable file for light {plan.lights[trigger.light]} "
-                                      f"at {trigger.exposure_us} us after {max_attempts} tries; check them and "
-                                      "run again with --resume")
-                if attempt:
-                    report.reshoots += len(pending)
-                attempt += 1
-                for v in pending:
-                    for leftover in cameras[plan.cameras[v]].arm():
-                        session.reject(leftover, "found in the hot folder before the trigger (late or extra file)")
-                        report.rejected_files += 1
-                try:
-                    _fire(controller, plan, trigger, pending, n_dome_cameras)
-                except DeviceReset:
-                    report.resets += 1
-                    continue
-                report.triggers += 1
-                report.exposure_s += trigger.exposure_us / 1e6
-                deadline = time.monotonic() + file_timeout_s
-                failed = []
-                for v in pending:
-                    camera = cameras[plan.cameras[v]]
-                    try:
-                        path = camera.collect(deadline)
-                    except CorruptFile as e:
-                        session.reject(e.path, str(e))
-                        report.rejected_files += 1
-                        failed.append(v)
-                        continue
-                    except CameraError:
-                        failed.append(v)
-                        continue
-                    session.record(Shot(v, trigger.light, trigger.bracket, trigger.exposure_us), camera.name, path)
-                    report.shots += 1
-                    bar.update(1)
-                pending = failed
+        while session.remaining():
+            if report.passes == max_attempts:
+                shot = session.remaining()[0]
+                raise CameraError(f"files of camera cam{plan.cameras[shot.view]:03d} failed verification in "
+                                  f"{max_attempts} passes (see rejected/reasons.txt); check the camera and run "
+                                  "again with --resume")
+            if report.passes:
+                report.add("reshoots", len(session.remaining()))
+            report.passes += 1
+            for trigger in plan.triggers():
+                _shoot(controller, session, cameras, trigger, verifier, report, file_timeout_s, max_attempts)
+            verifier.join()
     finally:
+        verifier.close()
         bar.close()
         report.seconds = time.monotonic() - started
     return report
 
 
-def _fire(controller, plan, trigger, views, n_dome_cameras):
+def _shoot(controller, session, cameras, trigger, verifier, report, file_timeout_s, max_attempts):
+    """Fire one trigger until every camera still missing it has delivered a complete file."""
+    plan = session.plan
+    pending = [v for v in trigger.views if (v, trigger.light, trigger.bracket) not in session.entries]
+    attempt = 0
+    while pending:
+        if attempt == max_attempts:
+            names = ", ".join(cameras[plan.cameras[v]].name for v in pending)
+            raise CameraError(f"camera(s) {names} delivered no file for light {plan.lights[trigger.light]} at "
+                              f"{trigger.exposure_us} us after {max_attempts} tries; check them and run again "
+                              "with --resume")
+        if attempt:
+            report.add("reshoots", len(pending))
+        attempt += 1
+        for v in pending:
+            for leftover in cameras[plan.cameras[v]].arm():
+                session.reject(leftover, "found in the hot folder before the trigger (late or extra file)")
+                report.add("rejected_files")
+        try:
+            _fire(controller, plan, trigger, pending)
+        except DeviceReset:
+            report.add("resets")
+            continue
+        report.add("triggers")
+        report.add("exposure_s", trigger.exposure_us / 1e6)
+        deadline = time.monotonic() + file_timeout_s
+        missing = []
+        for v in pending:
+            camera = cameras[plan.cameras[v]]
+            try:
+                path = camera.collect(deadline)
+            except CameraError:
+                missing.append(v)
+                continue
+            shot = Shot(v, trigger.light, trigger.bracket, trigger.exposure_us)
+            verifier.put(shot, camera, session.stage(path, camera.name))
+        pending = missing
+
+
+def _fire(controller, plan, trigger, views):
     light = plan.lights[trigger.light]
     dome_cameras = sorted(plan.cameras[v] for v in views)
-    if dome_cameras == list(range(n_dome_cameras)):
+    if dome_cameras == list(range(controller.info.n_cameras)):
         controller.expose(light, trigger.exposure_us, "ALL")
     else:
         for camera in dome_cameras:

@@ -9,6 +9,8 @@ Layout of a session folder:
   file is safely in `raw/`; a shot is done exactly when its line is there and its
   file still has that checksum;
 - `raw/`: the files, named `v{view:03d}_l{light:03d}_b{bracket}.{ext}`;
+- `incoming/`: files taken from the hot folders, waiting for verification (a
+  capture that stops leaves them there; resuming moves them to `rejected/`);
 - `rejected/`: files that arrived but failed verification, and files found in a
   camera's hot folder that belonged to no shot (kept, never deleted);
 - `session.lock`: held (flock) by the one process capturing into the session.
@@ -137,6 +139,9 @@ class CaptureSession:
             session._acquire_lock()
         try:
             session.entries = session._verified_entries(rewrite=lock)
+            if lock:
+                for leftover in sorted((folder / "incoming").glob("*")):
+                    session.reject(leftover, "taken from a hot folder but not verified when the capture stopped")
         except BaseException:
             session.close()
             raise
@@ -236,6 +241,16 @@ class CaptureSession:
                 os.fsync(f.fileno())
         self.entries[shot.key] = entry
         return entry
+
+    def stage(self, source, camera):
+        """Move a file from a hot folder into `incoming/` (a rename) to await verification; returns its path."""
+        folder = self.folder / "incoming"
+        source = Path(source)
+        with _storage(f"taking {source.name}"):
+            folder.mkdir(exist_ok=True)
+            target = folder / f"{camera}-{uuid.uuid4().hex[:8]}-{source.name}"
+            _move(source, target)
+        return target
 
     def reject(self, source, reason):
         """Keep a file that failed verification or belongs to no shot under `rejected/`."""

@@ -5,10 +5,12 @@
 Round trip: DomeController against the simulated firmware on a real
 pseudo-terminal (the firmware's EXPOSE sleeps the exposure: 1 us here).
 Per-shot overhead: the host's work for one shot once the file is in the hot
-folder (arm, wait for completeness, verify by decoding, sha256, move into the
-session, fsync'd journal line), for a small simulated DNG and for a 24-megapixel
-one; plus a whole capture on the simulated dome with recorded shots, as wall time
-per shot minus exposure. Targets: under 5 ms per command, under 50 ms per shot.
+folder, for a small simulated DNG and for a 24-megapixel one, in two parts: on
+the capture loop's critical path (arm, wait for completeness, take the file
+into the session) and on the verifier thread, overlapped with the next shots
+(verify by decoding, sha256, move into raw/, fsync'd journal line); plus a whole
+capture on the simulated dome with recorded shots, as wall time per shot minus
+exposure. Targets: under 5 ms per command, under 50 ms per shot.
 """
 
 import argparse
@@ -70,7 +72,7 @@ def per_shot(folder, n):
         write_dng(master, mosaic, black_level=512, white_level=16383, exposure_s=0.01)
         session = CaptureSession.create(folder / f"session-{w}", plan, {"dome_id": "bench"})
         camera = HotFolderCamera(0, camera_folder(folder / f"drop-{w}", 0))
-        times = []
+        critical, background = [], []
         shots = plan.shots()[: min(n, 169)]
         for i, shot in enumerate(shots):
             target = camera.folder / f"IMG_{i:05d}.dng"
@@ -78,12 +80,15 @@ def per_shot(folder, n):
             time.sleep(0.03)  # the file was written a moment ago, as by tethering software
             t = time.perf_counter()
             assert camera.arm() == [target]
-            session.record(Shot(shot.view, shot.light, 0, shot.exposure_us), camera.name,
-                           camera.collect(time.monotonic() + 5))
-            times.append(time.perf_counter() - t)
+            staged = session.stage(camera.collect(time.monotonic() + 5), camera.name)
+            t1 = time.perf_counter()
+            camera.verify(staged)
+            session.record(Shot(shot.view, shot.light, 0, shot.exposure_us), camera.name, staged)
+            critical.append(t1 - t)
+            background.append(time.perf_counter() - t1)
         session.close("complete")
-        rows.append([label, len(times), f"{master.stat().st_size / 1e6:.1f}", *_ms(times),
-                     "yes" if statistics.median(times) < 50e-3 else "no"])
+        rows.append([label, len(critical), f"{master.stat().st_size / 1e6:.1f}", *_ms(critical), *_ms(background),
+                     "yes" if statistics.median(critical) < 50e-3 else "no"])
     return rows
 
 
@@ -120,7 +125,8 @@ def main():
     print(table(["command", "n", "median ms", "p95 ms", "< 5 ms"], round_trips(args.commands)))
     with tempfile.TemporaryDirectory(prefix="btfdome-bench-") as tmp:
         print()
-        print(table(["file", "shots", "MB", "median ms", "p95 ms", "< 50 ms"], per_shot(Path(tmp), args.shots)))
+        print(table(["file", "shots", "MB", "loop median ms", "loop p95 ms", "verifier median ms", "verifier p95 ms",
+                     "loop < 50 ms"], per_shot(Path(tmp), args.shots)))
         print()
         print(table(["capture", "shots", "triggers", "wall s", "exposure s", "ms per shot", "commands"],
                     whole_capture(Path(tmp))))
