@@ -22,9 +22,11 @@ For each photo (one RAW file, decoded linearly with its saturation mask):
    `max_deviation_deg` from the nominal one are invalid too. Self-occlusion
    is not modelled (the sample is a plane).
 
-The set also stores v(p) and l(p) (`actual_view`, `actual_light`), so synthesis
-can use the exact per-texel operator later. Method and figures:
-docs/reprojection.md.
+The set also stores v(p) and l(p) (`actual_view`, `actual_light`). With
+`correction="exact"` the photo is written uncorrected (as "none") and the set's
+provenance says correction "exact": synthesis then uses v(p), l(p) as the
+constraint operator (per-texel rows of U, `synthesis.constraint_model`) instead
+of correcting the photo. Method and figures: docs/reprojection.md.
 """
 
 import time
@@ -45,14 +47,15 @@ from calibration.calibfile import Calibration, load_calibration
 from reprojection.geometry import camera_from_board_pose
 from reprojection.rectify import light_directions, rectify, view_directions
 from synthesis.btf import CompressedBTF, from_log
-from synthesis.constraint_model import COVER_TOLERANCE_DEG
+from synthesis.constraint_model import COVER_TOLERANCE_DEG, EXACT_CORRECTION
 from synthesis.constraints import Constraint, ConstraintSet, write_constraint_set
 
 __all__ = ["CORRECTIONS", "FLASH", "MAX_DEVIATION_DEG", "MIN_SCALE_FRACTION", "SampleBTFModel", "PhotoResult",
            "rectify_photo", "rectify_photos"]
 
-#: "first-order": through the sample's mean ABRDF; "none": the photo's values as they are (for comparison).
-CORRECTIONS = ("first-order", "none")
+#: "first-order": through the sample's mean ABRDF; "none": the photo's values as they are (for comparison);
+#: "exact": the values as they are, the direction maps meant as synthesis's per-texel operator.
+CORRECTIONS = ("first-order", "none", EXACT_CORRECTION)
 #: Light position meaning "a flash at the camera's projection centre".
 FLASH = "flash"
 #: Texels whose actual view or light is further than this from the nominal one are invalid (degrees).
@@ -213,7 +216,7 @@ def rectify_photo(path, nominal, camera_intrinsics, spec, grid, model, sample_re
     values *= scale
     if correction == "first-order":
         values *= model.mean_at(view_n, light_n) / np.maximum(model.mean_at(views, lights), 1e-12)
-    elif correction != "none":
+    elif correction not in CORRECTIONS:
         raise InputError(f"unknown correction '{correction}'; choose one of {', '.join(CORRECTIONS)}")
     image = np.where(valid[..., None], np.maximum(values, 0.0), 0.0).astype(np.float32)
     constraint = Constraint("direction", view_n, image, light_n, valid, views.astype(np.float32),

@@ -9,29 +9,37 @@ constraints are nonlinear (a log-sum-exp of z): they are linearized at the
 current x and the minimum-norm step is repeated (Gauss-Newton) until the
 residual is below `tolerance`. Texels where a constraint is not valid keep
 that row's residual at zero.
+
+With the exact per-texel operator (`ConstraintModel.per_texel`) A varies per
+texel: the same closed forms are solved per texel, batched, with the rows
+of a batch built on demand (`ConstraintModel.rows`), so memory is bounded by
+`MAX_ROW_ELEMENTS` float64 per batch whatever the image size.
 """
 
 import numpy as np
 
-__all__ = ["constrained_blend", "GAUSS_NEWTON_ITERATIONS", "RESIDUAL_TOLERANCE"]
+__all__ = ["constrained_blend", "GAUSS_NEWTON_ITERATIONS", "RESIDUAL_TOLERANCE", "MAX_ROW_ELEMENTS"]
 
 GAUSS_NEWTON_ITERATIONS = 20
 #: Gauss-Newton stops when every |residual| (exact constraints) or every step (soft ones) is below this.
 RESIDUAL_TOLERANCE = 1e-7
 #: Texels per batch: bounds the memory of the solve (the (N, m, k) Jacobian of mean constraints).
 BATCH = 8192
+#: Per-texel operators: at most this many float64 elements of (batch, m, k) rows at once (32 MiB).
+MAX_ROW_ELEMENTS = 2**22
 #: Relative Tikhonov term that keeps per-texel J J^T invertible.
 _RIDGE = 1e-12
 
 
-def _masked_residual(model, x, b, valid):
-    r = model.evaluate(x) - b
+def _masked_residual(model, x, b, valid, texels=None):
+    r = model.evaluate(x, texels) - b
     if valid is not None:
         r[~valid] = 0.0
     return r
 
 
-def constrained_blend(b1, b2, model, b, alpha=1.0, beta=1.0, valid=None, rcond=0.0, noise=0.0, prior=None):
+def constrained_blend(b1, b2, model, b, alpha=1.0, beta=1.0, valid=None, rcond=0.0, noise=0.0, prior=None,
+                      texels=None):
     """Blend (N, k) results b1, b2 so that model.evaluate(x) = b (N, m) where `valid` (N, m).
 
     Default: the exact constraint, x nearest to x0 in the Euclidean norm.
@@ -42,31 +50,70 @@ def constrained_blend(b1, b2, model, b, alpha=1.0, beta=1.0, valid=None, rcond=0
     in those per-component variances: the MAP estimate
     x = x0 + P J^T (J P J^T + noise^2 I)^-1 (b - g(x) + J (x - x0)), iterated
     (Gauss-Newton) for mean constraints, one step for linear ones.
+    `texels` (N,): flat indices of the rows' texels into the constraint set's
+    grid, for a per-texel model (default: the rows are the grid's texels in order).
     Returns x (N, k) float64 and the largest final |residual|.
     """
     b1, b2, b = np.asarray(b1), np.asarray(b2), np.asarray(b)
     prior = np.ones(model.k) if prior is None else np.asarray(prior, np.float64)
+    texels = _texels(model, len(b1), texels)
     x = np.empty(b1.shape, np.float64)
     gain = None
-    if model.is_linear:
-        A = model.A
-        gain = (prior[:, None] * A.T) @ np.linalg.pinv((A * prior) @ A.T + noise**2 * np.eye(model.m),
-                                                       rcond=max(rcond, 1e-15), hermitian=True)
+    if model.is_linear and not model.per_texel:
+        gain = _gain(model.A, prior, noise, rcond)
+    batch = BATCH if texels is None else max(1, min(BATCH, MAX_ROW_ELEMENTS // (model.m * model.k)))
     worst = 0.0
-    for start in range(0, len(x), BATCH):
-        sl = slice(start, start + BATCH)
+    for start in range(0, len(x), batch):
+        sl = slice(start, start + batch)
         vb = None if valid is None else valid[sl]
+        tb = None if texels is None else texels[sl]
         x0 = (alpha * b1[sl].astype(np.float64) + beta * b2[sl].astype(np.float64)) / (alpha + beta)
         bb = b[sl].astype(np.float64)
         if gain is not None:
             x[sl] = x0 - _masked_residual(model, x0, bb, vb) @ gain.T
+            r = _masked_residual(model, x[sl], bb, vb)
+        elif model.is_linear:
+            rows = model.rows(tb)  # built once per batch: the residuals below use them directly
+            x[sl] = x0 - np.einsum("nkm,nm->nk", _gain(rows, prior, noise, rcond), _rows_residual(rows, x0, bb, vb))
+            r = _rows_residual(rows, x[sl], bb, vb)
         else:
-            x[sl] = _gauss_newton(model, x0, bb, vb, noise, prior)
-        worst = max(worst, float(np.abs(_masked_residual(model, x[sl], bb, vb)).max()))
+            x[sl] = _gauss_newton(model, x0, bb, vb, noise, prior, tb)
+            r = _masked_residual(model, x[sl], bb, vb, tb)
+        worst = max(worst, float(np.abs(r).max(initial=0.0)))
     return x, worst
 
 
-def _gauss_newton(model, x0, b, valid, noise, prior):
+def _rows_residual(rows, x, b, valid):
+    """Per-texel linear residual rows x - b (N, m), zero where not `valid`."""
+    r = np.einsum("nmk,nk->nm", rows, x) - b
+    if valid is not None:
+        r[~valid] = 0.0
+    return r
+
+
+def _texels(model, n, texels):
+    """The texel indices (N,) a per-texel model needs (None for a nominal one), checked against the grid."""
+    if not model.per_texel:
+        return None
+    count = model.size[0] * model.size[1]
+    if texels is None:
+        if n != count:
+            raise ValueError(f"{n} rows for a per-texel model of {count} texels: pass their texel indices")
+        return np.arange(n)
+    texels = np.asarray(texels)
+    if texels.shape != (n,) or texels.min(initial=0) < 0 or texels.max(initial=0) >= count:
+        raise ValueError(f"texel indices must be ({n},) in 0..{count - 1}")
+    return texels
+
+
+def _gain(A, prior, noise, rcond):
+    """P A^T (A P A^T + noise^2 I)^+ for A (m, k) or per texel (N, m, k): (k, m) or (N, k, m)."""
+    AP = A * prior
+    M = AP @ np.swapaxes(A, -1, -2) + noise**2 * np.eye(A.shape[-2])
+    return np.swapaxes(AP, -1, -2) @ np.linalg.pinv(M, rcond=max(rcond, 1e-15), hermitian=True)
+
+
+def _gauss_newton(model, x0, b, valid, noise, prior, texels=None):
     """Nonlinear constraints by Gauss-Newton, in the metric of `prior`.
 
     With noise 0: minimum-norm steps from the current x onto the linearized
@@ -76,8 +123,8 @@ def _gauss_newton(model, x0, b, valid, noise, prior):
     """
     x = x0.copy()
     for _ in range(GAUSS_NEWTON_ITERATIONS):
-        J = model.jacobian(x)
-        r = -_masked_residual(model, x, b, valid)
+        J = model.jacobian(x, texels)
+        r = -_masked_residual(model, x, b, valid, texels)
         if noise > 0:
             r += np.einsum("nmk,nk->nm", J, x - x0)
         elif np.abs(r).max() < RESIDUAL_TOLERANCE:

@@ -16,6 +16,15 @@ Inside the sample's region the photographs' targets are replaced by the
 sample's own constraint values: the measured sample is the best knowledge
 there, and so the pinned sample and the blend's constraints agree.
 
+A set of uncorrected photographs with the exact per-texel operator
+(`btfdome rectify --correction exact`): Texture Optimization compares the
+photographs with the sample's constraint channels at the nominal
+directions, so its targets are the photographs corrected to first order
+(`ConstraintModel.first_order_targets`, computed here from the uncorrected
+photo and the sample); the blend meets the uncorrected photographs through
+the per-texel rows, with the sample's own values at its texels' actual
+directions inside its region.
+
 w scales the constraint channels so that their total variance over the
 sample is CONSTRAINT_EMPHASIS times that of the eigen-textures, so that the
 photographs guide the nearest-neighbour search (measured in docs/method.md:
@@ -76,7 +85,7 @@ def _pin(z, sample_z, sample_at):
 
 
 def _blend_rounds(z, z_sample, stats, model, targets, valid, sample_at, tolerance, max_rounds, alpha, beta,
-                  rcond, noise, progress):
+                  rcond, noise, progress, texels):
     """Algorithm 1's loop: before -> PS -> blend(before, after), until the change is below `tolerance`."""
     H, W, k = z.shape
     prior = z_sample.reshape(-1, k).var(axis=0) if noise > 0 else None
@@ -85,7 +94,7 @@ def _blend_rounds(z, z_sample, stats, model, targets, valid, sample_at, toleranc
         after = impose_statistics(z, stats, progress=False)
         blended, _ = constrained_blend(z.reshape(-1, k), after.reshape(-1, k), model,
                                        targets.reshape(-1, model.m), alpha, beta, valid.reshape(-1, model.m),
-                                       rcond, noise, prior)
+                                       rcond, noise, prior, texels)
         new = blended.reshape(H, W, k).astype(np.float32)
         _pin(new, z_sample, sample_at)
         changes.append(float(np.abs(new - z).mean() / max(np.abs(z).mean(), 1e-12)))
@@ -97,8 +106,11 @@ def _blend_rounds(z, z_sample, stats, model, targets, valid, sample_at, toleranc
 
 def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, patch=8, seed=0,
             backend="auto", tolerance=DEFAULT_TOLERANCE, max_rounds=DEFAULT_MAX_ROUNDS, alpha=1.0, beta=1.0,
-            blend_rcond=0.0, blend_noise=0.0, final_vote="mean", overwrite=False, progress=True):
-    """Synthesize the whole sample's BTF at `out` (H, W = `size`); returns figures as a dict."""
+            blend_rcond=0.0, blend_noise=0.0, final_vote="mean", operator=None, overwrite=False, progress=True):
+    """Synthesize the whole sample's BTF at `out` (H, W = `size`); returns figures as a dict.
+
+    `operator`: the constraint operator (`synthesis.constraint_model.OPERATORS`), None for the set's own.
+    """
     start = time.perf_counter()
     if final_vote not in FINAL_VOTES:
         raise InputError(f"unknown --final-vote '{final_vote}'; choose one of {', '.join(FINAL_VOTES)}")
@@ -110,17 +122,23 @@ def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, 
                          "alpha > 0, beta >= 0, 0 <= --blend-rcond < 1 and --blend-noise >= 0")
     _check_geometry((btf.height, btf.width), size, sample_at, cset.size)
     nearest, backend_name = backend_nearest(backend)
-    model = ConstraintModel(btf.U, btf.view_dirs, btf.light_dirs, btf.eps, cset)
+    model = ConstraintModel(btf.U, btf.view_dirs, btf.light_dirs, btf.eps, cset, operator)
     k = btf.components
     z = np.asarray(btf.SV[:], np.float32).transpose(1, 2, 0)
     c_sample = model.evaluate(z.reshape(-1, k)).reshape(btf.height, btf.width, model.m).astype(np.float32)
     weight = constraint_weight(z.reshape(-1, k), c_sample.reshape(-1, model.m))
     targets, valid = model.targets(cset)
-    _pin(targets, c_sample, sample_at)
     _pin(valid, np.ones(c_sample.shape, bool), sample_at)
+    to_targets, texels = targets, None
+    if model.per_texel:
+        to_targets = model.first_order_targets(cset, z)
+        texels = np.arange(size[0] * size[1])
+        region = texels.reshape(size)[sample_at[1]:sample_at[1] + btf.height, sample_at[0]:sample_at[0] + btf.width]
+        _pin(targets, model.evaluate(z.reshape(-1, k), region.ravel()).reshape(c_sample.shape), sample_at)
+    _pin(to_targets, c_sample, sample_at)
     sample = np.concatenate([z, weight * c_sample], axis=2).astype(np.float32)
     params = TOParams(patch=patch, lambda_=lambda_, seed=seed, discrete_final=final_vote == "select")
-    X, history = texture_optimization(sample, weight * targets, valid, sample_at, k, params, nearest=nearest,
+    X, history = texture_optimization(sample, weight * to_targets, valid, sample_at, k, params, nearest=nearest,
                                       progress=progress)
     result = np.ascontiguousarray(X[..., :k])
     stats_params = PSParams()
@@ -137,13 +155,14 @@ def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, 
             _pin(result, z, sample_at)
         else:
             result, changes = _blend_rounds(result, z, stats, model, targets, valid, sample_at, tolerance,
-                                            max_rounds, alpha, beta, blend_rcond, blend_noise, progress)
+                                            max_rounds, alpha, beta, blend_rcond, blend_noise, progress, texels)
     provenance = {
         "stage": "enlarge",
         "stages": stages,
         "sample": str(btf.path),
         "constraints": cset.provenance,
         "n_constraints": len(cset),
+        "operator": model.operator,
         "sample_at": list(sample_at),
         "parameters": {"lambda": lambda_, "patch": patch, "levels": list(params.levels),
                        "iterations": list(params.iterations), "pca_dims": params.pca_dims,
@@ -169,5 +188,6 @@ def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, 
         "round_changes": changes,
         "constraint_weight": weight,
         "backend": backend_name,
+        "operator": model.operator,
         "warnings": warnings,
     }
