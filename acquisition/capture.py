@@ -5,9 +5,11 @@ the cameras still missing that shot, fires (one `EXPOSE ... ALL` when every
 camera of the dome is needed, else one EXPOSE per camera), takes each camera's
 complete file into the session's `incoming/`, and hands it to a verifier
 thread, which decodes it, journals it and moves it into `raw/` while the dome
-takes the next shots. A camera that delivers nothing is shot again at once
-(at most `max_attempts` tries per trigger); a file that does not decode is
-shot again in the next pass over the plan (at most `max_attempts` passes); a
+takes the next shots. A camera that delivers nothing in time sits out the rest
+of the pass: its file may still be on its way, and a late file must never be
+taken for a later trigger's; it arrives meanwhile and is set aside (`rejected/`)
+when the camera is armed in the next pass, which shoots everything still
+missing (also files that did not decode), at most `max_attempts` passes. A
 device reset during EXPOSE re-fires the trigger. Files that arrive outside a
 shot are kept under the session's `rejected/`, never used and never deleted.
 """
@@ -107,8 +109,8 @@ class _Verifier:
 def run_plan(controller, session, cameras, *, file_timeout_s, max_attempts=DEFAULT_MAX_ATTEMPTS, progress=True):
     """Capture every shot of `session.plan` still missing. `cameras` maps dome camera index -> Camera.
 
-    Returns a `CaptureReport`; raises `CameraError` when a camera fails `max_attempts` times in a row
-    or files keep failing verification (the session keeps every verified shot and can be resumed).
+    Returns a `CaptureReport`; raises `CameraError` when shots are still missing after `max_attempts`
+    passes (the session keeps every verified shot and can be resumed).
     """
     plan = session.plan
     report = CaptureReport(skipped=len(plan.shots()) - len(session.remaining()))
@@ -119,15 +121,14 @@ def run_plan(controller, session, cameras, *, file_timeout_s, max_attempts=DEFAU
     try:
         while session.remaining():
             if report.passes == max_attempts:
-                shot = session.remaining()[0]
-                raise CameraError(f"files of camera cam{plan.cameras[shot.view]:03d} failed verification in "
-                                  f"{max_attempts} passes (see rejected/reasons.txt); check the camera and run "
-                                  "again with --resume")
+                raise CameraError(_failure(session, cameras, max_attempts))
             if report.passes:
                 report.add("reshoots", len(session.remaining()))
             report.passes += 1
+            sitting_out = set()
             for trigger in plan.triggers():
-                _shoot(controller, session, cameras, trigger, verifier, report, file_timeout_s, max_attempts)
+                _shoot(controller, session, cameras, trigger, verifier, report, file_timeout_s, sitting_out,
+                       max_attempts)
             verifier.join()
     finally:
         verifier.close()
@@ -136,43 +137,46 @@ def run_plan(controller, session, cameras, *, file_timeout_s, max_attempts=DEFAU
     return report
 
 
-def _shoot(controller, session, cameras, trigger, verifier, report, file_timeout_s, max_attempts):
-    """Fire one trigger until every camera still missing it has delivered a complete file."""
+def _failure(session, cameras, passes):
     plan = session.plan
-    pending = [v for v in trigger.views if (v, trigger.light, trigger.bracket) not in session.entries]
-    attempt = 0
-    while pending:
-        if attempt == max_attempts:
-            names = ", ".join(cameras[plan.cameras[v]].name for v in pending)
-            raise CameraError(f"camera(s) {names} delivered no file for light {plan.lights[trigger.light]} at "
-                              f"{trigger.exposure_us} us after {max_attempts} tries; check them and run again "
-                              "with --resume")
-        if attempt:
-            report.add("reshoots", len(pending))
-        attempt += 1
+    names = sorted({cameras[plan.cameras[s.view]].name for s in session.remaining()})
+    return (f"camera(s) {', '.join(names)} delivered no usable file in {passes} passes (see rejected/reasons.txt "
+            "for files that did not decode); check them and run again with --resume")
+
+
+def _shoot(controller, session, cameras, trigger, verifier, report, file_timeout_s, sitting_out, max_resets):
+    """Fire one trigger for the cameras still missing it (except those sitting out this pass) and take
+    their files; a camera that delivers none joins `sitting_out`."""
+    plan = session.plan
+    pending = [v for v in trigger.views if (v, trigger.light, trigger.bracket) not in session.entries
+               and plan.cameras[v] not in sitting_out]
+    if not pending:
+        return
+    for reset in range(max_resets + 1):
         for v in pending:
             for leftover in cameras[plan.cameras[v]].arm():
                 session.reject(leftover, "found in the hot folder before the trigger (late or extra file)")
                 report.add("rejected_files")
         try:
             _fire(controller, plan, trigger, pending)
+            break
         except DeviceReset:
             report.add("resets")
+    else:
+        raise CameraError(f"the dome rebooted at every one of {max_resets + 1} tries of light "
+                          f"{plan.lights[trigger.light]}; check its power supply and run again with --resume")
+    report.add("triggers")
+    report.add("exposure_s", trigger.exposure_us / 1e6)
+    deadline = time.monotonic() + file_timeout_s
+    for v in pending:
+        camera = cameras[plan.cameras[v]]
+        try:
+            path = camera.collect(deadline)
+        except CameraError:
+            sitting_out.add(plan.cameras[v])
             continue
-        report.add("triggers")
-        report.add("exposure_s", trigger.exposure_us / 1e6)
-        deadline = time.monotonic() + file_timeout_s
-        missing = []
-        for v in pending:
-            camera = cameras[plan.cameras[v]]
-            try:
-                path = camera.collect(deadline)
-            except CameraError:
-                missing.append(v)
-                continue
-            shot = Shot(v, trigger.light, trigger.bracket, trigger.exposure_us)
-            verifier.put(shot, camera, session.stage(path, camera.name))
-        pending = missing
+        shot = Shot(v, trigger.light, trigger.bracket, trigger.exposure_us)
+        verifier.put(shot, camera, session.stage(path, camera.name))
 
 
 def _fire(controller, plan, trigger, views):

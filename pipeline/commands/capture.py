@@ -64,7 +64,8 @@ def add_arguments(p):
     p.add_argument("--retries", type=int, default=DEFAULT_RETRIES,
                    help=f"retries of an unanswered command (default {DEFAULT_RETRIES})")
     p.add_argument("--max-attempts", type=positive_int, default=DEFAULT_MAX_ATTEMPTS,
-                   help=f"tries per shot before giving up (default {DEFAULT_MAX_ATTEMPTS})")
+                   help="passes over the plan, each shooting what is still missing, before giving up "
+                        f"(default {DEFAULT_MAX_ATTEMPTS})")
 
 
 def _plan(args, info):
