@@ -7,10 +7,13 @@ camera (intrinsics and board pose from `calibration.json`), and divided by the
 camera's flat-field gain: the rectified image, per second, of a uniform
 reference of known radiance (a light panel or integrating sphere in place of
 the sample) captured by the same camera; then the colour matrix of the
-calibration, if it has one (else the measurement stays in camera RGB). One
-view at a time is held in memory.
+calibration, if it has one (else the measurement stays in camera RGB). Images
+are decoded and rectified on local threads, or as one task per image on a
+dask.distributed cluster; a few images are in flight at a time.
 """
 
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,10 +28,13 @@ from acquisition.storage import check_output_path
 from calibration.color import apply_color_matrix
 from reprojection.geometry import PinholeCamera, TexelGrid, camera_from_board_pose
 from reprojection.rectify import rectify
+from synthesis.distributed import ordered_map
 
-__all__ = ["SampleLayout", "dome_cameras_from_calibration", "flat_field_gains", "assemble_session",
+__all__ = ["SampleLayout", "dome_cameras_from_calibration", "rectified_shot", "flat_field_gains", "assemble_session",
            "MAX_INVALID_FRACTION"]
 
+#: Images decoded and rectified at once on local threads.
+LOCAL_WORKERS = 2
 #: Texels saturated in every exposure (or outside a photo) beyond this fraction of an image are an error.
 MAX_INVALID_FRACTION = 0.01
 #: Gains below this fraction of a camera's median gain mark texels the flat field did not light.
@@ -63,22 +69,57 @@ def _camera(calibration, pose, layout):
                                   R_board, np.asarray(t_board_mm) / 1000.0, layout.board_size_mm)
 
 
-def _merged(session, view, light, brackets):
+def _shot_files(session, view, light):
+    """([absolute RAW paths], [exposures in s]) of one (view, light)'s bracket."""
+    entries = [session.entries[(view, light, b)] for b in range(len(session.plan.exposures_us))]
+    return [str(session.folder / e["file"]) for e in entries], [e["exposure_us"] / 1e6 for e in entries]
+
+
+def rectified_shot(files, exposures_s, camera, grid):
+    """Decode a bracket, merge it and rectify it: `Rectified` on `grid`. A module-level task with small
+    arguments, so it runs on local threads or on dask.distributed workers alike."""
     raws = []
-    for b in range(brackets):
-        entry = session.entries[(view, light, b)]
-        raw = decode_linear(session.folder / entry["file"])
-        raws.append((raw.rgb, entry["exposure_us"] / 1e6, raw.saturated))
-    return merge_brackets(raws)
-
-
-def _rectified(session, calibration, poses, layout, view, light):
-    radiance, valid = _merged(session, view, light, len(session.plan.exposures_us))
-    camera = _camera(calibration, poses[session.plan.cameras[view]], layout)
+    for path, exposure in zip(files, exposures_s):
+        raw = decode_linear(path)
+        raws.append((raw.rgb, exposure, raw.saturated))
+    radiance, valid = merge_brackets(raws)
     if (radiance.shape[1], radiance.shape[0]) != camera.size:
         raise DataError(f"photos of {radiance.shape[1]}x{radiance.shape[0]} pixels, but the camera was calibrated "
                         f"at {camera.size[0]}x{camera.size[1]}")
-    return rectify(radiance, camera, layout.grid, invalid=~valid)
+    return rectify(radiance, camera, grid, invalid=~valid)
+
+
+def _rectified_all(session, calibration, layout, pairs, *, client, desc, progress):
+    """Yield `Rectified` for every (view, light) in `pairs`, in order, on `client` or on local threads."""
+    poses = dome_cameras_from_calibration(calibration, set(session.plan.cameras))
+    cameras = {c: _camera(calibration, poses[c], layout) for c in set(session.plan.cameras)}
+    items = [(*_shot_files(session, v, li), cameras[session.plan.cameras[v]], layout.grid) for v, li in pairs]
+    if client is not None:
+        results = ordered_map(client, rectified_shot, items)
+    else:
+        pool = ThreadPoolExecutor(LOCAL_WORKERS)
+        results = _windowed(pool, items)
+    try:
+        yield from progress_bar(results, total=len(items), desc=desc, unit="image", enabled=progress)
+    finally:
+        if client is None:
+            pool.shutdown(cancel_futures=True)
+
+
+def _windowed(pool, items):
+    """pool.map with at most 2 x LOCAL_WORKERS results in flight (bounded memory)."""
+    pending = deque()
+    items = iter(items)
+    for item in items:
+        pending.append(pool.submit(rectified_shot, *item))
+        if len(pending) >= 2 * LOCAL_WORKERS:
+            break
+    while pending:
+        result = pending.popleft().result()
+        for item in items:
+            pending.append(pool.submit(rectified_shot, *item))
+            break
+        yield result
 
 
 def _open_complete(folder, kind):
@@ -93,63 +134,66 @@ def _open_complete(folder, kind):
     return session
 
 
-def flat_field_gains(session, calibration, layout, reference_radiance, *, progress=True):
+def flat_field_gains(session, calibration, layout, reference_radiance, *, client=None, progress=True):
     """{dome camera index: gain (rows, cols, 3)}: rectified value per second per unit radiance, averaged
     over the lights of the (complete, flatfield) `session`."""
     if not reference_radiance > 0:
         raise InputError(f"flat-field reference radiance must be positive, got {reference_radiance}")
     plan = session.plan
-    poses = dome_cameras_from_calibration(calibration, set(plan.cameras))
-    gains = {}
-    for v in progress_bar(range(len(plan.cameras)), desc="flat field", unit="view", enabled=progress):
-        images = [_rectified(session, calibration, poses, layout, v, li) for li in range(len(plan.lights))
-                  if plan.wanted(v, li)]
-        if not all(r.valid.all() for r in images):
-            raise DataError(f"the flat field of camera cam{plan.cameras[v]:03d} does not cover the whole sample "
+    pairs = [(v, li) for v in range(len(plan.cameras)) for li in range(len(plan.lights)) if plan.wanted(v, li)]
+    sums, counts = {}, {}
+    for (v, _), r in zip(pairs, _rectified_all(session, calibration, layout, pairs, client=client,
+                                               desc="flat field", progress=progress)):
+        camera = plan.cameras[v]
+        if not r.valid.all():
+            raise DataError(f"the flat field of camera cam{camera:03d} does not cover the whole sample "
                             "(saturated or outside the photo); shoot it with a shorter exposure")
-        gain = np.mean([r.values for r in images], axis=0) / reference_radiance
+        sums[camera] = sums.get(camera, 0.0) + r.values
+        counts[camera] = counts.get(camera, 0) + 1
+    gains = {}
+    for camera, total in sums.items():
+        gain = total / counts[camera] / reference_radiance
         if np.any(gain <= _MIN_RELATIVE_GAIN * np.median(gain)):
-            raise DataError(f"the flat field of camera cam{plan.cameras[v]:03d} is dark in places; is the "
-                            "reference in place and lit?")
-        gains[plan.cameras[v]] = gain.astype(np.float32)
+            raise DataError(f"the flat field of camera cam{camera:03d} is dark in places; is the reference in "
+                            "place and lit?")
+        gains[camera] = gain.astype(np.float32)
     return gains
 
 
-def assemble_session(session_dir, calibration, layout, out, *, flat_session_dir, flat_radiance, overwrite=False,
-                     progress=True):
+def assemble_session(session_dir, calibration, layout, out, *, flat_session_dir, flat_radiance, client=None,
+                     overwrite=False, progress=True):
     """Write the measurement of a complete measurement session to `out`, flat-fielded with a complete
-    flatfield session of a reference of `flat_radiance`; returns a summary dict."""
+    flatfield session of a reference of `flat_radiance`; returns a summary dict. With a dask.distributed
+    `client`, decoding and rectification run as one task per image on its workers (which must see the
+    session folders at the same paths)."""
     check_output_path(out, overwrite)
     session = _open_complete(session_dir, "measurement")
     flat = _open_complete(flat_session_dir, "flatfield")
     plan = session.plan
-    poses = dome_cameras_from_calibration(calibration, set(plan.cameras))
+    dome_cameras_from_calibration(calibration, set(plan.cameras))
     missing = sorted(set(plan.cameras) - set(flat.plan.cameras))
     if missing:
         raise InputError(f"the flat session has no shot of camera(s) {', '.join(f'cam{i:03d}' for i in missing)}")
-    gains = flat_field_gains(flat, calibration, layout, flat_radiance, progress=progress)
-    invalid_counts = []
+    gains = flat_field_gains(flat, calibration, layout, flat_radiance, client=client, progress=progress)
+    invalid_total = 0
     matrix = calibration.color_matrix
     writer = MeasurementWriter(out, np.array(plan.view_dirs), np.array(plan.light_dirs), layout.grid.shape,
                                texel_pitch_mm=layout.grid.pitch_mm, overwrite=overwrite,
                                color_space="camera-rgb" if matrix is None else "linear-rec709",
                                provenance={"source": "btfdome assemble", "session": str(session.folder),
                                            "plan_id": plan.plan_id, "calibration": str(calibration.path)})
+    pairs = [(v, li) for v in range(len(plan.cameras)) for li in range(len(plan.lights))]
     with writer:
-        for v in progress_bar(range(len(plan.cameras)), desc="assemble", unit="view", enabled=progress):
-            gain = gains[plan.cameras[v]]
-            images = []
-            for li in range(len(plan.lights)):
-                r = _rectified(session, calibration, poses, layout, v, li)
-                invalid = int((~r.valid).sum())
-                if invalid > MAX_INVALID_FRACTION * r.valid.size:
-                    raise DataError(f"view {v} light {li}: {invalid} texels saturated in every exposure or outside "
-                                    "the photo; capture with more --brackets or check the calibration")
-                invalid_counts.append(invalid)
-                values = r.values / gain
-                if matrix is not None:
-                    values = apply_color_matrix(matrix, values)
-                images.append(np.maximum(values, 0.0))
-            writer.write_view(v, np.stack(images))
+        for (v, li), r in zip(pairs, _rectified_all(session, calibration, layout, pairs, client=client,
+                                                     desc="assemble", progress=progress)):
+            invalid = int((~r.valid).sum())
+            if invalid > MAX_INVALID_FRACTION * r.valid.size:
+                raise DataError(f"view {v} light {li}: {invalid} texels saturated in every exposure or outside the "
+                                "photo; capture with more --brackets or check the calibration")
+            invalid_total += invalid
+            values = r.values / gains[plan.cameras[v]]
+            if matrix is not None:
+                values = apply_color_matrix(matrix, values)
+            writer.write_image(v, li, np.maximum(values, 0.0))
     return {"out": str(out), "views": len(plan.cameras), "lights": len(plan.lights),
-            "size": [layout.grid.cols, layout.grid.rows], "invalid_texels": int(sum(invalid_counts))}
+            "size": [layout.grid.cols, layout.grid.rows], "invalid_texels": invalid_total}

@@ -3,6 +3,7 @@ from calibration.calibfile import load_calibration
 from pipeline.commands.common import add_output, size_type
 from reprojection.assemble import SampleLayout, assemble_session
 from reprojection.geometry import TexelGrid
+from synthesis.distributed import connect
 
 HELP = "assemble a capture session into a measurement (decode, merge brackets, rectify, flat-field)"
 EXAMPLES = """examples:
@@ -12,7 +13,9 @@ EXAMPLES = """examples:
 The sample lies centred on the holder's ChArUco board of --squares x --square-mm (the board the
 camera poses were calibrated with, 'btfdome calibrate pose'); --texels and --pitch-mm give the texel
 grid of the sample region. The flat session is a 'btfdome capture --plan flatfield' of a uniform
-reference of --flat-radiance (e.g. a light panel) in place of the sample, with the same cameras."""
+reference of --flat-radiance (e.g. a light panel) in place of the sample, with the same cameras.
+With --scheduler tcp://HOST:8786 the RAW decoding and rectification of every image runs on a dask
+cluster (the workers need the same paths); the measurement is written here."""
 
 
 def add_arguments(p):
@@ -24,6 +27,9 @@ def add_arguments(p):
     p.add_argument("--pitch-mm", type=float, required=True, help="texel size in mm")
     p.add_argument("--squares", type=size_type, required=True, metavar="CxR", help="board squares (columns x rows)")
     p.add_argument("--square-mm", type=float, required=True, help="board square size in mm")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="dask.distributed scheduler: decode and rectify one image per task on its workers, which "
+                        "must see the session folders at the same paths (default: local threads)")
     add_output(p, "measurement store to write (zarr folder)")
 
 
@@ -38,8 +44,12 @@ def run(args):
     if cols * args.pitch_mm > board_mm[0] or rows * args.pitch_mm > board_mm[1]:
         raise InputError(f"a sample of {cols * args.pitch_mm:g} x {rows * args.pitch_mm:g} mm does not fit on a board "
                          f"of {board_mm[0]:g} x {board_mm[1]:g} mm; check --texels, --pitch-mm and the board")
-    result = assemble_session(args.session, calibration, layout, args.out, flat_session_dir=args.flat_session,
-                              flat_radiance=args.flat_radiance, overwrite=args.overwrite)
+    kwargs = dict(flat_session_dir=args.flat_session, flat_radiance=args.flat_radiance, overwrite=args.overwrite)
+    if args.scheduler:
+        with connect(args.scheduler) as client:
+            result = assemble_session(args.session, calibration, layout, args.out, client=client, **kwargs)
+    else:
+        result = assemble_session(args.session, calibration, layout, args.out, **kwargs)
     summary = (f"wrote {args.out}: {result['views']} views x {result['lights']} lights, {cols}x{rows} texels of "
                f"{args.pitch_mm:g} mm; {result['invalid_texels']} texels saturated or outside a photo")
     return result, summary

@@ -92,3 +92,15 @@ def test_assemble_refuses_missing_poses_and_incomplete_sessions(dome_run, tmp_pa
     assert main(_assemble_args(tmp, flat, session, calibration, holder, tmp_path / "m.zarr")) == 2
     assert "flatfield plan where a measurement session is needed" in capsys.readouterr().err
     assert not (tmp_path / "m.zarr").exists()
+
+
+def test_assembly_on_a_local_cluster_equals_local_threads(dome_run, tmp_path):
+    from distributed import LocalCluster
+
+    tmp, session, flat, calibration, holder = dome_run
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster:
+        args = _assemble_args(tmp, session, flat, calibration, holder, tmp_path / "cluster.zarr")
+        assert main(args + ["--scheduler", cluster.scheduler_address]) == 0
+    assert main(_assemble_args(tmp, session, flat, calibration, holder, tmp_path / "local.zarr")) == 0
+    a, b = Measurement(tmp_path / "cluster.zarr"), Measurement(tmp_path / "local.zarr")
+    np.testing.assert_array_equal(np.asarray(a.radiance[:]), np.asarray(b.radiance[:]))
