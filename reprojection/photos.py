@@ -224,6 +224,7 @@ def rectify_photo(path, nominal, camera_intrinsics, spec, grid, model, sample_re
     facts = {
         "photo": path.name, "nominal": f"{_describe(view_n)}/{_describe(light_n)}",
         "board_residual_px": residual, "camera_centre_m": camera.centre.tolist(),
+        "camera_rotation": camera.R.tolist(), "camera_translation_m": camera.t.tolist(),
         "light_position_m": position.tolist(), "flash": isinstance(light_position, str),
         "scale": scale.tolist(), "correction": correction, "valid_fraction": float(valid.mean()),
         "saturated_or_outside_fraction": float((~rectified.valid).mean()),

@@ -49,13 +49,16 @@ _EXPOSURE_PERCENTILE = 99.5
 #: Share of the shorter image side the board spans in the view that needs the most room.
 _FRAME_FILL = 0.85
 _LENS_AZIMUTHS = 8
-#: Calibration photos: polar angles and distances (relative to the lens's) of the board views.
-_BOARD_THETA_DEG = (5.0, 50.0)
-_BOARD_DISTANCE = (1.0, 1.25)
+#: Calibration photos: polar angles and distances (relative to the lens's) of the board views. Closer than
+#: the constraint photos, so the board fills the frame and its corners reach the frame's edges (a distortion
+#: fitted only in the middle extrapolates badly), and tilted up to 55 degrees, so the focal length and the
+#: principal point separate from the pose. 12 photos of 640 x 480 gave the focal length within 0.02% and
+#: the principal point within 0.7 px; from 1.0-1.25 times the distance and 5-50 degrees, 0.3% and 2.6 px.
+_BOARD_THETA_DEG = (10.0, 55.0)
+_BOARD_DISTANCE = (0.7, 1.0)
 _BOARD_LIGHT = (0.0, 0.0, 1.0)
-#: ... aimed up to this share of the board's size off its centre, so the corners reach the frame's edges
-#: (a distortion fitted only in the middle of the frame extrapolates badly).
-_BOARD_AIM = 0.5
+#: ... aimed up to this share of the board's size off its centre.
+_BOARD_AIM = 0.3
 #: Uniform radiance of the stand-in sample in the calibration photos.
 _BOARD_SAMPLE_RADIANCE = 0.3
 _PHOTOS_INDEX = "photos.json"
@@ -155,7 +158,8 @@ def _auto_exposure(radiance, sensor):
 
 
 def photograph_large_sample(truth_measurement_path, out_dir, pairs, *, camera_size, seed, holder=None,
-                            offset_deg=3.0, exposure_scale=1.0, aim_m=(0.0, 0.0, 0.0), sensor=None, progress=True):
+                            offset_deg=3.0, light_offset_deg=None, exposure_scale=1.0, aim_m=(0.0, 0.0, 0.0),
+                            sensor=None, progress=True):
     """Photograph the large sample once per nominal (view, light) pair, from poses `offset_deg` off.
 
     Parameters
@@ -166,8 +170,9 @@ def photograph_large_sample(truth_measurement_path, out_dir, pairs, *, camera_si
     camera_size : (width, height) pixels, even.
     seed : seeds the pose offsets and the sensor noise.
     holder : `SampleHolder`; default `holder_for` the sample's size in mm.
-    offset_deg : angle between the nominal and the actual direction of the camera and of the light
-        (from the sample centre), degrees.
+    offset_deg : angle between the nominal and the actual direction of the camera (from the sample
+        centre), degrees.
+    light_offset_deg : the same for the point light; default `offset_deg`.
     exposure_scale : multiplies the automatic exposure (above 1 saturates the brightest texels).
     aim_m : the point (3,) the cameras aim at, metres in the sample frame (off the centre, part of the
         board may leave the frame).
@@ -178,8 +183,10 @@ def photograph_large_sample(truth_measurement_path, out_dir, pairs, *, camera_si
     ``flash`` (light at the camera centre), ``exposure_s`` and ``camera`` (the `CameraModel`, for tests).
     """
     m = Measurement(truth_measurement_path)
-    if not (np.isfinite(offset_deg) and 0 <= offset_deg < 30):
-        raise InputError(f"offset must be between 0 and 30 degrees, got {offset_deg}")
+    light_offset_deg = offset_deg if light_offset_deg is None else light_offset_deg
+    for what, value in (("offset", offset_deg), ("light offset", light_offset_deg)):
+        if not (np.isfinite(value) and 0 <= value < 30):
+            raise InputError(f"{what} must be between 0 and 30 degrees, got {value}")
     if not (np.isfinite(exposure_scale) and exposure_scale > 0):
         raise InputError(f"exposure scale must be positive, got {exposure_scale}")
     pitch = m.texel_pitch_mm or 1.0
@@ -201,7 +208,7 @@ def photograph_large_sample(truth_measurement_path, out_dir, pairs, *, camera_si
                                                        enabled=progress)):
             camera = lens.camera(lens.distance_m * offset_direction(view, offset_deg, rng), target=aim_m)
             flash = np.degrees(np.arccos(np.clip(view @ light, -1, 1))) < FLASH_TOLERANCE_DEG
-            light_pos = camera.centre if flash else lens.distance_m * offset_direction(light, offset_deg, rng)
+            light_pos = camera.centre if flash else lens.distance_m * offset_direction(light, light_offset_deg, rng)
             to_camera = camera.centre - points
             to_light = light_pos - points
             r2 = np.sum(to_light ** 2, axis=-1)
@@ -222,7 +229,8 @@ def photograph_large_sample(truth_measurement_path, out_dir, pairs, *, camera_si
             "nominal_view", "nominal_light", "light_pos_m", "flash", "exposure_s")},
                   "camera_centre_m": s["camera"].centre.tolist()} for s in shots]
         (tmp / _PHOTOS_INDEX).write_text(json.dumps({"truth": str(truth_measurement_path), "seed": seed,
-                                                     "offset_deg": offset_deg, "photos": index}, indent=1))
+                                                     "offset_deg": offset_deg, "light_offset_deg": light_offset_deg,
+                                                     "photos": index}, indent=1))
     return shots
 
 
