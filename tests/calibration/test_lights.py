@@ -137,6 +137,32 @@ def _naive_directions(images, mask):
     return np.array(out)
 
 
+def _readme_protocol(images, lights, mask):
+    """The README's check read literally, written out on its own: (mean, median) error in degrees.
+
+    Grey = mean of RGB on the 8-bit scale; the sphere's own normals from the
+    binary mask's centroid and area (orthographic); per pixel, least squares
+    over the lights whose value lies in 10..250; equal intensities; the error
+    averaged over the mask pixels where the fit was solved (>= 3 lights).
+    """
+    ys, xs = np.nonzero(mask)
+    cx, cy, r = xs.mean(), ys.mean(), np.sqrt(mask.sum() / np.pi)
+    nx, ny = (xs - cx) / r, -(ys - cy) / r
+    truth = np.stack([nx, ny, np.sqrt(np.clip(1 - nx ** 2 - ny ** 2, 0, 1))], axis=1)
+    values = np.round(images[:, ys, xs] * 255)
+    errors = []
+    for k in range(len(xs)):
+        use = (values[:, k] >= 10) & (values[:, k] <= 250)
+        if use.sum() >= 3:
+            g = np.linalg.lstsq(lights[use], values[use, k], rcond=None)[0]
+            errors.append(np.degrees(np.arccos(np.clip(g @ truth[k] / np.linalg.norm(g), -1, 1))))
+    return float(np.mean(errors)), float(np.median(errors))
+
+
+#: `matte_sphere_check` and the literal protocol differ only in the circle fit (soft vs binary mask moments)
+PROTOCOL_AGREEMENT_DEG = 0.02
+
+
 def test_real_spheres_photometric_stereo(realdata):
     chrome_mask = _read(realdata / "chrome-sphere" / "chrome.mask.png")
     circle = fit_sphere_mask(chrome_mask)
@@ -149,6 +175,12 @@ def test_real_spheres_photometric_stereo(realdata):
     images = np.stack([_read(realdata / "gray-sphere" / f"gray.{i}.png") for i in range(12)])
     intensities = light_intensities(images, lights, gray_circle, sel)
     ours = matte_sphere_check(images, lights, gray_circle, sel, intensities)
-    naive = matte_sphere_check(images, _naive_directions(photos, inside), gray_circle, sel)
+    naive_lights = _naive_directions(photos, inside)
+    naive = matte_sphere_check(images, naive_lights, gray_circle, sel)
+    # our check is the README's protocol: the naive method scored both ways agrees
+    literal = _readme_protocol(images, naive_lights, sel)
+    assert abs(literal[0] - naive["equal_intensities_mean"]) < PROTOCOL_AGREEMENT_DEG
+    assert abs(literal[1] - naive["equal_intensities_median"]) < PROTOCOL_AGREEMENT_DEG
     assert ours["mean"] < naive["equal_intensities_mean"] and ours["median"] < naive["equal_intensities_median"]
     assert ours["equal_intensities_mean"] <= naive["equal_intensities_mean"]
+    assert ours["equal_intensities_median"] <= naive["equal_intensities_median"]
