@@ -94,6 +94,14 @@ def test_photos_are_taken_off_nominal_with_a_point_light_or_a_flash(truth, tmp_p
         assert len(geometric.detect_board(raw.rgb[..., ::-1], spec)) >= geometric.MIN_POINTS
 
 
+def test_the_light_has_its_own_offset(truth, tmp_path):
+    shots = photograph_large_sample(truth.path, tmp_path / "shots", [(3, 9)], camera_size=CAMERA_SIZE, seed=4,
+                                    offset_deg=2.0, light_offset_deg=7.0, progress=False)
+    assert abs(_angle(shots[0]["camera"].centre, shots[0]["nominal_view"]) - 2.0) < ANGLE_TOL_DEG
+    assert abs(_angle(shots[0]["light_pos_m"], shots[0]["nominal_light"]) - 7.0) < ANGLE_TOL_DEG
+    assert json.loads((tmp_path / "shots" / "photos.json").read_text())["light_offset_deg"] == 7.0
+
+
 def test_bad_requests_are_refused(truth, tmp_path):
     with pytest.raises(InputError, match="offset must be between"):
         photograph_large_sample(truth.path, tmp_path / "a", [(0, 0)], camera_size=CAMERA_SIZE, seed=0,
@@ -101,7 +109,10 @@ def test_bad_requests_are_refused(truth, tmp_path):
     with pytest.raises(InputError, match="above the sample"):
         photograph_large_sample(truth.path, tmp_path / "b", [([1.0, 0, 0], [0, 0, 1.0])], camera_size=CAMERA_SIZE,
                                 seed=0, progress=False)
-    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+    with pytest.raises(InputError, match="light offset must be between"):
+        photograph_large_sample(truth.path, tmp_path / "c", [(0, 0)], camera_size=CAMERA_SIZE, seed=0,
+                                light_offset_deg=-1.0, progress=False)
+    assert not any((tmp_path / n).exists() for n in "abc")
 
 
 def test_board_photos_show_the_board_in_every_pose(tmp_path):
