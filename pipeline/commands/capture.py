@@ -1,13 +1,10 @@
-import argparse
-
 from acquisition.cameras import DEFAULT_FILE_TIMEOUT_S, HotFolderCamera, camera_folder
 from acquisition.capture import DEFAULT_MAX_ATTEMPTS, run_plan
 from acquisition.controller import DEFAULT_RETRIES, DEFAULT_TIMEOUT_S, DomeController
-from acquisition.dome import parse_theta_phi
 from acquisition.errors import InputError
 from acquisition.plan import DEFAULT_EXPOSURE_US, PLAN_KINDS, constraint_plan, flatfield_plan, measurement_plan
 from acquisition.session import CaptureSession
-from pipeline.commands.common import positive_int
+from pipeline.commands.common import direction_type, positive_int, view_light_type
 
 HELP = "run a capture plan on the dome into a crash-safe, resumable session folder"
 EXAMPLES = """examples:
@@ -25,32 +22,15 @@ After a crash or Ctrl-C, the same command with --resume re-verifies every journa
 takes only the missing or corrupt shots."""
 
 
-def _pair(text):
-    view, sep, light = text.partition("/")
-    try:
-        if not sep:
-            raise InputError(f"'{text}' is not VIEW/LIGHT (each THETA,PHI in degrees)")
-        return parse_theta_phi(view), parse_theta_phi(light)
-    except InputError as e:
-        raise argparse.ArgumentTypeError(str(e)) from None
-
-
-def _direction(text):
-    try:
-        return parse_theta_phi(text)
-    except InputError as e:
-        raise argparse.ArgumentTypeError(str(e)) from None
-
-
 def add_arguments(p):
     p.add_argument("--port", required=True, help="serial port URL: /dev/ttyUSB0, a pseudo-terminal, rfc2217://...")
     p.add_argument("--drop-dir", required=True, help="hot folder root where the cameras' files arrive")
     p.add_argument("--plan", required=True, choices=PLAN_KINDS, help="what to capture")
     p.add_argument("--sampling", default="dome1", help="measurement and flatfield plans: named sampling of "
                    "views and lights (default dome1)")
-    p.add_argument("--pairs", nargs="+", type=_pair, default=[], metavar="VIEW/LIGHT",
+    p.add_argument("--pairs", nargs="+", type=view_light_type, default=[], metavar="VIEW/LIGHT",
                    help="constraint plan: view/light pairs, each THETA,PHI/THETA,PHI")
-    p.add_argument("--mean-view", type=_direction, action="append", default=[], metavar="THETA,PHI",
+    p.add_argument("--mean-view", type=direction_type, action="append", default=[], metavar="THETA,PHI",
                    help="constraint plan: every light at this view (for a mean-colour image); repeatable")
     p.add_argument("--brackets", type=positive_int, default=1, help="exposures per shot, 2 stops apart (default 1)")
     p.add_argument("--exposure-us", type=positive_int, default=DEFAULT_EXPOSURE_US,

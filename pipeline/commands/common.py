@@ -2,9 +2,12 @@
 
 import argparse
 
+from acquisition.dome import parse_theta_phi
+from acquisition.errors import InputError
 from acquisition.measurement import Region
 
-__all__ = ["size_type", "region_type", "position_type", "positive_int", "add_output"]
+__all__ = ["size_type", "region_type", "position_type", "direction_type", "view_light_type", "positive_int",
+           "add_output"]
 
 
 def size_type(text):
@@ -25,6 +28,22 @@ def position_type(text):
     except ValueError:
         raise argparse.ArgumentTypeError(f"'{text}' is not X,Y in texels (e.g. 128,128)") from None
     return x, y
+
+
+def direction_type(text):
+    """'THETA,PHI' in degrees -> unit vector (3,)."""
+    try:
+        return parse_theta_phi(text)
+    except InputError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def view_light_type(text):
+    """'THETA,PHI/THETA,PHI' (view/light, degrees) -> (view (3,), light (3,))."""
+    view, sep, light = text.partition("/")
+    if not sep:
+        raise argparse.ArgumentTypeError(f"'{text}' is not VIEW/LIGHT, each THETA,PHI in degrees (e.g. 30,90/0,0)")
+    return direction_type(view), direction_type(light)
 
 
 def region_type(text):

@@ -1,8 +1,5 @@
-import argparse
-
-from acquisition.dome import parse_theta_phi
 from acquisition.errors import InputError
-from pipeline.commands.common import add_output
+from pipeline.commands.common import add_output, direction_type
 from synthesis.btf import open_source
 from synthesis.render import render_flat, save_render
 
@@ -14,17 +11,10 @@ EXAMPLES = """examples:
 Angles are THETA,PHI in degrees in the sample frame (theta from the normal)."""
 
 
-def _angles(text):
-    try:
-        return parse_theta_phi(text)
-    except InputError as e:
-        raise argparse.ArgumentTypeError(str(e)) from None
-
-
 def add_arguments(p):
     p.add_argument("source", help="measurement or compressed BTF")
-    p.add_argument("--view", required=True, type=_angles, help="view direction THETA,PHI in degrees")
-    p.add_argument("--light", required=True, type=_angles, help="light direction THETA,PHI in degrees")
+    p.add_argument("--view", required=True, type=direction_type, help="view direction THETA,PHI in degrees")
+    p.add_argument("--light", required=True, type=direction_type, help="light direction THETA,PHI in degrees")
     p.add_argument("--exposure", type=float, help="PNG only: scale before tone mapping (default: automatic)")
     add_output(p, "image to write: .png or .exr")
 

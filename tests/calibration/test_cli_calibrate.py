@@ -8,30 +8,10 @@ import numpy as np
 
 from calibration.calibfile import load_calibration, update_calibration
 from pipeline.cli import main
+from tests.cli_helpers import assert_one_line_error, run, run_json
 
 CHARUCO = ["--board", "charuco", "--squares", "8x8", "--square-mm", "25.4", "--marker-mm", "19.05",
            "--dictionary", "DICT_4X4_1000"]
-
-
-def run(capsys, *argv):
-    code = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def run_json(capsys, *argv):
-    code, out, err = run(capsys, *argv, "--json")
-    assert code == 0, err
-    return json.loads(out)
-
-
-def assert_one_line_error(capsys, *argv, match):
-    code, out, err = run(capsys, *argv)
-    assert code == 2, err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, err
-    assert match in lines[0], lines[0]
-    assert "Traceback" not in err and out == ""
 
 
 def test_camera_color_lights_pose_build_one_file(tmp_path, capsys, realdata):

@@ -8,27 +8,7 @@ import zarr
 
 from acquisition.images import write_exr
 from pipeline.cli import main
-
-
-def run(capsys, *argv):
-    code = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def run_json(capsys, *argv):
-    code, out, err = run(capsys, *argv, "--json")
-    assert code == 0, err
-    return json.loads(out)
-
-
-def assert_one_line_error(capsys, *argv, match):
-    code, out, err = run(capsys, *argv)
-    assert code == 2
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, err
-    assert match in lines[0], lines[0]
-    assert "Traceback" not in err and out == ""
+from tests.cli_helpers import assert_one_line_error, run, run_json
 
 
 @pytest.fixture(scope="module")
