@@ -11,10 +11,13 @@ import numpy as np
 import pytest
 
 import synthesis.blend
-from acquisition.dome import Sampling, from_theta_phi, sampling
+from acquisition.dome import Sampling, sampling, to_theta_phi
 from acquisition.errors import InputError
 from acquisition.measurement import Measurement, Region
 from pipeline.cli import main
+from simulators.dome import holder_for
+from simulators.materials import render_measurement
+from simulators.outside import photograph_board, photograph_large_sample
 from synthesis.blend import constrained_blend
 from synthesis.btf import CompressedBTF
 from synthesis.compress import compress
@@ -209,3 +212,86 @@ def test_bad_operators_are_named(synthetic):
         ConstraintModel(synthetic["U"], synthetic["dirs"], synthetic["dirs"], EPS, bare)
     with pytest.raises(ValueError, match="pass their texel indices"):
         constrained_blend(np.zeros((3, K)), np.zeros((3, K)), _model(synthetic), np.zeros((3, 9)))
+
+
+# --- the whole flow on simulated outside photos: btfdome rectify --correction exact -> btfdome enlarge ---
+
+PHOTO_LARGE, PHOTO_AT, CAMERA_SIZE = (64, 64), (16, 16), (640, 480)
+#: (view, light) indices into dome1-25: top/top (flash), 30/30 opposite (point light).
+PHOTO_PAIRS = [(0, 0), (3, 9)]
+#: The first-order targets synthesis computes against those rectify writes (float32 images, log units).
+FIRST_ORDER_ATOL = 1e-5
+
+
+def _angles(d):
+    t, p = to_theta_phi(np.asarray(d))
+    return f"{float(t):.6f},{float(p):.6f}"
+
+
+@pytest.fixture(scope="module")
+def photos(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("exact-photos")
+    dirs = sampling("dome1-25").directions
+    render_measurement("leather", PHOTO_LARGE, dirs, dirs, tmp / "truth.zarr", seed=5, progress=False)
+    truth = Measurement(tmp / "truth.zarr")
+    small = (PHOTO_LARGE[0] // 2, PHOTO_LARGE[1] // 2)
+    compress(truth, tmp / "sample.btf", components=32, region=Region(*PHOTO_AT, *small[::-1]), progress=False)
+    holder = holder_for((PHOTO_LARGE[1] * truth.texel_pitch_mm, PHOTO_LARGE[0] * truth.texel_pitch_mm))
+    board = ["--squares", f"{holder.squares[0]}x{holder.squares[1]}", "--square-mm", str(holder.square_mm),
+             "--marker-mm", str(holder.marker_mm)]
+    boards = photograph_board(tmp / "boards", holder, camera_size=CAMERA_SIZE, count=8, seed=3, progress=False)
+    assert main(["calibrate", "camera", str(boards[0].parent), *board, "--out", str(tmp / "calibration.json")]) == 0
+    shots = photograph_large_sample(tmp / "truth.zarr", tmp / "shots", PHOTO_PAIRS, camera_size=CAMERA_SIZE,
+                                    seed=7, holder=holder, progress=False)
+    args = ["rectify", *[str(s["path"]) for s in shots], "--calibration", str(tmp / "calibration.json"),
+            "--sample", str(tmp / "sample.btf"),
+            "--nominal", *[f"{_angles(s['nominal_view'])}/{_angles(s['nominal_light'])}" for s in shots],
+            *[f"--light-position={'flash' if s['flash'] else ','.join(f'{v:.9f}' for v in s['light_pos_m'])}"
+              for s in shots],
+            "--texels", f"{PHOTO_LARGE[1]}x{PHOTO_LARGE[0]}", "--sample-at", f"{PHOTO_AT[0]},{PHOTO_AT[1]}", *board]
+    for correction in ("first-order", "exact"):
+        assert main(args + ["--correction", correction, "--out", str(tmp / correction)]) == 0
+    return {"tmp": tmp, "sample": CompressedBTF(tmp / "sample.btf")}
+
+
+def test_rectify_exact_records_the_operator_and_keeps_the_photo_uncorrected(photos):
+    exact = read_constraint_set(photos["tmp"] / "exact")
+    first = read_constraint_set(photos["tmp"] / "first-order")
+    assert exact.provenance["correction"] == "exact"
+    assert [f["correction"] for f in exact.provenance["photos"]] == ["exact"] * len(PHOTO_PAIRS)
+    sample = photos["sample"]
+    model = ConstraintModel(sample.U, sample.view_dirs, sample.light_dirs, sample.eps, exact)
+    assert model.operator == "exact" and model.per_texel
+    # Synthesis's first-order targets from the uncorrected photo are what rectify's first order writes.
+    z = np.asarray(sample.SV[:], np.float64).reshape(sample.components, -1).T
+    got = model.first_order_targets(exact, z)
+    expected, _ = model.targets(first)
+    for i, (c, f) in enumerate(zip(exact.constraints, first.constraints)):
+        np.testing.assert_array_equal(c.mask, f.mask)
+        np.testing.assert_allclose(got[c.mask][:, 3 * i:3 * i + 3], expected[c.mask][:, 3 * i:3 * i + 3],
+                                   atol=FIRST_ORDER_ATOL)
+        assert not np.allclose(c.image[c.mask], f.image[c.mask], rtol=1e-3)  # the photo itself is uncorrected
+
+
+def test_enlarge_meets_the_uncorrected_photos_through_the_exact_operator(photos, tmp_path, capsys):
+    tmp = photos["tmp"]
+    capsys.readouterr()
+    assert main(["enlarge", str(tmp / "sample.btf"), str(tmp / "exact"), "--size",
+                 f"{PHOTO_LARGE[1]}x{PHOTO_LARGE[0]}", "--sample-at", f"{PHOTO_AT[0]},{PHOTO_AT[1]}",
+                 "--max-rounds", "1", "--out", str(tmp_path / "big.btf"), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["operator"] == "exact"
+    big = CompressedBTF(tmp_path / "big.btf")
+    assert big.provenance["operator"] == "exact"
+    cset = read_constraint_set(tmp / "exact")
+    model = ConstraintModel(big.U, big.view_dirs, big.light_dirs, big.eps, cset)
+    targets, valid = model.targets(cset)
+    outside = np.ones(PHOTO_LARGE, bool)
+    outside[PHOTO_AT[1]:PHOTO_AT[1] + PHOTO_LARGE[0] // 2, PHOTO_AT[0]:PHOTO_AT[0] + PHOTO_LARGE[1] // 2] = False
+    keep = (outside[..., None] & valid).reshape(-1, model.m).all(axis=1)
+    z = np.asarray(big.SV[:], np.float64).reshape(model.k, -1).T
+    b = targets.reshape(-1, model.m).astype(np.float64)[keep]
+    residual = np.abs(model.evaluate(z[keep], np.flatnonzero(keep)) - b).max(axis=1) / np.abs(b).max(axis=1)
+    assert keep.mean() > 0.5 and residual.max() < RELATIVE_RESIDUAL, residual.max()
+    # The nominal rows do not meet these photos: the per-texel operator is what the blend used.
+    nominal = np.abs(z[keep] @ model.A.T - b).max(axis=1) / np.abs(b).max(axis=1)
+    assert nominal.max() > NOMINAL_MISS
