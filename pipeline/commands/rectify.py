@@ -1,9 +1,8 @@
 import argparse
 
-from acquisition.dome import parse_theta_phi
 from acquisition.errors import InputError
 from calibration.geometric import board_spec
-from pipeline.commands.common import add_output, position_type, size_type
+from pipeline.commands.common import add_output, position_type, size_type, view_light_type
 from reprojection.geometry import TexelGrid
 from reprojection.photos import CORRECTIONS, FLASH, MAX_DEVIATION_DEG, rectify_photos
 from synthesis.btf import CompressedBTF
@@ -25,16 +24,6 @@ The camera section of --calibration must be of the camera that took the photos
 (btfdome calibrate camera with photos of the board)."""
 
 
-def _nominal(text):
-    view, sep, light = text.partition("/")
-    if not sep:
-        raise argparse.ArgumentTypeError(f"'{text}' is not VIEW/LIGHT, each THETA,PHI in degrees (e.g. 30,90/0,0)")
-    try:
-        return parse_theta_phi(view), parse_theta_phi(light)
-    except InputError as e:
-        raise argparse.ArgumentTypeError(str(e)) from None
-
-
 def _light(text):
     if text == FLASH:
         return FLASH
@@ -49,7 +38,7 @@ def add_arguments(p):
     p.add_argument("photos", nargs="+", help="RAW photos of the large sample on its holder (e.g. .dng)")
     p.add_argument("--calibration", required=True, help="calibration.json with the photos' camera section")
     p.add_argument("--sample", required=True, help="compressed BTF of the measured sample")
-    p.add_argument("--nominal", required=True, nargs="+", type=_nominal, metavar="VIEW/LIGHT",
+    p.add_argument("--nominal", required=True, nargs="+", type=view_light_type, metavar="VIEW/LIGHT",
                    help="nominal directions, one THETA,PHI/THETA,PHI per photo")
     lights = p.add_mutually_exclusive_group(required=True)
     lights.add_argument("--light-position", action="append", type=_light, metavar="X,Y,Z|flash",
