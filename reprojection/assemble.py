@@ -26,7 +26,7 @@ from acquisition.raw import decode_linear
 from acquisition.session import CaptureSession
 from acquisition.storage import check_output_path
 from calibration.color import apply_color_matrix
-from reprojection.geometry import PinholeCamera, TexelGrid, camera_from_board_pose
+from reprojection.geometry import TexelGrid, camera_from_board_pose
 from reprojection.rectify import rectify
 from synthesis.distributed import ordered_map
 
@@ -50,7 +50,7 @@ class SampleLayout:
 
 
 def dome_cameras_from_calibration(calibration, camera_indices):
-    """{dome camera index: PinholeCamera in board coordinates (metres)} from a loaded calibration."""
+    """{dome camera index: (R, t_mm)}, the board pose in each camera, from a loaded calibration."""
     if calibration.camera_matrix is None:
         raise InputError(f"{calibration.path} has no camera section; run 'btfdome calibrate camera' first")
     cameras = {}

@@ -11,7 +11,6 @@ from numpy.lib.stride_tricks import sliding_window_view
 
 from synthesis.btf import BTFWriter, CompressedBTF
 from synthesis.constraint_model import ConstraintModel
-from synthesis.enlarge import constraint_weight
 from synthesis.nearest import nearest_numpy
 
 __all__ = ["tile", "guided_nn", "write_eigen_textures"]

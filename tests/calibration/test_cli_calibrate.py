@@ -7,7 +7,6 @@ import cv2
 import numpy as np
 
 from calibration.calibfile import load_calibration, update_calibration
-from pipeline.cli import main
 from tests.cli_helpers import assert_one_line_error, run, run_json
 
 CHARUCO = ["--board", "charuco", "--squares", "8x8", "--square-mm", "25.4", "--marker-mm", "19.05",

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from acquisition.dome import from_theta_phi, sampling
+from acquisition.dome import from_theta_phi
 from acquisition.errors import DataError, InputError
 from acquisition.images import read_exr, write_png
 from acquisition.measurement import Measurement, MeasurementWriter, Region
