@@ -140,7 +140,7 @@ def _score(path, truth):
     return {"abrdf_rmse": abrdf_rmse(btf, truth, progress=False)["abrdf_rmse"], "blur": blur_measure(btf, truth)}
 
 
-def _demo_stages(config, setup):
+def _demo_stages(config, setup, title):
     truth_path = setup.path("truth.zarr")
 
     def variants(r):
@@ -176,10 +176,10 @@ def _demo_stages(config, setup):
                              f"fx {cal['camera']['fx']:.1f}, rejected: {', '.join(cal['camera']['rejected']) or 'none'}"),
             ("outside camera", f"RMS {photo_cal['rms_px']:.3f} px over {photo_cal['views_used']} board photos, "
                                f"fx {photo_cal['fx']:.1f}, rejected: {', '.join(photo_cal['rejected']) or 'none'}")]
-        stages = {**setup.records, **{k: v for k, v in r.records.items()}}
-        files = write_report(r.folder.parent, title=f"btfdome demo: {r.config['evaluation']['truth']}",
+        stages = {**setup.records, **r.records}
+        files = write_report(r.folder.parent, title=title,
                              result=CompressedBTF(r.path("result.btf")), reference=Measurement(truth_path),
-                             errors=errors, stages={k: v for k, v in stages.items() if "seconds" in v},
+                             errors=errors, stages=stages,
                              calibration=calibration, crop_at=(0, 0),
                              notes=[f"Full: {s['full']['abrdf_rmse'] / s['E_ref']:.2f} x E_ref; guided-nn "
                                     f"{s['guided-nn']['abrdf_rmse'] / s['E_ref']:.2f} x E_ref."])
@@ -200,7 +200,9 @@ def run_demo(out, family="wood", size="small", seed=1, force=None, log=None):
     setup.run()
     config = _config(out / "run", demo_size, setup)
     stages = dome_stages(config)
-    runner = Runner(out / "run", stages + _demo_stages(config, setup), config, force=force, log=log)
+    title = (f"btfdome demo: {family}, {demo_size.large}x{demo_size.large} texels from its "
+             f"{demo_size.sample}x{demo_size.sample} centre measured on the simulated dome ({DEMO_SAMPLING})")
+    runner = Runner(out / "run", stages + _demo_stages(config, setup, title), config, force=force, log=log)
     port = Path(config["dome"]["port"])
     if port.is_symlink():
         os.unlink(port)  # left behind by a demo that was killed
