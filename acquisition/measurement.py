@@ -246,6 +246,7 @@ class MeasurementWriter:
         group.create_array("light_dirs", data=self.light_dirs)
         self._group = group
         self._written = np.zeros(self.shape[:2], dtype=bool)
+        self._covered = np.zeros(self.shape[0], dtype=np.int64)
         return self
 
     def write_image(self, view, light, image):
@@ -265,6 +266,19 @@ class MeasurementWriter:
         check_radiance(images, f"images for view {view}")
         self.radiance[view] = images
         self._written[view, :] = True
+
+    def write_block(self, view, region, images):
+        """Store all lights of one view over a texel `region`: (n_lights, h, w, 3). A view counts as written
+        once its regions (which must not overlap) cover the whole image."""
+        images = np.asarray(images, dtype=np.float32)
+        expected = (self.shape[1], region.h, region.w, 3)
+        if images.shape != expected:
+            raise DataError(f"block for view {view} at {region.as_list()} has shape {images.shape}, expected {expected}")
+        check_radiance(images, f"block for view {view} at {region.as_list()}")
+        rows, cols = region.slices
+        self.radiance[view, :, rows, cols] = images
+        self._covered[view] += region.h * region.w
+        self._written[view, :] = self._covered[view] >= self.shape[2] * self.shape[3]
 
     def __exit__(self, exc_type, exc, tb):
         if exc is None and not self._written.all():

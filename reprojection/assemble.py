@@ -12,8 +12,6 @@ are decoded and rectified on local threads, or as one task per image on a
 dask.distributed cluster; a few images are in flight at a time.
 """
 
-from collections import deque
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,13 +26,11 @@ from acquisition.storage import check_output_path
 from calibration.color import apply_color_matrix
 from reprojection.geometry import TexelGrid, camera_from_board_pose
 from reprojection.rectify import rectify
-from synthesis.distributed import ordered_map
+from synthesis.distributed import ordered_results
 
 __all__ = ["SampleLayout", "dome_cameras_from_calibration", "rectified_shot", "flat_field_gains", "assemble_session",
            "MAX_INVALID_FRACTION"]
 
-#: Images decoded and rectified at once on local threads.
-LOCAL_WORKERS = 2
 #: Texels saturated in every exposure (or outside a photo) beyond this fraction of an image are an error.
 MAX_INVALID_FRACTION = 0.01
 #: Gains below this fraction of a camera's median gain mark texels the flat field did not light.
@@ -94,32 +90,8 @@ def _rectified_all(session, calibration, layout, pairs, *, client, desc, progres
     poses = dome_cameras_from_calibration(calibration, set(session.plan.cameras))
     cameras = {c: _camera(calibration, poses[c], layout) for c in set(session.plan.cameras)}
     items = [(*_shot_files(session, v, li), cameras[session.plan.cameras[v]], layout.grid) for v, li in pairs]
-    if client is not None:
-        results = ordered_map(client, rectified_shot, items)
-    else:
-        pool = ThreadPoolExecutor(LOCAL_WORKERS)
-        results = _windowed(pool, items)
-    try:
-        yield from progress_bar(results, total=len(items), desc=desc, unit="image", enabled=progress)
-    finally:
-        if client is None:
-            pool.shutdown(cancel_futures=True)
-
-
-def _windowed(pool, items):
-    """pool.map with at most 2 x LOCAL_WORKERS results in flight (bounded memory)."""
-    pending = deque()
-    items = iter(items)
-    for item in items:
-        pending.append(pool.submit(rectified_shot, *item))
-        if len(pending) >= 2 * LOCAL_WORKERS:
-            break
-    while pending:
-        result = pending.popleft().result()
-        for item in items:
-            pending.append(pool.submit(rectified_shot, *item))
-            break
-        yield result
+    results = ordered_results(rectified_shot, items, client=client)
+    yield from progress_bar(results, total=len(items), desc=desc, unit="image", enabled=progress)
 
 
 def _open_complete(folder, kind):

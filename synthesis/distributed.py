@@ -10,15 +10,18 @@ local thread pool does.
 """
 
 from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 
 from acquisition.errors import InputError
 
-__all__ = ["connect", "ordered_map", "CONNECT_TIMEOUT_S", "TASKS_PER_THREAD"]
+__all__ = ["connect", "ordered_map", "ordered_results", "CONNECT_TIMEOUT_S", "TASKS_PER_THREAD", "LOCAL_WORKERS"]
 
 #: Seconds to wait for a scheduler before giving up with a one-line error.
 CONNECT_TIMEOUT_S = 10
 #: Tasks in flight per worker thread: enough to keep workers busy, few enough to bound memory.
 TASKS_PER_THREAD = 2
+#: Threads of the local executor when no cluster is given.
+LOCAL_WORKERS = 2
 
 
 def connect(address, timeout=None):
@@ -67,3 +70,27 @@ def ordered_map(client, fn, items, shared=()):
             future.cancel()
         for future in scattered:
             future.release()
+
+
+def ordered_results(fn, items, *, client=None, workers=LOCAL_WORKERS):
+    """Yield fn(*item) for every item, in order: on `client` (a cluster) or on `workers` local threads,
+    with at most TASKS_PER_THREAD tasks per thread in flight either way (bounded memory)."""
+    if client is not None:
+        yield from ordered_map(client, fn, items)
+        return
+    pool = ThreadPoolExecutor(workers)
+    pending = deque()
+    items = iter(items)
+    try:
+        for item in items:
+            pending.append(pool.submit(fn, *item))
+            if len(pending) >= TASKS_PER_THREAD * workers:
+                break
+        while pending:
+            result = pending.popleft().result()
+            for item in items:
+                pending.append(pool.submit(fn, *item))
+                break
+            yield result
+    finally:
+        pool.shutdown(cancel_futures=True)

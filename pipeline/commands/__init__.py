@@ -1,7 +1,7 @@
 """Subcommands of `btfdome`: each module has HELP, EXAMPLES, add_arguments(parser), run(args)."""
 
 from pipeline.commands import capture, compress, constraints, demo, enlarge, evaluate, info, material, render
-from pipeline.commands import assemble, run, simulate
+from pipeline.commands import assemble, reconstruct, run, simulate
 from pipeline.commands import calibrate
 from pipeline.commands import import_ as import_cmd
 from pipeline.commands import export
@@ -16,6 +16,7 @@ COMMANDS = {
     "enlarge": enlarge,
     "evaluate": evaluate,
     "render": render,
+    "reconstruct": reconstruct,
     "simulate": simulate,
     "capture": capture,
     "assemble": assemble,

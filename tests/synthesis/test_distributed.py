@@ -18,6 +18,8 @@ from synthesis.compress import compress
 #: Largest difference of U and SV between the cluster and local threads, relative to each array's peak:
 #: the same float32 products, possibly blocked differently by BLAS in another process.
 CLUSTER_VS_LOCAL_RTOL = 1e-5
+#: Reconstruction's einsum over all lights at once against CompressedBTF.image's per-image einsum (float32).
+RECONSTRUCT_RTOL = 1e-5
 #: Seconds the unreachable-scheduler test waits (the command's default is CONNECT_TIMEOUT_S).
 SHORT_CONNECT_TIMEOUT_S = 1
 
@@ -107,3 +109,18 @@ def test_an_unreachable_scheduler_exits_2_with_one_line(tiled_measurement, tmp_p
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "cannot reach the dask scheduler" in err and address in err, err
     assert not (tmp_path / "c.btf").exists()
+
+
+def test_reconstruct_locally_and_on_the_cluster_gives_the_btf_images(tiled_measurement, tmp_path, cluster, capsys):
+    """Full-resolution reconstruction, per (view, tile) block, equals CompressedBTF.image (the reference)."""
+    compress(tiled_measurement, tmp_path / "r.btf", components=5, progress=False)
+    btf = CompressedBTF(tmp_path / "r.btf")
+    assert len(btf.tiles()) == 9  # the measurement's 16x16 chunks: blocks really are assembled
+    assert main(["reconstruct", str(tmp_path / "r.btf"), "--out", str(tmp_path / "local.zarr")]) == 0
+    assert main(["reconstruct", str(tmp_path / "r.btf"), "--scheduler", cluster.scheduler_address,
+                 "--out", str(tmp_path / "cluster.zarr")]) == 0
+    local, remote = Measurement(tmp_path / "local.zarr"), Measurement(tmp_path / "cluster.zarr")
+    np.testing.assert_array_equal(np.asarray(local.radiance[:]), np.asarray(remote.radiance[:]))
+    for v in range(btf.n_views):
+        for li in range(btf.n_lights):
+            np.testing.assert_allclose(local.image(v, li), btf.image(v, li), rtol=RECONSTRUCT_RTOL, atol=0)
