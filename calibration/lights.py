@@ -57,13 +57,7 @@ def fit_sphere_mask(mask):
     fractions, so an anti-aliased disc gives its centre and radius to a small
     fraction of a pixel. Raises `DataError` for an empty mask.
     """
-    m = np.asarray(mask, dtype=np.float64)
-    if m.ndim == 3:
-        m = m.mean(axis=2)
-    top = m.max() if m.size else 0.0
-    if not top > 0:
-        raise DataError("the sphere mask is empty; it must be white where the sphere is")
-    w = m / top
+    w = _mask_fraction(mask)
     # values near 0 are background noise in 8-bit masks; keep only a partial-coverage rim and the inside
     w = np.where(w >= 1.0 / 255.0, w, 0.0)
     area = w.sum()
@@ -110,14 +104,19 @@ def highlight_position(image, mask):
     return float((weight * xs).sum() / weight.sum()), float((weight * ys).sum() / weight.sum())
 
 
-def _mask_bool(mask):
+def _mask_fraction(mask):
+    """The mask (H, W) as a fraction of its maximum (grey masks averaged over channels); DataError if empty."""
     m = np.asarray(mask, dtype=np.float64)
     if m.ndim == 3:
         m = m.mean(axis=2)
     top = m.max() if m.size else 0.0
     if not top > 0:
         raise DataError("the sphere mask is empty; it must be white where the sphere is")
-    return m >= MASK_LEVEL * top
+    return m / top
+
+
+def _mask_bool(mask):
+    return _mask_fraction(mask) >= MASK_LEVEL
 
 
 def _reflect(normals, views):
