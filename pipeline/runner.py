@@ -128,9 +128,9 @@ class Runner:
                 self.log(f"[{stage.name}] done earlier, kept")
                 continue
             redo = True  # the later stages read this one's outputs: they are redone too
-            self.log(f"[{stage.name}] {stage.describe or 'running'}")
             self.records.pop(stage.name, None)
-            self._write_state()
+            self._write_state()  # before the log line: whoever sees the line knows the stage is not done
+            self.log(f"[{stage.name}] {stage.describe or 'running'}")
             start = time.perf_counter()
             with PeakMemory() as memory:
                 result = stage.run(self)

@@ -85,22 +85,23 @@ def test_killed_synthesis_resumes_without_redoing_finished_stages(demo, capsys):
     child = subprocess.Popen(_demo(out, "--force", "enlarge"), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                              text=True)
     for line in child.stderr:
-        if line.startswith("[enlarge]"):
-            time.sleep(0.5)
+        # variants runs two more enlargements and the baseline: seconds long, so the kill lands inside it
+        if line.startswith("[variants]"):
             break
     child.send_signal(signal.SIGKILL)
     child.wait()
     child.stderr.close()
     middle = json.loads((out / "run" / "run.json").read_text())["stages"]
-    assert "enlarge" not in middle and "compress" in middle
+    assert "variants" not in middle and "enlarge" in middle and "compress" in middle
     capsys.readouterr()
     assert main(["demo", "--out", str(out), "--size", "tiny"]) == 0
     err = capsys.readouterr().err
-    for name in ("capture", "calibrate-dome", "assemble", "compress", "rectify"):
+    for name in ("capture", "calibrate-dome", "assemble", "compress", "rectify", "enlarge"):
         assert f"[{name}] done earlier, kept" in err
+    assert "[variants] the per-stage results" in err
     after = json.loads((out / "run" / "run.json").read_text())["stages"]
     assert after["compress"] == before["compress"]
-    assert after["enlarge"]["result"]["out"] == before["enlarge"]["result"]["out"]
+    assert after["enlarge"] == middle["enlarge"]
 
 
 def test_user_mistakes_are_one_line(tmp_path, capsys, demo):
