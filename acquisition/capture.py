@@ -14,7 +14,6 @@ device reset during EXPOSE re-fires the trigger. Files that arrive outside a
 shot are kept under the session's `rejected/`, never used and never deleted.
 """
 
-import queue
 import threading
 import time
 from dataclasses import dataclass, field, fields
@@ -23,6 +22,7 @@ from acquisition.cameras import CorruptFile
 from acquisition.errors import CameraError, DeviceReset
 from acquisition.plan import Shot
 from acquisition.progress import progress_bar
+from acquisition.worker import JobThread
 
 __all__ = ["CaptureReport", "run_plan", "DEFAULT_MAX_ATTEMPTS"]
 
@@ -60,41 +60,31 @@ class _Verifier:
     def __init__(self, session, report, bar):
         self.session, self.report, self.bar = session, report, bar
         self.error = None
-        self._queue = queue.Queue()
-        self._thread = threading.Thread(target=self._work, name="verify-shots", daemon=True)
-        self._thread.start()
+        self._jobs = JobThread("verify-shots", self._handle, self._keep)
 
     def put(self, shot, camera, path):
         self._raise()
-        self._queue.put((shot, camera, path))
+        self._jobs.put(shot, camera, path)
 
     def join(self):
         """Wait until every staged file is handled; re-raise a storage error from the worker."""
-        self._queue.join()
+        self._jobs.join()
         self._raise()
 
     def close(self):
-        self._queue.put(None)
-        self._thread.join()
+        self._jobs.close()
+
+    def _keep(self, error):
+        # e.g. a full disk: the main thread raises it at the next put or join
+        self.error = self.error or error
 
     def _raise(self):
         if self.error is not None:
             raise self.error
 
-    def _work(self):
-        while True:
-            job = self._queue.get()
-            try:
-                if job is None:
-                    return
-                if self.error is None:
-                    self._handle(*job)
-            except BaseException as e:  # e.g. a full disk: the main thread raises it at the next put or join
-                self.error = e
-            finally:
-                self._queue.task_done()
-
     def _handle(self, shot, camera, path):
+        if self.error is not None:
+            return  # after a storage error the staged files wait in incoming/ for the resume
         try:
             camera.verify(path)
         except CorruptFile as e:

@@ -18,9 +18,7 @@ cameras that never write.
 """
 
 import os
-import queue
 import shutil
-import threading
 import uuid
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
@@ -33,6 +31,7 @@ from acquisition.dome import dome1_geometry, sampling, sampling_names
 from acquisition.errors import InputError
 from acquisition.measurement import Measurement
 from acquisition.session import CaptureSession
+from acquisition.worker import JobThread
 from simulators.camera import SampleHolder, SensorModel, SimulatedCamera, dome_cameras
 from simulators.firmware import Firmware, FirmwareFaults
 from simulators.link import LinkFaults, PtyLink
@@ -180,35 +179,17 @@ class _CameraRig:
     def __init__(self, source, drop_dir, faults):
         self.source, self.drop_dir, self.faults = source, Path(drop_dir), faults
         self._rng = np.random.default_rng(faults.seed + 1)
-        self._queue = queue.Queue()
         self.files_written = self.triggers_missed = self.files_truncated = 0
-        self.errors = []
+        self.errors = []  # a camera fault must not kill the simulated dome; kept for the tests
         self._ordinal = 0
-        self._thread = threading.Thread(target=self._work, name="simulated-cameras", daemon=True)
-        self._thread.start()
+        self._jobs = JobThread("simulated-cameras", self._shoot, lambda e: self.errors.append(repr(e)))
 
     def fire(self, cameras, light, exposure_us):
         for camera in cameras:
-            self._queue.put((camera, light, exposure_us))
-
-    def idle(self):
-        self._queue.join()
+            self._jobs.put(camera, light, exposure_us)
 
     def stop(self):
-        self._queue.put(None)
-        self._thread.join(timeout=30)
-
-    def _work(self):
-        while True:
-            job = self._queue.get()
-            try:
-                if job is None:
-                    return
-                self._shoot(*job)
-            except Exception as e:  # a camera fault must not kill the simulated dome; keep it for the tests
-                self.errors.append(repr(e))
-            finally:
-                self._queue.task_done()
+        self._jobs.close(timeout=30)
 
     def _shoot(self, camera, light, exposure_us):
         if camera in self.faults.dead or (self.faults.miss and self._rng.random() < self.faults.miss):
