@@ -46,7 +46,7 @@ from synthesis.opencl import BACKENDS, backend_nearest
 from synthesis.statistical import PSParams, SampleStatistics, impose_statistics
 from synthesis.texture_optimization import TOParams, texture_optimization
 
-__all__ = ["enlarge", "STAGES", "BACKENDS", "FINAL_VOTES", "constraint_weight"]
+__all__ = ["enlarge", "STAGES", "BACKENDS", "FINAL_VOTES", "DEFAULT_REFINE_PATCHES", "constraint_weight"]
 
 STAGES = ("to", "to+ps", "full")
 #: How the last M-step of Texture Optimization sets a texel: the mean of its votes, or the best single vote.
@@ -56,6 +56,11 @@ CONSTRAINT_EMPHASIS = 16.0
 #: Algorithm 1 stops when the relative mean change of the eigen-textures in a round is below this.
 DEFAULT_TOLERANCE = 1e-3
 DEFAULT_MAX_ROUNDS = 3
+#: After the paper's levels, passes at full resolution with these smaller neighbourhoods (docs/method.md):
+#: Kwatra's large-to-small neighbourhood sizes; they fit the photographs texel by texel.
+DEFAULT_REFINE_PATCHES = (4, 2)
+#: Iterations of the refinement passes, in order (4x4, then 2x2).
+REFINE_ITERATIONS = (2, 1, 1, 1)
 #: Above this condition number of the direction constraints, exact blending amplifies photo noise.
 ILL_CONDITIONED = 100.0
 BACKENDS = ("auto", "numpy")
@@ -104,7 +109,8 @@ def _blend_rounds(z, z_sample, stats, model, targets, valid, sample_at, toleranc
     return z, changes
 
 
-def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, patch=8, seed=0,
+def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, patch=8, refine_patches=DEFAULT_REFINE_PATCHES,
+            seed=0,
             backend="auto", tolerance=DEFAULT_TOLERANCE, max_rounds=DEFAULT_MAX_ROUNDS, alpha=1.0, beta=1.0,
             blend_rcond=0.0, blend_noise=0.0, final_vote="mean", operator=None, overwrite=False, progress=True):
     """Synthesize the whole sample's BTF at `out` (H, W = `size`); returns figures as a dict.
@@ -116,6 +122,10 @@ def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, 
         raise InputError(f"unknown --final-vote '{final_vote}'; choose one of {', '.join(FINAL_VOTES)}")
     if stages not in STAGES:
         raise InputError(f"unknown --stages '{stages}'; choose one of {', '.join(STAGES)}")
+    refine_patches = tuple(int(p) for p in refine_patches)
+    if any(not 2 <= p < patch for p in refine_patches) or list(refine_patches) != sorted(refine_patches, reverse=True):
+        raise InputError(f"--refine-patches must be decreasing sizes from below --patch ({patch}) down to 2, "
+                         f"got {','.join(map(str, refine_patches)) or 'none'}")
     if (not lambda_ >= 0 or patch < 2 or max_rounds < 1 or not tolerance > 0 or not (alpha > 0 and beta >= 0)
             or not 0 <= blend_rcond < 1 or not blend_noise >= 0):
         raise InputError("need --lambda >= 0, --patch >= 2, at least one round, a positive tolerance, "
@@ -137,7 +147,8 @@ def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, 
         _pin(targets, model.evaluate(z.reshape(-1, k), region.ravel()).reshape(c_sample.shape), sample_at)
     _pin(to_targets, c_sample, sample_at)
     sample = np.concatenate([z, weight * c_sample], axis=2).astype(np.float32)
-    params = TOParams(patch=patch, lambda_=lambda_, seed=seed, discrete_final=final_vote == "select")
+    params = TOParams(patch=patch, lambda_=lambda_, seed=seed, discrete_final=final_vote == "select",
+                      refine_patches=refine_patches, refine_iterations=REFINE_ITERATIONS[:len(refine_patches)])
     X, history = texture_optimization(sample, weight * to_targets, valid, sample_at, k, params, nearest=nearest,
                                       progress=progress)
     result = np.ascontiguousarray(X[..., :k])
@@ -165,7 +176,8 @@ def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, 
         "operator": model.operator,
         "sample_at": list(sample_at),
         "parameters": {"lambda": lambda_, "patch": patch, "levels": list(params.levels),
-                       "iterations": list(params.iterations), "pca_dims": params.pca_dims,
+                       "iterations": list(params.iterations), "refine_patches": list(params.refine_patches),
+                       "refine_iterations": list(params.refine_iterations), "pca_dims": params.pca_dims,
                        "stride_fraction": params.stride_fraction, "constraint_emphasis": CONSTRAINT_EMPHASIS,
                        "final_vote": final_vote,
                        "constraint_weight": weight, "ps_channels": stats_params.channels,

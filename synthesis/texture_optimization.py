@@ -3,7 +3,9 @@
 Energy over an output X (H, W, C) synthesized from a sample S (h, w, C):
 E(X) = sum over output patches p on a stride grid of w_p |x_p - s_NN(p)|^2
        + lambda sum over texels and constrained channels of |x_c - t_c|^2,
-minimized coarse to fine (levels 1/4, 1/2, 1) by alternating an E-step
+minimized coarse to fine (levels 1/4, 1/2, 1), then refined at full
+resolution with smaller neighbourhoods (4x4, then 2x2: Kwatra's
+large-to-small neighbourhood sizes per level), by alternating an E-step
 (each output patch's nearest sample patch, over PCA-reduced patch vectors;
 patches on a grid of spacing patch/4, as Kwatra's w/4)
 and an M-step (each texel the weighted mean of the votes of the patches
@@ -28,7 +30,7 @@ from numpy.lib.stride_tricks import sliding_window_view
 from acquisition.progress import progress_bar
 from synthesis.nearest import nearest_numpy
 
-__all__ = ["TOParams", "texture_optimization", "grid_positions"]
+__all__ = ["TOParams", "texture_optimization", "grid_positions", "schedule"]
 
 #: Output patches whose full vectors are held at once while their features are computed.
 QUERY_BATCH = 16384
@@ -38,11 +40,14 @@ VOTE_CHUNK = 1024
 
 @dataclass(frozen=True)
 class TOParams:
-    """Parameters of Texture Optimization; levels are downsampling factors, coarse first."""
+    """Parameters of Texture Optimization; levels are downsampling factors, coarse first, each with `patch`;
+    then passes at full resolution with the smaller `refine_patches` (empty: the paper's schedule only)."""
 
     patch: int = 8
     levels: tuple = (4, 2, 1)
     iterations: tuple = (6, 4, 3)
+    refine_patches: tuple = (4, 2)
+    refine_iterations: tuple = (2, 1)
     lambda_: float = 20000.0
     channel_dims: int = 8
     pca_dims: int = 24
@@ -164,6 +169,14 @@ def _select(sample, cy, cx, gy, gx, mean, wsum, target, valid, n_free, lambda_, 
     return best
 
 
+def schedule(params):
+    """The passes [(level, iterations, patch)]: the levels with `patch`, then the full-resolution refinements."""
+    if len(params.refine_patches) != len(params.refine_iterations):
+        raise ValueError("one iteration count per refinement patch size")
+    return ([(level, it, params.patch) for level, it in zip(params.levels, params.iterations)]
+            + [(1, it, p) for p, it in zip(params.refine_patches, params.refine_iterations)])
+
+
 def _apply_control(x, wsum, target, valid, n_free, lambda_):
     """M-step's control term on the constrained channels: (w x + lambda t) / (w + lambda) where valid."""
     lam = lambda_ * valid.astype(np.float32)
@@ -183,7 +196,8 @@ def texture_optimization(sample, target, valid, sample_at, n_free, params=TOPara
     x0, y0 = sample_at
     X = None
     history = []
-    for level, iterations in zip(params.levels, params.iterations):
+    passes = schedule(params)
+    for n_pass, (level, iterations, level_patch) in enumerate(passes):
         shape = (max(1, round(H / level)), max(1, round(W / level)))
         s_shape = (max(1, round(h / level)), max(1, round(w / level)))
         S = _resize(sample, s_shape)
@@ -191,7 +205,7 @@ def texture_optimization(sample, target, valid, sample_at, n_free, params=TOPara
         V = _resize(valid.astype(np.float32), shape) > 0.5
         sy = min(round(y0 / level), shape[0] - s_shape[0])
         sx = min(round(x0 / level), shape[1] - s_shape[1])
-        patch = max(2, min(params.patch, s_shape[0] // 2, s_shape[1] // 2, shape[0], shape[1]))
+        patch = max(2, min(level_patch, s_shape[0] // 2, s_shape[1] // 2, shape[0], shape[1]))
         stride = max(1, round(patch * params.stride_fraction))
         feats = _Features(S, patch, params, rng)
         gy, gx = np.meshgrid(grid_positions(shape[0], patch, stride), grid_positions(shape[1], patch, stride),
@@ -206,12 +220,13 @@ def texture_optimization(sample, target, valid, sample_at, n_free, params=TOPara
         _apply_control(X, wsum, T, V, n_free, params.lambda_)
         X[sy:sy + s_shape[0], sx:sx + s_shape[1]] = S
         changes = []
-        for it in progress_bar(range(iterations), desc=f"TO level 1/{level}", enabled=progress, unit="it"):
+        for it in progress_bar(range(iterations), desc=f"TO level 1/{level}, {patch}x{patch}", enabled=progress,
+                               unit="it"):
             idx, dist = nearest(feats.queries(X, gy, gx), feats.candidates)
             weights = (dist + 1e-6) ** ((params.robust_r - 2.0) / 2.0)
             weights /= weights.mean()
             X_new, wsum = _vote(S, feats.cand_y[idx], feats.cand_x[idx], gy, gx, weights, shape, patch)
-            if params.discrete_final and level == params.levels[-1] and it == iterations - 1:
+            if params.discrete_final and n_pass == len(passes) - 1 and it == iterations - 1:
                 X_new = _select(S, feats.cand_y[idx], feats.cand_x[idx], gy, gx, X_new, wsum, T, V, n_free,
                                 params.lambda_, patch)
             _apply_control(X_new, wsum, T, V, n_free, params.lambda_)

@@ -1,9 +1,11 @@
+import argparse
 import sys
 
 from pipeline.commands.common import add_output, position_type, positive_int, size_type
 from synthesis.btf import CompressedBTF
 from synthesis.constraints import read_constraint_set
-from synthesis.enlarge import BACKENDS, DEFAULT_MAX_ROUNDS, DEFAULT_TOLERANCE, FINAL_VOTES, STAGES, enlarge
+from synthesis.enlarge import (BACKENDS, DEFAULT_MAX_ROUNDS, DEFAULT_REFINE_PATCHES, DEFAULT_TOLERANCE, FINAL_VOTES,
+                               STAGES, enlarge)
 
 HELP = "synthesize the BTF of the whole sample from a compressed sample and a constraint set"
 EXAMPLES = """examples:
@@ -24,6 +26,9 @@ def add_arguments(p):
     p.add_argument("--backend", choices=BACKENDS, default="auto", help="compute backend (default auto)")
     p.add_argument("--lambda", dest="lambda_", type=float, default=20000.0, help="control weight (default 20000)")
     p.add_argument("--patch", type=positive_int, default=8, help="neighbourhood size in texels (default 8)")
+    p.add_argument("--refine-patches", type=_patch_list, default=DEFAULT_REFINE_PATCHES,
+                   help="after the levels, passes at full resolution with these smaller neighbourhoods "
+                        f"(default {','.join(map(str, DEFAULT_REFINE_PATCHES))}; 'none': the paper's 8x8 only)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--final-vote", choices=FINAL_VOTES, default="mean",
                    help="last TO M-step: mean of the votes (default) or the single best vote (sharper; "
@@ -41,9 +46,19 @@ def add_arguments(p):
     add_output(p, "compressed BTF to write (zarr folder)")
 
 
+def _patch_list(text):
+    if text.strip().lower() == "none":
+        return ()
+    try:
+        return tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected sizes like 4,2 or 'none', got '{text}'") from None
+
+
 def run(args):
     r = enlarge(CompressedBTF(args.sample), read_constraint_set(args.constraints), args.out, size=args.size,
                 sample_at=args.sample_at, stages=args.stages, lambda_=args.lambda_, patch=args.patch,
+                refine_patches=args.refine_patches,
                 seed=args.seed, backend=args.backend, tolerance=args.tolerance, max_rounds=args.max_rounds,
                 blend_rcond=args.blend_rcond, blend_noise=args.blend_noise, final_vote=args.final_vote,
                 overwrite=args.overwrite)

@@ -137,7 +137,7 @@ def test_constraints_and_enlarge_commands(tmp_path, capsys):
     assert c["size"] == [48, 48] and c["constraints"] == ["mean view 0.0,0.0"]
     r = run_json(capsys, "enlarge", tmp_path / "s.btf", tmp_path / "mean", "--size", "48x48", "--sample-at", "12,12",
                  "--out", tmp_path / "r.btf")
-    assert r["seconds"] > 0 and r["peak_rss_mb"] > 0 and len(r["to_changes"]) == 3
+    assert r["seconds"] > 0 and r["peak_rss_mb"] > 0 and len(r["to_changes"]) == 3 + 2  # levels, refinements
     e = run_json(capsys, "evaluate", tmp_path / "r.btf", "--reference", tmp_path / "big.zarr")
     assert e["texels"] == 48 * 48
     assert_one_line_error(capsys, "enlarge", tmp_path / "s.btf", tmp_path / "mean", "--size", "48x48",
@@ -146,3 +146,9 @@ def test_constraints_and_enlarge_commands(tmp_path, capsys):
                           "--sample-at", "0,0", "--out", tmp_path / "x.btf", match="on the output's grid")
     assert_one_line_error(capsys, "constraints", tmp_path / "big.zarr", "--kind", "sideways", "--out",
                           tmp_path / "x", match="invalid choice")
+    assert_one_line_error(capsys, "enlarge", tmp_path / "s.btf", tmp_path / "mean", "--size", "48x48",
+                          "--sample-at", "12,12", "--refine-patches", "4,x", "--out", tmp_path / "x.btf",
+                          match="expected sizes like 4,2")
+    assert_one_line_error(capsys, "enlarge", tmp_path / "s.btf", tmp_path / "mean", "--size", "48x48",
+                          "--sample-at", "12,12", "--refine-patches", "2,4", "--out", tmp_path / "x.btf",
+                          match="must be decreasing")

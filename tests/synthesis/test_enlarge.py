@@ -9,7 +9,7 @@ from synthesis.statistical import PSParams, SampleStatistics, impose_statistics,
 from synthesis.constraints import extract_constraints
 from synthesis.enlarge import enlarge
 from synthesis.evaluate import abrdf_rmse
-from synthesis.texture_optimization import grid_positions
+from synthesis.texture_optimization import TOParams, grid_positions, schedule
 from tests.synthesis.conftest import AT, LARGE, SMALL
 
 #: Issue 3: after the blend every texel meets its direction constraints to this relative residual.
@@ -36,7 +36,7 @@ def test_fixed_seed_gives_identical_output_and_the_sample_is_kept(tmp_path, smal
     r = CompressedBTF(tmp_path / "r0.btf")
     np.testing.assert_array_equal(r.U, small_sample.U)
     assert r.attrs["sample_at"] == list(AT) and r.provenance["stages"] == "full"
-    assert len(runs[0]["to_changes"]) == 3 and runs[0]["peak_rss_mb"] > 0
+    assert len(runs[0]["to_changes"]) == len(schedule(TOParams())) and runs[0]["peak_rss_mb"] > 0
     assert 1 <= len(runs[0]["round_changes"]) <= 3
 
 
@@ -78,6 +78,22 @@ def test_to_beats_tiling_the_sample(tmp_path, small_sample, random10, large_trut
     e_tile = abrdf_rmse(CompressedBTF(tmp_path / "t.btf"), large_truth, progress=False)["abrdf_rmse"]
     print(f"64x64 leather random10: TO {e_to:.4f}, tile {e_tile:.4f}")
     assert e_to < e_tile
+
+
+def test_refinement_with_smaller_neighbourhoods_fits_the_truth_better(tmp_path, small_sample, random10, large_truth):
+    errors = {}
+    for name, refine in (("paper", ()), ("refined", (4, 2))):
+        r = enlarge(small_sample, random10, tmp_path / f"{name}.btf", size=LARGE, sample_at=AT, stages="to",
+                    refine_patches=refine, progress=False)
+        assert len(r["to_changes"]) == 3 + len(refine)
+        errors[name] = abrdf_rmse(CompressedBTF(tmp_path / f"{name}.btf"), large_truth, progress=False)["abrdf_rmse"]
+    print(f"64x64 leather random10, TO: 8x8 only {errors['paper']:.4f}, then 4x4 and 2x2 {errors['refined']:.4f}")
+    assert errors["refined"] < errors["paper"]
+    for bad in ((8,), (2, 4), (1,)):
+        with pytest.raises(InputError, match="--refine-patches must be decreasing"):
+            enlarge(small_sample, random10, tmp_path / "x", size=LARGE, sample_at=AT, refine_patches=bad,
+                    progress=False)
+    assert not (tmp_path / "x").exists()
 
 
 def test_bad_geometry_is_explained(tmp_path, small_sample, random10):
