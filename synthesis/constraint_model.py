@@ -176,7 +176,7 @@ class ConstraintModel:
             pairs = np.unique(np.concatenate([(vi[:, :, None] * n_lights + li[:, None, :]).ravel()[used],
                                               (nvi[:, None] * n_lights + nli[None]).ravel()]))
             # the mean ABRDF only at the sampled pairs these weights use (the full table costs every pair)
-            table = np.zeros((pairs.max() + 1, 3))
+            table = np.zeros((self._U.shape[0] * n_lights, 3))
             for p in pairs:
                 table[p] = (np.exp(sample_z @ self._U[p // n_lights, p % n_lights].T) - self.eps).mean(axis=0)
             actual = sum((vw[:, a] * lw[:, b])[:, None] * table[vi[:, a] * n_lights + li[:, b]]

@@ -202,6 +202,25 @@ def test_first_order_targets_are_the_photo_times_the_mean_abrdf_ratio(synthetic,
             np.testing.assert_allclose(got[p, 3 * i:3 * i + 3], expected, rtol=1e-5)
 
 
+def test_first_order_targets_where_a_vertex_has_zero_weight(synthetic, rng):
+    """Actual directions halfway between sampled directions 0 and 1: the third vertex of their triangle
+    (12) has weight 0 and a higher index than every pair used, and the mean ABRDF table must still hold it
+    (a demo run found a table one pair short)."""
+    s = synthetic
+    mid = s["dirs"][0] + s["dirs"][1]
+    mid = np.broadcast_to(mid / np.linalg.norm(mid), GRID + (3,)).copy()
+    image = rng.uniform(0.1, 1.0, GRID + (3,)).astype(np.float32)
+    cset = ConstraintSet(GRID, [Constraint("direction", s["dirs"][0], image, s["dirs"][0], actual_view=mid,
+                                           actual_light=mid)], {"correction": "exact"})
+    model = ConstraintModel(s["U"], s["dirs"], s["dirs"], EPS, cset)
+    sample_z = rng.normal(size=(40, K))
+    got = model.first_order_targets(cset, sample_z).reshape(-1, 3)
+    mean = lambda v, l: (np.exp(sample_z @ s["U"][v, l].T) - EPS).mean(axis=0)
+    actual = sum(0.25 * mean(v, l) for v in (0, 1) for l in (0, 1))
+    expected = np.log(image.reshape(-1, 3) * (mean(0, 0) / actual) + EPS)
+    np.testing.assert_allclose(got, expected, rtol=1e-5)
+
+
 def test_bad_operators_are_named(synthetic):
     with pytest.raises(InputError, match="unknown constraint operator 'best'"):
         _model(synthetic, "best")
