@@ -84,12 +84,16 @@ class TexelGrid:
     def shape(self):
         return (self.rows, self.cols)
 
-    def points(self, supersample=1):
-        """Sample-frame positions (rows*s, cols*s, 3) in metres of the centres of s x s sub-texels."""
+    def points(self, supersample=1, inset=0.0):
+        """Sample-frame positions (rows*s, cols*s, 3) in metres of s x s sub-texel centres per texel; with
+        `inset` > 0 (share of a texel edge) they are spread over the texel less that margin on each side."""
+        if not 0.0 <= inset < 0.5:
+            raise ValueError(f"inset must be in [0, 0.5), got {inset}")
         s = int(supersample)
         pitch = self.pitch_mm / 1000.0
-        cols = (np.arange(self.cols * s) + 0.5) / s
-        rows = (np.arange(self.rows * s) + 0.5) / s
+        local = 0.5 + ((np.arange(s) + 0.5) / s - 0.5) * (1.0 - 2.0 * inset)
+        cols = (np.arange(self.cols)[:, None] + local).ravel()
+        rows = (np.arange(self.rows)[:, None] + local).ravel()
         x = (cols - self.cols / 2.0) * pitch
         y = (self.rows / 2.0 - rows) * pitch
         xx, yy = np.meshgrid(x, y)

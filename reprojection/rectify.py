@@ -3,8 +3,10 @@
 Each texel is the average over s x s sub-texel samples, each interpolated
 bilinearly in the (distorted) photograph, with s chosen from the photograph's
 pixels per texel: when the photo has more pixels than texels, a texel is the
-mean over the pixels it covers (area anti-aliasing); when it has fewer, it is
-a bilinear interpolation. (OpenCV's remap quantizes sample positions to 1/32
+mean over the pixels it covers (area anti-aliasing), its sub-samples kept
+`FOOTPRINT_INSET_PX` inside its edges so that neither the interpolation nor
+the demosaicing mixes in the neighbouring texels; when it has fewer, it is a
+bilinear interpolation. (OpenCV's remap quantizes sample positions to 1/32
 pixel; `rectify_reference` interpolates exactly.) A texel is valid when every one of its samples lies
 inside the photograph, in front of the camera, and on no invalid pixel
 (saturated, masked).
@@ -17,11 +19,17 @@ import numpy as np
 
 from acquisition.errors import InputError
 
-__all__ = ["Rectified", "rectify", "rectify_reference", "pixels_per_texel", "supersampling", "view_directions",
-           "light_directions", "MAX_SUPERSAMPLE"]
+__all__ = ["Rectified", "rectify", "rectify_reference", "pixels_per_texel", "supersampling", "footprint_inset",
+           "view_directions", "light_directions", "MAX_SUPERSAMPLE", "FOOTPRINT_INSET_PX"]
 
 #: Sub-texel samples per axis are capped (a texel of more than 16 x 16 pixels is still averaged on 16 x 16).
 MAX_SUPERSAMPLE = 16
+#: Bilinear interpolation reads pixels up to 1 px from a sample, and demosaicing spreads colour about as far,
+#: so the sub-samples keep this far inside the texel's edges: the mean then sees the texel, not its
+#: neighbours (docs/reprojection.md: assembly error 3.2% -> 2.4%, constraint photos 6.7% -> 5.6%).
+FOOTPRINT_INSET_PX = 1.0
+#: ... but cover at least the central fifth of the texel (few pixels per texel).
+MAX_INSET = 0.4
 
 
 @dataclass(frozen=True)
@@ -46,8 +54,14 @@ def supersampling(camera, grid):
     return int(np.clip(np.ceil(pixels_per_texel(camera, grid)), 1, MAX_SUPERSAMPLE))
 
 
+def footprint_inset(camera, grid, s):
+    """How far (share of a texel edge) the sub-samples keep inside each side of the texel: `FOOTPRINT_INSET_PX`
+    pixels, at most `MAX_INSET`; 0 without supersampling."""
+    return 0.0 if s <= 1 else min(MAX_INSET, FOOTPRINT_INSET_PX / pixels_per_texel(camera, grid))
+
+
 def _maps(camera, grid, s):
-    points = grid.points(s)
+    points = grid.points(s, footprint_inset(camera, grid, s))
     uv = camera.project(points).astype(np.float32)
     in_front = camera.depth(points) > 0
     w, h = camera.size

@@ -9,7 +9,6 @@ import json
 
 import numpy as np
 import pytest
-from scipy.ndimage import gaussian_filter
 
 from acquisition.dome import sampling, to_theta_phi
 from acquisition.measurement import Measurement, Region
@@ -30,12 +29,11 @@ LARGE, SMALL, AT = (64, 64), (32, 32), (16, 16)
 CAMERA_SIZE = (640, 480)
 #: (view, light) indices into dome1-25: top/top (flash), 30/30 opposite (point light), 30 view / top light.
 PAIRS = [(0, 0), (3, 9), (5, 0)]
-#: The rectified texel is a box over the photo's pixels and the simulator interpolates the texture
-#: bilinearly: a blur of about half a texel, applied to the ideal image before comparing (as test_assemble).
-SURFACE_BLUR_SIGMA = 0.5
-#: Relative RMSE against the ideal constraint, corrected: mean over the photos and worst photo.
-CORRECTED_MEAN_RTOL = 0.06
-CORRECTED_MAX_RTOL = 0.07
+#: Relative RMSE against the ideal constraint (the truth at the nominal directions, texel by texel),
+#: corrected: mean over the photos and worst photo. Measured 0.076 / 0.079 / 0.053 (mean 0.069); the
+#: rectifier without its footprint inset (whole-texel sub-samples) gives 0.087 / 0.086 / 0.058 (0.077).
+CORRECTED_MEAN_RTOL = 0.075
+CORRECTED_MAX_RTOL = 0.085
 #: The first-order correction must remove at least this share of the mean error left without it.
 MIN_IMPROVEMENT = 0.2
 #: Board photos for `btfdome calibrate camera`.
@@ -50,7 +48,7 @@ CENTRE_TOL_MM = 1.0
 REGISTRATION_RMS_TEXELS = 0.25
 #: Far off nominal (issue 5): camera FAR_VIEW_DEG and light FAR_LIGHT_DEG off the nominal directions, at
 #: the pairs 30/30 opposite and 30 view / top light; every texel kept (FAR_MAX_DEVIATION_DEG). The issue
-#: asks for 3% relative RMS; measured 0.324 / 0.141 without and 0.180 / 0.118 with the first-order
+#: asks for 3% relative RMS; measured 0.338 / 0.153 without and 0.190 / 0.130 with the first-order
 #: correction (docs/reprojection.md: the correction's own limit with perfect photos is of that size), so
 #: the bound holds the measured figure, not the target.
 FAR_VIEW_DEG, FAR_LIGHT_DEG = 10.0, 15.0
@@ -125,7 +123,6 @@ def _errors(folder, truth, pairs=PAIRS):
     cset = read_constraint_set(folder)
     errors = []
     for c, ideal in zip(cset.constraints, _ideal(truth, pairs)):
-        ideal = gaussian_filter(ideal, (SURFACE_BLUR_SIGMA, SURFACE_BLUR_SIGMA, 0), mode="nearest")
         m = c.mask.copy()
         m[:1] = m[-1:] = m[:, :1] = m[:, -1:] = False  # edge texels mix with the board around the sample
         errors.append(np.sqrt(np.mean((c.image[m] - ideal[m]) ** 2)) / ideal[m].mean())

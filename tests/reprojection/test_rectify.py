@@ -14,6 +14,9 @@ ROUND_TRIP_RTOL = 0.03
 #: OpenCV remap quantizes positions to 1/32 px; against the exact reference, relative to the value range.
 REFERENCE_ATOL = 0.01
 MASK_AGREEMENT = 0.99
+#: Random texels of ~5 px read with the inset footprint: relative RMS error (measured 3e-4; 0.05 without
+#: the inset, where every texel mixes in its neighbours' edge pixels).
+INSET_RTOL = 0.005
 
 
 def _smooth_texture(rng, shape):
@@ -99,3 +102,21 @@ def test_photo_size_must_match_the_camera():
     model = dome_cameras(dome1_geometry(), from_theta_phi(0, 0)[None], width=64, height=48)[0]
     with pytest.raises(InputError, match="does not match"):
         rectify(np.ones((50, 64, 3)), _camera(model), TexelGrid(4, 4, 1.0))
+
+
+def test_the_footprint_keeps_neighbouring_texels_out(rng, monkeypatch):
+    """Texels of independent random colours, about 5 px each: the inset sub-samples read each texel alone."""
+    import reprojection.rectify as rectify_module
+    holder = SampleHolder(sample_size_mm=(24.0, 24.0), squares=(8, 8), square_mm=5.0, marker_mm=3.75)
+    model = dome_cameras(dome1_geometry(), from_theta_phi(0, 0)[None], width=320, height=240, holder=holder)[0]
+    texture = (0.2 + 0.6 * rng.random((24, 24, 3))).astype(np.float32)
+    image = render_scene(model, holder, texture, from_theta_phi(0, 0), supersample=4)
+    grid = TexelGrid(24, 24, 1.0)
+    errors = {}
+    for inset_px in (0.0, rectify_module.FOOTPRINT_INSET_PX):
+        monkeypatch.setattr(rectify_module, "FOOTPRINT_INSET_PX", inset_px)
+        values = rectify(image, _camera(model), grid).values
+        errors[inset_px] = np.sqrt(np.mean((values - texture) ** 2)) / texture.mean()
+    print(f"random texels at {rectify_module.pixels_per_texel(_camera(model), grid):.1f} px per texel: relative "
+          f"RMS error {errors[0.0]:.4f} over the whole texel, {errors[rectify_module.FOOTPRINT_INSET_PX]:.4f} inset")
+    assert errors[rectify_module.FOOTPRINT_INSET_PX] < min(INSET_RTOL, 0.5 * errors[0.0])
