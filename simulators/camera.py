@@ -40,6 +40,9 @@ DEFAULT_DISTORTION = (-0.2, 0.15, 0.0005, -0.0003, 0.0)
 FRAME_FILL = 0.9
 #: Undistortion iterations: converged to far below a thousandth of a pixel for the distortions used here.
 _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 50, 1e-12)
+#: Scene rendering solves the undistortion exactly at knots this far apart in normalized image coordinates
+#: (about radians), bilinear between: the interpolation error grows with its square, 1e-4 px at f = 3800 px.
+KNOT_SPACING = 1e-3
 #: Board texture resolution relative to the camera's footprint: texels per supersampled pixel.
 _BOARD_TEXELS_PER_PIXEL = 2.0
 _MAX_BOARD_PX_PER_MM = 32.0
@@ -118,12 +121,51 @@ class CameraModel:
 
     def plane_points(self, pixels):
         """Where the rays through pixels (n, 2) meet the plane z = 0: (n, 3), NaN where they miss it."""
-        d = self.rays(pixels)
+        return self._meet_plane(self.rays(pixels))
+
+    def lattice_plane_points(self, us, vs):
+        """`plane_points` of the pixel lattice us (n,) x vs (m,) (increasing), as (m, n, 3).
+
+        The undistortion (the costly part) is solved exactly at knots `KNOT_SPACING` apart and
+        interpolated bilinearly between them; the distortion is smooth, so the interpolated normalized
+        coordinates reproject within a ten-thousandth of a pixel (tested).
+        """
+        us, vs = np.asarray(us, np.float64), np.asarray(vs, np.float64)
+        pitch = max(np.min(np.diff(us), initial=1.0), np.min(np.diff(vs), initial=1.0))
+        step = max(1, int(KNOT_SPACING * self.K[0, 0] / pitch))
+        iu, iv = _lattice_knots(len(us), step), _lattice_knots(len(vs), step)
+        uu, vv = np.meshgrid(us[iu], vs[iv])
+        uv = np.stack([uu, vv], axis=-1).reshape(-1, 1, 2)
+        knots = cv2.undistortPoints(uv, self.K, self.distortion, criteria=_UNDISTORT_CRITERIA).reshape(
+            len(iv), len(iu), 2)
+        (u0, fu), (v0, fv) = _knot_weights(iu, len(us)), _knot_weights(iv, len(vs))
+        rows = knots[:, u0] * (1 - fu)[None, :, None] + knots[:, u0 + 1] * fu[None, :, None]  # along u first
+        xy = rows[v0] * (1 - fv)[:, None, None] + rows[v0 + 1] * fv[:, None, None]
+        d = xy[..., :1] * self.R[0] + xy[..., 1:] * self.R[1] + self.R[2]
+        return self._meet_plane(d.reshape(-1, 3)).reshape(len(vs), len(us), 3)
+
+    def _meet_plane(self, d):
+        """Points (n, 3) where rays from the centre along d (n, 3) meet z = 0, NaN where they miss it."""
         c = self.centre
         with np.errstate(divide="ignore", invalid="ignore"):
             s = -c[2] / d[:, 2]
         s = np.where(s > 0, s, np.nan)
         return c + s[:, None] * d
+
+
+def _lattice_knots(n, step):
+    """Indices 0, step, 2 step, ... of a lattice axis of n points, the last point included."""
+    knots = np.arange(0, n, step)
+    return knots if knots[-1] == n - 1 else np.append(knots, n - 1)
+
+
+def _knot_weights(knots, n):
+    """For each of n lattice points: the knot interval index (n,) and the fraction (n,) within it."""
+    if len(knots) == 1:
+        return np.zeros(n, int), np.zeros(n)
+    i = np.arange(n)
+    interval = np.clip(np.searchsorted(knots, i, side="right") - 1, 0, len(knots) - 2)
+    return interval, (i - knots[interval]) / (knots[interval + 1] - knots[interval])
 
 
 def look_at_camera(position_m, *, width, height, focal_px, distortion=DEFAULT_DISTORTION, target=(0.0, 0.0, 0.0)):
@@ -335,8 +377,7 @@ class _SceneGeometry:
         # Centres of the supersampled pixels in camera pixel coordinates (pixel centres at integers).
         us = (np.arange(self.shape[1]) + 0.5) / ss - 0.5
         vs = (np.arange(self.shape[0]) + 0.5) / ss - 0.5
-        uu, vv = np.meshgrid(us, vs)
-        points = camera.plane_points(np.column_stack([uu.ravel(), vv.ravel()])).reshape(self.shape + (3,))
+        points = camera.lattice_plane_points(us, vs)
         hit = np.isfinite(points[..., 0])
         x_mm = np.where(hit, points[..., 0] * 1000.0, np.inf)
         y_mm = np.where(hit, points[..., 1] * 1000.0, np.inf)

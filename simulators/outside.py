@@ -78,11 +78,13 @@ class OutsideLens:
                               target=target)
 
 
-def outside_lens(holder, camera_size):
+def outside_lens(holder, camera_size, distance_factor=DISTANCE_FACTOR):
     """The lens that keeps `holder`'s whole board in a `camera_size` (width, height) frame for every view up
-    to `MAX_VIEW_THETA_DEG` at `DISTANCE_FACTOR` board sides from the centre."""
+    to `MAX_VIEW_THETA_DEG` at `distance_factor` board sides from the centre."""
     width, height = (int(v) for v in camera_size)
-    distance = DISTANCE_FACTOR * max(holder.board_size_mm) / 1000.0
+    if not (np.isfinite(distance_factor) and distance_factor >= 1.5):
+        raise InputError(f"camera distance must be at least 1.5 board sides, got {distance_factor}")
+    distance = distance_factor * max(holder.board_size_mm) / 1000.0
     thetas = np.repeat([0.0, MAX_VIEW_THETA_DEG], _LENS_AZIMUTHS)
     phis = np.tile(np.arange(_LENS_AZIMUTHS) * 360.0 / _LENS_AZIMUTHS, 2)
     geometry = DomeGeometry(distance, np.zeros((0, 3)), np.zeros((0, 3)))
@@ -159,7 +161,7 @@ def _auto_exposure(radiance, sensor):
 
 def photograph_large_sample(truth_measurement_path, out_dir, pairs, *, camera_size, seed, holder=None,
                             offset_deg=3.0, light_offset_deg=None, exposure_scale=1.0, aim_m=(0.0, 0.0, 0.0),
-                            sensor=None, progress=True):
+                            sensor=None, distance_factor=DISTANCE_FACTOR, progress=True):
     """Photograph the large sample once per nominal (view, light) pair, from poses `offset_deg` off.
 
     Parameters
@@ -174,6 +176,9 @@ def photograph_large_sample(truth_measurement_path, out_dir, pairs, *, camera_si
         centre), degrees.
     light_offset_deg : the same for the point light; default `offset_deg`.
     exposure_scale : multiplies the automatic exposure (above 1 saturates the brightest texels).
+    distance_factor : camera and light distance from the sample centre, in board sides (the lens's focal
+        length grows with it, so the board fills the same share of the frame; further away, the texels'
+        actual directions spread less around the pose's).
     aim_m : the point (3,) the cameras aim at, metres in the sample frame (off the centre, part of the
         board may leave the frame).
 
@@ -195,7 +200,7 @@ def photograph_large_sample(truth_measurement_path, out_dir, pairs, *, camera_si
         raise InputError(f"holder sample size {holder.sample_size_mm} mm differs from the measurement's "
                          f"{m.width * pitch:g} x {m.height * pitch:g} mm")
     nominal = _pairs(m, pairs)
-    lens = outside_lens(holder, camera_size)
+    lens = outside_lens(holder, camera_size, distance_factor)
     sensor = sensor or SensorModel(vignetting=0.0)
     rng = np.random.default_rng(seed)
     out_dir = Path(out_dir)
@@ -243,12 +248,12 @@ def _nominal_text(shot):
     return "/".join(parts)
 
 
-def photograph_board(out_dir, holder, *, camera_size, count, seed, progress=True):
+def photograph_board(out_dir, holder, *, camera_size, count, seed, distance_factor=DISTANCE_FACTOR, progress=True):
     """`count` DNG photos ``board00.dng`` ... of `holder` (a uniform stand-in sample) from varied poses, with
     the lens of `outside_lens`: the input of `btfdome calibrate camera`. Returns the paths."""
     if count < 1:
         raise InputError(f"need at least one board photo, got {count}")
-    lens = outside_lens(holder, camera_size)
+    lens = outside_lens(holder, camera_size, distance_factor)
     sensor = SensorModel(vignetting=0.0)
     rng = np.random.default_rng(seed)
     out_dir = Path(out_dir)

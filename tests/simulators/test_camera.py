@@ -13,6 +13,9 @@ from simulators.camera import (FRAME_FILL, CameraModel, SampleHolder, SensorMode
 from simulators.dng import write_dng
 from simulators.materials import LIGHT_IRRADIANCE
 
+#: Scene rendering's interpolated undistortion, reprojected, against the pixels it stands for.
+LATTICE_TOL_PX = 1e-4
+
 #: Pixel round trip undistort -> plane -> projectPoints.
 ROUND_TRIP_PX = 1e-6
 #: Renderer against the numpy reference on the sample: cv2.remap interpolates with 1/32-texel weights.
@@ -276,3 +279,17 @@ def test_write_dng_keeps_the_mosaic_exactly_and_refuses_bad_input(tmp_path, rng)
         with pytest.raises(InputError, match=message):
             write_dng(tmp_path / "b.dng", args.pop("mosaic"), **args)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.dng"]
+
+
+def test_lattice_plane_points_match_the_exact_ones():
+    """The interpolated undistortion of scene rendering against per-pixel undistortion, in pixels."""
+    cam = dome_cameras(dome1_geometry(), from_theta_phi(np.array([40.0]), np.array([30.0])), width=300,
+                       height=200)[0]
+    us, vs = np.arange(-0.25, 300, 0.5), np.arange(-0.25, 200, 0.5)
+    lattice = cam.lattice_plane_points(us, vs)
+    uu, vv = np.meshgrid(us, vs)
+    exact = cam.plane_points(np.column_stack([uu.ravel(), vv.ravel()])).reshape(lattice.shape)
+    back = cam.project(lattice.reshape(-1, 3)).reshape(lattice.shape[:2] + (2,))
+    print(f"lattice undistortion: worst reprojection {np.abs(back - np.stack([uu, vv], axis=-1)).max():.1e} px")
+    assert np.abs(back - np.stack([uu, vv], axis=-1)).max() < LATTICE_TOL_PX
+    np.testing.assert_array_equal(np.isnan(lattice), np.isnan(exact))
