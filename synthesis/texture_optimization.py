@@ -48,6 +48,7 @@ class TOParams:
     iterations: tuple = (6, 4, 3)
     refine_patches: tuple = (4, 2)
     refine_iterations: tuple = (2, 1)
+    refine_stride_fraction: float = 0.5
     lambda_: float = 20000.0
     channel_dims: int = 8
     pca_dims: int = 24
@@ -170,11 +171,13 @@ def _select(sample, cy, cx, gy, gx, mean, wsum, target, valid, n_free, lambda_, 
 
 
 def schedule(params):
-    """The passes [(level, iterations, patch)]: the levels with `patch`, then the full-resolution refinements."""
+    """The passes [(level, iterations, patch, stride fraction)]: the levels with `patch`, then the
+    full-resolution refinements (spacing patch/2: as good as patch/4 here, at a quarter of the queries)."""
     if len(params.refine_patches) != len(params.refine_iterations):
         raise ValueError("one iteration count per refinement patch size")
-    return ([(level, it, params.patch) for level, it in zip(params.levels, params.iterations)]
-            + [(1, it, p) for p, it in zip(params.refine_patches, params.refine_iterations)])
+    return ([(level, it, params.patch, params.stride_fraction) for level, it in zip(params.levels, params.iterations)]
+            + [(1, it, p, params.refine_stride_fraction)
+               for p, it in zip(params.refine_patches, params.refine_iterations)])
 
 
 def _apply_control(x, wsum, target, valid, n_free, lambda_):
@@ -197,7 +200,7 @@ def texture_optimization(sample, target, valid, sample_at, n_free, params=TOPara
     X = None
     history = []
     passes = schedule(params)
-    for n_pass, (level, iterations, level_patch) in enumerate(passes):
+    for n_pass, (level, iterations, level_patch, stride_fraction) in enumerate(passes):
         shape = (max(1, round(H / level)), max(1, round(W / level)))
         s_shape = (max(1, round(h / level)), max(1, round(w / level)))
         S = _resize(sample, s_shape)
@@ -206,7 +209,7 @@ def texture_optimization(sample, target, valid, sample_at, n_free, params=TOPara
         sy = min(round(y0 / level), shape[0] - s_shape[0])
         sx = min(round(x0 / level), shape[1] - s_shape[1])
         patch = max(2, min(level_patch, s_shape[0] // 2, s_shape[1] // 2, shape[0], shape[1]))
-        stride = max(1, round(patch * params.stride_fraction))
+        stride = max(1, round(patch * stride_fraction))
         feats = _Features(S, patch, params, rng)
         gy, gx = np.meshgrid(grid_positions(shape[0], patch, stride), grid_positions(shape[1], patch, stride),
                              indexing="ij")
