@@ -38,23 +38,29 @@ __all__ = ["DemoSize", "DEMO_SIZES", "run_demo", "DEMO_SAMPLING"]
 
 DEMO_SAMPLING = "dome1-13"
 FLAT_RADIANCE = 0.5
-DOME_CAMERA = (640, 480)
-OUTSIDE_CAMERA = (960, 720)
 BOARD_PHOTOS = 12
+#: The outside camera stands this many board sides from the sample (with the lens that fills the frame):
+#: the texels' actual directions then spread about 2 degrees around the pose's, 3 degrees off nominal.
+OUTSIDE_DISTANCE = 8.0
 #: Middle exposure of the dome's brackets.
 DOME_EXPOSURE_US = 20000
 
 
 @dataclass(frozen=True)
 class DemoSize:
-    """Large sample (texels), measured sample (texels, in its centre), exposure brackets."""
+    """Large sample (texels), measured sample (texels, in its centre), exposure brackets, and the dome's and
+    the outside camera's (width, height) pixels: about 4 and 3 pixels per texel (docs/run.md)."""
 
     large: int
     sample: int
     brackets: int
+    dome_camera: tuple
+    outside_camera: tuple
 
 
-DEMO_SIZES = {"tiny": DemoSize(64, 32, 1), "small": DemoSize(128, 64, 3), "paper": DemoSize(256, 128, 3)}
+DEMO_SIZES = {"tiny": DemoSize(64, 32, 1, (640, 480), (960, 720)),
+              "small": DemoSize(128, 64, 3, (960, 720), (1600, 1200)),
+              "paper": DemoSize(256, 128, 3, (1600, 1200), (2880, 2160))}
 
 
 def _setup_stages(family, size, seed):
@@ -70,7 +76,8 @@ def _setup_stages(family, size, seed):
         return {"sample_at": [at, at]}
 
     def flat(r):
-        source = RenderedShots(r.path("sample-truth.zarr"), camera_size=DOME_CAMERA, flat_radiance=FLAT_RADIANCE)
+        source = RenderedShots(r.path("sample-truth.zarr"), camera_size=size.dome_camera,
+                              flat_radiance=FLAT_RADIANCE)
         with SimulatedDome(source, r.path("flat-drop")) as dome:
             return invoke(["capture", "--port", dome.port, "--drop-dir", r.path("flat-drop"), "--plan", "flatfield",
                            "--sampling", DEMO_SAMPLING, "--exposure-us", DOME_EXPOSURE_US, "--session", r.path("flat")]
@@ -84,9 +91,11 @@ def _setup_stages(family, size, seed):
         for name in ("photos", "board"):
             if r.path(name).exists():
                 shutil.rmtree(r.path(name))  # an interrupted attempt: photograph again
-        shots = photograph_large_sample(r.path("truth.zarr"), r.path("photos"), pairs, camera_size=OUTSIDE_CAMERA,
-                                        seed=seed, holder=holder)
-        photograph_board(r.path("board"), holder, camera_size=OUTSIDE_CAMERA, count=BOARD_PHOTOS, seed=seed + 1)
+        shots = photograph_large_sample(r.path("truth.zarr"), r.path("photos"), pairs,
+                                        camera_size=size.outside_camera,
+                                        seed=seed, holder=holder, distance_factor=OUTSIDE_DISTANCE)
+        photograph_board(r.path("board"), holder, camera_size=size.outside_camera, count=BOARD_PHOTOS, seed=seed + 1,
+                         distance_factor=OUTSIDE_DISTANCE)
         return {"photos": [str(s["path"]) for s in shots],
                 "nominal": [_nominal(s["nominal_view"], s["nominal_light"]) for s in shots],
                 "light_positions": ["flash" if s["flash"] else s["light_pos_m"] for s in shots],
@@ -129,8 +138,8 @@ def _config(folder, size, setup):
                         "light_positions": photos["light_positions"],
                         "calibration_photos": sorted(str(p) for p in setup.path("board").glob("*.dng")),
                         "texels": [size.large, size.large], "sample_at": setup.result("truth")["sample_at"],
-                        "holder": photos["holder"]},
-        "synthesis": {"components": 64, "stages": "full", "blend_noise": 0.05, "seed": 0},
+                        "holder": photos["holder"], "correction": "exact"},
+        "synthesis": {"components": 64, "stages": "full", "blend_noise": 0.1, "seed": 0},
         "evaluation": {"truth": str(setup.path("truth.zarr"))},
     }
 
@@ -206,7 +215,7 @@ def run_demo(out, family="wood", size="small", seed=1, force=None, log=None):
     port = Path(config["dome"]["port"])
     if port.is_symlink():
         os.unlink(port)  # left behind by a demo that was killed
-    source = RenderedShots(setup.path("sample-truth.zarr"), camera_size=DOME_CAMERA)
+    source = RenderedShots(setup.path("sample-truth.zarr"), camera_size=demo_size.dome_camera)
     with SimulatedDome(source, Path(config["dome"]["drop_dir"]), link_path=str(port)):
         records = runner.run()
     scores = records["scores"]["result"]

@@ -114,7 +114,8 @@ def _rectify(config):
                 "--texels", f"{c['texels'][0]}x{c['texels'][1]}", "--pitch-mm", config["sample"]["pitch_mm"],
                 "--sample-at", f"{c['sample_at'][0]},{c['sample_at'][1]}",
                 *[f"--light-position={_light(p)}" for p in c["light_positions"]],
-                *board_args(c["holder"], kind=False), "--out", runner.path("constraints"), "--overwrite"]
+                *board_args(c["holder"], kind=False), "--correction", c["correction"],
+                "--out", runner.path("constraints"), "--overwrite"]
         return invoke(args)
     return Stage("rectify", run, ("constraints",), "rectifying the constraint photos")
 

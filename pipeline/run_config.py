@@ -10,6 +10,7 @@ import tomllib
 from pathlib import Path
 
 from acquisition.errors import InputError
+from reprojection.photos import CORRECTIONS
 
 __all__ = ["SCHEMA", "load_run_config", "check_run_config"]
 
@@ -29,9 +30,10 @@ SCHEMA = {
     "constraints": {"photos": ("existing paths", _REQUIRED, None), "nominal": ("strings", _REQUIRED, None),
                     "light_positions": ("lights", _REQUIRED, None),
                     "calibration_photos": ("existing paths", _REQUIRED, None), "texels": ("pair", _REQUIRED, None),
-                    "sample_at": ("pair", _REQUIRED, None), "holder": _BOARD},
+                    "sample_at": ("pair", _REQUIRED, None), "holder": _BOARD,
+                    "correction": (str, _OPTIONAL, "exact")},
     "synthesis": {"components": (int, _OPTIONAL, 64), "stages": (str, _OPTIONAL, "full"),
-                  "blend_noise": (float, _OPTIONAL, 0.05), "seed": (int, _OPTIONAL, 0)},
+                  "blend_noise": (float, _OPTIONAL, 0.1), "seed": (int, _OPTIONAL, 0)},
     "evaluation": {"truth": ("existing", _OPTIONAL, None)},
 }
 _OPTIONAL_SECTIONS = ("synthesis", "evaluation")
@@ -111,6 +113,8 @@ def check_run_config(document, base):
     if len(c["nominal"]) != len(c["photos"]) or len(c["light_positions"]) != len(c["photos"]):
         raise InputError(f"[constraints]: {len(c['photos'])} photos need as many nominal pairs and light positions "
                          f"(got {len(c['nominal'])} and {len(c['light_positions'])})")
+    if c["correction"] not in CORRECTIONS:
+        raise InputError(f"[constraints] correction = '{c['correction']}': choose one of {', '.join(CORRECTIONS)}")
     return config
 
 

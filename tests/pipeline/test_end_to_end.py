@@ -130,6 +130,10 @@ def test_user_mistakes_are_one_line(tmp_path, capsys, demo):
     assert main(["run", str(tmp_path / "missing.toml"), "--out", str(tmp_path / "run2")]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "board99.dng does not exist" in err
+    (tmp_path / "correction.toml").write_text(_toml(good, {"constraints": {"correction": "second-order"}}))
+    assert main(["run", str(tmp_path / "correction.toml"), "--out", str(tmp_path / "run3")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "correction = 'second-order': choose one of" in err
 
 
 def _toml(config, changes):
