@@ -7,7 +7,7 @@ calibrates the outside camera from 8 simulated board photos, photographs the lar
 given pairs (--offset-deg / --light-offset-deg off nominal) and rectifies with and without the
 first-order correction; prints the calibration's error against the true K, the registration (texel
 RMS), the relative RMSE of each constraint against the ideal one (the truth at the nominal
-directions, blurred by half a texel as in the tests), and where the error comes from: the floor (the
+directions, texel by texel, as in the tests), and where the error comes from: the floor (the
 rectified photo against the truth at the actual directions) and the correction's own limit (the
 first-order correction applied to the truth at the actual directions, a perfect photo).
 """
@@ -17,7 +17,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-from scipy.ndimage import gaussian_filter
 
 from acquisition.dome import sampling
 from acquisition.measurement import Measurement, Region
@@ -27,7 +26,8 @@ from reprojection.geometry import PinholeCamera, TexelGrid
 from reprojection.photos import FLASH, SampleBTFModel, rectify_photos
 from simulators.dome import holder_for
 from simulators.materials import render_measurement
-from simulators.outside import outside_lens, photo_texture, photograph_board, photograph_large_sample
+from simulators.outside import (DISTANCE_FACTOR, outside_lens, photo_texture, photograph_board,
+                                photograph_large_sample)
 from synthesis.btf import CompressedBTF
 from synthesis.compress import compress
 from synthesis.constraints import read_constraint_set
@@ -37,8 +37,8 @@ PAIRS = [(0, 0), (3, 9), (5, 0), (2, 20), (13, 13)]
 NAMES = ["top/top flash", "30/30 opposite", "30 view/top light", "30 view/60 light", "60/60 flash"]
 
 
-def _error(image, mask, ideal, blur=0.5):
-    ideal = gaussian_filter(np.asarray(ideal, np.float64), (blur, blur, 0), mode="nearest")
+def _error(image, mask, ideal):
+    ideal = np.asarray(ideal, np.float64)
     m = mask.copy()
     m[:1] = m[-1:] = m[:, :1] = m[:, -1:] = False
     return float(np.sqrt(np.mean((image[m] - ideal[m]) ** 2)) / ideal[m].mean())
@@ -53,7 +53,7 @@ def _actual(shot, points):
     return out
 
 
-def run(size, camera_size, out, offset_deg, light_offset_deg, max_deviation_deg, boards_count):
+def run(size, camera_size, out, offset_deg, light_offset_deg, max_deviation_deg, boards_count, distance_factor):
     out.mkdir(parents=True, exist_ok=True)
     dirs = sampling("dome1-25").directions
     render_measurement("leather", (size, size), dirs, dirs, out / "truth.zarr", seed=5, progress=False,
@@ -68,12 +68,12 @@ def run(size, camera_size, out, offset_deg, light_offset_deg, max_deviation_deg,
         if (out / name).exists():
             raise SystemExit(f"{out / name} exists; give a fresh --out")
     boards = photograph_board(out / "boards", holder, camera_size=camera_size, count=boards_count, seed=3,
-                              progress=False)
+                              distance_factor=distance_factor, progress=False)
     assert main(["calibrate", "camera", str(boards[0].parent), "--squares", f"{holder.squares[0]}x{holder.squares[1]}",
                  "--square-mm", str(holder.square_mm), "--marker-mm", str(holder.marker_mm),
                  "--out", str(out / "calibration.json")]) == 0
     cal = load_calibration(out / "calibration.json")
-    true_k = outside_lens(holder, camera_size).camera((0.0, 0.0, 1.0)).K
+    true_k = outside_lens(holder, camera_size, distance_factor).camera((0.0, 0.0, 1.0)).K
     k = cal.camera_matrix
     print(f"intrinsics from {boards_count} board photos: fx {k[0, 0] / true_k[0, 0] - 1:+.5f}, fy "
           f"{k[1, 1] / true_k[1, 1] - 1:+.5f} relative, cx {k[0, 2] - true_k[0, 2]:+.2f}, cy "
@@ -81,7 +81,7 @@ def run(size, camera_size, out, offset_deg, light_offset_deg, max_deviation_deg,
     start = time.perf_counter()
     shots = photograph_large_sample(out / "truth.zarr", out / "shots", PAIRS, camera_size=camera_size, seed=7,
                                     holder=holder, offset_deg=offset_deg, light_offset_deg=light_offset_deg,
-                                    progress=False)
+                                    distance_factor=distance_factor, progress=False)
     print(f"simulated {len(shots)} photos in {time.perf_counter() - start:.1f} s")
     grid = TexelGrid(size, size, pitch)
     errors = {}
@@ -113,7 +113,7 @@ def run(size, camera_size, out, offset_deg, light_offset_deg, max_deviation_deg,
         print(f"{name:20s} view off {facts['view_deviation_deg'][1]:.1f} deg max, light off "
               f"{facts['light_deviation_deg'][1]:.1f}, valid {facts['valid_fraction']:.2f}: relative RMSE "
               f"{e0:.4f} without, {e1:.4f} with correction; floor {_error(c.image, c.mask, actual):.4f}, "
-              f"correction limit {_error(perfect, c.mask, truth.image(v, l), 0.0):.4f}; "
+              f"correction limit {_error(perfect, c.mask, truth.image(v, l)):.4f}; "
               f"registration {registration:.3f} texel RMS")
     print(f"mean: {np.mean(errors['none']):.4f} without, {np.mean(errors['first-order']):.4f} with")
 
@@ -126,7 +126,9 @@ if __name__ == "__main__":
     p.add_argument("--light-offset-deg", type=float, default=None, help="default: --offset-deg")
     p.add_argument("--max-deviation-deg", type=float, default=15.0)
     p.add_argument("--boards", type=int, default=12)
+    p.add_argument("--distance-factor", type=float, default=DISTANCE_FACTOR,
+                   help=f"camera and light distance in board sides (default {DISTANCE_FACTOR})")
     p.add_argument("--out", type=Path, required=True)
     a = p.parse_args()
     run(a.size, tuple(int(v) for v in a.camera.split("x")), a.out, a.offset_deg, a.light_offset_deg,
-        a.max_deviation_deg, a.boards)
+        a.max_deviation_deg, a.boards, a.distance_factor)
