@@ -58,9 +58,7 @@ DEFAULT_TOLERANCE = 1e-3
 DEFAULT_MAX_ROUNDS = 3
 #: After the paper's levels, passes at full resolution with these smaller neighbourhoods (docs/method.md):
 #: Kwatra's large-to-small neighbourhood sizes; they fit the photographs texel by texel.
-DEFAULT_REFINE_PATCHES = (4, 2)
-#: Iterations of the refinement passes, in order (4x4, then 2x2).
-REFINE_ITERATIONS = (2, 1, 1, 1)
+DEFAULT_REFINE_PATCHES = TOParams.refine_patches
 #: Above this condition number of the direction constraints, exact blending amplifies photo noise.
 ILL_CONDITIONED = 100.0
 BACKENDS = ("auto", "numpy")
@@ -109,10 +107,10 @@ def _blend_rounds(z, z_sample, stats, model, targets, valid, sample_at, toleranc
     return z, changes
 
 
-def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, patch=8, refine_patches=DEFAULT_REFINE_PATCHES,
-            seed=0,
-            backend="auto", tolerance=DEFAULT_TOLERANCE, max_rounds=DEFAULT_MAX_ROUNDS, alpha=1.0, beta=1.0,
-            blend_rcond=0.0, blend_noise=0.0, final_vote="mean", operator=None, overwrite=False, progress=True):
+def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, patch=8,
+            refine_patches=DEFAULT_REFINE_PATCHES, seed=0, backend="auto", tolerance=DEFAULT_TOLERANCE,
+            max_rounds=DEFAULT_MAX_ROUNDS, alpha=1.0, beta=1.0, blend_rcond=0.0, blend_noise=0.0, final_vote="mean",
+            operator=None, overwrite=False, progress=True):
     """Synthesize the whole sample's BTF at `out` (H, W = `size`); returns figures as a dict.
 
     `operator`: the constraint operator (`synthesis.constraint_model.OPERATORS`), None for the set's own.
@@ -148,7 +146,7 @@ def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, 
     _pin(to_targets, c_sample, sample_at)
     sample = np.concatenate([z, weight * c_sample], axis=2).astype(np.float32)
     params = TOParams(patch=patch, lambda_=lambda_, seed=seed, discrete_final=final_vote == "select",
-                      refine_patches=refine_patches, refine_iterations=REFINE_ITERATIONS[:len(refine_patches)])
+                      refine_patches=refine_patches)
     X, history = texture_optimization(sample, weight * to_targets, valid, sample_at, k, params, nearest=nearest,
                                       progress=progress)
     result = np.ascontiguousarray(X[..., :k])
@@ -177,7 +175,7 @@ def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, 
         "sample_at": list(sample_at),
         "parameters": {"lambda": lambda_, "patch": patch, "levels": list(params.levels),
                        "iterations": list(params.iterations), "refine_patches": list(params.refine_patches),
-                       "refine_iterations": list(params.refine_iterations), "pca_dims": params.pca_dims,
+                       "refine_first_iterations": params.refine_first_iterations, "pca_dims": params.pca_dims,
                        "stride_fraction": params.stride_fraction, "constraint_emphasis": CONSTRAINT_EMPHASIS,
                        "final_vote": final_vote,
                        "constraint_weight": weight, "ps_channels": stats_params.channels,

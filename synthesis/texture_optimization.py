@@ -41,13 +41,14 @@ VOTE_CHUNK = 1024
 @dataclass(frozen=True)
 class TOParams:
     """Parameters of Texture Optimization; levels are downsampling factors, coarse first, each with `patch`;
-    then passes at full resolution with the smaller `refine_patches` (empty: the paper's schedule only)."""
+    then passes at full resolution with the smaller `refine_patches` (empty: the paper's schedule only), the
+    first of `refine_first_iterations` iterations, the others of one."""
 
     patch: int = 8
     levels: tuple = (4, 2, 1)
     iterations: tuple = (6, 4, 3)
     refine_patches: tuple = (4, 2)
-    refine_iterations: tuple = (2, 1)
+    refine_first_iterations: int = 2
     refine_stride_fraction: float = 0.5
     lambda_: float = 20000.0
     channel_dims: int = 8
@@ -172,12 +173,11 @@ def _select(sample, cy, cx, gy, gx, mean, wsum, target, valid, n_free, lambda_, 
 
 def schedule(params):
     """The passes [(level, iterations, patch, stride fraction)]: the levels with `patch`, then the
-    full-resolution refinements (spacing patch/2: as good as patch/4 here, at a quarter of the queries)."""
-    if len(params.refine_patches) != len(params.refine_iterations):
-        raise ValueError("one iteration count per refinement patch size")
-    return ([(level, it, params.patch, params.stride_fraction) for level, it in zip(params.levels, params.iterations)]
-            + [(1, it, p, params.refine_stride_fraction)
-               for p, it in zip(params.refine_patches, params.refine_iterations)])
+    full-resolution refinements (spacing patch/2: 1024x1024 within 4.5 times the 512x512 time)."""
+    refine = [(1, params.refine_first_iterations if i == 0 else 1, p, params.refine_stride_fraction)
+              for i, p in enumerate(params.refine_patches)]
+    return [(level, it, params.patch, params.stride_fraction)
+            for level, it in zip(params.levels, params.iterations)] + refine
 
 
 def _apply_control(x, wsum, target, valid, n_free, lambda_):
