@@ -12,22 +12,22 @@ directions) and the relative RMSE of the result's images at the constraints' nom
 """
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from acquisition.dome import sampling, to_theta_phi
-from acquisition.measurement import Measurement, Region
+from acquisition.dome import to_theta_phi
 from pipeline.cli import main
-from simulators.dome import holder_for
-from simulators.materials import render_measurement
 from simulators.outside import photograph_board, photograph_large_sample
 from synthesis.btf import CompressedBTF
-from synthesis.compress import compress
 from synthesis.constraint_model import ConstraintModel
 from synthesis.constraints import Constraint, ConstraintSet, read_constraint_set, write_constraint_set
 from synthesis.evaluate import abrdf_rmse
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _measure import leather_scene  # noqa: E402
 
 #: (view, light) indices into dome1-25, as benchmarks/rectify_photos.py.
 PAIRS = [(0, 0), (3, 9), (5, 0), (2, 20), (13, 13)]
@@ -69,15 +69,8 @@ def _exact_residual(result, cset, outside):
 
 def run(size, camera_size, out, offset_deg, pairs, blend_noise):
     out.mkdir(parents=True, exist_ok=True)
-    dirs = sampling("dome1-25").directions
-    render_measurement("leather", (size, size), dirs, dirs, out / "truth.zarr", seed=5, progress=False,
-                       overwrite=True)
-    truth = Measurement(out / "truth.zarr")
-    at = size // 4
-    region = Region(at, at, size // 2, size // 2)
-    compress(truth, out / "sample.btf", components=32, region=region, progress=False, overwrite=True)
-    pitch = truth.texel_pitch_mm
-    holder = holder_for((size * pitch, size * pitch))
+    truth, region, holder = leather_scene(out, size)
+    dirs, at = truth.view_dirs, region.x
     boards = photograph_board(out / "boards", holder, camera_size=camera_size, count=8, seed=3, progress=False)
     board_args = ["--squares", f"{holder.squares[0]}x{holder.squares[1]}", "--square-mm", str(holder.square_mm),
                   "--marker-mm", str(holder.marker_mm)]
@@ -89,6 +82,7 @@ def run(size, camera_size, out, offset_deg, pairs, blend_noise):
     lights = ["flash" if s["flash"] else ",".join(f"{v:.9f}" for v in s["light_pos_m"]) for s in shots]
     ideal = ConstraintSet((size, size), [Constraint("direction", dirs[v], truth.image(v, l), dirs[l])
                                          for v, l in pairs], {"stage": "benchmark ideal"})
+
     write_constraint_set(out / "C-ideal", ideal, overwrite=True)
     outside = np.ones((size, size), bool)
     outside[at:at + size // 2, at:at + size // 2] = False

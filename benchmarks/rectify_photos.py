@@ -13,24 +13,23 @@ first-order correction applied to the truth at the actual directions, a perfect 
 """
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from acquisition.dome import sampling
-from acquisition.measurement import Measurement, Region
 from calibration.calibfile import load_calibration
 from pipeline.cli import main
 from reprojection.geometry import PinholeCamera, TexelGrid
 from reprojection.photos import FLASH, SampleBTFModel, rectify_photos
-from simulators.dome import holder_for
-from simulators.materials import render_measurement
 from simulators.outside import (DISTANCE_FACTOR, outside_lens, photo_texture, photograph_board,
                                 photograph_large_sample)
 from synthesis.btf import CompressedBTF
-from synthesis.compress import compress
 from synthesis.constraints import read_constraint_set
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _measure import leather_scene  # noqa: E402
 
 #: (view, light) indices into dome1-25 and what they are.
 PAIRS = [(0, 0), (3, 9), (5, 0), (2, 20), (13, 13)]
@@ -55,15 +54,8 @@ def _actual(shot, points):
 
 def run(size, camera_size, out, offset_deg, light_offset_deg, max_deviation_deg, boards_count, distance_factor):
     out.mkdir(parents=True, exist_ok=True)
-    dirs = sampling("dome1-25").directions
-    render_measurement("leather", (size, size), dirs, dirs, out / "truth.zarr", seed=5, progress=False,
-                       overwrite=True)
-    truth = Measurement(out / "truth.zarr")
-    at = size // 4
-    compress(truth, out / "sample.btf", components=32, region=Region(at, at, size // 2, size // 2), progress=False,
-             overwrite=True)
-    pitch = truth.texel_pitch_mm
-    holder = holder_for((size * pitch, size * pitch))
+    truth, region, holder = leather_scene(out, size)
+    at, pitch = region.x, truth.texel_pitch_mm
     for name in ("boards", "shots", "first-order", "none"):
         if (out / name).exists():
             raise SystemExit(f"{out / name} exists; give a fresh --out")
@@ -108,6 +100,7 @@ def run(size, camera_size, out, offset_deg, light_offset_deg, max_deviation_deg,
                             / model.mean_at(views, lights))
         estimated = PinholeCamera(camera_size, cal.camera_matrix, cal.distortion, facts["camera_rotation"],
                                   facts["camera_translation_m"])
+
         seen = shot["camera"].plane_points(estimated.project(points.reshape(-1, 3)))
         registration = np.sqrt(np.mean(np.sum((seen - points.reshape(-1, 3))[:, :2] ** 2, axis=1))) / (pitch / 1e3)
         print(f"{name:20s} view off {facts['view_deviation_deg'][1]:.1f} deg max, light off "
