@@ -32,6 +32,7 @@ from simulators.outside import photograph_board, photograph_large_sample
 from synthesis.baselines import guided_nn, write_eigen_textures
 from synthesis.btf import CompressedBTF
 from synthesis.constraints import extract_constraints, read_constraint_set
+from synthesis.enlarge import DEFAULT_BLEND_NOISE
 from synthesis.evaluate import abrdf_rmse, blur_measure
 
 __all__ = ["DemoSize", "DEMO_SIZES", "run_demo", "DEMO_SAMPLING"]
@@ -139,7 +140,7 @@ def _config(folder, size, setup):
                         "calibration_photos": sorted(str(p) for p in setup.path("board").glob("*.dng")),
                         "texels": [size.large, size.large], "sample_at": setup.result("truth")["sample_at"],
                         "holder": photos["holder"], "correction": "exact"},
-        "synthesis": {"components": 64, "stages": "full", "blend_noise": 0.1, "seed": 0},
+        "synthesis": {"components": 64, "stages": "full", "blend_noise": DEFAULT_BLEND_NOISE, "seed": 0},
         "evaluation": {"truth": str(setup.path("truth.zarr"))},
     }
 

@@ -11,6 +11,7 @@ from pathlib import Path
 
 from acquisition.errors import InputError
 from reprojection.photos import CORRECTIONS
+from synthesis.enlarge import DEFAULT_BLEND_NOISE
 
 __all__ = ["SCHEMA", "load_run_config", "check_run_config"]
 
@@ -33,7 +34,7 @@ SCHEMA = {
                     "sample_at": ("pair", _REQUIRED, None), "holder": _BOARD,
                     "correction": (str, _OPTIONAL, "exact")},
     "synthesis": {"components": (int, _OPTIONAL, 64), "stages": (str, _OPTIONAL, "full"),
-                  "blend_noise": (float, _OPTIONAL, 0.1), "seed": (int, _OPTIONAL, 0)},
+                  "blend_noise": (float, _OPTIONAL, DEFAULT_BLEND_NOISE), "seed": (int, _OPTIONAL, 0)},
     "evaluation": {"truth": ("existing", _OPTIONAL, None)},
 }
 _OPTIONAL_SECTIONS = ("synthesis", "evaluation")

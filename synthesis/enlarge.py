@@ -46,7 +46,8 @@ from synthesis.opencl import BACKENDS, backend_nearest
 from synthesis.statistical import PSParams, SampleStatistics, impose_statistics
 from synthesis.texture_optimization import TOParams, texture_optimization
 
-__all__ = ["enlarge", "STAGES", "BACKENDS", "FINAL_VOTES", "DEFAULT_REFINE_PATCHES", "constraint_weight"]
+__all__ = ["enlarge", "STAGES", "BACKENDS", "FINAL_VOTES", "DEFAULT_REFINE_PATCHES", "DEFAULT_BLEND_NOISE",
+           "constraint_weight", "texels_outside_sample"]
 
 STAGES = ("to", "to+ps", "full")
 #: How the last M-step of Texture Optimization sets a texel: the mean of its votes, or the best single vote.
@@ -61,6 +62,12 @@ DEFAULT_MAX_ROUNDS = 3
 DEFAULT_REFINE_PATCHES = TOParams.refine_patches
 #: Above this condition number of the direction constraints, exact blending amplifies photo noise.
 ILL_CONDITIONED = 100.0
+#: The blend's default: soft constraints with this noise (log radiance); 0 is the paper's exact constraint.
+#: Soft 0.1 beat the exact blend in every row of the enlargement benchmark (docs/benchmarks.md).
+DEFAULT_BLEND_NOISE = 0.1
+#: A result texel with an eigen-texture component beyond the sample's range [min, max] by more than this
+#: times the range's width has left the sample's appearance (e.g. an exact blend amplifying photo noise).
+OUTSIDE_RANGE_FACTOR = 1.0
 BACKENDS = ("auto", "numpy")
 
 
@@ -68,6 +75,15 @@ def constraint_weight(z, c, emphasis=CONSTRAINT_EMPHASIS):
     """w such that w^2 * total variance of c (N, m) is `emphasis` times the total variance of z (N, k)."""
     vz, vc = float(np.var(z, axis=0).sum()), float(np.var(c, axis=0).sum())
     return float(np.sqrt(emphasis * vz / vc)) if vc > 0 else 1.0
+
+
+def texels_outside_sample(z, z_sample, factor=OUTSIDE_RANGE_FACTOR):
+    """Number of texels of z (H, W, k) with a component farther than `factor` times the sample's range
+    (z_sample (h, w, k), per component) outside that range. Row by row: memory O(W k)."""
+    flat = z_sample.reshape(-1, z_sample.shape[-1])
+    low, high = flat.min(axis=0), flat.max(axis=0)
+    margin = factor * (high - low)
+    return int(sum(np.any((row < low - margin) | (row > high + margin), axis=-1).sum() for row in z))
 
 
 def _check_geometry(sample_hw, size, sample_at, cset_size):
@@ -109,8 +125,8 @@ def _blend_rounds(z, z_sample, stats, model, targets, valid, sample_at, toleranc
 
 def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, patch=8,
             refine_patches=DEFAULT_REFINE_PATCHES, seed=0, backend="auto", tolerance=DEFAULT_TOLERANCE,
-            max_rounds=DEFAULT_MAX_ROUNDS, alpha=1.0, beta=1.0, blend_rcond=0.0, blend_noise=0.0, final_vote="mean",
-            operator=None, overwrite=False, progress=True):
+            max_rounds=DEFAULT_MAX_ROUNDS, alpha=1.0, beta=1.0, blend_rcond=0.0, blend_noise=DEFAULT_BLEND_NOISE,
+            final_vote="mean", operator=None, overwrite=False, progress=True):
     """Synthesize the whole sample's BTF at `out` (H, W = `size`); returns figures as a dict.
 
     `operator`: the constraint operator (`synthesis.constraint_model.OPERATORS`), None for the set's own.
@@ -155,8 +171,8 @@ def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, 
     condition = model.condition
     if stages == "full" and blend_rcond == 0 and blend_noise == 0 and condition > ILL_CONDITIONED:
         warnings.append(f"the direction constraints are ill-conditioned (condition number {condition:.3g}): "
-                        "meeting them exactly amplifies noise in the photographs; consider --blend-noise 0.05 "
-                        "(docs/method.md)")
+                        "meeting them exactly amplifies noise in the photographs; consider --blend-noise "
+                        f"{DEFAULT_BLEND_NOISE} (the default; docs/method.md)")
     if stages != "to":
         stats = SampleStatistics(z, stats_params)
         if stages == "to+ps":
@@ -165,6 +181,13 @@ def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, 
         else:
             result, changes = _blend_rounds(result, z, stats, model, targets, valid, sample_at, tolerance,
                                             max_rounds, alpha, beta, blend_rcond, blend_noise, progress, texels)
+    outside = texels_outside_sample(result, z)
+    if outside:
+        warnings.append(f"{outside} of {size[0] * size[1]} texels left the sample's appearance (an eigen-texture "
+                        f"component beyond the sample's range by more than {OUTSIDE_RANGE_FACTOR:g} times its "
+                        "width): the result is not trustworthy there"
+                        + ("; the exact blend amplified noise in the constraints, use --blend-noise "
+                           f"{DEFAULT_BLEND_NOISE} (the default)" if stages == "full" and blend_noise == 0 else ""))
     provenance = {
         "stage": "enlarge",
         "stages": stages,
@@ -199,5 +222,6 @@ def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, 
         "constraint_weight": weight,
         "backend": backend_name,
         "operator": model.operator,
+        "texels_outside_sample": outside,
         "warnings": warnings,
     }

@@ -4,8 +4,8 @@ import sys
 from pipeline.commands.common import add_output, position_type, positive_int, size_type
 from synthesis.btf import CompressedBTF
 from synthesis.constraints import read_constraint_set
-from synthesis.enlarge import (BACKENDS, DEFAULT_MAX_ROUNDS, DEFAULT_REFINE_PATCHES, DEFAULT_TOLERANCE, FINAL_VOTES,
-                               STAGES, enlarge)
+from synthesis.enlarge import (BACKENDS, DEFAULT_BLEND_NOISE, DEFAULT_MAX_ROUNDS, DEFAULT_REFINE_PATCHES,
+                               DEFAULT_TOLERANCE, FINAL_VOTES, STAGES, enlarge)
 
 HELP = "synthesize the BTF of the whole sample from a compressed sample and a constraint set"
 EXAMPLES = """examples:
@@ -37,9 +37,10 @@ def add_arguments(p):
                    help=f"stop the rounds when the relative change is below this (default {DEFAULT_TOLERANCE})")
     p.add_argument("--max-rounds", type=positive_int, default=DEFAULT_MAX_ROUNDS,
                    help=f"at most this many rounds (default {DEFAULT_MAX_ROUNDS})")
-    p.add_argument("--blend-noise", type=float, default=0.0,
-                   help="treat the photographs as noisy with this standard deviation in log radiance (e.g. 0.05): "
-                        "soft constraints weighed against the sample's eigen-texture variances (default 0: exact)")
+    p.add_argument("--blend-noise", type=float, default=DEFAULT_BLEND_NOISE,
+                   help="treat the photographs as noisy with this standard deviation in log radiance: soft "
+                        "constraints weighed against the sample's eigen-texture variances (default "
+                        f"{DEFAULT_BLEND_NOISE}; 0: met exactly, the paper's blend)")
     p.add_argument("--blend-rcond", type=float, default=0.0,
                    help="truncate the blend's pseudo-inverse below this relative eigenvalue of A A^T "
                         "(default 0: constraints met exactly; see docs/method.md for noisy photographs)")

@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -6,14 +8,16 @@ from synthesis.baselines import tile
 from synthesis.btf import BTFWriter, CompressedBTF
 from synthesis.constraint_model import ConstraintModel
 from synthesis.statistical import PSParams, SampleStatistics, impose_statistics, statistics_distance
-from synthesis.constraints import extract_constraints
-from synthesis.enlarge import enlarge
+from synthesis.constraints import ConstraintSet, extract_constraints
+from synthesis.enlarge import DEFAULT_BLEND_NOISE, enlarge, texels_outside_sample
 from synthesis.evaluate import abrdf_rmse
 from synthesis.texture_optimization import TOParams, grid_positions, schedule
 from tests.synthesis.conftest import AT, LARGE, SMALL
 
 #: Issue 3: after the blend every texel meets its direction constraints to this relative residual.
 RELATIVE_RESIDUAL = 1e-4
+#: Relative noise (log radiance, standard deviation) put on photographs to make an exact blend diverge.
+PHOTO_NOISE = 0.2
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +48,7 @@ def test_fixed_seed_gives_identical_output_and_the_sample_is_kept(tmp_path, smal
 def test_after_the_blend_every_texel_meets_its_constraints(tmp_path, small_sample, large_truth, kind):
     cset = extract_constraints(large_truth, kind, seed=1, progress=False)
     run = enlarge(small_sample, cset, tmp_path / "r.btf", size=LARGE, sample_at=AT, stages="full", max_rounds=1,
-                  progress=False)
+                  blend_noise=0.0, progress=False)
     # Ten directions make an ill-conditioned system, and the user is told; one mean image does not.
     assert bool(run["warnings"]) == (kind == "random10")
     r = CompressedBTF(tmp_path / "r.btf")
@@ -56,6 +60,34 @@ def test_after_the_blend_every_texel_meets_its_constraints(tmp_path, small_sampl
     b = targets.reshape(-1, model.m)[outside.ravel()]
     residual = np.abs(model.evaluate(z[outside.ravel()]) - b).max(axis=1) / np.abs(b).max(axis=1)
     assert residual.max() < RELATIVE_RESIDUAL
+
+
+def test_an_exact_blend_that_leaves_the_sample_is_reported(tmp_path, small_sample, random10, large_truth):
+    # Photographs with 20% noise: meeting them exactly throws texels far outside the sample's appearance.
+    rng = np.random.default_rng(7)
+    noisy = ConstraintSet(random10.size, [replace(c, image=(c.image * np.exp(rng.normal(0, PHOTO_NOISE, c.image.shape)))
+                                                  .astype(np.float32)) for c in random10.constraints])
+    runs = {noise: enlarge(small_sample, noisy, tmp_path / f"{noise}.btf", size=LARGE, sample_at=AT,
+                           blend_noise=noise, progress=False) for noise in (0.0, DEFAULT_BLEND_NOISE)}
+    exact, soft = runs[0.0], runs[DEFAULT_BLEND_NOISE]
+    assert exact["texels_outside_sample"] > 0
+    assert any("left the sample's appearance" in w and "--blend-noise" in w for w in exact["warnings"])
+    assert soft["texels_outside_sample"] == 0 and soft["warnings"] == []
+    with np.errstate(over="ignore"):  # the exact result's radiances overflow float32
+        e = {noise: abrdf_rmse(CompressedBTF(tmp_path / f"{noise}.btf"), large_truth, progress=False)["abrdf_rmse"]
+             for noise in runs}
+    assert np.isfinite(e[DEFAULT_BLEND_NOISE]) and not e[0.0] < 100 * e[DEFAULT_BLEND_NOISE]
+
+
+def test_texels_outside_sample_counts_components_beyond_the_range():
+    rng = np.random.default_rng(3)
+    sample = rng.uniform(-1, 1, (8, 8, 4))
+    sample[0, 0], sample[0, 1] = -1.0, 1.0
+    z = rng.uniform(-1, 1, (5, 6, 4))
+    z[1, 2, 3] = 3.5   # range [-1, 1], width 2: beyond 1 + 2
+    z[4, 0, 0] = -2.9  # within -1 - 2
+    z[0, 5, 1] = -3.2
+    assert texels_outside_sample(z, sample) == 2
 
 
 def test_statistical_step_moves_statistics_towards_the_sample(tmp_path, small_sample, random10):
