@@ -138,6 +138,7 @@ def test_constraints_and_enlarge_commands(tmp_path, capsys):
     r = run_json(capsys, "enlarge", tmp_path / "s.btf", tmp_path / "mean", "--size", "48x48", "--sample-at", "12,12",
                  "--out", tmp_path / "r.btf")
     assert r["seconds"] > 0 and r["peak_rss_mb"] > 0 and len(r["to_changes"]) == 3 + 2  # levels, refinements
+    assert r["texels_outside_sample"] == 0 and r["warnings"] == []
     e = run_json(capsys, "evaluate", tmp_path / "r.btf", "--reference", tmp_path / "big.zarr")
     assert e["texels"] == 48 * 48
     assert_one_line_error(capsys, "enlarge", tmp_path / "s.btf", tmp_path / "mean", "--size", "48x48",

@@ -13,11 +13,8 @@ import pytest
 import synthesis.blend
 from acquisition.dome import Sampling, sampling, to_theta_phi
 from acquisition.errors import InputError
-from acquisition.measurement import Measurement, Region
 from pipeline.cli import main
-from simulators.dome import holder_for
-from simulators.materials import render_measurement
-from simulators.outside import photograph_board, photograph_large_sample
+from simulators.outside import leather_scene, photograph_board, photograph_large_sample
 from synthesis.blend import constrained_blend
 from synthesis.btf import CompressedBTF
 from synthesis.compress import compress
@@ -250,12 +247,9 @@ def _angles(d):
 @pytest.fixture(scope="module")
 def photos(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("exact-photos")
-    dirs = sampling("dome1-25").directions
-    render_measurement("leather", PHOTO_LARGE, dirs, dirs, tmp / "truth.zarr", seed=5, progress=False)
-    truth = Measurement(tmp / "truth.zarr")
-    small = (PHOTO_LARGE[0] // 2, PHOTO_LARGE[1] // 2)
-    compress(truth, tmp / "sample.btf", components=32, region=Region(*PHOTO_AT, *small[::-1]), progress=False)
-    holder = holder_for((PHOTO_LARGE[1] * truth.texel_pitch_mm, PHOTO_LARGE[0] * truth.texel_pitch_mm))
+    truth, region, holder = leather_scene(tmp, PHOTO_LARGE[0])
+    assert (region.x, region.y) == PHOTO_AT
+    compress(truth, tmp / "sample.btf", components=32, region=region, progress=False)
     board = ["--squares", f"{holder.squares[0]}x{holder.squares[1]}", "--square-mm", str(holder.square_mm),
              "--marker-mm", str(holder.marker_mm)]
     boards = photograph_board(tmp / "boards", holder, camera_size=CAMERA_SIZE, count=8, seed=3, progress=False)
@@ -297,7 +291,7 @@ def test_enlarge_meets_the_uncorrected_photos_through_the_exact_operator(photos,
     capsys.readouterr()
     assert main(["enlarge", str(tmp / "sample.btf"), str(tmp / "exact"), "--size",
                  f"{PHOTO_LARGE[1]}x{PHOTO_LARGE[0]}", "--sample-at", f"{PHOTO_AT[0]},{PHOTO_AT[1]}",
-                 "--max-rounds", "1", "--out", str(tmp_path / "big.btf"), "--json"]) == 0
+                 "--max-rounds", "1", "--blend-noise", "0", "--out", str(tmp_path / "big.btf"), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["operator"] == "exact"
     big = CompressedBTF(tmp_path / "big.btf")
     assert big.provenance["operator"] == "exact"
