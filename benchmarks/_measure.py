@@ -51,23 +51,14 @@ def table(headers, rows):
 
 
 def leather_scene(out, size):
-    """The photo benchmarks' scene in folder `out`: a leather truth of size x size texels at dome1-25 (seed 5,
-    `truth.zarr`) and its centre half compressed at k = 32 (`sample.btf`). Returns (truth Measurement, the
-    sample's Region, the holder of the whole sample)."""
-    from acquisition.dome import sampling
-    from acquisition.measurement import Measurement, Region
-    from simulators.dome import holder_for
-    from simulators.materials import render_measurement
+    """`simulators.outside.leather_scene` in `out` with its centre half compressed at k = 32 (`sample.btf`).
+    Returns (truth Measurement, the sample's Region, the holder of the whole sample)."""
+    from simulators.outside import leather_scene as scene
     from synthesis.compress import compress
 
-    dirs = sampling("dome1-25").directions
-    render_measurement("leather", (size, size), dirs, dirs, out / "truth.zarr", seed=5, progress=False,
-                       overwrite=True)
-    truth = Measurement(out / "truth.zarr")
-    region = Region(size // 4, size // 4, size // 2, size // 2)
+    truth, region, holder = scene(out, size)
     compress(truth, out / "sample.btf", components=32, region=region, progress=False, overwrite=True)
-    pitch = truth.texel_pitch_mm
-    return truth, region, holder_for((size * pitch, size * pitch))
+    return truth, region, holder
 
 
 def scratch_folder(path=None):

@@ -24,17 +24,18 @@ from pathlib import Path
 
 import numpy as np
 
-from acquisition.dome import DomeGeometry, Sampling, from_theta_phi, to_theta_phi
+from acquisition.dome import DomeGeometry, Sampling, from_theta_phi, sampling, to_theta_phi
 from acquisition.errors import InputError
-from acquisition.measurement import Measurement
+from acquisition.measurement import Measurement, Region
 from acquisition.progress import progress_bar
 from acquisition.storage import atomic_output, check_output_path
 from simulators.camera import FRAME_FILL, SensorModel, dome_cameras, expose, look_at_camera, render_scene
 from simulators.dng import write_dng
 from simulators.dome import holder_for
+from simulators.materials import render_measurement
 
 __all__ = ["OutsideLens", "outside_lens", "offset_direction", "photo_texture", "photograph_large_sample",
-           "photograph_board", "MAX_VIEW_THETA_DEG", "DISTANCE_FACTOR", "FLASH_TOLERANCE_DEG", "EXPOSURE_LEVEL"]
+           "photograph_board", "leather_scene", "MAX_VIEW_THETA_DEG", "DISTANCE_FACTOR", "FLASH_TOLERANCE_DEG", "EXPOSURE_LEVEL"]
 
 #: The lens is chosen so the whole board is in the frame for every view up to this polar angle.
 MAX_VIEW_THETA_DEG = 65.0
@@ -157,6 +158,18 @@ def _pairs(measurement, pairs):
 def _auto_exposure(radiance, sensor):
     level = np.percentile(sensor.normalized_signal(radiance, 1.0), _EXPOSURE_PERCENTILE)
     return float(EXPOSURE_LEVEL / max(level, 1e-12))
+
+
+def leather_scene(out, size):
+    """The photo tests' and benchmarks' scene in folder `out`: a leather truth of size x size texels at
+    dome1-25 (seed 5) written to `out/truth.zarr`. Returns (truth Measurement, the Region of its centre
+    half, where the measured sample lies, and the marker holder of the whole sample)."""
+    dirs = sampling("dome1-25").directions
+    render_measurement("leather", (size, size), dirs, dirs, Path(out) / "truth.zarr", seed=5, progress=False,
+                       overwrite=True)
+    truth = Measurement(Path(out) / "truth.zarr")
+    pitch = truth.texel_pitch_mm
+    return truth, Region(size // 4, size // 4, size // 2, size // 2), holder_for((size * pitch, size * pitch))
 
 
 def photograph_large_sample(truth_measurement_path, out_dir, pairs, *, camera_size, seed, holder=None,

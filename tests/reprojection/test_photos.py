@@ -10,17 +10,14 @@ import json
 import numpy as np
 import pytest
 
-from acquisition.dome import sampling, to_theta_phi
-from acquisition.measurement import Measurement, Region
+from acquisition.dome import to_theta_phi
 from acquisition.raw import decode_linear
 from calibration.calibfile import load_calibration, update_calibration
 from pipeline.cli import main
 from reprojection.geometry import PinholeCamera, TexelGrid
 from reprojection.photos import SampleBTFModel, _scale
-from simulators.dome import holder_for
 from simulators.dng import write_dng
-from simulators.materials import render_measurement
-from simulators.outside import outside_lens, photograph_board, photograph_large_sample
+from simulators.outside import leather_scene, outside_lens, photograph_board, photograph_large_sample
 from synthesis.btf import CompressedBTF
 from synthesis.compress import compress
 from synthesis.constraints import extract_constraints, read_constraint_set
@@ -86,12 +83,9 @@ def _rectify_args(setup, shots, out, *extra):
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("photos")
-    dirs = sampling("dome1-25").directions
-    render_measurement("leather", LARGE, dirs, dirs, tmp / "truth.zarr", seed=5, progress=False)
-    truth = Measurement(tmp / "truth.zarr")
-    compress(truth, tmp / "sample.btf", components=32, region=Region(*AT, *SMALL[::-1]), progress=False)
-    pitch = truth.texel_pitch_mm
-    holder = holder_for((LARGE[1] * pitch, LARGE[0] * pitch))
+    truth, region, holder = leather_scene(tmp, LARGE[0])
+    assert (region.x, region.y, region.h, region.w) == (*AT, *SMALL)
+    compress(truth, tmp / "sample.btf", components=32, region=region, progress=False)
     boards = photograph_board(tmp / "boards", holder, camera_size=CAMERA_SIZE, count=BOARD_PHOTOS, seed=3,
                               progress=False)
     assert main(["calibrate", "camera", str(boards[0].parent), "--squares", f"{holder.squares[0]}x{holder.squares[1]}",
