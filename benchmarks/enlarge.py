@@ -69,7 +69,7 @@ def main():
                             "--overwrite")
                 cset = read_constraint_set(d / kind)
                 e_gnn, b_gnn = _score(write_eigen_textures(d / "gnn.btf", sample, guided_nn(sample, cset, z), overwrite=True), truth)
-                cell = lambda e, b: f"{e:.4f} ({e / e_ref:.2f}x) / {b:.2f}"
+                cell = lambda e, b: f"{e:.4f} ({e / e_ref:.2f}x) / {b:.3f}"
                 cells, timing = [], {}
                 for stage in STAGES:
                     timing[stage] = run_btfdome("enlarge", d / "sample.btf", d / kind, "--size", f"{N}x{N}",

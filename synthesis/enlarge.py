@@ -206,6 +206,7 @@ def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, 
                        "tolerance": tolerance, "max_rounds": max_rounds, "blend_rcond": blend_rcond, "blend_noise": blend_noise,
                        "seed": seed, "backend": backend_name},
         "round_changes": changes,
+        "texels_outside_sample": outside,
         "btfdome_version": __version__,
     }
     with BTFWriter(out, btf.U, size, btf.view_dirs, btf.light_dirs, btf.eps, texel_pitch_mm=btf.texel_pitch_mm,

@@ -71,6 +71,7 @@ def test_an_exact_blend_that_leaves_the_sample_is_reported(tmp_path, small_sampl
                            blend_noise=noise, progress=False) for noise in (0.0, DEFAULT_BLEND_NOISE)}
     exact, soft = runs[0.0], runs[DEFAULT_BLEND_NOISE]
     assert exact["texels_outside_sample"] > 0
+    assert CompressedBTF(tmp_path / "0.0.btf").provenance["texels_outside_sample"] == exact["texels_outside_sample"]
     assert any("left the sample's appearance" in w and "--blend-noise" in w for w in exact["warnings"])
     assert soft["texels_outside_sample"] == 0 and soft["warnings"] == []
     with np.errstate(over="ignore"):  # the exact result's radiances overflow float32
