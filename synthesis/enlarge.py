@@ -47,6 +47,7 @@ from synthesis.statistical import PSParams, SampleStatistics, impose_statistics
 from synthesis.texture_optimization import TOParams, texture_optimization
 
 __all__ = ["enlarge", "STAGES", "BACKENDS", "FINAL_VOTES", "DEFAULT_REFINE_PATCHES", "DEFAULT_BLEND_NOISE",
+           "DEFAULT_ALPHA", "DEFAULT_BETA",
            "constraint_weight", "texels_outside_sample"]
 
 STAGES = ("to", "to+ps", "full")
@@ -57,6 +58,9 @@ CONSTRAINT_EMPHASIS = 16.0
 #: Algorithm 1 stops when the relative mean change of the eigen-textures in a round is below this.
 DEFAULT_TOLERANCE = 1e-3
 DEFAULT_MAX_ROUNDS = 3
+#: The blend's weights of before (Texture Optimization) and after (Statistical Synthesis), Eq. 4: about the
+#: inverse of their error variances (after's ABRDF errors are 1.3 to 1.8 times before's; docs/method.md).
+DEFAULT_ALPHA, DEFAULT_BETA = 3.0, 1.0
 #: After the paper's levels, passes at full resolution with these smaller neighbourhoods (docs/method.md):
 #: Kwatra's large-to-small neighbourhood sizes; they fit the photographs texel by texel.
 DEFAULT_REFINE_PATCHES = TOParams.refine_patches
@@ -125,8 +129,8 @@ def _blend_rounds(z, z_sample, stats, model, targets, valid, sample_at, toleranc
 
 def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, patch=8,
             refine_patches=DEFAULT_REFINE_PATCHES, seed=0, backend="auto", tolerance=DEFAULT_TOLERANCE,
-            max_rounds=DEFAULT_MAX_ROUNDS, alpha=1.0, beta=1.0, blend_rcond=0.0, blend_noise=DEFAULT_BLEND_NOISE,
-            final_vote="mean", operator=None, overwrite=False, progress=True):
+            max_rounds=DEFAULT_MAX_ROUNDS, alpha=DEFAULT_ALPHA, beta=DEFAULT_BETA, blend_rcond=0.0,
+            blend_noise=DEFAULT_BLEND_NOISE, final_vote="mean", operator=None, overwrite=False, progress=True):
     """Synthesize the whole sample's BTF at `out` (H, W = `size`); returns figures as a dict.
 
     `operator`: the constraint operator (`synthesis.constraint_model.OPERATORS`), None for the set's own.
@@ -143,7 +147,7 @@ def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, 
     if (not lambda_ >= 0 or patch < 2 or max_rounds < 1 or not tolerance > 0 or not (alpha > 0 and beta >= 0)
             or not 0 <= blend_rcond < 1 or not blend_noise >= 0):
         raise InputError("need --lambda >= 0, --patch >= 2, at least one round, a positive tolerance, "
-                         "alpha > 0, beta >= 0, 0 <= --blend-rcond < 1 and --blend-noise >= 0")
+                         "--alpha > 0, --beta >= 0, 0 <= --blend-rcond < 1 and --blend-noise >= 0")
     _check_geometry((btf.height, btf.width), size, sample_at, cset.size)
     nearest, backend_name = backend_nearest(backend)
     model = ConstraintModel(btf.U, btf.view_dirs, btf.light_dirs, btf.eps, cset, operator)

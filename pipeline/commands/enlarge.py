@@ -4,8 +4,8 @@ import sys
 from pipeline.commands.common import add_output, position_type, positive_int, size_type
 from synthesis.btf import CompressedBTF
 from synthesis.constraints import read_constraint_set
-from synthesis.enlarge import (BACKENDS, DEFAULT_BLEND_NOISE, DEFAULT_MAX_ROUNDS, DEFAULT_REFINE_PATCHES,
-                               DEFAULT_TOLERANCE, FINAL_VOTES, STAGES, enlarge)
+from synthesis.enlarge import (BACKENDS, DEFAULT_ALPHA, DEFAULT_BETA, DEFAULT_BLEND_NOISE, DEFAULT_MAX_ROUNDS,
+                               DEFAULT_REFINE_PATCHES, DEFAULT_TOLERANCE, FINAL_VOTES, STAGES, enlarge)
 
 HELP = "synthesize the BTF of the whole sample from a compressed sample and a constraint set"
 EXAMPLES = """examples:
@@ -37,6 +37,12 @@ def add_arguments(p):
                    help=f"stop the rounds when the relative change is below this (default {DEFAULT_TOLERANCE})")
     p.add_argument("--max-rounds", type=positive_int, default=DEFAULT_MAX_ROUNDS,
                    help=f"at most this many rounds (default {DEFAULT_MAX_ROUNDS})")
+    p.add_argument("--alpha", type=float, default=DEFAULT_ALPHA,
+                   help=f"the blend's weight of the result before Statistical Synthesis (Eq. 4; default "
+                        f"{DEFAULT_ALPHA:g})")
+    p.add_argument("--beta", type=float, default=DEFAULT_BETA,
+                   help=f"the blend's weight of the result after it (default {DEFAULT_BETA:g}; 0: no Statistical "
+                        "Synthesis in the result)")
     p.add_argument("--blend-noise", type=float, default=DEFAULT_BLEND_NOISE,
                    help="treat the photographs as noisy with this standard deviation in log radiance: soft "
                         "constraints weighed against the sample's eigen-texture variances (default "
@@ -59,10 +65,9 @@ def _patch_list(text):
 def run(args):
     r = enlarge(CompressedBTF(args.sample), read_constraint_set(args.constraints), args.out, size=args.size,
                 sample_at=args.sample_at, stages=args.stages, lambda_=args.lambda_, patch=args.patch,
-                refine_patches=args.refine_patches,
-                seed=args.seed, backend=args.backend, tolerance=args.tolerance, max_rounds=args.max_rounds,
-                blend_rcond=args.blend_rcond, blend_noise=args.blend_noise, final_vote=args.final_vote,
-                overwrite=args.overwrite)
+                refine_patches=args.refine_patches, seed=args.seed, backend=args.backend, tolerance=args.tolerance,
+                max_rounds=args.max_rounds, alpha=args.alpha, beta=args.beta, blend_rcond=args.blend_rcond,
+                blend_noise=args.blend_noise, final_vote=args.final_vote, overwrite=args.overwrite)
     for warning in r["warnings"]:
         print(f"btfdome enlarge: warning: {warning}", file=sys.stderr)
     h, w = args.size

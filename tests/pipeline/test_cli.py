@@ -153,3 +153,5 @@ def test_constraints_and_enlarge_commands(tmp_path, capsys):
     assert_one_line_error(capsys, "enlarge", tmp_path / "s.btf", tmp_path / "mean", "--size", "48x48",
                           "--sample-at", "12,12", "--refine-patches", "2,4", "--out", tmp_path / "x.btf",
                           match="must be decreasing")
+    assert_one_line_error(capsys, "enlarge", tmp_path / "s.btf", tmp_path / "mean", "--size", "48x48",
+                          "--sample-at", "12,12", "--alpha", "0", "--out", tmp_path / "x.btf", match="--alpha > 0")
