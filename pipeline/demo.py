@@ -192,7 +192,8 @@ def _demo_stages(config, setup, title):
                              errors=errors, stages=stages,
                              calibration=calibration, crop_at=(0, 0),
                              notes=[f"Full: {s['full']['abrdf_rmse'] / s['E_ref']:.2f} x E_ref; guided-nn "
-                                    f"{s['guided-nn']['abrdf_rmse'] / s['E_ref']:.2f} x E_ref."])
+                                    f"{s['guided-nn']['abrdf_rmse'] / s['E_ref']:.2f} x E_ref.",
+                                    *(f"Warning from enlarge: {w}" for w in r.result("enlarge").get("warnings", []))])
         return {"files": [str(f) for f in files], "errors": errors}
 
     return [Stage("variants", variants, ("result-to.btf", "result-to-ps.btf", "guided-nn.btf"),
