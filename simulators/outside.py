@@ -35,7 +35,8 @@ from simulators.dome import holder_for
 from simulators.materials import render_measurement
 
 __all__ = ["OutsideLens", "outside_lens", "offset_direction", "photo_texture", "photograph_large_sample",
-           "photograph_board", "leather_scene", "MAX_VIEW_THETA_DEG", "DISTANCE_FACTOR", "FLASH_TOLERANCE_DEG", "EXPOSURE_LEVEL"]
+           "photograph_board", "leather_scene", "MAX_VIEW_THETA_DEG", "DISTANCE_FACTOR", "FLASH_TOLERANCE_DEG",
+           "EXPOSURE_LEVEL"]
 
 #: The lens is chosen so the whole board is in the frame for every view up to this polar angle.
 MAX_VIEW_THETA_DEG = 65.0

@@ -47,8 +47,7 @@ from synthesis.statistical import PSParams, SampleStatistics, impose_statistics
 from synthesis.texture_optimization import TOParams, texture_optimization
 
 __all__ = ["enlarge", "STAGES", "BACKENDS", "FINAL_VOTES", "DEFAULT_REFINE_PATCHES", "DEFAULT_BLEND_NOISE",
-           "DEFAULT_ALPHA", "DEFAULT_BETA",
-           "constraint_weight", "texels_outside_sample"]
+           "DEFAULT_ALPHA", "DEFAULT_BETA", "constraint_weight", "texels_outside_sample"]
 
 STAGES = ("to", "to+ps", "full")
 #: How the last M-step of Texture Optimization sets a texel: the mean of its votes, or the best single vote.
