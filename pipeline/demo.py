@@ -35,11 +35,10 @@ from synthesis.constraints import extract_constraints, read_constraint_set
 from synthesis.enlarge import DEFAULT_BLEND_NOISE
 from synthesis.evaluate import abrdf_rmse, blur_measure
 
-__all__ = ["DemoSize", "DEMO_SIZES", "run_demo", "DEMO_SAMPLING"]
+__all__ = ["DemoSize", "DEMO_SIZES", "DEFAULT_DEMO_SIZE", "run_demo", "DEMO_SAMPLING"]
 
 DEMO_SAMPLING = "dome1-13"
 FLAT_RADIANCE = 0.5
-BOARD_PHOTOS = 12
 #: The outside camera stands this many board sides from the sample (with the lens that fills the frame):
 #: the texels' actual directions then spread about 2 degrees around the pose's, 3 degrees off nominal.
 OUTSIDE_DISTANCE = 8.0
@@ -49,19 +48,24 @@ DOME_EXPOSURE_US = 20000
 
 @dataclass(frozen=True)
 class DemoSize:
-    """Large sample (texels), measured sample (texels, in its centre), exposure brackets, and the dome's and
-    the outside camera's (width, height) pixels: about 4 and 3 pixels per texel (docs/run.md)."""
+    """Large sample (texels), measured sample (texels, in its centre), exposure brackets, the dome's and the
+    outside camera's (width, height) pixels (about 4 and 3 pixels per texel), and the number of board photos
+    that calibrate the outside camera (docs/run.md)."""
 
     large: int
     sample: int
     brackets: int
     dome_camera: tuple
     outside_camera: tuple
+    board_photos: int
 
 
-DEMO_SIZES = {"tiny": DemoSize(64, 32, 1, (640, 480), (960, 720)),
-              "small": DemoSize(128, 64, 3, (960, 720), (1600, 1200)),
-              "paper": DemoSize(256, 128, 3, (1600, 1200), (2880, 2160))}
+#: "paper" (the paper's Fig. 3c, the default) has 2 brackets and 6 board photos so that `make demo` stays
+#: within 10 minutes on 2 cores (docs/run.md: 3 brackets and 12 photos took 10 min 55 s, the same error).
+DEMO_SIZES = {"tiny": DemoSize(64, 32, 1, (640, 480), (960, 720), 12),
+              "small": DemoSize(128, 64, 3, (960, 720), (1600, 1200), 12),
+              "paper": DemoSize(256, 128, 2, (1600, 1200), (2880, 2160), 6)}
+DEFAULT_DEMO_SIZE = "paper"
 
 
 def _setup_stages(family, size, seed):
@@ -95,8 +99,8 @@ def _setup_stages(family, size, seed):
         shots = photograph_large_sample(r.path("truth.zarr"), r.path("photos"), pairs,
                                         camera_size=size.outside_camera,
                                         seed=seed, holder=holder, distance_factor=OUTSIDE_DISTANCE)
-        photograph_board(r.path("board"), holder, camera_size=size.outside_camera, count=BOARD_PHOTOS, seed=seed + 1,
-                         distance_factor=OUTSIDE_DISTANCE)
+        photograph_board(r.path("board"), holder, camera_size=size.outside_camera, count=size.board_photos,
+                         seed=seed + 1, distance_factor=OUTSIDE_DISTANCE)
         return {"photos": [str(s["path"]) for s in shots],
                 "nominal": [_nominal(s["nominal_view"], s["nominal_light"]) for s in shots],
                 "light_positions": ["flash" if s["flash"] else s["light_pos_m"] for s in shots],
@@ -202,7 +206,7 @@ def _demo_stages(config, setup, title):
             Stage("report", report, (), "writing the report")]
 
 
-def run_demo(out, family="wood", size="small", seed=1, force=None, log=None):
+def run_demo(out, family="wood", size=DEFAULT_DEMO_SIZE, seed=1, force=None, log=None):
     """Run (or resume) the demo in folder `out`; returns the summary also written to DIR/summary.json."""
     out = Path(out)
     demo_size = DEMO_SIZES[size]
