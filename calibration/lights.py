@@ -12,6 +12,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from scipy.optimize import least_squares
+
 from acquisition.errors import DataError
 
 __all__ = [
@@ -20,6 +22,8 @@ __all__ = [
     "sphere_normals",
     "highlight_position",
     "mirror_directions",
+    "matte_shading",
+    "matte_roughness",
     "photometric_stereo",
     "photometric_stereo_reference",
     "light_intensities",
@@ -39,6 +43,12 @@ HIGHLIGHT_SMOOTH_PX = 1.0
 PS_LOW, PS_HIGH = 10.0 / 255.0, 250.0 / 255.0
 #: Pixels whose n.l is below this are left out of the intensity estimate (grazing light, shadow edge).
 INTENSITY_MIN_COS = 0.3
+#: Oren-Nayar roughness values (facet slope standard deviation, radians) tried when fitting a matte reference.
+ROUGHNESS_GRID = np.round(np.arange(0.0, 0.50001, 0.01), 2)
+#: Photometric stereo with a rough (Oren-Nayar) model: at most this many damped Gauss-Newton steps per pixel,
+MATTE_ITERATIONS = 300
+#: a pixel being done once its step is below this angle (radians) or its damping above this factor.
+MATTE_STEP_TOL, MATTE_MAX_DAMPING = 1e-10, 1e8
 
 
 @dataclass(frozen=True)
@@ -160,14 +170,39 @@ def mirror_directions(highlights, circle, camera_matrix=None):
     return out / np.linalg.norm(out, axis=1, keepdims=True)
 
 
-def photometric_stereo(images, directions, mask, intensities=None, low=PS_LOW, high=PS_HIGH):
-    """Lambertian photometric stereo: unit normals (H, W, 3) and albedo (H, W).
+def matte_shading(normals, directions, roughness=0.0):
+    """Shading (..., n) of a matte surface of unit albedo x pi under unit lights, view (0, 0, 1).
+
+    normals : (..., 3) unit; directions : (n, 3) unit; roughness : Oren-Nayar's sigma (radians), 0 =
+    Lambertian. The Oren-Nayar (1994) qualitative model: (n.l)+ (A + B max(0, cos(phi_v - phi_l))
+    sin(alpha) tan(beta)), written without angles as (n.l)+ (A + B max(0, l.v - (n.l)(n.v)) / max(n.l, n.v))
+    (sin(alpha) sin(beta) = sin(theta_v) sin(theta_l), cos(beta) = max(n.l, n.v)). A rough matte
+    surface looks flatter than a Lambertian one: brighter towards its outline when lit from the camera.
+    """
+    n = np.asarray(normals, dtype=np.float64)
+    ls = np.asarray(directions, dtype=np.float64)
+    nl = n @ ls.T
+    lit = np.clip(nl, 0.0, None)
+    s2 = float(roughness) ** 2
+    if s2 == 0.0:
+        return lit
+    a, b = 1.0 - 0.5 * s2 / (s2 + 0.33), 0.45 * s2 / (s2 + 0.09)
+    nv = n[..., 2:3]
+    cross = np.clip(ls[:, 2] - nl * nv, 0.0, None) / np.maximum(np.maximum(nl, nv), 1e-9)
+    return lit * (a + b * cross)
+
+
+def photometric_stereo(images, directions, mask, intensities=None, low=PS_LOW, high=PS_HIGH, roughness=0.0):
+    """Photometric stereo: unit normals (H, W, 3) and albedo (H, W).
 
     images : (n, H, W) linear; directions : (n, 3) unit; mask : (H, W) bool;
     intensities : (n,) relative light intensities (default all 1). Per pixel
     the lights whose value lies in [low, high] are used in a least-squares fit
     (pixels grouped by which lights they use, so each group is one solve).
-    Pixels with fewer than 3 usable lights get NaN.
+    Pixels with fewer than 3 usable lights get NaN. With `roughness` > 0 the
+    surface is Oren-Nayar (`matte_shading`): the Lambertian fit is the start of
+    a per-pixel damped Gauss-Newton fit of the normal's two angles, the albedo
+    the least-squares one for each normal (`_refine_rough_normals`).
     """
     images, L, mask, usable = _ps_inputs(images, directions, mask, intensities, low, high)
     n_lights, h, w = images.shape
@@ -181,17 +216,96 @@ def photometric_stereo(images, directions, mask, intensities=None, low=PS_LOW, h
         if lights.sum() < 3:
             continue
         g[rows] = np.linalg.lstsq(L[lights], values[rows][:, lights].T, rcond=None)[0].T
+    if roughness > 0:
+        solved = np.isfinite(g[:, 0])
+        n0 = g[solved] / np.linalg.norm(g[solved], axis=1, keepdims=True)
+        n, albedo = _refine_rough_normals(n0, values[solved], ok[solved], L, roughness)
+        g[solved] = n * albedo[:, None]
     return _ps_outputs(g, mask)
 
 
-def photometric_stereo_reference(images, directions, mask, intensities=None, low=PS_LOW, high=PS_HIGH):
-    """Plain per-pixel loop version of `photometric_stereo`, the reference its tests compare to."""
+def _rough_fit(normals, values, usable, directions, roughness):
+    """Residuals (P, n) of the best albedo per pixel for these normals, and that albedo (P,)."""
+    f = matte_shading(normals, directions, roughness) * usable
+    v = values * usable
+    albedo = np.sum(f * v, axis=1) / np.maximum(np.sum(f * f, axis=1), 1e-300)
+    return albedo[:, None] * f - v, albedo
+
+
+def _tangent_basis(n):
+    """Two unit vectors (P, 3) each, orthogonal to the unit normals n (P, 3) and to each other."""
+    helper = np.where(np.abs(n[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
+    a = np.cross(n, helper)
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    return a, np.cross(n, a)
+
+
+def _rotate(n, a, b, step):
+    m = n + step[:, :1] * a + step[:, 1:] * b
+    return m / np.linalg.norm(m, axis=1, keepdims=True)
+
+
+def _refine_rough_normals(normals, values, usable, directions, roughness, h=1e-7):
+    """Oren-Nayar photometric stereo per pixel from a start: normals (P, 3), albedo (P,).
+
+    Levenberg-Marquardt on the normal's two tangent-plane angles (Jacobian by central differences of
+    step `h`), the albedo eliminated in closed form (variable projection); a step is kept only where it
+    lowers the pixel's squared residual. A pixel is done when its kept step is below `MATTE_STEP_TOL`
+    or its damping exceeds `MATTE_MAX_DAMPING` (no step lowers the residual any more).
+    """
+    n = normals.copy()
+    r, albedo = _rough_fit(n, values, usable, directions, roughness)
+    cost = np.sum(r * r, axis=1)
+    damping = np.full(len(n), 1e-3)
+    active = np.arange(len(n))
+    for _ in range(MATTE_ITERATIONS):
+        if not len(active):
+            break
+        na, va, ua = n[active], values[active], usable[active]
+        a, b = _tangent_basis(na)
+        zero, step_h = np.zeros(len(active)), np.full(len(active), h)
+        jac = np.stack([(_rough_fit(_rotate(na, a, b, np.column_stack(d)), va, ua, directions, roughness)[0]
+                         - _rough_fit(_rotate(na, a, b, -np.column_stack(d)), va, ua, directions, roughness)[0])
+                        / (2 * h) for d in ((step_h, zero), (zero, step_h))], axis=-1)
+        jtj = np.einsum("pmi,pmj->pij", jac, jac)
+        scale = np.trace(jtj, axis1=1, axis2=2) / 2.0 + 1e-300
+        step = -np.linalg.solve(jtj + (damping[active] * scale)[:, None, None] * np.eye(2),
+                                np.einsum("pmi,pm->pi", jac, r[active])[..., None])[..., 0]
+        trial = _rotate(na, a, b, step)
+        r_trial, albedo_trial = _rough_fit(trial, va, ua, directions, roughness)
+        cost_trial = np.sum(r_trial * r_trial, axis=1)
+        better = cost_trial < cost[active]
+        kept = active[better]
+        n[kept], r[kept], cost[kept], albedo[kept] = trial[better], r_trial[better], cost_trial[better], \
+            albedo_trial[better]
+        damping[active] = np.where(better, damping[active] * 0.3, damping[active] * 10.0)
+        done = (better & (np.linalg.norm(step, axis=1) < MATTE_STEP_TOL)) | (damping[active] > MATTE_MAX_DAMPING)
+        active = active[~done]
+    return n, albedo
+
+
+def photometric_stereo_reference(images, directions, mask, intensities=None, low=PS_LOW, high=PS_HIGH,
+                                 roughness=0.0):
+    """Plain per-pixel loop version of `photometric_stereo`, the reference its tests compare to: the
+    Lambertian least squares, then for `roughness` > 0 scipy's least_squares over the normal's polar
+    angles with the albedo as a third unknown."""
     images, L, mask, usable = _ps_inputs(images, directions, mask, intensities, low, high)
     g = np.full((int(mask.sum()), 3), np.nan)
     for k, (r, c) in enumerate(zip(*np.nonzero(mask))):
         lights = usable[:, r, c]
-        if lights.sum() >= 3:
-            g[k] = np.linalg.lstsq(L[lights], images[lights, r, c], rcond=None)[0]
+        if lights.sum() < 3:
+            continue
+        g[k] = np.linalg.lstsq(L[lights], images[lights, r, c], rcond=None)[0]
+        if roughness > 0:
+            n0 = g[k] / np.linalg.norm(g[k])
+
+            def residual(p, values=images[lights, r, c], ls=L[lights]):
+                n = np.array([np.sin(p[0]) * np.cos(p[1]), np.sin(p[0]) * np.sin(p[1]), np.cos(p[0])])
+                return p[2] * matte_shading(n, ls, roughness) - values
+
+            start = [np.arccos(np.clip(n0[2], -1, 1)), np.arctan2(n0[1], n0[0]), np.linalg.norm(g[k])]
+            p = least_squares(residual, start, xtol=1e-15, ftol=1e-15, gtol=1e-15).x
+            g[k] = p[2] * np.array([np.sin(p[0]) * np.cos(p[1]), np.sin(p[0]) * np.sin(p[1]), np.cos(p[0])])
     return _ps_outputs(g, mask)
 
 
@@ -217,26 +331,59 @@ def _ps_outputs(g, mask):
     return normals, out_albedo
 
 
-def light_intensities(images, directions, circle, mask=None, low=PS_LOW, high=PS_HIGH):
-    """Relative intensities (n,), mean 1, from a matte (Lambertian) sphere lit by each light in turn.
-
-    images : (n, H, W) linear; directions : (n, 3); circle : the sphere's outline.
-    Per light, the median over lit pixels of value / (n . l) with the sphere's
-    own normals: the albedo cancels in the ratio between lights.
-    """
+def _matte_inputs(images, directions, circle, mask, low, high):
+    """Images (n, H, W), directions (n, 3) and the usable pixels (n, H, W) bool of a matte sphere per light:
+    inside its outline (and `mask`), n.l >= `INTENSITY_MIN_COS` (grazing light and shadow edges left out)
+    and the value in [low, high]. DataError naming the light if fewer than 10 pixels are left."""
     images = np.asarray(images, dtype=np.float64)
-    L = np.asarray(directions, dtype=np.float64)
+    ls = np.asarray(directions, dtype=np.float64)
     normals, inside = sphere_normals(circle, images.shape[1:])
     if mask is not None:
         inside &= np.asarray(mask, dtype=bool)
-    out = np.zeros(len(images))
-    for j, (img, l) in enumerate(zip(images, L)):
-        cos = normals @ l
-        sel = inside & (cos >= INTENSITY_MIN_COS) & (img >= low) & (img <= high)
-        if sel.sum() < 10:
+    lit = np.einsum("hwc,nc->nhw", normals, ls) >= INTENSITY_MIN_COS
+    usable = inside & lit & (images >= low) & (images <= high)
+    for j, count in enumerate(usable.sum(axis=(1, 2))):
+        if count < 10:
             raise DataError(f"light {j}: fewer than 10 usable pixels on the matte sphere to measure its intensity")
-        out[j] = np.median(img[sel] / cos[sel])
+    return images, ls, usable
+
+
+def _value_over_shading(images, ls, usable, normals, roughness):
+    """Per light, value / `matte_shading` over its usable pixels: a list of n arrays."""
+    return [img[sel] / matte_shading(normals[sel], l[None], roughness)[:, 0]
+            for img, l, sel in zip(images, ls, usable)]
+
+
+def light_intensities(images, directions, circle, mask=None, low=PS_LOW, high=PS_HIGH, roughness=0.0):
+    """Relative intensities (n,), mean 1, from a matte sphere lit by each light in turn.
+
+    images : (n, H, W) linear; directions : (n, 3); circle : the sphere's outline; roughness : the
+    sphere's Oren-Nayar roughness (0 = Lambertian; `matte_roughness` fits it). Per light, the median over
+    lit pixels of value / shading with the sphere's own normals: the albedo cancels between lights.
+    """
+    images, ls, usable = _matte_inputs(images, directions, circle, mask, low, high)
+    normals = sphere_normals(circle, images.shape[1:])[0]
+    out = np.array([np.median(r) for r in _value_over_shading(images, ls, usable, normals, roughness)])
     return out / out.mean()
+
+
+def matte_roughness(images, directions, circle, mask=None, low=PS_LOW, high=PS_HIGH, grid=ROUGHNESS_GRID):
+    """The Oren-Nayar roughness of a matte reference sphere that best explains its photos, from its own shape.
+
+    images : (n, H, W) linear, one per light; directions : (n, 3); circle : the sphere's outline.
+    For each roughness of `grid`, the log of value / shading over the pixels `light_intensities` uses,
+    minus its median per light (the light's intensity); the roughness with the smallest RMS of that
+    remainder (the sphere's normals are known, so this fits one number per sphere, as the intensities
+    are fitted). Returns (roughness, {roughness: RMS}).
+    """
+    images, ls, usable = _matte_inputs(images, directions, circle, mask, low, high)
+    normals = sphere_normals(circle, images.shape[1:])[0]
+    rms = {}
+    for sigma in grid:
+        logs = [np.log(r) for r in _value_over_shading(images, ls, usable, normals, sigma)]
+        rest = np.concatenate([x - np.median(x) for x in logs])
+        rms[float(sigma)] = float(np.sqrt(np.mean(rest ** 2)))
+    return min(rms, key=rms.get), rms
 
 
 def angular_error_deg(a, b):
@@ -245,11 +392,12 @@ def angular_error_deg(a, b):
     return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
 
 
-def matte_sphere_check(images, directions, circle, mask, intensities=None):
+def matte_sphere_check(images, directions, circle, mask, intensities=None, roughness=0.0):
     """How well the lights explain a matte sphere: photometric-stereo normals vs the sphere's own.
 
     images : (n, H, W) linear photos of a matte sphere, one per light; directions : (n, 3);
-    circle, mask : the sphere's outline and (H, W) bool mask; intensities : (n,) or None.
+    circle, mask : the sphere's outline and (H, W) bool mask; intensities : (n,) or None;
+    roughness : the sphere's Oren-Nayar roughness for the photometric stereo (0 = Lambertian).
     Returns {mean, median} angular error in degrees with `intensities`, and
     {equal_intensities_mean, equal_intensities_median} with all lights equal.
     """
@@ -257,7 +405,7 @@ def matte_sphere_check(images, directions, circle, mask, intensities=None):
     sel = visible & np.asarray(mask, dtype=bool)
     out = {}
     for key, inten in (("", intensities), ("equal_intensities_", None)):
-        normals, _ = photometric_stereo(images, directions, sel, inten)
+        normals, _ = photometric_stereo(images, directions, sel, inten, roughness=roughness)
         err = angular_error_deg(normals, truth)[sel]
         out[key + "mean"], out[key + "median"] = float(np.nanmean(err)), float(np.nanmedian(err))
     return out

@@ -82,6 +82,9 @@ def add_arguments(p):
     lig.add_argument("--sphere-mask", required=True, help="image, white where the mirror sphere is")
     lig.add_argument("--matte", nargs="+", metavar="IMAGE", help="matte-sphere photos, same lights, same order")
     lig.add_argument("--matte-mask", help="mask of the matte sphere (required with --matte)")
+    lig.add_argument("--matte-roughness", type=float, metavar="SIGMA",
+                     help="Oren-Nayar roughness of the matte sphere in radians, 0 = Lambertian "
+                          "(default: fitted to the sphere's own shape)")
     lig.add_argument("--orthographic", action="store_true",
                      help="assume an orthographic view even when the json holds intrinsics of this image size")
     _add_common(lig)
@@ -269,36 +272,48 @@ def _lights(args):
         centre = _undistort([[circle.cx, circle.cy]], camera)[0]
         directions = lights.mirror_directions(_undistort(highlights, camera),
                                               lights.Circle(centre[0], centre[1], circle.r), camera[0])
-    intensities = check = None
+    intensities = check = roughness = None
+    if args.matte_roughness is not None and not args.matte:
+        raise InputError("--matte-roughness needs --matte, the matte-sphere photos")
     if args.matte:
         if not args.matte_mask:
             raise InputError("--matte needs --matte-mask, the mask of the matte sphere")
+        if args.matte_roughness is not None and not 0 <= args.matte_roughness <= 1:
+            raise InputError(f"--matte-roughness must be between 0 (Lambertian) and 1 radian, "
+                             f"got {args.matte_roughness:g}")
         matte = [_read(f, gray=True) for f in _image_files(args.matte)]
         if len(matte) != len(files):
             raise InputError(f"{len(matte)} matte-sphere photos for {len(files)} lights; give one per light")
         matte_mask = _read(args.matte_mask, gray=True)
         matte_circle = lights.fit_sphere_mask(matte_mask)
         matte_inside = matte_mask >= lights.MASK_LEVEL * matte_mask.max()
-        intensities = lights.light_intensities(np.stack(matte), directions, matte_circle, matte_inside)
-        check = lights.matte_sphere_check(np.stack(matte), directions, matte_circle, matte_inside, intensities)
+        matte = np.stack(matte)
+        roughness = args.matte_roughness
+        if roughness is None:
+            roughness = lights.matte_roughness(matte, directions, matte_circle, matte_inside)[0]
+        intensities = lights.light_intensities(matte, directions, matte_circle, matte_inside, roughness=roughness)
+        check = lights.matte_sphere_check(matte, directions, matte_circle, matte_inside, intensities, roughness)
     section = {
         "frame": "camera: x right, y up, z towards the camera",
         "projection": "orthographic" if camera is None else "perspective (camera section intrinsics)",
         "directions": directions, "intensities": intensities, "positions": None,
         "images": [f.name for f in files], "highlights_px": highlights,
         "sphere_px": {"cx": circle.cx, "cy": circle.cy, "r": circle.r},
-        "matte_check_deg": check,
+        "matte_check_deg": check, "matte_roughness": roughness,
     }
     update_calibration(out, "lights", section)
     theta = np.degrees(np.arccos(np.clip(directions[:, 2], -1, 1)))
     result = {"out": str(out), "directions": directions, "intensities": intensities,
               "projection": section["projection"], "sphere_px": section["sphere_px"], "highlights_px": highlights,
-              "matte_check_deg": check}
+              "matte_check_deg": check, "matte_roughness": roughness}
     summary = (f"{out}: {len(files)} light directions ({section['projection']}), sphere at "
                f"({circle.cx:.2f}, {circle.cy:.2f}) px, radius {circle.r:.2f} px; angle from the view axis "
                f"{theta.min():.1f} .. {theta.max():.1f} deg")
     if intensities is not None:
-        summary += (f"; relative intensities {intensities.min():.3f} .. {intensities.max():.3f}\n"
+        model = ("Lambertian" if roughness == 0 else
+                 f"Oren-Nayar roughness {roughness:g} rad{'' if args.matte_roughness is not None else ', fitted'}")
+        summary += (f"; relative intensities {intensities.min():.3f} .. {intensities.max():.3f} "
+                    f"(matte sphere: {model})\n"
                     f"  check: photometric stereo on the matte sphere gives normals {check['mean']:.2f} deg "
                     f"(median {check['median']:.2f}) from the sphere's own; with equal intensities "
                     f"{check['equal_intensities_mean']:.2f} (median {check['equal_intensities_median']:.2f})")

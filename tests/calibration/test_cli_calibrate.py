@@ -51,6 +51,20 @@ def test_lights_with_matte_intensities(tmp_path, capsys, realdata):
                  "--matte-mask", gray / "gray.mask.png", "--out", tmp_path / "c.json")
     assert len(r["intensities"]) == 4 and abs(np.mean(r["intensities"]) - 1) < 1e-9
     assert 0 < r["matte_check_deg"]["median"] <= r["matte_check_deg"]["mean"] < 20
+    assert 0 < r["matte_roughness"] < 0.5, "the grey sphere is fitted as rougher than Lambertian"
+    assert load_calibration(tmp_path / "c.json").light_intensities.tolist() == r["intensities"]
+    lambertian = run_json(capsys, "calibrate", "lights", *[chrome / f"chrome.{i}.png" for i in range(4)],
+                          "--sphere-mask", chrome / "chrome.mask.png", "--matte",
+                          *[gray / f"gray.{i}.png" for i in range(4)], "--matte-mask", gray / "gray.mask.png",
+                          "--matte-roughness", "0", "--out", tmp_path / "l.json")
+    assert lambertian["matte_roughness"] == 0 and lambertian["intensities"] != r["intensities"]
+    for bad, match in ((("--matte-roughness", "-0.1", "--matte", *[gray / f"gray.{i}.png" for i in range(4)],
+                         "--matte-mask", gray / "gray.mask.png"), "between 0"),
+                       (("--matte-roughness", "0.2"), "needs --matte")):
+        assert_one_line_error(capsys, "calibrate", "lights", *[chrome / f"chrome.{i}.png" for i in range(4)],
+                              "--sphere-mask", chrome / "chrome.mask.png", *bad, "--out", tmp_path / "x.json",
+                              match=match)
+    assert not (tmp_path / "x.json").exists()
 
 
 def test_bad_input_exits_2_with_one_line(tmp_path, capsys, realdata):

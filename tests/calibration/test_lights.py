@@ -13,6 +13,8 @@ from calibration.lights import (
     fit_sphere_mask,
     highlight_position,
     light_intensities,
+    matte_roughness,
+    matte_shading,
     matte_sphere_check,
     mirror_directions,
     nearest_point_to_rays,
@@ -27,6 +29,13 @@ PS_TOLERANCE = 1e-9
 #: arccos near 1 turns rounding (1e-16) into ~1e-6 degrees
 SYNTHETIC_NORMAL_DEG = 1e-4
 INTENSITY_TOLERANCE = 1e-9
+#: the vectorized Oren-Nayar fit against scipy's per pixel, both run to convergence (degrees)
+ROUGH_AGREEMENT_DEG = 1e-4
+#: noise-free rough sphere: normals recovered to this (degrees), and the Lambertian fit at least this far off
+ROUGH_RECOVERY_DEG = 1e-3
+LAMBERTIAN_ON_ROUGH_MIN_DEG = 1.0
+#: with 2% noise: the share of pixels where both fits agree, and the largest difference of their mean errors
+NOISY_AGREEMENT_FRACTION, NOISY_MEAN_ERROR_DEG = 0.95, 0.05
 SUPERSAMPLE = 8
 
 
@@ -99,6 +108,53 @@ def test_photometric_stereo_matches_reference_and_recovers_a_lambertian_sphere(r
     b = photometric_stereo_reference(noisy, dirs, m, low=0.2, high=0.9)
     np.testing.assert_allclose(a[0], b[0], atol=PS_TOLERANCE, equal_nan=True)
     assert np.isnan(a[0][~m]).all() and np.isfinite(a[0][m]).any() and np.isnan(a[0][m]).any()
+
+
+def test_matte_shading_is_oren_nayar_and_lambertian_without_roughness(rng):
+    normals = _random_lights(rng, 50)
+    dirs = _random_lights(rng, 7)
+    np.testing.assert_allclose(matte_shading(normals, dirs), np.clip(normals @ dirs.T, 0, None), atol=1e-15)
+    sigma = 0.35
+    a, b = 1 - 0.5 * sigma ** 2 / (sigma ** 2 + 0.33), 0.45 * sigma ** 2 / (sigma ** 2 + 0.09)
+    got = matte_shading(normals, dirs, sigma)
+    for i, n in enumerate(normals):  # the textbook form, with angles
+        tv = np.arccos(n[2])
+        for j, l in enumerate(dirs):
+            tl = np.arccos(np.clip(n @ l, -1, 1))
+            pv, pl = np.array([0, 0, 1.0]) - n * n[2], l - n * (n @ l)
+            cos_phi = pv @ pl / (np.linalg.norm(pv) * np.linalg.norm(pl))
+            want = max(n @ l, 0) * (a + b * max(0, cos_phi) * np.sin(max(tv, tl)) * np.tan(min(tv, tl)))
+            assert got[i, j] == pytest.approx(want, abs=1e-12)
+
+
+def test_rough_sphere_roughness_intensities_and_photometric_stereo(rng):
+    circle = Circle(14.0, 13.0, 12.0)
+    normals, inside = sphere_normals(circle, (28, 29))
+    lights = _random_lights(rng, 8)
+    intensities = rng.uniform(0.5, 1.5, size=8)
+    sigma = 0.3
+    shading = np.moveaxis(matte_shading(normals, lights, sigma), -1, 0)
+    images = np.where(inside, 0.6 * intensities[:, None, None] * shading, 0.0)
+    found, rms = matte_roughness(images, lights, circle, low=1e-3, high=2.0)
+    assert found == sigma and rms[sigma] < 1e-12 < rms[0.0]
+    got = light_intensities(images, lights, circle, low=1e-3, high=2.0, roughness=sigma)
+    np.testing.assert_allclose(got, intensities / intensities.mean(), rtol=INTENSITY_TOLERANCE)
+    fast = photometric_stereo(images, lights, inside, got, low=1e-3, high=2.0, roughness=sigma)
+    ref = photometric_stereo_reference(images, lights, inside, got, low=1e-3, high=2.0, roughness=sigma)
+    solved = np.isfinite(fast[0][..., 0])
+    assert np.array_equal(solved, np.isfinite(ref[0][..., 0])) and solved[inside].mean() > 0.8
+    assert np.max(angular_error_deg(fast[0], ref[0])[solved]) < ROUGH_AGREEMENT_DEG
+    assert np.max(angular_error_deg(fast[0], normals)[solved]) < ROUGH_RECOVERY_DEG
+    lambertian = photometric_stereo(images, lights, inside, got, low=1e-3, high=2.0)
+    assert np.mean(angular_error_deg(lambertian[0], normals)[solved]) > LAMBERTIAN_ON_ROUGH_MIN_DEG
+    # noisy values: the model's kinks (n.l = 0, n.l = n.v) give some pixels two local minima, so the two
+    # methods agree almost everywhere, and equally well overall
+    noisy = images * (1 + 0.02 * rng.standard_normal(images.shape))
+    a = photometric_stereo(noisy, lights, inside, got, low=1e-3, high=2.0, roughness=sigma)
+    b = photometric_stereo_reference(noisy, lights, inside, got, low=1e-3, high=2.0, roughness=sigma)
+    assert np.mean(angular_error_deg(a[0], b[0])[solved] < ROUGH_AGREEMENT_DEG) > NOISY_AGREEMENT_FRACTION
+    errors = [np.mean(angular_error_deg(x[0], normals)[solved]) for x in (a, b)]
+    assert abs(errors[0] - errors[1]) < NOISY_MEAN_ERROR_DEG
 
 
 def test_rays_and_dome_directions(rng):
@@ -184,3 +240,13 @@ def test_real_spheres_photometric_stereo(realdata):
     assert ours["mean"] < naive["equal_intensities_mean"] and ours["median"] < naive["equal_intensities_median"]
     assert ours["equal_intensities_mean"] <= naive["equal_intensities_mean"]
     assert ours["equal_intensities_median"] <= naive["equal_intensities_median"]
+    # the grey sphere is rougher than Lambertian: fitted from its own shape, the model explains it better
+    roughness, rms = matte_roughness(images, lights, gray_circle, sel)
+    rough = matte_sphere_check(images, lights, gray_circle, sel,
+                               light_intensities(images, lights, gray_circle, sel, roughness=roughness), roughness)
+    print(f"grey sphere: Oren-Nayar roughness {roughness} (log RMS {rms[roughness]:.4f}, Lambertian {rms[0.0]:.4f});"
+          f" normals {rough['mean']:.2f} / {rough['median']:.2f} deg (mean / median), Lambertian {ours['mean']:.2f}"
+          f" / {ours['median']:.2f}, naive {naive['equal_intensities_mean']:.2f} / "
+          f"{naive['equal_intensities_median']:.2f}")
+    assert 0 < roughness < 0.5 and rms[roughness] < rms[0.0]
+    assert rough["mean"] < ours["mean"] and rough["median"] < ours["median"]
