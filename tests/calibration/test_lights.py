@@ -85,14 +85,19 @@ def test_reflection_orthographic_and_perspective(rng):
     np.testing.assert_allclose(np.linalg.norm(short, axis=1), 1.0, atol=1e-12)
 
 
-def test_photometric_stereo_matches_reference_and_recovers_a_lambertian_sphere(rng):
-    circle = Circle(30.0, 25.0, 20.0)
-    normals, inside = sphere_normals(circle, (52, 61))
+def _sphere_photos(rng, circle, shape, albedo, roughness=0.0):
+    """A matte sphere under 8 random lights of random intensities: (images, lights, intensities, normals, inside)."""
+    normals, inside = sphere_normals(circle, shape)
     lights = _random_lights(rng, 8)
     intensities = rng.uniform(0.5, 1.5, size=8)
-    albedo = 0.7
-    images = albedo * intensities[:, None, None] * np.clip(np.einsum("hwc,nc->nhw", normals, lights), 0, None)
-    images = np.where(inside, images, 0.0)
+    shading = np.moveaxis(matte_shading(normals, lights, roughness), -1, 0)
+    images = np.where(inside, albedo * intensities[:, None, None] * shading, 0.0)
+    return images, lights, intensities, normals, inside
+
+
+def test_photometric_stereo_matches_reference_and_recovers_a_lambertian_sphere(rng):
+    circle = Circle(30.0, 25.0, 20.0)
+    images, lights, intensities, normals, inside = _sphere_photos(rng, circle, (52, 61), 0.7)
     fast = photometric_stereo(images, lights, inside, intensities, low=1e-3, high=2.0)
     ref = photometric_stereo_reference(images, lights, inside, intensities, low=1e-3, high=2.0)
     np.testing.assert_allclose(fast[0], ref[0], atol=PS_TOLERANCE, equal_nan=True)
@@ -128,13 +133,8 @@ def test_matte_shading_is_oren_nayar_and_lambertian_without_roughness(rng):
 
 
 def test_rough_sphere_roughness_intensities_and_photometric_stereo(rng):
-    circle = Circle(14.0, 13.0, 12.0)
-    normals, inside = sphere_normals(circle, (28, 29))
-    lights = _random_lights(rng, 8)
-    intensities = rng.uniform(0.5, 1.5, size=8)
-    sigma = 0.3
-    shading = np.moveaxis(matte_shading(normals, lights, sigma), -1, 0)
-    images = np.where(inside, 0.6 * intensities[:, None, None] * shading, 0.0)
+    circle, sigma = Circle(14.0, 13.0, 12.0), 0.3
+    images, lights, intensities, normals, inside = _sphere_photos(rng, circle, (28, 29), 0.6, sigma)
     found, rms = matte_roughness(images, lights, circle, low=1e-3, high=2.0)
     assert found == sigma and rms[sigma] < 1e-12 < rms[0.0]
     got = light_intensities(images, lights, circle, low=1e-3, high=2.0, roughness=sigma)
