@@ -331,20 +331,27 @@ def _ps_outputs(g, mask):
     return normals, out_albedo
 
 
-def _matte_inputs(images, directions, circle, mask, low, high):
+def _matte_inputs(images, directions, circle, mask, low, high, names):
     """Images (n, H, W), directions (n, 3) and the usable pixels (n, H, W) bool of a matte sphere per light:
     inside its outline (and `mask`), n.l >= `INTENSITY_MIN_COS` (grazing light and shadow edges left out)
-    and the value in [low, high]. DataError naming the light if fewer than 10 pixels are left."""
+    and the value in [low, high]. DataError naming the image (`names[j]`, default 'light j') if fewer than
+    10 pixels are left, or if the sizes differ."""
     images = np.asarray(images, dtype=np.float64)
     ls = np.asarray(directions, dtype=np.float64)
+    names = names or [f"light {j}" for j in range(len(images))]
+    if images.ndim != 3 or ls.shape != (len(images), 3):
+        raise DataError(f"matte sphere: need images (n, H, W) and directions (n, 3), got {images.shape}, {ls.shape}")
     normals, inside = sphere_normals(circle, images.shape[1:])
     if mask is not None:
+        if np.shape(mask) != images.shape[1:]:
+            raise DataError(f"{names[0]}: image size {images.shape[:0:-1]} differs from the matte sphere mask's "
+                            f"{np.shape(mask)[::-1]}")
         inside &= np.asarray(mask, dtype=bool)
     lit = np.einsum("hwc,nc->nhw", normals, ls) >= INTENSITY_MIN_COS
     usable = inside & lit & (images >= low) & (images <= high)
     for j, count in enumerate(usable.sum(axis=(1, 2))):
         if count < 10:
-            raise DataError(f"light {j}: fewer than 10 usable pixels on the matte sphere to measure its intensity")
+            raise DataError(f"{names[j]}: fewer than 10 usable pixels on the matte sphere to measure its intensity")
     return images, ls, usable
 
 
@@ -354,29 +361,31 @@ def _value_over_shading(images, ls, usable, normals, roughness):
             for img, l, sel in zip(images, ls, usable)]
 
 
-def light_intensities(images, directions, circle, mask=None, low=PS_LOW, high=PS_HIGH, roughness=0.0):
+def light_intensities(images, directions, circle, mask=None, low=PS_LOW, high=PS_HIGH, roughness=0.0, names=None):
     """Relative intensities (n,), mean 1, from a matte sphere lit by each light in turn.
 
     images : (n, H, W) linear; directions : (n, 3); circle : the sphere's outline; roughness : the
-    sphere's Oren-Nayar roughness (0 = Lambertian; `matte_roughness` fits it). Per light, the median over
-    lit pixels of value / shading with the sphere's own normals: the albedo cancels between lights.
+    sphere's Oren-Nayar roughness (0 = Lambertian; `matte_roughness` fits it); names : the images' names
+    for error messages. Per light, the median over lit pixels of value / shading with the sphere's own
+    normals: the albedo cancels between lights.
     """
-    images, ls, usable = _matte_inputs(images, directions, circle, mask, low, high)
+    images, ls, usable = _matte_inputs(images, directions, circle, mask, low, high, names)
     normals = sphere_normals(circle, images.shape[1:])[0]
     out = np.array([np.median(r) for r in _value_over_shading(images, ls, usable, normals, roughness)])
     return out / out.mean()
 
 
-def matte_roughness(images, directions, circle, mask=None, low=PS_LOW, high=PS_HIGH, grid=ROUGHNESS_GRID):
+def matte_roughness(images, directions, circle, mask=None, low=PS_LOW, high=PS_HIGH, grid=ROUGHNESS_GRID,
+                    names=None):
     """The Oren-Nayar roughness of a matte reference sphere that best explains its photos, from its own shape.
 
     images : (n, H, W) linear, one per light; directions : (n, 3); circle : the sphere's outline.
     For each roughness of `grid`, the log of value / shading over the pixels `light_intensities` uses,
     minus its median per light (the light's intensity); the roughness with the smallest RMS of that
     remainder (the sphere's normals are known, so this fits one number per sphere, as the intensities
-    are fitted). Returns (roughness, {roughness: RMS}).
+    are fitted); names as for `light_intensities`. Returns (roughness, {roughness: RMS}).
     """
-    images, ls, usable = _matte_inputs(images, directions, circle, mask, low, high)
+    images, ls, usable = _matte_inputs(images, directions, circle, mask, low, high, names)
     normals = sphere_normals(circle, images.shape[1:])[0]
     rms = {}
     for sigma in grid:

@@ -281,17 +281,23 @@ def _lights(args):
         if args.matte_roughness is not None and not 0 <= args.matte_roughness <= 1:
             raise InputError(f"--matte-roughness must be between 0 (Lambertian) and 1 radian, "
                              f"got {args.matte_roughness:g}")
-        matte = [_read(f, gray=True) for f in _image_files(args.matte)]
-        if len(matte) != len(files):
-            raise InputError(f"{len(matte)} matte-sphere photos for {len(files)} lights; give one per light")
+        matte_files = _image_files(args.matte)
+        if len(matte_files) != len(files):
+            raise InputError(f"{len(matte_files)} matte-sphere photos for {len(files)} lights; give one per light")
         matte_mask = _read(args.matte_mask, gray=True)
+        matte = [_read(f, gray=True) for f in matte_files]
+        for f, img in zip(matte_files, matte):
+            if img.shape != matte_mask.shape:
+                raise InputError(f"{f.name}: image size {img.shape[1]}x{img.shape[0]} differs from the matte mask's "
+                                 f"{matte_mask.shape[1]}x{matte_mask.shape[0]}")
         matte_circle = lights.fit_sphere_mask(matte_mask)
         matte_inside = matte_mask >= lights.MASK_LEVEL * matte_mask.max()
-        matte = np.stack(matte)
+        matte, names = np.stack(matte), [f.name for f in matte_files]
         roughness = args.matte_roughness
         if roughness is None:
-            roughness = lights.matte_roughness(matte, directions, matte_circle, matte_inside)[0]
-        intensities = lights.light_intensities(matte, directions, matte_circle, matte_inside, roughness=roughness)
+            roughness = lights.matte_roughness(matte, directions, matte_circle, matte_inside, names=names)[0]
+        intensities = lights.light_intensities(matte, directions, matte_circle, matte_inside, roughness=roughness,
+                                               names=names)
         check = lights.matte_sphere_check(matte, directions, matte_circle, matte_inside, intensities, roughness)
     section = {
         "frame": "camera: x right, y up, z towards the camera",

@@ -58,9 +58,17 @@ def test_lights_with_matte_intensities(tmp_path, capsys, realdata):
                           *[gray / f"gray.{i}.png" for i in range(4)], "--matte-mask", gray / "gray.mask.png",
                           "--matte-roughness", "0", "--out", tmp_path / "l.json")
     assert lambertian["matte_roughness"] == 0 and lambertian["intensities"] != r["intensities"]
+    small, black = tmp_path / "small.png", tmp_path / "black.png"
+    cv2.imwrite(str(small), np.zeros((100, 100), np.uint8))
+    cv2.imwrite(str(black), np.zeros((340, 512), np.uint8))
+    greys = [gray / f"gray.{i}.png" for i in range(1, 4)]
     for bad, match in ((("--matte-roughness", "-0.1", "--matte", *[gray / f"gray.{i}.png" for i in range(4)],
                          "--matte-mask", gray / "gray.mask.png"), "between 0"),
-                       (("--matte-roughness", "0.2"), "needs --matte")):
+                       (("--matte-roughness", "0.2"), "needs --matte"),
+                       (("--matte", small, *greys, "--matte-mask", gray / "gray.mask.png"),
+                        "small.png: image size 100x100 differs from the matte mask's 512x340"),
+                       (("--matte", black, *greys, "--matte-mask", gray / "gray.mask.png"),
+                        "black.png: fewer than 10 usable pixels")):
         assert_one_line_error(capsys, "calibrate", "lights", *[chrome / f"chrome.{i}.png" for i in range(4)],
                               "--sphere-mask", chrome / "chrome.mask.png", *bad, "--out", tmp_path / "x.json",
                               match=match)
