@@ -11,6 +11,7 @@ region or tile; `to_dask` gives a lazy array for bigger computations.
 """
 
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,6 +28,9 @@ __all__ = [
     "Measurement",
     "MeasurementWriter",
     "open_group_checked",
+    "check_chunks_present",
+    "EVERY_CHUNK_STORED",
+    "STORE_EVERY_CHUNK",
     "check_radiance",
     "tiles",
 ]
@@ -143,10 +147,30 @@ def open_group_checked(path, expected_format, known_version, what):
     return group
 
 
-class Measurement:
-    """Read access to a measurement store; everything is read lazily from disk."""
+#: Group attribute of stores written with every chunk on disk (also chunks equal to the fill value), so
+#: that a missing chunk means a damaged or incomplete copy rather than zeros.
+EVERY_CHUNK_STORED = "every_chunk_stored"
+#: zarr array configuration of such stores.
+STORE_EVERY_CHUNK = {"write_empty_chunks": True}
 
-    def __init__(self, path):
+
+def check_chunks_present(array, name, attrs, path):
+    """Raise `FormatError` if a store that stores every chunk (`EVERY_CHUNK_STORED`) lacks some of `array`'s:
+    zarr would read them as the fill value, i.e. silently as zeros. Counts the chunk files under
+    PATH/NAME/c (zarr v3's default chunk keys): about 0.1 s per 10,000 chunks."""
+    if not attrs.get(EVERY_CHUNK_STORED):
+        return
+    stored = sum(len(files) for _, _, files in os.walk(Path(path) / name / "c"))
+    if stored < array.nchunks:
+        raise FormatError(f"{path}: {array.nchunks - stored} of {array.nchunks} chunks of '{name}' are missing; "
+                          f"the store is damaged or an incomplete copy")
+
+
+class Measurement:
+    """Read access to a measurement store; everything is read lazily from disk. `check_chunks`: verify at
+    open that no chunk file is missing (`check_chunks_present`); workers reopening a checked store skip it."""
+
+    def __init__(self, path, check_chunks=True):
         self.path = Path(path)
         group = open_group_checked(self.path, MEASUREMENT_FORMAT, MEASUREMENT_VERSION, "btfdome measurement")
         try:
@@ -156,6 +180,8 @@ class Measurement:
         except KeyError as e:
             raise FormatError(f"{self.path}: measurement is missing the array {e}") from None
         self.attrs = dict(group.attrs)
+        if check_chunks:
+            check_chunks_present(self.radiance, "radiance", self.attrs, self.path)
         shape = self.radiance.shape
         if len(shape) != 5 or shape[4] != 3 or shape[:2] != (len(self.view_dirs), len(self.light_dirs)):
             raise FormatError(
@@ -226,6 +252,7 @@ class MeasurementWriter:
         self._attrs = {
             "format": MEASUREMENT_FORMAT,
             "format_version": MEASUREMENT_VERSION,
+            EVERY_CHUNK_STORED: True,
             "size": [height, width],
             "texel_pitch_mm": float(texel_pitch_mm),
             "color_space": color_space,
@@ -240,7 +267,7 @@ class MeasurementWriter:
         group = zarr.open_group(str(tmp), mode="w")
         self.radiance = group.create_array(
             "radiance", shape=self.shape, dtype="float32",
-            chunks=(1, 1) + self._tile + (3,), fill_value=0.0,
+            chunks=(1, 1) + self._tile + (3,), fill_value=0.0, config=STORE_EVERY_CHUNK,
         )
         group.create_array("view_dirs", data=self.view_dirs)
         group.create_array("light_dirs", data=self.light_dirs)

@@ -13,16 +13,33 @@ from pathlib import Path
 
 from acquisition.errors import InputError
 
-__all__ = ["atomic_output", "check_output_path"]
+__all__ = ["atomic_output", "check_output_path", "OUTPUT_MARKERS"]
+
+
+#: Files at the top of a folder that mark it as something btfdome wrote (a zarr store: a measurement or a
+#: compressed BTF; a constraint set; a folder of simulated photos), so that --overwrite may replace it.
+OUTPUT_MARKERS = ("zarr.json", "constraints.json", "photos.json")
 
 
 def check_output_path(path, overwrite=False):
-    """Raise `InputError` unless `path` may be written (parent exists, not there or `overwrite`)."""
+    """Raise `InputError` unless `path` may be written (parent exists, not there or `overwrite`).
+
+    Never the current folder or one above it; with `overwrite`, an existing folder is replaced only when
+    it is empty or something btfdome wrote (`OUTPUT_MARKERS`), never a folder of other files.
+    """
     path = Path(path)
+    resolved = path.resolve()
+    if path.name in ("", ".", "..") or Path.cwd().resolve().is_relative_to(resolved):
+        raise InputError(f"cannot write {path}: it is the current folder or one above it; name a new output")
     if not path.parent.is_dir():
         raise InputError(f"cannot write {path}: folder {path.parent} does not exist; create it first")
-    if path.exists() and not overwrite:
-        raise InputError(f"{path} already exists; choose another output or pass --overwrite")
+    if path.exists() or path.is_symlink():
+        if not overwrite:
+            raise InputError(f"{path} already exists; choose another output or pass --overwrite")
+        if path.is_dir() and not path.is_symlink() and any(path.iterdir()) and \
+                not any((path / marker).is_file() for marker in OUTPUT_MARKERS):
+            raise InputError(f"{path} is a folder that btfdome did not write; --overwrite replaces only an earlier "
+                             f"output: move the folder away or choose another output")
     return path
 
 

@@ -7,7 +7,10 @@ line on stderr when the input is wrong.
 
 import argparse
 import json
+import signal
 import sys
+import threading
+import traceback
 
 from acquisition import __version__
 from acquisition.errors import BtfdomeError, InputError
@@ -17,6 +20,8 @@ from acquisition.jsonable import jsonable
 __all__ = ["main", "build_parser", "run_command"]
 
 EXIT_OK, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 2, 130
+#: Libraries that read and write the zarr stores: an exception raised inside them means a damaged store.
+_STORE_LIBRARIES = ("zarr", "numcodecs")
 
 
 class _UsageError(Exception):
@@ -68,19 +73,53 @@ def main(argv=None):
     if args.command is None:
         parser.print_help(sys.stderr)
         return EXIT_BAD_INPUT
+    previous = signal.signal(signal.SIGTERM, _terminate) if _main_thread() else None
     try:
         result, summary = args.run(args)
     except BtfdomeError as e:
-        print(f"btfdome {args.command}: error: {e}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return _fail(args, e)
     except KeyboardInterrupt:
         print(f"btfdome {args.command}: interrupted; no partial output was left behind", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except OSError as e:  # the file system's word: no space, no permission, a path that cannot be made
+        where = f": {e.filename}" + (f" -> {e.filename2}" if e.filename2 else "") if e.filename else ""
+        return _fail(args, f"{e.strerror or e}{where}")
+    except MemoryError:
+        return _fail(args, "not enough memory for this input; give a smaller size or region, or use a machine "
+                           "with more memory")
+    except Exception as e:
+        if not _raised_in(e, _STORE_LIBRARIES):
+            raise
+        return _fail(args, f"a data store could not be read, it is damaged or incomplete "
+                           f"({type(e).__name__}: {str(e).splitlines()[0] if str(e) else 'no message'})")
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
     if args.json:
         print(json.dumps(jsonable(result)))
     else:
         print(summary)
     return EXIT_OK
+
+
+def _fail(args, message):
+    print(f"btfdome {args.command}: error: {message}", file=sys.stderr)
+    return EXIT_BAD_INPUT
+
+
+def _terminate(signum, frame):
+    """SIGTERM (a scheduler or `kill`) ends a command as Ctrl-C does: partial outputs are removed."""
+    raise KeyboardInterrupt
+
+
+def _main_thread():
+    return threading.current_thread() is threading.main_thread()
+
+
+def _raised_in(exc, packages):
+    """Whether `exc` was raised inside one of `packages` (a frame of its traceback lies in their folders)."""
+    return any(set(frame.filename.replace("\\", "/").split("/")[:-1]) & set(packages)
+               for frame in traceback.extract_tb(exc.__traceback__))
 
 
 if __name__ == "__main__":

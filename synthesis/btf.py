@@ -18,9 +18,12 @@ import zarr
 
 from acquisition.errors import FormatError, InputError
 from acquisition.measurement import (
+    EVERY_CHUNK_STORED,
     MEASUREMENT_FORMAT,
+    STORE_EVERY_CHUNK,
     Measurement,
     Region,
+    check_chunks_present,
     open_group_checked,
     tiles,
 )
@@ -39,9 +42,10 @@ def from_log(log_values, eps):
 
 
 class CompressedBTF:
-    """Read access to a compressed BTF store; U is small and held in memory, SV is read lazily."""
+    """Read access to a compressed BTF store; U is small and held in memory, SV is read lazily.
+    `check_chunks`: verify at open that no chunk file is missing, as `Measurement`."""
 
-    def __init__(self, path):
+    def __init__(self, path, check_chunks=True):
         self.path = Path(path)
         group = open_group_checked(self.path, BTF_FORMAT, BTF_VERSION, "btfdome compressed BTF")
         try:
@@ -52,9 +56,13 @@ class CompressedBTF:
         except KeyError as e:
             raise FormatError(f"{self.path}: compressed BTF is missing the array {e}") from None
         self.attrs = dict(group.attrs)
-        if "eps" not in self.attrs:
-            raise FormatError(f"{self.path}: compressed BTF has no 'eps' attribute")
-        self.eps = float(self.attrs["eps"])
+        eps = self.attrs.get("eps")
+        if isinstance(eps, bool) or not isinstance(eps, (int, float)) or not 0 < eps < np.inf:
+            raise FormatError(f"{self.path}: compressed BTF has no valid 'eps' attribute (a positive number), "
+                              f"found {eps!r}")
+        self.eps = float(eps)
+        for name in ("U", "SV") if check_chunks else ():
+            check_chunks_present(group[name], name, self.attrs, self.path)
         nv, nl, c, k = self.U.shape
         if c != 3 or (nv, nl) != (len(self.view_dirs), len(self.light_dirs)) or self.SV.shape[0] != k:
             raise FormatError(
@@ -119,6 +127,7 @@ class BTFWriter:
         self._attrs = {
             "format": BTF_FORMAT,
             "format_version": BTF_VERSION,
+            EVERY_CHUNK_STORED: True,
             "eps": float(eps),
             "size": list(self.size),
             "components": int(self.U.shape[3]),
@@ -135,11 +144,12 @@ class BTFWriter:
     def __enter__(self):
         tmp = self._atomic.__enter__()
         group = zarr.open_group(str(tmp), mode="w")
-        group.create_array("U", data=self.U)
+        group.create_array("U", data=self.U, config=STORE_EVERY_CHUNK)
         group.create_array("view_dirs", data=self._dirs[0])
         group.create_array("light_dirs", data=self._dirs[1])
         self.SV = group.create_array("SV", shape=(self.U.shape[3],) + self.size, dtype="float32",
-                                     chunks=(self.U.shape[3],) + self._tile, fill_value=0.0)
+                                     chunks=(self.U.shape[3],) + self._tile, fill_value=0.0,
+                                     config=STORE_EVERY_CHUNK)
         self._group = group
         return self
 

@@ -18,13 +18,14 @@ per-tile results are summed in tile order either way.
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 
 from acquisition import __version__
 from acquisition.errors import DataError, InputError
-from acquisition.measurement import Region, check_radiance
+from acquisition.measurement import Measurement, Region, check_radiance
 from acquisition.progress import progress_bar
 from synthesis.btf import BTFWriter
 from synthesis.distributed import ordered_map
@@ -34,6 +35,8 @@ __all__ = ["compress", "log_matrix", "choose_eps", "exact_svd", "METHODS", "EPS_
 METHODS = ("auto", "exact", "randomized")
 #: eps of the range reduction, relative to the mean radiance of the measurement.
 EPS_RELATIVE = 1e-3
+#: Largest eps a user may give, in units of the automatic one (i.e. the data's mean radiance).
+MAX_EPS_RELATIVE = 1.0 / EPS_RELATIVE
 #: Images sampled to estimate the mean radiance for eps.
 EPS_SAMPLE_IMAGES = 16
 #: Largest matrix (bytes, float32) that `auto` compresses with the in-memory exact SVD.
@@ -137,8 +140,9 @@ class _TileStream:
         self.passes += 1
         bar = dict(total=len(self.tiles), desc=desc, enabled=self.progress, unit="tile")
         if self.client is not None:
-            # Workers get the source's class and absolute path, never its data.
-            opener, path = type(self.source), str(Path(self.source.path).resolve())
+            # Workers get the source's class and absolute path, never its data (this side checked its chunks).
+            opener = partial(Measurement, check_chunks=False) if type(self.source) is Measurement else type(self.source)
+            path = str(Path(self.source.path).resolve())
             items = [(opener, path, self.eps, fn, i, t) for i, t in enumerate(self.tiles)]
             yield from progress_bar(ordered_map(self.client, _remote_tile, items, shared), **bar)
             return
@@ -188,10 +192,12 @@ def compress(measurement, out, *, components=64, region=None, method="auto", eps
     if not 1 <= components <= limit:
         raise InputError(f"--components {components} is not possible here: use 1 to {limit} "
                          f"(rows {n_rows} = views x lights x 3, texels {n_cols})")
+    auto_eps = choose_eps(measurement, region)
     if eps is None:
-        eps = choose_eps(measurement, region)
-    elif not eps > 0:
-        raise InputError(f"eps must be positive, got {eps}")
+        eps = auto_eps
+    elif not 0 < eps <= auto_eps * MAX_EPS_RELATIVE:
+        raise InputError(f"--eps must be positive and at most {auto_eps * MAX_EPS_RELATIVE:.3g} (the mean radiance "
+                         f"of the data: above it log(value + eps) flattens the data), got {eps}")
     if method == "auto":
         method = "exact" if n_rows * n_cols * 4 <= EXACT_MAX_BYTES else "randomized"
     workers = workers or min(2, os.cpu_count() or 1)

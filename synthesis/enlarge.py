@@ -68,6 +68,9 @@ ILL_CONDITIONED = 100.0
 #: The blend's default: soft constraints with this noise (log radiance); 0 is the paper's exact constraint.
 #: Soft 0.1 beat the exact blend in every row of the enlargement benchmark (docs/benchmarks.md).
 DEFAULT_BLEND_NOISE = 0.1
+#: Bounds on the weights (beyond them float32 arithmetic overflows; nothing useful lies there): lambda
+#: (20000 by default), alpha and beta (their ratio is what matters), the photos' noise in log radiance.
+MAX_LAMBDA, MAX_BLEND_WEIGHT, MAX_BLEND_NOISE = 1e9, 1e6, 100.0
 #: A result texel with an eigen-texture component beyond the sample's range [min, max] by more than this
 #: times the range's width has left the sample's appearance (e.g. an exact blend amplifying photo noise).
 OUTSIDE_RANGE_FACTOR = 1.0
@@ -143,10 +146,13 @@ def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, 
     if any(not 2 <= p < patch for p in refine_patches) or list(refine_patches) != sorted(refine_patches, reverse=True):
         raise InputError(f"--refine-patches must be decreasing sizes from below --patch ({patch}) down to 2, "
                          f"got {','.join(map(str, refine_patches)) or 'none'}")
-    if (not lambda_ >= 0 or patch < 2 or max_rounds < 1 or not tolerance > 0 or not (alpha > 0 and beta >= 0)
-            or not 0 <= blend_rcond < 1 or not blend_noise >= 0):
-        raise InputError("need --lambda >= 0, --patch >= 2, at least one round, a positive tolerance, "
-                         "--alpha > 0, --beta >= 0, 0 <= --blend-rcond < 1 and --blend-noise >= 0")
+    if (not 0 <= lambda_ <= MAX_LAMBDA or patch < 2 or max_rounds < 1 or not 0 < tolerance < np.inf
+            or not (0 < alpha <= MAX_BLEND_WEIGHT and 0 <= beta <= MAX_BLEND_WEIGHT)
+            or not 0 <= blend_rcond < 1 or not 0 <= blend_noise <= MAX_BLEND_NOISE):
+        raise InputError(f"need 0 <= --lambda <= {MAX_LAMBDA:g}, --patch >= 2, at least one round, a positive "
+                         f"finite tolerance, 0 < --alpha <= {MAX_BLEND_WEIGHT:g}, 0 <= --beta <= "
+                         f"{MAX_BLEND_WEIGHT:g}, 0 <= --blend-rcond < 1 and 0 <= --blend-noise <= "
+                         f"{MAX_BLEND_NOISE:g}")
     _check_geometry((btf.height, btf.width), size, sample_at, cset.size)
     nearest, backend_name = backend_nearest(backend)
     model = ConstraintModel(btf.U, btf.view_dirs, btf.light_dirs, btf.eps, cset, operator)

@@ -63,6 +63,17 @@ def positive_int(text):
     return value
 
 
+def seed(text):
+    """argparse type of a random seed: a whole number >= 0 (numpy's generators refuse negative seeds)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"seed '{text}' is not a whole number") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"seed {value} must be 0 or more")
+    return value
+
+
 def add_output(parser, help_text):
     parser.add_argument("--out", required=True, help=help_text)
     parser.add_argument("--overwrite", action="store_true", help="replace an existing output (only once complete)")

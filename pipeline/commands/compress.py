@@ -1,5 +1,5 @@
 from acquisition.measurement import Measurement
-from pipeline.commands.common import add_output, positive_int, region_type
+from pipeline.commands.common import add_output, positive_int, region_type, seed
 from synthesis.compress import METHODS, compress
 from synthesis.distributed import connect
 
@@ -20,7 +20,7 @@ def add_arguments(p):
     p.add_argument("--method", choices=METHODS, default="auto",
                    help="exact (in memory) or randomized (streaming); auto picks by size")
     p.add_argument("--eps", type=float, help="eps of log(value + eps) (default: 1e-3 x mean radiance)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the randomized SVD (default 0)")
+    p.add_argument("--seed", type=seed, default=0, help="seed of the randomized SVD (default 0)")
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="dask.distributed scheduler to run on (default: local threads)")
     add_output(p, "compressed BTF store to write (zarr folder)")

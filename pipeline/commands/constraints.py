@@ -1,5 +1,5 @@
 from acquisition.measurement import Measurement
-from pipeline.commands.common import add_output
+from pipeline.commands.common import add_output, seed
 from synthesis.constraints import EXTRACT_KINDS, extract_constraints, write_constraint_set
 
 HELP = "extract an ideal constraint set from a full measurement of the large sample (as the paper's experiments)"
@@ -15,7 +15,7 @@ mean (mean over all lights at the top view, the paper's Eq. 10)."""
 def add_arguments(p):
     p.add_argument("measurement", help="measurement of the whole large sample (zarr folder)")
     p.add_argument("--kind", required=True, choices=EXTRACT_KINDS, help="which constraint set")
-    p.add_argument("--seed", type=int, default=0, help="seed for the random pairs (default 0)")
+    p.add_argument("--seed", type=seed, default=0, help="seed for the random pairs (default 0)")
     add_output(p, "constraint-set folder to write")
 
 

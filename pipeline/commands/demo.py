@@ -1,3 +1,4 @@
+from pipeline.commands.common import seed
 from pipeline.demo import DEFAULT_DEMO_SIZE, DEMO_SIZES, run_demo
 from simulators.materials import FAMILIES
 
@@ -21,7 +22,7 @@ def add_arguments(p):
     p.add_argument("--family", choices=list(FAMILIES), default="wood", help="material family (default wood)")
     p.add_argument("--size", choices=list(DEMO_SIZES), default=DEFAULT_DEMO_SIZE,
                    help=f"{', '.join(DEMO_SIZES)} (default {DEFAULT_DEMO_SIZE})")
-    p.add_argument("--seed", type=int, default=1, help="seed of the material and the photos (default 1)")
+    p.add_argument("--seed", type=seed, default=1, help="seed of the material and the photos (default 1)")
     p.add_argument("--force", metavar="STAGE", help="redo this stage of the run and every stage after it")
 
 

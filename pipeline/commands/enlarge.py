@@ -1,7 +1,7 @@
 import argparse
 import sys
 
-from pipeline.commands.common import add_output, position_type, positive_int, size_type
+from pipeline.commands.common import add_output, position_type, positive_int, seed, size_type
 from synthesis.btf import CompressedBTF
 from synthesis.constraints import read_constraint_set
 from synthesis.enlarge import (BACKENDS, DEFAULT_ALPHA, DEFAULT_BETA, DEFAULT_BLEND_NOISE, DEFAULT_MAX_ROUNDS,
@@ -29,7 +29,7 @@ def add_arguments(p):
     p.add_argument("--refine-patches", type=_patch_list, default=DEFAULT_REFINE_PATCHES,
                    help="after the levels, passes at full resolution with these smaller neighbourhoods "
                         f"(default {','.join(map(str, DEFAULT_REFINE_PATCHES))}; 'none': the paper's 8x8 only)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--seed", type=seed, default=0, help="random seed (default 0)")
     p.add_argument("--final-vote", choices=FINAL_VOTES, default="mean",
                    help="last TO M-step: mean of the votes (default) or the single best vote (sharper; "
                         "better with many constraints)")

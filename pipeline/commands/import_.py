@@ -1,7 +1,7 @@
 from pathlib import Path
 
 from acquisition.folder_import import import_image_folder
-from pipeline.commands.common import add_output, positive_int
+from pipeline.commands.common import add_output, positive_int, seed
 from synthesis.distributed import connect
 from synthesis.ubo2014 import import_ubo2014
 
@@ -24,7 +24,7 @@ def add_arguments(p):
     p.add_argument("source", help="folder of images and directions.json, or a UBO2014 .btf file")
     p.add_argument("--texel-pitch-mm", type=float, default=1.0, help="folder: size of one texel in mm (default 1)")
     p.add_argument("--components", type=positive_int, help="UBO2014 re-fit: number of components k")
-    p.add_argument("--seed", type=int, default=0, help="UBO2014 re-fit: seed of the randomized SVD (default 0)")
+    p.add_argument("--seed", type=seed, default=0, help="UBO2014 re-fit: seed of the randomized SVD (default 0)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="UBO2014 re-fit: dask.distributed scheduler to run on")
     add_output(p, "measurement store (from a folder) or compressed BTF store (from a .btf file) to write")
 

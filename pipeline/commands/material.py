@@ -1,5 +1,5 @@
 from acquisition.dome import sampling, sampling_names
-from pipeline.commands.common import add_output, size_type
+from pipeline.commands.common import add_output, seed, size_type
 from simulators.materials import DEFAULT_NOISE, FAMILIES, render_measurement
 
 HELP = "render a simulated measurement of a procedural material"
@@ -14,7 +14,7 @@ def add_arguments(p):
     p.add_argument("--family", required=True, choices=list(FAMILIES), help="material family")
     p.add_argument("--size", required=True, type=size_type, help="WIDTHxHEIGHT in texels")
     p.add_argument("--sampling", default="dome1-13", help="view and light sampling (default dome1-13)")
-    p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
+    p.add_argument("--seed", type=seed, default=1, help="random seed (default 1)")
     p.add_argument("--noise", type=float, default=DEFAULT_NOISE, help=f"relative sensor noise (default {DEFAULT_NOISE})")
     add_output(p, "measurement store to write (zarr folder)")
 

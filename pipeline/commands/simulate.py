@@ -6,7 +6,7 @@ from pathlib import Path
 
 from acquisition.dome import sampling, sampling_names
 from acquisition.errors import InputError
-from pipeline.commands.common import size_type
+from pipeline.commands.common import seed, size_type
 from simulators.dome import DomeFaults, RecordedShots, RenderedShots, SimulatedDome
 from simulators.materials import FAMILIES, render_measurement
 
@@ -39,7 +39,7 @@ def add_arguments(p):
     p.add_argument("--flat-radiance", type=float,
                    help="photograph a uniform reference of this radiance instead of the sample (flat field)")
     p.add_argument("--faults", default="", help="fault injection, e.g. garble=0.05,miss=0.02,reset=80")
-    p.add_argument("--seed", type=int, default=1, help="material seed (default 1)")
+    p.add_argument("--seed", type=seed, default=1, help="material seed (default 1)")
 
 
 def _serve(dome):

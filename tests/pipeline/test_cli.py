@@ -1,6 +1,9 @@
 """The command line: results as JSON, and exit code 2 with one line for every user mistake."""
 
 import json
+import os
+import shutil
+import signal
 
 import numpy as np
 import pytest
@@ -101,7 +104,8 @@ def test_mismatched_directions_exit_2(tmp_path, capsys, stores):
                           match="13 view directions but m25.zarr has 25")
 
 
-def test_an_interrupted_command_leaves_no_output(tmp_path, capsys, monkeypatch):
+@pytest.mark.parametrize("how", ["ctrl-c", "sigterm"])
+def test_an_interrupted_command_leaves_no_output(tmp_path, capsys, monkeypatch, how):
     from simulators import materials
 
     calls = {"n": 0}
@@ -110,13 +114,65 @@ def test_an_interrupted_command_leaves_no_output(tmp_path, capsys, monkeypatch):
     def interrupted(self, *a, **k):
         calls["n"] += 1
         if calls["n"] == 40:
-            raise KeyboardInterrupt
+            if how == "ctrl-c":
+                raise KeyboardInterrupt
+            os.kill(os.getpid(), signal.SIGTERM)  # as a scheduler or `kill` ends a job
         return original(self, *a, **k)
 
     monkeypatch.setattr(materials.MaterialRenderer, "image", interrupted)
     code, _, err = run(capsys, "material", "--family", "wood", "--size", "16x16", "--out", tmp_path / "w.zarr")
     assert code == 130 and "interrupted" in err
     assert list(tmp_path.iterdir()) == []
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL or how == "ctrl-c", "the handler is put back"
+
+
+def test_damaged_stores_unwritable_outputs_and_memory_exit_2(tmp_path, capsys, stores, monkeypatch):
+    damaged = tmp_path / "damaged.zarr"
+    shutil.copytree(stores / "m.zarr", damaged)
+    chunk = next(p for p in sorted((damaged / "radiance" / "c").rglob("*")) if p.is_file())
+    chunk.write_bytes(chunk.read_bytes()[:10])
+    assert_one_line_error(capsys, "compress", damaged, "--components", "4", "--out", tmp_path / "x.btf",
+                          match="damaged or incomplete")
+    chunk.unlink()  # zarr would read a missing chunk as zeros
+    assert_one_line_error(capsys, "render", damaged, "--view", "0,0", "--light", "0,0", "--out", tmp_path / "r.exr",
+                          match="1 of 169 chunks of 'radiance' are missing")
+    btf = tmp_path / "damaged.btf"
+    shutil.copytree(stores / "m.btf", btf)
+    attrs = json.loads((btf / "zarr.json").read_text())
+    attrs["attributes"]["eps"] = "x"
+    (btf / "zarr.json").write_text(json.dumps(attrs))
+    assert_one_line_error(capsys, "info", btf, match="no valid 'eps' attribute (a positive number), found 'x'")
+    (damaged / "radiance" / "zarr.json").write_text("garbage")
+    assert_one_line_error(capsys, "info", damaged, match="damaged or incomplete (JSONDecodeError")
+    assert_one_line_error(capsys, "material", "--family", "wood", "--size", "8x8", "--out", "/proc/btfdome-test",
+                          match="No such file or directory: /proc/")
+    assert_one_line_error(capsys, "material", "--family", "wood", "--size", "8x8", "--seed=-1", "--out",
+                          tmp_path / "x.zarr", match="seed -1 must be 0 or more")
+
+    def out_of_memory(*a, **k):
+        raise MemoryError
+
+    monkeypatch.setattr("pipeline.commands.material.render_measurement", out_of_memory)
+    assert_one_line_error(capsys, "material", "--family", "wood", "--size", "8x8", "--out", tmp_path / "x.zarr",
+                          match="not enough memory")
+    assert not (tmp_path / "x.btf").exists() and not (tmp_path / "x.zarr").exists()
+
+
+def test_overwrite_replaces_only_earlier_outputs(tmp_path, capsys, monkeypatch):
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("keep me")
+    material = ("material", "--family", "wood", "--size", "8x8", "--sampling", "dome1-13")
+    assert_one_line_error(capsys, *material, "--out", mine, "--overwrite", match="a folder that btfdome did not write")
+    assert (mine / "notes.txt").read_text() == "keep me"
+    monkeypatch.chdir(mine)
+    for out in (".", "..", mine):
+        assert_one_line_error(capsys, *material, "--out", out, "--overwrite", match="the current folder or one above")
+    assert (mine / "notes.txt").read_text() == "keep me"
+    run_json(capsys, *material, "--out", tmp_path / "w.zarr")
+    run_json(capsys, *material, "--seed", "2", "--out", tmp_path / "w.zarr", "--overwrite")
+    (tmp_path / "empty").mkdir()
+    run_json(capsys, *material, "--out", tmp_path / "empty", "--overwrite")
 
 
 def test_no_command_and_help(capsys):
@@ -153,5 +209,8 @@ def test_constraints_and_enlarge_commands(tmp_path, capsys):
     assert_one_line_error(capsys, "enlarge", tmp_path / "s.btf", tmp_path / "mean", "--size", "48x48",
                           "--sample-at", "12,12", "--refine-patches", "2,4", "--out", tmp_path / "x.btf",
                           match="must be decreasing")
-    assert_one_line_error(capsys, "enlarge", tmp_path / "s.btf", tmp_path / "mean", "--size", "48x48",
-                          "--sample-at", "12,12", "--alpha", "0", "--out", tmp_path / "x.btf", match="--alpha > 0")
+    for option, value in (("--alpha", "0"), ("--alpha", "inf"), ("--lambda", "inf"), ("--blend-noise", "1e200"),
+                          ("--beta", "nan")):
+        assert_one_line_error(capsys, "enlarge", tmp_path / "s.btf", tmp_path / "mean", "--size", "48x48",
+                              "--sample-at", "12,12", option, value, "--out", tmp_path / "x.btf",
+                              match="0 < --alpha <= 1e+06, 0 <= --beta")
