@@ -87,8 +87,8 @@ def board_spec(kind, squares, square_mm, marker_mm=None, dictionary="DICT_4X4_10
     squares = tuple(int(v) for v in squares)
     if len(squares) != 2 or min(squares) < 3:
         raise InputError(f"board of {squares} squares: need at least 3x3 squares")
-    if not square_mm > 0:
-        raise InputError(f"square size {square_mm} mm must be positive")
+    if not 0 < square_mm < np.inf:
+        raise InputError(f"square size {square_mm} mm must be a positive number")
     if kind == "charuco":
         if marker_mm is None:
             marker_mm = 0.75 * square_mm
@@ -97,6 +97,11 @@ def board_spec(kind, squares, square_mm, marker_mm=None, dictionary="DICT_4X4_10
         if not dictionary.startswith("DICT_") or not hasattr(cv2.aruco, dictionary):
             names = sorted(n for n in dir(cv2.aruco) if n.startswith("DICT_"))
             raise InputError(f"unknown ArUco dictionary '{dictionary}'; one of {', '.join(names)}")
+        markers = squares[0] * squares[1] // 2  # a ChArUco board has a marker in every other square
+        available = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary)).bytesList.shape[0]
+        if markers > available:
+            raise InputError(f"a {squares[0]}x{squares[1]} ChArUco board needs {markers} markers but {dictionary} has "
+                             f"{available}; check --squares or --dictionary")
         return BoardSpec("charuco", squares, float(square_mm), float(marker_mm), dictionary)
     return BoardSpec("chessboard", squares, float(square_mm), None, dictionary)
 

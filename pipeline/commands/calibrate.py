@@ -337,6 +337,10 @@ def _pose(args):
     names = args.names or [f.stem for f in files]
     if len(names) != len(files):
         raise InputError(f"{len(names)} --names for {len(files)} photos; give one name per photo")
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        raise InputError(f"camera name '{repeated[0]}' is given to {names.count(repeated[0])} photos; each camera "
+                         f"needs its own name (--names, or photos with different file names)")
     extrinsics = dict(cal.document.get("extrinsics") or {})
     poses = {}
     for name, f in zip(names, progress_bar(files, desc="board poses", unit="image")):

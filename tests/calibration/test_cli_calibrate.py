@@ -31,6 +31,8 @@ def test_camera_color_lights_pose_build_one_file(tmp_path, capsys, realdata):
     photo = realdata / "charuco-lifecam-480" / sorted(p.name for p in (realdata / "charuco-lifecam-480").iterdir())[0]
     pose = run_json(capsys, "calibrate", "pose", photo, "--names", "cam07", *CHARUCO, "--out", out)
     assert pose["extrinsics"]["cam07"]["residual_px"] < 1.0
+    assert_one_line_error(capsys, "calibrate", "pose", photo, photo, "--names", "cam07", "cam07", *CHARUCO,
+                          "--out", out, match="camera name 'cam07' is given to 2 photos")
     cal = load_calibration(out)
     assert cal.camera_matrix.shape == (3, 3) and cal.image_size == (640, 480)
     assert cal.color_matrix.shape == (3, 3) and cal.delta_e.shape == (24,)
@@ -105,6 +107,8 @@ def test_bad_input_exits_2_with_one_line(tmp_path, capsys, realdata):
     assert_one_line_error(capsys, "calibrate", "pose", chrome / "chrome.0.png", *CHARUCO, "--out", out,
                           match="no camera section")
     assert_one_line_error(capsys, "calibrate", "camera", "--out", out, match="required")
+    assert_one_line_error(capsys, "calibrate", "camera", realdata / "charuco-lifecam-480", "--squares", "1000x1000",
+                          "--square-mm", "25.4", "--out", out, match="needs 500000 markers but DICT_4X4_1000 has 1000")
     assert not out.exists()
 
 
