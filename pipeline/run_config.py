@@ -6,12 +6,17 @@ section and key. Paths are relative to the configuration file's folder.
 `docs/run.md` documents the file with an example.
 """
 
+import argparse
+import math
 import tomllib
 from pathlib import Path
 
+from acquisition.dome import sampling
 from acquisition.errors import InputError
+from calibration.geometric import board_spec
+from pipeline.commands.common import view_light_type
 from reprojection.photos import CORRECTIONS
-from synthesis.enlarge import DEFAULT_BLEND_NOISE
+from synthesis.enlarge import DEFAULT_BLEND_NOISE, check_parameters
 
 __all__ = ["SCHEMA", "load_run_config", "check_run_config"]
 
@@ -116,7 +121,43 @@ def check_run_config(document, base):
                          f"(got {len(c['nominal'])} and {len(c['light_positions'])})")
     if c["correction"] not in CORRECTIONS:
         raise InputError(f"[constraints] correction = '{c['correction']}': choose one of {', '.join(CORRECTIONS)}")
+    _check_values(config)
     return config
+
+
+def _positive(where, value):
+    if not (0 < value and math.isfinite(value)):
+        raise InputError(f"{where} must be a positive number, got {value!r}")
+
+
+def _check_values(config):
+    """What each stage would refuse, checked now: a mistake must not surface after hours of capture."""
+    d = config["dome"]
+    sampling(d["sampling"])
+    for key in ("brackets", "exposure_us", "file_timeout_s", "command_timeout_s"):
+        _positive(f"[dome] {key}", d[key])
+    _positive("[flatfield] radiance", config["flatfield"]["radiance"])
+    _positive("[sample] pitch_mm", config["sample"]["pitch_mm"])
+    for where, texels in (("[sample] texels", config["sample"]["texels"]),
+                          ("[constraints] texels", config["constraints"]["texels"])):
+        if min(texels) < 1:
+            raise InputError(f"{where} must be two positive whole numbers, got {texels}")
+    for where, board in (("[holder]", config["holder"]), ("[constraints.holder]", config["constraints"]["holder"])):
+        try:
+            board_spec("charuco", board["squares"], board["square_mm"], board["marker_mm"], board["dictionary"])
+        except InputError as e:
+            raise InputError(f"{where}: {e}") from None
+    for text in config["constraints"]["nominal"]:
+        try:
+            view_light_type(text)
+        except argparse.ArgumentTypeError as e:
+            raise InputError(f"[constraints] nominal: {e}") from None
+    s = config["synthesis"]
+    _positive("[synthesis] components", s["components"])
+    try:
+        check_parameters(stages=s["stages"], blend_noise=s["blend_noise"], seed=s["seed"])
+    except InputError as e:
+        raise InputError(f"[synthesis]: {e}") from None
 
 
 def load_run_config(path):

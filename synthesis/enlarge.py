@@ -46,7 +46,7 @@ from synthesis.opencl import BACKENDS, backend_nearest
 from synthesis.statistical import PSParams, SampleStatistics, impose_statistics
 from synthesis.texture_optimization import TOParams, texture_optimization
 
-__all__ = ["enlarge", "STAGES", "BACKENDS", "FINAL_VOTES", "DEFAULT_REFINE_PATCHES", "DEFAULT_BLEND_NOISE",
+__all__ = ["enlarge", "check_parameters", "STAGES", "BACKENDS", "FINAL_VOTES", "DEFAULT_REFINE_PATCHES", "DEFAULT_BLEND_NOISE",
            "DEFAULT_ALPHA", "DEFAULT_BETA", "constraint_weight", "texels_outside_sample"]
 
 STAGES = ("to", "to+ps", "full")
@@ -129,15 +129,11 @@ def _blend_rounds(z, z_sample, stats, model, targets, valid, sample_at, toleranc
     return z, changes
 
 
-def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, patch=8,
-            refine_patches=DEFAULT_REFINE_PATCHES, seed=0, backend="auto", tolerance=DEFAULT_TOLERANCE,
-            max_rounds=DEFAULT_MAX_ROUNDS, alpha=DEFAULT_ALPHA, beta=DEFAULT_BETA, blend_rcond=0.0,
-            blend_noise=DEFAULT_BLEND_NOISE, final_vote="mean", operator=None, overwrite=False, progress=True):
-    """Synthesize the whole sample's BTF at `out` (H, W = `size`); returns figures as a dict.
-
-    `operator`: the constraint operator (`synthesis.constraint_model.OPERATORS`), None for the set's own.
-    """
-    start = time.perf_counter()
+def check_parameters(*, stages="full", lambda_=20000.0, patch=8, refine_patches=DEFAULT_REFINE_PATCHES,
+                     tolerance=DEFAULT_TOLERANCE, max_rounds=DEFAULT_MAX_ROUNDS, alpha=DEFAULT_ALPHA,
+                     beta=DEFAULT_BETA, blend_rcond=0.0, blend_noise=DEFAULT_BLEND_NOISE, final_vote="mean", seed=0):
+    """`InputError` (one line, in the command line's words) for parameters `enlarge` cannot use; returns the
+    refine patches as a tuple. `btfdome run` calls it on its configuration before the capture."""
     if final_vote not in FINAL_VOTES:
         raise InputError(f"unknown --final-vote '{final_vote}'; choose one of {', '.join(FINAL_VOTES)}")
     if stages not in STAGES:
@@ -153,6 +149,24 @@ def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, 
                          f"finite tolerance, 0 < --alpha <= {MAX_BLEND_WEIGHT:g}, 0 <= --beta <= "
                          f"{MAX_BLEND_WEIGHT:g}, 0 <= --blend-rcond < 1 and 0 <= --blend-noise <= "
                          f"{MAX_BLEND_NOISE:g}")
+    if not 0 <= seed:
+        raise InputError(f"seed {seed} must be 0 or more")
+    return refine_patches
+
+
+def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, patch=8,
+            refine_patches=DEFAULT_REFINE_PATCHES, seed=0, backend="auto", tolerance=DEFAULT_TOLERANCE,
+            max_rounds=DEFAULT_MAX_ROUNDS, alpha=DEFAULT_ALPHA, beta=DEFAULT_BETA, blend_rcond=0.0,
+            blend_noise=DEFAULT_BLEND_NOISE, final_vote="mean", operator=None, overwrite=False, progress=True):
+    """Synthesize the whole sample's BTF at `out` (H, W = `size`); returns figures as a dict.
+
+    `operator`: the constraint operator (`synthesis.constraint_model.OPERATORS`), None for the set's own.
+    """
+    start = time.perf_counter()
+    refine_patches = check_parameters(stages=stages, lambda_=lambda_, patch=patch, refine_patches=refine_patches,
+                                      tolerance=tolerance, max_rounds=max_rounds, alpha=alpha, beta=beta,
+                                      blend_rcond=blend_rcond, blend_noise=blend_noise, final_vote=final_vote,
+                                      seed=seed)
     _check_geometry((btf.height, btf.width), size, sample_at, cset.size)
     nearest, backend_name = backend_nearest(backend)
     model = ConstraintModel(btf.U, btf.view_dirs, btf.light_dirs, btf.eps, cset, operator)

@@ -134,6 +134,21 @@ def test_user_mistakes_are_one_line(tmp_path, capsys, demo):
     assert main(["run", str(tmp_path / "correction.toml"), "--out", str(tmp_path / "run3")]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "correction = 'second-order': choose one of" in err
+    # Values a later stage would refuse are refused before the capture, not hours into the run.
+    for n, (change, expected) in enumerate([
+            ({"synthesis": {"blend_noise": -1.0}}, "[synthesis]: need 0 <= --lambda"),
+            ({"synthesis": {"seed": -1}}, "[synthesis]: seed -1 must be 0 or more"),
+            ({"synthesis": {"stages": "all"}}, "[synthesis]: unknown --stages 'all'"),
+            ({"synthesis": {"components": 0}}, "[synthesis] components must be a positive number"),
+            ({"flatfield": {"radiance": float("nan")}}, "[flatfield] radiance must be a positive number"),
+            ({"constraints": {"nominal": ["abc"] * len(good["constraints"]["nominal"])}},
+             "[constraints] nominal: 'abc' is not VIEW/LIGHT"),
+            ({"holder": {"marker_mm": 99.0}}, "[holder]: marker size 99.0 mm must be positive and smaller")]):
+        (tmp_path / f"late{n}.toml").write_text(_toml(good, change))
+        assert main(["run", str(tmp_path / f"late{n}.toml"), "--out", str(tmp_path / f"late{n}")]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and expected in err, err
+        assert not (tmp_path / f"late{n}").exists()
 
 
 def _toml(config, changes):
