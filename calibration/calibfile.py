@@ -80,12 +80,26 @@ def update_calibration(path, section, content):
 
 
 def _array(section, key, shape=None, path=None):
+    """section[key] as a finite float64 array (of `shape` if given), None if absent; FormatError otherwise."""
     if section is None or section.get(key) is None:
         return None
-    a = np.asarray(section[key], dtype=np.float64)
+    try:
+        a = np.asarray(section[key], dtype=np.float64)
+    except (TypeError, ValueError):
+        raise FormatError(f"{path}: '{key}' is not an array of numbers; the file is damaged") from None
     if shape is not None and a.shape != shape:
         raise FormatError(f"{path}: '{key}' has shape {a.shape}, expected {shape}; the file is damaged")
+    if not np.isfinite(a).all():
+        raise FormatError(f"{path}: '{key}' holds NaN or infinite values; the file is damaged")
     return a
+
+
+def _section(doc, name, path):
+    """doc[name]: a dict, or None if absent; FormatError for anything else."""
+    value = doc.get(name)
+    if value is not None and not isinstance(value, dict):
+        raise FormatError(f"{path}: section '{name}' is not an object; the file is damaged")
+    return value
 
 
 @dataclass(frozen=True)
@@ -124,10 +138,20 @@ def load_calibration(path):
     """Read a calibration file into a `Calibration` with numpy arrays; `FormatError` if it is not one."""
     path = Path(path)
     doc = read_calibration_json(path)
-    cam, color, lights = doc.get("camera"), doc.get("color"), doc.get("lights")
+    cam, color, lights = (_section(doc, name, path) for name in ("camera", "color", "lights"))
     extrinsics = {}
-    for name, pose in (doc.get("extrinsics") or {}).items():
+    for name, pose in (_section(doc, "extrinsics", path) or {}).items():
+        if not isinstance(pose, dict):
+            raise FormatError(f"{path}: extrinsics of '{name}' are not an object; the file is damaged")
         extrinsics[name] = (_array(pose, "R", (3, 3), path), _array(pose, "t", (3,), path))
+    camera_matrix = _array(cam, "camera_matrix", (3, 3), path)
+    if camera_matrix is not None and not (camera_matrix[0, 0] > 0 and camera_matrix[1, 1] > 0):
+        raise FormatError(f"{path}: the camera matrix's focal lengths fx = {camera_matrix[0, 0]:g}, fy = "
+                          f"{camera_matrix[1, 1]:g} must be positive; the file is damaged")
+    image_size = cam.get("image_size") if cam else None
+    if image_size is not None and not (isinstance(image_size, list) and len(image_size) == 2 and all(
+            isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in image_size)):
+        raise FormatError(f"{path}: camera 'image_size' must be [width, height] in pixels, got {image_size!r}")
     color_matrix = _array(color, "matrix", None, path)
     if color_matrix is not None and color_matrix.shape not in ((3, 3), (3, 4)):
         raise FormatError(f"{path}: colour 'matrix' has shape {color_matrix.shape}, expected (3, 3) or (3, 4)")
@@ -136,8 +160,8 @@ def load_calibration(path):
         raise FormatError(f"{path}: light 'directions' must be (n, 3), got {directions.shape}")
     return Calibration(
         path=path,
-        image_size=tuple(cam["image_size"]) if cam and cam.get("image_size") else None,
-        camera_matrix=_array(cam, "camera_matrix", (3, 3), path),
+        image_size=tuple(image_size) if image_size else None,
+        camera_matrix=camera_matrix,
         distortion=_array(cam, "distortion", None, path),
         extrinsics=extrinsics,
         color_matrix=color_matrix,

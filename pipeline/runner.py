@@ -97,8 +97,14 @@ class Runner:
             state = json.loads(self._state_path.read_text())
         except json.JSONDecodeError as e:
             raise FormatError(f"{self._state_path} is damaged ({e}); remove it to start the run again") from None
-        if state.get("format") != RUN_FORMAT or state.get("format_version", 0) > RUN_VERSION:
+        if not isinstance(state, dict) or state.get("format") != RUN_FORMAT or \
+                not isinstance(state.get("format_version"), int) or state["format_version"] > RUN_VERSION:
             raise FormatError(f"{self._state_path} is not a btfdome run record this version reads")
+        stages = state.get("stages")
+        if "config" not in state or not isinstance(stages, dict) or \
+                not all(isinstance(r, dict) for r in stages.values()):
+            raise FormatError(f"{self._state_path} is damaged (its config or stage records are missing or not "
+                              f"objects); remove it to start the run again")
         return state
 
     def _write_state(self):

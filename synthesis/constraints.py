@@ -81,7 +81,10 @@ class ConstraintSet:
 
 
 def _direction(value, where):
-    d = np.asarray(value, np.float64)
+    try:
+        d = np.asarray(value, np.float64)
+    except (TypeError, ValueError):
+        d = np.full(1, np.nan)
     if d.shape != (3,) or not np.isfinite(d).all() or not abs(np.linalg.norm(d) - 1.0) < 1e-4 or d[2] < 0:
         raise FormatError(f"{where}: must be a unit vector [x, y, z] with z >= 0, got {value!r}")
     return d

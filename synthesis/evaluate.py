@@ -61,6 +61,10 @@ def abrdf_rmse(result, reference, region=None, progress=True):
     for t in progress_bar(result.tiles(region), desc="evaluate", enabled=progress, unit="tile"):
         rec = result.read_region(t).astype(np.float64)
         ref = reference.read_region(Region(t.x + ox, t.y + oy, t.w, t.h)).astype(np.float64)
+        for source, values in ((result, rec), (reference, ref)):
+            if not np.isfinite(values).all():
+                raise DataError(f"{source.path.name} holds NaN or infinite radiance at texels x={t.x}..{t.x + t.w - 1}"
+                                f", y={t.y}..{t.y + t.h - 1}; fix the source data")
         err_sum += float(np.sqrt(((rec - ref) ** 2).mean(axis=(0, 1, 4))).sum())
         sig_sum += float(np.sqrt((ref**2).mean(axis=(0, 1, 4))).sum())
     texels = region.w * region.h

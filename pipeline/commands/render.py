@@ -1,4 +1,6 @@
-from acquisition.errors import InputError
+import numpy as np
+
+from acquisition.errors import DataError, InputError
 from pipeline.commands.common import add_output, direction_type
 from synthesis.btf import open_source
 from synthesis.render import render_flat, save_render
@@ -24,6 +26,9 @@ def run(args):
         raise InputError(f"--exposure must be positive, got {args.exposure}")
     source = open_source(args.source)
     image = render_flat(source, args.view, args.light)
+    if not np.isfinite(image).all():
+        raise DataError(f"{args.source}: the image at this view and light holds NaN or infinite radiance; "
+                        f"fix the source data")
     exposure = save_render(args.out, image, args.exposure, overwrite=args.overwrite)
     result = {"out": args.out, "size": [source.width, source.height], "exposure": exposure,
               "mean_radiance": float(image.mean())}

@@ -55,3 +55,17 @@ def test_damaged_shapes_are_refused(tmp_path):
     update_calibration(path, "camera", {"camera_matrix": [[1, 0], [0, 1]]})
     with pytest.raises(FormatError, match="camera_matrix"):
         load_calibration(path)
+
+
+@pytest.mark.parametrize("camera, match", [
+    ({"camera_matrix": "x"}, "'camera_matrix' is not an array of numbers"),
+    ({"camera_matrix": [[0, 0, 320], [0, 0, 240], [0, 0, 1]]}, "focal lengths fx = 0, fy = 0 must be positive"),
+    ({"camera_matrix": [[float("nan")] * 3] * 3}, "NaN or infinite"),
+    ({"image_size": "big"}, "'image_size' must be [width, height]"),
+    ([1, 2], "section 'camera' is not an object"),
+])
+def test_a_damaged_camera_section_is_refused_in_one_line(tmp_path, camera, match):
+    path = tmp_path / "calibration.json"
+    path.write_text(json.dumps({"format": FORMAT, "format_version": FORMAT_VERSION, "camera": camera}))
+    with pytest.raises(FormatError, match=match.replace("[", r"\[").replace("(", r"\(")):
+        load_calibration(path)

@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 import zarr
 
+from acquisition.dome import to_theta_phi
 from acquisition.images import write_exr
+from acquisition.measurement import Measurement
 from pipeline.cli import main
 from tests.cli_helpers import assert_one_line_error, run, run_json
 
@@ -89,6 +91,12 @@ def test_unknown_version_and_nan_radiance_exit_2(tmp_path, capsys, stores):
     g = zarr.open_group(str(copy), mode="r+")
     g["radiance"][3, 4, 5, 6, 0] = np.nan
     assert_one_line_error(capsys, "compress", copy, "--out", tmp_path / "x.btf", match="NaN")
+    assert_one_line_error(capsys, "evaluate", stores / "m.btf", "--reference", copy,
+                          match="m.zarr holds NaN or infinite radiance at texels")
+    m = Measurement(copy)
+    view, light = (",".join(f"{float(a):.6f}" for a in to_theta_phi(d)) for d in (m.view_dirs[3], m.light_dirs[4]))
+    assert_one_line_error(capsys, "render", copy, "--view", view, "--light", light, "--out", tmp_path / "r.exr",
+                          match="holds NaN or infinite radiance")
     g["radiance"][3, 4, 5, 6, 0] = -1.0
     assert_one_line_error(capsys, "compress", copy, "--out", tmp_path / "x.btf", match="negative")
     g.attrs["format_version"] = 7

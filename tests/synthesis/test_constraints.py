@@ -34,6 +34,12 @@ def test_extracted_sets_round_trip_through_the_folder_format(tmp_path, large_tru
 def test_bad_constraint_folders(tmp_path, large_truth):
     write_constraint_set(tmp_path / "c", extract_constraints(large_truth, "top", progress=False))
     meta = json.loads((tmp_path / "c" / "constraints.json").read_text())
+    for view in ("up", [0, 0, "z"], [0, 0, 1, 0]):
+        bad = json.loads(json.dumps(meta))
+        bad["constraints"][0]["view"] = view
+        (tmp_path / "c" / "constraints.json").write_text(json.dumps(bad))
+        with pytest.raises(FormatError, match="must be a unit vector"):
+            read_constraint_set(tmp_path / "c")
     meta["size"] = [32, 64]
     (tmp_path / "c" / "constraints.json").write_text(json.dumps(meta))
     with pytest.raises(DataError, match="on the set's grid"):
