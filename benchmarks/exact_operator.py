@@ -19,7 +19,6 @@ from pathlib import Path
 import numpy as np
 
 from acquisition.dome import to_theta_phi
-from acquisition.errors import DataError
 from pipeline.cli import main
 from simulators.outside import photograph_board, photograph_large_sample
 from synthesis.btf import CompressedBTF
@@ -41,12 +40,8 @@ def _direction_text(d):
 
 
 def _outside_mean(result, truth, sample_region):
-    """Average ABRDF RMSE over the texels outside the sample (the sample's own are pinned in every run);
-    inf where the result's radiance overflows (an exact blend thrown far off by noisy photos)."""
-    try:
-        whole = abrdf_rmse(result, truth, progress=False)
-    except DataError:
-        return float("inf")
+    """Average ABRDF RMSE over the texels outside the sample (the sample's own are pinned in every run)."""
+    whole = abrdf_rmse(result, truth, progress=False)
     inside = abrdf_rmse(result, truth, region=sample_region, progress=False)
     n_out = whole["texels"] - inside["texels"]
     return (whole["abrdf_rmse"] * whole["texels"] - inside["abrdf_rmse"] * inside["texels"]) / n_out

@@ -3,7 +3,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from acquisition.errors import DataError, InputError
+from acquisition.errors import InputError
 from synthesis.baselines import tile
 from synthesis.btf import BTFWriter, CompressedBTF
 from synthesis.constraint_model import ConstraintModel
@@ -74,14 +74,10 @@ def test_an_exact_blend_that_leaves_the_sample_is_reported(tmp_path, small_sampl
     assert CompressedBTF(tmp_path / "0.0.btf").provenance["texels_outside_sample"] == exact["texels_outside_sample"]
     assert any("left the sample's appearance" in w and "--blend-noise" in w for w in exact["warnings"])
     assert soft["texels_outside_sample"] == 0 and soft["warnings"] == []
-    e_soft = abrdf_rmse(CompressedBTF(tmp_path / f"{DEFAULT_BLEND_NOISE}.btf"), large_truth, progress=False)
-    try:
-        with np.errstate(over="ignore"):  # the exact result's radiances overflow float32 ...
-            e_exact = abrdf_rmse(CompressedBTF(tmp_path / "0.0.btf"), large_truth, progress=False)["abrdf_rmse"]
-    except DataError as err:  # ... which evaluate refuses to average
-        assert "NaN or infinite radiance" in str(err)
-        e_exact = np.inf
-    assert np.isfinite(e_soft["abrdf_rmse"]) and not e_exact < 100 * e_soft["abrdf_rmse"]
+    with np.errstate(over="ignore"):  # the exact result's radiances overflow float32
+        e = {noise: abrdf_rmse(CompressedBTF(tmp_path / f"{noise}.btf"), large_truth, progress=False)["abrdf_rmse"]
+             for noise in runs}
+    assert np.isfinite(e[DEFAULT_BLEND_NOISE]) and not e[0.0] < 100 * e[DEFAULT_BLEND_NOISE]
 
 
 def test_texels_outside_sample_counts_components_beyond_the_range():
