@@ -168,7 +168,8 @@ def check_chunks_present(array, name, attrs, path):
 
 class Measurement:
     """Read access to a measurement store; everything is read lazily from disk. `check_chunks`: verify at
-    open that no chunk file is missing (`check_chunks_present`); workers reopening a checked store skip it."""
+    open that no chunk file is missing (`check_chunks_present`); off for what reads metadata only (`info`)
+    and for tasks reopening a store their caller checked (compress's dask workers)."""
 
     def __init__(self, path, check_chunks=True):
         self.path = Path(path)
@@ -264,7 +265,7 @@ class MeasurementWriter:
 
     def __enter__(self):
         tmp = self._atomic.__enter__()
-        group = zarr.open_group(str(tmp), mode="w")
+        group = zarr.open_group(str(tmp), mode="w", zarr_format=3)
         self.radiance = group.create_array(
             "radiance", shape=self.shape, dtype="float32",
             chunks=(1, 1) + self._tile + (3,), fill_value=0.0, config=STORE_EVERY_CHUNK,

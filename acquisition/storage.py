@@ -17,8 +17,8 @@ __all__ = ["atomic_output", "check_output_path", "OUTPUT_MARKERS"]
 
 
 #: Files at the top of a folder that mark it as something btfdome wrote (a zarr store: a measurement or a
-#: compressed BTF; a constraint set; a folder of simulated photos), so that --overwrite may replace it.
-OUTPUT_MARKERS = ("zarr.json", "constraints.json", "photos.json")
+#: compressed BTF; a constraint set), so that --overwrite may replace it.
+OUTPUT_MARKERS = ("zarr.json", "constraints.json")
 
 
 def check_output_path(path, overwrite=False):

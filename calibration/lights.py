@@ -44,7 +44,7 @@ PS_LOW, PS_HIGH = 10.0 / 255.0, 250.0 / 255.0
 #: Pixels whose n.l is below this are left out of the intensity estimate (grazing light, shadow edge).
 INTENSITY_MIN_COS = 0.3
 #: Oren-Nayar roughness values (facet slope standard deviation, radians) tried when fitting a matte reference.
-ROUGHNESS_GRID = np.round(np.arange(0.0, 0.50001, 0.01), 2)
+ROUGHNESS_GRID = np.round(np.arange(0.0, 1.00001, 0.01), 2)
 #: Photometric stereo with a rough (Oren-Nayar) model: at most this many damped Gauss-Newton steps per pixel,
 MATTE_ITERATIONS = 300
 #: a pixel being done once its step is below this angle (radians) or its damping above this factor.
@@ -344,8 +344,8 @@ def _matte_inputs(images, directions, circle, mask, low, high, names):
     normals, inside = sphere_normals(circle, images.shape[1:])
     if mask is not None:
         if np.shape(mask) != images.shape[1:]:
-            raise DataError(f"{names[0]}: image size {images.shape[:0:-1]} differs from the matte sphere mask's "
-                            f"{np.shape(mask)[::-1]}")
+            raise DataError(f"the matte sphere images are {images.shape[2]}x{images.shape[1]} but its mask is "
+                            f"{np.shape(mask)[1]}x{np.shape(mask)[0]}")
         inside &= np.asarray(mask, dtype=bool)
     lit = np.einsum("hwc,nc->nhw", normals, ls) >= INTENSITY_MIN_COS
     usable = inside & lit & (images >= low) & (images <= high)

@@ -7,6 +7,7 @@ line on stderr when the input is wrong.
 
 import argparse
 import json
+import os
 import signal
 import sys
 import threading
@@ -20,7 +21,8 @@ from acquisition.jsonable import jsonable
 __all__ = ["main", "build_parser", "run_command"]
 
 EXIT_OK, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 2, 130
-#: Libraries that read and write the zarr stores: an exception raised inside them means a damaged store.
+#: Libraries that read and write the zarr stores: an exception raised inside them means a damaged store
+#: (one line, exit 2; with the environment variable BTFDOME_DEBUG set, the traceback instead).
 _STORE_LIBRARIES = ("zarr", "numcodecs")
 
 
@@ -73,7 +75,8 @@ def main(argv=None):
     if args.command is None:
         parser.print_help(sys.stderr)
         return EXIT_BAD_INPUT
-    previous = signal.signal(signal.SIGTERM, _terminate) if _main_thread() else None
+    handling_sigterm = _main_thread()
+    previous = signal.signal(signal.SIGTERM, _terminate) if handling_sigterm else None
     try:
         result, summary = args.run(args)
     except BtfdomeError as e:
@@ -88,13 +91,13 @@ def main(argv=None):
         return _fail(args, "not enough memory for this input; give a smaller size or region, or use a machine "
                            "with more memory")
     except Exception as e:
-        if not _raised_in(e, _STORE_LIBRARIES):
+        if not _raised_in(e, _STORE_LIBRARIES) or os.environ.get("BTFDOME_DEBUG"):
             raise
         return _fail(args, f"a data store could not be read, it is damaged or incomplete "
                            f"({type(e).__name__}: {str(e).splitlines()[0] if str(e) else 'no message'})")
     finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
+        if handling_sigterm:
+            signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
     if args.json:
         print(json.dumps(jsonable(result)))
     else:

@@ -16,7 +16,7 @@ from acquisition.errors import InputError
 from calibration.geometric import board_spec
 from pipeline.commands.common import view_light_type
 from reprojection.photos import CORRECTIONS
-from synthesis.enlarge import DEFAULT_BLEND_NOISE, check_parameters
+from synthesis.enlarge import DEFAULT_BLEND_NOISE, check_geometry, check_parameters
 
 __all__ = ["SCHEMA", "load_run_config", "check_run_config"]
 
@@ -147,6 +147,11 @@ def _check_values(config):
             board_spec("charuco", board["squares"], board["square_mm"], board["marker_mm"], board["dictionary"])
         except InputError as e:
             raise InputError(f"{where}: {e}") from None
+    (sw, sh), (cw, ch) = config["sample"]["texels"], config["constraints"]["texels"]
+    try:
+        check_geometry((sh, sw), (ch, cw), tuple(config["constraints"]["sample_at"]), (ch, cw))
+    except InputError as e:
+        raise InputError(f"[sample] texels and [constraints] texels, sample_at: {e}") from None
     for text in config["constraints"]["nominal"]:
         try:
             view_light_type(text)

@@ -143,7 +143,7 @@ class BTFWriter:
 
     def __enter__(self):
         tmp = self._atomic.__enter__()
-        group = zarr.open_group(str(tmp), mode="w")
+        group = zarr.open_group(str(tmp), mode="w", zarr_format=3)
         group.create_array("U", data=self.U, config=STORE_EVERY_CHUNK)
         group.create_array("view_dirs", data=self._dirs[0])
         group.create_array("light_dirs", data=self._dirs[1])
@@ -159,8 +159,8 @@ class BTFWriter:
         return self._atomic.__exit__(exc_type, exc, tb)
 
 
-def open_source(path):
-    """Open a measurement or a compressed BTF by its `format` attribute."""
+def open_source(path, check_chunks=True):
+    """Open a measurement or a compressed BTF by its `format` attribute (`check_chunks` as for `Measurement`)."""
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: no such file or folder")
@@ -169,7 +169,7 @@ def open_source(path):
     except Exception:
         fmt = None
     if fmt == MEASUREMENT_FORMAT:
-        return Measurement(path)
+        return Measurement(path, check_chunks)
     if fmt == BTF_FORMAT:
-        return CompressedBTF(path)
+        return CompressedBTF(path, check_chunks)
     raise FormatError(f"{path} is neither a btfdome measurement nor a compressed BTF")

@@ -46,7 +46,7 @@ from synthesis.opencl import BACKENDS, backend_nearest
 from synthesis.statistical import PSParams, SampleStatistics, impose_statistics
 from synthesis.texture_optimization import TOParams, texture_optimization
 
-__all__ = ["enlarge", "check_parameters", "STAGES", "BACKENDS", "FINAL_VOTES", "DEFAULT_REFINE_PATCHES", "DEFAULT_BLEND_NOISE",
+__all__ = ["enlarge", "check_parameters", "check_geometry", "STAGES", "BACKENDS", "FINAL_VOTES", "DEFAULT_REFINE_PATCHES", "DEFAULT_BLEND_NOISE",
            "DEFAULT_ALPHA", "DEFAULT_BETA", "constraint_weight", "texels_outside_sample"]
 
 STAGES = ("to", "to+ps", "full")
@@ -92,7 +92,9 @@ def texels_outside_sample(z, z_sample, factor=OUTSIDE_RANGE_FACTOR):
     return int(sum(np.any((row < low - margin) | (row > high + margin), axis=-1).sum() for row in z))
 
 
-def _check_geometry(sample_hw, size, sample_at, cset_size):
+def check_geometry(sample_hw, size, sample_at, cset_size):
+    """`InputError` unless the sample (h, w) placed at (x, y) fits in the output (H, W) and the constraint
+    images (H, W) are on the output's grid."""
     (h, w), (H, W), (x, y) = sample_hw, size, sample_at
     if H < h or W < w:
         raise InputError(f"--size {W}x{H} is smaller than the sample ({w}x{h}); the output must contain it")
@@ -167,7 +169,7 @@ def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, 
                                       tolerance=tolerance, max_rounds=max_rounds, alpha=alpha, beta=beta,
                                       blend_rcond=blend_rcond, blend_noise=blend_noise, final_vote=final_vote,
                                       seed=seed)
-    _check_geometry((btf.height, btf.width), size, sample_at, cset.size)
+    check_geometry((btf.height, btf.width), size, sample_at, cset.size)
     nearest, backend_name = backend_nearest(backend)
     model = ConstraintModel(btf.U, btf.view_dirs, btf.light_dirs, btf.eps, cset, operator)
     k = btf.components

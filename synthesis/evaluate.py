@@ -61,10 +61,13 @@ def abrdf_rmse(result, reference, region=None, progress=True):
     for t in progress_bar(result.tiles(region), desc="evaluate", enabled=progress, unit="tile"):
         rec = result.read_region(t).astype(np.float64)
         ref = reference.read_region(Region(t.x + ox, t.y + oy, t.w, t.h)).astype(np.float64)
-        for source, values in ((result, rec), (reference, ref)):
-            if not np.isfinite(values).all():
-                raise DataError(f"{source.path.name} holds NaN or infinite radiance at texels x={t.x}..{t.x + t.w - 1}"
-                                f", y={t.y}..{t.y + t.h - 1}; fix the source data")
+        # The reference is measured data: NaN or inf there is damage. A result may overflow to inf (an exact
+        # blend thrown off by noisy photos), which is an infinite error; NaN in it has no error to report.
+        for source, bad in ((reference, ~np.isfinite(ref)), (result, np.isnan(rec))):
+            if bad.any():
+                raise DataError(f"{source.path.name} holds {'NaN' if source is result else 'NaN or infinite'} "
+                                f"radiance at texels x={t.x}..{t.x + t.w - 1}, y={t.y}..{t.y + t.h - 1}; fix the "
+                                f"source data")
         err_sum += float(np.sqrt(((rec - ref) ** 2).mean(axis=(0, 1, 4))).sum())
         sig_sum += float(np.sqrt((ref**2).mean(axis=(0, 1, 4))).sum())
     texels = region.w * region.h

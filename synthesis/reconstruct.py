@@ -19,8 +19,9 @@ __all__ = ["reconstruct", "reconstruct_block"]
 
 
 def reconstruct_block(btf_path, view, region):
-    """Radiance (n_lights, h, w, 3) float32 of one view over `region` of the BTF at `btf_path`."""
-    btf = CompressedBTF(btf_path)
+    """Radiance (n_lights, h, w, 3) float32 of one view over `region` of the BTF at `btf_path` (opened per task;
+    `reconstruct`'s caller opened it first and checked its chunks)."""
+    btf = CompressedBTF(btf_path, check_chunks=False)
     rows, cols = region.slices
     z = np.asarray(btf.SV[:, rows, cols], np.float32)
     return from_log(np.einsum("lck,khw->lhwc", np.asarray(btf.U[view], np.float32), z), btf.eps)

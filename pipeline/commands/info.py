@@ -11,7 +11,7 @@ def add_arguments(p):
 
 
 def run(args):
-    s = open_source(args.path)
+    s = open_source(args.path, check_chunks=False)  # metadata only: no need to walk every chunk
     kind = "compressed BTF" if isinstance(s, CompressedBTF) else "measurement"
     result = {"path": args.path, "kind": kind, "size": [s.width, s.height], "views": len(s.view_dirs),
               "lights": len(s.light_dirs), "texel_pitch_mm": s.texel_pitch_mm, "color_space": s.color_space,

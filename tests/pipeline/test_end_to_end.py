@@ -143,7 +143,9 @@ def test_user_mistakes_are_one_line(tmp_path, capsys, demo):
             ({"flatfield": {"radiance": float("nan")}}, "[flatfield] radiance must be a positive number"),
             ({"constraints": {"nominal": ["abc"] * len(good["constraints"]["nominal"])}},
              "[constraints] nominal: 'abc' is not VIEW/LIGHT"),
-            ({"holder": {"marker_mm": 99.0}}, "[holder]: marker size 99.0 mm must be positive and smaller")]):
+            ({"holder": {"marker_mm": 99.0}}, "[holder]: marker size 99.0 mm must be positive and smaller"),
+            ({"constraints": {"sample_at": [9999, 0]}}, "[sample] texels and [constraints] texels, sample_at: the "
+                                                         "sample")]):
         (tmp_path / f"late{n}.toml").write_text(_toml(good, change))
         assert main(["run", str(tmp_path / f"late{n}.toml"), "--out", str(tmp_path / f"late{n}")]) == 2
         err = capsys.readouterr().err.strip()
