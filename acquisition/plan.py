@@ -59,7 +59,11 @@ def bracket_exposures(n, middle_us=DEFAULT_EXPOSURE_US, stops=BRACKET_STOPS):
     if n < 1:
         raise InputError(f"--brackets must be at least 1, got {n}")
     factors = 2.0 ** (stops * (np.arange(n) - (n - 1) / 2))
-    return tuple(int(round(middle_us * f)) for f in factors)
+    exposures = tuple(int(round(middle_us * f)) for f in factors)
+    if exposures[0] < 1:
+        raise InputError(f"--brackets {n} around {middle_us} us makes the shortest exposure {middle_us * factors[0]:.3g} "
+                         f"us (below 1 us); use fewer brackets or a longer --exposure-us")
+    return exposures
 
 
 @dataclass(frozen=True)

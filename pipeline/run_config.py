@@ -13,6 +13,7 @@ from pathlib import Path
 
 from acquisition.dome import sampling
 from acquisition.errors import InputError
+from acquisition.plan import bracket_exposures
 from calibration.geometric import board_spec
 from pipeline.commands.common import view_light_type
 from reprojection.photos import CORRECTIONS
@@ -136,6 +137,10 @@ def _check_values(config):
     sampling(d["sampling"])
     for key in ("brackets", "exposure_us", "file_timeout_s", "command_timeout_s"):
         _positive(f"[dome] {key}", d[key])
+    try:
+        bracket_exposures(d["brackets"], d["exposure_us"])
+    except InputError as e:
+        raise InputError(f"[dome] brackets, exposure_us: {e}") from None
     _positive("[flatfield] radiance", config["flatfield"]["radiance"])
     _positive("[sample] pitch_mm", config["sample"]["pitch_mm"])
     for where, texels in (("[sample] texels", config["sample"]["texels"]),

@@ -183,6 +183,9 @@ def test_session_of_another_plan_and_existing_folder(source, tmp_path, capsys):
         assert "holds another plan" in capsys.readouterr().err
         assert main(_args(dome, tmp_path / "drop", session)) == 2
         assert "pass --resume" in capsys.readouterr().err
+        # 100 brackets of one stop around 2 ms: the shortest would round to 0 us, refused before the session
+        assert main(_args(dome, tmp_path / "drop", tmp_path / "s100", "--brackets", "100")) == 2
+        assert "makes the shortest exposure" in capsys.readouterr().err and not (tmp_path / "s100").exists()
 
 
 def test_unknown_port_is_exit_2(tmp_path, capsys):
