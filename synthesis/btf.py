@@ -29,7 +29,10 @@ from acquisition.measurement import (
 )
 from acquisition.storage import atomic_output
 
-__all__ = ["BTF_FORMAT", "BTF_VERSION", "CompressedBTF", "BTFWriter", "open_source", "from_log"]
+#: The first bytes of a UBO2014 (DFMF) file (`synthesis.ubo2014` reads and writes them).
+UBO_SIGNATURE = b"!DFMF08FCR"
+
+__all__ = ["BTF_FORMAT", "BTF_VERSION", "UBO_SIGNATURE", "CompressedBTF", "BTFWriter", "open_source", "from_log"]
 
 BTF_FORMAT = "btfdome.btf"
 BTF_VERSION = 1
@@ -172,4 +175,9 @@ def open_source(path, check_chunks=True):
         return Measurement(path, check_chunks)
     if fmt == BTF_FORMAT:
         return CompressedBTF(path, check_chunks)
-    raise FormatError(f"{path} is neither a btfdome measurement nor a compressed BTF")
+    hint = ""
+    if path.is_file():
+        with open(path, "rb") as f:
+            if f.read(len(UBO_SIGNATURE)) == UBO_SIGNATURE:
+                hint = f" (it is a UBO2014 file: 'btfdome import {path.name} --out NAME.btf' converts it)"
+    raise FormatError(f"{path} is neither a btfdome measurement nor a compressed BTF{hint}")

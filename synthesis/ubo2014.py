@@ -39,7 +39,7 @@ from acquisition.errors import DataError, FormatError, InputError
 from acquisition.measurement import Region, tiles
 from acquisition.progress import progress_bar
 from acquisition.storage import atomic_output
-from synthesis.btf import BTFWriter
+from synthesis.btf import UBO_SIGNATURE, BTFWriter
 from synthesis.compress import compress
 
 __all__ = [
@@ -54,7 +54,7 @@ __all__ = [
     "export_ubo2014",
 ]
 
-SIGNATURE = b"!DFMF08FCR"
+SIGNATURE = UBO_SIGNATURE
 #: eps of the colour models with a log, fixed by the Bonn readers (not stored in the file).
 DRR_EPS = 1e-5
 #: Colour models we decode: number -> name as in Bonn's btflib.

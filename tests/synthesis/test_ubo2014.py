@@ -315,4 +315,5 @@ def test_export_and_import_commands(tmp_path, wood_btf, capsys):
     out = json.loads(capsys.readouterr().out)
     assert out["mode"] == "exact" and out["components"] == wood_btf.components
     assert "already exists" in _cli_error(capsys, "export", wood_btf.path, "--out", tmp_path / "w.ubo")
+    assert "it is a UBO2014 file: 'btfdome import w.ubo" in _cli_error(capsys, "info", tmp_path / "w.ubo")
     assert "re-fit" in _cli_error(capsys, "import", tmp_path / "w.ubo", "--out", tmp_path / "s.btf", "--components", "3")
