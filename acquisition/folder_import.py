@@ -29,7 +29,9 @@ def _read_directions(folder):
     except json.JSONDecodeError as e:
         raise FormatError(f"{path}: not valid JSON ({e.msg} at line {e.lineno})") from None
     except (KeyError, TypeError):
-        raise FormatError(f'{path}: must be an object with "views" and "lights" lists of [x, y, z]') from None
+        views = lights = None
+    if not all(isinstance(d, list) and d and all(isinstance(v, list) for v in d) for d in (views, lights)):
+        raise FormatError(f'{path}: must be an object with "views" and "lights" lists of [x, y, z]')
     return views, lights
 
 

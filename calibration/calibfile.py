@@ -38,6 +38,8 @@ SECTIONS = ("camera", "extrinsics", "color", "lights", "flat_fields")
 def read_calibration_json(path):
     """The validated JSON object of a calibration file; `FormatError` for any other file."""
     path = Path(path)
+    if path.is_dir():
+        raise InputError(f"{path} is a folder, not a calibration file; name a .json file")
     if not path.is_file():
         raise InputError(f"{path}: no such calibration file")
     try:

@@ -79,9 +79,10 @@ def test_directions_file_problems(tmp_path, rng):
     (folder / "directions.json").write_text("{not json")
     with pytest.raises(FormatError, match="not valid JSON"):
         import_image_folder(folder, tmp_path / "m.zarr", progress=False)
-    (folder / "directions.json").write_text('{"views": []}')
-    with pytest.raises(FormatError, match='"views" and "lights"'):
-        import_image_folder(folder, tmp_path / "m.zarr", progress=False)
+    for text in ('{"views": []}', '{"views": "abc", "lights": [[0, 0, 1]]}', '[1, 2]'):
+        (folder / "directions.json").write_text(text)
+        with pytest.raises(FormatError, match='"views" and "lights"'):
+            import_image_folder(folder, tmp_path / "m.zarr", progress=False)
     (folder / "directions.json").unlink()
     with pytest.raises(InputError, match="no directions.json"):
         import_image_folder(folder, tmp_path / "m.zarr", progress=False)

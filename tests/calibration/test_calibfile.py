@@ -69,3 +69,8 @@ def test_a_damaged_camera_section_is_refused_in_one_line(tmp_path, camera, match
     path.write_text(json.dumps({"format": FORMAT, "format_version": FORMAT_VERSION, "camera": camera}))
     with pytest.raises(FormatError, match=match.replace("[", r"\[").replace("(", r"\(")):
         load_calibration(path)
+
+
+def test_a_folder_is_not_a_calibration_file(tmp_path):
+    with pytest.raises(InputError, match="is a folder, not a calibration file"):
+        load_calibration(tmp_path)
