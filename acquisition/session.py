@@ -34,6 +34,7 @@ from pathlib import Path
 from acquisition import __version__
 from acquisition.errors import FormatError, InputError, StorageError
 from acquisition.plan import CapturePlan
+from acquisition.storage import temporary_sibling
 
 __all__ = ["CaptureSession", "SESSION_FORMAT", "SESSION_VERSION", "STATUSES", "sha256_file", "shot_file_name"]
 
@@ -77,7 +78,7 @@ def _storage(what):
 
 
 def _write_json_atomic(path, data):
-    tmp = path.with_name(f".{path.name}.partial-{uuid.uuid4().hex[:8]}")
+    tmp = temporary_sibling(path)
     try:
         with open(tmp, "w") as f:
             json.dump(data, f, indent=1)
@@ -210,7 +211,7 @@ class CaptureSession:
             entries[key] = entry
         if dropped and rewrite:
             with _storage(f"rewriting {journal}"):
-                tmp = journal.with_name(f".journal.jsonl.partial-{uuid.uuid4().hex[:8]}")
+                tmp = temporary_sibling(journal)
                 with open(tmp, "w") as f:
                     f.writelines(json.dumps(e) + "\n" for e in entries.values())
                     f.flush()
@@ -294,7 +295,7 @@ def _move(source, target):
     except OSError as e:
         if e.errno != errno.EXDEV:
             raise
-    tmp = target.with_name(f".{target.name}.partial-{uuid.uuid4().hex[:8]}")
+    tmp = temporary_sibling(target)
     with open(source, "rb") as src, open(tmp, "wb") as dst:
         shutil.copyfileobj(src, dst, 1 << 20)
         dst.flush()

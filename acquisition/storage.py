@@ -7,13 +7,40 @@ something under the final name that reads as valid.
 
 import contextlib
 import os
+import re
 import shutil
+import socket
 import uuid
 from pathlib import Path
 
+import psutil
+
 from acquisition.errors import InputError
 
-__all__ = ["atomic_output", "check_output_path", "OUTPUT_MARKERS"]
+__all__ = ["atomic_output", "check_output_path", "temporary_sibling", "OUTPUT_MARKERS"]
+
+#: This machine in temporary names (so that a shared file system's other hosts' writes are never touched).
+_HOST = re.sub(r"[^A-Za-z0-9]", "_", socket.gethostname()) or "host"
+_TEMPORARY = re.compile(r"^\.(?P<name>.+)\.partial-(?P<host>[A-Za-z0-9_]+)-(?P<pid>\d+)-[0-9a-f]{8}$")
+
+
+def temporary_sibling(path):
+    """A hidden sibling `.NAME.partial-HOST-PID-XXXXXXXX` of `path` to write before renaming into place."""
+    path = Path(path)
+    return path.with_name(f".{path.name}.partial-{_HOST}-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+
+
+def _remove_stale_temporaries(path):
+    """Remove `path`'s temporary siblings left by processes of this host that no longer run (a SIGKILL, a
+    power cut); those of running processes and of other hosts are kept."""
+    try:
+        siblings = list(path.parent.iterdir())
+    except OSError:
+        return
+    for sibling in siblings:
+        m = _TEMPORARY.match(sibling.name)
+        if m and m["name"] == path.name and m["host"] == _HOST and not psutil.pid_exists(int(m["pid"])):
+            _remove(sibling)
 
 
 #: Files at the top of a folder that mark it as something btfdome wrote (a zarr store: a measurement or a
@@ -56,9 +83,11 @@ def atomic_output(path, overwrite=False):
 
     Works for files and folders (e.g. zarr stores). An existing `path` is
     replaced only when `overwrite` is true, and only after the new one is complete.
+    Temporaries of `path` that a killed process left behind are removed first.
     """
     path = check_output_path(path, overwrite)
-    tmp = path.with_name(f".{path.name}.partial-{uuid.uuid4().hex[:8]}")
+    _remove_stale_temporaries(path)
+    tmp = temporary_sibling(path)
     try:
         yield tmp
     except BaseException:

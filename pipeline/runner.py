@@ -12,7 +12,6 @@ import os
 import sys
 import threading
 import time
-import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -21,6 +20,7 @@ import psutil
 from acquisition import __version__
 from acquisition.errors import FormatError, InputError
 from acquisition.jsonable import jsonable
+from acquisition.storage import temporary_sibling
 
 __all__ = ["Stage", "Runner", "RUN_FORMAT", "RUN_VERSION", "PeakMemory"]
 
@@ -110,7 +110,7 @@ class Runner:
     def _write_state(self):
         state = {"format": RUN_FORMAT, "format_version": RUN_VERSION, "software": f"btfdome {__version__}",
                  "config": self.config, "stages": self.records}
-        tmp = self._state_path.with_name(f".run.json.partial-{uuid.uuid4().hex[:8]}")
+        tmp = temporary_sibling(self._state_path)
         tmp.write_text(json.dumps(state, indent=1) + "\n")
         os.replace(tmp, self._state_path)
 

@@ -87,7 +87,7 @@ def write_dng(path, mosaic, *, cfa="RGGB", black_level, white_level, exposure_s,
     ----------
     path : str or Path
         Output file; it appears only when complete (written under a hidden
-        temporary name ``.NAME.partial-XXXXXXXX`` in the same folder, then
+        temporary name ``.NAME.partial-HOST-PID-XXXXXXXX`` in the same folder, then
         `os.replace`, by `acquisition.storage.atomic_output`). An existing
         file is replaced only with `overwrite`.
     mosaic : uint16 (H, W)

@@ -6,6 +6,7 @@ import shutil
 import signal
 
 import numpy as np
+import psutil
 import pytest
 import zarr
 
@@ -164,6 +165,21 @@ def test_damaged_stores_unwritable_outputs_and_memory_exit_2(tmp_path, capsys, s
     assert_one_line_error(capsys, "material", "--family", "wood", "--size", "8x8", "--out", tmp_path / "x.zarr",
                           match="not enough memory")
     assert not (tmp_path / "x.btf").exists() and not (tmp_path / "x.zarr").exists()
+
+
+def test_temporaries_of_killed_processes_are_removed(tmp_path, capsys):
+    from acquisition import storage
+
+    dead = next(pid for pid in range(2**22 - 1, 2**21, -1) if not psutil.pid_exists(pid))
+    owners = (("w.zarr", storage._HOST, dead), ("w.zarr", storage._HOST, os.getpid()), ("w.zarr", "elsewhere", dead),
+              ("v.zarr", storage._HOST, dead))
+    stale, alive, other_host, other_output = (tmp_path / f".{name}.partial-{host}-{pid}-0123abcd"
+                                              for name, host, pid in owners)
+    for folder in (stale, alive, other_host, other_output):
+        folder.mkdir()
+    run_json(capsys, "material", "--family", "wood", "--size", "8x8", "--sampling", "dome1-13", "--out",
+             tmp_path / "w.zarr")
+    assert not stale.exists() and alive.exists() and other_host.exists() and other_output.exists()
 
 
 def test_overwrite_replaces_only_earlier_outputs(tmp_path, capsys, monkeypatch):
