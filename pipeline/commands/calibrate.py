@@ -328,9 +328,10 @@ def _lights(args):
 
 def _pose(args):
     out = _check_out(args.out)
-    if not out.exists() or load_calibration(out).camera_matrix is None:
-        raise InputError(f"{out} has no camera section; run 'btfdome calibrate camera' first")
-    cal = load_calibration(out)
+    cal = load_calibration(out) if out.exists() else None
+    if cal is None or cal.camera_matrix is None or cal.distortion is None:
+        raise InputError(f"{out} has no camera section (intrinsics and distortion); run 'btfdome calibrate camera' "
+                         f"first")
     k = geometric.Intrinsics(cal.camera_matrix, cal.distortion, cal.image_size)
     spec = _spec(args)
     files = _image_files(args.images)

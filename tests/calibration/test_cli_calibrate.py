@@ -106,6 +106,11 @@ def test_bad_input_exits_2_with_one_line(tmp_path, capsys, realdata):
     assert other.read_text() == before
     assert_one_line_error(capsys, "calibrate", "pose", chrome / "chrome.0.png", *CHARUCO, "--out", out,
                           match="no camera section")
+    no_distortion = tmp_path / "no-distortion.json"
+    update_calibration(no_distortion, "camera", {"image_size": [512, 340], "distortion": None,
+                                                 "camera_matrix": [[500, 0, 256], [0, 500, 170], [0, 0, 1]]})
+    assert_one_line_error(capsys, "calibrate", "pose", chrome / "chrome.0.png", *CHARUCO, "--out", no_distortion,
+                          match="no camera section (intrinsics and distortion)")
     assert_one_line_error(capsys, "calibrate", "camera", "--out", out, match="required")
     assert_one_line_error(capsys, "calibrate", "camera", realdata / "charuco-lifecam-480", "--squares", "1000x1000",
                           "--square-mm", "25.4", "--out", out, match="needs 500000 markers but DICT_4X4_1000 has 1000")
