@@ -260,7 +260,7 @@ class MeasurementWriter:
             "provenance": provenance or {},
         }
         self._tile = min(tile, height), min(tile, width)
-        self._atomic = atomic_output(self.path, overwrite)
+        self._atomic = atomic_output(self.path, overwrite, remove_stale=True)
         self._written = None
 
     def __enter__(self):

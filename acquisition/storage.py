@@ -78,15 +78,18 @@ def _remove(path):
 
 
 @contextlib.contextmanager
-def atomic_output(path, overwrite=False):
+def atomic_output(path, overwrite=False, remove_stale=False):
     """Yield a temporary path to write; on success move it to `path`, on error delete it.
 
     Works for files and folders (e.g. zarr stores). An existing `path` is
     replaced only when `overwrite` is true, and only after the new one is complete.
-    Temporaries of `path` that a killed process left behind are removed first.
+    With `remove_stale`, temporaries of `path` that a killed process left behind are removed first: the
+    stores and large files, whose leftovers matter; not per-shot files written by the thousand into one
+    folder (a camera's drop folder), where listing the folder at every write would cost O(n^2).
     """
     path = check_output_path(path, overwrite)
-    _remove_stale_temporaries(path)
+    if remove_stale:
+        _remove_stale_temporaries(path)
     tmp = temporary_sibling(path)
     try:
         yield tmp

@@ -7,6 +7,7 @@ section and key. Paths are relative to the configuration file's folder.
 """
 
 import argparse
+import contextlib
 import math
 import tomllib
 from pathlib import Path
@@ -131,16 +132,23 @@ def _positive(where, value):
         raise InputError(f"{where} must be a positive number, got {value!r}")
 
 
+@contextlib.contextmanager
+def _where(place):
+    """Prefix a stage's own one-line refusal with the place in the configuration it came from."""
+    try:
+        yield
+    except (InputError, argparse.ArgumentTypeError) as e:
+        raise InputError(f"{place}: {e}") from None
+
+
 def _check_values(config):
     """What each stage would refuse, checked now: a mistake must not surface after hours of capture."""
     d = config["dome"]
     sampling(d["sampling"])
     for key in ("brackets", "exposure_us", "file_timeout_s", "command_timeout_s"):
         _positive(f"[dome] {key}", d[key])
-    try:
+    with _where("[dome] brackets, exposure_us"):
         bracket_exposures(d["brackets"], d["exposure_us"])
-    except InputError as e:
-        raise InputError(f"[dome] brackets, exposure_us: {e}") from None
     _positive("[flatfield] radiance", config["flatfield"]["radiance"])
     _positive("[sample] pitch_mm", config["sample"]["pitch_mm"])
     for where, texels in (("[sample] texels", config["sample"]["texels"]),
@@ -148,26 +156,18 @@ def _check_values(config):
         if min(texels) < 1:
             raise InputError(f"{where} must be two positive whole numbers, got {texels}")
     for where, board in (("[holder]", config["holder"]), ("[constraints.holder]", config["constraints"]["holder"])):
-        try:
+        with _where(where):
             board_spec("charuco", board["squares"], board["square_mm"], board["marker_mm"], board["dictionary"])
-        except InputError as e:
-            raise InputError(f"{where}: {e}") from None
     (sw, sh), (cw, ch) = config["sample"]["texels"], config["constraints"]["texels"]
-    try:
+    with _where("[sample] texels and [constraints] texels, sample_at"):
         check_geometry((sh, sw), (ch, cw), tuple(config["constraints"]["sample_at"]), (ch, cw))
-    except InputError as e:
-        raise InputError(f"[sample] texels and [constraints] texels, sample_at: {e}") from None
-    for text in config["constraints"]["nominal"]:
-        try:
+    with _where("[constraints] nominal"):
+        for text in config["constraints"]["nominal"]:
             view_light_type(text)
-        except argparse.ArgumentTypeError as e:
-            raise InputError(f"[constraints] nominal: {e}") from None
     s = config["synthesis"]
     _positive("[synthesis] components", s["components"])
-    try:
+    with _where("[synthesis]"):
         check_parameters(stages=s["stages"], blend_noise=s["blend_noise"], seed=s["seed"])
-    except InputError as e:
-        raise InputError(f"[synthesis]: {e}") from None
 
 
 def load_run_config(path):

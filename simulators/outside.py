@@ -221,7 +221,7 @@ def photograph_large_sample(truth_measurement_path, out_dir, pairs, *, camera_si
     check_output_path(out_dir)
     points = _texel_points((m.height, m.width), pitch)
     shots = []
-    with atomic_output(out_dir) as tmp:
+    with atomic_output(out_dir, remove_stale=True) as tmp:
         tmp.mkdir()
         for i, (view, light) in enumerate(progress_bar(nominal, desc="outside photos", unit="photo",
                                                        enabled=progress)):
@@ -274,7 +274,7 @@ def photograph_board(out_dir, holder, *, camera_size, count, seed, distance_fact
     check_output_path(out_dir)
     texture = np.full((8, 8, 3), _BOARD_SAMPLE_RADIANCE, np.float32)
     paths = []
-    with atomic_output(out_dir) as tmp:
+    with atomic_output(out_dir, remove_stale=True) as tmp:
         tmp.mkdir()
         for i in progress_bar(range(count), desc="board photos", unit="photo", enabled=progress):
             direction = from_theta_phi(rng.uniform(*_BOARD_THETA_DEG), rng.uniform(0.0, 360.0))

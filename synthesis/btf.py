@@ -142,7 +142,7 @@ class BTFWriter:
         self._dirs = np.asarray(view_dirs, np.float64), np.asarray(light_dirs, np.float64)
         th, tw = (tile, tile) if isinstance(tile, int) else tile
         self._tile = min(th, self.size[0]), min(tw, self.size[1])
-        self._atomic = atomic_output(self.path, overwrite)
+        self._atomic = atomic_output(self.path, overwrite, remove_stale=True)
 
     def __enter__(self):
         tmp = self._atomic.__enter__()

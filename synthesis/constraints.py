@@ -158,7 +158,7 @@ def _direction_map(folder, entry, key, size, where):
 def write_constraint_set(folder, cset, overwrite=False):
     """Write a constraint set folder atomically."""
     entries = []
-    with atomic_output(folder, overwrite) as tmp:
+    with atomic_output(folder, overwrite, remove_stale=True) as tmp:
         tmp.mkdir()
         for i, c in enumerate(cset.constraints):
             name = f"c{i:02d}.exr"

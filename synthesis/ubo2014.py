@@ -422,7 +422,7 @@ def export_ubo2014(btf, out, *, dtype="half", overwrite=False, progress=True):
     band_rows = max(1, _BAND_VALUES // (k * W))
     sq_norms = np.zeros(k)
     max_abs = float(np.abs(btf.U).max())
-    with atomic_output(out, overwrite) as tmp, open(tmp, "wb") as f:
+    with atomic_output(out, overwrite, remove_stale=True) as tmp, open(tmp, "wb") as f:
         f.write(header)
         s_positions = []
         for c in range(3):
