@@ -12,11 +12,10 @@ import time
 from abc import ABC, abstractmethod
 from pathlib import Path
 
-from acquisition.errors import CameraError, FormatError, InputError
 from acquisition.raw import check_raw
+from btfcore.errors import CameraError, FormatError, InputError
 
-__all__ = ["Camera", "HotFolderCamera", "CorruptFile", "camera_folder", "DEFAULT_FILE_TIMEOUT_S",
-           "SETTLE_S", "POLL_S"]
+__all__ = ["Camera", "HotFolderCamera", "CorruptFile", "camera_folder", "DEFAULT_FILE_TIMEOUT_S", "SETTLE_S", "POLL_S"]
 
 #: How long a camera may take to deliver its file after the trigger returned.
 DEFAULT_FILE_TIMEOUT_S = 20.0
@@ -79,8 +78,14 @@ class HotFolderCamera(Camera):
             entries = list(self.folder.iterdir())
         except OSError as e:
             raise CameraError(f"cannot read hot folder {self.folder}: {e.strerror}") from None
-        return sorted((p for p in entries if p.is_file() and not p.name.startswith(".")
-                       and not p.name.lower().endswith(_PARTIAL_SUFFIXES)), key=_mtime)
+        return sorted(
+            (
+                p
+                for p in entries
+                if p.is_file() and not p.name.startswith(".") and not p.name.lower().endswith(_PARTIAL_SUFFIXES)
+            ),
+            key=_mtime,
+        )
 
     def arm(self):
         return self._files()

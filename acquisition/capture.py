@@ -19,10 +19,10 @@ import time
 from dataclasses import dataclass, field, fields
 
 from acquisition.cameras import CorruptFile
-from acquisition.errors import CameraError, DeviceReset
 from acquisition.plan import Shot
-from acquisition.progress import progress_bar
-from acquisition.worker import JobThread
+from btfcore.errors import CameraError, DeviceReset
+from btfcore.progress import progress_bar
+from btfcore.worker import JobThread
 
 __all__ = ["CaptureReport", "run_plan", "DEFAULT_MAX_ATTEMPTS"]
 
@@ -117,8 +117,9 @@ def run_plan(controller, session, cameras, *, file_timeout_s, max_attempts=DEFAU
             report.passes += 1
             sitting_out = set()
             for trigger in plan.triggers():
-                _shoot(controller, session, cameras, trigger, verifier, report, file_timeout_s, sitting_out,
-                       max_attempts)
+                _shoot(
+                    controller, session, cameras, trigger, verifier, report, file_timeout_s, sitting_out, max_attempts
+                )
             verifier.join()
     finally:
         verifier.close()
@@ -130,19 +131,24 @@ def run_plan(controller, session, cameras, *, file_timeout_s, max_attempts=DEFAU
 def _failure(session, cameras, passes):
     plan = session.plan
     names = sorted({cameras[plan.cameras[s.view]].name for s in session.remaining()})
-    return (f"camera(s) {', '.join(names)} delivered no usable file in {passes} passes (see rejected/reasons.txt "
-            "for files that did not decode); check them and run again with --resume")
+    return (
+        f"camera(s) {', '.join(names)} delivered no usable file in {passes} passes (see rejected/reasons.txt "
+        "for files that did not decode); check them and run again with --resume"
+    )
 
 
 def _shoot(controller, session, cameras, trigger, verifier, report, file_timeout_s, sitting_out, max_resets):
     """Fire one trigger for the cameras still missing it (except those sitting out this pass) and take
     their files; a camera that delivers none joins `sitting_out`."""
     plan = session.plan
-    pending = [v for v in trigger.views if (v, trigger.light, trigger.bracket) not in session.entries
-               and plan.cameras[v] not in sitting_out]
+    pending = [
+        v
+        for v in trigger.views
+        if (v, trigger.light, trigger.bracket) not in session.entries and plan.cameras[v] not in sitting_out
+    ]
     if not pending:
         return
-    for reset in range(max_resets + 1):
+    for _reset in range(max_resets + 1):
         for v in pending:
             for leftover in cameras[plan.cameras[v]].arm():
                 session.reject(leftover, "found in the hot folder before the trigger (late or extra file)")
@@ -153,8 +159,10 @@ def _shoot(controller, session, cameras, trigger, verifier, report, file_timeout
         except DeviceReset:
             report.add("resets")
     else:
-        raise CameraError(f"the dome rebooted at every one of {max_resets + 1} tries of light "
-                          f"{plan.lights[trigger.light]}; check its power supply and run again with --resume")
+        raise CameraError(
+            f"the dome rebooted at every one of {max_resets + 1} tries of light "
+            f"{plan.lights[trigger.light]}; check its power supply and run again with --resume"
+        )
     report.add("triggers")
     report.add("exposure_s", trigger.exposure_us / 1e6)
     deadline = time.monotonic() + file_timeout_s

@@ -22,9 +22,9 @@ from dataclasses import dataclass
 
 import serial
 
-from acquisition.dome import sampling
-from acquisition.errors import DeviceError, DeviceReset, DeviceTimeout, ProtocolError
 from acquisition.protocol import SEQ_MODULUS, Command, Err, Event, LineReader, encode, parse_reply
+from btfcore.directions import sampling
+from btfcore.errors import DeviceError, DeviceReset, DeviceTimeout, ProtocolError
 
 __all__ = ["DomeController", "DomeInfo", "DEFAULT_TIMEOUT_S", "DEFAULT_RETRIES", "EXPOSE_MARGIN_S"]
 
@@ -51,15 +51,23 @@ class DomeInfo:
     layout: str
 
     def as_dict(self):
-        return {"dome_id": self.dome_id, "firmware": self.firmware, "protocol": self.protocol,
-                "n_lights": self.n_lights, "n_cameras": self.n_cameras, "layout": self.layout}
+        return {
+            "dome_id": self.dome_id,
+            "firmware": self.firmware,
+            "protocol": self.protocol,
+            "n_lights": self.n_lights,
+            "n_cameras": self.n_cameras,
+            "layout": self.layout,
+        }
 
     def directions(self):
         """(cameras (n_cameras, 3), lights (n_lights, 3)) unit directions of the dome's layout."""
         dirs = sampling(self.layout).directions
         if len(dirs) != self.n_cameras or len(dirs) != self.n_lights:
-            raise DeviceError(f"the dome reports {self.n_cameras} cameras and {self.n_lights} lights, "
-                              f"but its layout {self.layout} has {len(dirs)} positions")
+            raise DeviceError(
+                f"the dome reports {self.n_cameras} cameras and {self.n_lights} lights, "
+                f"but its layout {self.layout} has {len(dirs)} positions"
+            )
         return dirs, dirs
 
 
@@ -116,14 +124,22 @@ class DomeController:
         try:
             reply = self._transact("HELLO", handshake=True)
         except DeviceTimeout as e:
-            raise DeviceError(f"no dome answered HELLO on {self.url} ({e}); is the controller on and the port right?") from None
+            raise DeviceError(
+                f"no dome answered HELLO on {self.url} ({e}); is the controller on and the port right?"
+            ) from None
         try:
-            return DomeInfo(reply.fields["dome"], reply.fields["fw"], int(reply.fields["proto"]),
-                            int(reply.fields["lights"]), int(reply.fields["cams"]),
-                            reply.fields.get("layout", DEFAULT_LAYOUT))
+            return DomeInfo(
+                reply.fields["dome"],
+                reply.fields["fw"],
+                int(reply.fields["proto"]),
+                int(reply.fields["lights"]),
+                int(reply.fields["cams"]),
+                reply.fields.get("layout", DEFAULT_LAYOUT),
+            )
         except (KeyError, ValueError):
-            raise DeviceError(f"the device on {self.url} answered HELLO with {reply.fields}, "
-                              "not dome, fw, proto, lights, cams") from None
+            raise DeviceError(
+                f"the device on {self.url} answered HELLO with {reply.fields}, not dome, fw, proto, lights, cams"
+            ) from None
 
     def ping(self):
         return self._transact("PING")
@@ -141,8 +157,7 @@ class DomeController:
 
     def expose(self, light, exposure_us, camera="ALL"):
         """Fire `light` during an exposure of `exposure_us` of one camera index or "ALL"; returns the reply fields."""
-        reply = self._transact("EXPOSE", light, int(exposure_us), camera,
-                               timeout_s=exposure_us / 1e6 + EXPOSE_MARGIN_S)
+        reply = self._transact("EXPOSE", light, int(exposure_us), camera, timeout_s=exposure_us / 1e6 + EXPOSE_MARGIN_S)
         return reply.fields
 
     def status(self):
@@ -194,15 +209,18 @@ class DomeController:
                         self._resync()
                         if verb in _IDEMPOTENT:
                             return self._transact(verb, *args, timeout_s=timeout_s, retries=retries)
-                        raise DeviceReset(f"the dome rebooted during {verb} {' '.join(command.args)}; "
-                                          "its outcome is unknown")
+                        raise DeviceReset(
+                            f"the dome rebooted during {verb} {' '.join(command.args)}; its outcome is unknown"
+                        )
                     self._record_event(message)
                     continue
                 if message.seq != command.seq:
                     self.stats["stale"] += 1
                     continue
                 if isinstance(message, Err):
-                    raise DeviceError(f"the dome refused {verb} {' '.join(command.args)}: {message.code} {message.text}")
+                    raise DeviceError(
+                        f"the dome refused {verb} {' '.join(command.args)}: {message.code} {message.text}"
+                    )
                 return message
         if handshake and foreign is not None:
             raise DeviceError(f"the device on {self.url} does not speak the dome protocol: {foreign}")

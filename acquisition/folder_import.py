@@ -1,7 +1,7 @@
 """Import a folder of images `v{view:03d}_l{light:03d}.exr|png` with `directions.json`.
 
 `directions.json` is `{"views": [[x, y, z], ...], "lights": [[x, y, z], ...]}`
-in the sample frame (see `acquisition.dome`). EXR images are linear float;
+in the sample frame (see `btfcore.directions`). EXR images are linear float;
 PNG images are 16-bit linear (0..65535 -> 0..1).
 """
 
@@ -9,10 +9,10 @@ import json
 import re
 from pathlib import Path
 
-from acquisition.errors import DataError, FormatError, InputError
-from acquisition.images import read_image
 from acquisition.measurement import MeasurementWriter
-from acquisition.progress import progress_bar
+from btfcore.errors import DataError, FormatError, InputError
+from btfcore.images import read_image
+from btfcore.progress import progress_bar
 
 __all__ = ["import_image_folder", "IMAGE_NAME"]
 
@@ -43,21 +43,26 @@ def _find_images(folder, n_views, n_lights):
             continue
         v, l = int(m.group(1)), int(m.group(2))
         if v >= n_views or l >= n_lights:
-            raise DataError(f"{p.name} has view {v}, light {l} but directions.json lists "
-                            f"{n_views} views and {n_lights} lights; the counts do not match")
+            raise DataError(
+                f"{p.name} has view {v}, light {l} but directions.json lists "
+                f"{n_views} views and {n_lights} lights; the counts do not match"
+            )
         if (v, l) in found:
             raise DataError(f"{folder}: both {found[(v, l)].name} and {p.name} exist; keep one of them")
         found[(v, l)] = p
     missing = [(v, l) for v in range(n_views) for l in range(n_lights) if (v, l) not in found]
     if missing:
         v, l = missing[0]
-        raise DataError(f"{folder}: {len(missing)} of {n_views * n_lights} images are missing "
-                        f"(first: v{v:03d}_l{l:03d}.exr or .png); directions.json and the images must match")
+        raise DataError(
+            f"{folder}: {len(missing)} of {n_views * n_lights} images are missing "
+            f"(first: v{v:03d}_l{l:03d}.exr or .png); directions.json and the images must match"
+        )
     return found
 
 
-def import_image_folder(folder, out, *, texel_pitch_mm=1.0, color_space="linear-rec709",
-                        overwrite=False, progress=True):
+def import_image_folder(
+    folder, out, *, texel_pitch_mm=1.0, color_space="linear-rec709", overwrite=False, progress=True
+):
     """Build a measurement at `out` from an image folder; returns (n_views, n_lights, H, W)."""
     folder = Path(folder)
     if not folder.is_dir():
@@ -67,14 +72,25 @@ def import_image_folder(folder, out, *, texel_pitch_mm=1.0, color_space="linear-
     first = read_image(images[(0, 0)])
     size = first.shape[:2]
     provenance = {"source": "image folder", "folder": str(folder.resolve())}
-    with MeasurementWriter(out, views, lights, size, texel_pitch_mm=texel_pitch_mm, color_space=color_space,
-                           provenance=provenance, overwrite=overwrite) as writer:
-        for (v, l), path in progress_bar(images.items(), total=len(images), desc="import", enabled=progress,
-                                         unit="image"):
+    with MeasurementWriter(
+        out,
+        views,
+        lights,
+        size,
+        texel_pitch_mm=texel_pitch_mm,
+        color_space=color_space,
+        provenance=provenance,
+        overwrite=overwrite,
+    ) as writer:
+        for (v, l), path in progress_bar(
+            images.items(), total=len(images), desc="import", enabled=progress, unit="image"
+        ):
             image = first if (v, l) == (0, 0) else read_image(path)
             if image.shape[:2] != size:
-                raise DataError(f"{path.name} is {image.shape[1]}x{image.shape[0]} but "
-                                f"{images[(0, 0)].name} is {size[1]}x{size[0]}; all images must have one size")
+                raise DataError(
+                    f"{path.name} is {image.shape[1]}x{image.shape[0]} but "
+                    f"{images[(0, 0)].name} is {size[1]}x{size[0]}; all images must have one size"
+                )
             try:
                 writer.write_image(v, l, image)
             except DataError as e:

@@ -22,11 +22,11 @@ from dataclasses import replace
 
 import numpy as np
 
-from acquisition.errors import DataError, InputError
-from acquisition.images import write_exr
-from acquisition.progress import progress_bar
 from acquisition.raw import RawImage, decode_linear
-from acquisition.storage import check_output_path
+from btfcore.errors import DataError, InputError
+from btfcore.images import write_exr
+from btfcore.progress import progress_bar
+from btfcore.storage import check_output_path
 
 __all__ = ["WEIGHTINGS", "DEFAULT_FULL_WELL_E", "DEFAULT_READ_NOISE_E", "merge_brackets", "merge_to_exr"]
 
@@ -68,8 +68,7 @@ def _as_triples(images):
     return triples
 
 
-def merge_brackets(images, *, weighting="noise", full_well_e=DEFAULT_FULL_WELL_E,
-                   read_noise_e=DEFAULT_READ_NOISE_E):
+def merge_brackets(images, *, weighting="noise", full_well_e=DEFAULT_FULL_WELL_E, read_noise_e=DEFAULT_READ_NOISE_E):
     """Merge a bracket of linear images of one scene into radiance.
 
     Parameters
@@ -121,8 +120,17 @@ def merge_brackets(images, *, weighting="noise", full_well_e=DEFAULT_FULL_WELL_E
     return radiance.astype(np.float32), valid
 
 
-def merge_to_exr(paths, out_path, *, overwrite=False, exposures_s=None, white_balance=None,
-                 half_size=False, weighting="noise", progress=True):
+def merge_to_exr(
+    paths,
+    out_path,
+    *,
+    overwrite=False,
+    exposures_s=None,
+    white_balance=None,
+    half_size=False,
+    weighting="noise",
+    progress=True,
+):
     """Decode a bracket of raw files, merge it and write linear float OpenEXR atomically.
 
     Parameters
@@ -146,8 +154,10 @@ def merge_to_exr(paths, out_path, *, overwrite=False, exposures_s=None, white_ba
     check_output_path(out_path, overwrite)
     if exposures_s is not None and len(exposures_s) != len(paths):
         raise InputError(f"got {len(exposures_s)} exposure times for {len(paths)} files; give one per file")
-    decoded = [decode_linear(p, white_balance=white_balance, half_size=half_size)
-               for p in progress_bar(paths, desc="decode raw", unit="file", enabled=progress)]
+    decoded = [
+        decode_linear(p, white_balance=white_balance, half_size=half_size)
+        for p in progress_bar(paths, desc="decode raw", unit="file", enabled=progress)
+    ]
     if exposures_s is not None:
         decoded = [replace(im, exposure_s=float(t)) for im, t in zip(decoded, exposures_s)]
     radiance, valid = merge_brackets(decoded, weighting=weighting)

@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 import zarr
 
-from acquisition.errors import DataError, FormatError, InputError
-from acquisition.storage import atomic_output
+from btfcore.errors import DataError, FormatError, InputError
+from btfcore.storage import atomic_output
 
 __all__ = [
     "MEASUREMENT_FORMAT",
@@ -162,8 +162,10 @@ def check_chunks_present(array, name, attrs, path):
         return
     stored = sum(len(files) for _, _, files in os.walk(Path(path) / name / "c"))
     if stored < array.nchunks:
-        raise FormatError(f"{path}: {array.nchunks - stored} of {array.nchunks} chunks of '{name}' are missing; "
-                          f"the store is damaged or an incomplete copy")
+        raise FormatError(
+            f"{path}: {array.nchunks - stored} of {array.nchunks} chunks of '{name}' are missing; "
+            f"the store is damaged or an incomplete copy"
+        )
 
 
 class Measurement:
@@ -239,8 +241,19 @@ class MeasurementWriter:
     an error, or with images missing, leaves nothing under `path`.
     """
 
-    def __init__(self, path, view_dirs, light_dirs, size, *, texel_pitch_mm=1.0,
-                 color_space="linear-rec709", provenance=None, tile=DEFAULT_TILE, overwrite=False):
+    def __init__(
+        self,
+        path,
+        view_dirs,
+        light_dirs,
+        size,
+        *,
+        texel_pitch_mm=1.0,
+        color_space="linear-rec709",
+        provenance=None,
+        tile=DEFAULT_TILE,
+        overwrite=False,
+    ):
         self.path = Path(path)
         self.view_dirs = _check_directions(view_dirs, "view directions", self.path)
         self.light_dirs = _check_directions(light_dirs, "light directions", self.path)
@@ -267,8 +280,12 @@ class MeasurementWriter:
         tmp = self._atomic.__enter__()
         group = zarr.open_group(str(tmp), mode="w", zarr_format=3)
         self.radiance = group.create_array(
-            "radiance", shape=self.shape, dtype="float32",
-            chunks=(1, 1) + self._tile + (3,), fill_value=0.0, config=STORE_EVERY_CHUNK,
+            "radiance",
+            shape=self.shape,
+            dtype="float32",
+            chunks=(1, 1) + self._tile + (3,),
+            fill_value=0.0,
+            config=STORE_EVERY_CHUNK,
         )
         group.create_array("view_dirs", data=self.view_dirs)
         group.create_array("light_dirs", data=self.light_dirs)
@@ -301,7 +318,9 @@ class MeasurementWriter:
         images = np.asarray(images, dtype=np.float32)
         expected = (self.shape[1], region.h, region.w, 3)
         if images.shape != expected:
-            raise DataError(f"block for view {view} at {region.as_list()} has shape {images.shape}, expected {expected}")
+            raise DataError(
+                f"block for view {view} at {region.as_list()} has shape {images.shape}, expected {expected}"
+            )
         check_radiance(images, f"block for view {view} at {region.as_list()}")
         rows, cols = region.slices
         self.radiance[view, :, rows, cols] = images

@@ -13,13 +13,23 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from acquisition.dome import sampling as named_sampling
-from acquisition.dome import to_theta_phi
-from acquisition.errors import FormatError, InputError
+from btfcore.directions import sampling as named_sampling
+from btfcore.directions import to_theta_phi
+from btfcore.errors import FormatError, InputError
 
-__all__ = ["Shot", "Trigger", "CapturePlan", "measurement_plan", "constraint_plan", "flatfield_plan",
-           "bracket_exposures",
-           "PLAN_KINDS", "DEFAULT_EXPOSURE_US", "BRACKET_STOPS", "DIRECTION_TOLERANCE_DEG"]
+__all__ = [
+    "Shot",
+    "Trigger",
+    "CapturePlan",
+    "measurement_plan",
+    "constraint_plan",
+    "flatfield_plan",
+    "bracket_exposures",
+    "PLAN_KINDS",
+    "DEFAULT_EXPOSURE_US",
+    "BRACKET_STOPS",
+    "DIRECTION_TOLERANCE_DEG",
+]
 
 PLAN_KINDS = ("measurement", "constraints", "flatfield")
 #: Middle exposure of a bracket (1/30 s).
@@ -61,8 +71,10 @@ def bracket_exposures(n, middle_us=DEFAULT_EXPOSURE_US, stops=BRACKET_STOPS):
     factors = 2.0 ** (stops * (np.arange(n) - (n - 1) / 2))
     exposures = tuple(int(round(middle_us * f)) for f in factors)
     if exposures[0] < 1:
-        raise InputError(f"--brackets {n} around {middle_us} us makes the shortest exposure {middle_us * factors[0]:.3g} "
-                         f"us (below 1 us); use fewer brackets or a longer --exposure-us")
+        raise InputError(
+            f"--brackets {n} around {middle_us} us makes the shortest exposure {middle_us * factors[0]:.3g} "
+            f"us (below 1 us); use fewer brackets or a longer --exposure-us"
+        )
     return exposures
 
 
@@ -100,18 +112,30 @@ class CapturePlan:
         return [Shot(v, t.light, t.bracket, t.exposure_us) for t in self.triggers() for v in t.views]
 
     def as_dict(self):
-        return {"kind": self.kind, "sampling": self.sampling,
-                "view_dirs": [list(map(float, d)) for d in self.view_dirs],
-                "light_dirs": [list(map(float, d)) for d in self.light_dirs],
-                "cameras": list(self.cameras), "lights": list(self.lights), "exposures_us": list(self.exposures_us),
-                "pairs": None if self.pairs is None else [list(p) for p in self.pairs]}
+        return {
+            "kind": self.kind,
+            "sampling": self.sampling,
+            "view_dirs": [list(map(float, d)) for d in self.view_dirs],
+            "light_dirs": [list(map(float, d)) for d in self.light_dirs],
+            "cameras": list(self.cameras),
+            "lights": list(self.lights),
+            "exposures_us": list(self.exposures_us),
+            "pairs": None if self.pairs is None else [list(p) for p in self.pairs],
+        }
 
     @classmethod
     def from_dict(cls, d):
         try:
-            return cls(d["kind"], d["sampling"], tuple(tuple(v) for v in d["view_dirs"]),
-                       tuple(tuple(v) for v in d["light_dirs"]), tuple(d["cameras"]), tuple(d["lights"]),
-                       tuple(d["exposures_us"]), None if d["pairs"] is None else tuple(tuple(p) for p in d["pairs"]))
+            return cls(
+                d["kind"],
+                d["sampling"],
+                tuple(tuple(v) for v in d["view_dirs"]),
+                tuple(tuple(v) for v in d["light_dirs"]),
+                tuple(d["cameras"]),
+                tuple(d["lights"]),
+                tuple(d["exposures_us"]),
+                None if d["pairs"] is None else tuple(tuple(p) for p in d["pairs"]),
+            )
         except (KeyError, TypeError) as e:
             raise FormatError(f"the capture plan in session.json is incomplete ({e})") from None
 
@@ -123,9 +147,11 @@ class CapturePlan:
 
     def describe(self):
         pairs = "all pairs" if self.pairs is None else f"{len(self.pairs)} pairs"
-        return (f"{self.kind} plan on {self.sampling}: {len(self.cameras)} views x {len(self.lights)} lights "
-                f"({pairs}), {len(self.exposures_us)} exposure(s) {list(self.exposures_us)} us, "
-                f"{len(self.shots())} shots")
+        return (
+            f"{self.kind} plan on {self.sampling}: {len(self.cameras)} views x {len(self.lights)} lights "
+            f"({pairs}), {len(self.exposures_us)} exposure(s) {list(self.exposures_us)} us, "
+            f"{len(self.shots())} shots"
+        )
 
 
 def _dome_indices(directions, dome_dirs, what):
@@ -136,18 +162,25 @@ def _dome_indices(directions, dome_dirs, what):
     bad = np.flatnonzero(off > DIRECTION_TOLERANCE_DEG)
     if bad.size:
         theta, phi = to_theta_phi(np.asarray(directions)[bad[0]])
-        raise InputError(f"no dome {what} at theta {float(theta):.1f}, phi {float(phi):.1f} degrees "
-                         f"(nearest is {off[bad[0]]:.1f} degrees away)")
+        raise InputError(
+            f"no dome {what} at theta {float(theta):.1f}, phi {float(phi):.1f} degrees "
+            f"(nearest is {off[bad[0]]:.1f} degrees away)"
+        )
     return tuple(int(i) for i in nearest)
 
 
 def measurement_plan(sampling_name, dome_cameras, dome_lights, *, brackets=1, exposure_us=DEFAULT_EXPOSURE_US):
     """Every light with every camera of `sampling_name`; `dome_cameras`/`dome_lights` (n, 3) are the dome's."""
     s = named_sampling(sampling_name)
-    return CapturePlan("measurement", s.name, tuple(map(tuple, s.directions)), tuple(map(tuple, s.directions)),
-                       _dome_indices(s.directions, dome_cameras, "camera"),
-                       _dome_indices(s.directions, dome_lights, "light"),
-                       bracket_exposures(brackets, exposure_us))
+    return CapturePlan(
+        "measurement",
+        s.name,
+        tuple(map(tuple, s.directions)),
+        tuple(map(tuple, s.directions)),
+        _dome_indices(s.directions, dome_cameras, "camera"),
+        _dome_indices(s.directions, dome_lights, "light"),
+        bracket_exposures(brackets, exposure_us),
+    )
 
 
 def constraint_plan(pairs, dome_cameras, dome_lights, *, brackets=1, exposure_us=DEFAULT_EXPOSURE_US):
@@ -165,16 +198,28 @@ def constraint_plan(pairs, dome_cameras, dome_lights, *, brackets=1, exposure_us
             index_pairs.append((views.index(view), lights.index(lt)))
     if not index_pairs:
         raise InputError("a constraint plan needs at least one view/light pair")
-    return CapturePlan("constraints", "pairs", tuple(views), tuple(lights),
-                       _dome_indices(views, dome_cameras, "camera"), _dome_indices(lights, dome_lights, "light"),
-                       bracket_exposures(brackets, exposure_us), tuple(sorted(set(index_pairs))))
+    return CapturePlan(
+        "constraints",
+        "pairs",
+        tuple(views),
+        tuple(lights),
+        _dome_indices(views, dome_cameras, "camera"),
+        _dome_indices(lights, dome_lights, "light"),
+        bracket_exposures(brackets, exposure_us),
+        tuple(sorted(set(index_pairs))),
+    )
 
 
 def flatfield_plan(sampling_name, dome_cameras, dome_lights, *, brackets=1, exposure_us=DEFAULT_EXPOSURE_US):
     """Every camera of `sampling_name` once, with the sampling's first light: for a uniform reference
     (light panel) in place of the sample, whose radiance does not depend on the dome's lights."""
     s = named_sampling(sampling_name)
-    return CapturePlan("flatfield", s.name, tuple(map(tuple, s.directions)), (tuple(s.directions[0]),),
-                       _dome_indices(s.directions, dome_cameras, "camera"),
-                       _dome_indices(s.directions[:1], dome_lights, "light"),
-                       bracket_exposures(brackets, exposure_us))
+    return CapturePlan(
+        "flatfield",
+        s.name,
+        tuple(map(tuple, s.directions)),
+        (tuple(s.directions[0]),),
+        _dome_indices(s.directions, dome_cameras, "camera"),
+        _dome_indices(s.directions[:1], dome_lights, "light"),
+        bracket_exposures(brackets, exposure_us),
+    )

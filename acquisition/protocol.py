@@ -14,11 +14,23 @@ escapes on garbage input. `docs/protocol.md` is the reference for firmware autho
 import re
 from dataclasses import dataclass, field
 
-from acquisition.errors import ProtocolError
+from btfcore.errors import ProtocolError
 
 __all__ = [
-    "MAX_FRAME_BYTES", "SEQ_MODULUS", "VERBS", "crc16_ccitt_false", "crc16_ccitt_false_reference",
-    "Command", "Ok", "Err", "Event", "encode", "decode_body", "parse_command", "parse_reply", "LineReader",
+    "MAX_FRAME_BYTES",
+    "SEQ_MODULUS",
+    "VERBS",
+    "crc16_ccitt_false",
+    "crc16_ccitt_false_reference",
+    "Command",
+    "Ok",
+    "Err",
+    "Event",
+    "encode",
+    "decode_body",
+    "parse_command",
+    "parse_reply",
+    "LineReader",
 ]
 
 #: Longest frame either side may send, terminator included; longer input is garbage.
@@ -137,7 +149,7 @@ def decode_body(frame):
     star = line.rfind(b"*")
     if star < 0:
         raise ProtocolError(f"no '*' before the checksum in {line[:40]!r}")
-    raw, crc_text = line[:star], line[star + 1:]
+    raw, crc_text = line[:star], line[star + 1 :]
     try:
         crc_str = crc_text.decode("ascii")
         body = raw.decode("ascii")

@@ -15,7 +15,7 @@ import numpy as np
 import rawpy
 import tifffile
 
-from acquisition.errors import FormatError, InputError
+from btfcore.errors import FormatError, InputError
 
 __all__ = ["SATURATION_FRACTION", "RawImage", "decode_linear", "check_raw"]
 
@@ -89,8 +89,10 @@ def _tiff_facts(path):
                 counts = page.databytecounts or ()
                 for offset, count in zip(offsets, counts):
                     if offset + count > size:
-                        raise FormatError(f"{path}: file is truncated (image data reaches byte "
-                                          f"{offset + count}, file has {size}); copy or shoot it again")
+                        raise FormatError(
+                            f"{path}: file is truncated (image data reaches byte "
+                            f"{offset + count}, file has {size}); copy or shoot it again"
+                        )
             tags = pages[0].tags
             exif = tags.get(34665)
             exif = exif.value if exif is not None else {}
@@ -123,8 +125,10 @@ def _existing(path):
 def _check_bayer(path, raw):
     pattern = np.asarray(raw.raw_pattern)
     if pattern.shape != (2, 2) or raw.num_colors != 3:
-        raise FormatError(f"{path}: sensor layout {pattern.shape} with {raw.num_colors} colours is not a "
-                          "Bayer 2x2 RGB mosaic; btfdome reads Bayer raws only")
+        raise FormatError(
+            f"{path}: sensor layout {pattern.shape} with {raw.num_colors} colours is not a "
+            "Bayer 2x2 RGB mosaic; btfdome reads Bayer raws only"
+        )
 
 
 def check_raw(path):
@@ -171,11 +175,13 @@ def _pixel_mask(path, sites, shape, half_size):
     h, w = shape[:2]
     if half_size:
         padded = np.zeros((2 * h, 2 * w), bool)
-        padded[:sites.shape[0], :sites.shape[1]] = sites
+        padded[: sites.shape[0], : sites.shape[1]] = sites
         return padded.reshape(h, 2, w, 2).any(axis=(1, 3))
     if sites.shape != (h, w):
-        raise FormatError(f"{path}: output size {w}x{h} differs from the sensor's {sites.shape[1]}x{sites.shape[0]} "
-                          "(non-square pixels?); btfdome reads square-pixel Bayer raws only")
+        raise FormatError(
+            f"{path}: output size {w}x{h} differs from the sensor's {sites.shape[1]}x{sites.shape[0]} "
+            "(non-square pixels?); btfdome reads square-pixel Bayer raws only"
+        )
     size = 2 * _DEMOSAIC_REACH_PX + 1
     return cv2.dilate(sites.view(np.uint8), np.ones((size, size), np.uint8)).astype(bool)
 
@@ -216,9 +222,16 @@ def decode_linear(path, *, white_balance=None, half_size=False):
             black = tuple(float(b) for b in raw.black_level_per_channel)
             white = float(raw.white_level)
             out = raw.postprocess(
-                gamma=(1, 1), no_auto_bright=True, output_bps=16, use_camera_wb=False,
-                use_auto_wb=False, user_wb=wb, output_color=rawpy.ColorSpace.raw,
-                adjust_maximum_thr=0.0, user_flip=0, half_size=half_size,
+                gamma=(1, 1),
+                no_auto_bright=True,
+                output_bps=16,
+                use_camera_wb=False,
+                use_auto_wb=False,
+                user_wb=wb,
+                output_color=rawpy.ColorSpace.raw,
+                adjust_maximum_thr=0.0,
+                user_flip=0,
+                half_size=half_size,
                 highlight_mode=rawpy.HighlightMode.Clip,
             )
     except FormatError:
@@ -229,6 +242,13 @@ def decode_linear(path, *, white_balance=None, half_size=False):
     # With white balance multipliers above 1 a channel can clip in the 16-bit output before its raw site does.
     saturated |= np.any(out >= _OUTPUT_MAX, axis=2)
     rgb = out.astype(np.float32) / np.float32(_OUTPUT_MAX)
-    return RawImage(rgb=rgb, saturated=saturated, exposure_s=exposure_s, black_level=float(np.mean(black)),
-                    white_level=white, camera=camera or "unknown camera", black_level_per_channel=black,
-                    path=str(path))
+    return RawImage(
+        rgb=rgb,
+        saturated=saturated,
+        exposure_s=exposure_s,
+        black_level=float(np.mean(black)),
+        white_level=white,
+        camera=camera or "unknown camera",
+        black_level_per_channel=black,
+        path=str(path),
+    )

@@ -31,10 +31,10 @@ import time
 import uuid
 from pathlib import Path
 
-from acquisition import __version__
-from acquisition.errors import FormatError, InputError, StorageError
 from acquisition.plan import CapturePlan
-from acquisition.storage import temporary_sibling
+from btfcore import __version__
+from btfcore.errors import FormatError, InputError, StorageError
+from btfcore.storage import temporary_sibling
 
 __all__ = ["CaptureSession", "SESSION_FORMAT", "SESSION_VERSION", "STATUSES", "sha256_file", "shot_file_name"]
 
@@ -70,11 +70,16 @@ def _storage(what):
     try:
         yield
     except OSError as e:
-        reason = {errno.ENOSPC: "the disk is full", errno.EFBIG: "the file size limit was reached",
-                  errno.EDQUOT: "the disk quota is exceeded", errno.EACCES: "permission denied",
-                  errno.EROFS: "the file system is read-only"}.get(e.errno, e.strerror or str(e))
-        raise StorageError(f"{what} failed: {reason}; free space and run again with --resume "
-                           "(the session is intact)") from None
+        reason = {
+            errno.ENOSPC: "the disk is full",
+            errno.EFBIG: "the file size limit was reached",
+            errno.EDQUOT: "the disk quota is exceeded",
+            errno.EACCES: "permission denied",
+            errno.EROFS: "the file system is read-only",
+        }.get(e.errno, e.strerror or str(e))
+        raise StorageError(
+            f"{what} failed: {reason}; free space and run again with --resume (the session is intact)"
+        ) from None
 
 
 def _write_json_atomic(path, data):
@@ -109,14 +114,24 @@ class CaptureSession:
         """A new session in `folder` (which must not exist or be empty); writes `session.json` first."""
         folder = Path(folder)
         if folder.exists() and (not folder.is_dir() or any(folder.iterdir())):
-            raise InputError(f"{folder} already exists and is not empty; pass --resume to continue that "
-                             "session or choose a new --session folder")
+            raise InputError(
+                f"{folder} already exists and is not empty; pass --resume to continue that "
+                "session or choose a new --session folder"
+            )
         if not folder.parent.is_dir():
             raise InputError(f"cannot create session {folder}: folder {folder.parent} does not exist")
         now = _now()
-        meta = {"format": SESSION_FORMAT, "format_version": SESSION_VERSION, "software": f"btfdome {__version__}",
-                "plan_id": plan.plan_id, "plan": plan.as_dict(), "dome": dome_info, "status": "running",
-                "created": now, "updated": now}
+        meta = {
+            "format": SESSION_FORMAT,
+            "format_version": SESSION_VERSION,
+            "software": f"btfdome {__version__}",
+            "plan_id": plan.plan_id,
+            "plan": plan.as_dict(),
+            "dome": dome_info,
+            "status": "running",
+            "created": now,
+            "updated": now,
+        }
         with _storage(f"creating session {folder}"):
             folder.mkdir(exist_ok=True)
             (folder / "raw").mkdir()
@@ -134,8 +149,9 @@ class CaptureSession:
         meta = cls._read_meta(folder)
         session = cls(folder, meta, {})
         if plan is not None and plan.plan_id != meta.get("plan_id"):
-            raise InputError(f"{folder} holds another plan ({session.plan.describe()}); "
-                             f"it cannot be resumed as: {plan.describe()}")
+            raise InputError(
+                f"{folder} holds another plan ({session.plan.describe()}); it cannot be resumed as: {plan.describe()}"
+            )
         if lock:
             session._acquire_lock()
         try:
@@ -160,8 +176,10 @@ class CaptureSession:
         if not isinstance(meta, dict) or meta.get("format") != SESSION_FORMAT:
             raise FormatError(f"{path} is not a btfdome capture session")
         if meta.get("format_version", 0) > SESSION_VERSION:
-            raise FormatError(f"{path} has format version {meta['format_version']}; this btfdome reads up to "
-                              f"{SESSION_VERSION}: upgrade btfdome")
+            raise FormatError(
+                f"{path} has format version {meta['format_version']}; this btfdome reads up to "
+                f"{SESSION_VERSION}: upgrade btfdome"
+            )
         return meta
 
     def _acquire_lock(self):
@@ -199,11 +217,14 @@ class CaptureSession:
                 key = (entry["view"], entry["light"], entry["bracket"])
                 missing = [k for k in _JOURNAL_KEYS if k not in entry]
             except (json.JSONDecodeError, KeyError, TypeError):
-                raise FormatError(f"journal line {no} of {journal} is not a shot record; "
-                                  "the journal was edited or damaged") from None
+                raise FormatError(
+                    f"journal line {no} of {journal} is not a shot record; the journal was edited or damaged"
+                ) from None
             if missing or key not in wanted:
-                raise FormatError(f"journal line {no} of {journal} does not match the plan "
-                                  f"(missing {missing} or shot {key} not planned)")
+                raise FormatError(
+                    f"journal line {no} of {journal} does not match the plan "
+                    f"(missing {missing} or shot {key} not planned)"
+                )
             path = self._resolve(entry["file"], no)
             if key in entries or not path.is_file() or sha256_file(path) != entry["sha256"]:
                 dropped = True
@@ -233,9 +254,16 @@ class CaptureSession:
             digest = sha256_file(source)
             _move(source, target)
             _fsync_dir(target.parent)
-            entry = {"view": shot.view, "light": shot.light, "bracket": shot.bracket,
-                     "exposure_us": shot.exposure_us, "camera": camera, "file": f"raw/{name}",
-                     "sha256": digest, "time": _now()}
+            entry = {
+                "view": shot.view,
+                "light": shot.light,
+                "bracket": shot.bracket,
+                "exposure_us": shot.exposure_us,
+                "camera": camera,
+                "file": f"raw/{name}",
+                "sha256": digest,
+                "time": _now(),
+            }
             with open(self.folder / "journal.jsonl", "a") as f:
                 f.write(json.dumps(entry) + "\n")
                 f.flush()

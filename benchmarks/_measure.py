@@ -21,8 +21,12 @@ _CHILD = (
 def run_btfdome(*args):
     """Run `btfdome ARGS --json`; returns (seconds, peak_rss_mb, result dict)."""
     start = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-c", _CHILD, *map(str, args), "--json"],
-                          capture_output=True, text=True, env={**os.environ, "BTFDOME_PROGRESS": "0"})
+    proc = subprocess.run(
+        [sys.executable, "-c", _CHILD, *map(str, args), "--json"],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "BTFDOME_PROGRESS": "0"},
+    )
     seconds = time.perf_counter() - start
     if proc.returncode != 0:
         raise SystemExit(f"btfdome {' '.join(map(str, args))} failed:\n{proc.stderr}")

@@ -24,13 +24,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _measure import machine, table  # noqa: E402
-
 from acquisition.cameras import HotFolderCamera, camera_folder  # noqa: E402
 from acquisition.capture import run_plan  # noqa: E402
 from acquisition.controller import DomeController  # noqa: E402
-from acquisition.dome import sampling  # noqa: E402
 from acquisition.plan import Shot, measurement_plan  # noqa: E402
 from acquisition.session import CaptureSession  # noqa: E402
+from btfcore.directions import sampling  # noqa: E402
 from simulators.dng import write_dng  # noqa: E402
 from simulators.dome import RecordedShots, RenderedShots, SimulatedDome  # noqa: E402
 from simulators.firmware import Firmware  # noqa: E402
@@ -49,8 +48,12 @@ def round_trips(n):
     firmware = Firmware(13, 13, lambda *a: None, layout="dome1-13")
     rows = []
     with PtyLink(firmware) as link, DomeController(link.port) as c:
-        commands = {"PING": c.ping, "LIGHT 3 ON": lambda: c.light(3, True), "STATUS": c.status,
-                    "EXPOSE 3 1 ALL": lambda: c.expose(3, 1)}
+        commands = {
+            "PING": c.ping,
+            "LIGHT 3 ON": lambda: c.light(3, True),
+            "STATUS": c.status,
+            "EXPOSE 3 1 ALL": lambda: c.expose(3, 1),
+        }
         for name, call in commands.items():
             times = []
             for _ in range(n):
@@ -87,8 +90,16 @@ def per_shot(folder, n):
             critical.append(t1 - t)
             background.append(time.perf_counter() - t1)
         session.close("complete")
-        rows.append([label, len(critical), f"{master.stat().st_size / 1e6:.1f}", *_ms(critical), *_ms(background),
-                     "yes" if statistics.median(critical) < 50e-3 else "no"])
+        rows.append(
+            [
+                label,
+                len(critical),
+                f"{master.stat().st_size / 1e6:.1f}",
+                *_ms(critical),
+                *_ms(background),
+                "yes" if statistics.median(critical) < 50e-3 else "no",
+            ]
+        )
     return rows
 
 
@@ -102,8 +113,17 @@ def whole_capture(folder):
         report, stats = _capture(dome, folder / "drop2", folder / "replayed")
     n = report.shots
     per_shot_ms = 1000 * (report.seconds - report.exposure_s) / n
-    return [["dome1-13, recorded 160x120 DNGs", n, report.triggers, f"{report.seconds:.2f}",
-             f"{report.exposure_s:.2f}", f"{per_shot_ms:.1f}", stats["commands"]]]
+    return [
+        [
+            "dome1-13, recorded 160x120 DNGs",
+            n,
+            report.triggers,
+            f"{report.seconds:.2f}",
+            f"{report.exposure_s:.2f}",
+            f"{per_shot_ms:.1f}",
+            stats["commands"],
+        ]
+    ]
 
 
 def _capture(dome, drop, session_dir):
@@ -125,11 +145,28 @@ def main():
     print(table(["command", "n", "median ms", "p95 ms", "< 5 ms"], round_trips(args.commands)))
     with tempfile.TemporaryDirectory(prefix="btfdome-bench-") as tmp:
         print()
-        print(table(["file", "shots", "MB", "loop median ms", "loop p95 ms", "verifier median ms", "verifier p95 ms",
-                     "loop < 50 ms"], per_shot(Path(tmp), args.shots)))
+        print(
+            table(
+                [
+                    "file",
+                    "shots",
+                    "MB",
+                    "loop median ms",
+                    "loop p95 ms",
+                    "verifier median ms",
+                    "verifier p95 ms",
+                    "loop < 50 ms",
+                ],
+                per_shot(Path(tmp), args.shots),
+            )
+        )
         print()
-        print(table(["capture", "shots", "triggers", "wall s", "exposure s", "ms per shot", "commands"],
-                    whole_capture(Path(tmp))))
+        print(
+            table(
+                ["capture", "shots", "triggers", "wall s", "exposure s", "ms per shot", "commands"],
+                whole_capture(Path(tmp)),
+            )
+        )
 
 
 if __name__ == "__main__":

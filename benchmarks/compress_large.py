@@ -28,8 +28,9 @@ def main():
     args = ap.parse_args()
     scratch = scratch_folder(args.out)
     m, b = scratch / "large.zarr", scratch / "large.btf"
-    render_s, render_rss, made = run_btfdome("material", "--family", "wood", "--size", args.size, "--sampling",
-                                             args.sampling, "--out", m, "--overwrite")
+    render_s, render_rss, made = run_btfdome(
+        "material", "--family", "wood", "--size", args.size, "--sampling", args.sampling, "--out", m, "--overwrite"
+    )
     n = made["views"] * made["lights"]
     w, h = made["size"]
     raw_gb = n * w * h * 3 * 4 / 1e9
@@ -37,14 +38,20 @@ def main():
     eval_s, _, ev = run_btfdome("evaluate", b, "--reference", m, "--region", "512,512,128,128")
     rows = [
         ["material (render + write)", f"{render_s:.0f}", f"{render_rss:.0f}", ""],
-        [f"compress k=64 ({stats['method']}, {stats['passes']} passes)", f"{comp_s:.0f}", f"{comp_rss:.0f}",
-         "yes" if comp_rss <= TARGET_RSS_MB else "NO"],
+        [
+            f"compress k=64 ({stats['method']}, {stats['passes']} passes)",
+            f"{comp_s:.0f}",
+            f"{comp_rss:.0f}",
+            "yes" if comp_rss <= TARGET_RSS_MB else "NO",
+        ],
         ["evaluate 128x128 region", f"{eval_s:.1f}", "", ""],
     ]
     print(f"compress_large, {date.today()}, {machine()}")
-    print(f"measurement: wood {w}x{h}, {args.sampling} ({n} pairs), {raw_gb:.2f} GB float32, "
-          f"{du_bytes(m) / 1e9:.2f} GB on disk; ABRDF RMSE on the region {ev['abrdf_rmse']:.4g} "
-          f"({100 * ev['relative']:.2f}% of signal)")
+    print(
+        f"measurement: wood {w}x{h}, {args.sampling} ({n} pairs), {raw_gb:.2f} GB float32, "
+        f"{du_bytes(m) / 1e9:.2f} GB on disk; ABRDF RMSE on the region {ev['abrdf_rmse']:.4g} "
+        f"({100 * ev['relative']:.2f}% of signal)"
+    )
     print(table(["step", "seconds", "peak RSS MB", f"<= {TARGET_RSS_MB:.0f} MB"], rows))
     if not args.keep:
         shutil.rmtree(scratch, ignore_errors=True)

@@ -19,7 +19,7 @@ import argparse
 
 import numpy as np
 
-from acquisition.dome import sampling
+from btfcore.directions import sampling
 from simulators.materials import FAMILIES, MaterialRenderer, surface_maps
 from simulators.outside import offset_direction
 
@@ -69,8 +69,10 @@ def _corrected_error(image, v, l, va, la):
 
 
 def run(families, size, trials, view_off, light_off):
-    print(f"{size}x{size} texels, camera {view_off:g} deg and light {light_off:g} deg off nominal, "
-          f"{trials} random azimuths each; relative RMS after the first-order correction")
+    print(
+        f"{size}x{size} texels, camera {view_off:g} deg and light {light_off:g} deg off nominal, "
+        f"{trials} random azimuths each; relative RMS after the first-order correction"
+    )
     print("| family | pair | analytic | no parallax | dome1-25 |")
     print("|---|---|---|---|---|")
     for family in families:
@@ -83,8 +85,9 @@ def run(families, size, trials, view_off, light_off):
             for _ in range(trials):
                 va = offset_direction(v, view_off, rng)
                 la = va if vi == li else offset_direction(l, light_off, rng)
-                errors.append([_corrected_error(f, v, l, va, la)
-                               for f in (images.analytic, images.no_parallax, images.sampled)])
+                errors.append(
+                    [_corrected_error(f, v, l, va, la) for f in (images.analytic, images.no_parallax, images.sampled)]
+                )
             e = np.mean(errors, axis=0)
             print(f"| {family} | {name} | {e[0]:.4f} | {e[1]:.4f} | {e[2]:.4f} |", flush=True)
 

@@ -23,7 +23,6 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _measure import machine, run_btfdome, scratch_folder, table  # noqa: E402
-
 from acquisition.measurement import Measurement  # noqa: E402
 from synthesis.baselines import guided_nn, tile, write_eigen_textures  # noqa: E402
 from synthesis.btf import CompressedBTF  # noqa: E402
@@ -54,38 +53,109 @@ def main():
         for family in args.families.split(","):
             d = scratch / f"{family}-{N}"
             d.mkdir(exist_ok=True)
-            run_btfdome("material", "--family", family, "--size", f"{N}x{N}", "--sampling", "dome1-13",
-                        "--out", d / "truth.zarr", "--overwrite")
+            run_btfdome(
+                "material",
+                "--family",
+                family,
+                "--size",
+                f"{N}x{N}",
+                "--sampling",
+                "dome1-13",
+                "--out",
+                d / "truth.zarr",
+                "--overwrite",
+            )
             run_btfdome("compress", d / "truth.zarr", "--components", 64, "--out", d / "ref.btf", "--overwrite")
-            run_btfdome("compress", d / "truth.zarr", "--components", 64, "--region", f"{at},{at},{n},{n}",
-                        "--out", d / "sample.btf", "--overwrite")
+            run_btfdome(
+                "compress",
+                d / "truth.zarr",
+                "--components",
+                64,
+                "--region",
+                f"{at},{at},{n},{n}",
+                "--out",
+                d / "sample.btf",
+                "--overwrite",
+            )
             truth = Measurement(d / "truth.zarr")
             e_ref = abrdf_rmse(CompressedBTF(d / "ref.btf"), truth, progress=False)["abrdf_rmse"]
             sample = CompressedBTF(d / "sample.btf")
             z = np.asarray(sample.SV[:]).transpose(1, 2, 0)
-            e_tile, b_tile = _score(write_eigen_textures(d / "tile.btf", sample, tile(z, (N, N), (at, at)), overwrite=True), truth)
+            e_tile, b_tile = _score(
+                write_eigen_textures(d / "tile.btf", sample, tile(z, (N, N), (at, at)), overwrite=True), truth
+            )
             for kind in KINDS:
-                run_btfdome("constraints", d / "truth.zarr", "--kind", kind, "--seed", 1, "--out", d / kind,
-                            "--overwrite")
+                run_btfdome(
+                    "constraints", d / "truth.zarr", "--kind", kind, "--seed", 1, "--out", d / kind, "--overwrite"
+                )
                 cset = read_constraint_set(d / kind)
-                e_gnn, b_gnn = _score(write_eigen_textures(d / "gnn.btf", sample, guided_nn(sample, cset, z), overwrite=True), truth)
-                cell = lambda e, b: f"{e:.4f} ({e / e_ref:.2f}x) / {b:.3f}"
+                e_gnn, b_gnn = _score(
+                    write_eigen_textures(d / "gnn.btf", sample, guided_nn(sample, cset, z), overwrite=True), truth
+                )
+
+                def cell(e, b, e_ref=e_ref):
+                    return f"{e:.4f} ({e / e_ref:.2f}x) / {b:.3f}"
+
                 cells, timing = [], {}
                 for stage in STAGES:
-                    timing[stage] = run_btfdome("enlarge", d / "sample.btf", d / kind, "--size", f"{N}x{N}",
-                                                "--sample-at", f"{at},{at}", "--stages", stage, *extra,
-                                                "--out", d / "result.btf", "--overwrite")
+                    timing[stage] = run_btfdome(
+                        "enlarge",
+                        d / "sample.btf",
+                        d / kind,
+                        "--size",
+                        f"{N}x{N}",
+                        "--sample-at",
+                        f"{at},{at}",
+                        "--stages",
+                        stage,
+                        *extra,
+                        "--out",
+                        d / "result.btf",
+                        "--overwrite",
+                    )
                     cells.append(cell(*_score(CompressedBTF(d / "result.btf"), truth)))
                 seconds, rss, full = timing["full"]
-                rows.append([family, f"{n} in {N}", kind, f"{e_ref:.4f}", cell(e_tile, b_tile), cell(e_gnn, b_gnn),
-                             *cells, f"{timing['to'][0]:.1f}", f"{seconds:.1f}", f"{rss:.0f}",
-                             str(len(full["round_changes"]))])
+                rows.append(
+                    [
+                        family,
+                        f"{n} in {N}",
+                        kind,
+                        f"{e_ref:.4f}",
+                        cell(e_tile, b_tile),
+                        cell(e_gnn, b_gnn),
+                        *cells,
+                        f"{timing['to'][0]:.1f}",
+                        f"{seconds:.1f}",
+                        f"{rss:.0f}",
+                        str(len(full["round_changes"])),
+                    ]
+                )
                 print(" | ".join(rows[-1]), file=sys.stderr, flush=True)
             shutil.rmtree(d, ignore_errors=True)
-    print(f"enlarge, {date.today()}, {machine()}; enlarge arguments: {' '.join(extra) or 'defaults'}; "
-          "cells: ABRDF RMSE (x E_ref) / blur measure")
-    print(table(["family", "config", "constraints", "E_ref", "tile", "guided-nn", "to", "to+ps", "full",
-                 "to s", "full s", "full peak RSS MB", "rounds"], rows))
+    print(
+        f"enlarge, {date.today()}, {machine()}; enlarge arguments: {' '.join(extra) or 'defaults'}; "
+        "cells: ABRDF RMSE (x E_ref) / blur measure"
+    )
+    print(
+        table(
+            [
+                "family",
+                "config",
+                "constraints",
+                "E_ref",
+                "tile",
+                "guided-nn",
+                "to",
+                "to+ps",
+                "full",
+                "to s",
+                "full s",
+                "full peak RSS MB",
+                "rounds",
+            ],
+            rows,
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -31,17 +31,55 @@ def main():
         d = scratch / str(n)
         d.mkdir(exist_ok=True)
         at = (n - SAMPLE) // 2
-        run_btfdome("material", "--family", "wood", "--size", f"{n}x{n}", "--sampling", "dome1-13",
-                    "--out", d / "truth.zarr", "--overwrite")
-        run_btfdome("compress", d / "truth.zarr", "--components", 64, "--region", f"{at},{at},{SAMPLE},{SAMPLE}",
-                    "--out", d / "sample.btf", "--overwrite")
-        run_btfdome("constraints", d / "truth.zarr", "--kind", "random10", "--seed", 1, "--out", d / "c",
-                    "--overwrite")
-        seconds, rss, r = run_btfdome("enlarge", d / "sample.btf", d / "c", "--size", f"{n}x{n}", "--sample-at",
-                                      f"{at},{at}", "--stages", "full", "--out", d / "r.btf", "--overwrite")
+        run_btfdome(
+            "material",
+            "--family",
+            "wood",
+            "--size",
+            f"{n}x{n}",
+            "--sampling",
+            "dome1-13",
+            "--out",
+            d / "truth.zarr",
+            "--overwrite",
+        )
+        run_btfdome(
+            "compress",
+            d / "truth.zarr",
+            "--components",
+            64,
+            "--region",
+            f"{at},{at},{SAMPLE},{SAMPLE}",
+            "--out",
+            d / "sample.btf",
+            "--overwrite",
+        )
+        run_btfdome("constraints", d / "truth.zarr", "--kind", "random10", "--seed", 1, "--out", d / "c", "--overwrite")
+        seconds, rss, r = run_btfdome(
+            "enlarge",
+            d / "sample.btf",
+            d / "c",
+            "--size",
+            f"{n}x{n}",
+            "--sample-at",
+            f"{at},{at}",
+            "--stages",
+            "full",
+            "--out",
+            d / "r.btf",
+            "--overwrite",
+        )
         first = first or seconds
-        rows.append([f"{n}x{n}", f"{seconds:.1f}", f"{rss:.0f}", f"{seconds / first:.2f}",
-                     str(len(r["round_changes"])), r["backend"]])
+        rows.append(
+            [
+                f"{n}x{n}",
+                f"{seconds:.1f}",
+                f"{rss:.0f}",
+                f"{seconds / first:.2f}",
+                str(len(r["round_changes"])),
+                r["backend"],
+            ]
+        )
         shutil.rmtree(d, ignore_errors=True)
     print(f"enlarge_scaling, {date.today()}, {machine()}; sample {SAMPLE}x{SAMPLE}, k=64, random10, full")
     print(table(["output", "seconds", "peak RSS MB", "x first size", "rounds", "backend"], rows))

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from acquisition.dome import to_theta_phi
+from btfcore.directions import to_theta_phi
 from pipeline.cli import main
 from simulators.outside import photograph_board, photograph_large_sample
 from synthesis.btf import CompressedBTF
@@ -72,44 +72,109 @@ def run(size, camera_size, out, offset_deg, pairs, blend_noise):
     truth, region, holder = leather_scene(out, size)
     dirs, at = truth.view_dirs, region.x
     boards = photograph_board(out / "boards", holder, camera_size=camera_size, count=8, seed=3, progress=False)
-    board_args = ["--squares", f"{holder.squares[0]}x{holder.squares[1]}", "--square-mm", str(holder.square_mm),
-                  "--marker-mm", str(holder.marker_mm)]
-    assert main(["calibrate", "camera", str(boards[0].parent), *board_args,
-                 "--out", str(out / "calibration.json")]) == 0
-    shots = photograph_large_sample(out / "truth.zarr", out / "shots", pairs, camera_size=camera_size, seed=7,
-                                    holder=holder, offset_deg=offset_deg, progress=False)
+    board_args = [
+        "--squares",
+        f"{holder.squares[0]}x{holder.squares[1]}",
+        "--square-mm",
+        str(holder.square_mm),
+        "--marker-mm",
+        str(holder.marker_mm),
+    ]
+    assert (
+        main(["calibrate", "camera", str(boards[0].parent), *board_args, "--out", str(out / "calibration.json")]) == 0
+    )
+    shots = photograph_large_sample(
+        out / "truth.zarr",
+        out / "shots",
+        pairs,
+        camera_size=camera_size,
+        seed=7,
+        holder=holder,
+        offset_deg=offset_deg,
+        progress=False,
+    )
     nominal = [f"{_direction_text(s['nominal_view'])}/{_direction_text(s['nominal_light'])}" for s in shots]
     lights = ["flash" if s["flash"] else ",".join(f"{v:.9f}" for v in s["light_pos_m"]) for s in shots]
-    ideal = ConstraintSet((size, size), [Constraint("direction", dirs[v], truth.image(v, l), dirs[l])
-                                         for v, l in pairs], {"stage": "benchmark ideal"})
+    ideal = ConstraintSet(
+        (size, size),
+        [Constraint("direction", dirs[v], truth.image(v, l), dirs[l]) for v, l in pairs],
+        {"stage": "benchmark ideal"},
+    )
 
     write_constraint_set(out / "C-ideal", ideal, overwrite=True)
     outside = np.ones((size, size), bool)
-    outside[at:at + size // 2, at:at + size // 2] = False
+    outside[at : at + size // 2, at : at + size // 2] = False
     rows = {}
     for mode in ("ideal",) + MODES:
         folder = out / f"C-{mode}"
         if mode != "ideal":
-            assert main(["rectify", *[str(s["path"]) for s in shots], "--calibration", str(out / "calibration.json"),
-                         "--sample", str(out / "sample.btf"), "--nominal", *nominal,
-                         *[f"--light-position={v}" for v in lights], "--texels", f"{size}x{size}",
-                         "--sample-at", f"{at},{at}", *board_args, "--correction", mode, "--out", str(folder),
-                         "--overwrite"]) == 0
+            assert (
+                main(
+                    [
+                        "rectify",
+                        *[str(s["path"]) for s in shots],
+                        "--calibration",
+                        str(out / "calibration.json"),
+                        "--sample",
+                        str(out / "sample.btf"),
+                        "--nominal",
+                        *nominal,
+                        *[f"--light-position={v}" for v in lights],
+                        "--texels",
+                        f"{size}x{size}",
+                        "--sample-at",
+                        f"{at},{at}",
+                        *board_args,
+                        "--correction",
+                        mode,
+                        "--out",
+                        str(folder),
+                        "--overwrite",
+                    ]
+                )
+                == 0
+            )
         start = time.perf_counter()
-        assert main(["enlarge", str(out / "sample.btf"), str(folder), "--size", f"{size}x{size}", "--sample-at",
-                     f"{at},{at}", "--stages", "full", "--blend-noise", str(blend_noise),
-                     "--out", str(out / f"{mode}.btf"), "--overwrite"]) == 0
+        assert (
+            main(
+                [
+                    "enlarge",
+                    str(out / "sample.btf"),
+                    str(folder),
+                    "--size",
+                    f"{size}x{size}",
+                    "--sample-at",
+                    f"{at},{at}",
+                    "--stages",
+                    "full",
+                    "--blend-noise",
+                    str(blend_noise),
+                    "--out",
+                    str(out / f"{mode}.btf"),
+                    "--overwrite",
+                ]
+            )
+            == 0
+        )
         seconds = time.perf_counter() - start
         result = CompressedBTF(out / f"{mode}.btf")
         residual = _exact_residual(result, read_constraint_set(folder), outside) if mode == "exact" else None
-        rows[mode] = (_outside_mean(result, truth, region), _constraint_errors(result, truth, outside, pairs),
-                      seconds, residual)
-    print(f"{size}x{size} from {size // 2}x{size // 2}, {len(pairs)} photos of {camera_size[0]}x{camera_size[1]}, "
-          f"offset {offset_deg} degrees, blend noise {blend_noise}; outside the sample:")
+        rows[mode] = (
+            _outside_mean(result, truth, region),
+            _constraint_errors(result, truth, outside, pairs),
+            seconds,
+            residual,
+        )
+    print(
+        f"{size}x{size} from {size // 2}x{size // 2}, {len(pairs)} photos of {camera_size[0]}x{camera_size[1]}, "
+        f"offset {offset_deg} degrees, blend noise {blend_noise}; outside the sample:"
+    )
     for mode, (rmse, errors, seconds, residual) in rows.items():
         extra = "" if residual is None else f", exact-operator residual {residual:.1e}"
-        print(f"  {mode:12s} ABRDF RMSE {rmse:.5f}; at the constraints' directions "
-              f"{' '.join(f'{e:.4f}' for e in errors)} (mean {np.mean(errors):.4f}); enlarge {seconds:.1f} s{extra}")
+        print(
+            f"  {mode:12s} ABRDF RMSE {rmse:.5f}; at the constraints' directions "
+            f"{' '.join(f'{e:.4f}' for e in errors)} (mean {np.mean(errors):.4f}); enlarge {seconds:.1f} s{extra}"
+        )
 
 
 if __name__ == "__main__":
@@ -121,4 +186,4 @@ if __name__ == "__main__":
     p.add_argument("--blend-noise", type=float, default=0.0, help="btfdome enlarge --blend-noise (default 0)")
     p.add_argument("--out", type=Path, required=True)
     a = p.parse_args()
-    run(a.size, tuple(int(v) for v in a.camera.split("x")), a.out, a.offset_deg, PAIRS[:a.pairs], a.blend_noise)
+    run(a.size, tuple(int(v) for v in a.camera.split("x")), a.out, a.offset_deg, PAIRS[: a.pairs], a.blend_noise)

@@ -15,7 +15,6 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _measure import machine, table  # noqa: E402
-
 from synthesis.nearest import nearest_numpy  # noqa: E402
 from synthesis.opencl import OpenCLNearest  # noqa: E402
 
@@ -42,8 +41,15 @@ def main():
             idx, _ = search(q, c)
             seconds = time.perf_counter() - start
             ref = idx if ref is None else ref
-            rows.append([f"{n_q} x {n_c} x {d}", name, f"{seconds:.2f}", f"{1e6 * seconds / n_q:.1f}",
-                         f"{np.mean(idx == ref):.4f}"])
+            rows.append(
+                [
+                    f"{n_q} x {n_c} x {d}",
+                    name,
+                    f"{seconds:.2f}",
+                    f"{1e6 * seconds / n_q:.1f}",
+                    f"{np.mean(idx == ref):.4f}",
+                ]
+            )
     print(f"nearest, {date.today()}, {machine()}")
     print(table(["queries x candidates x dims", "backend", "seconds", "us per query", "same index as numpy"], rows))
 

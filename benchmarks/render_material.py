@@ -26,13 +26,36 @@ def main():
     rows = []
     for family in args.families.split(","):
         out = scratch / f"{family}.zarr"
-        seconds, rss, _ = run_btfdome("material", "--family", family, "--size", args.size, "--sampling", "dome1-25",
-                                      "--seed", 1, "--out", out, "--overwrite")
-        rows.append([family, args.size, "25 x 25", f"{seconds:.1f}", f"{rss:.0f}", f"{du_bytes(out) / 1e9:.2f}",
-                     "yes" if seconds <= TARGET_SECONDS else "NO"])
+        seconds, rss, _ = run_btfdome(
+            "material",
+            "--family",
+            family,
+            "--size",
+            args.size,
+            "--sampling",
+            "dome1-25",
+            "--seed",
+            1,
+            "--out",
+            out,
+            "--overwrite",
+        )
+        rows.append(
+            [
+                family,
+                args.size,
+                "25 x 25",
+                f"{seconds:.1f}",
+                f"{rss:.0f}",
+                f"{du_bytes(out) / 1e9:.2f}",
+                "yes" if seconds <= TARGET_SECONDS else "NO",
+            ]
+        )
         shutil.rmtree(out)
     print(f"render_material, {date.today()}, {machine()}")
-    print(table(["family", "size", "pairs", "seconds", "peak RSS MB", "on disk GB", f"<= {TARGET_SECONDS:.0f} s"], rows))
+    print(
+        table(["family", "size", "pairs", "seconds", "peak RSS MB", "on disk GB", f"<= {TARGET_SECONDS:.0f} s"], rows)
+    )
 
 
 if __name__ == "__main__":

@@ -14,10 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from acquisition import __version__
-from acquisition.errors import FormatError, InputError
-from acquisition.jsonable import jsonable
-from acquisition.storage import atomic_output
+from btfcore import __version__
+from btfcore.errors import FormatError, InputError
+from btfcore.jsonable import jsonable
+from btfcore.storage import atomic_output
 
 __all__ = [
     "FORMAT",
@@ -53,8 +53,9 @@ def read_calibration_json(path):
     if not isinstance(version, int) or version < 1:
         raise FormatError(f"{path}: format_version {version!r} is not valid; the file is damaged")
     if version > FORMAT_VERSION:
-        raise FormatError(f"{path}: format_version {version} is newer than this btfdome reads "
-                          f"({FORMAT_VERSION}); update btfdome")
+        raise FormatError(
+            f"{path}: format_version {version} is newer than this btfdome reads ({FORMAT_VERSION}); update btfdome"
+        )
     return doc
 
 
@@ -148,11 +149,16 @@ def load_calibration(path):
         extrinsics[name] = (_array(pose, "R", (3, 3), path), _array(pose, "t", (3,), path))
     camera_matrix = _array(cam, "camera_matrix", (3, 3), path)
     if camera_matrix is not None and not (camera_matrix[0, 0] > 0 and camera_matrix[1, 1] > 0):
-        raise FormatError(f"{path}: the camera matrix's focal lengths fx = {camera_matrix[0, 0]:g}, fy = "
-                          f"{camera_matrix[1, 1]:g} must be positive; the file is damaged")
+        raise FormatError(
+            f"{path}: the camera matrix's focal lengths fx = {camera_matrix[0, 0]:g}, fy = "
+            f"{camera_matrix[1, 1]:g} must be positive; the file is damaged"
+        )
     image_size = cam.get("image_size") if cam else None
-    if image_size is not None and not (isinstance(image_size, list) and len(image_size) == 2 and all(
-            isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in image_size)):
+    if image_size is not None and not (
+        isinstance(image_size, list)
+        and len(image_size) == 2
+        and all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in image_size)
+    ):
         raise FormatError(f"{path}: camera 'image_size' must be [width, height] in pixels, got {image_size!r}")
     color_matrix = _array(color, "matrix", None, path)
     if color_matrix is not None and color_matrix.shape not in ((3, 3), (3, 4)):

@@ -11,11 +11,12 @@ Method and measured figures: docs/calibration.md.
 """
 
 from dataclasses import dataclass, field
+
 import cv2
 import numpy as np
 from scipy.optimize import minimize
 
-from acquisition.errors import DataError, InputError
+from btfcore.errors import DataError, InputError
 
 __all__ = [
     "COLORCHECKER24_LAB_D50",
@@ -37,16 +38,34 @@ __all__ = [
 
 #: ColorChecker Classic 24, CIELAB D50 / 2 degrees, X-Rite's 2005 values (the set cv2.ccm
 #: calls COLORCHECKER_MACBETH), patches in reading order from dark skin to black.
-COLORCHECKER24_LAB_D50 = np.array([
-    [37.986, 13.555, 14.059], [65.711, 18.130, 17.810], [49.927, -4.880, -21.925],
-    [43.139, -13.095, 21.905], [55.112, 8.844, -25.399], [70.719, -33.397, -0.199],
-    [62.661, 36.067, 57.096], [40.020, 10.410, -45.964], [51.124, 48.239, 16.248],
-    [30.325, 22.976, -21.587], [72.532, -23.709, 57.255], [71.941, 19.363, 67.857],
-    [28.778, 14.179, -50.297], [55.261, -38.342, 31.370], [42.101, 53.378, 28.190],
-    [81.733, 4.039, 79.819], [51.935, 49.986, -14.574], [51.038, -28.631, -28.638],
-    [96.539, -0.425, 1.186], [81.257, -0.638, -0.335], [66.766, -0.734, -0.504],
-    [50.867, -0.153, -0.270], [35.656, -0.421, -1.231], [20.461, -0.079, -0.973],
-])
+COLORCHECKER24_LAB_D50 = np.array(
+    [
+        [37.986, 13.555, 14.059],
+        [65.711, 18.130, 17.810],
+        [49.927, -4.880, -21.925],
+        [43.139, -13.095, 21.905],
+        [55.112, 8.844, -25.399],
+        [70.719, -33.397, -0.199],
+        [62.661, 36.067, 57.096],
+        [40.020, 10.410, -45.964],
+        [51.124, 48.239, 16.248],
+        [30.325, 22.976, -21.587],
+        [72.532, -23.709, 57.255],
+        [71.941, 19.363, 67.857],
+        [28.778, 14.179, -50.297],
+        [55.261, -38.342, 31.370],
+        [42.101, 53.378, 28.190],
+        [81.733, 4.039, 79.819],
+        [51.935, 49.986, -14.574],
+        [51.038, -28.631, -28.638],
+        [96.539, -0.425, 1.186],
+        [81.257, -0.638, -0.335],
+        [66.766, -0.734, -0.504],
+        [50.867, -0.153, -0.270],
+        [35.656, -0.421, -1.231],
+        [20.461, -0.079, -0.973],
+    ]
+)
 
 #: "linear": 3x3 matrix (keeps black at black and commutes with exposure); "affine": 3x4.
 COLOR_MODELS = ("linear", "affine")
@@ -55,9 +74,9 @@ COLOR_MODELS = ("linear", "affine")
 _WHITE_D65 = np.array([0.95047, 1.0, 1.08883])
 _WHITE_D50 = np.array([0.96422, 1.0, 0.82521])
 #: Linear Rec.709 / sRGB -> XYZ (D65), IEC 61966-2-1.
-_REC709_TO_XYZ = np.array([[0.4124564, 0.3575761, 0.1804375],
-                           [0.2126729, 0.7151522, 0.0721750],
-                           [0.0193339, 0.1191920, 0.9503041]])
+_REC709_TO_XYZ = np.array(
+    [[0.4124564, 0.3575761, 0.1804375], [0.2126729, 0.7151522, 0.0721750], [0.0193339, 0.1191920, 0.9503041]]
+)
 _BRADFORD = np.array([[0.8951, 0.2664, -0.1614], [-0.7502, 1.7135, 0.0367], [0.0389, -0.0685, 1.0296]])
 _LAB_EPS, _LAB_KAPPA = 216.0 / 24389.0, 24389.0 / 27.0
 
@@ -93,7 +112,7 @@ def lab_to_xyz(lab, white=_WHITE_D50):
     lab = np.asarray(lab, dtype=np.float64)
     fy = (lab[..., 0] + 16.0) / 116.0
     f = np.stack([fy + lab[..., 1] / 500.0, fy, fy - lab[..., 2] / 200.0], -1)
-    t = np.where(f ** 3 > _LAB_EPS, f ** 3, (116.0 * f - 16.0) / _LAB_KAPPA)
+    t = np.where(f**3 > _LAB_EPS, f**3, (116.0 * f - 16.0) / _LAB_KAPPA)
     return t * white
 
 
@@ -121,7 +140,7 @@ def delta_e_2000(lab1, lab2, kl=1.0, kc=1.0, kh=1.0):
     l1, a1, b1 = lab1[..., 0], lab1[..., 1], lab1[..., 2]
     l2, a2, b2 = lab2[..., 0], lab2[..., 1], lab2[..., 2]
     c_mean = (np.hypot(a1, b1) + np.hypot(a2, b2)) / 2.0
-    g = 0.5 * (1.0 - np.sqrt(c_mean ** 7 / (c_mean ** 7 + 25.0 ** 7)))
+    g = 0.5 * (1.0 - np.sqrt(c_mean**7 / (c_mean**7 + 25.0**7)))
     a1p, a2p = (1.0 + g) * a1, (1.0 + g) * a2
     c1p, c2p = np.hypot(a1p, b1), np.hypot(a2p, b2)
     # hue is 0 for achromatic colours (a' = b = 0), as eq. (4) prescribes
@@ -134,19 +153,25 @@ def delta_e_2000(lab1, lab2, kl=1.0, kc=1.0, kh=1.0):
     dhh = 2.0 * np.sqrt(c1p * c2p) * np.sin(np.radians(dh) / 2.0)
     l_mean, cp_mean = (l1 + l2) / 2.0, (c1p + c2p) / 2.0
     hsum = h1p + h2p
-    h_mean = np.where(np.abs(h1p - h2p) <= 180.0, hsum / 2.0,
-                      np.where(hsum < 360.0, (hsum + 360.0) / 2.0, (hsum - 360.0) / 2.0))
+    h_mean = np.where(
+        np.abs(h1p - h2p) <= 180.0, hsum / 2.0, np.where(hsum < 360.0, (hsum + 360.0) / 2.0, (hsum - 360.0) / 2.0)
+    )
     h_mean = np.where(c1p * c2p == 0, hsum, h_mean)
-    t = (1.0 - 0.17 * np.cos(np.radians(h_mean - 30.0)) + 0.24 * np.cos(np.radians(2.0 * h_mean))
-         + 0.32 * np.cos(np.radians(3.0 * h_mean + 6.0)) - 0.20 * np.cos(np.radians(4.0 * h_mean - 63.0)))
+    t = (
+        1.0
+        - 0.17 * np.cos(np.radians(h_mean - 30.0))
+        + 0.24 * np.cos(np.radians(2.0 * h_mean))
+        + 0.32 * np.cos(np.radians(3.0 * h_mean + 6.0))
+        - 0.20 * np.cos(np.radians(4.0 * h_mean - 63.0))
+    )
     d_theta = 30.0 * np.exp(-(((h_mean - 275.0) / 25.0) ** 2))
-    rc = 2.0 * np.sqrt(cp_mean ** 7 / (cp_mean ** 7 + 25.0 ** 7))
+    rc = 2.0 * np.sqrt(cp_mean**7 / (cp_mean**7 + 25.0**7))
     sl = 1.0 + 0.015 * (l_mean - 50.0) ** 2 / np.sqrt(20.0 + (l_mean - 50.0) ** 2)
     sc = 1.0 + 0.045 * cp_mean
     sh = 1.0 + 0.015 * cp_mean * t
     rt = -np.sin(np.radians(2.0 * d_theta)) * rc
     tl, tc, th = dl / (kl * sl), dc / (kc * sc), dhh / (kh * sh)
-    return np.sqrt(tl ** 2 + tc ** 2 + th ** 2 + rt * tc * th)
+    return np.sqrt(tl**2 + tc**2 + th**2 + rt * tc * th)
 
 
 def _tone_map(linear):
@@ -254,8 +279,12 @@ def fit_color_matrix(camera_rgb, reference_lab=COLORCHECKER24_LAB_D50, model="li
         return float(np.sum(w * delta_e_2000(rec709_to_lab_d50(pred), ref)) / w.sum())
 
     best = minimize(loss, start.ravel(), method="BFGS")
-    polished = minimize(loss, best.x, method="Nelder-Mead",
-                        options={"xatol": _FIT_XTOL, "fatol": _FIT_FTOL, "maxiter": _FIT_MAXITER, "adaptive": True})
+    polished = minimize(
+        loss,
+        best.x,
+        method="Nelder-Mead",
+        options={"xatol": _FIT_XTOL, "fatol": _FIT_FTOL, "maxiter": _FIT_MAXITER, "adaptive": True},
+    )
     x = min((start.ravel(), best.x, polished.x), key=loss)
     matrix = x.reshape(start.shape) / scale
     delta_e = delta_e_2000(rec709_to_lab_d50(design @ matrix.T), ref)

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from acquisition.errors import DataError, InputError
+from btfcore.errors import DataError, InputError
 
 __all__ = [
     "BoardSpec",
@@ -66,8 +66,13 @@ class BoardSpec:
         return self.squares[0] - 1, self.squares[1] - 1
 
     def as_dict(self):
-        return {"kind": self.kind, "squares": list(self.squares), "square_mm": self.square_mm,
-                "marker_mm": self.marker_mm, "dictionary": self.dictionary if self.kind == "charuco" else None}
+        return {
+            "kind": self.kind,
+            "squares": list(self.squares),
+            "square_mm": self.square_mm,
+            "marker_mm": self.marker_mm,
+            "dictionary": self.dictionary if self.kind == "charuco" else None,
+        }
 
     def _charuco(self):
         d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
@@ -93,15 +98,19 @@ def board_spec(kind, squares, square_mm, marker_mm=None, dictionary="DICT_4X4_10
         if marker_mm is None:
             marker_mm = 0.75 * square_mm
         if not 0 < marker_mm < square_mm:
-            raise InputError(f"marker size {marker_mm} mm must be positive and smaller than the square ({square_mm} mm)")
+            raise InputError(
+                f"marker size {marker_mm} mm must be positive and smaller than the square ({square_mm} mm)"
+            )
         if not dictionary.startswith("DICT_") or not hasattr(cv2.aruco, dictionary):
             names = sorted(n for n in dir(cv2.aruco) if n.startswith("DICT_"))
             raise InputError(f"unknown ArUco dictionary '{dictionary}'; one of {', '.join(names)}")
         markers = squares[0] * squares[1] // 2  # a ChArUco board has a marker in every other square
         available = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary)).bytesList.shape[0]
         if markers > available:
-            raise InputError(f"a {squares[0]}x{squares[1]} ChArUco board needs {markers} markers but {dictionary} has "
-                             f"{available}; check --squares or --dictionary")
+            raise InputError(
+                f"a {squares[0]}x{squares[1]} ChArUco board needs {markers} markers but {dictionary} has "
+                f"{available}; check --squares or --dictionary"
+            )
         return BoardSpec("charuco", squares, float(square_mm), float(marker_mm), dictionary)
     return BoardSpec("chessboard", squares, float(square_mm), None, dictionary)
 
@@ -152,8 +161,10 @@ def detect_board(image, spec):
         board = spec._charuco()
         corners, ids, _, _ = cv2.aruco.CharucoDetector(board).detectBoard(gray)
         if ids is None or len(ids) < MIN_POINTS:
-            raise DataError(f"found {0 if ids is None else len(ids)} ChArUco corners (need {MIN_POINTS}); "
-                            f"check --squares, --square-mm, --marker-mm and --dictionary")
+            raise DataError(
+                f"found {0 if ids is None else len(ids)} ChArUco corners (need {MIN_POINTS}); "
+                f"check --squares, --square-mm, --marker-mm and --dictionary"
+            )
         ids = ids.ravel().astype(np.int64)
         obj = board.getChessboardCorners()[ids].astype(np.float32)
         return Detection(corners.reshape(-1, 2).astype(np.float32), obj, ids, size)
@@ -161,12 +172,14 @@ def detect_board(image, spec):
     found, corners = cv2.findChessboardCornersSB(gray, pattern, flags=cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY)
     if not found:
         found, corners = cv2.findChessboardCorners(
-            gray, pattern, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
+            gray, pattern, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+        )
         if found:
             corners = cv2.cornerSubPix(gray, corners, (5, 5), (-1, -1), _SUBPIX_CRITERIA)
     if not found:
-        raise DataError(f"no {pattern[0]}x{pattern[1]}-corner chessboard found; check --squares "
-                        "(it counts squares, not corners)")
+        raise DataError(
+            f"no {pattern[0]}x{pattern[1]}-corner chessboard found; check --squares (it counts squares, not corners)"
+        )
     ids = np.arange(pattern[0] * pattern[1])
     return Detection(corners.reshape(-1, 2).astype(np.float32), spec.chessboard_points(), ids, size)
 
@@ -232,8 +245,9 @@ def _fit(detections, size, with_std=False):
     try:
         return _fit_opencv(detections, size, with_std)
     except cv2.error as e:
-        raise DataError(f"camera calibration failed on these views ({e.err}); "
-                        "take more photos with the board at different angles") from e
+        raise DataError(
+            f"camera calibration failed on these views ({e.err}); take more photos with the board at different angles"
+        ) from e
 
 
 def _fit_opencv(detections, size, with_std):
@@ -241,7 +255,8 @@ def _fit_opencv(detections, size, with_std):
     imgs = [d.image_points.reshape(-1, 1, 2) for d in detections]
     if with_std:
         rms, k, dist, rvecs, tvecs, std_in, _, _ = cv2.calibrateCameraExtended(
-            objs, imgs, size, None, None, criteria=_CALIB_CRITERIA)
+            objs, imgs, size, None, None, criteria=_CALIB_CRITERIA
+        )
         std = std_in.ravel()
     else:
         rms, k, dist, rvecs, tvecs = cv2.calibrateCamera(objs, imgs, size, None, None, criteria=_CALIB_CRITERIA)
@@ -250,13 +265,20 @@ def _fit_opencv(detections, size, with_std):
 
 
 def _pose(detection, intrinsics):
-    ok, rvec, tvec = cv2.solvePnP(detection.object_points, detection.image_points, intrinsics.camera_matrix,
-                                  intrinsics.distortion, flags=cv2.SOLVEPNP_IPPE)
+    ok, rvec, tvec = cv2.solvePnP(
+        detection.object_points,
+        detection.image_points,
+        intrinsics.camera_matrix,
+        intrinsics.distortion,
+        flags=cv2.SOLVEPNP_IPPE,
+    )
     if not ok:
-        ok, rvec, tvec = cv2.solvePnP(detection.object_points, detection.image_points, intrinsics.camera_matrix,
-                                      intrinsics.distortion)
-    rvec, tvec = cv2.solvePnPRefineLM(detection.object_points, detection.image_points, intrinsics.camera_matrix,
-                                      intrinsics.distortion, rvec, tvec)
+        ok, rvec, tvec = cv2.solvePnP(
+            detection.object_points, detection.image_points, intrinsics.camera_matrix, intrinsics.distortion
+        )
+    rvec, tvec = cv2.solvePnPRefineLM(
+        detection.object_points, detection.image_points, intrinsics.camera_matrix, intrinsics.distortion, rvec, tvec
+    )
     return rvec, tvec
 
 
@@ -269,8 +291,9 @@ def _cross_validation(detections, size, intrinsics):
     """
     halves = [_fit(detections[i::2], size)[0] for i in (0, 1)]
     w, h = size
-    u, v = np.meshgrid(np.arange(0, w, _CROSS_GRID_STEP, dtype=np.float64),
-                       np.arange(0, h, _CROSS_GRID_STEP, dtype=np.float64))
+    u, v = np.meshgrid(
+        np.arange(0, w, _CROSS_GRID_STEP, dtype=np.float64), np.arange(0, h, _CROSS_GRID_STEP, dtype=np.float64)
+    )
     pixels = np.stack([u.ravel(), v.ravel()], axis=1)
     hull = cv2.convexHull(np.concatenate([d.image_points for d in detections]))
     inside = np.array([cv2.pointPolygonTest(hull, (float(x), float(y)), False) >= 0 for x, y in pixels])
@@ -281,8 +304,13 @@ def _cross_validation(detections, size, intrinsics):
     zero = np.zeros(3)
     p0, p1 = (cv2.projectPoints(points, zero, zero, c.camera_matrix, c.distortion)[0].reshape(-1, 2) for c in halves)
     d = np.linalg.norm(p0 - p1, axis=1)
-    return {"mean": float(d.mean()), "max": float(d.max()), "grid_points": int(len(d)),
-            "fx_halves": [c.fx for c in halves], "fy_halves": [c.fy for c in halves]}
+    return {
+        "mean": float(d.mean()),
+        "max": float(d.max()),
+        "grid_points": int(len(d)),
+        "fx_halves": [c.fx for c in halves],
+        "fy_halves": [c.fy for c in halves],
+    }
 
 
 def calibrate_camera(detections, names=None, reject=True):
@@ -322,15 +350,17 @@ def calibrate_camera(detections, names=None, reject=True):
                 current[i] = current[i].subset(keep)
                 points_rejected += int((~keep).sum())
                 changed = True
-        view_rms = np.array([np.sqrt(np.mean(np.sum(r ** 2, axis=1))) for r in res])
+        view_rms = np.array([np.sqrt(np.mean(np.sum(r**2, axis=1))) for r in res])
         med = np.median(view_rms)
         limit = med + max(VIEW_OUTLIER_SIGMAS * _robust_sigma(view_rms), VIEW_OUTLIER_FLOOR_PX)
         order = np.argsort(-view_rms)
         for j in order:
             if view_rms[j] > limit and used.sum() > MIN_VIEWS:
                 used[idx[j]] = False
-                rejected[names[idx[j]]] = (f"view RMS {view_rms[j]:.3f} px > {limit:.3f} px "
-                                           f"(median {med:.3f} + {VIEW_OUTLIER_SIGMAS:g} robust sigma)")
+                rejected[names[idx[j]]] = (
+                    f"view RMS {view_rms[j]:.3f} px > {limit:.3f} px "
+                    f"(median {med:.3f} + {VIEW_OUTLIER_SIGMAS:g} robust sigma)"
+                )
                 changed = True
         if not changed:
             break
@@ -349,13 +379,23 @@ def calibrate_camera(detections, names=None, reject=True):
         # residuals of all the view's points (dropped ones too), so the picture shows what was rejected
         r = reprojection_residuals(detections[i], rvec, tvec, intr)
         residuals[name] = r
-        view_rms[i] = np.sqrt(np.mean(np.sum(r ** 2, axis=1)))
+        view_rms[i] = np.sqrt(np.mean(np.sum(r**2, axis=1)))
     labels = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
     cross = _cross_validation(kept, size, intr) if len(kept) >= 2 * MIN_VIEWS else None
     return CameraCalibration(
-        intrinsics=intr, rms_px=rms, names=names, view_rms_px=view_rms, used=used, rejected=rejected,
-        points_rejected=points_rejected, rotations=rotations, translations=translations,
-        std={k: float(v) for k, v in zip(labels, std)}, cross_validation_px=cross, residuals=residuals)
+        intrinsics=intr,
+        rms_px=rms,
+        names=names,
+        view_rms_px=view_rms,
+        used=used,
+        rejected=rejected,
+        points_rejected=points_rejected,
+        rotations=rotations,
+        translations=translations,
+        std={k: float(v) for k, v in zip(labels, std)},
+        cross_validation_px=cross,
+        residuals=residuals,
+    )
 
 
 def board_pose(image, spec, intrinsics):
@@ -376,4 +416,4 @@ def board_pose(image, spec, intrinsics):
     detection = detect_board(image, spec)
     rvec, tvec = _pose(detection, intrinsics)
     r = reprojection_residuals(detection, rvec, tvec, intrinsics)
-    return cv2.Rodrigues(rvec)[0], tvec.ravel(), float(np.sqrt(np.mean(np.sum(r ** 2, axis=1))))
+    return cv2.Rodrigues(rvec)[0], tvec.ravel(), float(np.sqrt(np.mean(np.sum(r**2, axis=1))))

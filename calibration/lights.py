@@ -11,10 +11,9 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-
 from scipy.optimize import least_squares
 
-from acquisition.errors import DataError
+from btfcore.errors import DataError
 
 __all__ = [
     "Circle",
@@ -82,7 +81,7 @@ def sphere_normals(circle, shape):
     """Unit normals (H, W, 3) of the visible hemisphere, orthographic view, and its mask (H, W) bool."""
     ys, xs = np.indices(shape, dtype=np.float64)
     nx, ny = (xs - circle.cx) / circle.r, -(ys - circle.cy) / circle.r
-    nz2 = 1.0 - nx ** 2 - ny ** 2
+    nz2 = 1.0 - nx**2 - ny**2
     inside = nz2 > 0
     return np.stack([nx, ny, np.sqrt(np.clip(nz2, 0.0, 1.0))], axis=-1), inside
 
@@ -146,7 +145,7 @@ def mirror_directions(highlights, circle, camera_matrix=None):
     h = np.atleast_2d(np.asarray(highlights, dtype=np.float64))
     if camera_matrix is None:
         nx, ny = (h[:, 0] - circle.cx) / circle.r, -(h[:, 1] - circle.cy) / circle.r
-        n = np.stack([nx, ny, np.sqrt(np.clip(1.0 - nx ** 2 - ny ** 2, 0.0, 1.0))], axis=1)
+        n = np.stack([nx, ny, np.sqrt(np.clip(1.0 - nx**2 - ny**2, 0.0, 1.0))], axis=1)
         n /= np.linalg.norm(n, axis=1, keepdims=True)
         views = np.broadcast_to([0.0, 0.0, 1.0], n.shape)
         return _reflect(n, views)
@@ -162,7 +161,7 @@ def mirror_directions(highlights, circle, camera_matrix=None):
     centre = rays(np.array(circle.cx), np.array(circle.cy)) / np.sin(half_angle)
     d = rays(h[:, 0], h[:, 1])
     b = d @ centre
-    disc = np.clip(b ** 2 - (centre @ centre - 1.0), 0.0, None)
+    disc = np.clip(b**2 - (centre @ centre - 1.0), 0.0, None)
     points = (b - np.sqrt(disc))[:, None] * d
     n = points - centre
     n /= np.linalg.norm(n, axis=1, keepdims=True)
@@ -264,28 +263,41 @@ def _refine_rough_normals(normals, values, usable, directions, roughness, h=1e-7
         na, va, ua = n[active], values[active], usable[active]
         a, b = _tangent_basis(na)
         zero, step_h = np.zeros(len(active)), np.full(len(active), h)
-        jac = np.stack([(_rough_fit(_rotate(na, a, b, np.column_stack(d)), va, ua, directions, roughness)[0]
-                         - _rough_fit(_rotate(na, a, b, -np.column_stack(d)), va, ua, directions, roughness)[0])
-                        / (2 * h) for d in ((step_h, zero), (zero, step_h))], axis=-1)
+        jac = np.stack(
+            [
+                (
+                    _rough_fit(_rotate(na, a, b, np.column_stack(d)), va, ua, directions, roughness)[0]
+                    - _rough_fit(_rotate(na, a, b, -np.column_stack(d)), va, ua, directions, roughness)[0]
+                )
+                / (2 * h)
+                for d in ((step_h, zero), (zero, step_h))
+            ],
+            axis=-1,
+        )
         jtj = np.einsum("pmi,pmj->pij", jac, jac)
         scale = np.trace(jtj, axis1=1, axis2=2) / 2.0 + 1e-300
-        step = -np.linalg.solve(jtj + (damping[active] * scale)[:, None, None] * np.eye(2),
-                                np.einsum("pmi,pm->pi", jac, r[active])[..., None])[..., 0]
+        step = -np.linalg.solve(
+            jtj + (damping[active] * scale)[:, None, None] * np.eye(2),
+            np.einsum("pmi,pm->pi", jac, r[active])[..., None],
+        )[..., 0]
         trial = _rotate(na, a, b, step)
         r_trial, albedo_trial = _rough_fit(trial, va, ua, directions, roughness)
         cost_trial = np.sum(r_trial * r_trial, axis=1)
         better = cost_trial < cost[active]
         kept = active[better]
-        n[kept], r[kept], cost[kept], albedo[kept] = trial[better], r_trial[better], cost_trial[better], \
-            albedo_trial[better]
+        n[kept], r[kept], cost[kept], albedo[kept] = (
+            trial[better],
+            r_trial[better],
+            cost_trial[better],
+            albedo_trial[better],
+        )
         damping[active] = np.where(better, damping[active] * 0.3, damping[active] * 10.0)
         done = (better & (np.linalg.norm(step, axis=1) < MATTE_STEP_TOL)) | (damping[active] > MATTE_MAX_DAMPING)
         active = active[~done]
     return n, albedo
 
 
-def photometric_stereo_reference(images, directions, mask, intensities=None, low=PS_LOW, high=PS_HIGH,
-                                 roughness=0.0):
+def photometric_stereo_reference(images, directions, mask, intensities=None, low=PS_LOW, high=PS_HIGH, roughness=0.0):
     """Plain per-pixel loop version of `photometric_stereo`, the reference its tests compare to: the
     Lambertian least squares, then for `roughness` > 0 scipy's least_squares over the normal's polar
     angles with the albedo as a third unknown."""
@@ -314,8 +326,10 @@ def _ps_inputs(images, directions, mask, intensities, low, high):
     L = np.asarray(directions, dtype=np.float64)
     mask = np.asarray(mask, dtype=bool)
     if images.ndim != 3 or L.shape != (len(images), 3) or mask.shape != images.shape[1:]:
-        raise DataError(f"photometric stereo needs images (n, H, W), directions (n, 3), mask (H, W); "
-                        f"got {images.shape}, {L.shape}, {mask.shape}")
+        raise DataError(
+            f"photometric stereo needs images (n, H, W), directions (n, 3), mask (H, W); "
+            f"got {images.shape}, {L.shape}, {mask.shape}"
+        )
     usable = (images >= low) & (images <= high)
     if intensities is not None:
         images = images / np.asarray(intensities, dtype=np.float64)[:, None, None]
@@ -344,8 +358,10 @@ def _matte_inputs(images, directions, circle, mask, low, high, names):
     normals, inside = sphere_normals(circle, images.shape[1:])
     if mask is not None:
         if np.shape(mask) != images.shape[1:]:
-            raise DataError(f"the matte sphere images are {images.shape[2]}x{images.shape[1]} but its mask is "
-                            f"{np.shape(mask)[1]}x{np.shape(mask)[0]}")
+            raise DataError(
+                f"the matte sphere images are {images.shape[2]}x{images.shape[1]} but its mask is "
+                f"{np.shape(mask)[1]}x{np.shape(mask)[0]}"
+            )
         inside &= np.asarray(mask, dtype=bool)
     lit = np.einsum("hwc,nc->nhw", normals, ls) >= INTENSITY_MIN_COS
     usable = inside & lit & (images >= low) & (images <= high)
@@ -357,8 +373,7 @@ def _matte_inputs(images, directions, circle, mask, low, high, names):
 
 def _value_over_shading(images, ls, usable, normals, roughness):
     """Per light, value / `matte_shading` over its usable pixels: a list of n arrays."""
-    return [img[sel] / matte_shading(normals[sel], l[None], roughness)[:, 0]
-            for img, l, sel in zip(images, ls, usable)]
+    return [img[sel] / matte_shading(normals[sel], l[None], roughness)[:, 0] for img, l, sel in zip(images, ls, usable)]
 
 
 def light_intensities(images, directions, circle, mask=None, low=PS_LOW, high=PS_HIGH, roughness=0.0, names=None):
@@ -375,8 +390,7 @@ def light_intensities(images, directions, circle, mask=None, low=PS_LOW, high=PS
     return out / out.mean()
 
 
-def matte_roughness(images, directions, circle, mask=None, low=PS_LOW, high=PS_HIGH, grid=ROUGHNESS_GRID,
-                    names=None):
+def matte_roughness(images, directions, circle, mask=None, low=PS_LOW, high=PS_HIGH, grid=ROUGHNESS_GRID, names=None):
     """The Oren-Nayar roughness of a matte reference sphere that best explains its photos, from its own shape.
 
     images : (n, H, W) linear, one per light; directions : (n, 3); circle : the sphere's outline.
@@ -391,7 +405,7 @@ def matte_roughness(images, directions, circle, mask=None, low=PS_LOW, high=PS_H
     for sigma in grid:
         logs = [np.log(r) for r in _value_over_shading(images, ls, usable, normals, sigma)]
         rest = np.concatenate([x - np.median(x) for x in logs])
-        rms[float(sigma)] = float(np.sqrt(np.mean(rest ** 2)))
+        rms[float(sigma)] = float(np.sqrt(np.mean(rest**2)))
     return min(rms, key=rms.get), rms
 
 
@@ -442,7 +456,7 @@ def nearest_point_to_rays(origins, directions):
 def dome_light_directions(light_positions, points):
     """Near-field light directions (..., n, 3), unit, from sample points (..., 3) to lights (n, 3).
 
-    light_positions e.g. `acquisition.dome.dome1_geometry().light_positions` (metres, sample
+    light_positions e.g. `btfcore.directions.dome1_geometry().light_positions` (metres, sample
     frame); points in the same frame and unit.
     """
     lights = np.asarray(light_positions, dtype=np.float64)

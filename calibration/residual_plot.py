@@ -8,7 +8,7 @@ with the overall RMS as a line. Right: every point's residual vector
 import cv2
 import numpy as np
 
-from acquisition.images import write_png
+from btfcore.images import write_png
 
 __all__ = ["draw_residuals", "write_residuals_png"]
 
@@ -46,8 +46,12 @@ def draw_residuals(calibration):
         if n <= 40:
             _text(img, str(i), (left, y1 + 14), 0.35)
     cv2.line(img, (x0, y_of(calibration.rms_px)), (_BAR_PANEL_W - 20, y_of(calibration.rms_px)), _GREY, 1)
-    _text(img, f"RMS per view (px); overall {calibration.rms_px:.3f} px; "
-               f"{int(np.sum(~np.asarray(calibration.used)))} rejected (red)", (x0, 22))
+    _text(
+        img,
+        f"RMS per view (px); overall {calibration.rms_px:.3f} px; "
+        f"{int(np.sum(~np.asarray(calibration.used)))} rejected (red)",
+        (x0, 22),
+    )
     cx, cy, half = _BAR_PANEL_W + _SCATTER_W // 2, _HEIGHT // 2 + 10, _SCATTER_W // 2 - _MARGIN
     scale = half / _SCATTER_RANGE_PX
     for ring in np.arange(0.5, _SCATTER_RANGE_PX + 1e-9, 0.5):
@@ -59,8 +63,7 @@ def draw_residuals(calibration):
         pts = np.round(np.stack([cx + r[:, 0] * scale, cy + r[:, 1] * scale], axis=1)).astype(int)
         for p in pts:
             cv2.circle(img, (int(p[0]), int(p[1])), 1, _GREEN if used else _RED, -1)
-    _text(img, f"point residuals (px), rings every 0.5 px, clipped at {_SCATTER_RANGE_PX} px",
-          (_BAR_PANEL_W + 10, 22))
+    _text(img, f"point residuals (px), rings every 0.5 px, clipped at {_SCATTER_RANGE_PX} px", (_BAR_PANEL_W + 10, 22))
     return img
 
 

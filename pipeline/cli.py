@@ -13,10 +13,10 @@ import sys
 import threading
 import traceback
 
-from acquisition import __version__
-from acquisition.errors import BtfdomeError, InputError
+from btfcore import __version__
+from btfcore.errors import BtfdomeError, InputError
+from btfcore.jsonable import jsonable
 from pipeline.commands import COMMANDS
-from acquisition.jsonable import jsonable
 
 __all__ = ["main", "build_parser", "run_command"]
 
@@ -39,13 +39,21 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser():
-    parser = _Parser(prog="btfdome", description="From the measurement dome to a finished BTF.",
-                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = _Parser(
+        prog="btfdome",
+        description="From the measurement dome to a finished BTF.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     parser.add_argument("--version", action="version", version=f"btfdome {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name, module in COMMANDS.items():
-        p = sub.add_parser(name, help=module.HELP, description=module.HELP, epilog=module.EXAMPLES,
-                           formatter_class=argparse.RawDescriptionHelpFormatter)
+        p = sub.add_parser(
+            name,
+            help=module.HELP,
+            description=module.HELP,
+            epilog=module.EXAMPLES,
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
         module.add_arguments(p)
         p.add_argument("--json", action="store_true", help="print one JSON object with the results on stdout")
         p.set_defaults(run=module.run)
@@ -88,13 +96,17 @@ def main(argv=None):
         where = f": {e.filename}" + (f" -> {e.filename2}" if e.filename2 else "") if e.filename else ""
         return _fail(args, f"{e.strerror or e}{where}")
     except MemoryError:
-        return _fail(args, "not enough memory for this input; give a smaller size or region, or use a machine "
-                           "with more memory")
+        return _fail(
+            args, "not enough memory for this input; give a smaller size or region, or use a machine with more memory"
+        )
     except Exception as e:
         if not _raised_in(e, _STORE_LIBRARIES) or os.environ.get("BTFDOME_DEBUG"):
             raise
-        return _fail(args, f"a data store could not be read, it is damaged or incomplete "
-                           f"({type(e).__name__}: {str(e).splitlines()[0] if str(e) else 'no message'})")
+        return _fail(
+            args,
+            f"a data store could not be read, it is damaged or incomplete "
+            f"({type(e).__name__}: {str(e).splitlines()[0] if str(e) else 'no message'})",
+        )
     finally:
         if handling_sigterm:
             signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
@@ -121,8 +133,10 @@ def _main_thread():
 
 def _raised_in(exc, packages):
     """Whether `exc` was raised inside one of `packages` (a frame of its traceback lies in their folders)."""
-    return any(set(frame.filename.replace("\\", "/").split("/")[:-1]) & set(packages)
-               for frame in traceback.extract_tb(exc.__traceback__))
+    return any(
+        set(frame.filename.replace("\\", "/").split("/")[:-1]) & set(packages)
+        for frame in traceback.extract_tb(exc.__traceback__)
+    )
 
 
 if __name__ == "__main__":

@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from acquisition.dome import sampling, to_theta_phi
 from acquisition.measurement import Measurement, MeasurementWriter, Region
+from btfcore.directions import sampling, to_theta_phi
 from pipeline.dome_run import dome_stages, enlarge_args, invoke
 from pipeline.report import write_report
 from pipeline.runner import Runner, Stage
@@ -62,9 +62,11 @@ class DemoSize:
 
 #: "paper" (the paper's Fig. 3c, the default) has 2 brackets and 6 board photos so that `make demo` stays
 #: within 10 minutes on 2 cores (docs/run.md: 3 brackets and 12 photos took 10 min 55 s, the same error).
-DEMO_SIZES = {"tiny": DemoSize(64, 32, 1, (640, 480), (960, 720), 12),
-              "small": DemoSize(128, 64, 3, (960, 720), (1600, 1200), 12),
-              "paper": DemoSize(256, 128, 2, (1600, 1200), (2880, 2160), 6)}
+DEMO_SIZES = {
+    "tiny": DemoSize(64, 32, 1, (640, 480), (960, 720), 12),
+    "small": DemoSize(128, 64, 3, (960, 720), (1600, 1200), 12),
+    "paper": DemoSize(256, 128, 2, (1600, 1200), (2880, 2160), 6),
+}
 DEFAULT_DEMO_SIZE = "paper"
 
 
@@ -73,20 +75,35 @@ def _setup_stages(family, size, seed):
 
     def truth(r):
         dirs = sampling(DEMO_SAMPLING).directions
-        render_measurement(family, (n, n), dirs, dirs, r.path("truth.zarr"), seed=seed, sampling_name=DEMO_SAMPLING,
-                           overwrite=True)
+        render_measurement(
+            family, (n, n), dirs, dirs, r.path("truth.zarr"), seed=seed, sampling_name=DEMO_SAMPLING, overwrite=True
+        )
         at = (n - size.sample) // 2
         invoke(["compress", r.path("truth.zarr"), "--components", 64, "--out", r.path("truth.btf"), "--overwrite"])
         _crop(r.path("truth.zarr"), Region(at, at, size.sample, size.sample), r.path("sample-truth.zarr"))
         return {"sample_at": [at, at]}
 
     def flat(r):
-        source = RenderedShots(r.path("sample-truth.zarr"), camera_size=size.dome_camera,
-                              flat_radiance=FLAT_RADIANCE)
+        source = RenderedShots(r.path("sample-truth.zarr"), camera_size=size.dome_camera, flat_radiance=FLAT_RADIANCE)
         with SimulatedDome(source, r.path("flat-drop")) as dome:
-            return invoke(["capture", "--port", dome.port, "--drop-dir", r.path("flat-drop"), "--plan", "flatfield",
-                           "--sampling", DEMO_SAMPLING, "--exposure-us", DOME_EXPOSURE_US, "--session", r.path("flat")]
-                          + (["--resume"] if r.path("flat/session.json").exists() else []))
+            return invoke(
+                [
+                    "capture",
+                    "--port",
+                    dome.port,
+                    "--drop-dir",
+                    r.path("flat-drop"),
+                    "--plan",
+                    "flatfield",
+                    "--sampling",
+                    DEMO_SAMPLING,
+                    "--exposure-us",
+                    DOME_EXPOSURE_US,
+                    "--session",
+                    r.path("flat"),
+                ]
+                + (["--resume"] if r.path("flat/session.json").exists() else [])
+            )
 
     def photos(r):
         truth = Measurement(r.path("truth.zarr"))
@@ -96,21 +113,45 @@ def _setup_stages(family, size, seed):
         for name in ("photos", "board"):
             if r.path(name).exists():
                 shutil.rmtree(r.path(name))  # an interrupted attempt: photograph again
-        shots = photograph_large_sample(r.path("truth.zarr"), r.path("photos"), pairs,
-                                        camera_size=size.outside_camera,
-                                        seed=seed, holder=holder, distance_factor=OUTSIDE_DISTANCE)
-        photograph_board(r.path("board"), holder, camera_size=size.outside_camera, count=size.board_photos,
-                         seed=seed + 1, distance_factor=OUTSIDE_DISTANCE)
-        return {"photos": [str(s["path"]) for s in shots],
-                "nominal": [_nominal(s["nominal_view"], s["nominal_light"]) for s in shots],
-                "light_positions": ["flash" if s["flash"] else s["light_pos_m"] for s in shots],
-                "holder": {"squares": list(holder.squares), "square_mm": holder.square_mm,
-                           "marker_mm": holder.marker_mm, "dictionary": holder.dictionary}}
+        shots = photograph_large_sample(
+            r.path("truth.zarr"),
+            r.path("photos"),
+            pairs,
+            camera_size=size.outside_camera,
+            seed=seed,
+            holder=holder,
+            distance_factor=OUTSIDE_DISTANCE,
+        )
+        photograph_board(
+            r.path("board"),
+            holder,
+            camera_size=size.outside_camera,
+            count=size.board_photos,
+            seed=seed + 1,
+            distance_factor=OUTSIDE_DISTANCE,
+        )
+        return {
+            "photos": [str(s["path"]) for s in shots],
+            "nominal": [_nominal(s["nominal_view"], s["nominal_light"]) for s in shots],
+            "light_positions": ["flash" if s["flash"] else s["light_pos_m"] for s in shots],
+            "holder": {
+                "squares": list(holder.squares),
+                "square_mm": holder.square_mm,
+                "marker_mm": holder.marker_mm,
+                "dictionary": holder.dictionary,
+            },
+        }
 
-    return [Stage("truth", truth, ("truth.zarr", "truth.btf", "sample-truth.zarr"),
-                  f"rendering the ground truth ({family}, {n}x{n} texels, {DEMO_SAMPLING})"),
-            Stage("flatfield", flat, ("flat",), "capturing the flat field on the simulated dome"),
-            Stage("photos", photos, ("photos", "board"), "photographing the whole sample from outside the dome")]
+    return [
+        Stage(
+            "truth",
+            truth,
+            ("truth.zarr", "truth.btf", "sample-truth.zarr"),
+            f"rendering the ground truth ({family}, {n}x{n} texels, {DEMO_SAMPLING})",
+        ),
+        Stage("flatfield", flat, ("flat",), "capturing the flat field on the simulated dome"),
+        Stage("photos", photos, ("photos", "board"), "photographing the whole sample from outside the dome"),
+    ]
 
 
 def _nominal(view, light):
@@ -121,8 +162,15 @@ def _crop(source, region, out):
     """The measured sample's truth: `region` of the large truth, as a measurement."""
     m = Measurement(source)
     rows, cols = region.slices
-    with MeasurementWriter(out, m.view_dirs, m.light_dirs, (region.h, region.w), texel_pitch_mm=m.texel_pitch_mm,
-                           provenance={"crop_of": str(source), "region": region.as_list()}, overwrite=True) as w:
+    with MeasurementWriter(
+        out,
+        m.view_dirs,
+        m.light_dirs,
+        (region.h, region.w),
+        texel_pitch_mm=m.texel_pitch_mm,
+        provenance={"crop_of": str(source), "region": region.as_list()},
+        overwrite=True,
+    ) as w:
         for v in range(m.n_views):
             w.write_view(v, m.radiance[v, :, rows, cols])
 
@@ -132,18 +180,33 @@ def _config(folder, size, setup):
     holder = holder_for((sample_mm, sample_mm))
     photos = setup.result("photos")
     return {
-        "dome": {"port": str(folder / "dome-port"), "drop_dir": str(folder / "drop"), "sampling": DEMO_SAMPLING,
-                 "brackets": size.brackets, "exposure_us": DOME_EXPOSURE_US, "file_timeout_s": 20.0,
-                 "command_timeout_s": 0.5},
+        "dome": {
+            "port": str(folder / "dome-port"),
+            "drop_dir": str(folder / "drop"),
+            "sampling": DEMO_SAMPLING,
+            "brackets": size.brackets,
+            "exposure_us": DOME_EXPOSURE_US,
+            "file_timeout_s": 20.0,
+            "command_timeout_s": 0.5,
+        },
         "flatfield": {"session": str(setup.path("flat")), "radiance": FLAT_RADIANCE},
-        "holder": {"squares": list(holder.squares), "square_mm": holder.square_mm, "marker_mm": holder.marker_mm,
-                   "dictionary": holder.dictionary},
+        "holder": {
+            "squares": list(holder.squares),
+            "square_mm": holder.square_mm,
+            "marker_mm": holder.marker_mm,
+            "dictionary": holder.dictionary,
+        },
         "sample": {"texels": [size.sample, size.sample], "pitch_mm": TEXEL_PITCH_MM},
-        "constraints": {"photos": photos["photos"], "nominal": photos["nominal"],
-                        "light_positions": photos["light_positions"],
-                        "calibration_photos": sorted(str(p) for p in setup.path("board").glob("*.dng")),
-                        "texels": [size.large, size.large], "sample_at": setup.result("truth")["sample_at"],
-                        "holder": photos["holder"], "correction": "exact"},
+        "constraints": {
+            "photos": photos["photos"],
+            "nominal": photos["nominal"],
+            "light_positions": photos["light_positions"],
+            "calibration_photos": sorted(str(p) for p in setup.path("board").glob("*.dng")),
+            "texels": [size.large, size.large],
+            "sample_at": setup.result("truth")["sample_at"],
+            "holder": photos["holder"],
+            "correction": "exact",
+        },
         "synthesis": {"components": 64, "stages": "full", "blend_noise": DEFAULT_BLEND_NOISE, "seed": 0},
         "evaluation": {"truth": str(setup.path("truth.zarr"))},
     }
@@ -161,8 +224,9 @@ def _demo_stages(config, setup, title):
         out = {}
         for stages in ("to", "to+ps"):
             name = f"result-{stages.replace('+', '-')}.btf"
-            out[stages] = invoke(enlarge_args(config, r.path("sample.btf"), r.path("constraints"), r.path(name),
-                                              stages))["seconds"]
+            out[stages] = invoke(
+                enlarge_args(config, r.path("sample.btf"), r.path("constraints"), r.path(name), stages)
+            )["seconds"]
         sample = CompressedBTF(r.path("sample.btf"))
         cset = read_constraint_set(r.path("constraints"))
         z = np.moveaxis(np.asarray(sample.SV), 0, 2)
@@ -173,50 +237,85 @@ def _demo_stages(config, setup, title):
         truth = Measurement(truth_path)
         e_ref = abrdf_rmse(CompressedBTF(setup.path("truth.btf")), truth, progress=False)["abrdf_rmse"]
         results = {"E_ref": e_ref}
-        for method, name in (("guided-nn", "guided-nn.btf"), ("to", "result-to.btf"), ("to+ps", "result-to-ps.btf"),
-                             ("full", "result.btf")):
+        for method, name in (
+            ("guided-nn", "guided-nn.btf"),
+            ("to", "result-to.btf"),
+            ("to+ps", "result-to-ps.btf"),
+            ("full", "result.btf"),
+        ):
             results[method] = _score(r.path(name), truth)
         return results
 
     def report(r):
         s = r.result("scores")
         errors = [{"method": "E_ref (compressed truth)", "abrdf_rmse": s["E_ref"], "x_eref": "1.00", "blur": None}]
-        errors += [{"method": m, "abrdf_rmse": s[m]["abrdf_rmse"], "x_eref": f"{s[m]['abrdf_rmse'] / s['E_ref']:.2f}",
-                    "blur": s[m]["blur"]} for m in ("guided-nn", "to", "to+ps", "full")]
+        errors += [
+            {
+                "method": m,
+                "abrdf_rmse": s[m]["abrdf_rmse"],
+                "x_eref": f"{s[m]['abrdf_rmse'] / s['E_ref']:.2f}",
+                "blur": s[m]["blur"],
+            }
+            for m in ("guided-nn", "to", "to+ps", "full")
+        ]
         cal = r.result("calibrate-dome")
         photo_cal = r.result("calibrate-photos")
         calibration = [
-            ("dome cameras", f"RMS {cal['camera']['rms_px']:.3f} px over {cal['camera']['views_used']} views, "
-                             f"fx {cal['camera']['fx']:.1f}, rejected: {', '.join(cal['camera']['rejected']) or 'none'}"),
-            ("outside camera", f"RMS {photo_cal['rms_px']:.3f} px over {photo_cal['views_used']} board photos, "
-                               f"fx {photo_cal['fx']:.1f}, rejected: {', '.join(photo_cal['rejected']) or 'none'}")]
+            (
+                "dome cameras",
+                f"RMS {cal['camera']['rms_px']:.3f} px over {cal['camera']['views_used']} views, "
+                f"fx {cal['camera']['fx']:.1f}, rejected: {', '.join(cal['camera']['rejected']) or 'none'}",
+            ),
+            (
+                "outside camera",
+                f"RMS {photo_cal['rms_px']:.3f} px over {photo_cal['views_used']} board photos, "
+                f"fx {photo_cal['fx']:.1f}, rejected: {', '.join(photo_cal['rejected']) or 'none'}",
+            ),
+        ]
         stages = {**setup.records, **r.records}
-        files = write_report(r.folder.parent, title=title,
-                             result=CompressedBTF(r.path("result.btf")), reference=Measurement(truth_path),
-                             errors=errors, stages=stages,
-                             calibration=calibration, crop_at=(0, 0),
-                             notes=[f"Full: {s['full']['abrdf_rmse'] / s['E_ref']:.2f} x E_ref; guided-nn "
-                                    f"{s['guided-nn']['abrdf_rmse'] / s['E_ref']:.2f} x E_ref.",
-                                    *(f"Warning from enlarge: {w}" for w in r.result("enlarge").get("warnings", []))])
+        files = write_report(
+            r.folder.parent,
+            title=title,
+            result=CompressedBTF(r.path("result.btf")),
+            reference=Measurement(truth_path),
+            errors=errors,
+            stages=stages,
+            calibration=calibration,
+            crop_at=(0, 0),
+            notes=[
+                f"Full: {s['full']['abrdf_rmse'] / s['E_ref']:.2f} x E_ref; guided-nn "
+                f"{s['guided-nn']['abrdf_rmse'] / s['E_ref']:.2f} x E_ref.",
+                *(f"Warning from enlarge: {w}" for w in r.result("enlarge").get("warnings", [])),
+            ],
+        )
         return {"files": [str(f) for f in files], "errors": errors}
 
-    return [Stage("variants", variants, ("result-to.btf", "result-to-ps.btf", "guided-nn.btf"),
-                  "the per-stage results and the guided-nn baseline"),
-            Stage("scores", scores, (), "errors against the truth"),
-            Stage("report", report, (), "writing the report")]
+    return [
+        Stage(
+            "variants",
+            variants,
+            ("result-to.btf", "result-to-ps.btf", "guided-nn.btf"),
+            "the per-stage results and the guided-nn baseline",
+        ),
+        Stage("scores", scores, (), "errors against the truth"),
+        Stage("report", report, (), "writing the report"),
+    ]
 
 
 def run_demo(out, family="wood", size=DEFAULT_DEMO_SIZE, seed=1, force=None, log=None):
     """Run (or resume) the demo in folder `out`; returns the summary also written to DIR/summary.json."""
     out = Path(out)
     demo_size = DEMO_SIZES[size]
-    setup = Runner(out / "setup", _setup_stages(family, demo_size, seed),
-                   {"family": family, "size": size, "seed": seed}, log=log)
+    setup = Runner(
+        out / "setup", _setup_stages(family, demo_size, seed), {"family": family, "size": size, "seed": seed}, log=log
+    )
     setup.run()
     config = _config(out / "run", demo_size, setup)
     stages = dome_stages(config)
-    title = (f"btfdome demo: {family}, {demo_size.large}x{demo_size.large} texels from its "
-             f"{demo_size.sample}x{demo_size.sample} centre measured on the simulated dome ({DEMO_SAMPLING})")
+    title = (
+        f"btfdome demo: {family}, {demo_size.large}x{demo_size.large} texels from its "
+        f"{demo_size.sample}x{demo_size.sample} centre measured on the simulated dome ({DEMO_SAMPLING})"
+    )
     runner = Runner(out / "run", stages + _demo_stages(config, setup, title), config, force=force, log=log)
     port = Path(config["dome"]["port"])
     if port.is_symlink():
@@ -225,10 +324,17 @@ def run_demo(out, family="wood", size=DEFAULT_DEMO_SIZE, seed=1, force=None, log
     with SimulatedDome(source, Path(config["dome"]["drop_dir"]), link_path=str(port)):
         records = runner.run()
     scores = records["scores"]["result"]
-    summary = {"family": family, "size": size, "report": str(out / "report.html"),
-               "E_ref": scores["E_ref"], "errors": {m: scores[m] for m in ("guided-nn", "to", "to+ps", "full")},
-               "full_x_eref": scores["full"]["abrdf_rmse"] / scores["E_ref"],
-               "stages": {k: {"seconds": v["seconds"], "peak_rss_mb": v["peak_rss_mb"]}
-                          for k, v in {**setup.records, **records}.items()}}
+    summary = {
+        "family": family,
+        "size": size,
+        "report": str(out / "report.html"),
+        "E_ref": scores["E_ref"],
+        "errors": {m: scores[m] for m in ("guided-nn", "to", "to+ps", "full")},
+        "full_x_eref": scores["full"]["abrdf_rmse"] / scores["E_ref"],
+        "stages": {
+            k: {"seconds": v["seconds"], "peak_rss_mb": v["peak_rss_mb"]}
+            for k, v in {**setup.records, **records}.items()
+        },
+    }
     (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     return summary

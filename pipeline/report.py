@@ -13,17 +13,19 @@ from pathlib import Path
 
 import numpy as np
 
-from acquisition.dome import from_theta_phi
-from acquisition.images import write_png
+from btfcore.directions import from_theta_phi
+from btfcore.images import write_png
 from synthesis.render import LUMA, auto_exposure, render_cylinder, render_flat, tonemap
 
 __all__ = ["write_report", "RENDER_PAIRS", "render_comparison"]
 
 #: (name, view (theta, phi), light (theta, phi)) in degrees.
-RENDER_PAIRS = (("top view, top light", (0, 0), (0, 0)),
-                ("top view, grazing light 75 deg", (0, 0), (75, 30)),
-                ("oblique view 45 deg, light 45 deg opposite", (45, 0), (45, 180)),
-                ("grazing view 60 deg, light 30 deg", (60, 90), (30, 270)))
+RENDER_PAIRS = (
+    ("top view, top light", (0, 0), (0, 0)),
+    ("top view, grazing light 75 deg", (0, 0), (75, 30)),
+    ("oblique view 45 deg, light 45 deg opposite", (45, 0), (45, 180)),
+    ("grazing view 60 deg, light 30 deg", (60, 90), (30, 270)),
+)
 CYLINDER_LIGHTS = (("light from the front", (0, 0)), ("light from the side, 60 deg", (60, 0)))
 DIFFERENCE_GAIN = 5.0
 CROP_TEXELS = 32
@@ -56,7 +58,7 @@ def _vstack(rows):
 def _contrast_crop(image, at):
     """A zoomed crop, contrast stretched between its 1st and 99th luminance percentiles."""
     r, c = at
-    crop = image[r:r + CROP_TEXELS, c:c + CROP_TEXELS]
+    crop = image[r : r + CROP_TEXELS, c : c + CROP_TEXELS]
     lum = crop @ LUMA
     lo, hi = np.percentile(lum, (1, 99))
     stretched = np.clip((crop - lo) / max(hi - lo, 1e-12), 0, 1)
@@ -75,9 +77,17 @@ def render_comparison(result, reference, crop_at):
         v, li = from_theta_phi(*view), from_theta_phi(*light)
         ref, res = render_flat(reference, v, li), render_flat(result, v, li)
         exposure = auto_exposure(ref)
-        rows.append(_hstack([_zoom(tonemap(ref, exposure), zoom), _zoom(tonemap(res, exposure), zoom),
-                             _zoom(tonemap(np.abs(res - ref) * DIFFERENCE_GAIN, exposure), zoom),
-                             _contrast_crop(ref, crop_at), _contrast_crop(res, crop_at)]))
+        rows.append(
+            _hstack(
+                [
+                    _zoom(tonemap(ref, exposure), zoom),
+                    _zoom(tonemap(res, exposure), zoom),
+                    _zoom(tonemap(np.abs(res - ref) * DIFFERENCE_GAIN, exposure), zoom),
+                    _contrast_crop(ref, crop_at),
+                    _contrast_crop(res, crop_at),
+                ]
+            )
+        )
     return _vstack(rows)
 
 
@@ -113,8 +123,15 @@ def write_report(folder, *, title, result, reference, errors, stages, calibratio
     files = {"renders": folder / "report-renders.png", "cylinders": folder / "report-cylinders.png"}
     write_png(files["renders"], render_comparison(result, reference, crop_at), overwrite=True)
     write_png(files["cylinders"], _cylinders(result, reference, max(MIN_RENDER_PX, reference.height)), overwrite=True)
-    error_rows = [[e["method"], f"{e['abrdf_rmse']:.5f}", e.get("x_eref", ""),
-                   "" if e.get("blur") is None else f"{e['blur']:.3f}"] for e in errors]
+    error_rows = [
+        [
+            e["method"],
+            f"{e['abrdf_rmse']:.5f}",
+            e.get("x_eref", ""),
+            "" if e.get("blur") is None else f"{e['blur']:.3f}",
+        ]
+        for e in errors
+    ]
     stage_rows = [[name, f"{r['seconds']:.1f}", f"{r['peak_rss_mb']:.0f}"] for name, r in stages.items()]
     pairs = "; ".join(f"{i + 1}: {name}" for i, (name, _, _) in enumerate(RENDER_PAIRS))
     doc = f"""<!DOCTYPE html>
@@ -122,7 +139,7 @@ def write_report(folder, *, title, result, reference, errors, stages, calibratio
 <style>body{{font-family:sans-serif;max-width:1100px;margin:2em auto}} table{{border-collapse:collapse}}
 td,th{{border:1px solid #999;padding:3px 8px;text-align:right}} img{{max-width:100%}}</style></head><body>
 <h1>{html.escape(title)}</h1>
-{''.join(f'<p>{html.escape(n)}</p>' for n in notes)}
+{"".join(f"<p>{html.escape(n)}</p>" for n in notes)}
 <h2>Errors (the paper's Table 1: average ABRDF RMSE, Eq. 11, linear radiance, against the truth)</h2>
 {_table(["method", "ABRDF RMSE", "x E_ref", "blur (decades)"], error_rows)}
 <p>E_ref: the whole truth compressed with the same number of components. Blur: RMS difference of the radially
@@ -132,7 +149,7 @@ averaged log power spectra of renders against the truth (0 = as sharp as the tru
 x{CROP_ZOOM}.</p>
 {_img_tag(files["renders"])}
 <h2>On a cylinder: reference | result</h2>
-<p>Rows: {html.escape('; '.join(n for n, _ in CYLINDER_LIGHTS))}; the view and light angles in the surface frame
+<p>Rows: {html.escape("; ".join(n for n, _ in CYLINDER_LIGHTS))}; the view and light angles in the surface frame
 run from 0 to 90 degrees across the cylinder.</p>
 {_img_tag(files["cylinders"])}
 <h2>Stages</h2>

@@ -12,9 +12,9 @@ import math
 import tomllib
 from pathlib import Path
 
-from acquisition.dome import sampling
-from acquisition.errors import InputError
 from acquisition.plan import bracket_exposures
+from btfcore.directions import sampling
+from btfcore.errors import InputError
 from calibration.geometric import board_spec
 from pipeline.commands.common import view_light_type
 from reprojection.photos import CORRECTIONS
@@ -25,23 +25,41 @@ __all__ = ["SCHEMA", "load_run_config", "check_run_config"]
 _REQUIRED, _OPTIONAL = True, False
 #: section -> key -> (type, required, default). Types: str, int, float, "path", "existing" (a path that must
 #: exist), "existing paths", "pair", "lights" ([x, y, z] or "flash"), "strings"; a nested dict is a sub-section.
-_BOARD = {"squares": ("pair", _REQUIRED, None), "square_mm": (float, _REQUIRED, None),
-          "marker_mm": (float, _OPTIONAL, None), "dictionary": (str, _OPTIONAL, "DICT_4X4_1000")}
+_BOARD = {
+    "squares": ("pair", _REQUIRED, None),
+    "square_mm": (float, _REQUIRED, None),
+    "marker_mm": (float, _OPTIONAL, None),
+    "dictionary": (str, _OPTIONAL, "DICT_4X4_1000"),
+}
 SCHEMA = {
-    "dome": {"port": (str, _REQUIRED, None), "drop_dir": ("path", _REQUIRED, None),
-             "sampling": (str, _OPTIONAL, "dome1"), "brackets": (int, _OPTIONAL, 3),
-             "exposure_us": (int, _OPTIONAL, 33333), "file_timeout_s": (float, _OPTIONAL, 20.0),
-             "command_timeout_s": (float, _OPTIONAL, 0.5)},
+    "dome": {
+        "port": (str, _REQUIRED, None),
+        "drop_dir": ("path", _REQUIRED, None),
+        "sampling": (str, _OPTIONAL, "dome1"),
+        "brackets": (int, _OPTIONAL, 3),
+        "exposure_us": (int, _OPTIONAL, 33333),
+        "file_timeout_s": (float, _OPTIONAL, 20.0),
+        "command_timeout_s": (float, _OPTIONAL, 0.5),
+    },
     "flatfield": {"session": ("existing", _REQUIRED, None), "radiance": (float, _REQUIRED, None)},
     "holder": _BOARD,
     "sample": {"texels": ("pair", _REQUIRED, None), "pitch_mm": (float, _REQUIRED, None)},
-    "constraints": {"photos": ("existing paths", _REQUIRED, None), "nominal": ("strings", _REQUIRED, None),
-                    "light_positions": ("lights", _REQUIRED, None),
-                    "calibration_photos": ("existing paths", _REQUIRED, None), "texels": ("pair", _REQUIRED, None),
-                    "sample_at": ("pair", _REQUIRED, None), "holder": _BOARD,
-                    "correction": (str, _OPTIONAL, "exact")},
-    "synthesis": {"components": (int, _OPTIONAL, 64), "stages": (str, _OPTIONAL, "full"),
-                  "blend_noise": (float, _OPTIONAL, DEFAULT_BLEND_NOISE), "seed": (int, _OPTIONAL, 0)},
+    "constraints": {
+        "photos": ("existing paths", _REQUIRED, None),
+        "nominal": ("strings", _REQUIRED, None),
+        "light_positions": ("lights", _REQUIRED, None),
+        "calibration_photos": ("existing paths", _REQUIRED, None),
+        "texels": ("pair", _REQUIRED, None),
+        "sample_at": ("pair", _REQUIRED, None),
+        "holder": _BOARD,
+        "correction": (str, _OPTIONAL, "exact"),
+    },
+    "synthesis": {
+        "components": (int, _OPTIONAL, 64),
+        "stages": (str, _OPTIONAL, "full"),
+        "blend_noise": (float, _OPTIONAL, DEFAULT_BLEND_NOISE),
+        "seed": (int, _OPTIONAL, 0),
+    },
     "evaluation": {"truth": ("existing", _OPTIONAL, None)},
 }
 _OPTIONAL_SECTIONS = ("synthesis", "evaluation")
@@ -75,9 +93,15 @@ def _value(kind, value, where, base):
             raise InputError(f"{where}: expected [a, b], two whole numbers, got {value!r}")
         return list(value)
     if kind == "lights":
-        if not (isinstance(value, list) and value and all(t == "flash" or (
-                isinstance(t, list) and len(t) == 3 and all(isinstance(x, (int, float)) for x in t)) for t in value)):
-            raise InputError(f"{where}: expected a list of [x, y, z] positions in metres or \"flash\"")
+        if not (
+            isinstance(value, list)
+            and value
+            and all(
+                t == "flash" or (isinstance(t, list) and len(t) == 3 and all(isinstance(x, (int, float)) for x in t))
+                for t in value
+            )
+        ):
+            raise InputError(f'{where}: expected a list of [x, y, z] positions in metres or "flash"')
         return [t if t == "flash" else [float(x) for x in t] for t in value]
     raise AssertionError(kind)
 
@@ -119,8 +143,10 @@ def check_run_config(document, base):
         config[name] = _section(schema, document[name], f"[{name}]", Path(base))
     c = config["constraints"]
     if len(c["nominal"]) != len(c["photos"]) or len(c["light_positions"]) != len(c["photos"]):
-        raise InputError(f"[constraints]: {len(c['photos'])} photos need as many nominal pairs and light positions "
-                         f"(got {len(c['nominal'])} and {len(c['light_positions'])})")
+        raise InputError(
+            f"[constraints]: {len(c['photos'])} photos need as many nominal pairs and light positions "
+            f"(got {len(c['nominal'])} and {len(c['light_positions'])})"
+        )
     if c["correction"] not in CORRECTIONS:
         raise InputError(f"[constraints] correction = '{c['correction']}': choose one of {', '.join(CORRECTIONS)}")
     _check_values(config)
@@ -151,8 +177,10 @@ def _check_values(config):
         bracket_exposures(d["brackets"], d["exposure_us"])
     _positive("[flatfield] radiance", config["flatfield"]["radiance"])
     _positive("[sample] pitch_mm", config["sample"]["pitch_mm"])
-    for where, texels in (("[sample] texels", config["sample"]["texels"]),
-                          ("[constraints] texels", config["constraints"]["texels"])):
+    for where, texels in (
+        ("[sample] texels", config["sample"]["texels"]),
+        ("[constraints] texels", config["constraints"]["texels"]),
+    ):
         if min(texels) < 1:
             raise InputError(f"{where} must be two positive whole numbers, got {texels}")
     for where, board in (("[holder]", config["holder"]), ("[constraints.holder]", config["constraints"]["holder"])):

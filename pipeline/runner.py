@@ -17,10 +17,10 @@ from pathlib import Path
 
 import psutil
 
-from acquisition import __version__
-from acquisition.errors import FormatError, InputError
-from acquisition.jsonable import jsonable
-from acquisition.storage import temporary_sibling
+from btfcore import __version__
+from btfcore.errors import FormatError, InputError
+from btfcore.jsonable import jsonable
+from btfcore.storage import temporary_sibling
 
 __all__ = ["Stage", "Runner", "RUN_FORMAT", "RUN_VERSION", "PeakMemory"]
 
@@ -85,8 +85,10 @@ class Runner:
         if self._state_path.exists():
             state = self._read_state()
             if state["config"] != self.config:
-                raise InputError(f"{self.folder} holds a run of another configuration; choose another run folder "
-                                 "(or remove it to start again)")
+                raise InputError(
+                    f"{self.folder} holds a run of another configuration; choose another run folder "
+                    "(or remove it to start again)"
+                )
             self.records = state["stages"]
         else:
             self.folder.mkdir(parents=True, exist_ok=True)
@@ -97,19 +99,33 @@ class Runner:
             state = json.loads(self._state_path.read_text())
         except json.JSONDecodeError as e:
             raise FormatError(f"{self._state_path} is damaged ({e}); remove it to start the run again") from None
-        if not isinstance(state, dict) or state.get("format") != RUN_FORMAT or \
-                not isinstance(state.get("format_version"), int) or state["format_version"] > RUN_VERSION:
+        if (
+            not isinstance(state, dict)
+            or state.get("format") != RUN_FORMAT
+            or not isinstance(state.get("format_version"), int)
+            or state["format_version"] > RUN_VERSION
+        ):
             raise FormatError(f"{self._state_path} is not a btfdome run record this version reads")
         stages = state.get("stages")
-        if "config" not in state or not isinstance(stages, dict) or \
-                not all(isinstance(r, dict) for r in stages.values()):
-            raise FormatError(f"{self._state_path} is damaged (its config or stage records are missing or not "
-                              f"objects); remove it to start the run again")
+        if (
+            "config" not in state
+            or not isinstance(stages, dict)
+            or not all(isinstance(r, dict) for r in stages.values())
+        ):
+            raise FormatError(
+                f"{self._state_path} is damaged (its config or stage records are missing or not "
+                f"objects); remove it to start the run again"
+            )
         return state
 
     def _write_state(self):
-        state = {"format": RUN_FORMAT, "format_version": RUN_VERSION, "software": f"btfdome {__version__}",
-                 "config": self.config, "stages": self.records}
+        state = {
+            "format": RUN_FORMAT,
+            "format_version": RUN_VERSION,
+            "software": f"btfdome {__version__}",
+            "config": self.config,
+            "stages": self.records,
+        }
         tmp = temporary_sibling(self._state_path)
         tmp.write_text(json.dumps(state, indent=1) + "\n")
         os.replace(tmp, self._state_path)
@@ -140,8 +156,12 @@ class Runner:
             start = time.perf_counter()
             with PeakMemory() as memory:
                 result = stage.run(self)
-            self.records[stage.name] = {"status": "done", "seconds": round(time.perf_counter() - start, 3),
-                                        "peak_rss_mb": round(memory.peak_mb, 1), "result": jsonable(result),
-                                        "outputs": list(stage.outputs)}
+            self.records[stage.name] = {
+                "status": "done",
+                "seconds": round(time.perf_counter() - start, 3),
+                "peak_rss_mb": round(memory.peak_mb, 1),
+                "result": jsonable(result),
+                "outputs": list(stage.outputs),
+            }
             self._write_state()
         return self.records

@@ -16,20 +16,26 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from acquisition.errors import DataError, InputError
 from acquisition.hdr import merge_brackets
 from acquisition.measurement import MeasurementWriter
-from acquisition.progress import progress_bar
 from acquisition.raw import decode_linear
 from acquisition.session import CaptureSession
-from acquisition.storage import check_output_path
+from btfcore.errors import DataError, InputError
+from btfcore.progress import progress_bar
+from btfcore.storage import check_output_path
 from calibration.color import apply_color_matrix
 from reprojection.geometry import TexelGrid, camera_from_board_pose
 from reprojection.rectify import rectify
 from synthesis.distributed import ordered_results
 
-__all__ = ["SampleLayout", "dome_cameras_from_calibration", "rectified_shot", "flat_field_gains", "assemble_session",
-           "MAX_INVALID_FRACTION"]
+__all__ = [
+    "SampleLayout",
+    "dome_cameras_from_calibration",
+    "rectified_shot",
+    "flat_field_gains",
+    "assemble_session",
+    "MAX_INVALID_FRACTION",
+]
 
 #: Texels saturated in every exposure (or outside a photo) beyond this fraction of an image are an error.
 MAX_INVALID_FRACTION = 0.01
@@ -53,16 +59,24 @@ def dome_cameras_from_calibration(calibration, camera_indices):
     for index in camera_indices:
         name = f"cam{index:03d}"
         if name not in calibration.extrinsics:
-            raise InputError(f"{calibration.path} has no pose for camera {name}; run 'btfdome calibrate pose' "
-                             f"with a photo of every dome camera (--names {name} ...)")
+            raise InputError(
+                f"{calibration.path} has no pose for camera {name}; run 'btfdome calibrate pose' "
+                f"with a photo of every dome camera (--names {name} ...)"
+            )
         cameras[index] = calibration.extrinsics[name]
     return cameras
 
 
 def _camera(calibration, pose, layout):
     R_board, t_board_mm = pose
-    return camera_from_board_pose(calibration.image_size, calibration.camera_matrix, calibration.distortion,
-                                  R_board, np.asarray(t_board_mm) / 1000.0, layout.board_size_mm)
+    return camera_from_board_pose(
+        calibration.image_size,
+        calibration.camera_matrix,
+        calibration.distortion,
+        R_board,
+        np.asarray(t_board_mm) / 1000.0,
+        layout.board_size_mm,
+    )
 
 
 def _shot_files(session, view, light):
@@ -80,8 +94,10 @@ def rectified_shot(files, exposures_s, camera, grid):
         raws.append((raw.rgb, exposure, raw.saturated))
     radiance, valid = merge_brackets(raws)
     if (radiance.shape[1], radiance.shape[0]) != camera.size:
-        raise DataError(f"photos of {radiance.shape[1]}x{radiance.shape[0]} pixels, but the camera was calibrated "
-                        f"at {camera.size[0]}x{camera.size[1]}")
+        raise DataError(
+            f"photos of {radiance.shape[1]}x{radiance.shape[0]} pixels, but the camera was calibrated "
+            f"at {camera.size[0]}x{camera.size[1]}"
+        )
     return rectify(radiance, camera, grid, invalid=~valid)
 
 
@@ -97,12 +113,16 @@ def _rectified_all(session, calibration, layout, pairs, *, client, desc, progres
 def _open_complete(folder, kind):
     session = CaptureSession.resume(folder, lock=False)
     if session.plan.kind != kind:
-        raise InputError(f"{session.folder} holds a {session.plan.kind} plan where a {kind} session is needed "
-                         "(the sample's session first, the flat field's with --flat-session)")
+        raise InputError(
+            f"{session.folder} holds a {session.plan.kind} plan where a {kind} session is needed "
+            "(the sample's session first, the flat field's with --flat-session)"
+        )
     missing = session.remaining()
     if missing:
-        raise InputError(f"{session.folder} is missing {len(missing)} of {len(session.plan.shots())} shots; "
-                         "finish it with btfdome capture --resume")
+        raise InputError(
+            f"{session.folder} is missing {len(missing)} of {len(session.plan.shots())} shots; "
+            "finish it with btfdome capture --resume"
+        )
     return session
 
 
@@ -114,26 +134,40 @@ def flat_field_gains(session, calibration, layout, reference_radiance, *, client
     plan = session.plan
     pairs = [(v, li) for v in range(len(plan.cameras)) for li in range(len(plan.lights)) if plan.wanted(v, li)]
     sums, counts = {}, {}
-    for (v, _), r in zip(pairs, _rectified_all(session, calibration, layout, pairs, client=client,
-                                               desc="flat field", progress=progress)):
+    for (v, _), r in zip(
+        pairs, _rectified_all(session, calibration, layout, pairs, client=client, desc="flat field", progress=progress)
+    ):
         camera = plan.cameras[v]
         if not r.valid.all():
-            raise DataError(f"the flat field of camera cam{camera:03d} does not cover the whole sample "
-                            "(saturated or outside the photo); shoot it with a shorter exposure")
+            raise DataError(
+                f"the flat field of camera cam{camera:03d} does not cover the whole sample "
+                "(saturated or outside the photo); shoot it with a shorter exposure"
+            )
         sums[camera] = sums.get(camera, 0.0) + r.values
         counts[camera] = counts.get(camera, 0) + 1
     gains = {}
     for camera, total in sums.items():
         gain = total / counts[camera] / reference_radiance
         if np.any(gain <= _MIN_RELATIVE_GAIN * np.median(gain)):
-            raise DataError(f"the flat field of camera cam{camera:03d} is dark in places; is the reference in "
-                            "place and lit?")
+            raise DataError(
+                f"the flat field of camera cam{camera:03d} is dark in places; is the reference in place and lit?"
+            )
         gains[camera] = gain.astype(np.float32)
     return gains
 
 
-def assemble_session(session_dir, calibration, layout, out, *, flat_session_dir, flat_radiance, client=None,
-                     overwrite=False, progress=True):
+def assemble_session(
+    session_dir,
+    calibration,
+    layout,
+    out,
+    *,
+    flat_session_dir,
+    flat_radiance,
+    client=None,
+    overwrite=False,
+    progress=True,
+):
     """Write the measurement of a complete measurement session to `out`, flat-fielded with a complete
     flatfield session of a reference of `flat_radiance`; returns a summary dict. With a dask.distributed
     `client`, decoding and rectification run as one task per image on its workers (which must see the
@@ -149,23 +183,42 @@ def assemble_session(session_dir, calibration, layout, out, *, flat_session_dir,
     gains = flat_field_gains(flat, calibration, layout, flat_radiance, client=client, progress=progress)
     invalid_total = 0
     matrix = calibration.color_matrix
-    writer = MeasurementWriter(out, np.array(plan.view_dirs), np.array(plan.light_dirs), layout.grid.shape,
-                               texel_pitch_mm=layout.grid.pitch_mm, overwrite=overwrite,
-                               color_space="camera-rgb" if matrix is None else "linear-rec709",
-                               provenance={"source": "btfdome assemble", "session": str(session.folder),
-                                           "plan_id": plan.plan_id, "calibration": str(calibration.path)})
+    writer = MeasurementWriter(
+        out,
+        np.array(plan.view_dirs),
+        np.array(plan.light_dirs),
+        layout.grid.shape,
+        texel_pitch_mm=layout.grid.pitch_mm,
+        overwrite=overwrite,
+        color_space="camera-rgb" if matrix is None else "linear-rec709",
+        provenance={
+            "source": "btfdome assemble",
+            "session": str(session.folder),
+            "plan_id": plan.plan_id,
+            "calibration": str(calibration.path),
+        },
+    )
     pairs = [(v, li) for v in range(len(plan.cameras)) for li in range(len(plan.lights))]
     with writer:
-        for (v, li), r in zip(pairs, _rectified_all(session, calibration, layout, pairs, client=client,
-                                                     desc="assemble", progress=progress)):
+        for (v, li), r in zip(
+            pairs,
+            _rectified_all(session, calibration, layout, pairs, client=client, desc="assemble", progress=progress),
+        ):
             invalid = int((~r.valid).sum())
             if invalid > MAX_INVALID_FRACTION * r.valid.size:
-                raise DataError(f"view {v} light {li}: {invalid} texels saturated in every exposure or outside the "
-                                "photo; capture with more --brackets or check the calibration")
+                raise DataError(
+                    f"view {v} light {li}: {invalid} texels saturated in every exposure or outside the "
+                    "photo; capture with more --brackets or check the calibration"
+                )
             invalid_total += invalid
             values = r.values / gains[plan.cameras[v]]
             if matrix is not None:
                 values = apply_color_matrix(matrix, values)
             writer.write_image(v, li, np.maximum(values, 0.0))
-    return {"out": str(out), "views": len(plan.cameras), "lights": len(plan.lights),
-            "size": [layout.grid.cols, layout.grid.rows], "invalid_texels": invalid_total}
+    return {
+        "out": str(out),
+        "views": len(plan.cameras),
+        "lights": len(plan.lights),
+        "size": [layout.grid.cols, layout.grid.rows],
+        "invalid_texels": invalid_total,
+    }

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from acquisition.errors import InputError
+from btfcore.errors import InputError
 
 __all__ = ["PinholeCamera", "TexelGrid", "board_to_world", "camera_from_board_pose"]
 
@@ -77,8 +77,9 @@ class TexelGrid:
 
     def __post_init__(self):
         if self.rows < 1 or self.cols < 1 or not (np.isfinite(self.pitch_mm) and self.pitch_mm > 0):
-            raise InputError(f"texel grid needs positive size and pitch, got {self.rows}x{self.cols} at "
-                             f"{self.pitch_mm} mm")
+            raise InputError(
+                f"texel grid needs positive size and pitch, got {self.rows}x{self.cols} at {self.pitch_mm} mm"
+            )
 
     @property
     def shape(self):

@@ -35,13 +35,13 @@ from pathlib import Path
 
 import numpy as np
 
-from acquisition import __version__
-from acquisition.dome import Sampling, to_theta_phi
-from acquisition.errors import DataError, InputError
 from acquisition.measurement import Region
-from acquisition.progress import progress_bar
 from acquisition.raw import decode_linear
-from acquisition.storage import check_output_path
+from btfcore import __version__
+from btfcore.directions import Sampling, to_theta_phi
+from btfcore.errors import DataError, InputError
+from btfcore.progress import progress_bar
+from btfcore.storage import check_output_path
 from calibration import geometric
 from calibration.calibfile import Calibration, load_calibration
 from reprojection.geometry import camera_from_board_pose
@@ -50,8 +50,16 @@ from synthesis.btf import CompressedBTF, from_log
 from synthesis.constraint_model import COVER_TOLERANCE_DEG, EXACT_CORRECTION
 from synthesis.constraints import Constraint, ConstraintSet, write_constraint_set
 
-__all__ = ["CORRECTIONS", "FLASH", "MAX_DEVIATION_DEG", "MIN_SCALE_FRACTION", "SampleBTFModel", "PhotoResult",
-           "rectify_photo", "rectify_photos"]
+__all__ = [
+    "CORRECTIONS",
+    "FLASH",
+    "MAX_DEVIATION_DEG",
+    "MIN_SCALE_FRACTION",
+    "SampleBTFModel",
+    "PhotoResult",
+    "rectify_photo",
+    "rectify_photos",
+]
 
 #: "first-order": through the sample's mean ABRDF; "none": the photo's values as they are (for comparison);
 #: "exact": the values as they are, the direction maps meant as synthesis's per-texel operator.
@@ -163,8 +171,19 @@ def _scale(photo, predicted, valid):
     return np.sum(x * y, axis=0) / den
 
 
-def rectify_photo(path, nominal, camera_intrinsics, spec, grid, model, sample_region, *, light_position,
-                  correction="first-order", max_deviation_deg=MAX_DEVIATION_DEG):
+def rectify_photo(
+    path,
+    nominal,
+    camera_intrinsics,
+    spec,
+    grid,
+    model,
+    sample_region,
+    *,
+    light_position,
+    correction="first-order",
+    max_deviation_deg=MAX_DEVIATION_DEG,
+):
     """Rectify one RAW photo (see the module docstring) into a `PhotoResult`.
 
     `nominal` = (view (3,), light (3,)) unit vectors; `camera_intrinsics` a `calibration.geometric.Intrinsics`;
@@ -177,15 +196,22 @@ def rectify_photo(path, nominal, camera_intrinsics, spec, grid, model, sample_re
     raw = decode_linear(path)
     size = (raw.rgb.shape[1], raw.rgb.shape[0])
     if size != tuple(camera_intrinsics.image_size):
-        raise DataError(f"{path.name} is {size[0]}x{size[1]} pixels, but the camera was calibrated at "
-                        f"{camera_intrinsics.image_size[0]}x{camera_intrinsics.image_size[1]}")
+        raise DataError(
+            f"{path.name} is {size[0]}x{size[1]} pixels, but the camera was calibrated at "
+            f"{camera_intrinsics.image_size[0]}x{camera_intrinsics.image_size[1]}"
+        )
     try:
         R, t_mm, residual = geometric.board_pose(raw.rgb[..., ::-1], spec, camera_intrinsics)
     except DataError as e:
         raise DataError(f"{path.name}: no holder board found ({e})") from None
-    camera = camera_from_board_pose(size, camera_intrinsics.camera_matrix, camera_intrinsics.distortion, R,
-                                    np.asarray(t_mm) / 1000.0, (spec.squares[0] * spec.square_mm,
-                                                               spec.squares[1] * spec.square_mm))
+    camera = camera_from_board_pose(
+        size,
+        camera_intrinsics.camera_matrix,
+        camera_intrinsics.distortion,
+        R,
+        np.asarray(t_mm) / 1000.0,
+        (spec.squares[0] * spec.square_mm, spec.squares[1] * spec.square_mm),
+    )
     rectified = rectify(raw.rgb, camera, grid, invalid=raw.saturated)
     views = view_directions(camera, grid)
     if isinstance(light_position, str):
@@ -206,11 +232,13 @@ def rectify_photo(path, nominal, camera_intrinsics, spec, grid, model, sample_re
     region_valid = valid[rows, cols]
     if region_valid.mean() < MIN_SCALE_FRACTION:
         lost = ~rectified.valid[rows, cols]
-        raise DataError(f"{path.name}: only {100 * region_valid.mean():.0f}% of the measured sample's texels are "
-                        f"usable (need {100 * MIN_SCALE_FRACTION:.0f}%) for the radiometric scale: "
-                        f"{100 * lost.mean():.0f}% saturated or outside the photo, "
-                        f"{100 * (~near[rows, cols] & ~lost).mean():.0f}% further than {max_deviation_deg:g} degrees "
-                        "from the nominal directions; check --sample-at, the exposure and the camera calibration")
+        raise DataError(
+            f"{path.name}: only {100 * region_valid.mean():.0f}% of the measured sample's texels are "
+            f"usable (need {100 * MIN_SCALE_FRACTION:.0f}%) for the radiometric scale: "
+            f"{100 * lost.mean():.0f}% saturated or outside the photo, "
+            f"{100 * (~near[rows, cols] & ~lost).mean():.0f}% further than {max_deviation_deg:g} degrees "
+            "from the nominal directions; check --sample-at, the exposure and the camera calibration"
+        )
     predicted = model.radiance_at(views[rows, cols], lights[rows, cols])
     scale = _scale(values[rows, cols], predicted, region_valid)
     values *= scale
@@ -219,14 +247,21 @@ def rectify_photo(path, nominal, camera_intrinsics, spec, grid, model, sample_re
     elif correction not in CORRECTIONS:
         raise InputError(f"unknown correction '{correction}'; choose one of {', '.join(CORRECTIONS)}")
     image = np.where(valid[..., None], np.maximum(values, 0.0), 0.0).astype(np.float32)
-    constraint = Constraint("direction", view_n, image, light_n, valid, views.astype(np.float32),
-                            lights.astype(np.float32))
+    constraint = Constraint(
+        "direction", view_n, image, light_n, valid, views.astype(np.float32), lights.astype(np.float32)
+    )
     facts = {
-        "photo": path.name, "nominal": f"{_describe(view_n)}/{_describe(light_n)}",
-        "board_residual_px": residual, "camera_centre_m": camera.centre.tolist(),
-        "camera_rotation": camera.R.tolist(), "camera_translation_m": camera.t.tolist(),
-        "light_position_m": position.tolist(), "flash": isinstance(light_position, str),
-        "scale": scale.tolist(), "correction": correction, "valid_fraction": float(valid.mean()),
+        "photo": path.name,
+        "nominal": f"{_describe(view_n)}/{_describe(light_n)}",
+        "board_residual_px": residual,
+        "camera_centre_m": camera.centre.tolist(),
+        "camera_rotation": camera.R.tolist(),
+        "camera_translation_m": camera.t.tolist(),
+        "light_position_m": position.tolist(),
+        "flash": isinstance(light_position, str),
+        "scale": scale.tolist(),
+        "correction": correction,
+        "valid_fraction": float(valid.mean()),
         "saturated_or_outside_fraction": float((~rectified.valid).mean()),
         "view_deviation_deg": [float(dev_view.min()), float(dev_view.max())],
         "light_deviation_deg": [float(dev_light.min()), float(dev_light.max())],
@@ -235,9 +270,22 @@ def rectify_photo(path, nominal, camera_intrinsics, spec, grid, model, sample_re
     return PhotoResult(constraint, facts)
 
 
-def rectify_photos(photo_paths, nominals, calibration, sample_btf_path, out_dir, *, grid, board, light_positions,
-                   sample_at, correction="first-order", max_deviation_deg=MAX_DEVIATION_DEG, overwrite=False,
-                   progress=True):
+def rectify_photos(
+    photo_paths,
+    nominals,
+    calibration,
+    sample_btf_path,
+    out_dir,
+    *,
+    grid,
+    board,
+    light_positions,
+    sample_at,
+    correction="first-order",
+    max_deviation_deg=MAX_DEVIATION_DEG,
+    overwrite=False,
+    progress=True,
+):
     """Rectify constraint photos into a constraint-set folder `out_dir`; returns a summary dict.
 
     Parameters
@@ -258,14 +306,16 @@ def rectify_photos(photo_paths, nominals, calibration, sample_btf_path, out_dir,
     if not photo_paths:
         raise InputError("no photos given")
     if len(nominals) != len(photo_paths):
-        raise InputError(f"{len(nominals)} nominal directions for {len(photo_paths)} photos; give one "
-                         "--nominal VIEW/LIGHT per photo")
+        raise InputError(
+            f"{len(nominals)} nominal directions for {len(photo_paths)} photos; give one --nominal VIEW/LIGHT per photo"
+        )
     light_positions = list(light_positions)
     if len(light_positions) == 1:
         light_positions *= len(photo_paths)
     if len(light_positions) != len(photo_paths):
-        raise InputError(f"{len(light_positions)} light positions for {len(photo_paths)} photos; give one, "
-                         "or one per photo")
+        raise InputError(
+            f"{len(light_positions)} light positions for {len(photo_paths)} photos; give one, or one per photo"
+        )
     if correction not in CORRECTIONS:
         raise InputError(f"unknown correction '{correction}'; choose one of {', '.join(CORRECTIONS)}")
     if not 0 < max_deviation_deg <= 90:
@@ -274,34 +324,65 @@ def rectify_photos(photo_paths, nominals, calibration, sample_btf_path, out_dir,
     if not isinstance(calibration, Calibration):
         calibration = load_calibration(calibration)
     if calibration.camera_matrix is None or calibration.image_size is None:
-        raise InputError(f"{calibration.path} has no camera section; run 'btfdome calibrate camera' with photos "
-                         "of the board taken by the outside camera first")
+        raise InputError(
+            f"{calibration.path} has no camera section; run 'btfdome calibrate camera' with photos "
+            "of the board taken by the outside camera first"
+        )
     intrinsics = geometric.Intrinsics(calibration.camera_matrix, calibration.distortion, calibration.image_size)
     spec = _board(board)
     board_mm = (spec.squares[0] * spec.square_mm, spec.squares[1] * spec.square_mm)
     if grid.cols * grid.pitch_mm > board_mm[0] or grid.rows * grid.pitch_mm > board_mm[1]:
-        raise InputError(f"a large sample of {grid.cols * grid.pitch_mm:g} x {grid.rows * grid.pitch_mm:g} mm does "
-                         f"not fit on a board of {board_mm[0]:g} x {board_mm[1]:g} mm; check the texels, pitch "
-                         "and board")
+        raise InputError(
+            f"a large sample of {grid.cols * grid.pitch_mm:g} x {grid.rows * grid.pitch_mm:g} mm does "
+            f"not fit on a board of {board_mm[0]:g} x {board_mm[1]:g} mm; check the texels, pitch "
+            "and board"
+        )
     btf = CompressedBTF(sample_btf_path)
     region = Region(int(sample_at[0]), int(sample_at[1]), btf.width, btf.height)
     region.check_inside(grid.rows, grid.cols, "the large sample's texel grid")
     model = SampleBTFModel(btf)
     for i, (view, light) in enumerate(nominals):
         if not model.covers(view, light):
-            raise InputError(f"photo {i + 1} ({photo_paths[i].name}): nominal {_describe(view)}/{_describe(light)} "
-                             f"is not covered by the sample BTF's directions; use a measured view and light")
+            raise InputError(
+                f"photo {i + 1} ({photo_paths[i].name}): nominal {_describe(view)}/{_describe(light)} "
+                f"is not covered by the sample BTF's directions; use a measured view and light"
+            )
     results = []
-    for path, nominal, light in progress_bar(list(zip(photo_paths, nominals, light_positions)), desc="rectify",
-                                             unit="photo", enabled=progress):
-        results.append(rectify_photo(path, nominal, intrinsics, spec, grid, model, region, light_position=light,
-                                     correction=correction, max_deviation_deg=max_deviation_deg))
-    provenance = {"stage": "rectify", "sample": str(btf.path), "calibration": str(calibration.path),
-                  "sample_at": [region.x, region.y], "texel_pitch_mm": grid.pitch_mm, "correction": correction,
-                  "max_deviation_deg": max_deviation_deg, "photos": [r.facts for r in results],
-                  "btfdome_version": __version__}
+    for path, nominal, light in progress_bar(
+        list(zip(photo_paths, nominals, light_positions)), desc="rectify", unit="photo", enabled=progress
+    ):
+        results.append(
+            rectify_photo(
+                path,
+                nominal,
+                intrinsics,
+                spec,
+                grid,
+                model,
+                region,
+                light_position=light,
+                correction=correction,
+                max_deviation_deg=max_deviation_deg,
+            )
+        )
+    provenance = {
+        "stage": "rectify",
+        "sample": str(btf.path),
+        "calibration": str(calibration.path),
+        "sample_at": [region.x, region.y],
+        "texel_pitch_mm": grid.pitch_mm,
+        "correction": correction,
+        "max_deviation_deg": max_deviation_deg,
+        "photos": [r.facts for r in results],
+        "btfdome_version": __version__,
+    }
     cset = ConstraintSet(grid.shape, [r.constraint for r in results], provenance)
     write_constraint_set(out_dir, cset, overwrite=overwrite)
-    return {"out": str(out_dir), "size": [grid.cols, grid.rows], "constraints": len(results),
-            "correction": correction, "photos": [r.facts for r in results],
-            "seconds": time.perf_counter() - start}
+    return {
+        "out": str(out_dir),
+        "size": [grid.cols, grid.rows],
+        "constraints": len(results),
+        "correction": correction,
+        "photos": [r.facts for r in results],
+        "seconds": time.perf_counter() - start,
+    }

@@ -17,10 +17,20 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from acquisition.errors import InputError
+from btfcore.errors import InputError
 
-__all__ = ["Rectified", "rectify", "rectify_reference", "pixels_per_texel", "supersampling", "footprint_inset",
-           "view_directions", "light_directions", "MAX_SUPERSAMPLE", "FOOTPRINT_INSET_PX"]
+__all__ = [
+    "Rectified",
+    "rectify",
+    "rectify_reference",
+    "pixels_per_texel",
+    "supersampling",
+    "footprint_inset",
+    "view_directions",
+    "light_directions",
+    "MAX_SUPERSAMPLE",
+    "FOOTPRINT_INSET_PX",
+]
 
 #: Sub-texel samples per axis are capped (a texel of more than 16 x 16 pixels is still averaged on 16 x 16).
 MAX_SUPERSAMPLE = 16
@@ -82,8 +92,10 @@ def _check_image(image, camera, invalid):
     if image.ndim == 2:
         image = image[..., None]
     if image.ndim != 3 or (image.shape[1], image.shape[0]) != camera.size:
-        raise InputError(f"photo of {image.shape[1::-1] if image.ndim >= 2 else image.shape} pixels does not match "
-                         f"the calibrated camera's {camera.size[0]}x{camera.size[1]}")
+        raise InputError(
+            f"photo of {image.shape[1::-1] if image.ndim >= 2 else image.shape} pixels does not match "
+            f"the calibrated camera's {camera.size[0]}x{camera.size[1]}"
+        )
     if invalid is None:
         invalid = np.zeros(image.shape[:2], bool)
     invalid = np.asarray(invalid, bool)
@@ -97,11 +109,15 @@ def rectify(image, camera, grid, *, invalid=None, supersample=None):
     image, invalid = _check_image(image, camera, invalid)
     s = supersampling(camera, grid) if supersample is None else int(supersample)
     uv, inside = _maps(camera, grid, s)
-    channels = [cv2.remap(image[..., c], uv[..., 0], uv[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-                for c in range(image.shape[2])]
+    channels = [
+        cv2.remap(image[..., c], uv[..., 0], uv[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        for c in range(image.shape[2])
+    ]
     samples = np.stack(channels, axis=-1)
-    bad = cv2.remap(invalid.astype(np.float32), uv[..., 0], uv[..., 1], cv2.INTER_LINEAR,
-                    borderMode=cv2.BORDER_REPLICATE) > 0
+    bad = (
+        cv2.remap(invalid.astype(np.float32), uv[..., 0], uv[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        > 0
+    )
     ok = inside & ~bad
     values = _box(samples, s).astype(np.float32)
     valid = _box(ok.astype(np.float32), s) == 1.0
@@ -118,8 +134,12 @@ def rectify_reference(image, camera, grid, *, invalid=None, supersample=1):
     u0 = np.minimum(np.floor(u).astype(int), camera.size[0] - 2)
     v0 = np.minimum(np.floor(v).astype(int), camera.size[1] - 2)
     fu, fv = (u - u0)[..., None], (v - v0)[..., None]
-    samples = ((1 - fu) * (1 - fv) * image[v0, u0] + fu * (1 - fv) * image[v0, u0 + 1]
-               + (1 - fu) * fv * image[v0 + 1, u0] + fu * fv * image[v0 + 1, u0 + 1])
+    samples = (
+        (1 - fu) * (1 - fv) * image[v0, u0]
+        + fu * (1 - fv) * image[v0, u0 + 1]
+        + (1 - fu) * fv * image[v0 + 1, u0]
+        + fu * fv * image[v0 + 1, u0 + 1]
+    )
     weights = ((1 - fu) * (1 - fv), fu * (1 - fv), (1 - fu) * fv, fu * fv)
     neighbours = (invalid[v0, u0], invalid[v0, u0 + 1], invalid[v0 + 1, u0], invalid[v0 + 1, u0 + 1])
     bad = np.zeros(u.shape, bool)

@@ -16,7 +16,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from acquisition.errors import DataError, InputError
+from btfcore.errors import DataError, InputError
 from simulators.dng import CFA_PATTERNS, write_dng
 from simulators.materials import LIGHT_IRRADIANCE
 
@@ -137,7 +137,8 @@ class CameraModel:
         uu, vv = np.meshgrid(us[iu], vs[iv])
         uv = np.stack([uu, vv], axis=-1).reshape(-1, 1, 2)
         knots = cv2.undistortPoints(uv, self.K, self.distortion, criteria=_UNDISTORT_CRITERIA).reshape(
-            len(iv), len(iu), 2)
+            len(iv), len(iu), 2
+        )
         (u0, fu), (v0, fv) = _knot_weights(iu, len(us)), _knot_weights(iv, len(vs))
         rows = knots[:, u0] * (1 - fu)[None, :, None] + knots[:, u0 + 1] * fu[None, :, None]  # along u first
         xy = rows[v0] * (1 - fv)[:, None, None] + rows[v0 + 1] * fv[:, None, None]
@@ -194,8 +195,7 @@ def look_at_camera(position_m, *, width, height, focal_px, distortion=DEFAULT_DI
     return CameraModel(width, height, K, np.asarray(distortion, dtype=np.float64), R, -R @ position)
 
 
-def dome_cameras(geometry, view_dirs, *, width, height, focal_px=None, holder=None,
-                 distortion=DEFAULT_DISTORTION):
+def dome_cameras(geometry, view_dirs, *, width, height, focal_px=None, holder=None, distortion=DEFAULT_DISTORTION):
     """One camera per view direction (n, 3), at `geometry.radius_m` along it, looking at the sample centre.
 
     All cameras share one lens. Its default focal length makes the holder's
@@ -215,11 +215,13 @@ def dome_cameras(geometry, view_dirs, *, width, height, focal_px=None, holder=No
         for p in positions:
             cam = look_at_camera(p, width=width, height=height, focal_px=1.0, distortion=np.zeros(5))
             x = corners @ cam.R.T + cam.t
-            need = max(need, np.max(np.abs(x[:, 0] / x[:, 2])) / (width / 2.0),
-                       np.max(np.abs(x[:, 1] / x[:, 2])) / (height / 2.0))
+            need = max(
+                need,
+                np.max(np.abs(x[:, 0] / x[:, 2])) / (width / 2.0),
+                np.max(np.abs(x[:, 1] / x[:, 2])) / (height / 2.0),
+            )
         focal_px = FRAME_FILL / need
-    return [look_at_camera(p, width=width, height=height, focal_px=focal_px, distortion=distortion)
-            for p in positions]
+    return [look_at_camera(p, width=width, height=height, focal_px=focal_px, distortion=distortion) for p in positions]
 
 
 @dataclass(frozen=True)
@@ -256,8 +258,10 @@ class SensorModel:
         if not (self.full_well_e > 0 and self.read_noise_e >= 0 and self.sensitivity > 0):
             raise InputError("sensor full well and sensitivity must be positive, read noise >= 0")
         if not (8 <= self.bits <= 16 and 0 <= self.black_level < self.white_level <= 2**self.bits - 1):
-            raise InputError(f"sensor needs 8..16 bits and 0 <= black < white <= 2^bits - 1, got "
-                             f"{self.bits} bits, black {self.black_level}, white {self.white_level}")
+            raise InputError(
+                f"sensor needs 8..16 bits and 0 <= black < white <= 2^bits - 1, got "
+                f"{self.bits} bits, black {self.black_level}, white {self.white_level}"
+            )
         if not (0 <= self.vignetting < 1):
             raise InputError(f"vignetting is a fall-off in [0, 1), got {self.vignetting}")
         if self.cfa not in CFA_PATTERNS:
@@ -282,7 +286,9 @@ class SensorModel:
 def _vignetting_map(height, width, vignetting):
     """cos^4 of an angle whose tangent grows linearly with the distance from the centre."""
     yy, xx = np.mgrid[0:height, 0:width].astype(np.float64)
-    r2 = ((xx - (width - 1) / 2.0) ** 2 + (yy - (height - 1) / 2.0) ** 2) / (((width - 1) / 2.0) ** 2 + ((height - 1) / 2.0) ** 2)
+    r2 = ((xx - (width - 1) / 2.0) ** 2 + (yy - (height - 1) / 2.0) ** 2) / (
+        ((width - 1) / 2.0) ** 2 + ((height - 1) / 2.0) ** 2
+    )
     tan2_corner = (1.0 - vignetting) ** -0.5 - 1.0  # cos^4 = 1 - vignetting at the corner
     out = (1.0 / (1.0 + tan2_corner * r2) ** 2).astype(np.float32)
     out.setflags(write=False)
@@ -319,8 +325,10 @@ class SampleHolder:
             raise InputError(f"marker ({self.marker_mm} mm) must be smaller than its square ({self.square_mm} mm)")
         free = [(n - 2) * self.square_mm for n in self.squares]
         if self.sample_size_mm[0] > free[0] or self.sample_size_mm[1] > free[1]:
-            raise InputError(f"sample {self.sample_size_mm} mm does not leave a ring of squares free on a "
-                             f"{self.squares} board of {self.square_mm} mm squares")
+            raise InputError(
+                f"sample {self.sample_size_mm} mm does not leave a ring of squares free on a "
+                f"{self.squares} board of {self.square_mm} mm squares"
+            )
         if not hasattr(cv2.aruco, self.dictionary) or not self.dictionary.startswith("DICT_"):
             raise InputError(f"unknown ArUco dictionary '{self.dictionary}' (e.g. DICT_4X4_1000)")
         if not all(0 <= a <= 1 for a in (self.board_black, self.board_white, self.background_albedo)):
@@ -361,7 +369,7 @@ def _board_albedo(holder, px_per_mm):
     w, h = holder.board_size_mm
     size = (int(round(w * px_per_mm)), int(round(h * px_per_mm)))
     img = holder.cv2_board().generateImage(size, marginSize=0, borderBits=1)
-    out = (holder.board_black + (holder.board_white - holder.board_black) * (img.astype(np.float32) / 255.0))
+    out = holder.board_black + (holder.board_white - holder.board_black) * (img.astype(np.float32) / 255.0)
     out.setflags(write=False)
     return out
 
@@ -397,8 +405,9 @@ class _SceneGeometry:
         bx = np.where(in_board, (x_mm + bw / 2.0) * ppmm - 0.5, 0).astype(np.float32)
         by = np.where(in_board, (bh / 2.0 - y_mm) * ppmm - 0.5, 0).astype(np.float32)
         board_albedo = cv2.remap(board, bx, by, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        self.albedo = np.where(in_board, board_albedo,
-                               np.where(hit, np.float32(holder.background_albedo), np.float32(0.0))).astype(np.float32)
+        self.albedo = np.where(
+            in_board, board_albedo, np.where(hit, np.float32(holder.background_albedo), np.float32(0.0))
+        ).astype(np.float32)
         self.albedo[self.in_sample] = 0.0
         self._maps = {}
 
@@ -408,8 +417,10 @@ class _SceneGeometry:
         if key not in self._maps:
             h, w = key
             sw, sh = self.sample_size_mm
-            self._maps[key] = ((self.sample_x_mm * np.float32(w / sw) - 0.5).astype(np.float32),
-                               (self.sample_y_mm * np.float32(h / sh) - 0.5).astype(np.float32))
+            self._maps[key] = (
+                (self.sample_x_mm * np.float32(w / sw) - 0.5).astype(np.float32),
+                (self.sample_y_mm * np.float32(h / sh) - 0.5).astype(np.float32),
+            )
         return self._maps[key]
 
     def irradiance_factor(self, light_dir, light_pos_m):
@@ -527,6 +538,13 @@ class SimulatedCamera:
     def capture(self, sample_texture, light_dir, exposure_s, out_path, rng, *, light_pos_m=None, overwrite=False):
         """Render, expose and write a DNG to `out_path` (atomically: a hidden temporary name, then rename)."""
         mosaic = expose(self.render(sample_texture, light_dir, light_pos_m=light_pos_m), exposure_s, self.sensor, rng)
-        write_dng(out_path, mosaic, cfa=self.sensor.cfa, black_level=self.sensor.black_level,
-                  white_level=self.sensor.white_level, exposure_s=exposure_s,
-                  camera=f"btfdome simulated camera {self.name}", overwrite=overwrite)
+        write_dng(
+            out_path,
+            mosaic,
+            cfa=self.sensor.cfa,
+            black_level=self.sensor.black_level,
+            white_level=self.sensor.white_level,
+            exposure_s=exposure_s,
+            camera=f"btfdome simulated camera {self.name}",
+            overwrite=overwrite,
+        )

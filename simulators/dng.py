@@ -12,8 +12,8 @@ from fractions import Fraction
 import numpy as np
 import tifffile
 
-from acquisition.errors import InputError
-from acquisition.storage import atomic_output
+from btfcore.errors import InputError
+from btfcore.storage import atomic_output
 
 __all__ = ["CFA_PATTERNS", "XYZ_TO_LINEAR_SRGB", "write_dng"]
 
@@ -26,11 +26,13 @@ CFA_PATTERNS = {
 }
 
 #: CIE XYZ (D65) to linear sRGB: the default ColorMatrix1, since the simulator's camera RGB is linear sRGB.
-XYZ_TO_LINEAR_SRGB = np.array([
-    [3.2404542, -1.5371385, -0.4985314],
-    [-0.9692660, 1.8760108, 0.0415560],
-    [0.0556434, -0.2040259, 1.0572252],
-])
+XYZ_TO_LINEAR_SRGB = np.array(
+    [
+        [3.2404542, -1.5371385, -0.4985314],
+        [-0.9692660, 1.8760108, 0.0415560],
+        [0.0556434, -0.2040259, 1.0572252],
+    ]
+)
 
 # TIFF/DNG tag codes and field types (TIFF 6.0 and DNG 1.4 specifications).
 _BYTE, _ASCII, _SHORT, _LONG, _RATIONAL, _SRATIONAL = 1, 2, 3, 4, 5, 10
@@ -78,9 +80,20 @@ def _check(mosaic, cfa, black_level, white_level, exposure_s, color_matrix, as_s
     return mosaic, matrix, neutral
 
 
-def write_dng(path, mosaic, *, cfa="RGGB", black_level, white_level, exposure_s,
-              camera="btfdome simulated camera", color_matrix=None, as_shot_neutral=None,
-              make="btfdome", overwrite=False):
+def write_dng(
+    path,
+    mosaic,
+    *,
+    cfa="RGGB",
+    black_level,
+    white_level,
+    exposure_s,
+    camera="btfdome simulated camera",
+    color_matrix=None,
+    as_shot_neutral=None,
+    make="btfdome",
+    overwrite=False,
+):
     """Write a Bayer mosaic as a DNG file, atomically.
 
     Parameters
@@ -88,7 +101,7 @@ def write_dng(path, mosaic, *, cfa="RGGB", black_level, white_level, exposure_s,
     path : str or Path
         Output file; it appears only when complete (written under a hidden
         temporary name ``.NAME.partial-HOST-PID-XXXXXXXX`` in the same folder, then
-        `os.replace`, by `acquisition.storage.atomic_output`). An existing
+        `os.replace`, by `btfcore.storage.atomic_output`). An existing
         file is replaced only with `overwrite`.
     mosaic : uint16 (H, W)
         Raw sensor values in digital numbers, H and W even and at least 22
@@ -106,8 +119,7 @@ def write_dng(path, mosaic, *, cfa="RGGB", black_level, white_level, exposure_s,
     as_shot_neutral : (3,) or None
         Camera RGB of a neutral under the shot's light; default (1, 1, 1).
     """
-    mosaic, matrix, neutral = _check(mosaic, cfa, black_level, white_level, exposure_s,
-                                     color_matrix, as_shot_neutral)
+    mosaic, matrix, neutral = _check(mosaic, cfa, black_level, white_level, exposure_s, color_matrix, as_shot_neutral)
     neutral_rationals = []
     for v in neutral:
         neutral_rationals += list(_rational(float(v)))
@@ -130,5 +142,6 @@ def write_dng(path, mosaic, *, cfa="RGGB", black_level, white_level, exposure_s,
     ]
     with atomic_output(path, overwrite) as tmp:
         with tifffile.TiffWriter(tmp) as writer:
-            writer.write(mosaic, photometric=_PHOTOMETRIC_CFA, compression=None, metadata=None,
-                         software=False, extratags=tags)
+            writer.write(
+                mosaic, photometric=_PHOTOMETRIC_CFA, compression=None, metadata=None, software=False, extratags=tags
+            )

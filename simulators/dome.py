@@ -27,11 +27,11 @@ from pathlib import Path
 import numpy as np
 
 from acquisition.cameras import camera_folder
-from acquisition.dome import dome1_geometry, sampling, sampling_names
-from acquisition.errors import InputError
 from acquisition.measurement import Measurement
 from acquisition.session import CaptureSession
-from acquisition.worker import JobThread
+from btfcore.directions import dome1_geometry, sampling, sampling_names
+from btfcore.errors import InputError
+from btfcore.worker import JobThread
 from simulators.camera import SampleHolder, SensorModel, SimulatedCamera, dome_cameras
 from simulators.firmware import Firmware, FirmwareFaults
 from simulators.link import LinkFaults, PtyLink
@@ -72,8 +72,9 @@ class DomeFaults:
             key, eq, value = item.partition("=")
             key = key.strip()
             if not eq or key not in cls.__dataclass_fields__ or key.startswith("_"):
-                raise InputError(f"fault '{item}' is not NAME=VALUE with NAME one of "
-                                 "garble, drop, miss, reset, truncate, dead, seed")
+                raise InputError(
+                    f"fault '{item}' is not NAME=VALUE with NAME one of garble, drop, miss, reset, truncate, dead, seed"
+                )
             try:
                 if key in cls._PROBABILITIES:
                     values[key] = float(value)
@@ -84,8 +85,9 @@ class DomeFaults:
                 else:
                     values[key] = int(value)
             except ValueError:
-                raise InputError(f"fault '{item}': bad value (probabilities in [0, 1), counts whole numbers, "
-                                 "lists joined with +)") from None
+                raise InputError(
+                    f"fault '{item}': bad value (probabilities in [0, 1), counts whole numbers, lists joined with +)"
+                ) from None
         return cls(**values)
 
 
@@ -107,16 +109,22 @@ def layout_of(view_dirs, light_dirs):
         dirs = sampling(name).directions
         if all(d.shape == dirs.shape and np.allclose(d, dirs, atol=1e-6) for d in (view_dirs, light_dirs)):
             return name
-    raise InputError("the simulated dome needs a measurement whose views and lights are both one named "
-                     f"sampling ({', '.join(sampling_names())}); render one with btfdome material --sampling")
+    raise InputError(
+        "the simulated dome needs a measurement whose views and lights are both one named "
+        f"sampling ({', '.join(sampling_names())}); render one with btfdome material --sampling"
+    )
 
 
 def holder_for(sample_size_mm, squares=HOLDER_SQUARES):
     """A ChArUco holder of `squares` whose middle squares the sample covers, leaving two rings of squares
     free: a ChArUco corner is found from the markers on both sides of it, so the first ring alone gives none."""
     square_mm = float(np.ceil(max(sample_size_mm) / (min(squares) - 4)))
-    return SampleHolder(sample_size_mm=sample_size_mm, squares=squares, square_mm=square_mm,
-                        marker_mm=HOLDER_MARKER_FRACTION * square_mm)
+    return SampleHolder(
+        sample_size_mm=sample_size_mm,
+        squares=squares,
+        square_mm=square_mm,
+        marker_mm=HOLDER_MARKER_FRACTION * square_mm,
+    )
 
 
 class RenderedShots(ShotSource):
@@ -225,10 +233,12 @@ class SimulatedDome:
         n = len(sampling(self.source.layout))
         Path(self.drop_dir).mkdir(parents=True, exist_ok=True)
         self.rig = _CameraRig(self.source, self.drop_dir, self.faults)
-        self.firmware = Firmware(n, n, self.rig.fire, layout=self.source.layout,
-                                 faults=FirmwareFaults(reset_at_expose=self.faults.reset))
-        self.link = PtyLink(self.firmware, self.link_path,
-                            LinkFaults(self.faults.garble, self.faults.drop, self.faults.seed))
+        self.firmware = Firmware(
+            n, n, self.rig.fire, layout=self.source.layout, faults=FirmwareFaults(reset_at_expose=self.faults.reset)
+        )
+        self.link = PtyLink(
+            self.firmware, self.link_path, LinkFaults(self.faults.garble, self.faults.drop, self.faults.seed)
+        )
 
     @property
     def port(self):
@@ -249,7 +259,13 @@ class SimulatedDome:
         self.stop()
 
     def stats(self):
-        return {"exposes": self.firmware.exposes_received, "fired": self.firmware.fired,
-                "files_written": self.rig.files_written, "triggers_missed": self.rig.triggers_missed,
-                "files_truncated": self.rig.files_truncated, "frames_garbled": self.link.frames_garbled,
-                "frames_dropped": self.link.frames_dropped, "camera_errors": list(self.rig.errors)}
+        return {
+            "exposes": self.firmware.exposes_received,
+            "fired": self.firmware.fired,
+            "files_written": self.rig.files_written,
+            "triggers_missed": self.rig.triggers_missed,
+            "files_truncated": self.rig.files_truncated,
+            "frames_garbled": self.link.frames_garbled,
+            "frames_dropped": self.link.frames_dropped,
+            "camera_errors": list(self.rig.errors),
+        }

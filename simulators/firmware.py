@@ -11,9 +11,9 @@ import time
 from collections import OrderedDict
 from dataclasses import dataclass
 
-from acquisition import __version__
-from acquisition.errors import ProtocolError
 from acquisition.protocol import Err, Event, Ok, encode, parse_command
+from btfcore import __version__
+from btfcore.errors import ProtocolError
 
 __all__ = ["Firmware", "FirmwareFaults", "PROTOCOL_VERSION", "REPLY_CACHE_SIZE", "MAX_EXPOSURE_US"]
 
@@ -36,14 +36,25 @@ class FirmwareFaults:
 class Firmware:
     """The controller of a dome with `n_lights` lights and `n_cameras` cameras.
 
-    `layout` names the sampling (`acquisition.dome`) whose directions are the
-    cameras' and lights' positions, reported at HELLO. `fire(cameras, light, exposure_us)` is called for every executed EXPOSE with the
-    list of camera indices; it must not block for long (cameras deliver files on
+    `layout` names the sampling (`btfcore.directions`) whose directions are the
+    cameras' and lights' positions, reported at HELLO. `fire(cameras, light, exposure_us)` is called
+    for every executed EXPOSE with the list of camera indices; it must not block for long (cameras deliver files on
     their own time). The light is on for the exposure (the firmware sleeps for it).
     """
 
-    def __init__(self, n_lights, n_cameras, fire, *, layout=None, dome_id="simdome-1", watchdog_s=30.0,
-                 faults=None, clock=time.monotonic, sleep=time.sleep):
+    def __init__(
+        self,
+        n_lights,
+        n_cameras,
+        fire,
+        *,
+        layout=None,
+        dome_id="simdome-1",
+        watchdog_s=30.0,
+        faults=None,
+        clock=time.monotonic,
+        sleep=time.sleep,
+    ):
         self.n_lights, self.n_cameras = n_lights, n_cameras
         self.layout = layout
         self.dome_id = dome_id
@@ -120,8 +131,13 @@ class Firmware:
 
     def _do_hello(self, c):
         _arity(c, 0)
-        fields = {"dome": self.dome_id, "fw": __version__, "proto": PROTOCOL_VERSION,
-                  "lights": self.n_lights, "cams": self.n_cameras}
+        fields = {
+            "dome": self.dome_id,
+            "fw": __version__,
+            "proto": PROTOCOL_VERSION,
+            "lights": self.n_lights,
+            "cams": self.n_cameras,
+        }
         if self.layout:
             fields["layout"] = self.layout
         return Ok(c.seq, fields)
@@ -163,8 +179,9 @@ class Firmware:
     def _do_status(self, c):
         _arity(c, 0)
         on = ",".join(map(str, sorted(self._lights_on))) or "none"
-        return Ok(c.seq, {"lights_on": on, "shots": self.fired,
-                          "uptime_ms": int(1000 * (self._clock() - self._booted_at))})
+        return Ok(
+            c.seq, {"lights_on": on, "shots": self.fired, "uptime_ms": int(1000 * (self._clock() - self._booted_at))}
+        )
 
     def _do_reset(self, c):
         _arity(c, 0)

@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from acquisition.errors import InputError
 from acquisition.protocol import LineReader
+from btfcore.errors import InputError
 
 __all__ = ["LinkFaults", "PtyLink"]
 

@@ -23,10 +23,10 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
-from acquisition import __version__
-from acquisition.errors import InputError
 from acquisition.measurement import MeasurementWriter
-from acquisition.progress import progress_bar
+from btfcore import __version__
+from btfcore.errors import InputError
+from btfcore.progress import progress_bar
 
 __all__ = ["FAMILIES", "SurfaceMaps", "surface_maps", "MaterialRenderer", "render_measurement"]
 
@@ -67,7 +67,7 @@ def _noise(rng, shape, scale_y, scale_x=None):
     grid = rng.standard_normal((gy, gx)).astype(np.float32)
     up = cv2.resize(grid, (int(round(gx * scale_x)), int(round(gy * scale_y))), interpolation=cv2.INTER_CUBIC)
     oy, ox = int(scale_y), int(scale_x)
-    return up[oy:oy + h, ox:ox + w]
+    return up[oy : oy + h, ox : ox + w]
 
 
 def _fbm(rng, shape, scale, octaves=4):
@@ -124,8 +124,8 @@ def _leather(shape, rng):
     yc = h * (0.3 + 0.35 * u + 0.07 * np.sin(2 * np.pi * 1.2 * u + phase))
     width = 0.03 * max(h, w) + 3.0
     dist = (yy - yc) / width
-    crease = np.exp(-dist**2)
-    wrinkle = np.cos(2 * np.pi * xx / 7.0 + 0.8 * dist) * np.exp(-(dist / 3.0) ** 2)
+    crease = np.exp(-(dist**2))
+    wrinkle = np.cos(2 * np.pi * xx / 7.0 + 0.8 * dist) * np.exp(-((dist / 3.0) ** 2))
     height = 2.6 * pebble - 5.0 * crease + 0.9 * wrinkle + 0.15 * _fbm(rng, shape, 3)
     base = np.array([0.30, 0.14, 0.07], np.float32)
     tone = (0.7 + 0.3 * pebble) * (1.0 - 0.35 * crease) * (1.0 + 0.1 * _fbm(rng, shape, 80))
@@ -180,8 +180,13 @@ def surface_maps(family, size, seed):
 def _shift(image, dcol, drow):
     """image sampled at (row + drow, col + dcol), bilinear, mirrored at the border."""
     m = np.float32([[1, 0, dcol], [0, 1, drow]])
-    return cv2.warpAffine(image, m, (image.shape[1], image.shape[0]),
-                          flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REFLECT)
+    return cv2.warpAffine(
+        image,
+        m,
+        (image.shape[1], image.shape[0]),
+        flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+        borderMode=cv2.BORDER_REFLECT,
+    )
 
 
 class MaterialRenderer:
@@ -200,7 +205,7 @@ class MaterialRenderer:
         self.normals = (n / np.linalg.norm(n, axis=-1, keepdims=True)).astype(np.float32)
         cavity = cv2.GaussianBlur(h, (0, 0), 4.0) - h
         self.occlusion = np.clip(1.0 - 0.3 * cavity, 0.25, 1.0).astype(np.float32)
-        self._grid = np.mgrid[0:h.shape[0], 0:h.shape[1]].astype(np.float32)
+        self._grid = np.mgrid[0 : h.shape[0], 0 : h.shape[1]].astype(np.float32)
 
     @property
     def shape(self):
@@ -277,8 +282,20 @@ class MaterialRenderer:
         return np.clip(img, 0.0, None)
 
 
-def render_measurement(family, size, views, lights, out, *, seed=1, noise=DEFAULT_NOISE,
-                       sampling_name=None, overwrite=False, progress=True, workers=None):
+def render_measurement(
+    family,
+    size,
+    views,
+    lights,
+    out,
+    *,
+    seed=1,
+    noise=DEFAULT_NOISE,
+    sampling_name=None,
+    overwrite=False,
+    progress=True,
+    workers=None,
+):
     """Render every (view, light) image of a material into a measurement store at `out`.
 
     `views`, `lights`: unit directions (n, 3). Returns the store path.
@@ -294,18 +311,25 @@ def render_measurement(family, size, views, lights, out, *, seed=1, noise=DEFAUL
         "sampling": sampling_name,
         "btfdome_version": __version__,
     }
-    with MeasurementWriter(out, views, lights, maps.height.shape, texel_pitch_mm=TEXEL_PITCH_MM,
-                           provenance=provenance, overwrite=overwrite) as writer:
+    with MeasurementWriter(
+        out, views, lights, maps.height.shape, texel_pitch_mm=TEXEL_PITCH_MM, provenance=provenance, overwrite=overwrite
+    ) as writer:
         shadows = [renderer.shadow(l) for l in progress_bar(lights, desc="shadows", enabled=progress, unit="light")]
 
         def one_view(vi):
             vmap = renderer.view_map(views[vi])
-            imgs = np.stack([renderer.image(views[vi], lights[li], vmap, shadows[li], (vi, li))
-                             for li in range(len(lights))])
+            imgs = np.stack(
+                [renderer.image(views[vi], lights[li], vmap, shadows[li], (vi, li)) for li in range(len(lights))]
+            )
             writer.write_view(vi, imgs)
 
         with ThreadPoolExecutor(workers or min(2, os.cpu_count() or 1)) as pool:
-            for _ in progress_bar(pool.map(one_view, range(len(views))), total=len(views),
-                                  desc=f"render {family}", enabled=progress, unit="view"):
+            for _ in progress_bar(
+                pool.map(one_view, range(len(views))),
+                total=len(views),
+                desc=f"render {family}",
+                enabled=progress,
+                unit="view",
+            ):
                 pass
     return out

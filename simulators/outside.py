@@ -24,19 +24,29 @@ from pathlib import Path
 
 import numpy as np
 
-from acquisition.dome import DomeGeometry, Sampling, from_theta_phi, sampling, to_theta_phi
-from acquisition.errors import InputError
 from acquisition.measurement import Measurement, Region
-from acquisition.progress import progress_bar
-from acquisition.storage import atomic_output, check_output_path
+from btfcore.directions import DomeGeometry, Sampling, from_theta_phi, sampling, to_theta_phi
+from btfcore.errors import InputError
+from btfcore.progress import progress_bar
+from btfcore.storage import atomic_output, check_output_path
 from simulators.camera import FRAME_FILL, SensorModel, dome_cameras, expose, look_at_camera, render_scene
 from simulators.dng import write_dng
 from simulators.dome import holder_for
 from simulators.materials import render_measurement
 
-__all__ = ["OutsideLens", "outside_lens", "offset_direction", "photo_texture", "photograph_large_sample",
-           "photograph_board", "leather_scene", "MAX_VIEW_THETA_DEG", "DISTANCE_FACTOR", "FLASH_TOLERANCE_DEG",
-           "EXPOSURE_LEVEL"]
+__all__ = [
+    "OutsideLens",
+    "outside_lens",
+    "offset_direction",
+    "photo_texture",
+    "photograph_large_sample",
+    "photograph_board",
+    "leather_scene",
+    "MAX_VIEW_THETA_DEG",
+    "DISTANCE_FACTOR",
+    "FLASH_TOLERANCE_DEG",
+    "EXPOSURE_LEVEL",
+]
 
 #: The lens is chosen so the whole board is in the frame for every view up to this polar angle.
 MAX_VIEW_THETA_DEG = 65.0
@@ -76,8 +86,9 @@ class OutsideLens:
 
     def camera(self, position_m, target=(0.0, 0.0, 0.0)):
         """A `CameraModel` at `position_m` (3,) aimed at `target`, with this lens (and the default distortion)."""
-        return look_at_camera(position_m, width=self.size[0], height=self.size[1], focal_px=self.focal_px,
-                              target=target)
+        return look_at_camera(
+            position_m, width=self.size[0], height=self.size[1], focal_px=self.focal_px, target=target
+        )
 
 
 def outside_lens(holder, camera_size, distance_factor=DISTANCE_FACTOR):
@@ -166,16 +177,30 @@ def leather_scene(out, size):
     dome1-25 (seed 5) written to `out/truth.zarr`. Returns (truth Measurement, the Region of its centre
     half, where the measured sample lies, and the marker holder of the whole sample)."""
     dirs = sampling("dome1-25").directions
-    render_measurement("leather", (size, size), dirs, dirs, Path(out) / "truth.zarr", seed=5, progress=False,
-                       overwrite=True)
+    render_measurement(
+        "leather", (size, size), dirs, dirs, Path(out) / "truth.zarr", seed=5, progress=False, overwrite=True
+    )
     truth = Measurement(Path(out) / "truth.zarr")
     pitch = truth.texel_pitch_mm
     return truth, Region(size // 4, size // 4, size // 2, size // 2), holder_for((size * pitch, size * pitch))
 
 
-def photograph_large_sample(truth_measurement_path, out_dir, pairs, *, camera_size, seed, holder=None,
-                            offset_deg=3.0, light_offset_deg=None, exposure_scale=1.0, aim_m=(0.0, 0.0, 0.0),
-                            sensor=None, distance_factor=DISTANCE_FACTOR, progress=True):
+def photograph_large_sample(
+    truth_measurement_path,
+    out_dir,
+    pairs,
+    *,
+    camera_size,
+    seed,
+    holder=None,
+    offset_deg=3.0,
+    light_offset_deg=None,
+    exposure_scale=1.0,
+    aim_m=(0.0, 0.0, 0.0),
+    sensor=None,
+    distance_factor=DISTANCE_FACTOR,
+    progress=True,
+):
     """Photograph the large sample once per nominal (view, light) pair, from poses `offset_deg` off.
 
     Parameters
@@ -211,8 +236,10 @@ def photograph_large_sample(truth_measurement_path, out_dir, pairs, *, camera_si
     pitch = m.texel_pitch_mm or 1.0
     holder = holder or holder_for((m.width * pitch, m.height * pitch))
     if not np.allclose(holder.sample_size_mm, (m.width * pitch, m.height * pitch)):
-        raise InputError(f"holder sample size {holder.sample_size_mm} mm differs from the measurement's "
-                         f"{m.width * pitch:g} x {m.height * pitch:g} mm")
+        raise InputError(
+            f"holder sample size {holder.sample_size_mm} mm differs from the measurement's "
+            f"{m.width * pitch:g} x {m.height * pitch:g} mm"
+        )
     nominal = _pairs(m, pairs)
     lens = outside_lens(holder, camera_size, distance_factor)
     sensor = sensor or SensorModel(vignetting=0.0)
@@ -223,33 +250,63 @@ def photograph_large_sample(truth_measurement_path, out_dir, pairs, *, camera_si
     shots = []
     with atomic_output(out_dir, remove_stale=True) as tmp:
         tmp.mkdir()
-        for i, (view, light) in enumerate(progress_bar(nominal, desc="outside photos", unit="photo",
-                                                       enabled=progress)):
+        for i, (view, light) in enumerate(progress_bar(nominal, desc="outside photos", unit="photo", enabled=progress)):
             camera = lens.camera(lens.distance_m * offset_direction(view, offset_deg, rng), target=aim_m)
             flash = np.degrees(np.arccos(np.clip(view @ light, -1, 1))) < FLASH_TOLERANCE_DEG
             light_pos = camera.centre if flash else lens.distance_m * offset_direction(light, light_offset_deg, rng)
             to_camera = camera.centre - points
             to_light = light_pos - points
-            r2 = np.sum(to_light ** 2, axis=-1)
-            texture = photo_texture(m, to_camera / np.linalg.norm(to_camera, axis=-1, keepdims=True),
-                                    to_light / np.sqrt(r2)[..., None])
+            r2 = np.sum(to_light**2, axis=-1)
+            texture = photo_texture(
+                m, to_camera / np.linalg.norm(to_camera, axis=-1, keepdims=True), to_light / np.sqrt(r2)[..., None]
+            )
             # The truth's ABRDFs hold the irradiance of a distant light; a point light falls off with distance.
             texture *= ((light_pos @ light_pos) / r2)[..., None].astype(np.float32)
             radiance = render_scene(camera, holder, texture, light_pos_m=light_pos)
             exposure = exposure_scale * _auto_exposure(radiance, sensor)
             name = f"photo{i:02d}.dng"
             mosaic = expose(radiance, exposure, sensor, rng)
-            write_dng(tmp / name, mosaic, cfa=sensor.cfa, black_level=sensor.black_level,
-                      white_level=sensor.white_level, exposure_s=exposure, camera="btfdome simulated outside camera")
-            shots.append({"path": out_dir / name, "nominal_view": view.tolist(), "nominal_light": light.tolist(),
-                          "light_pos_m": light_pos.tolist(), "flash": bool(flash), "exposure_s": exposure,
-                          "camera": camera})
-        index = [{"file": s["path"].name, "nominal": _nominal_text(s), **{k: s[k] for k in (
-            "nominal_view", "nominal_light", "light_pos_m", "flash", "exposure_s")},
-                  "camera_centre_m": s["camera"].centre.tolist()} for s in shots]
-        (tmp / _PHOTOS_INDEX).write_text(json.dumps({"truth": str(truth_measurement_path), "seed": seed,
-                                                     "offset_deg": offset_deg, "light_offset_deg": light_offset_deg,
-                                                     "photos": index}, indent=1))
+            write_dng(
+                tmp / name,
+                mosaic,
+                cfa=sensor.cfa,
+                black_level=sensor.black_level,
+                white_level=sensor.white_level,
+                exposure_s=exposure,
+                camera="btfdome simulated outside camera",
+            )
+            shots.append(
+                {
+                    "path": out_dir / name,
+                    "nominal_view": view.tolist(),
+                    "nominal_light": light.tolist(),
+                    "light_pos_m": light_pos.tolist(),
+                    "flash": bool(flash),
+                    "exposure_s": exposure,
+                    "camera": camera,
+                }
+            )
+        index = [
+            {
+                "file": s["path"].name,
+                "nominal": _nominal_text(s),
+                **{k: s[k] for k in ("nominal_view", "nominal_light", "light_pos_m", "flash", "exposure_s")},
+                "camera_centre_m": s["camera"].centre.tolist(),
+            }
+            for s in shots
+        ]
+        (tmp / _PHOTOS_INDEX).write_text(
+            json.dumps(
+                {
+                    "truth": str(truth_measurement_path),
+                    "seed": seed,
+                    "offset_deg": offset_deg,
+                    "light_offset_deg": light_offset_deg,
+                    "photos": index,
+                },
+                indent=1,
+            )
+        )
     return shots
 
 
@@ -283,8 +340,14 @@ def photograph_board(out_dir, holder, *, camera_size, count, seed, distance_fact
             radiance = render_scene(camera, holder, texture, _BOARD_LIGHT)
             exposure = _auto_exposure(radiance, sensor)
             name = f"board{i:02d}.dng"
-            write_dng(tmp / name, expose(radiance, exposure, sensor, rng), cfa=sensor.cfa,
-                      black_level=sensor.black_level, white_level=sensor.white_level, exposure_s=exposure,
-                      camera="btfdome simulated outside camera")
+            write_dng(
+                tmp / name,
+                expose(radiance, exposure, sensor, rng),
+                cfa=sensor.cfa,
+                black_level=sensor.black_level,
+                white_level=sensor.white_level,
+                exposure_s=exposure,
+                camera="btfdome simulated outside camera",
+            )
             paths.append(out_dir / name)
     return paths

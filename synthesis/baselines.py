@@ -46,7 +46,8 @@ def guided_nn(btf, cset, z):
 
 def write_eigen_textures(path, sample, z, *, overwrite=False):
     """Write eigen-textures z (H, W, k) with the sample's U as a compressed BTF; returns it opened."""
-    with BTFWriter(path, sample.U, z.shape[:2], sample.view_dirs, sample.light_dirs, sample.eps,
-                   overwrite=overwrite) as w:
+    with BTFWriter(
+        path, sample.U, z.shape[:2], sample.view_dirs, sample.light_dirs, sample.eps, overwrite=overwrite
+    ) as w:
         w.SV[:] = np.ascontiguousarray(np.moveaxis(z, 2, 0))
     return CompressedBTF(path)

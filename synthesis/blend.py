@@ -38,8 +38,7 @@ def _masked_residual(model, x, b, valid, texels=None):
     return r
 
 
-def constrained_blend(b1, b2, model, b, alpha=1.0, beta=1.0, valid=None, rcond=0.0, noise=0.0, prior=None,
-                      texels=None):
+def constrained_blend(b1, b2, model, b, alpha=1.0, beta=1.0, valid=None, rcond=0.0, noise=0.0, prior=None, texels=None):
     """Blend (N, k) results b1, b2 so that model.evaluate(x) = b (N, m) where `valid` (N, m).
 
     Default: the exact constraint, x nearest to x0 in the Euclidean norm.

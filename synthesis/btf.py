@@ -16,7 +16,6 @@ from pathlib import Path
 import numpy as np
 import zarr
 
-from acquisition.errors import FormatError, InputError
 from acquisition.measurement import (
     EVERY_CHUNK_STORED,
     MEASUREMENT_FORMAT,
@@ -27,7 +26,8 @@ from acquisition.measurement import (
     open_group_checked,
     tiles,
 )
-from acquisition.storage import atomic_output
+from btfcore.errors import FormatError, InputError
+from btfcore.storage import atomic_output
 
 #: The first bytes of a UBO2014 (DFMF) file (`synthesis.ubo2014` reads and writes them).
 UBO_SIGNATURE = b"!DFMF08FCR"
@@ -61,8 +61,9 @@ class CompressedBTF:
         self.attrs = dict(group.attrs)
         eps = self.attrs.get("eps")
         if isinstance(eps, bool) or not isinstance(eps, (int, float)) or not 0 < eps < np.inf:
-            raise FormatError(f"{self.path}: compressed BTF has no valid 'eps' attribute (a positive number), "
-                              f"found {eps!r}")
+            raise FormatError(
+                f"{self.path}: compressed BTF has no valid 'eps' attribute (a positive number), found {eps!r}"
+            )
         self.eps = float(eps)
         for name in ("U", "SV") if check_chunks else ():
             check_chunks_present(group[name], name, self.attrs, self.path)
@@ -119,9 +120,22 @@ class BTFWriter:
     store appears under `path` only when the block ends without error.
     """
 
-    def __init__(self, path, U, size, view_dirs, light_dirs, eps, *, texel_pitch_mm=None,
-                 color_space="linear-rec709", provenance=None, extra_attrs=None,
-                 tile=DEFAULT_TILE, overwrite=False):
+    def __init__(
+        self,
+        path,
+        U,
+        size,
+        view_dirs,
+        light_dirs,
+        eps,
+        *,
+        texel_pitch_mm=None,
+        color_space="linear-rec709",
+        provenance=None,
+        extra_attrs=None,
+        tile=DEFAULT_TILE,
+        overwrite=False,
+    ):
         self.path = Path(path)
         self.U = np.asarray(U, np.float32)
         if self.U.ndim != 4 or self.U.shape[2] != 3:
@@ -150,9 +164,14 @@ class BTFWriter:
         group.create_array("U", data=self.U, config=STORE_EVERY_CHUNK)
         group.create_array("view_dirs", data=self._dirs[0])
         group.create_array("light_dirs", data=self._dirs[1])
-        self.SV = group.create_array("SV", shape=(self.U.shape[3],) + self.size, dtype="float32",
-                                     chunks=(self.U.shape[3],) + self._tile, fill_value=0.0,
-                                     config=STORE_EVERY_CHUNK)
+        self.SV = group.create_array(
+            "SV",
+            shape=(self.U.shape[3],) + self.size,
+            dtype="float32",
+            chunks=(self.U.shape[3],) + self._tile,
+            fill_value=0.0,
+            config=STORE_EVERY_CHUNK,
+        )
         self._group = group
         return self
 

@@ -23,10 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
-from acquisition import __version__
-from acquisition.errors import DataError, InputError
 from acquisition.measurement import Measurement, Region, check_radiance
-from acquisition.progress import progress_bar
+from btfcore import __version__
+from btfcore.errors import DataError, InputError
+from btfcore.progress import progress_bar
 from synthesis.btf import BTFWriter
 from synthesis.distributed import ordered_map
 
@@ -59,8 +59,10 @@ def choose_eps(measurement, region):
     n = measurement.n_views * measurement.n_lights
     picks = np.unique(np.linspace(0, n - 1, min(n, EPS_SAMPLE_IMAGES)).round().astype(int))
     rows, cols = region.slices
-    means = [float(measurement.radiance[i // measurement.n_lights, i % measurement.n_lights, rows, cols].mean())
-             for i in picks]
+    means = [
+        float(measurement.radiance[i // measurement.n_lights, i % measurement.n_lights, rows, cols].mean())
+        for i in picks
+    ]
     mean = float(np.mean(means))
     if not np.isfinite(mean):
         raise DataError(f"{measurement.path}: radiance contains NaN or infinite values; fix the source data")
@@ -166,9 +168,23 @@ def _randomized_svd(stream, n_rows, k, oversample, power_iterations, seed):
     return q @ w[:, order], np.sqrt(np.clip(lam[order], 0.0, None))
 
 
-def compress(measurement, out, *, components=64, region=None, method="auto", eps=None, seed=0,
-             oversample=DEFAULT_OVERSAMPLE, power_iterations=DEFAULT_POWER_ITERATIONS,
-             block_bytes=DEFAULT_BLOCK_BYTES, workers=None, client=None, overwrite=False, progress=True):
+def compress(
+    measurement,
+    out,
+    *,
+    components=64,
+    region=None,
+    method="auto",
+    eps=None,
+    seed=0,
+    oversample=DEFAULT_OVERSAMPLE,
+    power_iterations=DEFAULT_POWER_ITERATIONS,
+    block_bytes=DEFAULT_BLOCK_BYTES,
+    workers=None,
+    client=None,
+    overwrite=False,
+    progress=True,
+):
     """Compress `measurement` (or a region of it) into a compressed BTF at `out`.
 
     `measurement` is anything with the reading API of `Measurement` (a
@@ -190,14 +206,18 @@ def compress(measurement, out, *, components=64, region=None, method="auto", eps
     n_cols = region.w * region.h
     limit = min(n_rows, n_cols)
     if not 1 <= components <= limit:
-        raise InputError(f"--components {components} is not possible here: use 1 to {limit} "
-                         f"(rows {n_rows} = views x lights x 3, texels {n_cols})")
+        raise InputError(
+            f"--components {components} is not possible here: use 1 to {limit} "
+            f"(rows {n_rows} = views x lights x 3, texels {n_cols})"
+        )
     auto_eps = choose_eps(measurement, region)
     if eps is None:
         eps = auto_eps
     elif not 0 < eps <= auto_eps * MAX_EPS_RELATIVE:
-        raise InputError(f"--eps must be positive and at most {auto_eps * MAX_EPS_RELATIVE:.3g} (the mean radiance "
-                         f"of the data: above it log(value + eps) flattens the data), got {eps}")
+        raise InputError(
+            f"--eps must be positive and at most {auto_eps * MAX_EPS_RELATIVE:.3g} (the mean radiance "
+            f"of the data: above it log(value + eps) flattens the data), got {eps}"
+        )
     if method == "auto":
         method = "exact" if n_rows * n_cols * 4 <= EXACT_MAX_BYTES else "randomized"
     workers = workers or min(2, os.cpu_count() or 1)
@@ -208,8 +228,9 @@ def compress(measurement, out, *, components=64, region=None, method="auto", eps
     if method == "exact":
         L = np.empty((n_rows, region.h, region.w), np.float32)
         for t, block in zip(stream.tiles, stream.map(_read, "compress: read")):
-            L[:, t.y - region.y:t.y - region.y + t.h, t.x - region.x:t.x - region.x + t.w] = \
-                block.reshape(n_rows, t.h, t.w)
+            L[:, t.y - region.y : t.y - region.y + t.h, t.x - region.x : t.x - region.x + t.w] = block.reshape(
+                n_rows, t.h, t.w
+            )
         U, S, SV = exact_svd(L.reshape(n_rows, n_cols), components)
         del L
     else:
@@ -227,17 +248,27 @@ def compress(measurement, out, *, components=64, region=None, method="auto", eps
         "executor": executor,
         "btfdome_version": __version__,
     }
-    with BTFWriter(out, U32.reshape(measurement.n_views, measurement.n_lights, 3, components),
-                   (region.h, region.w), measurement.view_dirs, measurement.light_dirs, eps,
-                   texel_pitch_mm=measurement.texel_pitch_mm, color_space=measurement.color_space,
-                   provenance=provenance, extra_attrs={"source_region": region.as_list()},
-                   tile=measurement.tile, overwrite=overwrite) as writer:
+    with BTFWriter(
+        out,
+        U32.reshape(measurement.n_views, measurement.n_lights, 3, components),
+        (region.h, region.w),
+        measurement.view_dirs,
+        measurement.light_dirs,
+        eps,
+        texel_pitch_mm=measurement.texel_pitch_mm,
+        color_space=measurement.color_space,
+        provenance=provenance,
+        extra_attrs={"source_region": region.as_list()},
+        tile=measurement.tile,
+        overwrite=overwrite,
+    ) as writer:
         if method == "exact":
             writer.SV[:] = SV.reshape(components, region.h, region.w)
         else:
             for t, sv in zip(stream.tiles, stream.map(_project, "compress: write", U32)):
-                writer.SV[:, t.y - region.y:t.y - region.y + t.h, t.x - region.x:t.x - region.x + t.w] = \
-                    sv.reshape(components, t.h, t.w)
+                writer.SV[:, t.y - region.y : t.y - region.y + t.h, t.x - region.x : t.x - region.x + t.w] = sv.reshape(
+                    components, t.h, t.w
+                )
     return {
         "method": method,
         "components": components,

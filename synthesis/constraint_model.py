@@ -21,8 +21,8 @@ gives the photographs corrected to first order (`first_order_targets`).
 
 import numpy as np
 
-from acquisition.dome import Sampling, to_theta_phi
-from acquisition.errors import InputError
+from btfcore.directions import Sampling, to_theta_phi
+from btfcore.errors import InputError
 
 __all__ = ["ConstraintModel", "OPERATORS", "EXACT_CORRECTION"]
 
@@ -51,9 +51,9 @@ class ConstraintModel:
         self.k = U.shape[3]
         self.size = tuple(cset.size)
         self.operator = _operator(cset, operator)
-        self.linear_rows = []   # (row offset, (3, k)) for direction constraints
-        self.mean_rows = []     # (row offset, (n_lights, 3, k)) for mean constraints
-        self.texel_rows = []    # (row offset, constraint index, (vi, vw, li, lw) each (H W, 3)) for exact ones
+        self.linear_rows = []  # (row offset, (3, k)) for direction constraints
+        self.mean_rows = []  # (row offset, (n_lights, 3, k)) for mean constraints
+        self.texel_rows = []  # (row offset, constraint index, (vi, vw, li, lw) each (H W, 3)) for exact ones
         missing = []
         for i, c in enumerate(cset.constraints):
             if not views.covers(c.view, COVER_TOLERANCE_DEG):
@@ -71,14 +71,16 @@ class ConstraintModel:
                 self.mean_rows.append((3 * i, rows_v))
         if missing:
             theta = to_theta_phi(views.directions)[0].max(), to_theta_phi(lights.directions)[0].max()
-            raise InputError(f"the sample's sampling (views up to {theta[0]:.1f}, lights up to {theta[1]:.1f} "
-                             f"degrees) does not cover {'; '.join(missing)}")
+            raise InputError(
+                f"the sample's sampling (views up to {theta[0]:.1f}, lights up to {theta[1]:.1f} "
+                f"degrees) does not cover {'; '.join(missing)}"
+            )
         self.m = 3 * len(cset.constraints)
         self.is_linear = not self.mean_rows
         self.per_texel = bool(self.texel_rows)
         self._A = np.zeros((self.m, self.k))
         for r, rows in self.linear_rows:
-            self._A[r:r + 3] = rows
+            self._A[r : r + 3] = rows
 
     @property
     def condition(self):
@@ -104,7 +106,7 @@ class ConstraintModel:
         out = np.broadcast_to(self._A, (len(texels),) + self._A.shape).copy()
         for r, _, (vi, vw, li, lw) in self.texel_rows:
             vi, vw, li, lw = vi[texels], vw[texels], li[texels], lw[texels]
-            block = out[:, r:r + 3]
+            block = out[:, r : r + 3]
             block[:] = 0.0
             for a in range(3):
                 for b in range(3):
@@ -129,7 +131,7 @@ class ConstraintModel:
         for r, rows in self.mean_rows:
             e = np.einsum("lck,nk->nlc", rows, z)
             top = e.max(axis=1, keepdims=True)
-            out[:, r:r + 3] = (top[:, 0] + np.log(np.exp(e - top).mean(axis=1)))
+            out[:, r : r + 3] = top[:, 0] + np.log(np.exp(e - top).mean(axis=1))
         return out
 
     def jacobian(self, z, texels=None):
@@ -143,7 +145,7 @@ class ConstraintModel:
             e = np.einsum("lck,nk->nlc", rows, z)
             w = np.exp(e - e.max(axis=1, keepdims=True))
             w /= w.sum(axis=1, keepdims=True)
-            jac[:, r:r + 3] = np.einsum("nlc,lck->nck", w, rows)
+            jac[:, r : r + 3] = np.einsum("nlc,lck->nck", w, rows)
         return jac
 
     def targets(self, cset):
@@ -152,9 +154,9 @@ class ConstraintModel:
         values = np.empty((h, w, self.m), np.float32)
         valid = np.ones((h, w, self.m), bool)
         for i, c in enumerate(cset.constraints):
-            values[..., 3 * i:3 * i + 3] = np.log(np.maximum(c.image, 0.0) + np.float32(self.eps))
+            values[..., 3 * i : 3 * i + 3] = np.log(np.maximum(c.image, 0.0) + np.float32(self.eps))
             if c.mask is not None:
-                valid[..., 3 * i:3 * i + 3] = c.mask[..., None]
+                valid[..., 3 * i : 3 * i + 3] = c.mask[..., None]
         return values, valid
 
     def first_order_targets(self, cset, sample_z):
@@ -173,18 +175,27 @@ class ConstraintModel:
             nominal = [_one_weights(s, d) for s, d in ((self._views, c.view), (self._lights, c.light))]
             (nvi, nvw), (nli, nlw) = nominal
             used = (vw[:, :, None] * lw[:, None, :] > 0).ravel()
-            pairs = np.unique(np.concatenate([(vi[:, :, None] * n_lights + li[:, None, :]).ravel()[used],
-                                              (nvi[:, None] * n_lights + nli[None]).ravel()]))
+            pairs = np.unique(
+                np.concatenate(
+                    [
+                        (vi[:, :, None] * n_lights + li[:, None, :]).ravel()[used],
+                        (nvi[:, None] * n_lights + nli[None]).ravel(),
+                    ]
+                )
+            )
             # the mean ABRDF only at the sampled pairs these weights use (the full table costs every pair)
             table = np.zeros((self._U.shape[0] * n_lights, 3))
             for p in pairs:
                 table[p] = (np.exp(sample_z @ self._U[p // n_lights, p % n_lights].T) - self.eps).mean(axis=0)
-            actual = sum((vw[:, a] * lw[:, b])[:, None] * table[vi[:, a] * n_lights + li[:, b]]
-                         for a in range(3) for b in range(3))
+            actual = sum(
+                (vw[:, a] * lw[:, b])[:, None] * table[vi[:, a] * n_lights + li[:, b]]
+                for a in range(3)
+                for b in range(3)
+            )
             mean_nominal = sum(nvw[a] * nlw[b] * table[nvi[a] * n_lights + nli[b]] for a in range(3) for b in range(3))
             ratio = mean_nominal / np.maximum(actual, _MEAN_FLOOR)
             image = np.maximum(c.image, 0.0).reshape(-1, 3) * ratio
-            values[..., r:r + 3] = np.log(image + self.eps).reshape(self.size + (3,))
+            values[..., r : r + 3] = np.log(image + self.eps).reshape(self.size + (3,))
         return values
 
 
@@ -201,8 +212,10 @@ def _operator(cset, operator):
 def _texel_weights(views, lights, c, i):
     """Per-texel interpolation (vi, vw, li, lw), each (H W, 3), at a constraint's actual directions."""
     if c.actual_view is None or c.actual_light is None:
-        raise InputError(f"constraint {i} ({c.describe()}) has no actual-direction maps, so the exact per-texel "
-                         "operator cannot be built; rectify the photos again (btfdome rectify --correction exact)")
+        raise InputError(
+            f"constraint {i} ({c.describe()}) has no actual-direction maps, so the exact per-texel "
+            "operator cannot be built; rectify the photos again (btfdome rectify --correction exact)"
+        )
     vi, vw = views.interpolation_weights(np.asarray(c.actual_view, np.float64).reshape(-1, 3))
     li, lw = lights.interpolation_weights(np.asarray(c.actual_light, np.float64).reshape(-1, 3))
     return vi.astype(np.int32), vw, li.astype(np.int32), lw

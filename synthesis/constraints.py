@@ -23,16 +23,23 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from acquisition import __version__
-from acquisition.dome import to_theta_phi
-from acquisition.errors import DataError, FormatError, InputError
-from acquisition.images import read_exr, write_exr
 from acquisition.measurement import check_radiance
-from acquisition.progress import progress_bar
-from acquisition.storage import atomic_output
+from btfcore import __version__
+from btfcore.directions import to_theta_phi
+from btfcore.errors import DataError, FormatError, InputError
+from btfcore.images import read_exr, write_exr
+from btfcore.progress import progress_bar
+from btfcore.storage import atomic_output
 
-__all__ = ["Constraint", "ConstraintSet", "read_constraint_set", "write_constraint_set", "extract_constraints",
-           "CONSTRAINT_KINDS", "EXTRACT_KINDS"]
+__all__ = [
+    "Constraint",
+    "ConstraintSet",
+    "read_constraint_set",
+    "write_constraint_set",
+    "extract_constraints",
+    "CONSTRAINT_KINDS",
+    "EXTRACT_KINDS",
+]
 
 CONSTRAINTS_FORMAT = "btfdome.constraints"
 CONSTRAINTS_VERSION = 1
@@ -104,8 +111,10 @@ def read_constraint_set(folder):
         raise FormatError(f"{index}: not a btfdome constraint set (format must be '{CONSTRAINTS_FORMAT}')")
     version = meta.get("format_version")
     if not isinstance(version, int) or version > CONSTRAINTS_VERSION:
-        raise FormatError(f"{index}: format version {version!r} is not one this btfdome reads "
-                          f"(up to {CONSTRAINTS_VERSION}); upgrade btfdome")
+        raise FormatError(
+            f"{index}: format version {version!r} is not one this btfdome reads "
+            f"(up to {CONSTRAINTS_VERSION}); upgrade btfdome"
+        )
     try:
         size = tuple(int(v) for v in meta["size"])
         entries = list(meta["constraints"])
@@ -126,8 +135,10 @@ def read_constraint_set(folder):
             raise InputError(f"{where}: image {e.get('image')!r} is not a file in {folder}")
         image = read_exr(image_path)
         if image.shape[:2] != size:
-            raise DataError(f"{image_path.name} is {image.shape[1]}x{image.shape[0]} texels but the constraint set "
-                            f"is {size[1]}x{size[0]}; every constraint image must be on the set's grid")
+            raise DataError(
+                f"{image_path.name} is {image.shape[1]}x{image.shape[0]} texels but the constraint set "
+                f"is {size[1]}x{size[0]}; every constraint image must be on the set's grid"
+            )
         check_radiance(image, image_path.name)
         mask = None
         if e.get("mask"):
@@ -174,8 +185,13 @@ def write_constraint_set(folder, cset, overwrite=False):
                     entry[key] = f"c{i:02d}-{suffix}.exr"
                     write_exr(tmp / entry[key], getattr(c, key))
             entries.append(entry)
-        meta = {"format": CONSTRAINTS_FORMAT, "format_version": CONSTRAINTS_VERSION, "size": list(cset.size),
-                "constraints": entries, "provenance": cset.provenance}
+        meta = {
+            "format": CONSTRAINTS_FORMAT,
+            "format_version": CONSTRAINTS_VERSION,
+            "size": list(cset.size),
+            "constraints": entries,
+            "provenance": cset.provenance,
+        }
         (tmp / "constraints.json").write_text(json.dumps(meta, indent=1))
 
 
@@ -196,8 +212,13 @@ def extract_constraints(measurement, kind, seed=0, progress=True):
         raise InputError(f"unknown constraint kind '{kind}'; choose one of {', '.join(EXTRACT_KINDS)}")
     m = measurement
     tv = _top_index(m.view_dirs, "view", m.path)
-    provenance = {"stage": "constraints", "kind": kind, "seed": seed, "source": str(m.path),
-                  "btfdome_version": __version__}
+    provenance = {
+        "stage": "constraints",
+        "kind": kind,
+        "seed": seed,
+        "source": str(m.path),
+        "btfdome_version": __version__,
+    }
     if kind == "mean":
         total = np.zeros((m.height, m.width, 3), np.float64)
         for l in progress_bar(range(m.n_lights), desc="mean image", enabled=progress, unit="light"):
@@ -213,6 +234,8 @@ def extract_constraints(measurement, kind, seed=0, progress=True):
         rng = np.random.default_rng(seed)
         others = [p for p in rng.permutation(n_pairs) if p != tv * m.n_lights + tl][:RANDOM_PAIRS]
         pairs += [(int(p) // m.n_lights, int(p) % m.n_lights) for p in others]
-    constraints = [Constraint("direction", m.view_dirs[v], np.asarray(m.image(v, l), np.float32), m.light_dirs[l])
-                   for v, l in pairs]
+    constraints = [
+        Constraint("direction", m.view_dirs[v], np.asarray(m.image(v, l), np.float32), m.light_dirs[l])
+        for v, l in pairs
+    ]
     return ConstraintSet((m.height, m.width), constraints, provenance)

@@ -12,7 +12,7 @@ local thread pool does.
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 
-from acquisition.errors import InputError
+from btfcore.errors import InputError
 
 __all__ = ["connect", "ordered_map", "ordered_results", "CONNECT_TIMEOUT_S", "TASKS_PER_THREAD", "LOCAL_WORKERS"]
 
@@ -37,8 +37,10 @@ def connect(address, timeout=None):
         return Client(address, timeout=CONNECT_TIMEOUT_S if timeout is None else timeout)
     except (OSError, TimeoutError, ValueError, TypeError) as e:
         reason = str(e).splitlines()[0] if str(e) else type(e).__name__
-        raise InputError(f"cannot reach the dask scheduler at '{address}' ({reason}); start one with "
-                         "`dask scheduler` and `dask worker ADDRESS`, or leave out --scheduler") from None
+        raise InputError(
+            f"cannot reach the dask scheduler at '{address}' ({reason}); start one with "
+            "`dask scheduler` and `dask worker ADDRESS`, or leave out --scheduler"
+        ) from None
 
 
 def ordered_map(client, fn, items, shared=()):

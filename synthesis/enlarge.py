@@ -36,9 +36,9 @@ import time
 
 import numpy as np
 
-from acquisition import __version__
-from acquisition.errors import InputError
-from acquisition.progress import progress_bar
+from btfcore import __version__
+from btfcore.errors import InputError
+from btfcore.progress import progress_bar
 from synthesis.blend import constrained_blend
 from synthesis.btf import BTFWriter
 from synthesis.constraint_model import ConstraintModel
@@ -46,8 +46,20 @@ from synthesis.opencl import BACKENDS, backend_nearest
 from synthesis.statistical import PSParams, SampleStatistics, impose_statistics
 from synthesis.texture_optimization import TOParams, texture_optimization
 
-__all__ = ["enlarge", "check_parameters", "check_geometry", "STAGES", "BACKENDS", "FINAL_VOTES", "DEFAULT_REFINE_PATCHES", "DEFAULT_BLEND_NOISE",
-           "DEFAULT_ALPHA", "DEFAULT_BETA", "constraint_weight", "texels_outside_sample"]
+__all__ = [
+    "enlarge",
+    "check_parameters",
+    "check_geometry",
+    "STAGES",
+    "BACKENDS",
+    "FINAL_VOTES",
+    "DEFAULT_REFINE_PATCHES",
+    "DEFAULT_BLEND_NOISE",
+    "DEFAULT_ALPHA",
+    "DEFAULT_BETA",
+    "constraint_weight",
+    "texels_outside_sample",
+]
 
 STAGES = ("to", "to+ps", "full")
 #: How the last M-step of Texture Optimization sets a texel: the mean of its votes, or the best single vote.
@@ -74,7 +86,6 @@ MAX_LAMBDA, MAX_BLEND_WEIGHT, MAX_BLEND_NOISE = 1e9, 1e6, 100.0
 #: A result texel with an eigen-texture component beyond the sample's range [min, max] by more than this
 #: times the range's width has left the sample's appearance (e.g. an exact blend amplifying photo noise).
 OUTSIDE_RANGE_FACTOR = 1.0
-BACKENDS = ("auto", "numpy")
 
 
 def constraint_weight(z, c, emphasis=CONSTRAINT_EMPHASIS):
@@ -99,29 +110,58 @@ def check_geometry(sample_hw, size, sample_at, cset_size):
     if H < h or W < w:
         raise InputError(f"--size {W}x{H} is smaller than the sample ({w}x{h}); the output must contain it")
     if x < 0 or y < 0 or x + w > W or y + h > H:
-        raise InputError(f"the sample ({w}x{h} texels) placed at --sample-at {x},{y} does not fit in the "
-                         f"output {W}x{H}; use x in 0..{W - w} and y in 0..{H - h}")
+        raise InputError(
+            f"the sample ({w}x{h} texels) placed at --sample-at {x},{y} does not fit in the "
+            f"output {W}x{H}; use x in 0..{W - w} and y in 0..{H - h}"
+        )
     if tuple(cset_size) != (H, W):
-        raise InputError(f"the constraint images are {cset_size[1]}x{cset_size[0]} texels but --size is {W}x{H}; "
-                         "they must be on the output's grid")
+        raise InputError(
+            f"the constraint images are {cset_size[1]}x{cset_size[0]} texels but --size is {W}x{H}; "
+            "they must be on the output's grid"
+        )
 
 
 def _pin(z, sample_z, sample_at):
     x, y = sample_at
-    z[y:y + sample_z.shape[0], x:x + sample_z.shape[1]] = sample_z
+    z[y : y + sample_z.shape[0], x : x + sample_z.shape[1]] = sample_z
 
 
-def _blend_rounds(z, z_sample, stats, model, targets, valid, sample_at, tolerance, max_rounds, alpha, beta,
-                  rcond, noise, progress, texels):
+def _blend_rounds(
+    z,
+    z_sample,
+    stats,
+    model,
+    targets,
+    valid,
+    sample_at,
+    tolerance,
+    max_rounds,
+    alpha,
+    beta,
+    rcond,
+    noise,
+    progress,
+    texels,
+):
     """Algorithm 1's loop: before -> PS -> blend(before, after), until the change is below `tolerance`."""
     H, W, k = z.shape
     prior = z_sample.reshape(-1, k).var(axis=0) if noise > 0 else None
     changes = []
     for _ in progress_bar(range(max_rounds), desc="PS + blend rounds", enabled=progress, unit="round"):
         after = impose_statistics(z, stats, progress=False)
-        blended, _ = constrained_blend(z.reshape(-1, k), after.reshape(-1, k), model,
-                                       targets.reshape(-1, model.m), alpha, beta, valid.reshape(-1, model.m),
-                                       rcond, noise, prior, texels)
+        blended, _ = constrained_blend(
+            z.reshape(-1, k),
+            after.reshape(-1, k),
+            model,
+            targets.reshape(-1, model.m),
+            alpha,
+            beta,
+            valid.reshape(-1, model.m),
+            rcond,
+            noise,
+            prior,
+            texels,
+        )
         new = blended.reshape(H, W, k).astype(np.float32)
         _pin(new, z_sample, sample_at)
         changes.append(float(np.abs(new - z).mean() / max(np.abs(z).mean(), 1e-12)))
@@ -131,9 +171,21 @@ def _blend_rounds(z, z_sample, stats, model, targets, valid, sample_at, toleranc
     return z, changes
 
 
-def check_parameters(*, stages="full", lambda_=20000.0, patch=8, refine_patches=DEFAULT_REFINE_PATCHES,
-                     tolerance=DEFAULT_TOLERANCE, max_rounds=DEFAULT_MAX_ROUNDS, alpha=DEFAULT_ALPHA,
-                     beta=DEFAULT_BETA, blend_rcond=0.0, blend_noise=DEFAULT_BLEND_NOISE, final_vote="mean", seed=0):
+def check_parameters(
+    *,
+    stages="full",
+    lambda_=20000.0,
+    patch=8,
+    refine_patches=DEFAULT_REFINE_PATCHES,
+    tolerance=DEFAULT_TOLERANCE,
+    max_rounds=DEFAULT_MAX_ROUNDS,
+    alpha=DEFAULT_ALPHA,
+    beta=DEFAULT_BETA,
+    blend_rcond=0.0,
+    blend_noise=DEFAULT_BLEND_NOISE,
+    final_vote="mean",
+    seed=0,
+):
     """`InputError` (one line, in the command line's words) for parameters `enlarge` cannot use; returns the
     refine patches as a tuple. `btfdome run` calls it on its configuration before the capture."""
     if final_vote not in FINAL_VOTES:
@@ -142,33 +194,73 @@ def check_parameters(*, stages="full", lambda_=20000.0, patch=8, refine_patches=
         raise InputError(f"unknown --stages '{stages}'; choose one of {', '.join(STAGES)}")
     refine_patches = tuple(int(p) for p in refine_patches)
     if any(not 2 <= p < patch for p in refine_patches) or list(refine_patches) != sorted(refine_patches, reverse=True):
-        raise InputError(f"--refine-patches must be decreasing sizes from below --patch ({patch}) down to 2, "
-                         f"got {','.join(map(str, refine_patches)) or 'none'}")
-    if (not 0 <= lambda_ <= MAX_LAMBDA or patch < 2 or max_rounds < 1 or not 0 < tolerance < np.inf
-            or not (0 < alpha <= MAX_BLEND_WEIGHT and 0 <= beta <= MAX_BLEND_WEIGHT)
-            or not 0 <= blend_rcond < 1 or not 0 <= blend_noise <= MAX_BLEND_NOISE):
-        raise InputError(f"need 0 <= --lambda <= {MAX_LAMBDA:g}, --patch >= 2, at least one round, a positive "
-                         f"finite tolerance, 0 < --alpha <= {MAX_BLEND_WEIGHT:g}, 0 <= --beta <= "
-                         f"{MAX_BLEND_WEIGHT:g}, 0 <= --blend-rcond < 1 and 0 <= --blend-noise <= "
-                         f"{MAX_BLEND_NOISE:g}")
+        raise InputError(
+            f"--refine-patches must be decreasing sizes from below --patch ({patch}) down to 2, "
+            f"got {','.join(map(str, refine_patches)) or 'none'}"
+        )
+    if (
+        not 0 <= lambda_ <= MAX_LAMBDA
+        or patch < 2
+        or max_rounds < 1
+        or not 0 < tolerance < np.inf
+        or not (0 < alpha <= MAX_BLEND_WEIGHT and 0 <= beta <= MAX_BLEND_WEIGHT)
+        or not 0 <= blend_rcond < 1
+        or not 0 <= blend_noise <= MAX_BLEND_NOISE
+    ):
+        raise InputError(
+            f"need 0 <= --lambda <= {MAX_LAMBDA:g}, --patch >= 2, at least one round, a positive "
+            f"finite tolerance, 0 < --alpha <= {MAX_BLEND_WEIGHT:g}, 0 <= --beta <= "
+            f"{MAX_BLEND_WEIGHT:g}, 0 <= --blend-rcond < 1 and 0 <= --blend-noise <= "
+            f"{MAX_BLEND_NOISE:g}"
+        )
     if not 0 <= seed:
         raise InputError(f"seed {seed} must be 0 or more")
     return refine_patches
 
 
-def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, patch=8,
-            refine_patches=DEFAULT_REFINE_PATCHES, seed=0, backend="auto", tolerance=DEFAULT_TOLERANCE,
-            max_rounds=DEFAULT_MAX_ROUNDS, alpha=DEFAULT_ALPHA, beta=DEFAULT_BETA, blend_rcond=0.0,
-            blend_noise=DEFAULT_BLEND_NOISE, final_vote="mean", operator=None, overwrite=False, progress=True):
+def enlarge(
+    btf,
+    cset,
+    out,
+    *,
+    size,
+    sample_at,
+    stages="full",
+    lambda_=20000.0,
+    patch=8,
+    refine_patches=DEFAULT_REFINE_PATCHES,
+    seed=0,
+    backend="auto",
+    tolerance=DEFAULT_TOLERANCE,
+    max_rounds=DEFAULT_MAX_ROUNDS,
+    alpha=DEFAULT_ALPHA,
+    beta=DEFAULT_BETA,
+    blend_rcond=0.0,
+    blend_noise=DEFAULT_BLEND_NOISE,
+    final_vote="mean",
+    operator=None,
+    overwrite=False,
+    progress=True,
+):
     """Synthesize the whole sample's BTF at `out` (H, W = `size`); returns figures as a dict.
 
     `operator`: the constraint operator (`synthesis.constraint_model.OPERATORS`), None for the set's own.
     """
     start = time.perf_counter()
-    refine_patches = check_parameters(stages=stages, lambda_=lambda_, patch=patch, refine_patches=refine_patches,
-                                      tolerance=tolerance, max_rounds=max_rounds, alpha=alpha, beta=beta,
-                                      blend_rcond=blend_rcond, blend_noise=blend_noise, final_vote=final_vote,
-                                      seed=seed)
+    refine_patches = check_parameters(
+        stages=stages,
+        lambda_=lambda_,
+        patch=patch,
+        refine_patches=refine_patches,
+        tolerance=tolerance,
+        max_rounds=max_rounds,
+        alpha=alpha,
+        beta=beta,
+        blend_rcond=blend_rcond,
+        blend_noise=blend_noise,
+        final_vote=final_vote,
+        seed=seed,
+    )
     check_geometry((btf.height, btf.width), size, sample_at, cset.size)
     nearest, backend_name = backend_nearest(backend)
     model = ConstraintModel(btf.U, btf.view_dirs, btf.light_dirs, btf.eps, cset, operator)
@@ -182,37 +274,62 @@ def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, 
     if model.per_texel:
         to_targets = model.first_order_targets(cset, z)
         texels = np.arange(size[0] * size[1])
-        region = texels.reshape(size)[sample_at[1]:sample_at[1] + btf.height, sample_at[0]:sample_at[0] + btf.width]
+        region = texels.reshape(size)[sample_at[1] : sample_at[1] + btf.height, sample_at[0] : sample_at[0] + btf.width]
         _pin(targets, model.evaluate(z.reshape(-1, k), region.ravel()).reshape(c_sample.shape), sample_at)
     _pin(to_targets, c_sample, sample_at)
     sample = np.concatenate([z, weight * c_sample], axis=2).astype(np.float32)
-    params = TOParams(patch=patch, lambda_=lambda_, seed=seed, discrete_final=final_vote == "select",
-                      refine_patches=refine_patches)
-    X, history = texture_optimization(sample, weight * to_targets, valid, sample_at, k, params, nearest=nearest,
-                                      progress=progress)
+    params = TOParams(
+        patch=patch, lambda_=lambda_, seed=seed, discrete_final=final_vote == "select", refine_patches=refine_patches
+    )
+    X, history = texture_optimization(
+        sample, weight * to_targets, valid, sample_at, k, params, nearest=nearest, progress=progress
+    )
     result = np.ascontiguousarray(X[..., :k])
     stats_params = PSParams()
     changes, warnings = [], []
     condition = model.condition
     if stages == "full" and blend_rcond == 0 and blend_noise == 0 and condition > ILL_CONDITIONED:
-        warnings.append(f"the direction constraints are ill-conditioned (condition number {condition:.3g}): "
-                        "meeting them exactly amplifies noise in the photographs; consider --blend-noise "
-                        f"{DEFAULT_BLEND_NOISE} (the default; docs/method.md)")
+        warnings.append(
+            f"the direction constraints are ill-conditioned (condition number {condition:.3g}): "
+            "meeting them exactly amplifies noise in the photographs; consider --blend-noise "
+            f"{DEFAULT_BLEND_NOISE} (the default; docs/method.md)"
+        )
     if stages != "to":
         stats = SampleStatistics(z, stats_params)
         if stages == "to+ps":
             result = impose_statistics(result, stats, progress=progress)
             _pin(result, z, sample_at)
         else:
-            result, changes = _blend_rounds(result, z, stats, model, targets, valid, sample_at, tolerance,
-                                            max_rounds, alpha, beta, blend_rcond, blend_noise, progress, texels)
+            result, changes = _blend_rounds(
+                result,
+                z,
+                stats,
+                model,
+                targets,
+                valid,
+                sample_at,
+                tolerance,
+                max_rounds,
+                alpha,
+                beta,
+                blend_rcond,
+                blend_noise,
+                progress,
+                texels,
+            )
     outside = texels_outside_sample(result, z)
     if outside:
-        warnings.append(f"{outside} of {size[0] * size[1]} texels left the sample's appearance (an eigen-texture "
-                        f"component beyond the sample's range by more than {OUTSIDE_RANGE_FACTOR:g} times its "
-                        "width): the result is not trustworthy there"
-                        + ("; the exact blend amplified noise in the constraints, use --blend-noise "
-                           f"{DEFAULT_BLEND_NOISE} (the default)" if stages == "full" and blend_noise == 0 else ""))
+        warnings.append(
+            f"{outside} of {size[0] * size[1]} texels left the sample's appearance (an eigen-texture "
+            f"component beyond the sample's range by more than {OUTSIDE_RANGE_FACTOR:g} times its "
+            "width): the result is not trustworthy there"
+            + (
+                "; the exact blend amplified noise in the constraints, use --blend-noise "
+                f"{DEFAULT_BLEND_NOISE} (the default)"
+                if stages == "full" and blend_noise == 0
+                else ""
+            )
+        )
     provenance = {
         "stage": "enlarge",
         "stages": stages,
@@ -221,22 +338,46 @@ def enlarge(btf, cset, out, *, size, sample_at, stages="full", lambda_=20000.0, 
         "n_constraints": len(cset),
         "operator": model.operator,
         "sample_at": list(sample_at),
-        "parameters": {"lambda": lambda_, "patch": patch, "levels": list(params.levels),
-                       "iterations": list(params.iterations), "refine_patches": list(params.refine_patches),
-                       "refine_first_iterations": params.refine_first_iterations, "pca_dims": params.pca_dims,
-                       "stride_fraction": params.stride_fraction, "constraint_emphasis": CONSTRAINT_EMPHASIS,
-                       "final_vote": final_vote,
-                       "constraint_weight": weight, "ps_channels": stats_params.channels,
-                       "ps_iterations": stats_params.iterations, "alpha": alpha, "beta": beta,
-                       "tolerance": tolerance, "max_rounds": max_rounds, "blend_rcond": blend_rcond, "blend_noise": blend_noise,
-                       "seed": seed, "backend": backend_name},
+        "parameters": {
+            "lambda": lambda_,
+            "patch": patch,
+            "levels": list(params.levels),
+            "iterations": list(params.iterations),
+            "refine_patches": list(params.refine_patches),
+            "refine_first_iterations": params.refine_first_iterations,
+            "pca_dims": params.pca_dims,
+            "stride_fraction": params.stride_fraction,
+            "constraint_emphasis": CONSTRAINT_EMPHASIS,
+            "final_vote": final_vote,
+            "constraint_weight": weight,
+            "ps_channels": stats_params.channels,
+            "ps_iterations": stats_params.iterations,
+            "alpha": alpha,
+            "beta": beta,
+            "tolerance": tolerance,
+            "max_rounds": max_rounds,
+            "blend_rcond": blend_rcond,
+            "blend_noise": blend_noise,
+            "seed": seed,
+            "backend": backend_name,
+        },
         "round_changes": changes,
         "texels_outside_sample": outside,
         "btfdome_version": __version__,
     }
-    with BTFWriter(out, btf.U, size, btf.view_dirs, btf.light_dirs, btf.eps, texel_pitch_mm=btf.texel_pitch_mm,
-                   color_space=btf.color_space, provenance=provenance,
-                   extra_attrs={"sample_at": list(sample_at)}, overwrite=overwrite) as writer:
+    with BTFWriter(
+        out,
+        btf.U,
+        size,
+        btf.view_dirs,
+        btf.light_dirs,
+        btf.eps,
+        texel_pitch_mm=btf.texel_pitch_mm,
+        color_space=btf.color_space,
+        provenance=provenance,
+        extra_attrs={"sample_at": list(sample_at)},
+        overwrite=overwrite,
+    ) as writer:
         writer.SV[:] = np.ascontiguousarray(result.transpose(2, 0, 1))
     return {
         "out": str(out),

@@ -7,14 +7,20 @@ the root-mean-square error of each texel's ABRDF, averaged over texels.
 
 import numpy as np
 
-from acquisition.dome import from_theta_phi
-from acquisition.errors import DataError, InputError
 from acquisition.measurement import Region
-from acquisition.progress import progress_bar
+from btfcore.directions import from_theta_phi
+from btfcore.errors import DataError, InputError
+from btfcore.progress import progress_bar
 from synthesis.render import LUMA, render_flat
 
-__all__ = ["abrdf_rmse", "blur_measure", "radial_log_spectrum", "check_same_directions", "reference_offset",
-           "DIRECTION_TOLERANCE_DEG"]
+__all__ = [
+    "abrdf_rmse",
+    "blur_measure",
+    "radial_log_spectrum",
+    "check_same_directions",
+    "reference_offset",
+    "DIRECTION_TOLERANCE_DEG",
+]
 
 #: Largest angle between corresponding directions of two BTFs that are compared.
 DIRECTION_TOLERANCE_DEG = 0.01
@@ -25,13 +31,17 @@ def check_same_directions(a, b, what_a, what_b):
     for kind in ("view", "light"):
         da, db = getattr(a, f"{kind}_dirs"), getattr(b, f"{kind}_dirs")
         if len(da) != len(db):
-            raise DataError(f"{what_a} has {len(da)} {kind} directions but {what_b} has {len(db)}; "
-                            "compare BTFs of the same sampling")
+            raise DataError(
+                f"{what_a} has {len(da)} {kind} directions but {what_b} has {len(db)}; "
+                "compare BTFs of the same sampling"
+            )
         cos = np.clip(np.sum(da * db, axis=1), -1.0, 1.0)
         worst = float(np.degrees(np.arccos(cos)).max())
         if worst > DIRECTION_TOLERANCE_DEG:
-            raise DataError(f"{what_a} and {what_b} have different {kind} directions "
-                            f"(up to {worst:.3g} degrees apart); compare BTFs of the same sampling")
+            raise DataError(
+                f"{what_a} and {what_b} have different {kind} directions "
+                f"(up to {worst:.3g} degrees apart); compare BTFs of the same sampling"
+            )
 
 
 def reference_offset(result, reference):
@@ -42,8 +52,10 @@ def reference_offset(result, reference):
     if src and (src[3], src[2]) == (result.height, result.width):
         Region(*src).check_inside(reference.height, reference.width, "the reference")
         return src[0], src[1]
-    raise InputError(f"{result.path.name} is {result.width}x{result.height} texels but the reference "
-                     f"{reference.path.name} is {reference.width}x{reference.height}; they do not cover the same texels")
+    raise InputError(
+        f"{result.path.name} is {result.width}x{result.height} texels but the reference "
+        f"{reference.path.name} is {reference.width}x{reference.height}; they do not cover the same texels"
+    )
 
 
 def abrdf_rmse(result, reference, region=None, progress=True):
@@ -65,9 +77,11 @@ def abrdf_rmse(result, reference, region=None, progress=True):
         # blend thrown off by noisy photos), which is an infinite error; NaN in it has no error to report.
         for source, bad in ((reference, ~np.isfinite(ref)), (result, np.isnan(rec))):
             if bad.any():
-                raise DataError(f"{source.path.name} holds {'NaN' if source is result else 'NaN or infinite'} "
-                                f"radiance at texels x={t.x}..{t.x + t.w - 1}, y={t.y}..{t.y + t.h - 1}; fix the "
-                                f"source data")
+                raise DataError(
+                    f"{source.path.name} holds {'NaN' if source is result else 'NaN or infinite'} "
+                    f"radiance at texels x={t.x}..{t.x + t.w - 1}, y={t.y}..{t.y + t.h - 1}; fix the "
+                    f"source data"
+                )
         err_sum += float(np.sqrt(((rec - ref) ** 2).mean(axis=(0, 1, 4))).sum())
         sig_sum += float(np.sqrt((ref**2).mean(axis=(0, 1, 4))).sum())
     texels = region.w * region.h
@@ -110,6 +124,6 @@ def blur_measure(result, reference, pairs=BLUR_PAIRS):
     for view, light in pairs:
         v, l = from_theta_phi(*view), from_theta_phi(*light)
         a = render_flat(result, v, l)
-        b = render_flat(reference, v, l)[oy:oy + result.height, ox:ox + result.width]
+        b = render_flat(reference, v, l)[oy : oy + result.height, ox : ox + result.width]
         scores.append(np.sqrt(np.mean((radial_log_spectrum(a) - radial_log_spectrum(b)) ** 2)))
     return float(np.mean(scores))

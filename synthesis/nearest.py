@@ -23,14 +23,14 @@ def nearest_numpy(queries, candidates, block=DEFAULT_BLOCK):
     dist = np.empty(len(q), np.float32)
     buf = np.empty((min(block, len(q)), len(c)), np.float32)
     for start in range(0, len(q), block):
-        qb = q[start:start + block]
-        out = buf[:len(qb)]
+        qb = q[start : start + block]
+        out = buf[: len(qb)]
         np.matmul(qb, ct, out=out)
         out *= -2.0
         out += c_norm
         best = np.argmin(out, axis=1)
-        idx[start:start + len(qb)] = best
-        dist[start:start + len(qb)] = out[np.arange(len(qb)), best] + np.einsum("nd,nd->n", qb, qb)
+        idx[start : start + len(qb)] = best
+        dist[start : start + len(qb)] = out[np.arange(len(qb)), best] + np.einsum("nd,nd->n", qb, qb)
     return idx, np.maximum(dist, 0.0)
 
 

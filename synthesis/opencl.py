@@ -11,7 +11,7 @@ import warnings
 
 import numpy as np
 
-from acquisition.errors import InputError
+from btfcore.errors import InputError
 from synthesis.nearest import nearest_numpy
 
 __all__ = ["OpenCLNearest", "find_device", "backend_nearest", "BACKENDS"]
@@ -97,9 +97,20 @@ class OpenCLNearest:
         idx_buf = cl.Buffer(self.context, mf.WRITE_ONLY, idx.nbytes)
         dist_buf = cl.Buffer(self.context, mf.WRITE_ONLY, dist.nbytes)
         global_size = ((n_q + _GROUP - 1) // _GROUP) * _GROUP
-        self.kernel(self.queue, (global_size,), (_GROUP,), buf(q), buf(c), buf(np.einsum("md,md->m", c, c)),
-                    np.int32(n_q), np.int32(len(c)), np.int32(d), idx_buf, dist_buf,
-                    cl.LocalMemory(4 * _TILE * d))
+        self.kernel(
+            self.queue,
+            (global_size,),
+            (_GROUP,),
+            buf(q),
+            buf(c),
+            buf(np.einsum("md,md->m", c, c)),
+            np.int32(n_q),
+            np.int32(len(c)),
+            np.int32(d),
+            idx_buf,
+            dist_buf,
+            cl.LocalMemory(4 * _TILE * d),
+        )
         cl.enqueue_copy(self.queue, idx, idx_buf)
         cl.enqueue_copy(self.queue, dist, dist_buf)
         return idx.astype(np.int64), dist
@@ -115,7 +126,9 @@ def backend_nearest(backend):
     if device is None:
         if backend == "auto":
             return nearest_numpy, "numpy"
-        raise InputError("--backend opencl: no OpenCL device found; install a GPU driver or "
-                         "pocl-binary-distribution, or use --backend numpy")
+        raise InputError(
+            "--backend opencl: no OpenCL device found; install a GPU driver or "
+            "pocl-binary-distribution, or use --backend numpy"
+        )
     search = OpenCLNearest(device)
     return search, search.name

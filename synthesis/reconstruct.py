@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from acquisition.measurement import MeasurementWriter
-from acquisition.progress import progress_bar
+from btfcore.progress import progress_bar
 from synthesis.btf import CompressedBTF, from_log
 from synthesis.distributed import ordered_results
 
@@ -32,13 +32,26 @@ def reconstruct(btf, out, *, client=None, overwrite=False, progress=True):
     path = str(Path(btf.path).resolve())
     tiles = btf.tiles()
     items = [(path, v, t) for v in range(btf.n_views) for t in tiles]
-    writer = MeasurementWriter(out, btf.view_dirs, btf.light_dirs, (btf.height, btf.width),
-                               texel_pitch_mm=btf.texel_pitch_mm or 1.0, color_space=btf.color_space or "linear-rec709",
-                               provenance={"source": "btfdome reconstruct", "btf": path}, overwrite=overwrite)
+    writer = MeasurementWriter(
+        out,
+        btf.view_dirs,
+        btf.light_dirs,
+        (btf.height, btf.width),
+        texel_pitch_mm=btf.texel_pitch_mm or 1.0,
+        color_space=btf.color_space or "linear-rec709",
+        provenance={"source": "btfdome reconstruct", "btf": path},
+        overwrite=overwrite,
+    )
     with writer:
         blocks = ordered_results(reconstruct_block, items, client=client)
-        for (_, v, t), block in zip(items, progress_bar(blocks, total=len(items), desc="reconstruct", unit="block",
-                                                         enabled=progress)):
+        for (_, v, t), block in zip(
+            items, progress_bar(blocks, total=len(items), desc="reconstruct", unit="block", enabled=progress)
+        ):
             writer.write_block(v, t, block)
-    return {"out": str(out), "views": btf.n_views, "lights": btf.n_lights, "size": [btf.width, btf.height],
-            "executor": "distributed" if client is not None else "local threads"}
+    return {
+        "out": str(out),
+        "views": btf.n_views,
+        "lights": btf.n_lights,
+        "size": [btf.width, btf.height],
+        "executor": "distributed" if client is not None else "local threads",
+    }

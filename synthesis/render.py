@@ -9,9 +9,9 @@ from pathlib import Path
 
 import numpy as np
 
-from acquisition.dome import Sampling
-from acquisition.errors import InputError
-from acquisition.images import write_exr, write_png
+from btfcore.directions import Sampling
+from btfcore.errors import InputError
+from btfcore.images import write_exr, write_png
 
 __all__ = ["render_flat", "render_cylinder", "tonemap", "auto_exposure", "save_render", "srgb_encode", "LUMA"]
 

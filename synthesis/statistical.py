@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from acquisition.progress import progress_bar
+from btfcore.progress import progress_bar
 from synthesis.steerable import build, reconstruct
 
 __all__ = ["PSParams", "SampleStatistics", "impose_statistics", "statistics_distance"]
@@ -53,8 +53,7 @@ def _match(values, quantiles):
     """Histogram matching: the i-th smallest value becomes the target quantile at (i + 0.5) / n."""
     flat = values.ravel()
     out = np.empty(flat.size)
-    out[np.argsort(flat)] = np.interp((np.arange(flat.size) + 0.5) / flat.size, np.linspace(0, 1, QUANTILES),
-                                      quantiles)
+    out[np.argsort(flat)] = np.interp((np.arange(flat.size) + 0.5) / flat.size, np.linspace(0, 1, QUANTILES), quantiles)
     return out.reshape(values.shape)
 
 
@@ -70,7 +69,7 @@ def _autocorrelation(image, radius):
     ac = np.fft.fftshift(np.fft.ifft2(np.abs(np.fft.fft2(x)) ** 2).real) / x.size
     cy, cx = ac.shape[0] // 2, ac.shape[1] // 2
     r = min(radius, (ac.shape[0] - 1) // 2, (ac.shape[1] - 1) // 2)
-    return ac[cy - r:cy + r + 1, cx - r:cx + r + 1]
+    return ac[cy - r : cy + r + 1, cx - r : cx + r + 1]
 
 
 def _windowed_spectrum(ac, shape):
@@ -97,14 +96,21 @@ class SampleStatistics:
         for c in range(min(params.channels, sample.shape[2])):
             pyr = build(sample[..., c], self.n_scales, params.n_orient)
             bands = [[_quantiles(np.abs(b)) for b in scale] for scale in pyr.bands]
-            rho = [[float(np.corrcoef(np.abs(pyr.bands[s][k]).ravel(), _parent(pyr, s, k).ravel())[0, 1])
-                    for k in range(params.n_orient)] for s in range(self.n_scales - 1)]
-            self.channels.append({
-                "pixels": _quantiles(sample[..., c]),
-                "bands": bands,
-                "parent_correlation": rho,
-                "lowpass_ac": _autocorrelation(pyr.lowpass, params.autocorrelation_radius),
-            })
+            rho = [
+                [
+                    float(np.corrcoef(np.abs(pyr.bands[s][k]).ravel(), _parent(pyr, s, k).ravel())[0, 1])
+                    for k in range(params.n_orient)
+                ]
+                for s in range(self.n_scales - 1)
+            ]
+            self.channels.append(
+                {
+                    "pixels": _quantiles(sample[..., c]),
+                    "bands": bands,
+                    "parent_correlation": rho,
+                    "lowpass_ac": _autocorrelation(pyr.lowpass, params.autocorrelation_radius),
+                }
+            )
 
 
 def _impose_channel(image, st, n_scales, params):
@@ -136,8 +142,9 @@ def impose_statistics(image, stats, progress=True):
     n = len(stats.channels)
     for _ in progress_bar(range(stats.params.iterations), desc="statistical synthesis", enabled=progress, unit="it"):
         for c in range(n):
-            out[..., c] = _impose_channel(out[..., c].astype(np.float64), stats.channels[c], stats.n_scales,
-                                          stats.params)
+            out[..., c] = _impose_channel(
+                out[..., c].astype(np.float64), stats.channels[c], stats.n_scales, stats.params
+            )
     return out
 
 

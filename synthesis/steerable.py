@@ -63,12 +63,12 @@ def _crop(spectrum):
     h, w = spectrum.shape
     h2, w2 = (h + 1) // 2, (w + 1) // 2
     y0, x0 = h // 2 - h2 // 2, w // 2 - w2 // 2
-    return spectrum[y0:y0 + h2, x0:x0 + w2], (y0, x0)
+    return spectrum[y0 : y0 + h2, x0 : x0 + w2], (y0, x0)
 
 
 def _embed(small, shape, offset):
     big = np.zeros(shape, complex)
-    big[offset[0]:offset[0] + small.shape[0], offset[1]:offset[1] + small.shape[1]] = small
+    big[offset[0] : offset[0] + small.shape[0], offset[1] : offset[1] + small.shape[1]] = small
     return big
 
 

@@ -27,7 +27,7 @@ import cv2
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
-from acquisition.progress import progress_bar
+from btfcore.progress import progress_bar
 from synthesis.nearest import nearest_numpy
 
 __all__ = ["TOParams", "texture_optimization", "grid_positions", "schedule"]
@@ -87,7 +87,7 @@ class _Features:
         self.mean = pixels.mean(axis=0)
         cov = np.cov(pixels - self.mean, rowvar=False)
         vals, vecs = np.linalg.eigh(cov)
-        self.channels = vecs[:, np.argsort(vals)[::-1][:params.channel_dims]].astype(np.float32)
+        self.channels = vecs[:, np.argsort(vals)[::-1][: params.channel_dims]].astype(np.float32)
         reduced = self._reduce(sample)
         windows = sliding_window_view(reduced, (patch, patch), axis=(0, 1))
         n_y, n_x = windows.shape[:2]
@@ -106,8 +106,11 @@ class _Features:
         self.candidates = self._project(vectors)
 
     def _reduce(self, image):
-        return ((image.reshape(-1, image.shape[2]) - self.mean) @ self.channels).reshape(
-            image.shape[:2] + (self.channels.shape[1],)).astype(np.float32)
+        return (
+            ((image.reshape(-1, image.shape[2]) - self.mean) @ self.channels)
+            .reshape(image.shape[:2] + (self.channels.shape[1],))
+            .astype(np.float32)
+        )
 
     def _project(self, vectors):
         return (vectors - self.patch_mean.astype(np.float32)) @ self.basis
@@ -142,7 +145,7 @@ def _vote(sample, cy, cx, gy, gx, weights, shape, patch):
     for start in range(0, len(gy), VOTE_CHUNK):
         sl = slice(start, start + VOTE_CHUNK)
         src, dst, wc = src0[sl], dst0[sl], wts[sl]
-        b = buf[:len(src)]
+        b = buf[: len(src)]
         for dy in range(patch):
             for dx in range(patch):
                 np.take(flat, src + (dy * w + dx), axis=0, out=b)
@@ -163,8 +166,9 @@ def _select(sample, cy, cx, gy, gx, mean, wsum, target, valid, n_free, lambda_, 
         for dx in range(patch):
             rows, cols = gy + dy, gx + dx
             z = sample[cy + dy, cx + dx]
-            energy = (wsum[rows, cols] * np.sum((z - mean[rows, cols]) ** 2, axis=1)
-                      + np.sum(lam[rows, cols] * (z[:, n_free:] - target[rows, cols]) ** 2, axis=1))
+            energy = wsum[rows, cols] * np.sum((z - mean[rows, cols]) ** 2, axis=1) + np.sum(
+                lam[rows, cols] * (z[:, n_free:] - target[rows, cols]) ** 2, axis=1
+            )
             better = energy < best_energy[rows, cols]
             best_energy[rows[better], cols[better]] = energy[better]
             best[rows[better], cols[better]] = z[better]
@@ -174,10 +178,13 @@ def _select(sample, cy, cx, gy, gx, mean, wsum, target, valid, n_free, lambda_, 
 def schedule(params):
     """The passes [(level, iterations, patch, stride fraction)]: the levels with `patch`, then the
     full-resolution refinements (spacing patch/2: 1024x1024 within 4.5 times the 512x512 time)."""
-    refine = [(1, params.refine_first_iterations if i == 0 else 1, p, params.refine_stride_fraction)
-              for i, p in enumerate(params.refine_patches)]
-    return [(level, it, params.patch, params.stride_fraction)
-            for level, it in zip(params.levels, params.iterations)] + refine
+    refine = [
+        (1, params.refine_first_iterations if i == 0 else 1, p, params.refine_stride_fraction)
+        for i, p in enumerate(params.refine_patches)
+    ]
+    return [
+        (level, it, params.patch, params.stride_fraction) for level, it in zip(params.levels, params.iterations)
+    ] + refine
 
 
 def _apply_control(x, wsum, target, valid, n_free, lambda_):
@@ -186,8 +193,9 @@ def _apply_control(x, wsum, target, valid, n_free, lambda_):
     x[..., n_free:] = (wsum[..., None] * x[..., n_free:] + lam * target) / (wsum[..., None] + lam)
 
 
-def texture_optimization(sample, target, valid, sample_at, n_free, params=TOParams(), nearest=nearest_numpy,
-                         progress=True):
+def texture_optimization(
+    sample, target, valid, sample_at, n_free, params=TOParams(), nearest=nearest_numpy, progress=True
+):
     """Synthesize X (H, W, C) from `sample` (h, w, C) with targets (H, W, C - n_free) where `valid`.
 
     `sample_at` (x, y): where the sample lies in the output. Returns X and
@@ -211,8 +219,9 @@ def texture_optimization(sample, target, valid, sample_at, n_free, params=TOPara
         patch = max(2, min(level_patch, s_shape[0] // 2, s_shape[1] // 2, shape[0], shape[1]))
         stride = max(1, round(patch * stride_fraction))
         feats = _Features(S, patch, params, rng)
-        gy, gx = np.meshgrid(grid_positions(shape[0], patch, stride), grid_positions(shape[1], patch, stride),
-                             indexing="ij")
+        gy, gx = np.meshgrid(
+            grid_positions(shape[0], patch, stride), grid_positions(shape[1], patch, stride), indexing="ij"
+        )
         gy, gx = gy.ravel(), gx.ravel()
         if X is None:
             pick = rng.integers(0, len(feats.cand_y), len(gy))
@@ -221,19 +230,21 @@ def texture_optimization(sample, target, valid, sample_at, n_free, params=TOPara
             X = _resize(X, shape)
             wsum = np.ones(shape, np.float32)
         _apply_control(X, wsum, T, V, n_free, params.lambda_)
-        X[sy:sy + s_shape[0], sx:sx + s_shape[1]] = S
+        X[sy : sy + s_shape[0], sx : sx + s_shape[1]] = S
         changes = []
-        for it in progress_bar(range(iterations), desc=f"TO level 1/{level}, {patch}x{patch}", enabled=progress,
-                               unit="it"):
+        for it in progress_bar(
+            range(iterations), desc=f"TO level 1/{level}, {patch}x{patch}", enabled=progress, unit="it"
+        ):
             idx, dist = nearest(feats.queries(X, gy, gx), feats.candidates)
             weights = (dist + 1e-6) ** ((params.robust_r - 2.0) / 2.0)
             weights /= weights.mean()
             X_new, wsum = _vote(S, feats.cand_y[idx], feats.cand_x[idx], gy, gx, weights, shape, patch)
             if params.discrete_final and n_pass == len(passes) - 1 and it == iterations - 1:
-                X_new = _select(S, feats.cand_y[idx], feats.cand_x[idx], gy, gx, X_new, wsum, T, V, n_free,
-                                params.lambda_, patch)
+                X_new = _select(
+                    S, feats.cand_y[idx], feats.cand_x[idx], gy, gx, X_new, wsum, T, V, n_free, params.lambda_, patch
+                )
             _apply_control(X_new, wsum, T, V, n_free, params.lambda_)
-            X_new[sy:sy + s_shape[0], sx:sx + s_shape[1]] = S
+            X_new[sy : sy + s_shape[0], sx : sx + s_shape[1]] = S
             changes.append(float(np.abs(X_new - X).mean() / max(np.abs(X).mean(), 1e-12)))
             X = X_new
         history.append(changes)

@@ -34,11 +34,11 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from acquisition import __version__
-from acquisition.errors import DataError, FormatError, InputError
 from acquisition.measurement import Region, tiles
-from acquisition.progress import progress_bar
-from acquisition.storage import atomic_output
+from btfcore import __version__
+from btfcore.errors import DataError, FormatError, InputError
+from btfcore.progress import progress_bar
+from btfcore.storage import atomic_output
 from synthesis.btf import UBO_SIGNATURE, BTFWriter
 from synthesis.compress import compress
 
@@ -89,8 +89,9 @@ class _Reader:
         # Checked before reading, so that a damaged length field cannot ask for gigabytes.
         data = self.f.read(n) if self.f.tell() + n <= self.size else b""
         if len(data) != n:
-            raise FormatError(f"{self.path}: file is truncated (ends inside the {what}); "
-                              "the download or copy is incomplete")
+            raise FormatError(
+                f"{self.path}: file is truncated (ends inside the {what}); the download or copy is incomplete"
+            )
         return data
 
     def unpack(self, fmt, what):
@@ -174,8 +175,12 @@ class _RadianceView:
 
     def __getitem__(self, key):
         view, light, rows, cols = key
-        region = Region(cols.start or 0, rows.start or 0, (cols.stop or self.shape[3]) - (cols.start or 0),
-                        (rows.stop or self.shape[2]) - (rows.start or 0))
+        region = Region(
+            cols.start or 0,
+            rows.start or 0,
+            (cols.stop or self.shape[3]) - (cols.start or 0),
+            (rows.stop or self.shape[2]) - (rows.start or 0),
+        )
         return self.source.decode(np.array([view * self.source.n_lights + light]), region)[0]
 
 
@@ -200,8 +205,10 @@ class UBO2014File:
             self._read_header(r)
             self.channels = [self._read_channel(r, c, size) for c in range(3)]
         if self.channels[-1].end != size:
-            raise FormatError(f"{self.path}: {size - self.channels[-1].end} unexpected bytes after the last "
-                              "channel; not a DFMF file this reader understands")
+            raise FormatError(
+                f"{self.path}: {size - self.channels[-1].end} unexpected bytes after the last "
+                "channel; not a DFMF file this reader understands"
+            )
         self.radiance = _RadianceView(self)
 
     def _read_channel(self, r, c, size):
@@ -212,15 +219,19 @@ class UBO2014File:
         k, rows, cols = r.unpack("3I", f"channel {c} header")
         n = self.n_views * self.n_lights
         if rows != n or cols != self.height * self.width:
-            raise FormatError(f"{self.path}: channel {c} is a {rows} x {cols} matrix; expected "
-                              f"{n} x {self.height * self.width} (views x lights, texels)")
+            raise FormatError(
+                f"{self.path}: channel {c} is a {rows} x {cols} matrix; expected "
+                f"{n} x {self.height * self.width} (views x lights, texels)"
+            )
         if k == 0:
             raise FormatError(f"{self.path}: channel {c} has no components")
         start = r.f.tell()
         end = start + (k + (rows + cols) * k) * scalar
         if end > size:
-            raise FormatError(f"{self.path}: file is truncated: channel {c} needs {end} bytes, "
-                              f"the file has {size}; the download or copy is incomplete")
+            raise FormatError(
+                f"{self.path}: file is truncated: channel {c} needs {end} bytes, "
+                f"the file has {size}; the download or copy is incomplete"
+            )
         r.f.seek(end)
         return _Channel(self.path, _SCALARS[scalar], k, rows, cols, start)
 
@@ -228,8 +239,10 @@ class UBO2014File:
         head = r.f.read(len(SIGNATURE))
         if head != SIGNATURE:
             if head[:1] == b"!" and head[1:5] in (b"FMF1", b"FMF0", b"BDIF", b"PVF0", b"DFMF"):
-                raise FormatError(f"{self.path} is a Bonn BTF of another kind (signature "
-                                  f"{head.decode('latin-1')!r}); only {SIGNATURE.decode()} (DFMF) is supported")
+                raise FormatError(
+                    f"{self.path} is a Bonn BTF of another kind (signature "
+                    f"{head.decode('latin-1')!r}); only {SIGNATURE.decode()} (DFMF) is supported"
+                )
             raise FormatError(f"{self.path} is not a UBO2014 DFMF file (no {SIGNATURE.decode()} signature)")
 
     def _read_header(self, r):
@@ -237,7 +250,8 @@ class UBO2014File:
         meta = r.unpack(_META.format[1:], "meta-data header")
         header_size, version = meta[0], meta[1]
         self.measurement_setup, self.image_sensor, self.light_source = (
-            s.split(b"\0", 1)[0].decode("latin-1") for s in meta[2:5])
+            s.split(b"\0", 1)[0].decode("latin-1") for s in meta[2:5]
+        )
         self.ppmm, self.rgb_scale = meta[5], tuple(meta[6:9])
         self.cosine_flag = bool(r.unpack("I", "meta-data header")) if version > 1 else False
         self.xml = r.take(r.unpack("I", "meta-data header"), "XML string") if version > 2 else b""
@@ -249,8 +263,10 @@ class UBO2014File:
             names = [r.take(r.unpack("I", "channel names"), "channel names").decode("latin-1") for _ in range(3)]
         self.channel_names = names
         if r.f.tell() - start != header_size:
-            raise FormatError(f"{self.path}: the meta-data header says {header_size} bytes but holds "
-                              f"{r.f.tell() - start}; the file is damaged or of an unknown version")
+            raise FormatError(
+                f"{self.path}: the meta-data header says {header_size} bytes but holds "
+                f"{r.f.tell() - start}; the file is damaged or of an unknown version"
+            )
         n_views = r.unpack("I", "direction list")
         if n_views == 0:
             raise FormatError(f"{self.path} has no views")
@@ -262,8 +278,10 @@ class UBO2014File:
             if lights is None:
                 lights = angles
             elif angles.shape != lights.shape or not np.allclose(angles, lights, atol=1e-6):
-                raise FormatError(f"{self.path}: view {v} has a different light list from view 0; "
-                                  "btfdome needs the same lights for every view")
+                raise FormatError(
+                    f"{self.path}: view {v} has a different light list from view 0; "
+                    "btfdome needs the same lights for every view"
+                )
         if len(lights) == 0:
             raise FormatError(f"{self.path} has no lights")
         self.view_dirs, self.light_dirs = _directions(views), _directions(lights)
@@ -288,9 +306,15 @@ class UBO2014File:
 
     @property
     def provenance(self):
-        return {"format": "ubo2014-dfmf", "file": str(self.path), "color_model": self.color_model,
-                "components": [ch.k for ch in self.channels], "scalar_bytes": [ch.dtype.itemsize for ch in self.channels],
-                "measurement_setup": self.measurement_setup, "rgb_scale_factor": list(self.rgb_scale)}
+        return {
+            "format": "ubo2014-dfmf",
+            "file": str(self.path),
+            "color_model": self.color_model,
+            "components": [ch.k for ch in self.channels],
+            "scalar_bytes": [ch.dtype.itemsize for ch in self.channels],
+            "measurement_setup": self.measurement_setup,
+            "rgb_scale_factor": list(self.rgb_scale),
+        }
 
     def tiles(self, region=None, tile=None):
         region = region or Region.full(self.height, self.width)
@@ -333,8 +357,11 @@ class UBO2014File:
         if any(ch.k != first.k or ch.dtype != first.dtype for ch in self.channels[1:]):
             return False
         band = max(1, _BAND_VALUES // first.k)
-        return all(np.array_equal(first.SxV[i:i + band], ch.SxV[i:i + band])
-                   for ch in self.channels[1:] for i in range(0, len(first.SxV), band))
+        return all(
+            np.array_equal(first.SxV[i : i + band], ch.SxV[i : i + band])
+            for ch in self.channels[1:]
+            for i in range(0, len(first.SxV), band)
+        )
 
 
 def import_ubo2014(path, out, *, components=None, compress_options=None, overwrite=False, progress=True):
@@ -347,12 +374,19 @@ def import_ubo2014(path, out, *, components=None, compress_options=None, overwri
     mode ("exact" or "refit"), components, eps, color_model, views, lights, size.
     """
     src = UBO2014File(path)
-    info = {"color_model": src.color_model, "color_model_name": COLOR_MODELS[src.color_model],
-            "views": src.n_views, "lights": src.n_lights, "size": [src.width, src.height]}
+    info = {
+        "color_model": src.color_model,
+        "color_model_name": COLOR_MODELS[src.color_model],
+        "views": src.n_views,
+        "lights": src.n_lights,
+        "size": [src.width, src.height],
+    }
     if src.is_exact_log():
         if components is not None:
-            raise InputError("--components applies only to files that need a re-fit; this log-RGB file "
-                             "is imported exactly with its own components")
+            raise InputError(
+                "--components applies only to files that need a re-fit; this log-RGB file "
+                "is imported exactly with its own components"
+            )
         k = _import_exact(src, out, overwrite, progress)
         return {"mode": "exact", "components": k, "eps": src.eps, **info}
     k = components or max(ch.k for ch in src.channels)
@@ -370,17 +404,30 @@ def _import_exact(src, out, overwrite, progress):
     for c, ch in enumerate(src.channels):
         block = slice(0, ks[0]) if shared else slice(offsets[c], offsets[c + 1])
         U[:, c, block] = ch.U
-    provenance = {"stage": "import", "source_provenance": src.provenance, "mode": "exact",
-                  "shared_basis": shared, "btfdome_version": __version__}
-    with BTFWriter(out, U.reshape(nv, nl, 3, -1), (src.height, src.width), src.view_dirs, src.light_dirs, src.eps,
-                   texel_pitch_mm=src.texel_pitch_mm, color_space=src.color_space, provenance=provenance,
-                   overwrite=overwrite) as writer:
+    provenance = {
+        "stage": "import",
+        "source_provenance": src.provenance,
+        "mode": "exact",
+        "shared_basis": shared,
+        "btfdome_version": __version__,
+    }
+    with BTFWriter(
+        out,
+        U.reshape(nv, nl, 3, -1),
+        (src.height, src.width),
+        src.view_dirs,
+        src.light_dirs,
+        src.eps,
+        texel_pitch_mm=src.texel_pitch_mm,
+        color_space=src.color_space,
+        provenance=provenance,
+        overwrite=overwrite,
+    ) as writer:
         parts = range(1) if shared else range(3)
-        for t in progress_bar(src.tiles(tile=writer.SV.chunks[1:]), desc="import: SV", enabled=progress,
-                              unit="tile"):
+        for t in progress_bar(src.tiles(tile=writer.SV.chunks[1:]), desc="import: SV", enabled=progress, unit="tile"):
             rows, cols = t.slices
             for c in parts:
-                writer.SV[offsets[c]:offsets[c + 1], rows, cols] = src.sxv(c, t).reshape(-1, t.h, t.w)
+                writer.SV[offsets[c] : offsets[c + 1], rows, cols] = src.sxv(c, t).reshape(-1, t.h, t.w)
     return int(offsets[-1])
 
 
@@ -391,8 +438,10 @@ def _meta_header(btf, xml, names):
     pitch = btf.texel_pitch_mm
     ppmm = 1.0 / pitch if pitch else 0.0
     fixed_size = _META.size + len(tail)
-    return _META.pack(fixed_size, _HEADER_VERSION, b"btfdome " + __version__.encode(), b"", b"", ppmm,
-                      1.0, 1.0, 1.0) + tail
+    return (
+        _META.pack(fixed_size, _HEADER_VERSION, b"btfdome " + __version__.encode(), b"", b"", ppmm, 1.0, 1.0, 1.0)
+        + tail
+    )
 
 
 def export_ubo2014(btf, out, *, dtype="half", overwrite=False, progress=True):
@@ -409,8 +458,9 @@ def export_ubo2014(btf, out, *, dtype="half", overwrite=False, progress=True):
     np_dtype = _SCALARS[scalar]
     nv, nl, _, k = btf.U.shape
     H, W = btf.height, btf.width
-    xml = (f'<btfdome version={quoteattr(__version__)} eps="{btf.eps!r}" '
-           f'color_space={quoteattr(btf.color_space or "")}/>').encode()
+    xml = (
+        f'<btfdome version={quoteattr(__version__)} eps="{btf.eps!r}" color_space={quoteattr(btf.color_space or "")}/>'
+    ).encode()
     header = bytearray(SIGNATURE)
     header += _meta_header(btf, xml, [b"R", b"G", b"B"])
     header += struct.pack("<I", nv)
@@ -430,9 +480,10 @@ def export_ubo2014(btf, out, *, dtype="half", overwrite=False, progress=True):
             s_positions.append(f.tell())
             f.write(np.zeros(k, np_dtype).tobytes())
             f.write(_cast(btf.U[:, :, c, :].reshape(nv * nl, k), np_dtype, "U").tobytes())
-            for y0 in progress_bar(range(0, H, band_rows), desc=f"export: channel {'RGB'[c]}", enabled=progress,
-                                   unit="band"):
-                band = np.asarray(btf.SV[:, y0:y0 + band_rows, :], np.float32).reshape(k, -1).T
+            for y0 in progress_bar(
+                range(0, H, band_rows), desc=f"export: channel {'RGB'[c]}", enabled=progress, unit="band"
+            ):
+                band = np.asarray(btf.SV[:, y0 : y0 + band_rows, :], np.float32).reshape(k, -1).T
                 if c == 0:
                     sq_norms += (band.astype(np.float64) ** 2).sum(axis=0)
                     max_abs = max(max_abs, float(np.abs(band).max()))
@@ -441,15 +492,16 @@ def export_ubo2014(btf, out, *, dtype="half", overwrite=False, progress=True):
             f.seek(pos)
             f.write(np.sqrt(sq_norms).astype(np_dtype).tobytes())
         size = f.seek(0, 2)
-    return {"bytes": size, "components": k, "dtype": dtype, "eps": btf.eps, "color_model": LOG_RGB,
-            "max_abs": max_abs}
+    return {"bytes": size, "components": k, "dtype": dtype, "eps": btf.eps, "color_model": LOG_RGB, "max_abs": max_abs}
 
 
 def _cast(values, dtype, what):
     """values as `dtype`, raising DataError instead of overflowing half floats to infinity."""
     if dtype.itemsize == 2 and values.size and float(np.abs(values).max()) > _HALF_MAX:
-        raise DataError(f"{what} has values up to {float(np.abs(values).max()):.4g}, beyond half floats "
-                        f"({_HALF_MAX:g}); export with --dtype single")
+        raise DataError(
+            f"{what} has values up to {float(np.abs(values).max()):.4g}, beyond half floats "
+            f"({_HALF_MAX:g}); export with --dtype single"
+        )
     if not math.isfinite(float(np.abs(values).max(initial=0.0))):
         raise DataError(f"{what} contains NaN or infinite values; the compressed BTF is damaged")
     return np.ascontiguousarray(values, dtype)

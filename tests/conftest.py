@@ -5,8 +5,8 @@ import zlib
 import numpy as np
 import pytest
 
-from acquisition.dome import sampling
 from acquisition.measurement import Measurement
+from btfcore.directions import sampling
 from simulators.materials import render_measurement
 
 #: A small material that still has more texels and rows than k = 64 components.

@@ -1,4 +1,4 @@
-from acquisition.errors import InputError
+from btfcore.errors import InputError
 from calibration.calibfile import load_calibration
 from pipeline.commands.common import add_output, size_type
 from reprojection.assemble import SampleLayout, assemble_session
@@ -27,9 +27,12 @@ def add_arguments(p):
     p.add_argument("--pitch-mm", type=float, required=True, help="texel size in mm")
     p.add_argument("--squares", type=size_type, required=True, metavar="CxR", help="board squares (columns x rows)")
     p.add_argument("--square-mm", type=float, required=True, help="board square size in mm")
-    p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="dask.distributed scheduler: decode and rectify one image per task on its workers, which "
-                        "must see the session folders at the same paths (default: local threads)")
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="dask.distributed scheduler: decode and rectify one image per task on its workers, which "
+        "must see the session folders at the same paths (default: local threads)",
+    )
     add_output(p, "measurement store to write (zarr folder)")
 
 
@@ -42,14 +45,18 @@ def run(args):
     board_mm = (squares_cols * args.square_mm, squares_rows * args.square_mm)
     layout = SampleLayout(TexelGrid(rows, cols, args.pitch_mm), board_mm)
     if cols * args.pitch_mm > board_mm[0] or rows * args.pitch_mm > board_mm[1]:
-        raise InputError(f"a sample of {cols * args.pitch_mm:g} x {rows * args.pitch_mm:g} mm does not fit on a board "
-                         f"of {board_mm[0]:g} x {board_mm[1]:g} mm; check --texels, --pitch-mm and the board")
+        raise InputError(
+            f"a sample of {cols * args.pitch_mm:g} x {rows * args.pitch_mm:g} mm does not fit on a board "
+            f"of {board_mm[0]:g} x {board_mm[1]:g} mm; check --texels, --pitch-mm and the board"
+        )
     kwargs = dict(flat_session_dir=args.flat_session, flat_radiance=args.flat_radiance, overwrite=args.overwrite)
     if args.scheduler:
         with connect(args.scheduler) as client:
             result = assemble_session(args.session, calibration, layout, args.out, client=client, **kwargs)
     else:
         result = assemble_session(args.session, calibration, layout, args.out, **kwargs)
-    summary = (f"wrote {args.out}: {result['views']} views x {result['lights']} lights, {cols}x{rows} texels of "
-               f"{args.pitch_mm:g} mm; {result['invalid_texels']} texels saturated or outside a photo")
+    summary = (
+        f"wrote {args.out}: {result['views']} views x {result['lights']} lights, {cols}x{rows} texels of "
+        f"{args.pitch_mm:g} mm; {result['invalid_texels']} texels saturated or outside a photo"
+    )
     return result, summary

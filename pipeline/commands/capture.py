@@ -1,15 +1,16 @@
 from acquisition.cameras import DEFAULT_FILE_TIMEOUT_S, HotFolderCamera, camera_folder
 from acquisition.capture import DEFAULT_MAX_ATTEMPTS, run_plan
 from acquisition.controller import DEFAULT_RETRIES, DEFAULT_TIMEOUT_S, DomeController
-from acquisition.errors import InputError
 from acquisition.plan import DEFAULT_EXPOSURE_US, PLAN_KINDS, constraint_plan, flatfield_plan, measurement_plan
 from acquisition.session import CaptureSession
+from btfcore.errors import InputError
 from pipeline.commands.common import direction_type, positive_int, view_light_type
 
 HELP = "run a capture plan on the dome into a crash-safe, resumable session folder"
 EXAMPLES = """examples:
   btfdome capture --port /dev/ttyUSB0 --drop-dir /data/tether --plan measurement --sampling dome1 --session wood-s1
-  btfdome capture --port /dev/ttyUSB0 --drop-dir /data/tether --plan measurement --sampling dome1 --session wood-s1 --resume
+  btfdome capture --port /dev/ttyUSB0 --drop-dir /data/tether --plan measurement --sampling dome1 \\
+      --session wood-s1 --resume
   btfdome capture --port /tmp/dome --drop-dir drop --plan constraints --pairs 0,0/0,0 30,90/60,180 --session c1
   btfdome capture --port /tmp/dome --drop-dir drop --plan constraints --mean-view 0,0 --brackets 3 --session mean1
   btfdome capture --port /dev/ttyUSB0 --drop-dir /data/tether --plan flatfield --sampling dome1 --session flat1
@@ -26,26 +27,61 @@ def add_arguments(p):
     p.add_argument("--port", required=True, help="serial port URL: /dev/ttyUSB0, a pseudo-terminal, rfc2217://...")
     p.add_argument("--drop-dir", required=True, help="hot folder root where the cameras' files arrive")
     p.add_argument("--plan", required=True, choices=PLAN_KINDS, help="what to capture")
-    p.add_argument("--sampling", default="dome1", help="measurement and flatfield plans: named sampling of "
-                   "views and lights (default dome1)")
-    p.add_argument("--pairs", nargs="+", type=view_light_type, default=[], metavar="VIEW/LIGHT",
-                   help="constraint plan: view/light pairs, each THETA,PHI/THETA,PHI")
-    p.add_argument("--mean-view", type=direction_type, action="append", default=[], metavar="THETA,PHI",
-                   help="constraint plan: every light at this view (for a mean-colour image); repeatable")
+    p.add_argument(
+        "--sampling",
+        default="dome1",
+        help="measurement and flatfield plans: named sampling of views and lights (default dome1)",
+    )
+    p.add_argument(
+        "--pairs",
+        nargs="+",
+        type=view_light_type,
+        default=[],
+        metavar="VIEW/LIGHT",
+        help="constraint plan: view/light pairs, each THETA,PHI/THETA,PHI",
+    )
+    p.add_argument(
+        "--mean-view",
+        type=direction_type,
+        action="append",
+        default=[],
+        metavar="THETA,PHI",
+        help="constraint plan: every light at this view (for a mean-colour image); repeatable",
+    )
     p.add_argument("--brackets", type=positive_int, default=1, help="exposures per shot, 2 stops apart (default 1)")
-    p.add_argument("--exposure-us", type=positive_int, default=DEFAULT_EXPOSURE_US,
-                   help=f"middle exposure in microseconds (default {DEFAULT_EXPOSURE_US})")
+    p.add_argument(
+        "--exposure-us",
+        type=positive_int,
+        default=DEFAULT_EXPOSURE_US,
+        help=f"middle exposure in microseconds (default {DEFAULT_EXPOSURE_US})",
+    )
     p.add_argument("--session", required=True, help="session folder to create (or continue with --resume)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted session of the same plan")
-    p.add_argument("--file-timeout", type=float, default=DEFAULT_FILE_TIMEOUT_S,
-                   help=f"seconds a camera may take to deliver a file (default {DEFAULT_FILE_TIMEOUT_S:g})")
-    p.add_argument("--command-timeout", type=float, default=DEFAULT_TIMEOUT_S,
-                   help=f"seconds to wait for a reply to a command (default {DEFAULT_TIMEOUT_S:g})")
-    p.add_argument("--retries", type=int, default=DEFAULT_RETRIES,
-                   help=f"retries of an unanswered command (default {DEFAULT_RETRIES})")
-    p.add_argument("--max-attempts", type=positive_int, default=DEFAULT_MAX_ATTEMPTS,
-                   help="passes over the plan, each shooting what is still missing, before giving up "
-                        f"(default {DEFAULT_MAX_ATTEMPTS})")
+    p.add_argument(
+        "--file-timeout",
+        type=float,
+        default=DEFAULT_FILE_TIMEOUT_S,
+        help=f"seconds a camera may take to deliver a file (default {DEFAULT_FILE_TIMEOUT_S:g})",
+    )
+    p.add_argument(
+        "--command-timeout",
+        type=float,
+        default=DEFAULT_TIMEOUT_S,
+        help=f"seconds to wait for a reply to a command (default {DEFAULT_TIMEOUT_S:g})",
+    )
+    p.add_argument(
+        "--retries",
+        type=int,
+        default=DEFAULT_RETRIES,
+        help=f"retries of an unanswered command (default {DEFAULT_RETRIES})",
+    )
+    p.add_argument(
+        "--max-attempts",
+        type=positive_int,
+        default=DEFAULT_MAX_ATTEMPTS,
+        help="passes over the plan, each shooting what is still missing, before giving up "
+        f"(default {DEFAULT_MAX_ATTEMPTS})",
+    )
 
 
 def _plan(args, info):
@@ -75,14 +111,25 @@ def run(args):
             session = CaptureSession.create(args.session, plan, controller.info.as_dict())
         with session:
             cameras = {i: HotFolderCamera(i, camera_folder(args.drop_dir, i)) for i in sorted(set(plan.cameras))}
-            report = run_plan(controller, session, cameras, file_timeout_s=args.file_timeout,
-                              max_attempts=args.max_attempts)
+            report = run_plan(
+                controller, session, cameras, file_timeout_s=args.file_timeout, max_attempts=args.max_attempts
+            )
         stats = controller.stats
-    result = {"session": args.session, "plan": plan.kind, "plan_id": plan.plan_id, "complete": True,
-              **report.as_dict(), "retries": stats["retries"], "garbled_frames": stats["garbled"],
-              "commands": stats["commands"], "device_resets_seen": stats["resets"]}
-    summary = (f"{args.session}: {plan.describe()}\n"
-               f"  {report.shots} shots taken now, {report.skipped} already done; {report.reshoots} reshoots, "
-               f"{stats['retries']} command retries, {report.resets} device resets, "
-               f"{report.rejected_files} files set aside in rejected/; {report.seconds:.1f} s")
+    result = {
+        "session": args.session,
+        "plan": plan.kind,
+        "plan_id": plan.plan_id,
+        "complete": True,
+        **report.as_dict(),
+        "retries": stats["retries"],
+        "garbled_frames": stats["garbled"],
+        "commands": stats["commands"],
+        "device_resets_seen": stats["resets"],
+    }
+    summary = (
+        f"{args.session}: {plan.describe()}\n"
+        f"  {report.shots} shots taken now, {report.skipped} already done; {report.reshoots} reshoots, "
+        f"{stats['retries']} command retries, {report.resets} device resets, "
+        f"{report.rejected_files} files set aside in rejected/; {report.seconds:.1f} s"
+    )
     return result, summary

@@ -2,12 +2,19 @@
 
 import argparse
 
-from acquisition.dome import parse_theta_phi
-from acquisition.errors import InputError
 from acquisition.measurement import Region
+from btfcore.directions import parse_theta_phi
+from btfcore.errors import InputError
 
-__all__ = ["size_type", "region_type", "position_type", "direction_type", "view_light_type", "positive_int",
-           "add_output"]
+__all__ = [
+    "size_type",
+    "region_type",
+    "position_type",
+    "direction_type",
+    "view_light_type",
+    "positive_int",
+    "add_output",
+]
 
 
 def size_type(text):

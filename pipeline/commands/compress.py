@@ -17,24 +17,37 @@ def add_arguments(p):
     p.add_argument("measurement", help="measurement store (zarr folder)")
     p.add_argument("--components", type=positive_int, default=64, help="number of SVD components k (default 64)")
     p.add_argument("--region", type=region_type, help="compress only texels x,y,w,h")
-    p.add_argument("--method", choices=METHODS, default="auto",
-                   help="exact (in memory) or randomized (streaming); auto picks by size")
+    p.add_argument(
+        "--method",
+        choices=METHODS,
+        default="auto",
+        help="exact (in memory) or randomized (streaming); auto picks by size",
+    )
     p.add_argument("--eps", type=float, help="eps of log(value + eps) (default: 1e-3 x mean radiance)")
     p.add_argument("--seed", type=seed, default=0, help="seed of the randomized SVD (default 0)")
-    p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="dask.distributed scheduler to run on (default: local threads)")
+    p.add_argument(
+        "--scheduler", metavar="ADDRESS", help="dask.distributed scheduler to run on (default: local threads)"
+    )
     add_output(p, "compressed BTF store to write (zarr folder)")
 
 
 def run(args):
     m = Measurement(args.measurement)
-    options = dict(components=args.components, region=args.region, method=args.method, eps=args.eps,
-                   seed=args.seed, overwrite=args.overwrite)
+    options = dict(
+        components=args.components,
+        region=args.region,
+        method=args.method,
+        eps=args.eps,
+        seed=args.seed,
+        overwrite=args.overwrite,
+    )
     if args.scheduler:
         with connect(args.scheduler) as client:
             stats = compress(m, args.out, client=client, **options)
     else:
         stats = compress(m, args.out, **options)
     result = {"out": args.out, **stats}
-    return result, (f"wrote {args.out}: k = {stats['components']} ({stats['method']}, {stats['passes']} passes, "
-                    f"{stats['seconds']:.1f} s), eps = {stats['eps']:.3g}")
+    return result, (
+        f"wrote {args.out}: k = {stats['components']} ({stats['method']}, {stats['passes']} passes, "
+        f"{stats['seconds']:.1f} s), eps = {stats['eps']:.3g}"
+    )

@@ -24,5 +24,7 @@ def run(args):
     write_constraint_set(args.out, cset, overwrite=args.overwrite)
     described = [c.describe() for c in cset.constraints]
     h, w = cset.size
-    return ({"out": args.out, "kind": args.kind, "size": [w, h], "constraints": described},
-            f"wrote {args.out}: {len(described)} constraint(s) on {w}x{h} texels: " + "; ".join(described))
+    return (
+        {"out": args.out, "kind": args.kind, "size": [w, h], "constraints": described},
+        f"wrote {args.out}: {len(described)} constraint(s) on {w}x{h} texels: " + "; ".join(described),
+    )

@@ -20,8 +20,12 @@ paper (256x256 from 128x128, 2 brackets, as the paper's Fig. 3c; the default, ab
 def add_arguments(p):
     p.add_argument("--out", required=True, help="folder for the demo (created; resumed if it holds a demo)")
     p.add_argument("--family", choices=list(FAMILIES), default="wood", help="material family (default wood)")
-    p.add_argument("--size", choices=list(DEMO_SIZES), default=DEFAULT_DEMO_SIZE,
-                   help=f"{', '.join(DEMO_SIZES)} (default {DEFAULT_DEMO_SIZE})")
+    p.add_argument(
+        "--size",
+        choices=list(DEMO_SIZES),
+        default=DEFAULT_DEMO_SIZE,
+        help=f"{', '.join(DEMO_SIZES)} (default {DEFAULT_DEMO_SIZE})",
+    )
     p.add_argument("--seed", type=seed, default=1, help="seed of the material and the photos (default 1)")
     p.add_argument("--force", metavar="STAGE", help="redo this stage of the run and every stage after it")
 
@@ -30,7 +34,9 @@ def run(args):
     s = run_demo(args.out, args.family, args.size, args.seed, force=args.force)
     e = s["errors"]
     lines = [f"demo: {s['family']}, {s['size']}: ABRDF RMSE against the truth (E_ref {s['E_ref']:.5f})"]
-    lines += [f"  {m:10s} {e[m]['abrdf_rmse']:.5f} ({e[m]['abrdf_rmse'] / s['E_ref']:.2f} x E_ref), blur "
-              f"{e[m]['blur']:.3f}" for m in e]
+    lines += [
+        f"  {m:10s} {e[m]['abrdf_rmse']:.5f} ({e[m]['abrdf_rmse'] / s['E_ref']:.2f} x E_ref), blur {e[m]['blur']:.3f}"
+        for m in e
+    ]
     lines.append(f"report: {s['report']}")
     return s, "\n".join(lines)

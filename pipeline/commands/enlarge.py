@@ -4,8 +4,18 @@ import sys
 from pipeline.commands.common import add_output, position_type, positive_int, seed, size_type
 from synthesis.btf import CompressedBTF
 from synthesis.constraints import read_constraint_set
-from synthesis.enlarge import (BACKENDS, DEFAULT_ALPHA, DEFAULT_BETA, DEFAULT_BLEND_NOISE, DEFAULT_MAX_ROUNDS,
-                               DEFAULT_REFINE_PATCHES, DEFAULT_TOLERANCE, FINAL_VOTES, STAGES, enlarge)
+from synthesis.enlarge import (
+    BACKENDS,
+    DEFAULT_ALPHA,
+    DEFAULT_BETA,
+    DEFAULT_BLEND_NOISE,
+    DEFAULT_MAX_ROUNDS,
+    DEFAULT_REFINE_PATCHES,
+    DEFAULT_TOLERANCE,
+    FINAL_VOTES,
+    STAGES,
+    enlarge,
+)
 
 HELP = "synthesize the BTF of the whole sample from a compressed sample and a constraint set"
 EXAMPLES = """examples:
@@ -20,36 +30,71 @@ def add_arguments(p):
     p.add_argument("constraints", help="constraint-set folder on the output's texel grid")
     p.add_argument("--size", required=True, type=size_type, help="output WIDTHxHEIGHT in texels")
     p.add_argument("--sample-at", required=True, type=position_type, help="X,Y of the sample in the output")
-    p.add_argument("--stages", choices=STAGES, default="full",
-                   help="to (Texture Optimization), to+ps (then Statistical Synthesis once) or full (default: "
-                        "then rounds of Statistical Synthesis and constrained blend)")
+    p.add_argument(
+        "--stages",
+        choices=STAGES,
+        default="full",
+        help="to (Texture Optimization), to+ps (then Statistical Synthesis once) or full (default: "
+        "then rounds of Statistical Synthesis and constrained blend)",
+    )
     p.add_argument("--backend", choices=BACKENDS, default="auto", help="compute backend (default auto)")
     p.add_argument("--lambda", dest="lambda_", type=float, default=20000.0, help="control weight (default 20000)")
     p.add_argument("--patch", type=positive_int, default=8, help="neighbourhood size in texels (default 8)")
-    p.add_argument("--refine-patches", type=_patch_list, default=DEFAULT_REFINE_PATCHES,
-                   help="after the levels, passes at full resolution with these smaller neighbourhoods "
-                        f"(default {','.join(map(str, DEFAULT_REFINE_PATCHES))}; 'none': the paper's 8x8 only)")
+    p.add_argument(
+        "--refine-patches",
+        type=_patch_list,
+        default=DEFAULT_REFINE_PATCHES,
+        help="after the levels, passes at full resolution with these smaller neighbourhoods "
+        f"(default {','.join(map(str, DEFAULT_REFINE_PATCHES))}; 'none': the paper's 8x8 only)",
+    )
     p.add_argument("--seed", type=seed, default=0, help="random seed (default 0)")
-    p.add_argument("--final-vote", choices=FINAL_VOTES, default="mean",
-                   help="last TO M-step: mean of the votes (default) or the single best vote (sharper; "
-                        "better with many constraints)")
-    p.add_argument("--tolerance", type=float, default=DEFAULT_TOLERANCE,
-                   help=f"stop the rounds when the relative change is below this (default {DEFAULT_TOLERANCE})")
-    p.add_argument("--max-rounds", type=positive_int, default=DEFAULT_MAX_ROUNDS,
-                   help=f"at most this many rounds (default {DEFAULT_MAX_ROUNDS})")
-    p.add_argument("--alpha", type=float, default=DEFAULT_ALPHA,
-                   help=f"the blend's weight of the result before Statistical Synthesis (Eq. 4; default "
-                        f"{DEFAULT_ALPHA:g})")
-    p.add_argument("--beta", type=float, default=DEFAULT_BETA,
-                   help=f"the blend's weight of the result after it (default {DEFAULT_BETA:g}; 0: no Statistical "
-                        "Synthesis in the result)")
-    p.add_argument("--blend-noise", type=float, default=DEFAULT_BLEND_NOISE,
-                   help="treat the photographs as noisy with this standard deviation in log radiance: soft "
-                        "constraints weighed against the sample's eigen-texture variances (default "
-                        f"{DEFAULT_BLEND_NOISE}; 0: met exactly, the paper's blend)")
-    p.add_argument("--blend-rcond", type=float, default=0.0,
-                   help="truncate the blend's pseudo-inverse below this relative eigenvalue of A A^T "
-                        "(default 0: constraints met exactly; see docs/method.md for noisy photographs)")
+    p.add_argument(
+        "--final-vote",
+        choices=FINAL_VOTES,
+        default="mean",
+        help="last TO M-step: mean of the votes (default) or the single best vote (sharper; "
+        "better with many constraints)",
+    )
+    p.add_argument(
+        "--tolerance",
+        type=float,
+        default=DEFAULT_TOLERANCE,
+        help=f"stop the rounds when the relative change is below this (default {DEFAULT_TOLERANCE})",
+    )
+    p.add_argument(
+        "--max-rounds",
+        type=positive_int,
+        default=DEFAULT_MAX_ROUNDS,
+        help=f"at most this many rounds (default {DEFAULT_MAX_ROUNDS})",
+    )
+    p.add_argument(
+        "--alpha",
+        type=float,
+        default=DEFAULT_ALPHA,
+        help=f"the blend's weight of the result before Statistical Synthesis (Eq. 4; default {DEFAULT_ALPHA:g})",
+    )
+    p.add_argument(
+        "--beta",
+        type=float,
+        default=DEFAULT_BETA,
+        help=f"the blend's weight of the result after it (default {DEFAULT_BETA:g}; 0: no Statistical "
+        "Synthesis in the result)",
+    )
+    p.add_argument(
+        "--blend-noise",
+        type=float,
+        default=DEFAULT_BLEND_NOISE,
+        help="treat the photographs as noisy with this standard deviation in log radiance: soft "
+        "constraints weighed against the sample's eigen-texture variances (default "
+        f"{DEFAULT_BLEND_NOISE}; 0: met exactly, the paper's blend)",
+    )
+    p.add_argument(
+        "--blend-rcond",
+        type=float,
+        default=0.0,
+        help="truncate the blend's pseudo-inverse below this relative eigenvalue of A A^T "
+        "(default 0: constraints met exactly; see docs/method.md for noisy photographs)",
+    )
     add_output(p, "compressed BTF to write (zarr folder)")
 
 
@@ -63,12 +108,31 @@ def _patch_list(text):
 
 
 def run(args):
-    r = enlarge(CompressedBTF(args.sample), read_constraint_set(args.constraints), args.out, size=args.size,
-                sample_at=args.sample_at, stages=args.stages, lambda_=args.lambda_, patch=args.patch,
-                refine_patches=args.refine_patches, seed=args.seed, backend=args.backend, tolerance=args.tolerance,
-                max_rounds=args.max_rounds, alpha=args.alpha, beta=args.beta, blend_rcond=args.blend_rcond,
-                blend_noise=args.blend_noise, final_vote=args.final_vote, overwrite=args.overwrite)
+    r = enlarge(
+        CompressedBTF(args.sample),
+        read_constraint_set(args.constraints),
+        args.out,
+        size=args.size,
+        sample_at=args.sample_at,
+        stages=args.stages,
+        lambda_=args.lambda_,
+        patch=args.patch,
+        refine_patches=args.refine_patches,
+        seed=args.seed,
+        backend=args.backend,
+        tolerance=args.tolerance,
+        max_rounds=args.max_rounds,
+        alpha=args.alpha,
+        beta=args.beta,
+        blend_rcond=args.blend_rcond,
+        blend_noise=args.blend_noise,
+        final_vote=args.final_vote,
+        overwrite=args.overwrite,
+    )
     for warning in r["warnings"]:
         print(f"btfdome enlarge: warning: {warning}", file=sys.stderr)
     h, w = args.size
-    return r, f"wrote {args.out}: {w}x{h} texels ({r['stages']}) in {r['seconds']:.1f} s, peak {r['peak_rss_mb']:.0f} MB"
+    return (
+        r,
+        f"wrote {args.out}: {w}x{h} texels ({r['stages']}) in {r['seconds']:.1f} s, peak {r['peak_rss_mb']:.0f} MB",
+    )

@@ -18,5 +18,7 @@ def add_arguments(p):
 
 def run(args):
     r = abrdf_rmse(open_source(args.btf), open_source(args.reference), args.region)
-    return r, (f"average ABRDF RMSE {r['abrdf_rmse']:.5g} over {r['texels']} texels "
-               f"({100 * r['relative']:.2f}% of the reference's ABRDF RMS {r['reference_rms']:.4g})")
+    return r, (
+        f"average ABRDF RMSE {r['abrdf_rmse']:.5g} over {r['texels']} texels "
+        f"({100 * r['relative']:.2f}% of the reference's ABRDF RMS {r['reference_rms']:.4g})"
+    )

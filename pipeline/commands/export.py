@@ -18,13 +18,19 @@ FORMATS = ("ubo2014",)
 def add_arguments(p):
     p.add_argument("btf", help="compressed BTF store (zarr folder)")
     p.add_argument("--format", choices=FORMATS, default="ubo2014", help="file format to write (default ubo2014)")
-    p.add_argument("--dtype", choices=tuple(DTYPES), default="half",
-                   help="float precision of the factors: half (as the Bonn database) or single")
+    p.add_argument(
+        "--dtype",
+        choices=tuple(DTYPES),
+        default="half",
+        help="float precision of the factors: half (as the Bonn database) or single",
+    )
     add_output(p, "file to write")
 
 
 def run(args):
     stats = export_ubo2014(CompressedBTF(args.btf), args.out, dtype=args.dtype, overwrite=args.overwrite)
     result = {"out": args.out, "format": args.format, **stats}
-    return result, (f"wrote {args.out}: UBO2014 DFMF, colour model 12 (log RGB), k = {stats['components']}, "
-                    f"{stats['dtype']} floats, {stats['bytes'] / 1e6:.1f} MB")
+    return result, (
+        f"wrote {args.out}: UBO2014 DFMF, colour model 12 (log RGB), k = {stats['components']}, "
+        f"{stats['dtype']} floats, {stats['bytes'] / 1e6:.1f} MB"
+    )

@@ -32,8 +32,9 @@ def add_arguments(p):
 def run(args):
     if Path(args.source).is_file():
         return _run_ubo2014(args)
-    nv, nl, h, w = import_image_folder(args.source, args.out, texel_pitch_mm=args.texel_pitch_mm,
-                                       overwrite=args.overwrite)
+    nv, nl, h, w = import_image_folder(
+        args.source, args.out, texel_pitch_mm=args.texel_pitch_mm, overwrite=args.overwrite
+    )
     result = {"out": args.out, "views": nv, "lights": nl, "size": [w, h]}
     return result, f"wrote {args.out}: {w}x{h} texels, {nv} views x {nl} lights"
 
@@ -42,12 +43,15 @@ def _run_ubo2014(args):
     options = dict(components=args.components, overwrite=args.overwrite)
     if args.scheduler:
         with connect(args.scheduler) as client:
-            stats = import_ubo2014(args.source, args.out, compress_options={"seed": args.seed, "client": client},
-                                   **options)
+            stats = import_ubo2014(
+                args.source, args.out, compress_options={"seed": args.seed, "client": client}, **options
+            )
     else:
         stats = import_ubo2014(args.source, args.out, compress_options={"seed": args.seed}, **options)
     w, h = stats["size"]
     result = {"out": args.out, "format": "ubo2014", **stats}
-    return result, (f"wrote {args.out}: {w}x{h} texels, {stats['views']} views x {stats['lights']} lights, "
-                    f"k = {stats['components']} ({stats['mode']}, colour model {stats['color_model']} "
-                    f"{stats['color_model_name']})")
+    return result, (
+        f"wrote {args.out}: {w}x{h} texels, {stats['views']} views x {stats['lights']} lights, "
+        f"k = {stats['components']} ({stats['mode']}, colour model {stats['color_model']} "
+        f"{stats['color_model_name']})"
+    )

@@ -25,5 +25,7 @@ def run(args):
             result = reconstruct(btf, args.out, client=client, overwrite=args.overwrite)
     else:
         result = reconstruct(btf, args.out, overwrite=args.overwrite)
-    return result, (f"wrote {args.out}: {result['views']} views x {result['lights']} lights, "
-                    f"{btf.width}x{btf.height} texels ({result['executor']})")
+    return result, (
+        f"wrote {args.out}: {result['views']} views x {result['lights']} lights, "
+        f"{btf.width}x{btf.height} texels ({result['executor']})"
+    )

@@ -1,6 +1,6 @@
 import argparse
 
-from acquisition.errors import InputError
+from btfcore.errors import InputError
 from calibration.geometric import board_spec
 from pipeline.commands.common import add_output, position_type, size_type, view_light_type
 from reprojection.geometry import TexelGrid
@@ -18,9 +18,9 @@ EXAMPLES = """examples:
 --nominal VIEW/LIGHT per photo, each THETA,PHI in degrees (sample frame). The light is a point
 light at --light-position X,Y,Z metres in the sample frame (origin at the large sample's centre,
 z up), or 'flash' (at the camera, whose pose comes from the holder's markers in the photo); give
-it once for all photos or once per photo, in the photos' order; --flash is short for every photo. --sample-at X,Y is where
-the measured sample's top-left texel lies on the large sample's grid (as btfdome enlarge takes it).
-The camera section of --calibration must be of the camera that took the photos
+it once for all photos or once per photo, in the photos' order; --flash is short for every photo.
+--sample-at X,Y is where the measured sample's top-left texel lies on the large sample's grid
+(as btfdome enlarge takes it). The camera section of --calibration must be of the camera that took the photos
 (btfdome calibrate camera with photos of the board)."""
 
 
@@ -38,12 +38,23 @@ def add_arguments(p):
     p.add_argument("photos", nargs="+", help="RAW photos of the large sample on its holder (e.g. .dng)")
     p.add_argument("--calibration", required=True, help="calibration.json with the photos' camera section")
     p.add_argument("--sample", required=True, help="compressed BTF of the measured sample")
-    p.add_argument("--nominal", required=True, nargs="+", type=view_light_type, metavar="VIEW/LIGHT",
-                   help="nominal directions, one THETA,PHI/THETA,PHI per photo")
+    p.add_argument(
+        "--nominal",
+        required=True,
+        nargs="+",
+        type=view_light_type,
+        metavar="VIEW/LIGHT",
+        help="nominal directions, one THETA,PHI/THETA,PHI per photo",
+    )
     lights = p.add_mutually_exclusive_group(required=True)
-    lights.add_argument("--light-position", action="append", type=_light, metavar="X,Y,Z|flash",
-                        help="point light position (metres, sample frame) or 'flash'; once, or once per photo "
-                             "(write --light-position=-0.1,0.2,0.3 when X is negative)")
+    lights.add_argument(
+        "--light-position",
+        action="append",
+        type=_light,
+        metavar="X,Y,Z|flash",
+        help="point light position (metres, sample frame) or 'flash'; once, or once per photo "
+        "(write --light-position=-0.1,0.2,0.3 when X is negative)",
+    )
     lights.add_argument("--flash", action="store_true", help="every photo is lit by a flash at the camera")
     p.add_argument("--texels", required=True, type=size_type, metavar="WxH", help="texel grid of the large sample")
     p.add_argument("--pitch-mm", type=float, help="texel size in mm (default: the sample BTF's)")
@@ -52,11 +63,19 @@ def add_arguments(p):
     p.add_argument("--square-mm", required=True, type=float, help="holder board square size in mm")
     p.add_argument("--marker-mm", type=float, help="ArUco marker size in mm (default 0.75 of the square)")
     p.add_argument("--dictionary", default="DICT_4X4_1000", help="ArUco dictionary (default DICT_4X4_1000)")
-    p.add_argument("--correction", choices=CORRECTIONS, default="first-order",
-                   help="direction correction (default first-order, through the sample's mean ABRDF)")
-    p.add_argument("--max-deviation-deg", type=float, default=MAX_DEVIATION_DEG,
-                   help=f"texels whose actual view or light is further from the nominal are invalid "
-                        f"(default {MAX_DEVIATION_DEG:g})")
+    p.add_argument(
+        "--correction",
+        choices=CORRECTIONS,
+        default="first-order",
+        help="direction correction (default first-order, through the sample's mean ABRDF)",
+    )
+    p.add_argument(
+        "--max-deviation-deg",
+        type=float,
+        default=MAX_DEVIATION_DEG,
+        help=f"texels whose actual view or light is further from the nominal are invalid "
+        f"(default {MAX_DEVIATION_DEG:g})",
+    )
     add_output(p, "constraint-set folder to write")
 
 
@@ -70,14 +89,29 @@ def run(args):
     squares_rows, squares_cols = args.squares
     spec = board_spec("charuco", (squares_cols, squares_rows), args.square_mm, args.marker_mm, args.dictionary)
     lights = [FLASH] if args.flash else args.light_position
-    result = rectify_photos(args.photos, args.nominal, args.calibration, args.sample, args.out,
-                            grid=TexelGrid(rows, cols, pitch), board=spec, light_positions=lights,
-                            sample_at=args.sample_at, correction=args.correction,
-                            max_deviation_deg=args.max_deviation_deg, overwrite=args.overwrite)
-    lines = [f"wrote {args.out}: {result['constraints']} constraint(s) on {cols}x{rows} texels "
-             f"({args.correction} correction) in {result['seconds']:.1f} s"]
-    lines += [f"  {f['photo']}: {f['nominal']}, {100 * f['valid_fraction']:.1f}% valid, board residual "
-              f"{f['board_residual_px']:.2f} px, view off by {f['view_deviation_deg'][0]:.1f}..."
-              f"{f['view_deviation_deg'][1]:.1f} deg, light {f['light_deviation_deg'][0]:.1f}..."
-              f"{f['light_deviation_deg'][1]:.1f} deg" for f in result["photos"]]
+    result = rectify_photos(
+        args.photos,
+        args.nominal,
+        args.calibration,
+        args.sample,
+        args.out,
+        grid=TexelGrid(rows, cols, pitch),
+        board=spec,
+        light_positions=lights,
+        sample_at=args.sample_at,
+        correction=args.correction,
+        max_deviation_deg=args.max_deviation_deg,
+        overwrite=args.overwrite,
+    )
+    lines = [
+        f"wrote {args.out}: {result['constraints']} constraint(s) on {cols}x{rows} texels "
+        f"({args.correction} correction) in {result['seconds']:.1f} s"
+    ]
+    lines += [
+        f"  {f['photo']}: {f['nominal']}, {100 * f['valid_fraction']:.1f}% valid, board residual "
+        f"{f['board_residual_px']:.2f} px, view off by {f['view_deviation_deg'][0]:.1f}..."
+        f"{f['view_deviation_deg'][1]:.1f} deg, light {f['light_deviation_deg'][0]:.1f}..."
+        f"{f['light_deviation_deg'][1]:.1f} deg"
+        for f in result["photos"]
+    ]
     return result, "\n".join(lines)

@@ -1,6 +1,6 @@
 import numpy as np
 
-from acquisition.errors import DataError, InputError
+from btfcore.errors import DataError, InputError
 from pipeline.commands.common import add_output, direction_type
 from synthesis.btf import open_source
 from synthesis.render import render_flat, save_render
@@ -27,9 +27,14 @@ def run(args):
     source = open_source(args.source)
     image = render_flat(source, args.view, args.light)
     if not np.isfinite(image).all():
-        raise DataError(f"{args.source}: the image at this view and light holds NaN or infinite radiance; "
-                        f"fix the source data")
+        raise DataError(
+            f"{args.source}: the image at this view and light holds NaN or infinite radiance; fix the source data"
+        )
     exposure = save_render(args.out, image, args.exposure, overwrite=args.overwrite)
-    result = {"out": args.out, "size": [source.width, source.height], "exposure": exposure,
-              "mean_radiance": float(image.mean())}
+    result = {
+        "out": args.out,
+        "size": [source.width, source.height],
+        "exposure": exposure,
+        "mean_radiance": float(image.mean()),
+    }
     return result, f"wrote {args.out} ({source.width}x{source.height}, mean radiance {image.mean():.4g})"

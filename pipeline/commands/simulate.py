@@ -4,8 +4,8 @@ import tempfile
 import threading
 from pathlib import Path
 
-from acquisition.dome import sampling, sampling_names
-from acquisition.errors import InputError
+from btfcore.directions import sampling, sampling_names
+from btfcore.errors import InputError
 from pipeline.commands.common import seed, size_type
 from simulators.dome import DomeFaults, RecordedShots, RenderedShots, SimulatedDome
 from simulators.materials import FAMILIES, render_measurement
@@ -28,16 +28,37 @@ def add_arguments(p):
     source = p.add_mutually_exclusive_group()
     source.add_argument("--measurement", help="measurement (zarr) to photograph; views and lights one sampling")
     source.add_argument("--recorded", help="capture session whose RAW files are served when a shot is fired")
-    p.add_argument("--family", default="wood", choices=FAMILIES,
-                   help="without --measurement/--recorded: material to render first (default wood)")
-    p.add_argument("--sampling", default="dome1-13", choices=sampling_names(),
-                   help="without --measurement/--recorded: the dome's layout (default dome1-13)")
-    p.add_argument("--texels", type=size_type, default=(64, 64), metavar="WxH",
-                   help="without --measurement/--recorded: sample size in texels (default 64x64)")
-    p.add_argument("--camera-size", type=size_type, default=(240, 320), metavar="WxH",
-                   help="simulated camera resolution (default 320x240)")
-    p.add_argument("--flat-radiance", type=float,
-                   help="photograph a uniform reference of this radiance instead of the sample (flat field)")
+    p.add_argument(
+        "--family",
+        default="wood",
+        choices=FAMILIES,
+        help="without --measurement/--recorded: material to render first (default wood)",
+    )
+    p.add_argument(
+        "--sampling",
+        default="dome1-13",
+        choices=sampling_names(),
+        help="without --measurement/--recorded: the dome's layout (default dome1-13)",
+    )
+    p.add_argument(
+        "--texels",
+        type=size_type,
+        default=(64, 64),
+        metavar="WxH",
+        help="without --measurement/--recorded: sample size in texels (default 64x64)",
+    )
+    p.add_argument(
+        "--camera-size",
+        type=size_type,
+        default=(240, 320),
+        metavar="WxH",
+        help="simulated camera resolution (default 320x240)",
+    )
+    p.add_argument(
+        "--flat-radiance",
+        type=float,
+        help="photograph a uniform reference of this radiance instead of the sample (flat field)",
+    )
     p.add_argument("--faults", default="", help="fault injection, e.g. garble=0.05,miss=0.02,reset=80")
     p.add_argument("--seed", type=seed, default=1, help="material seed (default 1)")
 
@@ -74,10 +95,16 @@ def run(args):
         dome = SimulatedDome(source, Path(args.drop_dir), faults, link_path=args.link)
         with dome:
             print(dome.port, flush=True)
-            print(f"simulated dome {dome.firmware.dome_id} on {dome.link.port} (link {args.link}): layout "
-                  f"{source.layout}, drop folder {args.drop_dir}; Ctrl-C to stop", file=sys.stderr, flush=True)
+            print(
+                f"simulated dome {dome.firmware.dome_id} on {dome.link.port} (link {args.link}): layout "
+                f"{source.layout}, drop folder {args.drop_dir}; Ctrl-C to stop",
+                file=sys.stderr,
+                flush=True,
+            )
             _serve(dome)
             stats = dome.stats()
-    summary = (f"simulated dome stopped: {stats['exposes']} EXPOSE commands, {stats['files_written']} files written, "
-               f"{stats['triggers_missed']} triggers missed, {stats['frames_garbled']} frames garbled")
+    summary = (
+        f"simulated dome stopped: {stats['exposes']} EXPOSE commands, {stats['files_written']} files written, "
+        f"{stats['triggers_missed']} triggers missed, {stats['frames_garbled']} frames garbled"
+    )
     return {"port": args.link, **stats}, summary

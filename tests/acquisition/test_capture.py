@@ -29,8 +29,9 @@ def source(wood_small_dome13):
 
 @pytest.fixture(scope="module")
 def wood_small_dome13(tmp_path_factory):
-    from acquisition.dome import sampling
+    from btfcore.directions import sampling
     from simulators.materials import render_measurement
+
     path = tmp_path_factory.mktemp("dome") / "wood.zarr"
     dirs = sampling("dome1-13").directions
     render_measurement("wood", (32, 32), dirs, dirs, path, seed=5, progress=False)
@@ -38,9 +39,27 @@ def wood_small_dome13(tmp_path_factory):
 
 
 def _args(dome, drop, session, *extra):
-    return ["capture", "--port", dome.port, "--drop-dir", str(drop), "--plan", "measurement",
-            "--sampling", "dome1-13", "--session", str(session), "--file-timeout", FILE_TIMEOUT_S,
-            "--command-timeout", COMMAND_TIMEOUT_S, "--exposure-us", "2000", "--json", *extra]
+    return [
+        "capture",
+        "--port",
+        dome.port,
+        "--drop-dir",
+        str(drop),
+        "--plan",
+        "measurement",
+        "--sampling",
+        "dome1-13",
+        "--session",
+        str(session),
+        "--file-timeout",
+        FILE_TIMEOUT_S,
+        "--command-timeout",
+        COMMAND_TIMEOUT_S,
+        "--exposure-us",
+        "2000",
+        "--json",
+        *extra,
+    ]
 
 
 def _journal(session):
@@ -79,8 +98,11 @@ def test_full_plan_with_faults_journals_every_shot_once(source, tmp_path, capsys
 def test_sigkill_in_the_middle_then_resume(source, tmp_path, capsys):
     with SimulatedDome(source, tmp_path / "drop", DomeFaults(miss=0.02, seed=3)) as dome:
         session = tmp_path / "s"
-        child = subprocess.Popen([sys.executable, "-m", "pipeline.cli", *_args(dome, tmp_path / "drop", session)],
-                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        child = subprocess.Popen(
+            [sys.executable, "-m", "pipeline.cli", *_args(dome, tmp_path / "drop", session)],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+        )
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and child.poll() is None:
             journal = session / "journal.jsonl"
@@ -147,8 +169,13 @@ def _limit_file_size():
 def test_full_disk_is_one_line_and_resumable(source, tmp_path, capsys):
     session = tmp_path / "s"
     with SimulatedDome(source, tmp_path / "drop") as dome:
-        child = subprocess.run([sys.executable, "-m", "pipeline.cli", *_args(dome, tmp_path / "drop", session)],
-                               capture_output=True, text=True, preexec_fn=_limit_file_size, timeout=300)
+        child = subprocess.run(
+            [sys.executable, "-m", "pipeline.cli", *_args(dome, tmp_path / "drop", session)],
+            capture_output=True,
+            text=True,
+            preexec_fn=_limit_file_size,
+            timeout=300,
+        )
         assert child.returncode == 2, child.stderr
         line = child.stderr.strip()
         assert len(line.splitlines()) == 1 and "file size limit" in line and "--resume" in line
@@ -158,12 +185,30 @@ def test_full_disk_is_one_line_and_resumable(source, tmp_path, capsys):
     _check_complete(session)
 
 
-@pytest.mark.parametrize("damage, message", [
-    (lambda s: s.joinpath("journal.jsonl").write_text(
-        json.dumps({"view": 0, "light": 0, "bracket": 0, "exposure_us": 2000, "camera": "cam000",
-                    "file": "../../etc/passwd", "sha256": "0", "time": ""}) + "\n"), "outside the session"),
-    (lambda s: s.joinpath("session.json").write_text("{}"), "not a btfdome capture session"),
-])
+@pytest.mark.parametrize(
+    "damage, message",
+    [
+        (
+            lambda s: s.joinpath("journal.jsonl").write_text(
+                json.dumps(
+                    {
+                        "view": 0,
+                        "light": 0,
+                        "bracket": 0,
+                        "exposure_us": 2000,
+                        "camera": "cam000",
+                        "file": "../../etc/passwd",
+                        "sha256": "0",
+                        "time": "",
+                    }
+                )
+                + "\n"
+            ),
+            "outside the session",
+        ),
+        (lambda s: s.joinpath("session.json").write_text("{}"), "not a btfdome capture session"),
+    ],
+)
 def test_damaged_sessions_are_refused(source, tmp_path, capsys, damage, message):
     session = tmp_path / "s"
     with SimulatedDome(source, tmp_path / "drop") as dome:
@@ -189,8 +234,19 @@ def test_session_of_another_plan_and_existing_folder(source, tmp_path, capsys):
 
 
 def test_unknown_port_is_exit_2(tmp_path, capsys):
-    code = main(["capture", "--port", str(tmp_path / "ttyUSB7"), "--drop-dir", str(tmp_path), "--plan",
-                 "measurement", "--session", str(tmp_path / "s")])
+    code = main(
+        [
+            "capture",
+            "--port",
+            str(tmp_path / "ttyUSB7"),
+            "--drop-dir",
+            str(tmp_path),
+            "--plan",
+            "measurement",
+            "--session",
+            str(tmp_path / "s"),
+        ]
+    )
     err = capsys.readouterr().err.strip()
     assert code == 2 and "cannot open port" in err and len(err.splitlines()) == 1
     assert not (tmp_path / "s").exists()

@@ -5,7 +5,7 @@ import threading
 import pytest
 
 from acquisition.controller import DomeController
-from acquisition.errors import DeviceError, DeviceReset, DeviceTimeout
+from btfcore.errors import DeviceError, DeviceReset, DeviceTimeout
 from simulators.firmware import Firmware, FirmwareFaults
 from simulators.link import LinkFaults, PtyLink
 
@@ -115,6 +115,7 @@ def test_reset_command_waits_for_boot(dome):
 
 def test_an_idle_reset_is_noticed_before_the_next_command(dome):
     import time
+
     with _controller(dome) as c:
         dome.firmware._reset()
         time.sleep(0.2)
@@ -124,6 +125,7 @@ def test_an_idle_reset_is_noticed_before_the_next_command(dome):
 
 def test_watchdog_switches_a_forgotten_light_off():
     import time
+
     d = Dome(watchdog_s=0.05)
     with d.link:
         with _controller(d) as c:

@@ -3,11 +3,11 @@ import json
 import numpy as np
 import pytest
 
-from acquisition.dome import sampling
-from acquisition.errors import DataError, FormatError, InputError
 from acquisition.folder_import import import_image_folder
-from acquisition.images import write_exr, write_png
 from acquisition.measurement import Measurement
+from btfcore.directions import sampling
+from btfcore.errors import DataError, FormatError, InputError
+from btfcore.images import write_exr, write_png
 
 PNG16_TOLERANCE = 1.0 / 65535
 
@@ -79,7 +79,7 @@ def test_directions_file_problems(tmp_path, rng):
     (folder / "directions.json").write_text("{not json")
     with pytest.raises(FormatError, match="not valid JSON"):
         import_image_folder(folder, tmp_path / "m.zarr", progress=False)
-    for text in ('{"views": []}', '{"views": "abc", "lights": [[0, 0, 1]]}', '[1, 2]'):
+    for text in ('{"views": []}', '{"views": "abc", "lights": [[0, 0, 1]]}', "[1, 2]"):
         (folder / "directions.json").write_text(text)
         with pytest.raises(FormatError, match='"views" and "lights"'):
             import_image_folder(folder, tmp_path / "m.zarr", progress=False)

@@ -2,9 +2,9 @@ import numpy as np
 import pytest
 import zarr
 
-from acquisition.dome import sampling
-from acquisition.errors import DataError, FormatError, InputError
 from acquisition.measurement import Measurement, MeasurementWriter, Region, tiles
+from btfcore.directions import sampling
+from btfcore.errors import DataError, FormatError, InputError
 
 
 def _write(path, data, dirs, tile=16, **kw):

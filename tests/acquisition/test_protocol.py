@@ -4,9 +4,20 @@ import numpy as np
 import pytest
 import serial
 
-from acquisition.errors import ProtocolError
-from acquisition.protocol import (MAX_FRAME_BYTES, Command, Err, Event, LineReader, Ok, crc16_ccitt_false,
-                                  crc16_ccitt_false_reference, encode, parse_command, parse_reply)
+from acquisition.protocol import (
+    MAX_FRAME_BYTES,
+    Command,
+    Err,
+    Event,
+    LineReader,
+    Ok,
+    crc16_ccitt_false,
+    crc16_ccitt_false_reference,
+    encode,
+    parse_command,
+    parse_reply,
+)
+from btfcore.errors import ProtocolError
 
 #: Random inputs for the CRC and garbage tests.
 N_RANDOM = 300
@@ -20,10 +31,18 @@ def test_crc_check_value_and_reference(rng):
         assert crc16_ccitt_false(data) == crc16_ccitt_false_reference(data)
 
 
-@pytest.mark.parametrize("message", [
-    Command(0, "HELLO"), Command(65535, "EXPOSE", ("3", "33333", "ALL")), Ok(7, {"dome": "d1", "lights": "151"}),
-    Ok(8), Err(9, "RANGE", "light 200 is outside 0..150"), Event("BOOT", {"fw": "1.0"}), Event("FIRED"),
-])
+@pytest.mark.parametrize(
+    "message",
+    [
+        Command(0, "HELLO"),
+        Command(65535, "EXPOSE", ("3", "33333", "ALL")),
+        Ok(7, {"dome": "d1", "lights": "151"}),
+        Ok(8),
+        Err(9, "RANGE", "light 200 is outside 0..150"),
+        Event("BOOT", {"fw": "1.0"}),
+        Event("FIRED"),
+    ],
+)
 def test_round_trip(message):
     frame = encode(message)
     assert frame.endswith(b"\n") and b"*" in frame
@@ -38,14 +57,17 @@ def test_documented_example_frame():
     assert encode(Command(1, "PING")) == b"1 PING*%04X\n" % crc16_ccitt_false(b"1 PING")
 
 
-@pytest.mark.parametrize("frame, reason", [
-    (b"1 PING\n", "no '*'"),
-    (b"1 PING*12G4\n", "4 upper-case hex"),
-    (b"1 PING*1234\n", "checksum mismatch"),
-    (b"1 PING*abcd\n", "4 upper-case hex"),
-    (b"\xff PING*0000\n", "non-ASCII"),
-    (b"x" * (MAX_FRAME_BYTES + 1), "longer than"),
-])
+@pytest.mark.parametrize(
+    "frame, reason",
+    [
+        (b"1 PING\n", "no '*'"),
+        (b"1 PING*12G4\n", "4 upper-case hex"),
+        (b"1 PING*1234\n", "checksum mismatch"),
+        (b"1 PING*abcd\n", "4 upper-case hex"),
+        (b"\xff PING*0000\n", "non-ASCII"),
+        (b"x" * (MAX_FRAME_BYTES + 1), "longer than"),
+    ],
+)
 def test_malformed_frames_say_why(frame, reason):
     with pytest.raises(ProtocolError, match=reason):
         parse_reply(frame)
@@ -56,19 +78,32 @@ def _framed(body):
     return raw + b"*" + b"%04X" % crc16_ccitt_false(raw) + b"\n"
 
 
-@pytest.mark.parametrize("body, reason", [
-    ("70000 PING", "sequence number"), ("-1 PING", "sequence number"), ("1 FLY", "unknown verb"),
-    ("1", "lacks a verb"), ("1  PING", "bad spacing"),
-])
+@pytest.mark.parametrize(
+    "body, reason",
+    [
+        ("70000 PING", "sequence number"),
+        ("-1 PING", "sequence number"),
+        ("1 FLY", "unknown verb"),
+        ("1", "lacks a verb"),
+        ("1  PING", "bad spacing"),
+    ],
+)
 def test_malformed_commands(body, reason):
     with pytest.raises(ProtocolError, match=reason):
         parse_command(_framed(body))
 
 
-@pytest.mark.parametrize("body, reason", [
-    ("1 MAYBE", "neither OK nor ERR"), ("1 OK lights", "key=value"), ("1 OK a=1 a=2", "twice"),
-    ("1 ERR bad", "upper-case"), ("! boot", "upper-case"), ("x OK", "sequence number"),
-])
+@pytest.mark.parametrize(
+    "body, reason",
+    [
+        ("1 MAYBE", "neither OK nor ERR"),
+        ("1 OK lights", "key=value"),
+        ("1 OK a=1 a=2", "twice"),
+        ("1 ERR bad", "upper-case"),
+        ("! boot", "upper-case"),
+        ("x OK", "sequence number"),
+    ],
+)
 def test_malformed_replies(body, reason):
     with pytest.raises(ProtocolError, match=reason):
         parse_reply(_framed(body))

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import rawpy
 
-from acquisition.errors import DataError, FormatError, InputError
 from acquisition.hdr import merge_brackets, merge_to_exr
-from acquisition.images import read_exr, write_png
 from acquisition.raw import SATURATION_FRACTION, check_raw, decode_linear
+from btfcore.errors import DataError, FormatError, InputError
+from btfcore.images import read_exr, write_png
 from simulators.camera import SensorModel, expose
 from simulators.dng import write_dng
 
@@ -33,8 +33,14 @@ def _needs_realdata():
 
 def _dng(tmp_path, name, mosaic, exposure_s=0.01, **kw):
     path = tmp_path / name
-    write_dng(path, mosaic.astype(np.uint16), black_level=kw.pop("black_level", BLACK),
-              white_level=kw.pop("white_level", WHITE), exposure_s=exposure_s, **kw)
+    write_dng(
+        path,
+        mosaic.astype(np.uint16),
+        black_level=kw.pop("black_level", BLACK),
+        white_level=kw.pop("white_level", WHITE),
+        exposure_s=exposure_s,
+        **kw,
+    )
     return path
 
 
@@ -81,8 +87,9 @@ def test_every_bayer_layout_decodes_to_its_colours(tmp_path, cfa):
 
 def test_exposure_time_camera_and_levels_come_from_the_dng(tmp_path):
     mosaic = np.full((24, 32), 3000)
-    image = decode_linear(_dng(tmp_path, "a.dng", mosaic, exposure_s=1 / 250, camera="rig cam007", black_level=100,
-                               white_level=4095))
+    image = decode_linear(
+        _dng(tmp_path, "a.dng", mosaic, exposure_s=1 / 250, camera="rig cam007", black_level=100, white_level=4095)
+    )
     assert image.exposure_s == pytest.approx(1 / 250, rel=1e-12)
     assert image.camera == "btfdome rig cam007"
     assert (image.black_level, image.white_level) == (100, 4095)
@@ -217,9 +224,9 @@ def test_noisy_brackets_merge_without_bias_and_beat_the_best_single_exposure(rng
     assert valid.all()
     truth = levels * sensor.sensitivity / sensor.full_well_e
     for i, x in enumerate(truth):
-        patch = radiance[:, 50 * i:50 * (i + 1), 0]
+        patch = radiance[:, 50 * i : 50 * (i + 1), 0]
         assert patch.mean() == pytest.approx(x, rel=PATCH_MEAN_TOLERANCE)
-        singles = [np.std(v[:, 50 * i:50 * (i + 1), 0] / t) for v, t, s in brackets if not s[:, 50 * i].any()]
+        singles = [np.std(v[:, 50 * i : 50 * (i + 1), 0] / t) for v, t, s in brackets if not s[:, 50 * i].any()]
         assert patch.std() <= 1.05 * min(singles)
 
 

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from acquisition.errors import FormatError, InputError
+from btfcore.errors import FormatError, InputError
 from calibration.calibfile import FORMAT, FORMAT_VERSION, load_calibration, update_calibration
 
 
@@ -57,13 +57,16 @@ def test_damaged_shapes_are_refused(tmp_path):
         load_calibration(path)
 
 
-@pytest.mark.parametrize("camera, match", [
-    ({"camera_matrix": "x"}, "'camera_matrix' is not an array of numbers"),
-    ({"camera_matrix": [[0, 0, 320], [0, 0, 240], [0, 0, 1]]}, "focal lengths fx = 0, fy = 0 must be positive"),
-    ({"camera_matrix": [[float("nan")] * 3] * 3}, "NaN or infinite"),
-    ({"image_size": "big"}, "'image_size' must be [width, height]"),
-    ([1, 2], "section 'camera' is not an object"),
-])
+@pytest.mark.parametrize(
+    "camera, match",
+    [
+        ({"camera_matrix": "x"}, "'camera_matrix' is not an array of numbers"),
+        ({"camera_matrix": [[0, 0, 320], [0, 0, 240], [0, 0, 1]]}, "focal lengths fx = 0, fy = 0 must be positive"),
+        ({"camera_matrix": [[float("nan")] * 3] * 3}, "NaN or infinite"),
+        ({"image_size": "big"}, "'image_size' must be [width, height]"),
+        ([1, 2], "section 'camera' is not an object"),
+    ],
+)
 def test_a_damaged_camera_section_is_refused_in_one_line(tmp_path, camera, match):
     path = tmp_path / "calibration.json"
     path.write_text(json.dumps({"format": FORMAT, "format_version": FORMAT_VERSION, "camera": camera}))

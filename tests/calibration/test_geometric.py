@@ -4,7 +4,7 @@ import cv2
 import numpy as np
 import pytest
 
-from acquisition.errors import DataError, InputError
+from btfcore.errors import DataError, InputError
 from calibration.geometric import board_pose, board_spec, calibrate_camera, detect_board, reprojection_residuals
 
 #: Reference focal lengths from plain OpenCV on the ChArUco sets (realdata README), and how close we must be.
@@ -66,8 +66,12 @@ def test_chessboard_set(realdata):
 def test_a_noisy_view_is_rejected(charuco480, rng):
     _, dets, names = charuco480
     bad = dets[3]
-    noisy = type(bad)(bad.image_points + rng.normal(scale=OUTLIER_NOISE_PX, size=bad.image_points.shape)
-                      .astype(np.float32), bad.object_points, bad.ids, bad.image_size)
+    noisy = type(bad)(
+        bad.image_points + rng.normal(scale=OUTLIER_NOISE_PX, size=bad.image_points.shape).astype(np.float32),
+        bad.object_points,
+        bad.ids,
+        bad.image_size,
+    )
     cal = calibrate_camera(dets[:3] + [noisy] + dets[4:], names)
     assert names[3] in cal.rejected and not cal.used[3]
     assert abs(cal.intrinsics.fx / REFERENCE_FX["charuco-lifecam-480"] - 1) < FX_RELATIVE_TOLERANCE
@@ -93,8 +97,9 @@ def test_pose_with_the_middle_of_the_board_hidden(realdata, charuco480):
     # cover the middle 4x4 squares, as the sample would, with a flat grey patch
     s = spec.square_mm
     middle = np.array([[2 * s, 2 * s, 0], [6 * s, 2 * s, 0], [6 * s, 6 * s, 0], [2 * s, 6 * s, 0]])
-    quad, _ = cv2.projectPoints(middle, cv2.Rodrigues(r_full)[0], t_full, cal.intrinsics.camera_matrix,
-                                cal.intrinsics.distortion)
+    quad, _ = cv2.projectPoints(
+        middle, cv2.Rodrigues(r_full)[0], t_full, cal.intrinsics.camera_matrix, cal.intrinsics.distortion
+    )
     hidden = image.copy()
     cv2.fillConvexPoly(hidden, np.round(quad.reshape(-1, 2)).astype(np.int32), (128, 128, 128))
     found = detect_board(hidden, spec)

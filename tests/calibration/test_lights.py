@@ -4,8 +4,8 @@ import cv2
 import numpy as np
 import pytest
 
-from acquisition.dome import dome1_geometry
-from acquisition.errors import DataError
+from btfcore.directions import dome1_geometry
+from btfcore.errors import DataError
 from calibration.lights import (
     Circle,
     angular_error_deg,
@@ -42,7 +42,7 @@ SUPERSAMPLE = 8
 def _disc(shape, cx, cy, r):
     """An anti-aliased disc: each pixel's covered fraction by 8x8 supersampling."""
     ys, xs = np.indices((shape[0] * SUPERSAMPLE, shape[1] * SUPERSAMPLE))
-    inside = (((xs + 0.5) / SUPERSAMPLE - 0.5 - cx) ** 2 + ((ys + 0.5) / SUPERSAMPLE - 0.5 - cy) ** 2) < r ** 2
+    inside = (((xs + 0.5) / SUPERSAMPLE - 0.5 - cx) ** 2 + ((ys + 0.5) / SUPERSAMPLE - 0.5 - cy) ** 2) < r**2
     return inside.reshape(shape[0], SUPERSAMPLE, shape[1], SUPERSAMPLE).mean(axis=(1, 3))
 
 
@@ -63,7 +63,7 @@ def test_sphere_fit_is_subpixel(rng):
 def test_highlight_is_subpixel_even_when_clipped(rng):
     x0, y0 = 40.0 + rng.random(), 30.0 + rng.random()
     ys, xs = np.indices((64, 80))
-    spot = np.exp(-((xs - x0) ** 2 + (ys - y0) ** 2) / (2 * 2.0 ** 2))
+    spot = np.exp(-((xs - x0) ** 2 + (ys - y0) ** 2) / (2 * 2.0**2))
     mask = np.ones_like(spot, bool)
     for clip in (1.0, 0.6):
         x, y = highlight_position(np.minimum(spot, clip), mask)
@@ -120,7 +120,7 @@ def test_matte_shading_is_oren_nayar_and_lambertian_without_roughness(rng):
     dirs = _random_lights(rng, 7)
     np.testing.assert_allclose(matte_shading(normals, dirs), np.clip(normals @ dirs.T, 0, None), atol=1e-15)
     sigma = 0.35
-    a, b = 1 - 0.5 * sigma ** 2 / (sigma ** 2 + 0.33), 0.45 * sigma ** 2 / (sigma ** 2 + 0.09)
+    a, b = 1 - 0.5 * sigma**2 / (sigma**2 + 0.33), 0.45 * sigma**2 / (sigma**2 + 0.09)
     got = matte_shading(normals, dirs, sigma)
     for i, n in enumerate(normals):  # the textbook form, with angles
         tv = np.arccos(n[2])
@@ -204,7 +204,7 @@ def _readme_protocol(images, lights, mask):
     ys, xs = np.nonzero(mask)
     cx, cy, r = xs.mean(), ys.mean(), np.sqrt(mask.sum() / np.pi)
     nx, ny = (xs - cx) / r, -(ys - cy) / r
-    truth = np.stack([nx, ny, np.sqrt(np.clip(1 - nx ** 2 - ny ** 2, 0, 1))], axis=1)
+    truth = np.stack([nx, ny, np.sqrt(np.clip(1 - nx**2 - ny**2, 0, 1))], axis=1)
     values = np.round(images[:, ys, xs] * 255)
     errors = []
     for k in range(len(xs)):
@@ -242,11 +242,19 @@ def test_real_spheres_photometric_stereo(realdata):
     assert ours["equal_intensities_median"] <= naive["equal_intensities_median"]
     # the grey sphere is rougher than Lambertian: fitted from its own shape, the model explains it better
     roughness, rms = matte_roughness(images, lights, gray_circle, sel)
-    rough = matte_sphere_check(images, lights, gray_circle, sel,
-                               light_intensities(images, lights, gray_circle, sel, roughness=roughness), roughness)
-    print(f"grey sphere: Oren-Nayar roughness {roughness} (log RMS {rms[roughness]:.4f}, Lambertian {rms[0.0]:.4f});"
-          f" normals {rough['mean']:.2f} / {rough['median']:.2f} deg (mean / median), Lambertian {ours['mean']:.2f}"
-          f" / {ours['median']:.2f}, naive {naive['equal_intensities_mean']:.2f} / "
-          f"{naive['equal_intensities_median']:.2f}")
+    rough = matte_sphere_check(
+        images,
+        lights,
+        gray_circle,
+        sel,
+        light_intensities(images, lights, gray_circle, sel, roughness=roughness),
+        roughness,
+    )
+    print(
+        f"grey sphere: Oren-Nayar roughness {roughness} (log RMS {rms[roughness]:.4f}, Lambertian {rms[0.0]:.4f});"
+        f" normals {rough['mean']:.2f} / {rough['median']:.2f} deg (mean / median), Lambertian {ours['mean']:.2f}"
+        f" / {ours['median']:.2f}, naive {naive['equal_intensities_mean']:.2f} / "
+        f"{naive['equal_intensities_median']:.2f}"
+    )
     assert 0 < roughness < 0.5 and rms[roughness] < rms[0.0]
     assert rough["mean"] < ours["mean"] and rough["median"] < ours["median"]

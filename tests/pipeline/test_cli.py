@@ -10,9 +10,9 @@ import psutil
 import pytest
 import zarr
 
-from acquisition.dome import to_theta_phi
-from acquisition.images import write_exr
 from acquisition.measurement import Measurement
+from btfcore.directions import to_theta_phi
+from btfcore.images import write_exr
 from pipeline.cli import main
 from tests.cli_helpers import assert_one_line_error, run, run_json
 
@@ -20,18 +20,53 @@ from tests.cli_helpers import assert_one_line_error, run, run_json
 @pytest.fixture(scope="module")
 def stores(tmp_path_factory):
     d = tmp_path_factory.mktemp("cli")
-    assert main(["material", "--family", "leather", "--size", "40x32", "--sampling", "dome1-13",
-                 "--seed", "2", "--out", str(d / "m.zarr")]) == 0
+    assert (
+        main(
+            [
+                "material",
+                "--family",
+                "leather",
+                "--size",
+                "40x32",
+                "--sampling",
+                "dome1-13",
+                "--seed",
+                "2",
+                "--out",
+                str(d / "m.zarr"),
+            ]
+        )
+        == 0
+    )
     assert main(["compress", str(d / "m.zarr"), "--components", "16", "--out", str(d / "m.btf")]) == 0
     return d
 
 
 def test_material_compress_evaluate_render_info(tmp_path, capsys, stores):
-    made = run_json(capsys, "material", "--family", "wood", "--size", "24x16", "--sampling", "dome1-13",
-                    "--out", tmp_path / "w.zarr")
+    made = run_json(
+        capsys,
+        "material",
+        "--family",
+        "wood",
+        "--size",
+        "24x16",
+        "--sampling",
+        "dome1-13",
+        "--out",
+        tmp_path / "w.zarr",
+    )
     assert made["size"] == [24, 16] and made["views"] == 13
-    c = run_json(capsys, "compress", tmp_path / "w.zarr", "--components", "8", "--region", "4,2,16,12",
-                 "--out", tmp_path / "w.btf")
+    c = run_json(
+        capsys,
+        "compress",
+        tmp_path / "w.zarr",
+        "--components",
+        "8",
+        "--region",
+        "4,2,16,12",
+        "--out",
+        tmp_path / "w.btf",
+    )
     assert c["components"] == 8 and len(c["singular_values"]) == 8
     e = run_json(capsys, "evaluate", tmp_path / "w.btf", "--reference", tmp_path / "w.zarr")
     assert e["texels"] == 16 * 12 and 0 < e["abrdf_rmse"] < e["reference_rms"]
@@ -65,21 +100,37 @@ def test_bad_input_exits_2_with_one_line(tmp_path, capsys, stores):
     m, b = stores / "m.zarr", stores / "m.btf"
     assert_one_line_error(capsys, "compress", tmp_path / "absent.zarr", "--out", tmp_path / "x", match="no such file")
     (tmp_path / "plain").mkdir()
-    assert_one_line_error(capsys, "compress", tmp_path / "plain", "--out", tmp_path / "x",
-                          match="not a btfdome measurement")
+    assert_one_line_error(
+        capsys, "compress", tmp_path / "plain", "--out", tmp_path / "x", match="not a btfdome measurement"
+    )
     assert_one_line_error(capsys, "compress", m, "--region", "30,30,20,20", "--out", tmp_path / "x", match="outside")
     assert_one_line_error(capsys, "compress", m, "--out", b, match="already exists")
     assert_one_line_error(capsys, "evaluate", b, "--reference", m, "--region", "0,0,99,1", match="outside")
-    assert_one_line_error(capsys, "material", "--family", "marble", "--size", "8x8", "--out", tmp_path / "x",
-                          match="invalid choice")
-    assert_one_line_error(capsys, "material", "--family", "wood", "--size", "big", "--out", tmp_path / "x",
-                          match="WIDTHxHEIGHT")
-    assert_one_line_error(capsys, "material", "--family", "wood", "--size", "8x8", "--sampling", "dome9",
-                          "--out", tmp_path / "x", match="unknown sampling")
-    assert_one_line_error(capsys, "render", b, "--view", "0,0", "--light", "30", "--out", tmp_path / "x.png",
-                          match="THETA,PHI")
-    assert_one_line_error(capsys, "render", b, "--view", "0,0", "--light", "30,0", "--out", tmp_path / "x.jpg",
-                          match="unknown image type")
+    assert_one_line_error(
+        capsys, "material", "--family", "marble", "--size", "8x8", "--out", tmp_path / "x", match="invalid choice"
+    )
+    assert_one_line_error(
+        capsys, "material", "--family", "wood", "--size", "big", "--out", tmp_path / "x", match="WIDTHxHEIGHT"
+    )
+    assert_one_line_error(
+        capsys,
+        "material",
+        "--family",
+        "wood",
+        "--size",
+        "8x8",
+        "--sampling",
+        "dome9",
+        "--out",
+        tmp_path / "x",
+        match="unknown sampling",
+    )
+    assert_one_line_error(
+        capsys, "render", b, "--view", "0,0", "--light", "30", "--out", tmp_path / "x.png", match="THETA,PHI"
+    )
+    assert_one_line_error(
+        capsys, "render", b, "--view", "0,0", "--light", "30,0", "--out", tmp_path / "x.jpg", match="unknown image type"
+    )
     assert_one_line_error(capsys, "compress", m, "--out", tmp_path / "no" / "dir" / "x.btf", match="does not exist")
     assert not any(p.name.startswith(".") for p in tmp_path.iterdir())
 
@@ -92,12 +143,28 @@ def test_unknown_version_and_nan_radiance_exit_2(tmp_path, capsys, stores):
     g = zarr.open_group(str(copy), mode="r+")
     g["radiance"][3, 4, 5, 6, 0] = np.nan
     assert_one_line_error(capsys, "compress", copy, "--out", tmp_path / "x.btf", match="NaN")
-    assert_one_line_error(capsys, "evaluate", stores / "m.btf", "--reference", copy,
-                          match="m.zarr holds NaN or infinite radiance at texels")
+    assert_one_line_error(
+        capsys,
+        "evaluate",
+        stores / "m.btf",
+        "--reference",
+        copy,
+        match="m.zarr holds NaN or infinite radiance at texels",
+    )
     m = Measurement(copy)
     view, light = (",".join(f"{float(a):.6f}" for a in to_theta_phi(d)) for d in (m.view_dirs[3], m.light_dirs[4]))
-    assert_one_line_error(capsys, "render", copy, "--view", view, "--light", light, "--out", tmp_path / "r.exr",
-                          match="holds NaN or infinite radiance")
+    assert_one_line_error(
+        capsys,
+        "render",
+        copy,
+        "--view",
+        view,
+        "--light",
+        light,
+        "--out",
+        tmp_path / "r.exr",
+        match="holds NaN or infinite radiance",
+    )
     g["radiance"][3, 4, 5, 6, 0] = -1.0
     assert_one_line_error(capsys, "compress", copy, "--out", tmp_path / "x.btf", match="negative")
     g.attrs["format_version"] = 7
@@ -106,11 +173,31 @@ def test_unknown_version_and_nan_radiance_exit_2(tmp_path, capsys, stores):
 
 
 def test_mismatched_directions_exit_2(tmp_path, capsys, stores):
-    assert main(["material", "--family", "leather", "--size", "40x32", "--sampling", "dome1-25",
-                 "--out", str(tmp_path / "m25.zarr")]) == 0
+    assert (
+        main(
+            [
+                "material",
+                "--family",
+                "leather",
+                "--size",
+                "40x32",
+                "--sampling",
+                "dome1-25",
+                "--out",
+                str(tmp_path / "m25.zarr"),
+            ]
+        )
+        == 0
+    )
     capsys.readouterr()
-    assert_one_line_error(capsys, "evaluate", stores / "m.btf", "--reference", tmp_path / "m25.zarr",
-                          match="13 view directions but m25.zarr has 25")
+    assert_one_line_error(
+        capsys,
+        "evaluate",
+        stores / "m.btf",
+        "--reference",
+        tmp_path / "m25.zarr",
+        match="13 view directions but m25.zarr has 25",
+    )
 
 
 @pytest.mark.parametrize("how", ["ctrl-c", "sigterm"])
@@ -140,11 +227,22 @@ def test_damaged_stores_unwritable_outputs_and_memory_exit_2(tmp_path, capsys, s
     shutil.copytree(stores / "m.zarr", damaged)
     chunk = next(p for p in sorted((damaged / "radiance" / "c").rglob("*")) if p.is_file())
     chunk.write_bytes(chunk.read_bytes()[:10])
-    assert_one_line_error(capsys, "compress", damaged, "--components", "4", "--out", tmp_path / "x.btf",
-                          match="damaged or incomplete")
+    assert_one_line_error(
+        capsys, "compress", damaged, "--components", "4", "--out", tmp_path / "x.btf", match="damaged or incomplete"
+    )
     chunk.unlink()  # zarr would read a missing chunk as zeros
-    assert_one_line_error(capsys, "render", damaged, "--view", "0,0", "--light", "0,0", "--out", tmp_path / "r.exr",
-                          match="1 of 169 chunks of 'radiance' are missing")
+    assert_one_line_error(
+        capsys,
+        "render",
+        damaged,
+        "--view",
+        "0,0",
+        "--light",
+        "0,0",
+        "--out",
+        tmp_path / "r.exr",
+        match="1 of 169 chunks of 'radiance' are missing",
+    )
     btf = tmp_path / "damaged.btf"
     shutil.copytree(stores / "m.btf", btf)
     attrs = json.loads((btf / "zarr.json").read_text())
@@ -153,32 +251,58 @@ def test_damaged_stores_unwritable_outputs_and_memory_exit_2(tmp_path, capsys, s
     assert_one_line_error(capsys, "info", btf, match="no valid 'eps' attribute (a positive number), found 'x'")
     (damaged / "radiance" / "zarr.json").write_text("garbage")
     assert_one_line_error(capsys, "info", damaged, match="damaged or incomplete (JSONDecodeError")
-    assert_one_line_error(capsys, "material", "--family", "wood", "--size", "8x8", "--out", "/proc/btfdome-test",
-                          match="No such file or directory: /proc/")
-    assert_one_line_error(capsys, "material", "--family", "wood", "--size", "8x8", "--seed=-1", "--out",
-                          tmp_path / "x.zarr", match="seed -1 must be 0 or more")
+    assert_one_line_error(
+        capsys,
+        "material",
+        "--family",
+        "wood",
+        "--size",
+        "8x8",
+        "--out",
+        "/proc/btfdome-test",
+        match="No such file or directory: /proc/",
+    )
+    assert_one_line_error(
+        capsys,
+        "material",
+        "--family",
+        "wood",
+        "--size",
+        "8x8",
+        "--seed=-1",
+        "--out",
+        tmp_path / "x.zarr",
+        match="seed -1 must be 0 or more",
+    )
 
     def out_of_memory(*a, **k):
         raise MemoryError
 
     monkeypatch.setattr("pipeline.commands.material.render_measurement", out_of_memory)
-    assert_one_line_error(capsys, "material", "--family", "wood", "--size", "8x8", "--out", tmp_path / "x.zarr",
-                          match="not enough memory")
+    assert_one_line_error(
+        capsys, "material", "--family", "wood", "--size", "8x8", "--out", tmp_path / "x.zarr", match="not enough memory"
+    )
     assert not (tmp_path / "x.btf").exists() and not (tmp_path / "x.zarr").exists()
 
 
 def test_temporaries_of_killed_processes_are_removed(tmp_path, capsys):
-    from acquisition import storage
+    from btfcore import storage
 
     dead = next(pid for pid in range(2**22 - 1, 2**21, -1) if not psutil.pid_exists(pid))
-    owners = (("w.zarr", storage._HOST, dead), ("w.zarr", storage._HOST, os.getpid()), ("w.zarr", "elsewhere", dead),
-              ("v.zarr", storage._HOST, dead))
-    stale, alive, other_host, other_output = (tmp_path / f".{name}.partial-{host}-{pid}-0123abcd"
-                                              for name, host, pid in owners)
+    owners = (
+        ("w.zarr", storage._HOST, dead),
+        ("w.zarr", storage._HOST, os.getpid()),
+        ("w.zarr", "elsewhere", dead),
+        ("v.zarr", storage._HOST, dead),
+    )
+    stale, alive, other_host, other_output = (
+        tmp_path / f".{name}.partial-{host}-{pid}-0123abcd" for name, host, pid in owners
+    )
     for folder in (stale, alive, other_host, other_output):
         folder.mkdir()
-    run_json(capsys, "material", "--family", "wood", "--size", "8x8", "--sampling", "dome1-13", "--out",
-             tmp_path / "w.zarr")
+    run_json(
+        capsys, "material", "--family", "wood", "--size", "8x8", "--sampling", "dome1-13", "--out", tmp_path / "w.zarr"
+    )
     assert not stale.exists() and alive.exists() and other_host.exists() and other_output.exists()
 
 
@@ -208,33 +332,141 @@ def test_no_command_and_help(capsys):
 
 
 def test_constraints_and_enlarge_commands(tmp_path, capsys):
-    assert main(["material", "--family", "carpet", "--size", "48x48", "--sampling", "dome1-13",
-                 "--out", str(tmp_path / "big.zarr")]) == 0
-    assert main(["compress", str(tmp_path / "big.zarr"), "--components", "32", "--region", "12,12,24,24",
-                 "--out", str(tmp_path / "s.btf")]) == 0
+    assert (
+        main(
+            [
+                "material",
+                "--family",
+                "carpet",
+                "--size",
+                "48x48",
+                "--sampling",
+                "dome1-13",
+                "--out",
+                str(tmp_path / "big.zarr"),
+            ]
+        )
+        == 0
+    )
+    assert (
+        main(
+            [
+                "compress",
+                str(tmp_path / "big.zarr"),
+                "--components",
+                "32",
+                "--region",
+                "12,12,24,24",
+                "--out",
+                str(tmp_path / "s.btf"),
+            ]
+        )
+        == 0
+    )
     capsys.readouterr()
     c = run_json(capsys, "constraints", tmp_path / "big.zarr", "--kind", "mean", "--out", tmp_path / "mean")
     assert c["size"] == [48, 48] and c["constraints"] == ["mean view 0.0,0.0"]
-    r = run_json(capsys, "enlarge", tmp_path / "s.btf", tmp_path / "mean", "--size", "48x48", "--sample-at", "12,12",
-                 "--out", tmp_path / "r.btf")
+    r = run_json(
+        capsys,
+        "enlarge",
+        tmp_path / "s.btf",
+        tmp_path / "mean",
+        "--size",
+        "48x48",
+        "--sample-at",
+        "12,12",
+        "--out",
+        tmp_path / "r.btf",
+    )
     assert r["seconds"] > 0 and r["peak_rss_mb"] > 0 and len(r["to_changes"]) == 3 + 2  # levels, refinements
     assert r["texels_outside_sample"] == 0 and r["warnings"] == []
     e = run_json(capsys, "evaluate", tmp_path / "r.btf", "--reference", tmp_path / "big.zarr")
     assert e["texels"] == 48 * 48
-    assert_one_line_error(capsys, "enlarge", tmp_path / "s.btf", tmp_path / "mean", "--size", "48x48",
-                          "--sample-at", "40,0", "--out", tmp_path / "x.btf", match="does not fit")
-    assert_one_line_error(capsys, "enlarge", tmp_path / "s.btf", tmp_path / "mean", "--size", "64x64",
-                          "--sample-at", "0,0", "--out", tmp_path / "x.btf", match="on the output's grid")
-    assert_one_line_error(capsys, "constraints", tmp_path / "big.zarr", "--kind", "sideways", "--out",
-                          tmp_path / "x", match="invalid choice")
-    assert_one_line_error(capsys, "enlarge", tmp_path / "s.btf", tmp_path / "mean", "--size", "48x48",
-                          "--sample-at", "12,12", "--refine-patches", "4,x", "--out", tmp_path / "x.btf",
-                          match="expected sizes like 4,2")
-    assert_one_line_error(capsys, "enlarge", tmp_path / "s.btf", tmp_path / "mean", "--size", "48x48",
-                          "--sample-at", "12,12", "--refine-patches", "2,4", "--out", tmp_path / "x.btf",
-                          match="must be decreasing")
-    for option, value in (("--alpha", "0"), ("--alpha", "inf"), ("--lambda", "inf"), ("--blend-noise", "1e200"),
-                          ("--beta", "nan")):
-        assert_one_line_error(capsys, "enlarge", tmp_path / "s.btf", tmp_path / "mean", "--size", "48x48",
-                              "--sample-at", "12,12", option, value, "--out", tmp_path / "x.btf",
-                              match="0 < --alpha <= 1e+06, 0 <= --beta")
+    assert_one_line_error(
+        capsys,
+        "enlarge",
+        tmp_path / "s.btf",
+        tmp_path / "mean",
+        "--size",
+        "48x48",
+        "--sample-at",
+        "40,0",
+        "--out",
+        tmp_path / "x.btf",
+        match="does not fit",
+    )
+    assert_one_line_error(
+        capsys,
+        "enlarge",
+        tmp_path / "s.btf",
+        tmp_path / "mean",
+        "--size",
+        "64x64",
+        "--sample-at",
+        "0,0",
+        "--out",
+        tmp_path / "x.btf",
+        match="on the output's grid",
+    )
+    assert_one_line_error(
+        capsys,
+        "constraints",
+        tmp_path / "big.zarr",
+        "--kind",
+        "sideways",
+        "--out",
+        tmp_path / "x",
+        match="invalid choice",
+    )
+    assert_one_line_error(
+        capsys,
+        "enlarge",
+        tmp_path / "s.btf",
+        tmp_path / "mean",
+        "--size",
+        "48x48",
+        "--sample-at",
+        "12,12",
+        "--refine-patches",
+        "4,x",
+        "--out",
+        tmp_path / "x.btf",
+        match="expected sizes like 4,2",
+    )
+    assert_one_line_error(
+        capsys,
+        "enlarge",
+        tmp_path / "s.btf",
+        tmp_path / "mean",
+        "--size",
+        "48x48",
+        "--sample-at",
+        "12,12",
+        "--refine-patches",
+        "2,4",
+        "--out",
+        tmp_path / "x.btf",
+        match="must be decreasing",
+    )
+    for option, value in (
+        ("--alpha", "0"),
+        ("--alpha", "inf"),
+        ("--lambda", "inf"),
+        ("--blend-noise", "1e200"),
+        ("--beta", "nan"),
+    ):
+        assert_one_line_error(
+            capsys,
+            "enlarge",
+            tmp_path / "s.btf",
+            tmp_path / "mean",
+            "--size",
+            "48x48",
+            "--sample-at",
+            "12,12",
+            option,
+            value,
+            "--out",
+            tmp_path / "x.btf",
+            match="0 < --alpha <= 1e+06, 0 <= --beta",
+        )

@@ -82,8 +82,9 @@ def test_report_numbers_are_the_stage_outputs(demo):
 def test_killed_synthesis_resumes_without_redoing_finished_stages(demo, capsys):
     out, _ = demo
     before = json.loads((out / "run" / "run.json").read_text())["stages"]
-    child = subprocess.Popen(_demo(out, "--force", "enlarge"), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                             text=True)
+    child = subprocess.Popen(
+        _demo(out, "--force", "enlarge"), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+    )
     for line in child.stderr:
         # variants runs two more enlargements and the baseline: seconds long, so the kill lands inside it
         if line.startswith("[variants]"):
@@ -111,7 +112,7 @@ def test_user_mistakes_are_one_line(tmp_path, capsys, demo):
     assert main(["run", str(config)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "unknown key 'portt'" in err
-    config.write_text('[dome\n')
+    config.write_text("[dome\n")
     assert main(["run", str(config)]) == 2
     assert "not valid TOML" in capsys.readouterr().err
     assert main(["demo", "--out", str(tmp_path / "d"), "--family", "velvet"]) == 2
@@ -135,17 +136,24 @@ def test_user_mistakes_are_one_line(tmp_path, capsys, demo):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "correction = 'second-order': choose one of" in err
     # Values a later stage would refuse are refused before the capture, not hours into the run.
-    for n, (change, expected) in enumerate([
+    for n, (change, expected) in enumerate(
+        [
             ({"synthesis": {"blend_noise": -1.0}}, "[synthesis]: need 0 <= --lambda"),
             ({"synthesis": {"seed": -1}}, "[synthesis]: seed -1 must be 0 or more"),
             ({"synthesis": {"stages": "all"}}, "[synthesis]: unknown --stages 'all'"),
             ({"synthesis": {"components": 0}}, "[synthesis] components must be a positive number"),
             ({"flatfield": {"radiance": float("nan")}}, "[flatfield] radiance must be a positive number"),
-            ({"constraints": {"nominal": ["abc"] * len(good["constraints"]["nominal"])}},
-             "[constraints] nominal: 'abc' is not VIEW/LIGHT"),
+            (
+                {"constraints": {"nominal": ["abc"] * len(good["constraints"]["nominal"])}},
+                "[constraints] nominal: 'abc' is not VIEW/LIGHT",
+            ),
             ({"holder": {"marker_mm": 99.0}}, "[holder]: marker size 99.0 mm must be positive and smaller"),
-            ({"constraints": {"sample_at": [9999, 0]}}, "[sample] texels and [constraints] texels, sample_at: the "
-                                                         "sample")]):
+            (
+                {"constraints": {"sample_at": [9999, 0]}},
+                "[sample] texels and [constraints] texels, sample_at: the sample",
+            ),
+        ]
+    ):
         (tmp_path / f"late{n}.toml").write_text(_toml(good, change))
         assert main(["run", str(tmp_path / f"late{n}.toml"), "--out", str(tmp_path / f"late{n}")]) == 2
         err = capsys.readouterr().err.strip()

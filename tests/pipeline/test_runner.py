@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from acquisition.errors import FormatError
+from btfcore.errors import FormatError
 from pipeline.runner import Runner, Stage
 
 
@@ -14,7 +14,9 @@ def _stages(calls):
             calls.append(name)
             runner.path(f"{name}.txt").write_text(name)
             return {"name": name}
+
         return Stage(name, run, (f"{name}.txt",))
+
     return [make("first"), make("second")]
 
 
@@ -28,14 +30,17 @@ def test_a_second_run_keeps_finished_stages(tmp_path):
     assert calls == ["first", "second", "second"] and records["second"]["result"] == {"name": "second"}
 
 
-@pytest.mark.parametrize("damage", [
-    lambda state: [],
-    lambda state: {**state, "stages": "x"},
-    lambda state: {**state, "stages": {"first": "x"}},
-    lambda state: {k: v for k, v in state.items() if k != "stages"},
-    lambda state: {k: v for k, v in state.items() if k != "config"},
-    lambda state: {**state, "format_version": "1"},
-])
+@pytest.mark.parametrize(
+    "damage",
+    [
+        lambda state: [],
+        lambda state: {**state, "stages": "x"},
+        lambda state: {**state, "stages": {"first": "x"}},
+        lambda state: {k: v for k, v in state.items() if k != "stages"},
+        lambda state: {k: v for k, v in state.items() if k != "config"},
+        lambda state: {**state, "format_version": "1"},
+    ],
+)
 def test_a_damaged_run_record_is_refused(tmp_path, damage):
     Runner(tmp_path / "r", _stages([]), {"a": 1}, log=lambda line: None).run()
     record = tmp_path / "r" / "run.json"

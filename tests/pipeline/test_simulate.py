@@ -15,9 +15,26 @@ START_TIMEOUT_S = 60
 
 def test_simulate_serves_a_port_until_stopped(tmp_path):
     link = tmp_path / "dome"
-    child = subprocess.Popen([sys.executable, "-m", "pipeline.cli", "simulate", "--link", str(link), "--drop-dir",
-                              str(tmp_path / "drop"), "--texels", "16x16", "--camera-size", "160x120", "--json"],
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    child = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "pipeline.cli",
+            "simulate",
+            "--link",
+            str(link),
+            "--drop-dir",
+            str(tmp_path / "drop"),
+            "--texels",
+            "16x16",
+            "--camera-size",
+            "160x120",
+            "--json",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         port = child.stdout.readline().strip()
         assert port == str(link), child.stderr.read()

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from acquisition.dome import sampling
 from acquisition.measurement import Measurement
 from acquisition.raw import decode_linear
 from acquisition.session import CaptureSession
+from btfcore.directions import sampling
 from calibration import geometric
 from calibration.calibfile import load_calibration, update_calibration
 from pipeline.cli import main
@@ -25,9 +25,25 @@ FLAT_RADIANCE = 0.5
 
 def _capture(source, tmp_path, name, plan):
     with SimulatedDome(source, tmp_path / f"drop-{name}") as dome:
-        code = main(["capture", "--port", dome.port, "--drop-dir", str(tmp_path / f"drop-{name}"), "--plan", plan,
-                     "--sampling", "dome1-13", "--session", str(tmp_path / name), "--exposure-us", "20000",
-                     "--file-timeout", "10"])
+        code = main(
+            [
+                "capture",
+                "--port",
+                dome.port,
+                "--drop-dir",
+                str(tmp_path / f"drop-{name}"),
+                "--plan",
+                plan,
+                "--sampling",
+                "dome1-13",
+                "--session",
+                str(tmp_path / name),
+                "--exposure-us",
+                "20000",
+                "--file-timeout",
+                "10",
+            ]
+        )
     assert code == 0
     return tmp_path / name
 
@@ -39,18 +55,30 @@ def dome_run(tmp_path_factory):
     render_measurement("leather", (24, 24), dirs, dirs, tmp / "truth.zarr", seed=2, progress=False)
     source = RenderedShots(tmp / "truth.zarr", camera_size=CAMERA_SIZE)
     session = _capture(source, tmp, "s", "measurement")
-    flat = _capture(RenderedShots(tmp / "truth.zarr", camera_size=CAMERA_SIZE, flat_radiance=FLAT_RADIANCE), tmp,
-                    "flat", "flatfield")
+    flat = _capture(
+        RenderedShots(tmp / "truth.zarr", camera_size=CAMERA_SIZE, flat_radiance=FLAT_RADIANCE),
+        tmp,
+        "flat",
+        "flatfield",
+    )
     h = source.holder
     spec = geometric.board_spec("charuco", h.squares, h.square_mm, h.marker_mm, h.dictionary)
     s = CaptureSession.resume(session, lock=False)
     images = {v: decode_linear(session / s.entries[(v, 0, 0)]["file"]).rgb[..., ::-1] for v in range(13)}
-    cal = geometric.calibrate_camera([geometric.detect_board(images[v], spec) for v in range(13)],
-                                     [f"cam{v:03d}" for v in range(13)])
+    cal = geometric.calibrate_camera(
+        [geometric.detect_board(images[v], spec) for v in range(13)], [f"cam{v:03d}" for v in range(13)]
+    )
     path = tmp / "calibration.json"
     intr = cal.intrinsics
-    update_calibration(path, "camera", {"image_size": list(CAMERA_SIZE), "camera_matrix": intr.camera_matrix.tolist(),
-                                        "distortion": intr.distortion.ravel().tolist()})
+    update_calibration(
+        path,
+        "camera",
+        {
+            "image_size": list(CAMERA_SIZE),
+            "camera_matrix": intr.camera_matrix.tolist(),
+            "distortion": intr.distortion.ravel().tolist(),
+        },
+    )
     extrinsics = {}
     for v in range(13):
         R, t, _ = geometric.board_pose(images[v], spec, intr)
@@ -60,11 +88,26 @@ def dome_run(tmp_path_factory):
 
 
 def _assemble_args(tmp, session, flat, calibration, holder, out):
-    return ["assemble", str(session), "--calibration", str(calibration), "--flat-session", str(flat),
-            "--flat-radiance", str(FLAT_RADIANCE), "--texels", "24x24",
-            "--pitch-mm", str(Measurement(tmp / "truth.zarr").texel_pitch_mm),
-            "--squares", f"{holder.squares[0]}x{holder.squares[1]}", "--square-mm", str(holder.square_mm),
-            "--out", str(out)]
+    return [
+        "assemble",
+        str(session),
+        "--calibration",
+        str(calibration),
+        "--flat-session",
+        str(flat),
+        "--flat-radiance",
+        str(FLAT_RADIANCE),
+        "--texels",
+        "24x24",
+        "--pitch-mm",
+        str(Measurement(tmp / "truth.zarr").texel_pitch_mm),
+        "--squares",
+        f"{holder.squares[0]}x{holder.squares[1]}",
+        "--square-mm",
+        str(holder.square_mm),
+        "--out",
+        str(out),
+    ]
 
 
 def test_assembled_measurement_matches_the_truth(dome_run):

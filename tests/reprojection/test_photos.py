@@ -10,8 +10,8 @@ import json
 import numpy as np
 import pytest
 
-from acquisition.dome import to_theta_phi
 from acquisition.raw import decode_linear
+from btfcore.directions import to_theta_phi
 from calibration.calibfile import load_calibration, update_calibration
 from pipeline.cli import main
 from reprojection.geometry import PinholeCamera, TexelGrid
@@ -73,11 +73,29 @@ def _shot_args(shots):
 def _rectify_args(setup, shots, out, *extra):
     nominal, lights = _shot_args(shots)
     h = setup["holder"]
-    return (["rectify", *[str(s["path"]) for s in shots], "--calibration", str(setup["calibration"]),
-             "--sample", str(setup["sample"]), "--nominal", *nominal, *[f"--light-position={v}" for v in lights],
-             "--texels", f"{LARGE[1]}x{LARGE[0]}", "--sample-at", f"{AT[0]},{AT[1]}",
-             "--squares", f"{h.squares[0]}x{h.squares[1]}", "--square-mm", str(h.square_mm),
-             "--marker-mm", str(h.marker_mm), "--out", str(out)] + list(extra))
+    return [
+        "rectify",
+        *[str(s["path"]) for s in shots],
+        "--calibration",
+        str(setup["calibration"]),
+        "--sample",
+        str(setup["sample"]),
+        "--nominal",
+        *nominal,
+        *[f"--light-position={v}" for v in lights],
+        "--texels",
+        f"{LARGE[1]}x{LARGE[0]}",
+        "--sample-at",
+        f"{AT[0]},{AT[1]}",
+        "--squares",
+        f"{h.squares[0]}x{h.squares[1]}",
+        "--square-mm",
+        str(h.square_mm),
+        "--marker-mm",
+        str(h.marker_mm),
+        "--out",
+        str(out),
+    ] + list(extra)
 
 
 @pytest.fixture(scope="module")
@@ -86,24 +104,67 @@ def setup(tmp_path_factory):
     truth, region, holder = leather_scene(tmp, LARGE[0])
     assert (region.x, region.y, region.h, region.w) == (*AT, *SMALL)
     compress(truth, tmp / "sample.btf", components=32, region=region, progress=False)
-    boards = photograph_board(tmp / "boards", holder, camera_size=CAMERA_SIZE, count=BOARD_PHOTOS, seed=3,
-                              progress=False)
-    assert main(["calibrate", "camera", str(boards[0].parent), "--squares", f"{holder.squares[0]}x{holder.squares[1]}",
-                 "--square-mm", str(holder.square_mm), "--marker-mm", str(holder.marker_mm),
-                 "--out", str(tmp / "calibration.json")]) == 0
-    shots = photograph_large_sample(tmp / "truth.zarr", tmp / "shots", PAIRS, camera_size=CAMERA_SIZE, seed=7,
-                                    holder=holder, progress=False)
-    setup = {"tmp": tmp, "truth": truth, "holder": holder, "shots": shots, "calibration": tmp / "calibration.json",
-             "sample": tmp / "sample.btf"}
+    boards = photograph_board(
+        tmp / "boards", holder, camera_size=CAMERA_SIZE, count=BOARD_PHOTOS, seed=3, progress=False
+    )
+    assert (
+        main(
+            [
+                "calibrate",
+                "camera",
+                str(boards[0].parent),
+                "--squares",
+                f"{holder.squares[0]}x{holder.squares[1]}",
+                "--square-mm",
+                str(holder.square_mm),
+                "--marker-mm",
+                str(holder.marker_mm),
+                "--out",
+                str(tmp / "calibration.json"),
+            ]
+        )
+        == 0
+    )
+    shots = photograph_large_sample(
+        tmp / "truth.zarr", tmp / "shots", PAIRS, camera_size=CAMERA_SIZE, seed=7, holder=holder, progress=False
+    )
+    setup = {
+        "tmp": tmp,
+        "truth": truth,
+        "holder": holder,
+        "shots": shots,
+        "calibration": tmp / "calibration.json",
+        "sample": tmp / "sample.btf",
+    }
     for correction in ("first-order", "none"):
         assert main(_rectify_args(setup, shots, tmp / correction, "--correction", correction)) == 0
-    far = photograph_large_sample(tmp / "truth.zarr", tmp / "far", FAR_PAIRS, camera_size=CAMERA_SIZE, seed=11,
-                                  holder=holder, offset_deg=FAR_VIEW_DEG, light_offset_deg=FAR_LIGHT_DEG,
-                                  progress=False)
+    far = photograph_large_sample(
+        tmp / "truth.zarr",
+        tmp / "far",
+        FAR_PAIRS,
+        camera_size=CAMERA_SIZE,
+        seed=11,
+        holder=holder,
+        offset_deg=FAR_VIEW_DEG,
+        light_offset_deg=FAR_LIGHT_DEG,
+        progress=False,
+    )
     setup["far"] = far
     for correction in ("first-order", "none"):
-        assert main(_rectify_args(setup, far, tmp / f"far-{correction}", "--correction", correction,
-                                  "--max-deviation-deg", str(FAR_MAX_DEVIATION_DEG))) == 0
+        assert (
+            main(
+                _rectify_args(
+                    setup,
+                    far,
+                    tmp / f"far-{correction}",
+                    "--correction",
+                    correction,
+                    "--max-deviation-deg",
+                    str(FAR_MAX_DEVIATION_DEG),
+                )
+            )
+            == 0
+        )
     return setup
 
 
@@ -153,12 +214,13 @@ def test_rectified_texels_are_registered_to_the_truth(setup):
     centres = TexelGrid(*LARGE, pitch).points(1).reshape(-1, 3)
     for folder, shots in (("first-order", setup["shots"]), ("far-none", setup["far"])):
         for shot, facts in zip(shots, read_constraint_set(setup["tmp"] / folder).provenance["photos"]):
-            estimated = PinholeCamera(CAMERA_SIZE, cal.camera_matrix, cal.distortion, facts["camera_rotation"],
-                                      facts["camera_translation_m"])
+            estimated = PinholeCamera(
+                CAMERA_SIZE, cal.camera_matrix, cal.distortion, facts["camera_rotation"], facts["camera_translation_m"]
+            )
             # where the rectifier reads texel p in the photo, and the point of the plane the true camera sees there
             seen = shot["camera"].plane_points(estimated.project(centres))
             offset = np.linalg.norm((seen - centres)[:, :2], axis=1) / (pitch / 1000.0)
-            assert np.sqrt(np.mean(offset ** 2)) < REGISTRATION_RMS_TEXELS, (folder, facts["photo"])
+            assert np.sqrt(np.mean(offset**2)) < REGISTRATION_RMS_TEXELS, (folder, facts["photo"])
 
 
 def test_pose_and_directions_agree_with_the_simulator(setup):
@@ -182,11 +244,26 @@ def test_saturated_texels_and_texels_outside_the_photo_are_invalid(setup, tmp_pa
     # Aim so that the frame's right edge cuts the large sample 1.5 mm right of the centre region's edge.
     half_width_m = (CAMERA_SIZE[0] / 2) / lens.focal_px * lens.distance_m
     edge_m = (AT[0] + SMALL[1] - LARGE[1] / 2) * pitch / 1000 + 0.0015
-    shots = photograph_large_sample(tmp / "truth.zarr", tmp_path / "shots", [(0, 0), (0, 0)],
-                                    camera_size=CAMERA_SIZE, seed=8, holder=holder, progress=False,
-                                    exposure_scale=1.5)
-    aimed = photograph_large_sample(tmp / "truth.zarr", tmp_path / "aimed", [(0, 0)], camera_size=CAMERA_SIZE,
-                                    seed=9, holder=holder, progress=False, aim_m=(edge_m - half_width_m, 0, 0))
+    shots = photograph_large_sample(
+        tmp / "truth.zarr",
+        tmp_path / "shots",
+        [(0, 0), (0, 0)],
+        camera_size=CAMERA_SIZE,
+        seed=8,
+        holder=holder,
+        progress=False,
+        exposure_scale=1.5,
+    )
+    aimed = photograph_large_sample(
+        tmp / "truth.zarr",
+        tmp_path / "aimed",
+        [(0, 0)],
+        camera_size=CAMERA_SIZE,
+        seed=9,
+        holder=holder,
+        progress=False,
+        aim_m=(edge_m - half_width_m, 0, 0),
+    )
     assert main(_rectify_args(setup, shots[:1] + aimed, tmp_path / "c")) == 0
     over, cut = read_constraint_set(tmp_path / "c").constraints
     grid = TexelGrid(*LARGE, pitch)
@@ -205,9 +282,25 @@ def test_saturated_texels_and_texels_outside_the_photo_are_invalid(setup, tmp_pa
 
 def test_constraint_set_is_accepted_by_enlarge(setup, tmp_path, capsys):
     capsys.readouterr()
-    assert main(["enlarge", str(setup["sample"]), str(setup["tmp"] / "first-order"), "--size",
-                 f"{LARGE[1]}x{LARGE[0]}", "--sample-at", f"{AT[0]},{AT[1]}", "--stages", "to",
-                 "--out", str(tmp_path / "big.btf"), "--json"]) == 0
+    assert (
+        main(
+            [
+                "enlarge",
+                str(setup["sample"]),
+                str(setup["tmp"] / "first-order"),
+                "--size",
+                f"{LARGE[1]}x{LARGE[0]}",
+                "--sample-at",
+                f"{AT[0]},{AT[1]}",
+                "--stages",
+                "to",
+                "--out",
+                str(tmp_path / "big.btf"),
+                "--json",
+            ]
+        )
+        == 0
+    )
     assert json.loads(capsys.readouterr().out)["stages"] == "to"
     big = CompressedBTF(tmp_path / "big.btf")
     assert (big.height, big.width) == LARGE
@@ -226,7 +319,7 @@ def test_bad_input_exits_2_with_one_line(setup, tmp_path, capsys):
     args = _rectify_args(setup, shots, out)
     # mismatched numbers of photos and --nominal
     i = args.index("--nominal")
-    _expect_bad_input(capsys, args[:i + 2] + args[i + 1 + len(shots):], "nominal directions for 3 photos", out)
+    _expect_bad_input(capsys, args[: i + 2] + args[i + 1 + len(shots) :], "nominal directions for 3 photos", out)
     # a nominal direction the sample BTF does not cover (its views reach 60 degrees)
     bad = list(args)
     bad[i + 1] = "80,0/0,0"
@@ -272,8 +365,11 @@ def test_sample_model_matches_plain_loops(setup, rng):
     for row, col in [(0, 0), (5, 17), (h - 1, w - 1)]:
         p = pick[row, col]
         zp = np.asarray(btf.SV[:, row, col], np.float64)
-        ref = sum(vw[p, a] * lw[p, b] * (np.exp(btf.U[vi[p, a], li[p, b]].astype(np.float64) @ zp) - btf.eps)
-                  for a in range(3) for b in range(3))
+        ref = sum(
+            vw[p, a] * lw[p, b] * (np.exp(btf.U[vi[p, a], li[p, b]].astype(np.float64) @ zp) - btf.eps)
+            for a in range(3)
+            for b in range(3)
+        )
         np.testing.assert_allclose(got[row, col], ref, rtol=1e-5)
 
 
@@ -283,5 +379,5 @@ def test_scale_is_the_least_squares_solution(rng):
     valid = rng.random((20, 30)) > 0.3
     got = _scale(photo, predicted, valid)
     for c in range(3):
-        ref = np.linalg.lstsq(photo[valid][:, c:c + 1], predicted[valid][:, c], rcond=None)[0][0]
+        ref = np.linalg.lstsq(photo[valid][:, c : c + 1], predicted[valid][:, c], rcond=None)[0][0]
         assert abs(got[c] - ref) < KERNEL_RTOL * abs(ref)

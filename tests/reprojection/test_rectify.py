@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from acquisition.dome import dome1_geometry, from_theta_phi
-from acquisition.errors import InputError
+from btfcore.directions import dome1_geometry, from_theta_phi
+from btfcore.errors import InputError
 from reprojection.geometry import PinholeCamera, TexelGrid, board_to_world, camera_from_board_pose
 from reprojection.rectify import light_directions, rectify, rectify_reference, supersampling, view_directions
 from simulators.camera import SampleHolder, dome_cameras, render_scene
@@ -21,6 +21,7 @@ INSET_RTOL = 0.005
 
 def _smooth_texture(rng, shape):
     import cv2
+
     t = rng.random((shape[0] // 4, shape[1] // 4, 3)).astype(np.float32)
     return 0.2 + 0.6 * cv2.resize(t, shape[::-1], interpolation=cv2.INTER_CUBIC).clip(0, 1)
 
@@ -107,6 +108,7 @@ def test_photo_size_must_match_the_camera():
 def test_the_footprint_keeps_neighbouring_texels_out(rng, monkeypatch):
     """Texels of independent random colours, about 5 px each: the inset sub-samples read each texel alone."""
     import reprojection.rectify as rectify_module
+
     holder = SampleHolder(sample_size_mm=(24.0, 24.0), squares=(8, 8), square_mm=5.0, marker_mm=3.75)
     model = dome_cameras(dome1_geometry(), from_theta_phi(0, 0)[None], width=320, height=240, holder=holder)[0]
     texture = (0.2 + 0.6 * rng.random((24, 24, 3))).astype(np.float32)
@@ -117,6 +119,8 @@ def test_the_footprint_keeps_neighbouring_texels_out(rng, monkeypatch):
         monkeypatch.setattr(rectify_module, "FOOTPRINT_INSET_PX", inset_px)
         values = rectify(image, _camera(model), grid).values
         errors[inset_px] = np.sqrt(np.mean((values - texture) ** 2)) / texture.mean()
-    print(f"random texels at {rectify_module.pixels_per_texel(_camera(model), grid):.1f} px per texel: relative "
-          f"RMS error {errors[0.0]:.4f} over the whole texel, {errors[rectify_module.FOOTPRINT_INSET_PX]:.4f} inset")
+    print(
+        f"random texels at {rectify_module.pixels_per_texel(_camera(model), grid):.1f} px per texel: relative "
+        f"RMS error {errors[0.0]:.4f} over the whole texel, {errors[rectify_module.FOOTPRINT_INSET_PX]:.4f} inset"
+    )
     assert errors[rectify_module.FOOTPRINT_INSET_PX] < min(INSET_RTOL, 0.5 * errors[0.0])

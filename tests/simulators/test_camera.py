@@ -5,11 +5,20 @@ import numpy as np
 import pytest
 import rawpy
 
-from acquisition.dome import dome1_geometry, from_theta_phi, sampling
-from acquisition.errors import DataError, FormatError, InputError
 from acquisition.raw import check_raw, decode_linear
-from simulators.camera import (FRAME_FILL, CameraModel, SampleHolder, SensorModel, SimulatedCamera, dome_cameras,
-                               expose, look_at_camera, render_scene)
+from btfcore.directions import dome1_geometry, from_theta_phi, sampling
+from btfcore.errors import DataError, FormatError, InputError
+from simulators.camera import (
+    FRAME_FILL,
+    CameraModel,
+    SampleHolder,
+    SensorModel,
+    SimulatedCamera,
+    dome_cameras,
+    expose,
+    look_at_camera,
+    render_scene,
+)
 from simulators.dng import write_dng
 from simulators.materials import LIGHT_IRRADIANCE
 
@@ -32,8 +41,9 @@ DOME = dome1_geometry()
 
 
 def _camera(theta, phi, width=240, height=180, focal_px=900.0, **kw):
-    return look_at_camera(DOME.radius_m * from_theta_phi(theta, phi), width=width, height=height,
-                          focal_px=focal_px, **kw)
+    return look_at_camera(
+        DOME.radius_m * from_theta_phi(theta, phi), width=width, height=height, focal_px=focal_px, **kw
+    )
 
 
 def _smooth_texture(rng, shape=(48, 48)):
@@ -102,18 +112,23 @@ def test_render_matches_a_numpy_reference_on_sample_and_background(rng):
     for theta, phi in [(0.0, 0.0), (45.0, 30.0)]:
         cam = _camera(theta, phi, focal_px=700.0)
         image = render_scene(cam, holder, texture, light, supersample=1)
-        vv, uu = np.mgrid[0:cam.height, 0:cam.width]
+        vv, uu = np.mgrid[0 : cam.height, 0 : cam.width]
         x, y = _undistort_reference(cam, np.column_stack([uu.ravel(), vv.ravel()]).astype(np.float64))
         ray = np.column_stack([x, y, np.ones_like(x)]) @ cam.R
         s = -cam.centre[2] / ray[:, 2]
         hit = cam.centre + s[:, None] * ray
-        x_mm, y_mm = (hit[:, 0] * 1000).reshape(cam.height, cam.width), (hit[:, 1] * 1000).reshape(cam.height, cam.width)
+        x_mm, y_mm = (
+            (hit[:, 0] * 1000).reshape(cam.height, cam.width),
+            (hit[:, 1] * 1000).reshape(cam.height, cam.width),
+        )
         sw, sh = holder.sample_size_mm
         col = (x_mm + sw / 2) * texture.shape[1] / sw - 0.5
         row = (sh / 2 - y_mm) * texture.shape[0] / sh - 0.5
         inside = (np.abs(x_mm) < sw / 2 - 0.01) & (np.abs(y_mm) < sh / 2 - 0.01)
-        expected = texture[np.clip(np.rint(row).astype(int), 0, texture.shape[0] - 1),
-                           np.clip(np.rint(col).astype(int), 0, texture.shape[1] - 1)]
+        expected = texture[
+            np.clip(np.rint(row).astype(int), 0, texture.shape[0] - 1),
+            np.clip(np.rint(col).astype(int), 0, texture.shape[1] - 1),
+        ]
         # Texels are areas of constant radiance; away from texel edges (where float rounding may pick the
         # neighbour) a pixel shows its texel's value exactly.
         clear = inside & (np.abs(col % 1 - 0.5) > NEAREST_MARGIN) & (np.abs(row % 1 - 0.5) > NEAREST_MARGIN)
@@ -134,8 +149,9 @@ def test_supersampling_is_a_box_filter_over_subpixels(rng):
     cam = _camera(30.0, 15.0)
     texture = rng.uniform(0.1, 1.0, (48, 48, 3)).astype(np.float32)
     image = render_scene(cam, holder, texture, (0, 0, 1), supersample=2)
-    fine_camera = CameraModel(480, 360, cam.K * [[2], [2], [1]] + [[0, 0, 0.5], [0, 0, 0.5], [0, 0, 0]],
-                              cam.distortion, cam.R, cam.t)
+    fine_camera = CameraModel(
+        480, 360, cam.K * [[2], [2], [1]] + [[0, 0, 0.5], [0, 0, 0.5], [0, 0, 0]], cam.distortion, cam.R, cam.t
+    )
     fine = render_scene(fine_camera, holder, texture, (0, 0, 1), supersample=1)
     np.testing.assert_allclose(image, fine.reshape(180, 2, 240, 2, 3).mean(axis=(1, 3)), atol=1e-5)
 
@@ -257,7 +273,7 @@ def test_truncated_shot_is_caught_by_the_hot_folder_check(tmp_path, rng):
     with rawpy.imread(str(path)) as raw:
         assert raw.raw_image_visible.shape == (180, 240)
     data = path.read_bytes()
-    path.write_bytes(data[:len(data) // 2])
+    path.write_bytes(data[: len(data) // 2])
     with pytest.raises(FormatError, match="IMG_00001.dng.*truncated"):
         check_raw(path)
 
@@ -272,9 +288,13 @@ def test_write_dng_keeps_the_mosaic_exactly_and_refuses_bad_input(tmp_path, rng)
         assert raw.other.shutter_speed == pytest.approx(2.5)
     with pytest.raises(InputError, match="already exists"):
         write_dng(path, mosaic, black_level=600, white_level=16383, exposure_s=1.0)
-    for bad, message in [(dict(mosaic=mosaic[:, :31]), "even"), (dict(mosaic=mosaic.astype(np.int32)), "uint16"),
-                         (dict(cfa="RGBW"), "CFA"), (dict(black_level=20000), "black level"),
-                         (dict(exposure_s=0.0), "exposure")]:
+    for bad, message in [
+        (dict(mosaic=mosaic[:, :31]), "even"),
+        (dict(mosaic=mosaic.astype(np.int32)), "uint16"),
+        (dict(cfa="RGBW"), "CFA"),
+        (dict(black_level=20000), "black level"),
+        (dict(exposure_s=0.0), "exposure"),
+    ]:
         args = dict(mosaic=mosaic, cfa="RGGB", black_level=600, white_level=16383, exposure_s=1.0) | bad
         with pytest.raises(InputError, match=message):
             write_dng(tmp_path / "b.dng", args.pop("mosaic"), **args)
@@ -283,8 +303,7 @@ def test_write_dng_keeps_the_mosaic_exactly_and_refuses_bad_input(tmp_path, rng)
 
 def test_lattice_plane_points_match_the_exact_ones():
     """The interpolated undistortion of scene rendering against per-pixel undistortion, in pixels."""
-    cam = dome_cameras(dome1_geometry(), from_theta_phi(np.array([40.0]), np.array([30.0])), width=300,
-                       height=200)[0]
+    cam = dome_cameras(dome1_geometry(), from_theta_phi(np.array([40.0]), np.array([30.0])), width=300, height=200)[0]
     us, vs = np.arange(-0.25, 300, 0.5), np.arange(-0.25, 200, 0.5)
     lattice = cam.lattice_plane_points(us, vs)
     uu, vv = np.meshgrid(us, vs)

@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from acquisition.dome import from_theta_phi
-from acquisition.errors import InputError
 from acquisition.measurement import Measurement
+from btfcore.directions import from_theta_phi
+from btfcore.errors import InputError
 from simulators.materials import FAMILIES, MaterialRenderer, render_measurement, surface_maps
 
 SIZE = (64, 64)
@@ -39,7 +39,7 @@ def test_oblique_views_show_parallax_and_masking(family):
     """ABRDFs are not BRDFs: at 60 degrees the camera sees displaced surface points."""
     r = MaterialRenderer(surface_maps(family, SIZE, 1), noise=0.0)
     cols, rows = r.view_map(from_theta_phi(60.0, 0.0))
-    grid_rows, grid_cols = np.mgrid[0:SIZE[0], 0:SIZE[1]]
+    grid_rows, grid_cols = np.mgrid[0 : SIZE[0], 0 : SIZE[1]]
     shift = cols - grid_cols
     assert np.abs(rows - grid_rows).max() < 1e-4, "a view in the x-z plane shifts along columns only"
     assert shift.std() > 0.3, "the displacement varies with the height field"
@@ -65,8 +65,7 @@ def test_unknown_family_and_tiny_sizes():
 
 
 def test_render_measurement_writes_every_image(tmp_path, dome13):
-    path = render_measurement("carpet", (24, 32), dome13[:3], dome13[:2], tmp_path / "c.zarr", seed=2,
-                              progress=False)
+    path = render_measurement("carpet", (24, 32), dome13[:3], dome13[:2], tmp_path / "c.zarr", seed=2, progress=False)
     m = Measurement(path)
     assert (m.n_views, m.n_lights, m.height, m.width) == (3, 2, 24, 32)
     r = MaterialRenderer(surface_maps("carpet", (24, 32), 2), seed=2)

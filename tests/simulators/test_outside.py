@@ -5,10 +5,10 @@ import json
 import numpy as np
 import pytest
 
-from acquisition.dome import Sampling, sampling
-from acquisition.errors import InputError
 from acquisition.measurement import Measurement
 from acquisition.raw import decode_linear
+from btfcore.directions import Sampling, sampling
+from btfcore.errors import InputError
 from calibration import geometric
 from simulators.dome import holder_for
 from simulators.materials import render_measurement
@@ -64,15 +64,19 @@ def test_photo_texture_interpolates_the_truth(truth, rng):
     li, lw = Sampling.from_directions("l", truth.light_dirs).interpolation_weights(lights)
     radiance = np.asarray(truth.radiance[:], np.float64)
     for row, col in [(0, 0), (3, 17), (h - 1, w - 1), (12, 5)]:
-        ref = sum(vw[row, col, a] * lw[row, col, b] * radiance[vi[row, col, a], li[row, col, b], row, col]
-                  for a in range(3) for b in range(3))
+        ref = sum(
+            vw[row, col, a] * lw[row, col, b] * radiance[vi[row, col, a], li[row, col, b], row, col]
+            for a in range(3)
+            for b in range(3)
+        )
         np.testing.assert_allclose(got[row, col], ref, rtol=TEXTURE_RTOL)
 
 
 def test_photos_are_taken_off_nominal_with_a_point_light_or_a_flash(truth, tmp_path):
     pairs = [(0, 0), (3, 9), (truth.view_dirs[5], truth.light_dirs[0])]
-    shots = photograph_large_sample(truth.path, tmp_path / "shots", pairs, camera_size=CAMERA_SIZE, seed=2,
-                                    offset_deg=4.0, progress=False)
+    shots = photograph_large_sample(
+        truth.path, tmp_path / "shots", pairs, camera_size=CAMERA_SIZE, seed=2, offset_deg=4.0, progress=False
+    )
     pitch = truth.texel_pitch_mm
     holder = holder_for((SIZE[1] * pitch, SIZE[0] * pitch))
     lens = outside_lens(holder, CAMERA_SIZE)
@@ -95,8 +99,16 @@ def test_photos_are_taken_off_nominal_with_a_point_light_or_a_flash(truth, tmp_p
 
 
 def test_the_light_has_its_own_offset(truth, tmp_path):
-    shots = photograph_large_sample(truth.path, tmp_path / "shots", [(3, 9)], camera_size=CAMERA_SIZE, seed=4,
-                                    offset_deg=2.0, light_offset_deg=7.0, progress=False)
+    shots = photograph_large_sample(
+        truth.path,
+        tmp_path / "shots",
+        [(3, 9)],
+        camera_size=CAMERA_SIZE,
+        seed=4,
+        offset_deg=2.0,
+        light_offset_deg=7.0,
+        progress=False,
+    )
     assert abs(_angle(shots[0]["camera"].centre, shots[0]["nominal_view"]) - 2.0) < ANGLE_TOL_DEG
     assert abs(_angle(shots[0]["light_pos_m"], shots[0]["nominal_light"]) - 7.0) < ANGLE_TOL_DEG
     assert json.loads((tmp_path / "shots" / "photos.json").read_text())["light_offset_deg"] == 7.0
@@ -104,14 +116,17 @@ def test_the_light_has_its_own_offset(truth, tmp_path):
 
 def test_bad_requests_are_refused(truth, tmp_path):
     with pytest.raises(InputError, match="offset must be between"):
-        photograph_large_sample(truth.path, tmp_path / "a", [(0, 0)], camera_size=CAMERA_SIZE, seed=0,
-                                offset_deg=45.0, progress=False)
+        photograph_large_sample(
+            truth.path, tmp_path / "a", [(0, 0)], camera_size=CAMERA_SIZE, seed=0, offset_deg=45.0, progress=False
+        )
     with pytest.raises(InputError, match="above the sample"):
-        photograph_large_sample(truth.path, tmp_path / "b", [([1.0, 0, 0], [0, 0, 1.0])], camera_size=CAMERA_SIZE,
-                                seed=0, progress=False)
+        photograph_large_sample(
+            truth.path, tmp_path / "b", [([1.0, 0, 0], [0, 0, 1.0])], camera_size=CAMERA_SIZE, seed=0, progress=False
+        )
     with pytest.raises(InputError, match="light offset must be between"):
-        photograph_large_sample(truth.path, tmp_path / "c", [(0, 0)], camera_size=CAMERA_SIZE, seed=0,
-                                light_offset_deg=-1.0, progress=False)
+        photograph_large_sample(
+            truth.path, tmp_path / "c", [(0, 0)], camera_size=CAMERA_SIZE, seed=0, light_offset_deg=-1.0, progress=False
+        )
     assert not any((tmp_path / n).exists() for n in "abc")
 
 

@@ -84,7 +84,7 @@ def test_opencl_search_matches_numpy_on_pocl(rng):
 
 
 def test_backends_are_chosen_and_checked():
-    from acquisition.errors import InputError
+    from btfcore.errors import InputError
     from synthesis.opencl import backend_nearest
 
     assert backend_nearest("numpy")[1] == "numpy"

@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 import zarr
 
-from acquisition.errors import DataError, InputError
 from acquisition.measurement import Measurement, MeasurementWriter, Region
+from btfcore.errors import DataError, InputError
 from synthesis.btf import CompressedBTF, from_log
 from synthesis.compress import compress, exact_svd, log_matrix
 from synthesis.evaluate import abrdf_rmse
@@ -32,8 +32,9 @@ def test_streaming_randomized_svd_matches_numpy_exact_svd(tmp_path, rng, dome13)
     eps = 0.01
     L = log_matrix(data, eps)
     _, s_exact, _ = exact_svd(L, 8)
-    streamed = compress(m, tmp_path / "r.btf", components=8, method="randomized", eps=eps,
-                        block_bytes=20 * 1024, progress=False)
+    streamed = compress(
+        m, tmp_path / "r.btf", components=8, method="randomized", eps=eps, block_bytes=20 * 1024, progress=False
+    )
     exact = compress(m, tmp_path / "e.btf", components=8, method="exact", eps=eps, progress=False)
     assert streamed["passes"] == 5 and exact["passes"] == 1
     np.testing.assert_allclose(streamed["singular_values"][:6], s_exact[:6], rtol=SINGULAR_VALUE_RTOL)
@@ -68,8 +69,7 @@ def test_reconstruction_of_images_and_abrdfs_follows_the_format(tmp_path, wood_m
 
 
 def test_region_compression_records_where_it_came_from(tmp_path, wood_measurement):
-    stats = compress(wood_measurement, tmp_path / "r.btf", components=8, region=Region(10, 4, 30, 20),
-                     progress=False)
+    stats = compress(wood_measurement, tmp_path / "r.btf", components=8, region=Region(10, 4, 30, 20), progress=False)
     b = CompressedBTF(tmp_path / "r.btf")
     assert (b.height, b.width) == (20, 30) and b.attrs["source_region"] == [10, 4, 30, 20]
     r = abrdf_rmse(b, wood_measurement, progress=False)

@@ -3,10 +3,16 @@ import json
 import numpy as np
 import pytest
 
-from acquisition.dome import from_theta_phi
-from acquisition.errors import DataError, FormatError, InputError
+from btfcore.directions import from_theta_phi
+from btfcore.errors import DataError, FormatError, InputError
 from synthesis.constraint_model import ConstraintModel
-from synthesis.constraints import Constraint, ConstraintSet, extract_constraints, read_constraint_set, write_constraint_set
+from synthesis.constraints import (
+    Constraint,
+    ConstraintSet,
+    extract_constraints,
+    read_constraint_set,
+    write_constraint_set,
+)
 
 #: Central-difference step and agreement of the analytic Jacobian with it.
 JACOBIAN_STEP, JACOBIAN_ATOL = 1e-6, 1e-7
@@ -19,8 +25,10 @@ def test_extracted_sets_round_trip_through_the_folder_format(tmp_path, large_tru
     rand = extract_constraints(large_truth, "random10", seed=4, progress=False)
     pairs = {(tuple(c.view), tuple(c.light)) for c in rand.constraints}
     assert len(rand) == 10 and len(pairs) == 10
-    assert extract_constraints(large_truth, "random10", seed=4, progress=False).constraints[5].light.tolist() == \
-        rand.constraints[5].light.tolist()
+    assert (
+        extract_constraints(large_truth, "random10", seed=4, progress=False).constraints[5].light.tolist()
+        == rand.constraints[5].light.tolist()
+    )
     mean = extract_constraints(large_truth, "mean", progress=False)
     expected = np.mean([large_truth.image(0, l) for l in range(large_truth.n_lights)], axis=0)
     np.testing.assert_allclose(mean.constraints[0].image, expected, rtol=1e-5)
@@ -64,7 +72,7 @@ def test_model_of_sampled_directions_is_the_btf_itself(small_sample, large_truth
         v = int(np.argmax(small_sample.view_dirs @ c.view))
         l = int(np.argmax(small_sample.light_dirs @ c.light))
         expected = np.log(small_sample.abrdf(3, 5)[v, l] + small_sample.eps)
-        np.testing.assert_allclose(model.evaluate(z[None])[0, 3 * i:3 * i + 3], expected, rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(model.evaluate(z[None])[0, 3 * i : 3 * i + 3], expected, rtol=1e-5, atol=1e-5)
 
 
 def test_mean_model_and_its_jacobian(small_sample, large_truth, rng):

@@ -8,8 +8,8 @@ import pytest
 import zarr
 from distributed import Client, LocalCluster
 
-from acquisition.errors import DataError
 from acquisition.measurement import Measurement, MeasurementWriter
+from btfcore.errors import DataError
 from pipeline.cli import main
 from synthesis import distributed
 from synthesis.btf import CompressedBTF
@@ -65,8 +65,9 @@ def _aligned_max_difference(a, b):
 @pytest.mark.parametrize("method", ["randomized", "exact"])
 def test_cluster_compression_matches_local_threads(tiled_measurement, client, tmp_path, method):
     local = compress(tiled_measurement, tmp_path / "local.btf", components=6, method=method, progress=False)
-    remote = compress(tiled_measurement, tmp_path / "remote.btf", components=6, method=method, client=client,
-                      progress=False)
+    remote = compress(
+        tiled_measurement, tmp_path / "remote.btf", components=6, method=method, client=client, progress=False
+    )
     assert remote["executor"].startswith("dask.distributed") and local["executor"].startswith("local threads")
     assert remote["passes"] == local["passes"] == (5 if method == "randomized" else 1)
     np.testing.assert_allclose(remote["singular_values"], local["singular_values"], rtol=CLUSTER_VS_LOCAL_RTOL)
@@ -79,8 +80,15 @@ def test_a_worker_error_reaches_the_caller_and_leaves_no_output(tiled_measuremen
     shutil.copytree(tiled_measurement.path, bad)
     zarr.open_array(str(bad / "radiance"), mode="r+")[2, 3, 40, 30, 1] = np.nan  # in the last tile row
     with pytest.raises(DataError, match="NaN"):
-        compress(Measurement(bad), tmp_path / "out.btf", components=4, method="randomized", eps=0.01,
-                 client=client, progress=False)
+        compress(
+            Measurement(bad),
+            tmp_path / "out.btf",
+            components=4,
+            method="randomized",
+            eps=0.01,
+            client=client,
+            progress=False,
+        )
     assert not (tmp_path / "out.btf").exists()
 
 
@@ -88,13 +96,26 @@ def test_ordered_map_keeps_order_with_few_tasks_in_flight(client):
     items = [(float(i), 3.0) for i in range(23)]
     assert list(distributed.ordered_map(client, pow, items)) == [float(i) ** 3 for i in range(23)]
     shared = np.arange(5.0)
-    assert list(distributed.ordered_map(client, np.multiply, [(2.0,), (3.0,)], (shared,)))[1].tolist() == \
-        (3.0 * shared).tolist()
+    assert (
+        list(distributed.ordered_map(client, np.multiply, [(2.0,), (3.0,)], (shared,)))[1].tolist()
+        == (3.0 * shared).tolist()
+    )
 
 
 def test_compress_command_with_scheduler(tiled_measurement, cluster, tmp_path, capsys):
-    argv = ["compress", str(tiled_measurement.path), "--components", "4", "--method", "randomized",
-            "--scheduler", cluster.scheduler_address, "--out", str(tmp_path / "c.btf"), "--json"]
+    argv = [
+        "compress",
+        str(tiled_measurement.path),
+        "--components",
+        "4",
+        "--method",
+        "randomized",
+        "--scheduler",
+        cluster.scheduler_address,
+        "--out",
+        str(tmp_path / "c.btf"),
+        "--json",
+    ]
     assert main(argv) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["executor"] == f"dask.distributed ({cluster.scheduler_address})" and out["passes"] == 5
@@ -117,8 +138,19 @@ def test_reconstruct_locally_and_on_the_cluster_gives_the_btf_images(tiled_measu
     btf = CompressedBTF(tmp_path / "r.btf")
     assert len(btf.tiles()) == 9  # the measurement's 16x16 chunks: blocks really are assembled
     assert main(["reconstruct", str(tmp_path / "r.btf"), "--out", str(tmp_path / "local.zarr")]) == 0
-    assert main(["reconstruct", str(tmp_path / "r.btf"), "--scheduler", cluster.scheduler_address,
-                 "--out", str(tmp_path / "cluster.zarr")]) == 0
+    assert (
+        main(
+            [
+                "reconstruct",
+                str(tmp_path / "r.btf"),
+                "--scheduler",
+                cluster.scheduler_address,
+                "--out",
+                str(tmp_path / "cluster.zarr"),
+            ]
+        )
+        == 0
+    )
     local, remote = Measurement(tmp_path / "local.zarr"), Measurement(tmp_path / "cluster.zarr")
     np.testing.assert_array_equal(np.asarray(local.radiance[:]), np.asarray(remote.radiance[:]))
     for v in range(btf.n_views):

@@ -3,14 +3,14 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from acquisition.errors import InputError
+from btfcore.errors import InputError
 from synthesis.baselines import tile
 from synthesis.btf import BTFWriter, CompressedBTF
 from synthesis.constraint_model import ConstraintModel
-from synthesis.statistical import PSParams, SampleStatistics, impose_statistics, statistics_distance
 from synthesis.constraints import ConstraintSet, extract_constraints
 from synthesis.enlarge import DEFAULT_BLEND_NOISE, enlarge, texels_outside_sample
 from synthesis.evaluate import abrdf_rmse
+from synthesis.statistical import PSParams, SampleStatistics, impose_statistics, statistics_distance
 from synthesis.texture_optimization import TOParams, grid_positions, schedule
 from tests.synthesis.conftest import AT, LARGE, SMALL
 
@@ -31,12 +31,23 @@ def test_grid_positions_cover_the_whole_size():
 
 
 def test_fixed_seed_gives_identical_output_and_the_sample_is_kept(tmp_path, small_sample, random10, large_truth):
-    runs = [enlarge(small_sample, random10, tmp_path / f"r{i}.btf", size=LARGE, sample_at=AT, seed=3,
-                    stages="full", progress=False) for i in range(2)]
+    runs = [
+        enlarge(
+            small_sample,
+            random10,
+            tmp_path / f"r{i}.btf",
+            size=LARGE,
+            sample_at=AT,
+            seed=3,
+            stages="full",
+            progress=False,
+        )
+        for i in range(2)
+    ]
     a, b = (np.asarray(CompressedBTF(tmp_path / f"r{i}.btf").SV[:]) for i in range(2))
     np.testing.assert_array_equal(a, b)
     x, y = AT
-    np.testing.assert_allclose(a[:, y:y + SMALL[0], x:x + SMALL[1]], np.asarray(small_sample.SV[:]), atol=1e-6)
+    np.testing.assert_allclose(a[:, y : y + SMALL[0], x : x + SMALL[1]], np.asarray(small_sample.SV[:]), atol=1e-6)
     r = CompressedBTF(tmp_path / "r0.btf")
     np.testing.assert_array_equal(r.U, small_sample.U)
     assert r.attrs["sample_at"] == list(AT) and r.provenance["stages"] == "full"
@@ -47,8 +58,17 @@ def test_fixed_seed_gives_identical_output_and_the_sample_is_kept(tmp_path, smal
 @pytest.mark.parametrize("kind", ["random10", "mean"])
 def test_after_the_blend_every_texel_meets_its_constraints(tmp_path, small_sample, large_truth, kind):
     cset = extract_constraints(large_truth, kind, seed=1, progress=False)
-    run = enlarge(small_sample, cset, tmp_path / "r.btf", size=LARGE, sample_at=AT, stages="full", max_rounds=1,
-                  blend_noise=0.0, progress=False)
+    run = enlarge(
+        small_sample,
+        cset,
+        tmp_path / "r.btf",
+        size=LARGE,
+        sample_at=AT,
+        stages="full",
+        max_rounds=1,
+        blend_noise=0.0,
+        progress=False,
+    )
     # Ten directions make an ill-conditioned system, and the user is told; one mean image does not.
     assert bool(run["warnings"]) == (kind == "random10")
     r = CompressedBTF(tmp_path / "r.btf")
@@ -56,7 +76,7 @@ def test_after_the_blend_every_texel_meets_its_constraints(tmp_path, small_sampl
     targets, _ = model.targets(cset)
     z = np.asarray(r.SV[:]).transpose(1, 2, 0).reshape(-1, model.k)
     outside = np.ones(LARGE, bool)
-    outside[AT[1]:AT[1] + SMALL[0], AT[0]:AT[0] + SMALL[1]] = False
+    outside[AT[1] : AT[1] + SMALL[0], AT[0] : AT[0] + SMALL[1]] = False
     b = targets.reshape(-1, model.m)[outside.ravel()]
     residual = np.abs(model.evaluate(z[outside.ravel()]) - b).max(axis=1) / np.abs(b).max(axis=1)
     assert residual.max() < RELATIVE_RESIDUAL
@@ -65,18 +85,29 @@ def test_after_the_blend_every_texel_meets_its_constraints(tmp_path, small_sampl
 def test_an_exact_blend_that_leaves_the_sample_is_reported(tmp_path, small_sample, random10, large_truth):
     # Photographs with 20% noise: meeting them exactly throws texels far outside the sample's appearance.
     rng = np.random.default_rng(7)
-    noisy = ConstraintSet(random10.size, [replace(c, image=(c.image * np.exp(rng.normal(0, PHOTO_NOISE, c.image.shape)))
-                                                  .astype(np.float32)) for c in random10.constraints])
-    runs = {noise: enlarge(small_sample, noisy, tmp_path / f"{noise}.btf", size=LARGE, sample_at=AT,
-                           blend_noise=noise, progress=False) for noise in (0.0, DEFAULT_BLEND_NOISE)}
+    noisy = ConstraintSet(
+        random10.size,
+        [
+            replace(c, image=(c.image * np.exp(rng.normal(0, PHOTO_NOISE, c.image.shape))).astype(np.float32))
+            for c in random10.constraints
+        ],
+    )
+    runs = {
+        noise: enlarge(
+            small_sample, noisy, tmp_path / f"{noise}.btf", size=LARGE, sample_at=AT, blend_noise=noise, progress=False
+        )
+        for noise in (0.0, DEFAULT_BLEND_NOISE)
+    }
     exact, soft = runs[0.0], runs[DEFAULT_BLEND_NOISE]
     assert exact["texels_outside_sample"] > 0
     assert CompressedBTF(tmp_path / "0.0.btf").provenance["texels_outside_sample"] == exact["texels_outside_sample"]
     assert any("left the sample's appearance" in w and "--blend-noise" in w for w in exact["warnings"])
     assert soft["texels_outside_sample"] == 0 and soft["warnings"] == []
     with np.errstate(over="ignore"):  # the exact result's radiances overflow float32
-        e = {noise: abrdf_rmse(CompressedBTF(tmp_path / f"{noise}.btf"), large_truth, progress=False)["abrdf_rmse"]
-             for noise in runs}
+        e = {
+            noise: abrdf_rmse(CompressedBTF(tmp_path / f"{noise}.btf"), large_truth, progress=False)["abrdf_rmse"]
+            for noise in runs
+        }
     assert np.isfinite(e[DEFAULT_BLEND_NOISE]) and not e[0.0] < 100 * e[DEFAULT_BLEND_NOISE]
 
 
@@ -85,7 +116,7 @@ def test_texels_outside_sample_counts_components_beyond_the_range():
     sample = rng.uniform(-1, 1, (8, 8, 4))
     sample[0, 0], sample[0, 1] = -1.0, 1.0
     z = rng.uniform(-1, 1, (5, 6, 4))
-    z[1, 2, 3] = 3.5   # range [-1, 1], width 2: beyond 1 + 2
+    z[1, 2, 3] = 3.5  # range [-1, 1], width 2: beyond 1 + 2
     z[4, 0, 0] = -2.9  # within -1 - 2
     z[0, 5, 1] = -3.2
     assert texels_outside_sample(z, sample) == 2
@@ -105,8 +136,9 @@ def test_to_beats_tiling_the_sample(tmp_path, small_sample, random10, large_trut
     enlarge(small_sample, random10, tmp_path / "r.btf", size=LARGE, sample_at=AT, stages="to", progress=False)
     e_to = abrdf_rmse(CompressedBTF(tmp_path / "r.btf"), large_truth, progress=False)["abrdf_rmse"]
     z = np.asarray(small_sample.SV[:]).transpose(1, 2, 0)
-    with BTFWriter(tmp_path / "t.btf", small_sample.U, LARGE, small_sample.view_dirs, small_sample.light_dirs,
-                   small_sample.eps) as w:
+    with BTFWriter(
+        tmp_path / "t.btf", small_sample.U, LARGE, small_sample.view_dirs, small_sample.light_dirs, small_sample.eps
+    ) as w:
         w.SV[:] = tile(z, LARGE, AT).transpose(2, 0, 1)
     e_tile = abrdf_rmse(CompressedBTF(tmp_path / "t.btf"), large_truth, progress=False)["abrdf_rmse"]
     print(f"64x64 leather random10: TO {e_to:.4f}, tile {e_tile:.4f}")
@@ -116,16 +148,25 @@ def test_to_beats_tiling_the_sample(tmp_path, small_sample, random10, large_trut
 def test_refinement_with_smaller_neighbourhoods_fits_the_truth_better(tmp_path, small_sample, random10, large_truth):
     errors = {}
     for name, refine in (("paper", ()), ("refined", (4, 2))):
-        r = enlarge(small_sample, random10, tmp_path / f"{name}.btf", size=LARGE, sample_at=AT, stages="to",
-                    refine_patches=refine, progress=False)
+        r = enlarge(
+            small_sample,
+            random10,
+            tmp_path / f"{name}.btf",
+            size=LARGE,
+            sample_at=AT,
+            stages="to",
+            refine_patches=refine,
+            progress=False,
+        )
         assert len(r["to_changes"]) == 3 + len(refine)
         errors[name] = abrdf_rmse(CompressedBTF(tmp_path / f"{name}.btf"), large_truth, progress=False)["abrdf_rmse"]
     print(f"64x64 leather random10, TO: 8x8 only {errors['paper']:.4f}, then 4x4 and 2x2 {errors['refined']:.4f}")
     assert errors["refined"] < errors["paper"]
     for bad in ((8,), (2, 4), (1,)):
         with pytest.raises(InputError, match="--refine-patches must be decreasing"):
-            enlarge(small_sample, random10, tmp_path / "x", size=LARGE, sample_at=AT, refine_patches=bad,
-                    progress=False)
+            enlarge(
+                small_sample, random10, tmp_path / "x", size=LARGE, sample_at=AT, refine_patches=bad, progress=False
+            )
     assert not (tmp_path / "x").exists()
 
 
@@ -143,8 +184,17 @@ def test_bad_geometry_is_explained(tmp_path, small_sample, random10):
 
 def test_numpy_and_opencl_backends_agree(tmp_path, small_sample, random10):
     for backend in ("numpy", "opencl"):
-        r = enlarge(small_sample, random10, tmp_path / f"{backend}.btf", size=LARGE, sample_at=AT, stages="to",
-                    backend=backend, seed=1, progress=False)
+        r = enlarge(
+            small_sample,
+            random10,
+            tmp_path / f"{backend}.btf",
+            size=LARGE,
+            sample_at=AT,
+            stages="to",
+            backend=backend,
+            seed=1,
+            progress=False,
+        )
         assert r["backend"].startswith(backend)
     a, b = (np.asarray(CompressedBTF(tmp_path / f"{n}.btf").SV[:]) for n in ("numpy", "opencl"))
     # Identical neighbour choices give identical votes; float32 sums may differ in the last bits.
@@ -153,8 +203,16 @@ def test_numpy_and_opencl_backends_agree(tmp_path, small_sample, random10):
 
 def test_select_final_vote_copies_sample_texels(tmp_path, small_sample, random10):
     """With the discrete last M-step every texel is one of the sample's eigen-texture vectors."""
-    enlarge(small_sample, random10, tmp_path / "s.btf", size=LARGE, sample_at=AT, stages="to",
-            final_vote="select", progress=False)
+    enlarge(
+        small_sample,
+        random10,
+        tmp_path / "s.btf",
+        size=LARGE,
+        sample_at=AT,
+        stages="to",
+        final_vote="select",
+        progress=False,
+    )
     out = np.asarray(CompressedBTF(tmp_path / "s.btf").SV[:]).reshape(small_sample.components, -1).T
     sample = np.asarray(small_sample.SV[:]).reshape(small_sample.components, -1).T
     dist = ((out[:, None, :] - sample[None]) ** 2).sum(-1).min(axis=1)

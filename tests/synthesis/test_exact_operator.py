@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 import synthesis.blend
-from acquisition.dome import Sampling, sampling, to_theta_phi
-from acquisition.errors import InputError
+from btfcore.directions import Sampling, sampling, to_theta_phi
+from btfcore.errors import InputError
 from pipeline.cli import main
 from simulators.outside import leather_scene, photograph_board, photograph_large_sample
 from synthesis.blend import constrained_blend
@@ -73,14 +73,22 @@ def synthetic(rng):
     dirs = sampling("dome1-13").directions
     U = rng.normal(scale=0.3, size=(13, 13, 3, K))
     z = rng.normal(size=(GRID[0] * GRID[1], K))
-    constraints = [Constraint("direction", dirs[v], np.zeros(GRID + (3,), np.float32), dirs[l],
-                              actual_view=_tilted(dirs[v], _smooth_field(rng, GRID)),
-                              actual_light=_tilted(dirs[l], _smooth_field(rng, GRID))) for v, l in PAIRS]
+    constraints = [
+        Constraint(
+            "direction",
+            dirs[v],
+            np.zeros(GRID + (3,), np.float32),
+            dirs[l],
+            actual_view=_tilted(dirs[v], _smooth_field(rng, GRID)),
+            actual_light=_tilted(dirs[l], _smooth_field(rng, GRID)),
+        )
+        for v, l in PAIRS
+    ]
     cset = ConstraintSet(GRID, constraints, {"correction": "exact"})
     A = _plain_operator(U, dirs, cset)
     photos = np.exp(np.einsum("nmk,nk->nm", A, z)) - EPS
     for i, c in enumerate(constraints):
-        c.image = photos[:, 3 * i:3 * i + 3].reshape(GRID + (3,)).astype(np.float32)
+        c.image = photos[:, 3 * i : 3 * i + 3].reshape(GRID + (3,)).astype(np.float32)
     return {"U": U, "dirs": dirs, "z": z, "cset": cset, "A": A}
 
 
@@ -98,8 +106,9 @@ def test_per_texel_rows_are_u_interpolated_at_the_actual_directions(synthetic, r
     texels = rng.choice(GRID[0] * GRID[1], 50, replace=False)
     np.testing.assert_allclose(model.rows(texels), synthetic["A"][texels], atol=ROWS_ATOL)
     z = synthetic["z"][texels]
-    np.testing.assert_allclose(model.evaluate(z, texels), np.einsum("nmk,nk->nm", synthetic["A"][texels], z),
-                               atol=ROWS_ATOL)
+    np.testing.assert_allclose(
+        model.evaluate(z, texels), np.einsum("nmk,nk->nm", synthetic["A"][texels], z), atol=ROWS_ATOL
+    )
     np.testing.assert_allclose(model.jacobian(z, texels), synthetic["A"][texels], atol=ROWS_ATOL)
     # Without texels (the sample's own channels for Texture Optimization): the nominal rows.
     np.testing.assert_allclose(model.evaluate(z), z @ model.A.T, atol=ROWS_ATOL)
@@ -139,8 +148,7 @@ def test_soft_exact_blend_is_the_per_texel_map_estimate(synthetic, rng):
     for n, p in enumerate(texels):
         A = synthetic["A"][p]
         lhs = np.diag(1.0 / prior) + A.T @ A / noise**2
-        np.testing.assert_allclose(x[n], np.linalg.solve(lhs, x0[n] / prior + A.T @ b[n] / noise**2),
-                                   atol=BLEND_ATOL)
+        np.testing.assert_allclose(x[n], np.linalg.solve(lhs, x0[n] / prior + A.T @ b[n] / noise**2), atol=BLEND_ATOL)
 
 
 def test_exact_operator_meets_per_texel_photographs_where_the_nominal_one_does_not(synthetic, rng, monkeypatch):
@@ -188,15 +196,19 @@ def test_first_order_targets_are_the_photo_times_the_mean_abrdf_ratio(synthetic,
     def mean_abrdf(view, light):
         vi, vw = views.interpolation_weights(view)
         li, lw = views.interpolation_weights(light)
-        return sum(vw[a] * lw[b] * (np.exp(sample_z @ s["U"][vi[a], li[b]].T) - EPS).mean(axis=0)
-                   for a in range(3) for b in range(3))
+        return sum(
+            vw[a] * lw[b] * (np.exp(sample_z @ s["U"][vi[a], li[b]].T) - EPS).mean(axis=0)
+            for a in range(3)
+            for b in range(3)
+        )
 
     for i, c in enumerate(s["cset"].constraints):
         for p in rng.choice(GRID[0] * GRID[1], 5, replace=False):
-            ratio = mean_abrdf(c.view, c.light) / mean_abrdf(c.actual_view.reshape(-1, 3)[p],
-                                                             c.actual_light.reshape(-1, 3)[p])
+            ratio = mean_abrdf(c.view, c.light) / mean_abrdf(
+                c.actual_view.reshape(-1, 3)[p], c.actual_light.reshape(-1, 3)[p]
+            )
             expected = np.log(c.image.reshape(-1, 3)[p] * ratio + EPS)
-            np.testing.assert_allclose(got[p, 3 * i:3 * i + 3], expected, rtol=1e-5)
+            np.testing.assert_allclose(got[p, 3 * i : 3 * i + 3], expected, rtol=1e-5)
 
 
 def test_first_order_targets_where_a_vertex_has_zero_weight(synthetic, rng):
@@ -207,8 +219,11 @@ def test_first_order_targets_where_a_vertex_has_zero_weight(synthetic, rng):
     mid = s["dirs"][0] + s["dirs"][1]
     mid = np.broadcast_to(mid / np.linalg.norm(mid), GRID + (3,)).copy()
     image = rng.uniform(0.1, 1.0, GRID + (3,)).astype(np.float32)
-    cset = ConstraintSet(GRID, [Constraint("direction", s["dirs"][0], image, s["dirs"][0], actual_view=mid,
-                                           actual_light=mid)], {"correction": "exact"})
+    cset = ConstraintSet(
+        GRID,
+        [Constraint("direction", s["dirs"][0], image, s["dirs"][0], actual_view=mid, actual_light=mid)],
+        {"correction": "exact"},
+    )
     model = ConstraintModel(s["U"], s["dirs"], s["dirs"], EPS, cset)
     sample_z = rng.normal(size=(40, K))
     got = model.first_order_targets(cset, sample_z).reshape(-1, 3)
@@ -221,10 +236,16 @@ def test_first_order_targets_where_a_vertex_has_zero_weight(synthetic, rng):
 def test_bad_operators_are_named(synthetic):
     with pytest.raises(InputError, match="unknown constraint operator 'best'"):
         _model(synthetic, "best")
-    bare = ConstraintSet(GRID, [Constraint("direction", synthetic["dirs"][0], np.ones(GRID + (3,), np.float32),
-                                           synthetic["dirs"][0])], {"correction": "exact"})
-    with pytest.raises(InputError, match=r"constraint 0 \(direction view 0.0,0.0 light 0.0,0.0\) has no "
-                                         "actual-direction maps"):
+    bare = ConstraintSet(
+        GRID,
+        [Constraint("direction", synthetic["dirs"][0], np.ones(GRID + (3,), np.float32), synthetic["dirs"][0])],
+        {"correction": "exact"},
+    )
+    with pytest.raises(
+        InputError,
+        match=r"constraint 0 \(direction view 0.0,0.0 light 0.0,0.0\) has no "
+        "actual-direction maps",
+    ):
         ConstraintModel(synthetic["U"], synthetic["dirs"], synthetic["dirs"], EPS, bare)
     with pytest.raises(ValueError, match="pass their texel indices"):
         constrained_blend(np.zeros((3, K)), np.zeros((3, K)), _model(synthetic), np.zeros((3, 9)))
@@ -250,18 +271,38 @@ def photos(tmp_path_factory):
     truth, region, holder = leather_scene(tmp, PHOTO_LARGE[0])
     assert (region.x, region.y) == PHOTO_AT
     compress(truth, tmp / "sample.btf", components=32, region=region, progress=False)
-    board = ["--squares", f"{holder.squares[0]}x{holder.squares[1]}", "--square-mm", str(holder.square_mm),
-             "--marker-mm", str(holder.marker_mm)]
+    board = [
+        "--squares",
+        f"{holder.squares[0]}x{holder.squares[1]}",
+        "--square-mm",
+        str(holder.square_mm),
+        "--marker-mm",
+        str(holder.marker_mm),
+    ]
     boards = photograph_board(tmp / "boards", holder, camera_size=CAMERA_SIZE, count=8, seed=3, progress=False)
     assert main(["calibrate", "camera", str(boards[0].parent), *board, "--out", str(tmp / "calibration.json")]) == 0
-    shots = photograph_large_sample(tmp / "truth.zarr", tmp / "shots", PHOTO_PAIRS, camera_size=CAMERA_SIZE,
-                                    seed=7, holder=holder, progress=False)
-    args = ["rectify", *[str(s["path"]) for s in shots], "--calibration", str(tmp / "calibration.json"),
-            "--sample", str(tmp / "sample.btf"),
-            "--nominal", *[f"{_angles(s['nominal_view'])}/{_angles(s['nominal_light'])}" for s in shots],
-            *[f"--light-position={'flash' if s['flash'] else ','.join(f'{v:.9f}' for v in s['light_pos_m'])}"
-              for s in shots],
-            "--texels", f"{PHOTO_LARGE[1]}x{PHOTO_LARGE[0]}", "--sample-at", f"{PHOTO_AT[0]},{PHOTO_AT[1]}", *board]
+    shots = photograph_large_sample(
+        tmp / "truth.zarr", tmp / "shots", PHOTO_PAIRS, camera_size=CAMERA_SIZE, seed=7, holder=holder, progress=False
+    )
+    args = [
+        "rectify",
+        *[str(s["path"]) for s in shots],
+        "--calibration",
+        str(tmp / "calibration.json"),
+        "--sample",
+        str(tmp / "sample.btf"),
+        "--nominal",
+        *[f"{_angles(s['nominal_view'])}/{_angles(s['nominal_light'])}" for s in shots],
+        *[
+            f"--light-position={'flash' if s['flash'] else ','.join(f'{v:.9f}' for v in s['light_pos_m'])}"
+            for s in shots
+        ],
+        "--texels",
+        f"{PHOTO_LARGE[1]}x{PHOTO_LARGE[0]}",
+        "--sample-at",
+        f"{PHOTO_AT[0]},{PHOTO_AT[1]}",
+        *board,
+    ]
     for correction in ("first-order", "exact"):
         assert main(args + ["--correction", correction, "--out", str(tmp / correction)]) == 0
     return {"tmp": tmp, "sample": CompressedBTF(tmp / "sample.btf")}
@@ -281,17 +322,36 @@ def test_rectify_exact_records_the_operator_and_keeps_the_photo_uncorrected(phot
     expected, _ = model.targets(first)
     for i, (c, f) in enumerate(zip(exact.constraints, first.constraints)):
         np.testing.assert_array_equal(c.mask, f.mask)
-        np.testing.assert_allclose(got[c.mask][:, 3 * i:3 * i + 3], expected[c.mask][:, 3 * i:3 * i + 3],
-                                   atol=FIRST_ORDER_ATOL)
+        np.testing.assert_allclose(
+            got[c.mask][:, 3 * i : 3 * i + 3], expected[c.mask][:, 3 * i : 3 * i + 3], atol=FIRST_ORDER_ATOL
+        )
         assert not np.allclose(c.image[c.mask], f.image[c.mask], rtol=1e-3)  # the photo itself is uncorrected
 
 
 def test_enlarge_meets_the_uncorrected_photos_through_the_exact_operator(photos, tmp_path, capsys):
     tmp = photos["tmp"]
     capsys.readouterr()
-    assert main(["enlarge", str(tmp / "sample.btf"), str(tmp / "exact"), "--size",
-                 f"{PHOTO_LARGE[1]}x{PHOTO_LARGE[0]}", "--sample-at", f"{PHOTO_AT[0]},{PHOTO_AT[1]}",
-                 "--max-rounds", "1", "--blend-noise", "0", "--out", str(tmp_path / "big.btf"), "--json"]) == 0
+    assert (
+        main(
+            [
+                "enlarge",
+                str(tmp / "sample.btf"),
+                str(tmp / "exact"),
+                "--size",
+                f"{PHOTO_LARGE[1]}x{PHOTO_LARGE[0]}",
+                "--sample-at",
+                f"{PHOTO_AT[0]},{PHOTO_AT[1]}",
+                "--max-rounds",
+                "1",
+                "--blend-noise",
+                "0",
+                "--out",
+                str(tmp_path / "big.btf"),
+                "--json",
+            ]
+        )
+        == 0
+    )
     assert json.loads(capsys.readouterr().out)["operator"] == "exact"
     big = CompressedBTF(tmp_path / "big.btf")
     assert big.provenance["operator"] == "exact"
@@ -299,7 +359,7 @@ def test_enlarge_meets_the_uncorrected_photos_through_the_exact_operator(photos,
     model = ConstraintModel(big.U, big.view_dirs, big.light_dirs, big.eps, cset)
     targets, valid = model.targets(cset)
     outside = np.ones(PHOTO_LARGE, bool)
-    outside[PHOTO_AT[1]:PHOTO_AT[1] + PHOTO_LARGE[0] // 2, PHOTO_AT[0]:PHOTO_AT[0] + PHOTO_LARGE[1] // 2] = False
+    outside[PHOTO_AT[1] : PHOTO_AT[1] + PHOTO_LARGE[0] // 2, PHOTO_AT[0] : PHOTO_AT[0] + PHOTO_LARGE[1] // 2] = False
     keep = (outside[..., None] & valid).reshape(-1, model.m).all(axis=1)
     z = np.asarray(big.SV[:], np.float64).reshape(model.k, -1).T
     b = targets.reshape(-1, model.m).astype(np.float64)[keep]

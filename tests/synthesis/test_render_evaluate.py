@@ -1,10 +1,10 @@
 import numpy as np
 import pytest
 
-from acquisition.dome import from_theta_phi
-from acquisition.errors import DataError, InputError
-from acquisition.images import read_exr, write_png
 from acquisition.measurement import Measurement, MeasurementWriter, Region
+from btfcore.directions import from_theta_phi
+from btfcore.errors import DataError, InputError
+from btfcore.images import read_exr, write_png
 from synthesis.btf import CompressedBTF, open_source
 from synthesis.compress import compress
 from synthesis.evaluate import abrdf_rmse
@@ -116,7 +116,11 @@ def test_blur_measure_is_zero_for_itself_and_grows_with_blur(tmp_path, wood_meas
     sharp = radial_log_spectrum(img)
     blurred = radial_log_spectrum(cv2.GaussianBlur(img, (0, 0), 2.0))
     assert blurred[-5:].mean() < sharp[-5:].mean() - 1.0, "blur removes high-frequency power"
-    data = np.stack([[cv2.GaussianBlur(wood_measurement.image(v, l), (0, 0), 1.5)
-                      for l in range(wood_measurement.n_lights)] for v in range(wood_measurement.n_views)])
+    data = np.stack(
+        [
+            [cv2.GaussianBlur(wood_measurement.image(v, l), (0, 0), 1.5) for l in range(wood_measurement.n_lights)]
+            for v in range(wood_measurement.n_views)
+        ]
+    )
     blurry = _store(tmp_path / "b.zarr", data, wood_measurement.view_dirs)
     assert blur_measure(blurry, wood_measurement) > 0.3

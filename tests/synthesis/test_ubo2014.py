@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from distributed import Client, LocalCluster
 
-from acquisition.errors import FormatError
 from acquisition.measurement import Region
+from btfcore.errors import FormatError
 from pipeline.cli import main
 from synthesis.btf import CompressedBTF
 from synthesis.compress import compress
@@ -26,6 +26,7 @@ FULL_RANK_REFIT_RTOL = 1e-3
 
 
 # --- an independent reader and writer of the byte layout, written from docs/formats.md ---------------
+
 
 def _read_dfmf(path):
     """Parse a DFMF file with struct only; returns a dict of header fields and per-channel factors."""
@@ -78,8 +79,18 @@ def _read_dfmf(path):
         pos += cols * k * scalar
         channels.append((S, U.astype(np.float64), SxV.astype(np.float64)))
     assert pos == len(data)
-    return dict(views=np.array(views), lights=np.array(lights), width=width, height=height, model=model,
-                channels=channels, cosine=cosine, ppmm=ppmm, mean=mean, matrix=matrix)
+    return dict(
+        views=np.array(views),
+        lights=np.array(lights),
+        width=width,
+        height=height,
+        model=model,
+        channels=channels,
+        cosine=cosine,
+        ppmm=ppmm,
+        mean=mean,
+        matrix=matrix,
+    )
 
 
 def _sph(angles):
@@ -94,8 +105,20 @@ def _render_log_rgb(f, view, light):
     return np.stack(chans, axis=-1).reshape(f["height"], f["width"], 3)
 
 
-def _write_dfmf(path, views, lights, size, channels, model, *, scalar=4, cosine=0, mean=(0, 0, 0), matrix=None,
-                signature=b"!DFMF08FCR"):
+def _write_dfmf(
+    path,
+    views,
+    lights,
+    size,
+    channels,
+    model,
+    *,
+    scalar=4,
+    cosine=0,
+    mean=(0, 0, 0),
+    matrix=None,
+    signature=b"!DFMF08FCR",
+):
     """Write a DFMF file from (U (rows, k), SxV (texels, k)) per channel, version-3 header (no channel names)."""
     h, w = size
     dt = {2: "<f2", 4: "<f4"}[scalar]
@@ -107,8 +130,13 @@ def _write_dfmf(path, views, lights, size, channels, model, *, scalar=4, cosine=
         out += struct.pack("<2f", *th(v)) + struct.pack("<I", len(lights))
         out += b"".join(struct.pack("<2f", *th(l)) for l in lights)
     out += struct.pack("<III", w, h, 0)
-    out += struct.pack("<Ii3f9f", max(U.shape[1] for U, _ in channels), model, *mean,
-                       *(np.eye(3) if matrix is None else matrix).ravel())
+    out += struct.pack(
+        "<Ii3f9f",
+        max(U.shape[1] for U, _ in channels),
+        model,
+        *mean,
+        *(np.eye(3) if matrix is None else matrix).ravel(),
+    )
     for U, SxV in channels:
         k = U.shape[1]
         out += struct.pack("<BIII", scalar, k, len(U), len(SxV))
@@ -125,6 +153,7 @@ def _factor(values, k=None):
 
 
 # --- tests ------------------------------------------------------------------------------------------------
+
 
 @pytest.fixture(scope="module")
 def wood_btf(wood_measurement, tmp_path_factory):
@@ -242,12 +271,19 @@ def test_the_refit_runs_on_a_dask_cluster_with_the_same_result(tmp_path, rng, do
     rgb = np.exp(rng.normal(0, 0.2, (3, rows, 3)) @ rng.normal(0, 1, (3, texels))) * 0.2
     _write_dfmf(tmp_path / "y.ubo", views, lights, size, [_factor(x, 6) for x in _rgb_to(9, rgb)], model=9)
     options = dict(components=5, progress=False)
-    local = import_ubo2014(tmp_path / "y.ubo", tmp_path / "local.btf", compress_options={"method": "randomized"},
-                           **options)
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=":0") as cluster, \
-            Client(cluster) as client:
-        remote = import_ubo2014(tmp_path / "y.ubo", tmp_path / "remote.btf",
-                                compress_options={"method": "randomized", "client": client}, **options)
+    local = import_ubo2014(
+        tmp_path / "y.ubo", tmp_path / "local.btf", compress_options={"method": "randomized"}, **options
+    )
+    with (
+        LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=":0") as cluster,
+        Client(cluster) as client,
+    ):
+        remote = import_ubo2014(
+            tmp_path / "y.ubo",
+            tmp_path / "remote.btf",
+            compress_options={"method": "randomized", "client": client},
+            **options,
+        )
     assert remote["executor"].startswith("dask.distributed") and remote["mode"] == "refit"
     np.testing.assert_allclose(remote["singular_values"], local["singular_values"], rtol=FLOAT32_RTOL)
     a, b = CompressedBTF(tmp_path / "local.btf"), CompressedBTF(tmp_path / "remote.btf")
@@ -285,11 +321,13 @@ def test_truncated_foreign_and_unsupported_files_exit_2_with_one_line(tmp_path, 
         (tmp_path / "cut.btf").write_bytes(good[:cut])
         assert "truncated" in _cli_error(capsys, "import", tmp_path / "cut.btf", "--out", tmp_path / "o.btf")
     xml_length_at = 10 + 8 + 3 * 80 + 4 + 12 + 4  # after signature, size, version, strings, ppmm, scale, cosine
-    damaged = good[:xml_length_at] + struct.pack("<I", 0xFFFFFFF0) + good[xml_length_at + 4:]
+    damaged = good[:xml_length_at] + struct.pack("<I", 0xFFFFFFF0) + good[xml_length_at + 4 :]
     (tmp_path / "damaged.btf").write_bytes(damaged)
     assert "truncated" in _cli_error(capsys, "import", tmp_path / "damaged.btf", "--out", tmp_path / "o.btf")
     (tmp_path / "foreign.btf").write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(100))
-    assert "not a UBO2014 DFMF file" in _cli_error(capsys, "import", tmp_path / "foreign.btf", "--out", tmp_path / "o.btf")
+    assert "not a UBO2014 DFMF file" in _cli_error(
+        capsys, "import", tmp_path / "foreign.btf", "--out", tmp_path / "o.btf"
+    )
     (tmp_path / "fmf.btf").write_bytes(b"!FMF12FCER" + bytes(100))
     assert "another kind" in _cli_error(capsys, "import", tmp_path / "fmf.btf", "--out", tmp_path / "o.btf")
     (tmp_path / "long.btf").write_bytes(good + b"\0\0\0\0")
@@ -310,10 +348,14 @@ def test_an_unsupported_colour_model_exits_2_naming_it(tmp_path, capsys, rng, do
 def test_export_and_import_commands(tmp_path, wood_btf, capsys):
     assert main(["export", str(wood_btf.path), "--format", "ubo2014", "--out", str(tmp_path / "w.ubo"), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert out["format"] == "ubo2014" and out["color_model"] == 12 and out["bytes"] == (tmp_path / "w.ubo").stat().st_size
+    assert (
+        out["format"] == "ubo2014" and out["color_model"] == 12 and out["bytes"] == (tmp_path / "w.ubo").stat().st_size
+    )
     assert main(["import", str(tmp_path / "w.ubo"), "--out", str(tmp_path / "r.btf"), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["mode"] == "exact" and out["components"] == wood_btf.components
     assert "already exists" in _cli_error(capsys, "export", wood_btf.path, "--out", tmp_path / "w.ubo")
     assert "it is a UBO2014 file: 'btfdome import w.ubo" in _cli_error(capsys, "info", tmp_path / "w.ubo")
-    assert "re-fit" in _cli_error(capsys, "import", tmp_path / "w.ubo", "--out", tmp_path / "s.btf", "--components", "3")
+    assert "re-fit" in _cli_error(
+        capsys, "import", tmp_path / "w.ubo", "--out", tmp_path / "s.btf", "--components", "3"
+    )

@@ -9,8 +9,8 @@ import cv2
 import numpy as np
 import OpenEXR
 
-from acquisition.errors import FormatError, InputError
-from acquisition.storage import atomic_output
+from btfcore.errors import FormatError, InputError
+from btfcore.storage import atomic_output
 
 __all__ = ["read_image", "read_exr", "write_exr", "read_png16", "write_png"]
 
@@ -57,7 +57,9 @@ def read_png16(path):
     if raw is None:
         raise FormatError(f"{path}: not a readable PNG file")
     if raw.dtype != np.uint16:
-        raise FormatError(f"{path}: PNG is {raw.dtype.itemsize * 8}-bit; measurements need 16-bit linear PNG or float EXR")
+        raise FormatError(
+            f"{path}: PNG is {raw.dtype.itemsize * 8}-bit; measurements need 16-bit linear PNG or float EXR"
+        )
     if raw.ndim != 3 or raw.shape[2] not in (3, 4):
         raise FormatError(f"{path}: PNG must be RGB, got shape {raw.shape}")
     rgb = raw[..., 2::-1] if raw.shape[2] == 3 else raw[..., [2, 1, 0]]

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from acquisition.dome import (
+from btfcore.directions import (
     DOME1_RINGS,
     Sampling,
     dome1_geometry,
@@ -10,7 +10,7 @@ from acquisition.dome import (
     sampling,
     to_theta_phi,
 )
-from acquisition.errors import InputError
+from btfcore.errors import InputError
 
 ANGLE_TOLERANCE_DEG = 1e-9
 WEIGHT_TOLERANCE = 1e-9
@@ -75,8 +75,12 @@ def test_interpolation_weights_are_one_hot_at_samples_and_linear_inside():
     idx, w = s.interpolation_weights(q)
     assert np.all(w >= 0) and np.allclose(w.sum(axis=1), 1.0)
     # Barycentric weights reproduce any affine function of the disk coordinates.
-    disk = lambda d: np.column_stack([to_theta_phi(d)[0] / 90 * np.cos(np.radians(to_theta_phi(d)[1])),
-                                      to_theta_phi(d)[0] / 90 * np.sin(np.radians(to_theta_phi(d)[1]))])
+    disk = lambda d: np.column_stack(
+        [
+            to_theta_phi(d)[0] / 90 * np.cos(np.radians(to_theta_phi(d)[1])),
+            to_theta_phi(d)[0] / 90 * np.sin(np.radians(to_theta_phi(d)[1])),
+        ]
+    )
     f = disk(s.directions) @ [2.0, -3.0] + 0.5
     np.testing.assert_allclose(np.sum(w * f[idx], axis=1), disk(q) @ [2.0, -3.0] + 0.5, atol=1e-9)
 

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import psutil
 
-from acquisition.errors import InputError
+from btfcore.errors import InputError
 
 __all__ = ["atomic_output", "check_output_path", "temporary_sibling", "OUTPUT_MARKERS"]
 
@@ -63,10 +63,16 @@ def check_output_path(path, overwrite=False):
     if path.exists() or path.is_symlink():
         if not overwrite:
             raise InputError(f"{path} already exists; choose another output or pass --overwrite")
-        if path.is_dir() and not path.is_symlink() and any(path.iterdir()) and \
-                not any((path / marker).is_file() for marker in OUTPUT_MARKERS):
-            raise InputError(f"{path} is a folder that btfdome did not write; --overwrite replaces only an earlier "
-                             f"output: move the folder away or choose another output")
+        if (
+            path.is_dir()
+            and not path.is_symlink()
+            and any(path.iterdir())
+            and not any((path / marker).is_file() for marker in OUTPUT_MARKERS)
+        ):
+            raise InputError(
+                f"{path} is a folder that btfdome did not write; --overwrite replaces only an earlier "
+                f"output: move the folder away or choose another output"
+            )
     return path
 
 

@@ -12,7 +12,7 @@ from functools import cached_property
 import numpy as np
 from scipy.spatial import Delaunay, QhullError
 
-from acquisition.errors import InputError
+from btfcore.errors import InputError
 
 __all__ = [
     "DOME1_RINGS",

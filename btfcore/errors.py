@@ -5,8 +5,16 @@ command line prints it as one line and exits with code 2.
 """
 
 __all__ = [
-    "BtfdomeError", "InputError", "FormatError", "DataError",
-    "DeviceError", "ProtocolError", "DeviceTimeout", "DeviceReset", "CameraError", "StorageError",
+    "BtfdomeError",
+    "InputError",
+    "FormatError",
+    "DataError",
+    "DeviceError",
+    "ProtocolError",
+    "DeviceTimeout",
+    "DeviceReset",
+    "CameraError",
+    "StorageError",
 ]
 
 
