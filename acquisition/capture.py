@@ -14,6 +14,7 @@ device reset during EXPOSE re-fires the trigger. Files that arrive outside a
 shot are kept under the session's `rejected/`, never used and never deleted.
 """
 
+import logging
 import threading
 import time
 from dataclasses import dataclass, field, fields
@@ -25,6 +26,8 @@ from btfcore.progress import progress_bar
 from btfcore.worker import JobThread
 
 __all__ = ["CaptureReport", "run_plan", "DEFAULT_MAX_ATTEMPTS"]
+
+log = logging.getLogger(__name__)
 
 DEFAULT_MAX_ATTEMPTS = 4
 
@@ -88,6 +91,7 @@ class _Verifier:
         try:
             camera.verify(path)
         except CorruptFile as e:
+            log.info("%s: %s; set aside in rejected/, the shot is taken again", path.name, e)
             self.session.reject(path, str(e))
             self.report.add("rejected_files")
             return
@@ -113,6 +117,7 @@ def run_plan(controller, session, cameras, *, file_timeout_s, max_attempts=DEFAU
             if report.passes == max_attempts:
                 raise CameraError(_failure(session, cameras, max_attempts))
             if report.passes:
+                log.info("pass %d: %d shots still missing", report.passes + 1, len(session.remaining()))
                 report.add("reshoots", len(session.remaining()))
             report.passes += 1
             sitting_out = set()
@@ -151,12 +156,14 @@ def _shoot(controller, session, cameras, trigger, verifier, report, file_timeout
     for _reset in range(max_resets + 1):
         for v in pending:
             for leftover in cameras[plan.cameras[v]].arm():
+                log.info("%s: in the hot folder before the trigger; set aside in rejected/", leftover.name)
                 session.reject(leftover, "found in the hot folder before the trigger (late or extra file)")
                 report.add("rejected_files")
         try:
             _fire(controller, plan, trigger, pending)
             break
         except DeviceReset:
+            log.info("the dome rebooted during light %s; firing again", plan.lights[trigger.light])
             report.add("resets")
     else:
         raise CameraError(
@@ -171,6 +178,7 @@ def _shoot(controller, session, cameras, trigger, verifier, report, file_timeout
         try:
             path = camera.collect(deadline)
         except CameraError:
+            log.info("camera %s delivered no file in time; it sits out this pass", camera.name)
             sitting_out.add(plan.cameras[v])
             continue
         shot = Shot(v, trigger.light, trigger.bracket, trigger.exposure_us)

@@ -9,9 +9,9 @@ import json
 import re
 from pathlib import Path
 
+from acquisition.image_files import read_image
 from acquisition.measurement import MeasurementWriter
 from btfcore.errors import DataError, FormatError, InputError
-from btfcore.images import read_image
 from btfcore.progress import progress_bar
 
 __all__ = ["import_image_folder", "IMAGE_NAME"]
@@ -69,7 +69,7 @@ def import_image_folder(
         raise InputError(f"{folder}: no such folder")
     views, lights = _read_directions(folder)
     images = _find_images(folder, len(views), len(lights))
-    first = read_image(images[(0, 0)])
+    first = read_image(images[(0, 0)], linear=True)
     size = first.shape[:2]
     provenance = {"source": "image folder", "folder": str(folder.resolve())}
     with MeasurementWriter(
@@ -85,7 +85,7 @@ def import_image_folder(
         for (v, l), path in progress_bar(
             images.items(), total=len(images), desc="import", enabled=progress, unit="image"
         ):
-            image = first if (v, l) == (0, 0) else read_image(path)
+            image = first if (v, l) == (0, 0) else read_image(path, linear=True)
             if image.shape[:2] != size:
                 raise DataError(
                     f"{path.name} is {image.shape[1]}x{image.shape[0]} but "

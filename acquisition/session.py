@@ -25,6 +25,7 @@ import errno
 import fcntl
 import hashlib
 import json
+import logging
 import os
 import shutil
 import time
@@ -34,7 +35,9 @@ from pathlib import Path
 from acquisition.plan import CapturePlan
 from btfcore import __version__
 from btfcore.errors import FormatError, InputError, StorageError
-from btfcore.storage import temporary_sibling
+from btfcore.storage import fsync_dir, temporary_sibling, write_atomic
+
+log = logging.getLogger(__name__)
 
 __all__ = ["CaptureSession", "SESSION_FORMAT", "SESSION_VERSION", "STATUSES", "sha256_file", "shot_file_name"]
 
@@ -56,14 +59,6 @@ def shot_file_name(shot, suffix):
     return f"v{shot.view:03d}_l{shot.light:03d}_b{shot.bracket}{suffix.lower()}"
 
 
-def _fsync_dir(path):
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 @contextlib.contextmanager
 def _storage(what):
     """Turn operating-system write failures into a one-line `StorageError`."""
@@ -83,18 +78,7 @@ def _storage(what):
 
 
 def _write_json_atomic(path, data):
-    tmp = temporary_sibling(path)
-    try:
-        with open(tmp, "w") as f:
-            json.dump(data, f, indent=1)
-            f.write("\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    _fsync_dir(path.parent)
+    write_atomic(path, json.dumps(data, indent=1) + "\n")
 
 
 class CaptureSession:
@@ -137,7 +121,7 @@ class CaptureSession:
             (folder / "raw").mkdir()
             _write_json_atomic(folder / "session.json", meta)
             (folder / "journal.jsonl").touch()
-            _fsync_dir(folder)
+            fsync_dir(folder)
         session = cls(folder, meta, {})
         session._acquire_lock()
         return session
@@ -227,18 +211,13 @@ class CaptureSession:
                 )
             path = self._resolve(entry["file"], no)
             if key in entries or not path.is_file() or sha256_file(path) != entry["sha256"]:
+                log.info("journal line %d: %s is missing, repeated or corrupt; it is shot again", no, entry["file"])
                 dropped = True
                 continue
             entries[key] = entry
         if dropped and rewrite:
             with _storage(f"rewriting {journal}"):
-                tmp = temporary_sibling(journal)
-                with open(tmp, "w") as f:
-                    f.writelines(json.dumps(e) + "\n" for e in entries.values())
-                    f.flush()
-                    os.fsync(f.fileno())
-                os.replace(tmp, journal)
-                _fsync_dir(self.folder)
+                write_atomic(journal, "".join(json.dumps(e) + "\n" for e in entries.values()))
         return entries
 
     def remaining(self):
@@ -253,7 +232,7 @@ class CaptureSession:
         with _storage(f"storing {name}"):
             digest = sha256_file(source)
             _move(source, target)
-            _fsync_dir(target.parent)
+            fsync_dir(target.parent)
             entry = {
                 "view": shot.view,
                 "light": shot.light,

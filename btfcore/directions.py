@@ -25,6 +25,7 @@ __all__ = [
     "sampling_names",
     "dome1_geometry",
     "parse_theta_phi",
+    "parse_view_light",
 ]
 
 #: Dome I rings: (theta in degrees, number of directions, azimuth offset in degrees).
@@ -74,6 +75,14 @@ def parse_theta_phi(text):
     if not (0.0 <= theta <= 90.0) or not np.isfinite(phi):
         raise InputError(f"'{text}': theta must be between 0 and 90 degrees")
     return from_theta_phi(theta, phi)
+
+
+def parse_view_light(text):
+    """Parse 'THETA,PHI/THETA,PHI' (view/light, degrees) into (view (3,), light (3,)); `InputError` on bad text."""
+    view, sep, light = text.partition("/")
+    if not sep:
+        raise InputError(f"'{text}' is not VIEW/LIGHT, each THETA,PHI in degrees (e.g. 30,90/0,0)")
+    return parse_theta_phi(view), parse_theta_phi(light)
 
 
 def _ring_directions(rings):

@@ -9,10 +9,10 @@ import cv2
 import numpy as np
 import OpenEXR
 
-from btfcore.errors import FormatError, InputError
+from btfcore.errors import FormatError
 from btfcore.storage import atomic_output
 
-__all__ = ["read_image", "read_exr", "write_exr", "read_png16", "write_png"]
+__all__ = ["read_exr", "write_exr", "read_png16", "write_png"]
 
 _PNG16_MAX = 65535.0
 
@@ -64,19 +64,6 @@ def read_png16(path):
         raise FormatError(f"{path}: PNG must be RGB, got shape {raw.shape}")
     rgb = raw[..., 2::-1] if raw.shape[2] == 3 else raw[..., [2, 1, 0]]
     return rgb.astype(np.float32) / np.float32(_PNG16_MAX)
-
-
-def read_image(path):
-    """Read a linear image by suffix: `.exr` (float) or `.png` (16-bit linear)."""
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: no such file")
-    suffix = path.suffix.lower()
-    if suffix == ".exr":
-        return read_exr(path)
-    if suffix == ".png":
-        return read_png16(path)
-    raise FormatError(f"{path}: unknown image type '{suffix}'; use .exr or .png")
 
 
 def write_png(path, image, overwrite=False):

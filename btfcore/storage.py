@@ -1,8 +1,9 @@
 """Crash-safe output: a file or folder appears under its name only when complete.
 
-Everything is written to a hidden sibling first and moved into place with
-`os.replace`, so an interrupted write (crash, Ctrl-C, full disk) never leaves
-something under the final name that reads as valid.
+Everything is written to a hidden sibling first, flushed to the disk (fsync) and moved into place with
+`os.replace`, so an interrupted write (crash, Ctrl-C, full disk, power cut) never leaves something under
+the final name that reads as valid. `atomic_output` serves files and folders (stores) written by a
+library, `write_atomic` small files written at once (JSON records).
 """
 
 import contextlib
@@ -17,7 +18,15 @@ import psutil
 
 from btfcore.errors import InputError
 
-__all__ = ["atomic_output", "check_output_path", "temporary_sibling", "OUTPUT_MARKERS"]
+__all__ = [
+    "atomic_output",
+    "write_atomic",
+    "fsync_path",
+    "fsync_dir",
+    "check_output_path",
+    "temporary_sibling",
+    "OUTPUT_MARKERS",
+]
 
 #: This machine in temporary names (so that a shared file system's other hosts' writes are never touched).
 _HOST = re.sub(r"[^A-Za-z0-9]", "_", socket.gethostname()) or "host"
@@ -28,6 +37,48 @@ def temporary_sibling(path):
     """A hidden sibling `.NAME.partial-HOST-PID-XXXXXXXX` of `path` to write before renaming into place."""
     path = Path(path)
     return path.with_name(f".{path.name}.partial-{_HOST}-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+
+
+def fsync_path(path):
+    """Flush a file, or a folder with everything in it, to the disk (so that a rename after it is durable)."""
+    path = Path(path)
+    if path.is_dir():
+        for folder, _, files in os.walk(path):
+            for name in files:
+                _fsync_one(Path(folder) / name, os.O_RDONLY)
+            _fsync_one(Path(folder), os.O_RDONLY)
+    else:
+        _fsync_one(path, os.O_RDONLY)
+
+
+def fsync_dir(path):
+    """Flush a folder's entries (a rename or a new file in it) to the disk; not the files themselves."""
+    _fsync_one(path, os.O_RDONLY)
+
+
+def _fsync_one(path, flags):
+    fd = os.open(path, flags)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def write_atomic(path, data):
+    """Replace the file `path` with `data` (str as UTF-8, or bytes) all at once: written to a temporary
+    sibling, fsync'd, renamed into place and its folder fsync'd; an error leaves the old file."""
+    path = Path(path)
+    tmp = temporary_sibling(path)
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data.encode("utf-8") if isinstance(data, str) else data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    fsync_dir(path.parent)
 
 
 def _remove_stale_temporaries(path):
@@ -104,6 +155,7 @@ def atomic_output(path, overwrite=False, remove_stale=False):
         raise
     if not tmp.exists():
         raise RuntimeError(f"atomic_output: nothing was written to {tmp}")
+    fsync_path(tmp)
     if path.exists():
         old = path.with_name(f".{path.name}.old-{uuid.uuid4().hex[:8]}")
         os.replace(path, old)
@@ -111,3 +163,4 @@ def atomic_output(path, overwrite=False, remove_stale=False):
         _remove(old)
     else:
         os.replace(tmp, path)
+    fsync_dir(path.parent)

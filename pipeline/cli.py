@@ -7,6 +7,7 @@ line on stderr when the input is wrong.
 
 import argparse
 import json
+import logging
 import os
 import signal
 import sys
@@ -14,11 +15,12 @@ import threading
 import traceback
 
 from btfcore import __version__
-from btfcore.errors import BtfdomeError, InputError
+from btfcore.errors import BtfdomeError
 from btfcore.jsonable import jsonable
 from pipeline.commands import COMMANDS
+from pipeline.commands.common import add_verbose
 
-__all__ = ["main", "build_parser", "run_command"]
+__all__ = ["main", "build_parser"]
 
 EXIT_OK, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 2, 130
 #: Libraries that read and write the zarr stores: an exception raised inside them means a damaged store
@@ -45,6 +47,7 @@ def build_parser():
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--version", action="version", version=f"btfdome {__version__}")
+    add_verbose(parser, 0)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name, module in COMMANDS.items():
         p = sub.add_parser(
@@ -56,20 +59,39 @@ def build_parser():
         )
         module.add_arguments(p)
         p.add_argument("--json", action="store_true", help="print one JSON object with the results on stdout")
+        add_verbose(p)
         p.set_defaults(run=module.run)
     return parser
 
 
-def run_command(argv):
-    """Run one subcommand in this process: (result dict, summary); raises its errors (usage errors as
-    `InputError`). Multi-stage runs call the stages through this, exactly as a user would type them."""
-    try:
-        args = build_parser().parse_args([str(a) for a in argv])
-    except _UsageError as e:
-        raise InputError(str(e)) from None
-    if args.command is None:
-        raise InputError("no command given")
-    return args.run(args)
+#: The packages whose module loggers (`logging.getLogger(__name__)`) the command line shows.
+_LOGGED_PACKAGES = ("btfcore", "acquisition", "calibration", "reprojection", "synthesis", "simulators", "pipeline")
+
+
+class _StderrHandler(logging.StreamHandler):
+    """Writes to whatever `sys.stderr` is at the time of each message (it may be replaced between commands)."""
+
+    @property
+    def stream(self):
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, value):
+        pass
+
+
+_HANDLER = _StderrHandler()
+_HANDLER.setFormatter(logging.Formatter("btfdome: %(levelname)s: %(name)s: %(message)s"))
+
+
+def _configure_logging(verbosity):
+    """btfdome's loggers print to stderr: warnings always, info with -v, debug with -vv."""
+    level = {0: logging.WARNING, 1: logging.INFO}.get(verbosity, logging.DEBUG)
+    for name in _LOGGED_PACKAGES:
+        logger = logging.getLogger(name)
+        logger.setLevel(level)
+        if _HANDLER not in logger.handlers:
+            logger.addHandler(_HANDLER)
 
 
 def main(argv=None):
@@ -83,6 +105,7 @@ def main(argv=None):
     if args.command is None:
         parser.print_help(sys.stderr)
         return EXIT_BAD_INPUT
+    _configure_logging(args.verbose)
     handling_sigterm = _main_thread()
     previous = signal.signal(signal.SIGTERM, _terminate) if handling_sigterm else None
     try:

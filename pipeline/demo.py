@@ -21,9 +21,11 @@ from pathlib import Path
 
 import numpy as np
 
+from acquisition.capture_stage import CaptureParams, capture
 from acquisition.measurement import Measurement, MeasurementWriter, Region
 from btfcore.directions import sampling, to_theta_phi
-from pipeline.dome_run import dome_stages, enlarge_args, invoke
+from btfcore.storage import write_atomic
+from pipeline.dome_run import dome_stages, enlarge_result
 from pipeline.report import write_report
 from pipeline.runner import Runner, Stage
 from simulators.dome import RenderedShots, SimulatedDome, holder_for
@@ -31,6 +33,7 @@ from simulators.materials import TEXEL_PITCH_MM, render_measurement
 from simulators.outside import photograph_board, photograph_large_sample
 from synthesis.baselines import guided_nn, write_eigen_textures
 from synthesis.btf import CompressedBTF
+from synthesis.compress import compress
 from synthesis.constraints import extract_constraints, read_constraint_set
 from synthesis.enlarge import DEFAULT_BLEND_NOISE
 from synthesis.evaluate import abrdf_rmse, blur_measure
@@ -79,31 +82,16 @@ def _setup_stages(family, size, seed):
             family, (n, n), dirs, dirs, r.path("truth.zarr"), seed=seed, sampling_name=DEMO_SAMPLING, overwrite=True
         )
         at = (n - size.sample) // 2
-        invoke(["compress", r.path("truth.zarr"), "--components", 64, "--out", r.path("truth.btf"), "--overwrite"])
+        compress(Measurement(r.path("truth.zarr")), r.path("truth.btf"), components=64, overwrite=True)
         _crop(r.path("truth.zarr"), Region(at, at, size.sample, size.sample), r.path("sample-truth.zarr"))
         return {"sample_at": [at, at]}
 
     def flat(r):
         source = RenderedShots(r.path("sample-truth.zarr"), camera_size=size.dome_camera, flat_radiance=FLAT_RADIANCE)
         with SimulatedDome(source, r.path("flat-drop")) as dome:
-            return invoke(
-                [
-                    "capture",
-                    "--port",
-                    dome.port,
-                    "--drop-dir",
-                    r.path("flat-drop"),
-                    "--plan",
-                    "flatfield",
-                    "--sampling",
-                    DEMO_SAMPLING,
-                    "--exposure-us",
-                    DOME_EXPOSURE_US,
-                    "--session",
-                    r.path("flat"),
-                ]
-                + (["--resume"] if r.path("flat/session.json").exists() else [])
-            )
+            params = CaptureParams(plan="flatfield", sampling=DEMO_SAMPLING, exposure_us=DOME_EXPOSURE_US)
+            resume = r.path("flat/session.json").exists()
+            return capture(params, dome.port, r.path("flat-drop"), r.path("flat"), resume=resume)[0]
 
     def photos(r):
         truth = Measurement(r.path("truth.zarr"))
@@ -224,9 +212,9 @@ def _demo_stages(config, setup, title):
         out = {}
         for stages in ("to", "to+ps"):
             name = f"result-{stages.replace('+', '-')}.btf"
-            out[stages] = invoke(
-                enlarge_args(config, r.path("sample.btf"), r.path("constraints"), r.path(name), stages)
-            )["seconds"]
+            out[stages] = enlarge_result(config, r.path("sample.btf"), r.path("constraints"), r.path(name), stages)[
+                "seconds"
+            ]
         sample = CompressedBTF(r.path("sample.btf"))
         cset = read_constraint_set(r.path("constraints"))
         z = np.moveaxis(np.asarray(sample.SV), 0, 2)
@@ -336,5 +324,5 @@ def run_demo(out, family="wood", size=DEFAULT_DEMO_SIZE, seed=1, force=None, log
             for k, v in {**setup.records, **records}.items()
         },
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    write_atomic(out / "summary.json", json.dumps(summary, indent=1) + "\n")
     return summary

@@ -1,75 +1,67 @@
-"""The stages of a run from the dome to a finished BTF, each one `btfdome` command on the run folder.
+"""The stages of a run from the dome to a finished BTF, each a call of the stage's library function.
 
-Stage            command (what a user would type by hand)
-capture          btfdome capture --plan measurement ... --session RUN/session [--resume]
-calibrate-dome   btfdome calibrate camera + pose on one shot of every dome camera -> RUN/dome-calibration.json
-assemble         btfdome assemble RUN/session ... -> RUN/sample.zarr
-compress         btfdome compress RUN/sample.zarr -> RUN/sample.btf
-calibrate-photos btfdome calibrate camera on the board photos of the outside camera -> RUN/photo-calibration.json
-rectify          btfdome rectify the constraint photos -> RUN/constraints
-enlarge          btfdome enlarge RUN/sample.btf RUN/constraints -> RUN/result.btf
-evaluate         btfdome evaluate RUN/result.btf against [evaluation] truth (only when given)
+Stage            library function (and the command a user would type by hand)
+capture          acquisition.capture_stage.capture      (btfdome capture --plan measurement ...)
+calibrate-dome   calibration.sections.camera_section + pose_section on one shot of every dome camera
+                                                        (btfdome calibrate camera + pose)
+assemble         reprojection.assemble.assemble_session  (btfdome assemble)
+compress         synthesis.compress.compress             (btfdome compress)
+calibrate-photos calibration.sections.camera_section on the outside camera's board photos
+rectify          reprojection.photos.rectify_photos      (btfdome rectify)
+enlarge          synthesis.enlarge.enlarge               (btfdome enlarge)
+evaluate         synthesis.evaluate.abrdf_rmse against [evaluation] truth (only when given)
+
+Every value comes from a configuration checked by `pipeline.run_config` with the same parameter
+objects and checks the commands use.
 """
 
+import sys
+
+from acquisition.capture_stage import CaptureParams, capture
+from acquisition.measurement import Measurement
 from acquisition.session import CaptureSession
+from btfcore.directions import parse_view_light
+from calibration.calibfile import load_calibration
+from calibration.geometric import board_spec
+from calibration.sections import camera_section, pose_section
 from pipeline.runner import Stage
+from reprojection.assemble import SampleLayout, assemble_session
+from reprojection.geometry import TexelGrid
+from reprojection.photos import FLASH, rectify_photos
+from synthesis.btf import CompressedBTF, open_source
+from synthesis.compress import compress
+from synthesis.constraints import read_constraint_set
+from synthesis.enlarge import enlarge
+from synthesis.evaluate import abrdf_rmse
 
-__all__ = ["invoke", "dome_stages", "board_args"]
+__all__ = ["dome_stages", "holder_spec", "capture_params", "enlarge_result"]
 
 
-def invoke(argv):
-    """Run one `btfdome` command in this process; returns its result dict, raises its errors."""
-    from pipeline.cli import run_command  # the command line imports the commands, which import this module
-
-    return run_command(argv)[0]
+def holder_spec(board):
+    """The ChArUco board of a [holder] section (`squares` = [columns, rows], sizes in mm)."""
+    return board_spec("charuco", tuple(board["squares"]), board["square_mm"], board["marker_mm"], board["dictionary"])
 
 
-def board_args(board, kind=True):
-    """The ChArUco board's command-line arguments (`--board charuco` too unless `kind` is false)."""
-    args = ["--board", "charuco"] if kind else []
-    args += [
-        "--squares",
-        f"{board['squares'][0]}x{board['squares'][1]}",
-        "--square-mm",
-        board["square_mm"],
-        "--dictionary",
-        board["dictionary"],
-    ]
-    if board.get("marker_mm") is not None:
-        args += ["--marker-mm", board["marker_mm"]]
-    return args
+def capture_params(dome, plan="measurement"):
+    """The `CaptureParams` of a [dome] section."""
+    return CaptureParams(
+        plan=plan,
+        sampling=dome["sampling"],
+        brackets=dome["brackets"],
+        exposure_us=dome["exposure_us"],
+        file_timeout_s=dome["file_timeout_s"],
+        command_timeout_s=dome["command_timeout_s"],
+    )
 
 
 def _capture(config):
     d = config["dome"]
+    params = capture_params(d)
 
     def run(runner):
         session = runner.path("session")
         resume = (session / "session.json").exists()
-        return invoke(
-            [
-                "capture",
-                "--port",
-                d["port"],
-                "--drop-dir",
-                d["drop_dir"],
-                "--plan",
-                "measurement",
-                "--sampling",
-                d["sampling"],
-                "--brackets",
-                d["brackets"],
-                "--exposure-us",
-                d["exposure_us"],
-                "--file-timeout",
-                d["file_timeout_s"],
-                "--command-timeout",
-                d["command_timeout_s"],
-                "--session",
-                session,
-            ]
-            + (["--resume"] if resume else [])
-        )
+        return capture(params, d["port"], d["drop_dir"], session, resume=resume)[0]
 
     return Stage("capture", run, ("session",), "capturing the sample in the dome (resumes a started session)")
 
@@ -88,15 +80,15 @@ def _one_shot_per_camera(session_dir):
 
 
 def _calibrate_dome(config):
-    holder = board_args(config["holder"])
+    holder = holder_spec(config["holder"])
 
     def run(runner):
         out = runner.path("dome-calibration.json")
         if out.exists():
             out.unlink()  # redone from scratch: no section of an earlier attempt survives
         files, names = _one_shot_per_camera(runner.path("session"))
-        camera = invoke(["calibrate", "camera", *files, *holder, "--out", out])
-        pose = invoke(["calibrate", "pose", *files, "--names", *names, *holder, "--out", out])
+        camera = camera_section(files, holder, out)
+        pose = pose_section(files, holder, out, names=names)
         return {"camera": camera, "pose": pose}
 
     return Stage(
@@ -106,30 +98,19 @@ def _calibrate_dome(config):
 
 def _assemble(config):
     s, f, h = config["sample"], config["flatfield"], config["holder"]
+    width, height = s["texels"]
+    columns, rows = h["squares"]
+    layout = SampleLayout.on_board((height, width), s["pitch_mm"], (rows, columns), h["square_mm"])
 
     def run(runner):
-        return invoke(
-            [
-                "assemble",
-                runner.path("session"),
-                "--calibration",
-                runner.path("dome-calibration.json"),
-                "--flat-session",
-                f["session"],
-                "--flat-radiance",
-                f["radiance"],
-                "--texels",
-                f"{s['texels'][0]}x{s['texels'][1]}",
-                "--pitch-mm",
-                s["pitch_mm"],
-                "--squares",
-                f"{h['squares'][0]}x{h['squares'][1]}",
-                "--square-mm",
-                h["square_mm"],
-                "--out",
-                runner.path("sample.zarr"),
-                "--overwrite",
-            ]
+        return assemble_session(
+            runner.path("session"),
+            load_calibration(runner.path("dome-calibration.json")),
+            layout,
+            runner.path("sample.zarr"),
+            flat_session_dir=f["session"],
+            flat_radiance=f["radiance"],
+            overwrite=True,
         )
 
     return Stage("assemble", run, ("sample.zarr",), "assembling the measurement")
@@ -137,101 +118,86 @@ def _assemble(config):
 
 def _compress(config):
     def run(runner):
-        return invoke(
-            [
-                "compress",
-                runner.path("sample.zarr"),
-                "--components",
-                config["synthesis"]["components"],
-                "--out",
-                runner.path("sample.btf"),
-                "--overwrite",
-            ]
+        out = runner.path("sample.btf")
+        stats = compress(
+            Measurement(runner.path("sample.zarr")),
+            out,
+            components=config["synthesis"]["components"],
+            overwrite=True,
         )
+        return {"out": out, **stats}
 
     return Stage("compress", run, ("sample.btf",), "compressing the sample")
 
 
 def _calibrate_photos(config):
     c = config["constraints"]
+    holder = holder_spec(c["holder"])
 
     def run(runner):
         out = runner.path("photo-calibration.json")
         if out.exists():
             out.unlink()
-        return invoke(["calibrate", "camera", *c["calibration_photos"], *board_args(c["holder"]), "--out", out])
+        return camera_section(c["calibration_photos"], holder, out)
 
     return Stage("calibrate-photos", run, ("photo-calibration.json",), "calibrating the outside camera")
 
 
 def _rectify(config):
     c = config["constraints"]
+    width, height = c["texels"]
+    grid = TexelGrid(height, width, config["sample"]["pitch_mm"])
+    nominals = [parse_view_light(text) for text in c["nominal"]]
+    lights = [p if p == FLASH else tuple(p) for p in c["light_positions"]]
 
     def run(runner):
-        args = [
-            "rectify",
-            *c["photos"],
-            "--calibration",
+        return rectify_photos(
+            c["photos"],
+            nominals,
             runner.path("photo-calibration.json"),
-            "--sample",
             runner.path("sample.btf"),
-            "--nominal",
-            *c["nominal"],
-            "--texels",
-            f"{c['texels'][0]}x{c['texels'][1]}",
-            "--pitch-mm",
-            config["sample"]["pitch_mm"],
-            "--sample-at",
-            f"{c['sample_at'][0]},{c['sample_at'][1]}",
-            *[f"--light-position={_light(p)}" for p in c["light_positions"]],
-            *board_args(c["holder"], kind=False),
-            "--correction",
-            c["correction"],
-            "--out",
             runner.path("constraints"),
-            "--overwrite",
-        ]
-        return invoke(args)
+            grid=grid,
+            board=holder_spec(c["holder"]),
+            light_positions=lights,
+            sample_at=tuple(c["sample_at"]),
+            correction=c["correction"],
+            overwrite=True,
+        )
 
     return Stage("rectify", run, ("constraints",), "rectifying the constraint photos")
 
 
-def _light(position):
-    return position if position == "flash" else ",".join(map(str, position))
-
-
-def enlarge_args(config, sample, constraints, out, stages):
+def enlarge_result(config, sample, constraints, out, stages):
+    """Enlarge `sample` (a compressed BTF) with the constraint set `constraints` to `out` by the
+    configuration's [constraints] and [synthesis] values and `stages`; returns enlarge's result dict
+    (its warnings are printed on stderr, as `btfdome enlarge` prints them)."""
     c, s = config["constraints"], config["synthesis"]
-    return [
-        "enlarge",
-        sample,
-        constraints,
-        "--size",
-        f"{c['texels'][0]}x{c['texels'][1]}",
-        "--sample-at",
-        f"{c['sample_at'][0]},{c['sample_at'][1]}",
-        "--stages",
-        stages,
-        "--blend-noise",
-        s["blend_noise"],
-        "--seed",
-        s["seed"],
-        "--out",
+    width, height = c["texels"]
+    result = enlarge(
+        CompressedBTF(sample),
+        read_constraint_set(constraints),
         out,
-        "--overwrite",
-    ]
+        size=(height, width),
+        sample_at=tuple(c["sample_at"]),
+        stages=stages,
+        blend_noise=s["blend_noise"],
+        seed=s["seed"],
+        overwrite=True,
+    )
+    for warning in result["warnings"]:
+        print(f"btfdome enlarge: warning: {warning}", file=sys.stderr)
+    return result
 
 
 def _enlarge(config):
     def run(runner):
-        return invoke(
-            enlarge_args(
-                config,
-                runner.path("sample.btf"),
-                runner.path("constraints"),
-                runner.path("result.btf"),
-                config["synthesis"]["stages"],
-            )
+        return enlarge_result(
+            config,
+            runner.path("sample.btf"),
+            runner.path("constraints"),
+            runner.path("result.btf"),
+            config["synthesis"]["stages"],
         )
 
     return Stage("enlarge", run, ("result.btf",), "synthesizing the whole sample's BTF")
@@ -239,7 +205,7 @@ def _enlarge(config):
 
 def _evaluate(config):
     def run(runner):
-        return invoke(["evaluate", runner.path("result.btf"), "--reference", config["evaluation"]["truth"]])
+        return abrdf_rmse(open_source(runner.path("result.btf")), open_source(config["evaluation"]["truth"]))
 
     return Stage("evaluate", run, (), "evaluating against the truth")
 

@@ -15,6 +15,7 @@ import numpy as np
 
 from btfcore.directions import from_theta_phi
 from btfcore.images import write_png
+from btfcore.storage import write_atomic
 from synthesis.render import LUMA, auto_exposure, render_cylinder, render_flat, tonemap
 
 __all__ = ["write_report", "RENDER_PAIRS", "render_comparison"]
@@ -158,5 +159,5 @@ run from 0 to 90 degrees across the cylinder.</p>
 {_table(["what", "result"], calibration)}
 </body></html>
 """
-    (folder / "report.html").write_text(doc)
+    write_atomic(folder / "report.html", doc)
     return [folder / "report.html", *files.values()]

@@ -6,17 +6,16 @@ section and key. Paths are relative to the configuration file's folder.
 `docs/run.md` documents the file with an example.
 """
 
-import argparse
 import contextlib
 import math
 import tomllib
 from pathlib import Path
 
-from acquisition.plan import bracket_exposures
-from btfcore.directions import sampling
+from btfcore.directions import parse_view_light
 from btfcore.errors import InputError
-from calibration.geometric import board_spec
-from pipeline.commands.common import view_light_type
+from pipeline.dome_run import capture_params, holder_spec
+from reprojection.assemble import SampleLayout
+from reprojection.geometry import TexelGrid
 from reprojection.photos import CORRECTIONS
 from synthesis.enlarge import DEFAULT_BLEND_NOISE, check_geometry, check_parameters
 
@@ -163,35 +162,31 @@ def _where(place):
     """Prefix a stage's own one-line refusal with the place in the configuration it came from."""
     try:
         yield
-    except (InputError, argparse.ArgumentTypeError) as e:
+    except InputError as e:
         raise InputError(f"{place}: {e}") from None
 
 
 def _check_values(config):
-    """What each stage would refuse, checked now: a mistake must not surface after hours of capture."""
-    d = config["dome"]
-    sampling(d["sampling"])
-    for key in ("brackets", "exposure_us", "file_timeout_s", "command_timeout_s"):
-        _positive(f"[dome] {key}", d[key])
-    with _where("[dome] brackets, exposure_us"):
-        bracket_exposures(d["brackets"], d["exposure_us"])
+    """What each stage would refuse, checked now by the stages' own parameter objects: a mistake must not
+    surface after hours of capture."""
+    with _where("[dome]"):
+        capture_params(config["dome"])
     _positive("[flatfield] radiance", config["flatfield"]["radiance"])
-    _positive("[sample] pitch_mm", config["sample"]["pitch_mm"])
-    for where, texels in (
-        ("[sample] texels", config["sample"]["texels"]),
-        ("[constraints] texels", config["constraints"]["texels"]),
-    ):
-        if min(texels) < 1:
-            raise InputError(f"{where} must be two positive whole numbers, got {texels}")
     for where, board in (("[holder]", config["holder"]), ("[constraints.holder]", config["constraints"]["holder"])):
         with _where(where):
-            board_spec("charuco", board["squares"], board["square_mm"], board["marker_mm"], board["dictionary"])
-    (sw, sh), (cw, ch) = config["sample"]["texels"], config["constraints"]["texels"]
+            holder_spec(board)
+    sample, holder = config["sample"], config["holder"]
+    (sw, sh), (cw, ch) = sample["texels"], config["constraints"]["texels"]
+    with _where("[sample] texels, pitch_mm and [holder]"):
+        columns, rows = holder["squares"]
+        SampleLayout.on_board((sh, sw), sample["pitch_mm"], (rows, columns), holder["square_mm"])
+    with _where("[constraints] texels"):
+        TexelGrid(ch, cw, sample["pitch_mm"])
     with _where("[sample] texels and [constraints] texels, sample_at"):
         check_geometry((sh, sw), (ch, cw), tuple(config["constraints"]["sample_at"]), (ch, cw))
     with _where("[constraints] nominal"):
         for text in config["constraints"]["nominal"]:
-            view_light_type(text)
+            parse_view_light(text)
     s = config["synthesis"]
     _positive("[synthesis] components", s["components"])
     with _where("[synthesis]"):

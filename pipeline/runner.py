@@ -8,7 +8,6 @@ the stage's result, its wall time and its peak resident memory (sampled).
 """
 
 import json
-import os
 import sys
 import threading
 import time
@@ -20,7 +19,7 @@ import psutil
 from btfcore import __version__
 from btfcore.errors import FormatError, InputError
 from btfcore.jsonable import jsonable
-from btfcore.storage import temporary_sibling
+from btfcore.storage import write_atomic
 
 __all__ = ["Stage", "Runner", "RUN_FORMAT", "RUN_VERSION", "PeakMemory"]
 
@@ -126,9 +125,7 @@ class Runner:
             "config": self.config,
             "stages": self.records,
         }
-        tmp = temporary_sibling(self._state_path)
-        tmp.write_text(json.dumps(state, indent=1) + "\n")
-        os.replace(tmp, self._state_path)
+        write_atomic(self._state_path, json.dumps(state, indent=1) + "\n")
 
     def path(self, relative):
         return self.folder / relative

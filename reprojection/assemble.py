@@ -50,6 +50,26 @@ class SampleLayout:
     grid: TexelGrid
     board_size_mm: tuple
 
+    def __post_init__(self):
+        width, height = self.board_size_mm
+        if not (width > 0 and height > 0):
+            raise InputError(f"the holder's board must have a positive size, got {width:g} x {height:g} mm")
+        sample_w, sample_h = self.grid.cols * self.grid.pitch_mm, self.grid.rows * self.grid.pitch_mm
+        if sample_w > width or sample_h > height:
+            raise InputError(
+                f"a sample of {sample_w:g} x {sample_h:g} mm does not fit on a board "
+                f"of {width:g} x {height:g} mm; check --texels, --pitch-mm and the board"
+            )
+
+    @classmethod
+    def on_board(cls, texels, pitch_mm, squares, square_mm):
+        """The layout of `texels` (rows, cols) of `pitch_mm` centred on a board of `squares` (rows, cols)
+        of `square_mm`."""
+        if not square_mm > 0:
+            raise InputError(f"--square-mm must be positive, got {square_mm}")
+        rows, cols = texels
+        return cls(TexelGrid(rows, cols, pitch_mm), (squares[1] * square_mm, squares[0] * square_mm))
+
 
 def dome_cameras_from_calibration(calibration, camera_indices):
     """{dome camera index: (R, t_mm)}, the board pose in each camera, from a loaded calibration."""

@@ -13,7 +13,7 @@ ROOT = Path(__file__).resolve().parent.parent
 ALLOWED = {
     "btfcore": set(),
     "acquisition": {"btfcore"},
-    "calibration": {"btfcore"},
+    "calibration": {"btfcore", "acquisition"},
     "synthesis": {"btfcore", "acquisition"},
     "simulators": {"btfcore", "acquisition"},
     "reprojection": {"btfcore", "acquisition", "calibration", "synthesis"},
@@ -136,7 +136,7 @@ def test_the_check_finds_a_deliberately_upward_import(tmp_path):
         tmp_path,
         {
             "btfcore/__init__.py": "",
-            "btfcore/errors.py": "def fail():\n    from synthesis.enlarge import enlarge  # upward, inside a function\n",
+            "btfcore/errors.py": "def fail():\n    from synthesis.enlarge import enlarge  # upward, in a function\n",
             "synthesis/__init__.py": "",
             "synthesis/enlarge.py": "from btfcore.errors import fail\n",
         },

@@ -1,8 +1,6 @@
-from btfcore.errors import InputError
 from calibration.calibfile import load_calibration
 from pipeline.commands.common import add_output, size_type
 from reprojection.assemble import SampleLayout, assemble_session
-from reprojection.geometry import TexelGrid
 from synthesis.distributed import connect
 
 HELP = "assemble a capture session into a measurement (decode, merge brackets, rectify, flat-field)"
@@ -37,24 +35,15 @@ def add_arguments(p):
 
 
 def run(args):
-    if not args.square_mm > 0:
-        raise InputError(f"--square-mm must be positive, got {args.square_mm}")
+    layout = SampleLayout.on_board(args.texels, args.pitch_mm, args.squares, args.square_mm)
     calibration = load_calibration(args.calibration)
-    rows, cols = args.texels
-    squares_rows, squares_cols = args.squares
-    board_mm = (squares_cols * args.square_mm, squares_rows * args.square_mm)
-    layout = SampleLayout(TexelGrid(rows, cols, args.pitch_mm), board_mm)
-    if cols * args.pitch_mm > board_mm[0] or rows * args.pitch_mm > board_mm[1]:
-        raise InputError(
-            f"a sample of {cols * args.pitch_mm:g} x {rows * args.pitch_mm:g} mm does not fit on a board "
-            f"of {board_mm[0]:g} x {board_mm[1]:g} mm; check --texels, --pitch-mm and the board"
-        )
     kwargs = dict(flat_session_dir=args.flat_session, flat_radiance=args.flat_radiance, overwrite=args.overwrite)
     if args.scheduler:
         with connect(args.scheduler) as client:
             result = assemble_session(args.session, calibration, layout, args.out, client=client, **kwargs)
     else:
         result = assemble_session(args.session, calibration, layout, args.out, **kwargs)
+    rows, cols = args.texels
     summary = (
         f"wrote {args.out}: {result['views']} views x {result['lights']} lights, {cols}x{rows} texels of "
         f"{args.pitch_mm:g} mm; {result['invalid_texels']} texels saturated or outside a photo"

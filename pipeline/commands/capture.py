@@ -1,9 +1,8 @@
-from acquisition.cameras import DEFAULT_FILE_TIMEOUT_S, HotFolderCamera, camera_folder
-from acquisition.capture import DEFAULT_MAX_ATTEMPTS, run_plan
-from acquisition.controller import DEFAULT_RETRIES, DEFAULT_TIMEOUT_S, DomeController
-from acquisition.plan import DEFAULT_EXPOSURE_US, PLAN_KINDS, constraint_plan, flatfield_plan, measurement_plan
-from acquisition.session import CaptureSession
-from btfcore.errors import InputError
+from acquisition.cameras import DEFAULT_FILE_TIMEOUT_S
+from acquisition.capture import DEFAULT_MAX_ATTEMPTS
+from acquisition.capture_stage import CaptureParams, capture
+from acquisition.controller import DEFAULT_RETRIES, DEFAULT_TIMEOUT_S
+from acquisition.plan import DEFAULT_EXPOSURE_US, PLAN_KINDS
 from pipeline.commands.common import direction_type, positive_int, view_light_type
 
 HELP = "run a capture plan on the dome into a crash-safe, resumable session folder"
@@ -84,52 +83,28 @@ def add_arguments(p):
     )
 
 
-def _plan(args, info):
-    cameras, lights = info.directions()
-    if args.plan in ("measurement", "flatfield"):
-        if args.pairs or args.mean_view:
-            raise InputError("--pairs and --mean-view belong to --plan constraints")
-        make = measurement_plan if args.plan == "measurement" else flatfield_plan
-        return make(args.sampling, cameras, lights, brackets=args.brackets, exposure_us=args.exposure_us)
-    pairs = list(args.pairs) + [(view, None) for view in args.mean_view]
-    if not pairs:
-        raise InputError("--plan constraints needs --pairs VIEW/LIGHT ... or --mean-view THETA,PHI")
-    return constraint_plan(pairs, cameras, lights, brackets=args.brackets, exposure_us=args.exposure_us)
+def params_from_args(args):
+    """The `CaptureParams` of the command line (checked by the object itself)."""
+    return CaptureParams(
+        plan=args.plan,
+        sampling=args.sampling,
+        pairs=tuple(args.pairs),
+        mean_views=tuple(args.mean_view),
+        brackets=args.brackets,
+        exposure_us=args.exposure_us,
+        file_timeout_s=args.file_timeout,
+        command_timeout_s=args.command_timeout,
+        retries=args.retries,
+        max_attempts=args.max_attempts,
+    )
 
 
 def run(args):
-    for name in ("file_timeout", "command_timeout"):
-        if not getattr(args, name) > 0:
-            raise InputError(f"--{name.replace('_', '-')} must be positive")
-    if args.retries < 0:
-        raise InputError("--retries must be 0 or more")
-    with DomeController(args.port, timeout_s=args.command_timeout, retries=args.retries) as controller:
-        plan = _plan(args, controller.info)
-        if args.resume:
-            session = CaptureSession.resume(args.session, plan)
-        else:
-            session = CaptureSession.create(args.session, plan, controller.info.as_dict())
-        with session:
-            cameras = {i: HotFolderCamera(i, camera_folder(args.drop_dir, i)) for i in sorted(set(plan.cameras))}
-            report = run_plan(
-                controller, session, cameras, file_timeout_s=args.file_timeout, max_attempts=args.max_attempts
-            )
-        stats = controller.stats
-    result = {
-        "session": args.session,
-        "plan": plan.kind,
-        "plan_id": plan.plan_id,
-        "complete": True,
-        **report.as_dict(),
-        "retries": stats["retries"],
-        "garbled_frames": stats["garbled"],
-        "commands": stats["commands"],
-        "device_resets_seen": stats["resets"],
-    }
+    result, plan = capture(params_from_args(args), args.port, args.drop_dir, args.session, resume=args.resume)
     summary = (
         f"{args.session}: {plan.describe()}\n"
-        f"  {report.shots} shots taken now, {report.skipped} already done; {report.reshoots} reshoots, "
-        f"{stats['retries']} command retries, {report.resets} device resets, "
-        f"{report.rejected_files} files set aside in rejected/; {report.seconds:.1f} s"
+        f"  {result['shots']} shots taken now, {result['skipped']} already done; {result['reshoots']} reshoots, "
+        f"{result['retries']} command retries, {result['resets']} device resets, "
+        f"{result['rejected_files']} files set aside in rejected/; {result['seconds']:.1f} s"
     )
     return result, summary

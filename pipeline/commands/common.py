@@ -3,7 +3,7 @@
 import argparse
 
 from acquisition.measurement import Region
-from btfcore.directions import parse_theta_phi
+from btfcore.directions import parse_theta_phi, parse_view_light
 from btfcore.errors import InputError
 
 __all__ = [
@@ -14,6 +14,7 @@ __all__ = [
     "view_light_type",
     "positive_int",
     "add_output",
+    "add_verbose",
 ]
 
 
@@ -47,10 +48,10 @@ def direction_type(text):
 
 def view_light_type(text):
     """'THETA,PHI/THETA,PHI' (view/light, degrees) -> (view (3,), light (3,))."""
-    view, sep, light = text.partition("/")
-    if not sep:
-        raise argparse.ArgumentTypeError(f"'{text}' is not VIEW/LIGHT, each THETA,PHI in degrees (e.g. 30,90/0,0)")
-    return direction_type(view), direction_type(light)
+    try:
+        return parse_view_light(text)
+    except InputError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def region_type(text):
@@ -84,3 +85,14 @@ def seed(text):
 def add_output(parser, help_text):
     parser.add_argument("--out", required=True, help=help_text)
     parser.add_argument("--overwrite", action="store_true", help="replace an existing output (only once complete)")
+
+
+def add_verbose(parser, default=argparse.SUPPRESS):
+    """-v/--verbose (counted) on `parser`; sub-parsers leave the main parser's count alone by default."""
+    parser.add_argument(
+        "-v",
+        "--verbose",
+        action="count",
+        default=default,
+        help="diagnostics on stderr: -v what each stage decides, -vv everything (debug)",
+    )

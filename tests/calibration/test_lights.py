@@ -1,27 +1,16 @@
 """Lights: sphere fit, highlights, reflection, photometric stereo (fast vs reference), intensities, rays."""
 
-import cv2
 import numpy as np
 import pytest
 
+from acquisition.image_files import read_image
 from btfcore.directions import dome1_geometry
 from btfcore.errors import DataError
-from calibration.lights import (
-    Circle,
-    angular_error_deg,
-    dome_light_directions,
-    fit_sphere_mask,
-    highlight_position,
-    light_intensities,
-    matte_roughness,
-    matte_shading,
-    matte_sphere_check,
-    mirror_directions,
-    nearest_point_to_rays,
-    photometric_stereo,
-    photometric_stereo_reference,
-    sphere_normals,
-)
+from calibration.matte import light_intensities, matte_roughness, matte_shading
+from calibration.mirror_sphere import Circle, fit_sphere_mask, highlight_position, mirror_directions, sphere_normals
+from calibration.near_field import dome_light_directions, nearest_point_to_rays
+from calibration.photometric_stereo import angular_error_deg, matte_sphere_check, photometric_stereo
+from tests.calibration.oracles import photometric_stereo_reference
 
 CIRCLE_TOLERANCE_PX = 0.02
 HIGHLIGHT_TOLERANCE_PX = 0.05
@@ -175,8 +164,7 @@ def test_rays_and_dome_directions(rng):
 
 
 def _read(path):
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED).astype(np.float64) / 255.0
-    return img.mean(axis=2) if img.ndim == 3 else img
+    return read_image(path, gray=True)
 
 
 def _naive_directions(images, mask):
