@@ -63,7 +63,14 @@ def _capture(config):
         resume = (session / "session.json").exists()
         return capture(params, d["port"], d["drop_dir"], session, resume=resume)[0]
 
-    return Stage("capture", run, ("session",), "capturing the sample in the dome (resumes a started session)")
+    return Stage(
+        "capture",
+        run,
+        ("session",),
+        "capturing the sample in the dome (resumes a started session)",
+        inputs=("dome.sampling", "dome.brackets", "dome.exposure_us"),
+        keeps_data=True,
+    )
 
 
 def _one_shot_per_camera(session_dir):
@@ -92,7 +99,11 @@ def _calibrate_dome(config):
         return {"camera": camera, "pose": pose}
 
     return Stage(
-        "calibrate-dome", run, ("dome-calibration.json",), "calibrating the dome cameras from the holder's markers"
+        "calibrate-dome",
+        run,
+        ("dome-calibration.json",),
+        "calibrating the dome cameras from the holder's markers",
+        inputs=("holder",),
     )
 
 
@@ -113,7 +124,9 @@ def _assemble(config):
             overwrite=True,
         )
 
-    return Stage("assemble", run, ("sample.zarr",), "assembling the measurement")
+    return Stage(
+        "assemble", run, ("sample.zarr",), "assembling the measurement", inputs=("flatfield", "holder", "sample")
+    )
 
 
 def _compress(config):
@@ -127,7 +140,7 @@ def _compress(config):
         )
         return {"out": out, **stats}
 
-    return Stage("compress", run, ("sample.btf",), "compressing the sample")
+    return Stage("compress", run, ("sample.btf",), "compressing the sample", inputs=("synthesis.components",))
 
 
 def _calibrate_photos(config):
@@ -140,7 +153,13 @@ def _calibrate_photos(config):
             out.unlink()
         return camera_section(c["calibration_photos"], holder, out)
 
-    return Stage("calibrate-photos", run, ("photo-calibration.json",), "calibrating the outside camera")
+    return Stage(
+        "calibrate-photos",
+        run,
+        ("photo-calibration.json",),
+        "calibrating the outside camera",
+        inputs=("constraints.calibration_photos", "constraints.holder"),
+    )
 
 
 def _rectify(config):
@@ -165,7 +184,22 @@ def _rectify(config):
             overwrite=True,
         )
 
-    return Stage("rectify", run, ("constraints",), "rectifying the constraint photos")
+    return Stage(
+        "rectify",
+        run,
+        ("constraints",),
+        "rectifying the constraint photos",
+        inputs=(
+            "constraints.photos",
+            "constraints.nominal",
+            "constraints.light_positions",
+            "constraints.texels",
+            "constraints.sample_at",
+            "constraints.holder",
+            "constraints.correction",
+            "sample.pitch_mm",
+        ),
+    )
 
 
 def enlarge_result(config, sample, constraints, out, stages):
@@ -200,14 +234,20 @@ def _enlarge(config):
             config["synthesis"]["stages"],
         )
 
-    return Stage("enlarge", run, ("result.btf",), "synthesizing the whole sample's BTF")
+    return Stage(
+        "enlarge",
+        run,
+        ("result.btf",),
+        "synthesizing the whole sample's BTF",
+        inputs=("constraints.texels", "constraints.sample_at", "synthesis"),
+    )
 
 
 def _evaluate(config):
     def run(runner):
         return abrdf_rmse(open_source(runner.path("result.btf")), open_source(config["evaluation"]["truth"]))
 
-    return Stage("evaluate", run, (), "evaluating against the truth")
+    return Stage("evaluate", run, (), "evaluating against the truth", inputs=("evaluation",))
 
 
 def dome_stages(config):

@@ -11,12 +11,13 @@ import math
 import tomllib
 from pathlib import Path
 
-from btfcore.directions import parse_view_light
+from btfcore.directions import parse_view_light, sampling
 from btfcore.errors import InputError
 from pipeline.dome_run import capture_params, holder_spec
 from reprojection.assemble import SampleLayout
 from reprojection.geometry import TexelGrid
 from reprojection.photos import CORRECTIONS
+from synthesis.constraint_model import COVER_TOLERANCE_DEG
 from synthesis.enlarge import DEFAULT_BLEND_NOISE, check_geometry, check_parameters
 
 __all__ = ["SCHEMA", "load_run_config", "check_run_config"]
@@ -32,7 +33,7 @@ _BOARD = {
 }
 SCHEMA = {
     "dome": {
-        "port": (str, _REQUIRED, None),
+        "port": ("port", _REQUIRED, None),
         "drop_dir": ("path", _REQUIRED, None),
         "sampling": (str, _OPTIONAL, "dome1"),
         "brackets": (int, _OPTIONAL, 3),
@@ -78,6 +79,10 @@ def _value(kind, value, where, base):
         if not isinstance(value, str) or not value:
             raise bad
         return str((base / value).resolve()) if not Path(value).is_absolute() else value
+    if kind == "port":  # a device path (relative to the configuration's folder) or a URL such as rfc2217://
+        if not isinstance(value, str) or not value:
+            raise bad
+        return value if "://" in value else _value("path", value, where, base)
     if kind == "existing":
         path = _value("path", value, where, base)
         if not Path(path).exists():
@@ -184,13 +189,26 @@ def _check_values(config):
         TexelGrid(ch, cw, sample["pitch_mm"])
     with _where("[sample] texels and [constraints] texels, sample_at"):
         check_geometry((sh, sw), (ch, cw), tuple(config["constraints"]["sample_at"]), (ch, cw))
-    with _where("[constraints] nominal"):
-        for text in config["constraints"]["nominal"]:
-            parse_view_light(text)
+    _check_nominal(config["constraints"]["nominal"], config["dome"]["sampling"])
     s = config["synthesis"]
     _positive("[synthesis] components", s["components"])
     with _where("[synthesis]"):
         check_parameters(stages=s["stages"], blend_noise=s["blend_noise"], seed=s["seed"])
+
+
+def _check_nominal(nominal, sampling_name):
+    """Each nominal view/light must lie within the sampling the dome measures (rectify refuses it later)."""
+    measured = sampling(sampling_name)
+    for text in nominal:
+        with _where("[constraints] nominal"):
+            view, light = parse_view_light(text)
+        for what, direction in (("view", view), ("light", light)):
+            if not measured.covers(direction, COVER_TOLERANCE_DEG):
+                raise InputError(
+                    f"[constraints] nominal '{text}': its {what} lies outside the directions of [dome] sampling "
+                    f"'{sampling_name}' (up to {measured.theta_phi[0].max():g} degrees from the normal), so the "
+                    "measured sample cannot rectify it; use a measured view and light"
+                )
 
 
 def load_run_config(path):

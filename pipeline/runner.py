@@ -1,8 +1,9 @@
 """Resumable multi-stage runs: each stage writes its outputs into the run folder, `run.json` records
 which stages completed, and running again resumes after the last completed stage.
 
-A stage is done when `run.json` says so and its outputs still exist; `force`
-redoes a stage and every stage after it (they depend on it). A stage that
+A stage is done when `run.json` says so, its outputs still exist and the configuration values it
+depends on (`Stage.inputs`, recorded with it) are unchanged; `force`, or a changed input, redoes a
+stage and every stage after it (they depend on it). A stage that
 fails leaves the earlier stages' outputs and records intact. Each record holds
 the stage's result, its wall time and its peak resident memory (sampled).
 """
@@ -30,12 +31,16 @@ _MEMORY_SAMPLE_S = 0.05
 
 @dataclass
 class Stage:
-    """`name`; `run(runner) -> dict` (JSON-able result); `outputs`: paths relative to the run folder."""
+    """`name`; `run(runner) -> dict` (JSON-able result); `outputs`: paths relative to the run folder;
+    `inputs`: the configuration values it depends on, as dotted keys ("dome.sampling"; None: all of it);
+    `keeps_data`: its outputs are measurements that a changed input must not silently replace."""
 
     name: str
     run: callable
     outputs: tuple = ()
     describe: str = ""
+    inputs: tuple = None
+    keeps_data: bool = False
 
 
 class PeakMemory:
@@ -65,7 +70,8 @@ def _log_to_stderr(line):
 
 @dataclass
 class Runner:
-    """Run `stages` in order in `folder`, resuming; `config` is stored and must not change between runs."""
+    """Run `stages` in order in `folder`, resuming. A stage whose configuration inputs changed since it
+    ran is redone, and every stage after it (they read its outputs); one that `keeps_data` is refused."""
 
     folder: Path
     stages: list
@@ -82,13 +88,8 @@ class Runner:
             raise InputError(f"--force {self.force}: no such stage; the stages are {', '.join(names)}")
         self._state_path = self.folder / "run.json"
         if self._state_path.exists():
-            state = self._read_state()
-            if state["config"] != self.config:
-                raise InputError(
-                    f"{self.folder} holds a run of another configuration; choose another run folder "
-                    "(or remove it to start again)"
-                )
-            self.records = state["stages"]
+            self.records = self._read_state()["stages"]
+            self._check_inputs()
         else:
             self.folder.mkdir(parents=True, exist_ok=True)
             self._write_state()
@@ -127,6 +128,37 @@ class Runner:
         }
         write_atomic(self._state_path, json.dumps(state, indent=1) + "\n")
 
+    def inputs(self, stage):
+        """The configuration values `stage` depends on: {dotted key: value}."""
+        if stage.inputs is None:
+            return {"": self.config}
+        values = {}
+        for key in stage.inputs:
+            value = self.config
+            for part in key.split("."):
+                value = value.get(part) if isinstance(value, dict) else None
+            values[key] = value
+        return jsonable(values)
+
+    def changed_inputs(self, stage):
+        """The dotted keys whose values differ from those `stage` last ran with (all, if it never ran)."""
+        record = self.records.get(stage.name) or {}
+        before, now = record.get("inputs"), self.inputs(stage)
+        if not isinstance(before, dict):
+            return sorted(now)
+        return sorted(k for k in set(before) | set(now) if before.get(k) != now.get(k))
+
+    def _check_inputs(self):
+        """Refuse a changed input of a stage that keeps data (a capture) that has already shot."""
+        for stage in self.stages:
+            if stage.keeps_data and self.records.get(stage.name) and self.changed_inputs(stage):
+                keys = ", ".join(self.changed_inputs(stage)) or "the configuration"
+                raise InputError(
+                    f"{self.folder}: {keys} changed since the {stage.name} stage ran, and its outputs "
+                    f"({', '.join(stage.outputs)}) hold data of the old values; put them back, or choose "
+                    "another run folder for the new values"
+                )
+
     def path(self, relative):
         return self.folder / relative
 
@@ -144,8 +176,11 @@ class Runner:
         for stage in self.stages:
             redo = redo or stage.name == self.force
             if not redo and self.done(stage):
-                self.log(f"[{stage.name}] done earlier, kept")
-                continue
+                changed = self.changed_inputs(stage)
+                if not changed:
+                    self.log(f"[{stage.name}] done earlier, kept")
+                    continue
+                self.log(f"[{stage.name}] {', '.join(changed) or 'the configuration'} changed: redone")
             redo = True  # the later stages read this one's outputs: they are redone too
             self.records.pop(stage.name, None)
             self._write_state()  # before the log line: whoever sees the line knows the stage is not done
@@ -159,6 +194,7 @@ class Runner:
                 "peak_rss_mb": round(memory.peak_mb, 1),
                 "result": jsonable(result),
                 "outputs": list(stage.outputs),
+                "inputs": self.inputs(stage),
             }
             self._write_state()
         return self.records
