@@ -61,15 +61,20 @@ class Camera(ABC):
 
 
 class HotFolderCamera(Camera):
-    """A camera whose files appear in `folder` (created if missing)."""
+    """A camera whose files appear in `folder` (created if missing, inside an existing drop folder)."""
 
     def __init__(self, index, folder, *, verify=check_raw):
         self.index = index
         self.name = f"cam{index:03d}"
         self.folder = Path(folder)
         self._verify = verify
+        if not self.folder.parent.is_dir():
+            raise InputError(
+                f"drop folder {self.folder.parent} does not exist; give the folder the cameras' tethering "
+                f"software writes into (DROP/camNNN/)"
+            )
         try:
-            self.folder.mkdir(parents=True, exist_ok=True)
+            self.folder.mkdir(exist_ok=True)
         except OSError as e:
             raise InputError(f"cannot use hot folder {self.folder}: {e.strerror}") from None
 

@@ -115,7 +115,7 @@ def run_plan(controller, session, cameras, *, file_timeout_s, max_attempts=DEFAU
     try:
         while session.remaining():
             if report.passes == max_attempts:
-                raise CameraError(_failure(session, cameras, max_attempts))
+                raise CameraError(_failure(session, cameras, max_attempts, report))
             if report.passes:
                 log.info("pass %d: %d shots still missing", report.passes + 1, len(session.remaining()))
                 report.add("reshoots", len(session.remaining()))
@@ -133,9 +133,16 @@ def run_plan(controller, session, cameras, *, file_timeout_s, max_attempts=DEFAU
     return report
 
 
-def _failure(session, cameras, passes):
+def _failure(session, cameras, passes, report):
     plan = session.plan
     names = sorted({cameras[plan.cameras[s.view]].name for s in session.remaining()})
+    if not session.entries and not report.rejected_files:
+        folders = sorted({str(c.folder.parent) for c in cameras.values()})
+        return (
+            f"no camera delivered any file in {passes} passes into {', '.join(folders)}/camNNN/; check that "
+            "this is the folder the cameras' tethering software writes into (--drop-dir) and that the "
+            "cameras are on, then run again with --resume"
+        )
     return (
         f"camera(s) {', '.join(names)} delivered no usable file in {passes} passes (see rejected/reasons.txt "
         "for files that did not decode); check them and run again with --resume"

@@ -7,6 +7,7 @@ same object from their configuration, so every value is checked by one `__post_i
 import logging
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 from acquisition.cameras import DEFAULT_FILE_TIMEOUT_S, HotFolderCamera, camera_folder
 from acquisition.capture import DEFAULT_MAX_ATTEMPTS, run_plan
@@ -81,6 +82,11 @@ def capture(params, port, drop_dir, session_dir, resume=False):
     """Run `params`' plan on the dome at `port` (a serial URL) into `session_dir`, the cameras' files
     arriving under `drop_dir`/camNNN; with `resume`, continue that session. Returns the result dict
     (the session, the plan, the loop's report and the link's statistics) and the plan."""
+    if not Path(drop_dir).is_dir():
+        raise InputError(
+            f"--drop-dir {drop_dir} does not exist; give the folder the cameras' tethering software writes "
+            "into (DROP/camNNN/)"
+        )
     with DomeController(port, timeout_s=params.command_timeout_s, retries=params.retries) as controller:
         plan = params.make_plan(controller.info)
         log.info("capture plan %s: %s", plan.plan_id, plan.describe())

@@ -60,8 +60,9 @@ def shot_file_name(shot, suffix):
 
 
 @contextlib.contextmanager
-def _storage(what):
-    """Turn operating-system write failures into a one-line `StorageError`."""
+def _storage(what, created=True):
+    """Turn operating-system write failures into a one-line `StorageError`; `created`: the session exists
+    (so it can be resumed), else nothing was made yet."""
     try:
         yield
     except OSError as e:
@@ -72,9 +73,13 @@ def _storage(what):
             errno.EACCES: "permission denied",
             errno.EROFS: "the file system is read-only",
         }.get(e.errno, e.strerror or str(e))
-        raise StorageError(
-            f"{what} failed: {reason}; free space and run again with --resume (the session is intact)"
-        ) from None
+        full = e.errno in (errno.ENOSPC, errno.EFBIG, errno.EDQUOT)
+        if created:
+            fix = "free space" if full else "make the session folder writable"
+            advice = f"{fix} and run again with --resume (the session is intact)"
+        else:
+            advice = "free space and run again" if full else "choose a --session folder on a disk you can write"
+        raise StorageError(f"{what} failed: {reason}; {advice}") from None
 
 
 def _write_json_atomic(path, data):
@@ -116,7 +121,7 @@ class CaptureSession:
             "created": now,
             "updated": now,
         }
-        with _storage(f"creating session {folder}"):
+        with _storage(f"creating session {folder}", created=False):
             folder.mkdir(exist_ok=True)
             (folder / "raw").mkdir()
             _write_json_atomic(folder / "session.json", meta)

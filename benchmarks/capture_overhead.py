@@ -74,6 +74,7 @@ def per_shot(folder, n):
         master = folder / f"master-{w}.dng"
         write_dng(master, mosaic, black_level=512, white_level=16383, exposure_s=0.01)
         session = CaptureSession.create(folder / f"session-{w}", plan, {"dome_id": "bench"})
+        (folder / f"drop-{w}").mkdir()
         camera = HotFolderCamera(0, camera_folder(folder / f"drop-{w}", 0))
         critical, background = [], []
         shots = plan.shots()[: min(n, 169)]

@@ -113,7 +113,8 @@ def main(argv=None):
     except BtfdomeError as e:
         return _fail(args, e)
     except KeyboardInterrupt:
-        print(f"btfdome {args.command}: interrupted; no partial output was left behind", file=sys.stderr)
+        kept = getattr(COMMANDS[args.command], "INTERRUPTED", "no partial output was left behind")
+        print(f"btfdome {args.command}: interrupted; {kept}", file=sys.stderr)
         return EXIT_INTERRUPTED
     except OSError as e:  # the file system's word: no space, no permission, a path that cannot be made
         where = f": {e.filename}" + (f" -> {e.filename2}" if e.filename2 else "") if e.filename else ""

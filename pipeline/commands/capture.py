@@ -5,6 +5,7 @@ from acquisition.controller import DEFAULT_RETRIES, DEFAULT_TIMEOUT_S
 from acquisition.plan import DEFAULT_EXPOSURE_US, PLAN_KINDS
 from pipeline.commands.common import direction_type, positive_int, view_light_type
 
+INTERRUPTED = "the session keeps every verified shot; run the same command with --resume to go on"
 HELP = "run a capture plan on the dome into a crash-safe, resumable session folder"
 EXAMPLES = """examples:
   btfdome capture --port /dev/ttyUSB0 --drop-dir /data/tether --plan measurement --sampling dome1 --session wood-s1

@@ -2,6 +2,7 @@ from pipeline.commands.common import seed
 from pipeline.demo import DEFAULT_DEMO_SIZE, DEMO_SIZES, run_demo
 from simulators.materials import FAMILIES
 
+INTERRUPTED = "the finished stages and verified shots are kept; run the same command again to go on"
 HELP = "run the whole pipeline on the simulated dome and write a report"
 EXAMPLES = """examples:
   btfdome demo --out demo-out

@@ -4,6 +4,7 @@ from pipeline.dome_run import dome_stages
 from pipeline.run_config import load_run_config
 from pipeline.runner import Runner
 
+INTERRUPTED = "the finished stages and the capture's verified shots are kept; run the same command again to go on"
 HELP = "run every stage from the dome to a finished BTF from a configuration file, resumably"
 EXAMPLES = """examples:
   btfdome run wood.toml                      # stages into wood.run/

@@ -250,3 +250,33 @@ def test_unknown_port_is_exit_2(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert code == 2 and "cannot open port" in err and len(err.splitlines()) == 1
     assert not (tmp_path / "s").exists()
+
+
+def test_a_wrong_drop_folder_is_named_and_never_created(source, tmp_path, capsys):
+    with SimulatedDome(source, tmp_path / "drop") as dome:
+        assert main(_args(dome, tmp_path / "dorp", tmp_path / "s1")) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "--drop-dir" in err and "dorp does not exist" in err
+        assert not (tmp_path / "dorp").exists() and not (tmp_path / "s1").exists()
+        (tmp_path / "elsewhere").mkdir()  # exists, but no camera writes there
+        args = _args(dome, tmp_path / "elsewhere", tmp_path / "s2", "--file-timeout", "0.2", "--max-attempts", "1")
+        assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "no camera delivered any file" in err and "elsewhere" in err, err
+
+
+def test_ctrl_c_of_a_capture_says_the_session_keeps_its_shots(source, tmp_path, capsys, monkeypatch):
+    from acquisition import capture_stage
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(capture_stage, "run_plan", interrupted)
+    with SimulatedDome(source, tmp_path / "drop") as dome:
+        assert main(_args(dome, tmp_path / "drop", tmp_path / "s")) == 130
+    err = capsys.readouterr().err.strip()
+    assert err == (
+        "btfdome capture: interrupted; the session keeps every verified shot; run the same command with "
+        "--resume to go on"
+    )
+    assert json.loads((tmp_path / "s" / "session.json").read_text())["status"] == "interrupted"
