@@ -22,7 +22,7 @@ from btfcore.errors import FormatError, InputError
 from btfcore.jsonable import jsonable
 from btfcore.storage import write_atomic
 
-__all__ = ["Stage", "Runner", "RUN_FORMAT", "RUN_VERSION", "PeakMemory"]
+__all__ = ["Stage", "Runner", "RUN_FORMAT", "RUN_VERSION", "PeakMemory", "read_run_record"]
 
 RUN_FORMAT = "btfdome.run"
 RUN_VERSION = 1
@@ -68,6 +68,28 @@ def _log_to_stderr(line):
     print(line, file=sys.stderr, flush=True)
 
 
+def read_run_record(path):
+    """The checked contents of a run folder's `run.json` (`FormatError` when damaged or of a newer version)."""
+    try:
+        state = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise FormatError(f"{path} is damaged ({e}); remove it to start the run again") from None
+    if (
+        not isinstance(state, dict)
+        or state.get("format") != RUN_FORMAT
+        or not isinstance(state.get("format_version"), int)
+        or state["format_version"] > RUN_VERSION
+    ):
+        raise FormatError(f"{path} is not a btfdome run record this version reads")
+    stages = state.get("stages")
+    if "config" not in state or not isinstance(stages, dict) or not all(isinstance(r, dict) for r in stages.values()):
+        raise FormatError(
+            f"{path} is damaged (its config or stage records are missing or not "
+            f"objects); remove it to start the run again"
+        )
+    return state
+
+
 @dataclass
 class Runner:
     """Run `stages` in order in `folder`, resuming. A stage whose configuration inputs changed since it
@@ -88,35 +110,11 @@ class Runner:
             raise InputError(f"--force {self.force}: no such stage; the stages are {', '.join(names)}")
         self._state_path = self.folder / "run.json"
         if self._state_path.exists():
-            self.records = self._read_state()["stages"]
+            self.records = read_run_record(self._state_path)["stages"]
             self._check_inputs()
         else:
             self.folder.mkdir(parents=True, exist_ok=True)
             self._write_state()
-
-    def _read_state(self):
-        try:
-            state = json.loads(self._state_path.read_text())
-        except json.JSONDecodeError as e:
-            raise FormatError(f"{self._state_path} is damaged ({e}); remove it to start the run again") from None
-        if (
-            not isinstance(state, dict)
-            or state.get("format") != RUN_FORMAT
-            or not isinstance(state.get("format_version"), int)
-            or state["format_version"] > RUN_VERSION
-        ):
-            raise FormatError(f"{self._state_path} is not a btfdome run record this version reads")
-        stages = state.get("stages")
-        if (
-            "config" not in state
-            or not isinstance(stages, dict)
-            or not all(isinstance(r, dict) for r in stages.values())
-        ):
-            raise FormatError(
-                f"{self._state_path} is damaged (its config or stage records are missing or not "
-                f"objects); remove it to start the run again"
-            )
-        return state
 
     def _write_state(self):
         state = {
