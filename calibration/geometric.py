@@ -9,6 +9,7 @@ the centre of the top-left pixel (OpenCV's convention).
 The method and the measured figures are in docs/calibration.md.
 """
 
+import math
 from dataclasses import dataclass, field
 
 import cv2
@@ -26,6 +27,7 @@ __all__ = [
     "calibrate_camera",
     "board_pose",
     "reprojection_residuals",
+    "quality_warnings",
 ]
 
 #: A view is an outlier when its RMS exceeds median + this many robust sigmas (1.4826 MAD).
@@ -42,6 +44,12 @@ MIN_VIEWS, MIN_POINTS = 3, 6
 REJECTION_ROUNDS = 3
 _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-3)
 _CALIB_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-10)
+#: A calibration is badly determined when the half-set cross-check's mean exceeds this share of the image
+#: diagonal, the focal lengths' standard deviation this share of them, or the principal point's this share
+#: of the image's smaller side. Set between the four real calibrations of docs/calibration.md (at most 1.35%,
+#: 0.19% and 0.24%) and issue 15's 13-shot dome calibration at 320x240 (98 px = 25% of the diagonal, cy +- 8.7 px
+#: = 3.6%).
+MAX_CROSS_CHECK_SHARE, MAX_FOCAL_STD_SHARE, MAX_CENTRE_STD_SHARE = 0.02, 0.02, 0.02
 #: Step of the pixel grid on which the two half calibrations are compared (px).
 _CROSS_GRID_STEP = 16
 
@@ -228,6 +236,31 @@ class CameraCalibration:
     std: dict = field(repr=False)
     cross_validation_px: dict | None = field(repr=False)
     residuals: dict = field(repr=False)
+
+
+def quality_warnings(calibration):
+    """Sentences for every figure of a `CameraCalibration` beyond its bound (empty when well determined)."""
+    k, std, cv = calibration.intrinsics, calibration.std, calibration.cross_validation_px
+    width, height = k.image_size
+    warnings = []
+    if cv and cv["mean"] > MAX_CROSS_CHECK_SHARE * math.hypot(width, height):
+        warnings.append(
+            f"the two half-set calibrations disagree by {cv['mean']:.1f} px on average (bound "
+            f"{MAX_CROSS_CHECK_SHARE * math.hypot(width, height):.1f} px, {100 * MAX_CROSS_CHECK_SHARE:g}% of "
+            "the image diagonal)"
+        )
+    for name, f in (("fx", k.fx), ("fy", k.fy)):
+        if std and std.get(name) is not None and std[name] > MAX_FOCAL_STD_SHARE * f:
+            warnings.append(f"{name} = {f:.1f} +- {std[name]:.1f} px (bound {100 * MAX_FOCAL_STD_SHARE:g}% of it)")
+    for name in ("cx", "cy"):
+        if std and std.get(name) is not None and std[name] > MAX_CENTRE_STD_SHARE * min(width, height):
+            warnings.append(
+                f"{name} +- {std[name]:.1f} px (bound {MAX_CENTRE_STD_SHARE * min(width, height):.1f} px, "
+                f"{100 * MAX_CENTRE_STD_SHARE:g}% of the image's smaller side)"
+            )
+    if warnings:
+        warnings[-1] += "; badly determined: take more photos of the board, tilted and filling the frame"
+    return warnings
 
 
 def reprojection_residuals(detection, rvec, tvec, intrinsics):

@@ -16,15 +16,18 @@ _BAR_PANEL_W, _SCATTER_W, _HEIGHT, _MARGIN = 640, 420, 420, 40
 _GREEN, _RED, _GREY, _BLACK, _WHITE = (40, 160, 40), (210, 40, 40), (150, 150, 150), (0, 0, 0), (255, 255, 255)
 #: Half-width of the scatter panel in pixels of residual.
 _SCATTER_RANGE_PX = 1.5
+#: Height of one warning line under the panels (px).
+_WARNING_LINE_PX = 18
 
 
 def _text(img, text, org, scale=0.45, color=_BLACK):
     cv2.putText(img, text, org, cv2.FONT_HERSHEY_SIMPLEX, scale, color, 1, cv2.LINE_AA)
 
 
-def draw_residuals(calibration):
-    """RGB uint8 image (420, 1060, 3) of a `CameraCalibration`'s residuals per view and per point."""
-    img = np.full((_HEIGHT, _BAR_PANEL_W + _SCATTER_W, 3), 255, np.uint8)
+def draw_residuals(calibration, warnings=()):
+    """RGB uint8 image (420 + 18 per warning, 1060, 3) of a `CameraCalibration`'s residuals per view (labelled
+    with the views' names) and per point; `warnings` (sentences) are written in red below."""
+    img = np.full((_HEIGHT + _WARNING_LINE_PX * len(warnings), _BAR_PANEL_W + _SCATTER_W, 3), 255, np.uint8)
     rms = np.asarray(calibration.view_rms_px)
     n = len(rms)
     top = max(float(rms.max()) * 1.15, calibration.rms_px * 2, 0.1)
@@ -44,7 +47,8 @@ def draw_residuals(calibration):
         left = int(x0 + i * width + 2)
         cv2.rectangle(img, (left, y_of(v)), (int(left + width - 4), y1), _GREEN if used else _RED, -1)
         if n <= 40:
-            _text(img, str(i), (left, y1 + 14), 0.35)
+            label = _fit_label(str(calibration.names[i]), int(width) - 2)
+            _text(img, label, (left, y1 + 14), 0.3 if len(label) > 2 else 0.35)
     cv2.line(img, (x0, y_of(calibration.rms_px)), (_BAR_PANEL_W - 20, y_of(calibration.rms_px)), _GREY, 1)
     _text(
         img,
@@ -64,9 +68,18 @@ def draw_residuals(calibration):
         for p in pts:
             cv2.circle(img, (int(p[0]), int(p[1])), 1, _GREEN if used else _RED, -1)
     _text(img, f"point residuals (px), rings every 0.5 px, clipped at {_SCATTER_RANGE_PX} px", (_BAR_PANEL_W + 10, 22))
+    for i, warning in enumerate(warnings):
+        _text(img, f"warning: {warning}", (10, _HEIGHT + _WARNING_LINE_PX * i + 4), 0.35, _RED)
     return img
 
 
-def write_residuals_png(path, calibration):
-    """Draw `calibration`'s residuals and write them as a PNG at `path` (replacing an older picture)."""
-    write_png(path, draw_residuals(calibration), overwrite=True)
+def _fit_label(text, width_px):
+    """`text` (a view's name, its suffix dropped) cut to what fits in `width_px` at the label size."""
+    stem = text.rsplit(".", 1)[0] if "." in text else text
+    chars = max(1, width_px // 6)
+    return stem if len(stem) <= chars else stem[-chars:]
+
+
+def write_residuals_png(path, calibration, warnings=()):
+    """Draw `calibration`'s residuals (and `warnings`) and write them as a PNG at `path` (replacing an older one)."""
+    write_png(path, draw_residuals(calibration, warnings), overwrite=True)

@@ -18,6 +18,8 @@ from btfcore.progress import progress_bar
 from btfcore.storage import check_output_path
 from calibration import geometric, mirror_sphere
 from calibration.calibfile import load_calibration, read_calibration_json, update_calibration
+from calibration.matte import light_intensities
+from calibration.matte import matte_roughness as fit_matte_roughness
 from calibration.photometric_stereo import matte_sphere_check
 from calibration.residual_plot import write_residuals_png
 
@@ -41,15 +43,15 @@ def _bgr(image):
     return image[..., ::-1] if image.ndim == 3 else image
 
 
-def _detect_all(files, spec):
+def _detect_all(files, spec, labels):
     detections, names, missing = [], [], []
     for f in progress_bar(files, desc="finding the board", unit="image"):
         try:
             detections.append(geometric.detect_board(_bgr(read_image(f)), spec))
-            names.append(f.name)
+            names.append(labels.get(f, f.name))
         except DataError:
             log.info("no %s board in %s", spec.kind, f)
-            missing.append(f.name)
+            missing.append(labels.get(f, f.name))
     if not detections:
         raise DataError(
             f"no {spec.kind} board found in any of the {len(files)} images; "
@@ -58,13 +60,21 @@ def _detect_all(files, spec):
     return detections, names, missing
 
 
-def camera_section(images, spec, out, reject=True):
+def camera_section(images, spec, out, reject=True, names=None):
     """Intrinsics and distortion from photos (files or folders) of the board `spec`; writes the 'camera'
-    section of `out` and the residual picture NAME.residuals.png beside it."""
+    section of `out` and the residual picture NAME.residuals.png beside it. `names` label the photos
+    (one per file; default the file names). The result's `warnings` say when the calibration is badly
+    determined (`calibration.geometric.quality_warnings`)."""
     out = check_calibration_out(out)
     files = image_files(images)
-    detections, names, missing = _detect_all(files, spec)
+    if names is not None and len(names) != len(files):
+        raise InputError(f"{len(names)} names for {len(files)} photos; give one name per photo")
+    labels = dict(zip(files, names)) if names is not None else {}
+    detections, names, missing = _detect_all(files, spec, labels)
     cal = geometric.calibrate_camera(detections, names, reject=reject)
+    warnings = geometric.quality_warnings(cal)
+    for warning in warnings:
+        log.info("%s: %s", out.name, warning)
     k = cal.intrinsics
     png = out.with_name(out.stem + ".residuals.png")
     per_view = [
@@ -88,12 +98,12 @@ def camera_section(images, spec, out, reject=True):
             "points_rejected": cal.points_rejected,
             "no_board_found": missing,
         },
-        "uncertainty": {"std": cal.std, "cross_validation_px": cal.cross_validation_px},
+        "uncertainty": {"std": cal.std, "cross_validation_px": cal.cross_validation_px, "warnings": warnings},
         "view_poses": {n: {"R": cal.rotations[n], "t": cal.translations[n]} for n in cal.rotations},
         "residuals_png": png.name,
     }
     update_calibration(out, "camera", section)
-    write_residuals_png(png, cal)
+    write_residuals_png(png, cal, warnings)
     return {
         "out": str(out),
         "images": len(files),
@@ -112,6 +122,7 @@ def camera_section(images, spec, out, reject=True):
         "std": cal.std,
         "cross_validation_px": cal.cross_validation_px,
         "residuals_png": str(png),
+        "warnings": warnings,
     }
 
 
@@ -189,8 +200,8 @@ def _matte_check(matte_images, matte_mask, directions, roughness):
     inside = mask >= mirror_sphere.MASK_LEVEL * mask.max()
     matte, names = np.stack(matte), [f.name for f in matte_files]
     if roughness is None:
-        roughness = matte.matte_roughness(matte, directions, circle, inside, names=names)[0]
-    intensities = matte.light_intensities(matte, directions, circle, inside, roughness=roughness, names=names)
+        roughness = fit_matte_roughness(matte, directions, circle, inside, names=names)[0]
+    intensities = light_intensities(matte, directions, circle, inside, roughness=roughness, names=names)
     check = matte_sphere_check(matte, directions, circle, inside, intensities, roughness)
     return roughness, intensities, check
 

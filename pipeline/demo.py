@@ -197,6 +197,8 @@ def _config(folder, size, setup):
         },
         "synthesis": {"components": 64, "stages": "full", "blend_noise": DEFAULT_BLEND_NOISE, "seed": 0},
         "evaluation": {"truth": str(setup.path("truth.zarr"))},
+        # the demo measures its true error against the truth, so it goes on and shows what a warning costs
+        "checks": {"uncertain_calibration": "accept"},
     }
 
 

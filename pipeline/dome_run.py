@@ -16,11 +16,13 @@ objects and checks the commands use.
 """
 
 import sys
+from pathlib import Path
 
 from acquisition.capture_stage import CaptureParams, capture
 from acquisition.measurement import Measurement
 from acquisition.session import CaptureSession
 from btfcore.directions import parse_view_light
+from btfcore.errors import InputError
 from calibration.calibfile import load_calibration
 from calibration.geometric import board_spec
 from calibration.sections import camera_section, pose_section
@@ -86,6 +88,16 @@ def _one_shot_per_camera(session_dir):
     return files, names
 
 
+def _checked(camera, config):
+    """A camera calibration's result, refused when badly determined unless [checks] accepts it."""
+    if camera["warnings"] and config["checks"]["uncertain_calibration"] == "refuse":
+        raise InputError(
+            f"{Path(camera['out']).name}: {camera['warnings'][0]} (see {Path(camera['residuals_png']).name}); "
+            'or set [checks] uncertain_calibration = "accept" to go on with it'
+        )
+    return camera
+
+
 def _calibrate_dome(config):
     holder = holder_spec(config["holder"])
 
@@ -94,7 +106,7 @@ def _calibrate_dome(config):
         if out.exists():
             out.unlink()  # redone from scratch: no section of an earlier attempt survives
         files, names = _one_shot_per_camera(runner.path("session"))
-        camera = camera_section(files, holder, out)
+        camera = _checked(camera_section(files, holder, out, names=names), config)
         pose = pose_section(files, holder, out, names=names)
         return {"camera": camera, "pose": pose}
 
@@ -103,7 +115,7 @@ def _calibrate_dome(config):
         run,
         ("dome-calibration.json",),
         "calibrating the dome cameras from the holder's markers",
-        inputs=("holder",),
+        inputs=("holder", "checks"),
     )
 
 
@@ -151,14 +163,14 @@ def _calibrate_photos(config):
         out = runner.path("photo-calibration.json")
         if out.exists():
             out.unlink()
-        return camera_section(c["calibration_photos"], holder, out)
+        return _checked(camera_section(c["calibration_photos"], holder, out), config)
 
     return Stage(
         "calibrate-photos",
         run,
         ("photo-calibration.json",),
         "calibrating the outside camera",
-        inputs=("constraints.calibration_photos", "constraints.holder"),
+        inputs=("constraints.calibration_photos", "constraints.holder", "checks"),
     )
 
 

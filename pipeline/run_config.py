@@ -61,8 +61,11 @@ SCHEMA = {
         "seed": (int, _OPTIONAL, 0),
     },
     "evaluation": {"truth": ("existing", _OPTIONAL, None)},
+    "checks": {"uncertain_calibration": (str, _OPTIONAL, "refuse")},
 }
-_OPTIONAL_SECTIONS = ("synthesis", "evaluation")
+_OPTIONAL_SECTIONS = ("synthesis", "evaluation", "checks")
+#: What a run does with a badly determined camera calibration (`calibration.geometric.quality_warnings`).
+UNCERTAIN_CALIBRATION = ("refuse", "accept")
 
 
 def _value(kind, value, where, base):
@@ -150,6 +153,11 @@ def check_run_config(document, base):
         raise InputError(
             f"[constraints]: {len(c['photos'])} photos need as many nominal pairs and light positions "
             f"(got {len(c['nominal'])} and {len(c['light_positions'])})"
+        )
+    if config["checks"]["uncertain_calibration"] not in UNCERTAIN_CALIBRATION:
+        raise InputError(
+            f"[checks] uncertain_calibration = '{config['checks']['uncertain_calibration']}': choose one of "
+            f"{', '.join(UNCERTAIN_CALIBRATION)}"
         )
     if c["correction"] not in CORRECTIONS:
         raise InputError(f"[constraints] correction = '{c['correction']}': choose one of {', '.join(CORRECTIONS)}")

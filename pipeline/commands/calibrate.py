@@ -145,6 +145,7 @@ def _camera(args):
     lines += [f"  rejected {n}: {why}" for n, why in r["rejected_why"].items()]
     lines += [f"  no board found in {n}" for n in r["no_board_found"]]
     lines.append(f"  residual picture: {r['residuals_png']}")
+    lines += [f"  warning: {w}" for w in r["warnings"]]
     return r, "\n".join(lines)
 
 

@@ -5,7 +5,14 @@ import numpy as np
 import pytest
 
 from btfcore.errors import DataError, InputError
-from calibration.geometric import board_pose, board_spec, calibrate_camera, detect_board, reprojection_residuals
+from calibration.geometric import (
+    board_pose,
+    board_spec,
+    calibrate_camera,
+    detect_board,
+    quality_warnings,
+    reprojection_residuals,
+)
 
 #: Reference focal lengths from plain OpenCV on the ChArUco sets (realdata README), and how close we must be.
 REFERENCE_FX = {"charuco-lifecam-1280": 1127.5, "charuco-lifecam-480": 679.4}
@@ -125,3 +132,32 @@ def test_bad_boards_and_images():
         detect_board(blank, board_spec("chessboard", (11, 11), 25.4))
     with pytest.raises(DataError, match="at least"):
         calibrate_camera([])
+
+
+def test_a_real_calibration_is_well_determined(charuco480):
+    spec, dets, names = charuco480
+    assert quality_warnings(calibrate_camera(dets, names)) == []
+
+
+def test_quality_bounds_name_each_figure_beyond_them():
+    from types import SimpleNamespace
+
+    from calibration.geometric import Intrinsics
+
+    k = Intrinsics(np.array([[300.0, 0, 160], [0, 300, 120], [0, 0, 1]]), np.zeros(5), (320, 240))
+    good = SimpleNamespace(
+        intrinsics=k,
+        std={"fx": 1.0, "fy": 1.0, "cx": 1.0, "cy": 1.0},
+        cross_validation_px={"mean": 2.0, "max": 4.0},
+    )
+    assert quality_warnings(good) == []
+    bad = SimpleNamespace(
+        intrinsics=k,
+        std={"fx": 99.0, "fy": 1.0, "cx": 1.0, "cy": 8.7},
+        cross_validation_px={"mean": 98.0, "max": 300.0},
+    )
+    warnings = quality_warnings(bad)
+    assert len(warnings) == 3
+    assert warnings[0].startswith("the two half-set calibrations disagree by 98.0 px")
+    assert warnings[1].startswith("fx = 300.0 +- 99.0 px") and warnings[2].startswith("cy +- 8.7 px")
+    assert warnings[-1].endswith("take more photos of the board, tilted and filling the frame")
