@@ -126,10 +126,16 @@ def camera_section(images, spec, out, reject=True, names=None):
     }
 
 
-def pose_section(images, spec, out, names=None):
+#: Camera distances whose median is further than this share from the expected one mean a wrong board size.
+DISTANCE_TOLERANCE = 0.15
+
+
+def pose_section(images, spec, out, names=None, expected_distance_mm=None):
     """Extrinsics (board -> camera) of each camera from one photo each of the board `spec`; needs the
     'camera' section of `out`, updates its 'extrinsics' section (other cameras are kept). `names` are
-    the cameras' names, one per photo (default: the files' stems)."""
+    the cameras' names, one per photo (default: the files' stems). With `expected_distance_mm` (e.g.
+    the dome's radius) a median board-to-camera distance off by more than `DISTANCE_TOLERANCE` is
+    refused before anything is written: the board's square size is wrong."""
     out = check_calibration_out(out)
     cal = load_calibration(out) if out.exists() else None
     if cal is None or cal.camera_matrix is None or cal.distortion is None:
@@ -160,7 +166,15 @@ def pose_section(images, spec, out, names=None):
             r, t, res = geometric.board_pose(_bgr(img), spec, k)
         except DataError as e:
             raise DataError(f"{f.name}: {e}") from None
-        poses[name] = {"R": r, "t": t, "residual_px": res, "image": f.name}
+        poses[name] = {"R": r, "t": t, "residual_px": res, "image": f.name, "square_mm": spec.square_mm}
+    if expected_distance_mm is not None:
+        median = float(np.median([np.linalg.norm(p["t"]) for p in poses.values()]))
+        if abs(median / expected_distance_mm - 1) > DISTANCE_TOLERANCE:
+            raise DataError(
+                f"the board lies {median:.0f} mm from the cameras (median), but they stand "
+                f"{expected_distance_mm:.0f} mm from the sample: a board of {spec.square_mm:g} mm squares "
+                f"would be {spec.square_mm * expected_distance_mm / median:.3g} mm; check the board's --square-mm"
+            )
     extrinsics.update(poses)
     update_calibration(out, "extrinsics", extrinsics)
     return {"out": str(out), "extrinsics": poses}

@@ -23,7 +23,7 @@ import numpy as np
 
 from acquisition.capture_stage import CaptureParams, capture
 from acquisition.measurement import Measurement, MeasurementWriter, Region
-from btfcore.directions import sampling, to_theta_phi
+from btfcore.directions import dome1_geometry, sampling, to_theta_phi
 from btfcore.storage import write_atomic
 from pipeline.dome_run import dome_stages, enlarge_result
 from pipeline.report import write_report
@@ -176,6 +176,7 @@ def _config(folder, size, setup):
             "exposure_us": DOME_EXPOSURE_US,
             "file_timeout_s": 20.0,
             "command_timeout_s": 0.5,
+            "radius_mm": 1000 * dome1_geometry().radius_m,  # where the simulated dome's cameras stand
         },
         "flatfield": {"session": str(setup.path("flat")), "radiance": FLAT_RADIANCE},
         "holder": {

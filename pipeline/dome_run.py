@@ -107,7 +107,7 @@ def _calibrate_dome(config):
             out.unlink()  # redone from scratch: no section of an earlier attempt survives
         files, names = _one_shot_per_camera(runner.path("session"))
         camera = _checked(camera_section(files, holder, out, names=names), config)
-        pose = pose_section(files, holder, out, names=names)
+        pose = pose_section(files, holder, out, names=names, expected_distance_mm=config["dome"]["radius_mm"])
         return {"camera": camera, "pose": pose}
 
     return Stage(
@@ -115,7 +115,7 @@ def _calibrate_dome(config):
         run,
         ("dome-calibration.json",),
         "calibrating the dome cameras from the holder's markers",
-        inputs=("holder", "checks"),
+        inputs=("holder", "checks", "dome.radius_mm"),
     )
 
 

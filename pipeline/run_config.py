@@ -11,7 +11,7 @@ import math
 import tomllib
 from pathlib import Path
 
-from btfcore.directions import parse_view_light, sampling
+from btfcore.directions import DOME1_RADIUS_M, parse_view_light, sampling
 from btfcore.errors import InputError
 from pipeline.dome_run import capture_params, holder_spec
 from reprojection.assemble import SampleLayout
@@ -40,6 +40,7 @@ SCHEMA = {
         "exposure_us": (int, _OPTIONAL, 33333),
         "file_timeout_s": (float, _OPTIONAL, 20.0),
         "command_timeout_s": (float, _OPTIONAL, 0.5),
+        "radius_mm": (float, _OPTIONAL, DOME1_RADIUS_M * 1000),
     },
     "flatfield": {"session": ("existing", _REQUIRED, None), "radiance": (float, _REQUIRED, None)},
     "holder": _BOARD,
@@ -184,6 +185,7 @@ def _check_values(config):
     surface after hours of capture."""
     with _where("[dome]"):
         capture_params(config["dome"])
+    _positive("[dome] radius_mm", config["dome"]["radius_mm"])
     _positive("[flatfield] radiance", config["flatfield"]["radiance"])
     for where, board in (("[holder]", config["holder"]), ("[constraints.holder]", config["constraints"]["holder"])):
         with _where(where):

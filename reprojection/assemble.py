@@ -49,6 +49,8 @@ class SampleLayout:
 
     grid: TexelGrid
     board_size_mm: tuple
+    #: the board's square size (mm), checked against the one the camera poses were calibrated with
+    square_mm: float = None
 
     def __post_init__(self):
         width, height = self.board_size_mm
@@ -68,7 +70,7 @@ class SampleLayout:
         if not square_mm > 0:
             raise InputError(f"--square-mm must be positive, got {square_mm}")
         rows, cols = texels
-        return cls(TexelGrid(rows, cols, pitch_mm), (squares[1] * square_mm, squares[0] * square_mm))
+        return cls(TexelGrid(rows, cols, pitch_mm), (squares[1] * square_mm, squares[0] * square_mm), square_mm)
 
 
 def dome_cameras_from_calibration(calibration, camera_indices):
@@ -176,6 +178,21 @@ def flat_field_gains(session, calibration, layout, reference_radiance, *, client
     return gains
 
 
+def _check_board_scale(calibration, layout, camera_indices):
+    """The board of the layout must be the one the poses were calibrated with (their translations are in
+    its units: another square size silently zooms the measurement)."""
+    if layout.square_mm is None:
+        return
+    extrinsics = calibration.document.get("extrinsics") or {}
+    for index in sorted(camera_indices):
+        recorded = (extrinsics.get(f"cam{index:03d}") or {}).get("square_mm")
+        if recorded is not None and abs(recorded / layout.square_mm - 1) > 1e-6:
+            raise InputError(
+                f"the board has {layout.square_mm:g} mm squares here, but the pose of cam{index:03d} in "
+                f"{calibration.path.name} was calibrated with {recorded:g} mm squares; give the same --square-mm"
+            )
+
+
 def assemble_session(
     session_dir,
     calibration,
@@ -197,6 +214,7 @@ def assemble_session(
     flat = _open_complete(flat_session_dir, "flatfield")
     plan = session.plan
     dome_cameras_from_calibration(calibration, set(plan.cameras))
+    _check_board_scale(calibration, layout, set(plan.cameras))
     missing = sorted(set(plan.cameras) - set(flat.plan.cameras))
     if missing:
         raise InputError(f"the flat session has no shot of camera(s) {', '.join(f'cam{i:03d}' for i in missing)}")

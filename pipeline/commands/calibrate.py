@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 
 from acquisition.raw import decode_linear
+from btfcore.errors import InputError
 from calibration import color as color_cal
 from calibration import geometric
 from calibration.calibfile import update_calibration
@@ -118,6 +119,12 @@ def add_arguments(p):
     )
     pose.add_argument("images", nargs="+", metavar="IMAGES", help="one photo per camera")
     pose.add_argument("--names", nargs="+", help="camera names, one per photo (default: file stems)")
+    pose.add_argument(
+        "--distance-mm",
+        type=float,
+        help="the cameras' distance from the sample (e.g. the dome's radius, 650 for Dome I): a median "
+        "board distance 15%% off it is refused (a wrong --square-mm)",
+    )
     _add_board(pose)
     _add_common(pose)
 
@@ -227,7 +234,9 @@ def _lights(args):
 
 
 def _pose(args):
-    r = pose_section(args.images, _spec(args), args.out, names=args.names)
+    if args.distance_mm is not None and not args.distance_mm > 0:
+        raise InputError(f"--distance-mm must be positive, got {args.distance_mm:g}")
+    r = pose_section(args.images, _spec(args), args.out, names=args.names, expected_distance_mm=args.distance_mm)
     lines = [f"{r['out']}: extrinsics of {len(r['extrinsics'])} camera(s)"]
     lines += [
         f"  {n}: distance {np.linalg.norm(p['t']):.1f} mm, residual {p['residual_px']:.3f} px"

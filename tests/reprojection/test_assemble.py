@@ -147,3 +147,28 @@ def test_assembly_on_a_local_cluster_equals_local_threads(dome_run, tmp_path):
     assert main(_assemble_args(tmp, session, flat, calibration, holder, tmp_path / "local.zarr")) == 0
     a, b = Measurement(tmp_path / "cluster.zarr"), Measurement(tmp_path / "local.zarr")
     np.testing.assert_array_equal(np.asarray(a.radiance[:]), np.asarray(b.radiance[:]))
+
+
+def test_a_wrong_board_size_is_refused_by_pose_and_by_assemble(dome_run, tmp_path, capsys):
+    tmp, session, flat, _, holder = dome_run
+    s = CaptureSession.resume(session, lock=False)
+    files = [str(session / s.entries[(v, 0, 0)]["file"]) for v in range(13)]
+    names = [f"cam{v:03d}" for v in range(13)]
+    board = ["--squares", f"{holder.squares[0]}x{holder.squares[1]}", "--marker-mm", str(holder.marker_mm)]
+    cal = tmp_path / "cal.json"
+    assert main(["calibrate", "camera", *files, *board, "--square-mm", str(holder.square_mm), "--out", str(cal)]) == 0
+    wrong = 5 / 3 * holder.square_mm  # the operator's 5 mm for a 3 mm board
+    pose = ["calibrate", "pose", *files, "--names", *names, *board, "--distance-mm", "650", "--out", str(cal)]
+    capsys.readouterr()
+    assert main([*pose, "--square-mm", str(wrong)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "check the board's --square-mm" in err, err
+    assert "extrinsics" not in load_calibration(cal).document  # nothing was written
+    assert main([*pose, "--square-mm", str(holder.square_mm)]) == 0
+    args = _assemble_args(tmp, session, flat, cal, holder, tmp_path / "m.zarr")
+    args[args.index("--square-mm") + 1] = str(wrong)
+    capsys.readouterr()
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "was calibrated with" in err and "give the same --square-mm" in err
+    assert not (tmp_path / "m.zarr").exists()
