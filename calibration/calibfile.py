@@ -115,7 +115,7 @@ class Calibration:
     camera_matrix : (3, 3) float64 K in pixels, or None.
     distortion : (k,) OpenCV distortion coefficients (k1, k2, p1, p2, k3, ...), or None.
     extrinsics : {name: (R (3, 3), t (3,))}, world (board) -> camera, t in the board's unit (mm).
-    color_matrix : (3, 3) or (3, 4) camera linear RGB -> linear Rec.709 RGB, or None.
+    color_matrix : (3, 3), (3, 4) or (3, 6) camera linear RGB -> linear Rec.709 RGB, or None.
     delta_e : (24,) CIEDE2000 of the chart patches after correction, or None.
     light_directions : (n, 3) unit vectors, or None; light_positions : (n, 3) or None;
     light_intensities : (n,) relative, or None.
@@ -161,8 +161,8 @@ def load_calibration(path):
     ):
         raise FormatError(f"{path}: camera 'image_size' must be [width, height] in pixels, got {image_size!r}")
     color_matrix = _array(color, "matrix", None, path)
-    if color_matrix is not None and color_matrix.shape not in ((3, 3), (3, 4)):
-        raise FormatError(f"{path}: colour 'matrix' has shape {color_matrix.shape}, expected (3, 3) or (3, 4)")
+    if color_matrix is not None and color_matrix.shape not in ((3, 3), (3, 4), (3, 6)):
+        raise FormatError(f"{path}: colour 'matrix' has shape {color_matrix.shape}, expected (3, 3), (3, 4) or (3, 6)")
     directions = _array(lights, "directions", None, path)
     if directions is not None and (directions.ndim != 2 or directions.shape[1] != 3):
         raise FormatError(f"{path}: light 'directions' must be (n, 3), got {directions.shape}")

@@ -1,15 +1,18 @@
-"""Colour calibration: find the ColorChecker Classic 24, fit a colour-correction matrix, CIEDE2000.
+"""Colour calibration: find the ColorChecker Classic 24, fit a colour correction, CIEDE2000.
 
 The chart is found by `cv2.mcc` on an 8-bit tone-mapped copy; the patch
 colours are taken from the LINEAR image inside the detected patch outlines.
-A 3x3 (or 3x4 affine) matrix maps those linear camera colours to linear
+A 3x3 matrix, a 3x4 affine matrix or a 3x6 root-polynomial matrix (Finlayson,
+Mackiewicz and Hurlbert 2015) maps those linear camera colours to linear
 Rec.709 / sRGB primaries (D65), fitted to minimize the mean CIEDE2000 to the
-chart's published CIELAB D50 values. Colours are compared in CIELAB D50:
-predictions go Rec.709 linear -> XYZ D65 -> Bradford -> XYZ D50 -> Lab.
+chart's published CIELAB D50 values. Colour conversions, the Bradford
+adaptation D65 -> D50, CIEDE2000 and the root-polynomial expansion are
+colour-science's (`colour`).
 
 Method and measured figures: docs/calibration.md.
 """
 
+import warnings
 from dataclasses import dataclass, field
 
 import cv2
@@ -18,20 +21,25 @@ from scipy.optimize import minimize
 
 from btfcore.errors import DataError, InputError
 
+with warnings.catch_warnings():
+    # colour-science announces at import that its plotting needs matplotlib, which we do not use
+    warnings.filterwarnings("ignore", message='"Matplotlib" related API', category=Warning)
+    import colour
+    from colour.characterisation import polynomial_expansion_Finlayson2015
+
 __all__ = [
     "COLORCHECKER24_LAB_D50",
     "COLOR_MODELS",
+    "DEFAULT_COLOR_MODEL",
     "ColorFit",
     "ColorCalibration",
     "delta_e_2000",
-    "lab_to_xyz",
-    "xyz_to_lab",
-    "rec709_to_xyz_d65",
     "rec709_to_lab_d50",
     "lab_d50_to_rec709",
     "find_colorchecker",
     "patch_colors",
     "fit_color_matrix",
+    "leave_one_out_delta_e",
     "apply_color_matrix",
     "calibrate_color",
 ]
@@ -67,111 +75,50 @@ COLORCHECKER24_LAB_D50 = np.array(
     ]
 )
 
-#: "linear": 3x3 matrix (keeps black at black and commutes with exposure); "affine": 3x4.
-COLOR_MODELS = ("linear", "affine")
+#: Colour models and the shape of their matrix. "linear": 3x3 (keeps black at black, commutes with
+#: exposure); "affine": 3x4 (an offset: neither); "root-polynomial": 3x6 on the Finlayson (2015) degree-2
+#: root-polynomial terms (R, G, B, sqrt(RG), sqrt(GB), sqrt(RB)), which also keeps black at black and
+#: commutes with exposure.
+COLOR_MODELS = {"linear": (3, 3), "affine": (3, 4), "root-polynomial": (3, 6)}
+#: The model `calibrate color` stores: lowest mean leave-one-patch-out Delta E on the real chart
+#: (docs/calibration.md), and exposure-invariant.
+DEFAULT_COLOR_MODEL = "root-polynomial"
 
-#: CIE white points (X, Y, Z), Y = 1.
-_WHITE_D65 = np.array([0.95047, 1.0, 1.08883])
-_WHITE_D50 = np.array([0.96422, 1.0, 0.82521])
-#: Linear Rec.709 / sRGB -> XYZ (D65), IEC 61966-2-1.
-_REC709_TO_XYZ = np.array(
-    [[0.4124564, 0.3575761, 0.1804375], [0.2126729, 0.7151522, 0.0721750], [0.0193339, 0.1191920, 0.9503041]]
+_D50 = colour.CCS_ILLUMINANTS["CIE 1931 2 Degree Standard Observer"]["D50"]
+#: Rec.709 / sRGB with both matrices derived from its primaries and white point: IEC 61966-2-1's
+#: 4-decimal matrices (colour-science's default) are not each other's inverse (round trips off by 6e-5).
+_SRGB = colour.RGB_COLOURSPACES["sRGB"].copy()
+_SRGB.use_derived_transformation_matrices(True)
+#: Linear Rec.709 -> XYZ D50 (Bradford), one matrix for the fit's inner loop.
+_REC709_TO_XYZ_D50 = (
+    colour.adaptation.matrix_chromatic_adaptation_VonKries(
+        colour.xy_to_XYZ(_SRGB.whitepoint), colour.xy_to_XYZ(_D50), transform="Bradford"
+    )
+    @ _SRGB.matrix_RGB_to_XYZ
 )
-_BRADFORD = np.array([[0.8951, 0.2664, -0.1614], [-0.7502, 1.7135, 0.0367], [0.0389, -0.0685, 1.0296]])
-_LAB_EPS, _LAB_KAPPA = 216.0 / 24389.0, 24389.0 / 27.0
 
 #: Fraction (linear size) of each detected patch outline whose pixels are averaged: the
 #: outlines reach the patch borders, where the black frame bleeds in.
 PATCH_INNER_FRACTION = 0.6
-#: Nelder-Mead polish: stopping tolerances (scaled matrix entries, mean Delta E) and iteration cap.
-_FIT_XTOL, _FIT_FTOL, _FIT_MAXITER = 1e-8, 1e-8, 20000
-
-
-def _adaptation(src_white, dst_white):
-    lms_src, lms_dst = _BRADFORD @ src_white, _BRADFORD @ dst_white
-    return np.linalg.inv(_BRADFORD) @ np.diag(lms_dst / lms_src) @ _BRADFORD
-
-
-_D65_TO_D50 = _adaptation(_WHITE_D65, _WHITE_D50)
-
-
-def rec709_to_xyz_d65(rgb):
-    """Linear Rec.709 RGB (..., 3) -> CIE XYZ (..., 3) for a D65 white of Y = 1."""
-    return np.asarray(rgb, dtype=np.float64) @ _REC709_TO_XYZ.T
-
-
-def xyz_to_lab(xyz, white=_WHITE_D50):
-    """CIE XYZ (..., 3) -> CIELAB (..., 3) relative to `white` (3,) (default D50)."""
-    t = np.asarray(xyz, dtype=np.float64) / white
-    f = np.where(t > _LAB_EPS, np.cbrt(t), (_LAB_KAPPA * t + 16.0) / 116.0)
-    return np.stack([116.0 * f[..., 1] - 16.0, 500.0 * (f[..., 0] - f[..., 1]), 200.0 * (f[..., 1] - f[..., 2])], -1)
-
-
-def lab_to_xyz(lab, white=_WHITE_D50):
-    """CIELAB (..., 3) -> CIE XYZ (..., 3) relative to `white` (default D50); inverse of `xyz_to_lab`."""
-    lab = np.asarray(lab, dtype=np.float64)
-    fy = (lab[..., 0] + 16.0) / 116.0
-    f = np.stack([fy + lab[..., 1] / 500.0, fy, fy - lab[..., 2] / 200.0], -1)
-    t = np.where(f**3 > _LAB_EPS, f**3, (116.0 * f - 16.0) / _LAB_KAPPA)
-    return t * white
+#: BFGS stopping tolerance on the gradient norm (mean Delta E per scaled matrix entry) and iteration cap.
+_FIT_GTOL, _FIT_MAXITER = 1e-6, 2000
+#: Forward-difference step for the gradient, relative to max(1, |entry|) of the scaled matrix.
+_FIT_STEP = 1.5e-8
 
 
 def rec709_to_lab_d50(rgb):
-    """Linear Rec.709 RGB (..., 3), white = 1 -> CIELAB D50 (..., 3) via Bradford adaptation."""
-    return xyz_to_lab(rec709_to_xyz_d65(rgb) @ _D65_TO_D50.T)
+    """Linear Rec.709 RGB (..., 3), white = 1 -> CIELAB D50 (..., 3) via Bradford adaptation (colour-science)."""
+    return colour.XYZ_to_Lab(colour.RGB_to_XYZ(rgb, _SRGB, _D50, "Bradford"), _D50)
 
 
 def lab_d50_to_rec709(lab):
     """CIELAB D50 (..., 3) -> linear Rec.709 RGB (..., 3); inverse of `rec709_to_lab_d50`."""
-    xyz65 = lab_to_xyz(lab) @ np.linalg.inv(_D65_TO_D50).T
-    return xyz65 @ np.linalg.inv(_REC709_TO_XYZ).T
+    return colour.XYZ_to_RGB(colour.Lab_to_XYZ(lab, _D50), _SRGB, _D50, "Bradford")
 
 
-def delta_e_2000(lab1, lab2, kl=1.0, kc=1.0, kh=1.0):
-    """CIEDE2000 colour difference between CIELAB arrays (..., 3), broadcast; returns (...).
-
-    Implements Sharma, Wu and Dalal (2005), "The CIEDE2000 color-difference
-    formula: implementation notes, supplementary test data, and mathematical
-    observations", Color Res. Appl. 30(1), eqs. (1)-(17), including their notes
-    on hue angles of achromatic colours and the mean hue across 0/360 degrees.
-    NaN in, NaN out.
-    """
-    lab1, lab2 = np.asarray(lab1, dtype=np.float64), np.asarray(lab2, dtype=np.float64)
-    l1, a1, b1 = lab1[..., 0], lab1[..., 1], lab1[..., 2]
-    l2, a2, b2 = lab2[..., 0], lab2[..., 1], lab2[..., 2]
-    c_mean = (np.hypot(a1, b1) + np.hypot(a2, b2)) / 2.0
-    g = 0.5 * (1.0 - np.sqrt(c_mean**7 / (c_mean**7 + 25.0**7)))
-    a1p, a2p = (1.0 + g) * a1, (1.0 + g) * a2
-    c1p, c2p = np.hypot(a1p, b1), np.hypot(a2p, b2)
-    # hue is 0 for achromatic colours (a' = b = 0), as eq. (4) prescribes
-    h1p = np.where((a1p == 0) & (b1 == 0), 0.0, np.degrees(np.arctan2(b1, a1p)) % 360.0)
-    h2p = np.where((a2p == 0) & (b2 == 0), 0.0, np.degrees(np.arctan2(b2, a2p)) % 360.0)
-    dl, dc = l2 - l1, c2p - c1p
-    dh = h2p - h1p
-    dh = np.where(dh > 180.0, dh - 360.0, np.where(dh < -180.0, dh + 360.0, dh))
-    dh = np.where(c1p * c2p == 0, 0.0, dh)
-    dhh = 2.0 * np.sqrt(c1p * c2p) * np.sin(np.radians(dh) / 2.0)
-    l_mean, cp_mean = (l1 + l2) / 2.0, (c1p + c2p) / 2.0
-    hsum = h1p + h2p
-    h_mean = np.where(
-        np.abs(h1p - h2p) <= 180.0, hsum / 2.0, np.where(hsum < 360.0, (hsum + 360.0) / 2.0, (hsum - 360.0) / 2.0)
-    )
-    h_mean = np.where(c1p * c2p == 0, hsum, h_mean)
-    t = (
-        1.0
-        - 0.17 * np.cos(np.radians(h_mean - 30.0))
-        + 0.24 * np.cos(np.radians(2.0 * h_mean))
-        + 0.32 * np.cos(np.radians(3.0 * h_mean + 6.0))
-        - 0.20 * np.cos(np.radians(4.0 * h_mean - 63.0))
-    )
-    d_theta = 30.0 * np.exp(-(((h_mean - 275.0) / 25.0) ** 2))
-    rc = 2.0 * np.sqrt(cp_mean**7 / (cp_mean**7 + 25.0**7))
-    sl = 1.0 + 0.015 * (l_mean - 50.0) ** 2 / np.sqrt(20.0 + (l_mean - 50.0) ** 2)
-    sc = 1.0 + 0.045 * cp_mean
-    sh = 1.0 + 0.015 * cp_mean * t
-    rt = -np.sin(np.radians(2.0 * d_theta)) * rc
-    tl, tc, th = dl / (kl * sl), dc / (kc * sc), dhh / (kh * sh)
-    return np.sqrt(tl**2 + tc**2 + th**2 + rt * tc * th)
+def delta_e_2000(lab1, lab2):
+    """CIEDE2000 (Sharma, Wu and Dalal 2005) between CIELAB arrays (..., 3), broadcast; returns (...)."""
+    return colour.difference.delta_E_CIE2000(lab1, lab2)
 
 
 def _tone_map(linear):
@@ -222,17 +169,28 @@ def patch_colors(linear, outlines, saturated=None, inner=PATCH_INNER_FRACTION):
     return colors, clipped
 
 
-def apply_color_matrix(matrix, rgb):
-    """Apply a (3, 3) or (3, 4) colour matrix to linear colours (..., 3)."""
-    matrix = np.asarray(matrix, dtype=np.float64)
+def _design(rgb, model):
+    """The terms (..., k) of linear colours (..., 3) that a `model` matrix (3, k) multiplies."""
     rgb = np.asarray(rgb, dtype=np.float64)
-    out = rgb @ matrix[:, :3].T
-    return out + matrix[:, 3] if matrix.shape[1] == 4 else out
+    if model == "linear":
+        return rgb
+    if model == "affine":
+        return np.concatenate([rgb, np.ones(rgb.shape[:-1] + (1,))], axis=-1)
+    return polynomial_expansion_Finlayson2015(rgb, 2, root_polynomial_expansion=True)
+
+
+def apply_color_matrix(matrix, rgb):
+    """Apply a colour matrix (3, 3), (3, 4) or (3, 6) (see `COLOR_MODELS`) to linear colours (..., 3)."""
+    matrix = np.asarray(matrix, dtype=np.float64)
+    model = next((m for m, shape in COLOR_MODELS.items() if shape == matrix.shape), None)
+    if model is None:
+        raise ValueError(f"apply_color_matrix: a colour matrix is 3x3, 3x4 or 3x6, got {matrix.shape}")
+    return _design(rgb, model) @ matrix.T
 
 
 @dataclass(frozen=True)
 class ColorFit:
-    """A fitted colour matrix: matrix (3, 3) or (3, 4), delta_e (n,) CIEDE2000 per patch, model name."""
+    """A fitted colour correction: matrix (3, k) of `model`, delta_e (n,) CIEDE2000 per patch (in-sample)."""
 
     model: str
     matrix: np.ndarray
@@ -243,19 +201,24 @@ class ColorFit:
         return float(np.mean(self.delta_e))
 
 
-def fit_color_matrix(camera_rgb, reference_lab=COLORCHECKER24_LAB_D50, model="linear", weights=None):
+def _check_model(model):
+    if model not in COLOR_MODELS:
+        raise InputError(f"unknown colour model '{model}'; one of {', '.join(COLOR_MODELS)}")
+
+
+def fit_color_matrix(camera_rgb, reference_lab=COLORCHECKER24_LAB_D50, model=DEFAULT_COLOR_MODEL, weights=None):
     """Colour matrix from linear camera colours (n, 3) to linear Rec.709, minimizing mean CIEDE2000.
 
     Starts from the linear least-squares fit to the references' linear Rec.709
     values and minimizes the (weighted) mean Delta E 2000 in CIELAB D50, the
-    figure it is judged by: BFGS, then a Nelder-Mead polish. Predictions are
-    not clipped: the chart's cyan lies outside the Rec.709 gamut (its red is
-    negative), and linear data may carry that. Columns are
-    scaled to unit mean magnitude first so all entries have similar size. `weights` (n,) >= 0 (0 drops a patch,
-    e.g. a clipped one). Returns a `ColorFit` with Delta E for all patches.
+    figure it is judged by (BFGS; the gradient by forward differences, all
+    entries in one vectorized evaluation). Predictions are not clipped: the
+    chart's cyan lies outside the Rec.709 gamut (its red is negative), and
+    linear data may carry that. The model's terms are scaled to unit mean
+    magnitude first so all entries have similar size. `weights` (n,) >= 0 (0
+    drops a patch, e.g. a clipped one). Returns a `ColorFit` with Delta E for all patches.
     """
-    if model not in COLOR_MODELS:
-        raise InputError(f"unknown colour model '{model}'; one of {', '.join(COLOR_MODELS)}")
+    _check_model(model)
     src = np.asarray(camera_rgb, dtype=np.float64)
     ref = np.asarray(reference_lab, dtype=np.float64)
     if src.shape != ref.shape or src.ndim != 2 or src.shape[1] != 3:
@@ -263,51 +226,84 @@ def fit_color_matrix(camera_rgb, reference_lab=COLORCHECKER24_LAB_D50, model="li
     if not np.all(np.isfinite(src)):
         raise DataError("patch colours contain NaN or infinity")
     w = np.ones(len(src)) if weights is None else np.asarray(weights, dtype=np.float64)
-    if np.count_nonzero(w) < (4 if model == "affine" else 3):
-        raise DataError("too few usable colour patches to fit a colour matrix")
-    design = np.hstack([src, np.ones((len(src), 1))]) if model == "affine" else src
+    shape = COLOR_MODELS[model]
+    if np.count_nonzero(w) < shape[1]:
+        raise DataError(f"too few usable colour patches to fit a {model} colour matrix (at least {shape[1]})")
+    design = _design(src, model)
     scale = np.abs(design[w > 0]).mean(axis=0)
     if not np.all(scale > 0):
         raise DataError("a colour channel is zero on every patch; the chart photo is unusable")
     scaled = design / scale
-    target = lab_d50_to_rec709(ref)
     sw = np.sqrt(w)[:, None]
-    start = np.linalg.lstsq(scaled * sw, target * sw, rcond=None)[0].T
+    start = np.linalg.lstsq(scaled * sw, lab_d50_to_rec709(ref) * sw, rcond=None)[0].T
 
-    def loss(x):
-        pred = scaled @ x.reshape(start.shape).T
-        return float(np.sum(w * delta_e_2000(rec709_to_lab_d50(pred), ref)) / w.sum())
+    def losses(xs):
+        """Weighted mean Delta E (k,) of k candidate scaled matrices (k, 3 * k_terms)."""
+        pred = np.einsum("nj,kij->kni", scaled, xs.reshape(-1, *shape))
+        de = delta_e_2000(colour.XYZ_to_Lab(pred @ _REC709_TO_XYZ_D50.T, _D50), ref)
+        return de @ w / w.sum()
 
-    best = minimize(loss, start.ravel(), method="BFGS")
-    polished = minimize(
-        loss,
-        best.x,
-        method="Nelder-Mead",
-        options={"xatol": _FIT_XTOL, "fatol": _FIT_FTOL, "maxiter": _FIT_MAXITER, "adaptive": True},
+    def loss_and_gradient(x):
+        step = _FIT_STEP * np.maximum(1.0, np.abs(x))
+        values = losses(np.vstack([x, x + np.diag(step)]))
+        return values[0], (values[1:] - values[0]) / step
+
+    best = minimize(
+        loss_and_gradient, start.ravel(), jac=True, method="BFGS", options={"gtol": _FIT_GTOL, "maxiter": _FIT_MAXITER}
     )
-    x = min((start.ravel(), best.x, polished.x), key=loss)
-    matrix = x.reshape(start.shape) / scale
-    delta_e = delta_e_2000(rec709_to_lab_d50(design @ matrix.T), ref)
-    return ColorFit(model, matrix, delta_e)
+    x = best.x if best.fun < losses(start.ravel()[None])[0] else start.ravel()
+    matrix = x.reshape(shape) / scale
+    return ColorFit(model, matrix, delta_e_2000(rec709_to_lab_d50(design @ matrix.T), ref))
+
+
+def leave_one_out_delta_e(camera_rgb, reference_lab=COLORCHECKER24_LAB_D50, model=DEFAULT_COLOR_MODEL, weights=None):
+    """Delta E 2000 (n,) of each patch predicted by a fit to the other usable patches (`fit_color_matrix`).
+
+    The honest figure for a model with many parameters on 24 patches: no
+    patch is judged by a fit that saw it, nor started from one (the mean
+    Delta E has local minima, so a start from the all-patch fit would leak the
+    held-out patch). Patches with weight 0 are never in a fit and get NaN.
+    """
+    w = np.ones(len(camera_rgb)) if weights is None else np.asarray(weights, dtype=np.float64)
+    out = np.full(len(camera_rgb), np.nan)
+    for i in np.flatnonzero(w > 0):
+        held_out = w.copy()
+        held_out[i] = 0.0
+        fit = fit_color_matrix(camera_rgb, reference_lab, model, held_out)
+        out[i] = fit.delta_e[i]
+    return out
 
 
 @dataclass(frozen=True)
 class ColorCalibration:
-    """Result of `calibrate_color`: the chosen fit, all fits by model, patch data, outlines."""
+    """Result of `calibrate_color`: the chosen fit, all fits by model, leave-one-out Delta E by model, patch data."""
 
     fit: ColorFit
     fits: dict = field(repr=False)
+    delta_e_loo: dict = field(repr=False)
     camera_rgb: np.ndarray = field(repr=False)
     clipped: np.ndarray = field(repr=False)
     outlines: np.ndarray = field(repr=False)
     image_size: tuple
 
+    @property
+    def delta_e_mean_leave_one_out_by_model(self):
+        """{model: mean leave-one-patch-out Delta E 2000 over the unclipped patches}."""
+        return {m: float(np.nanmean(de)) for m, de in self.delta_e_loo.items()}
 
-def calibrate_color(linear, model="linear", saturated=None):
+    @property
+    def delta_e_mean_leave_one_out(self):
+        """Mean leave-one-patch-out Delta E 2000 of the chosen model."""
+        return self.delta_e_mean_leave_one_out_by_model[self.fit.model]
+
+
+def calibrate_color(linear, model=DEFAULT_COLOR_MODEL, saturated=None):
     """Find the chart in linear RGB (H, W, 3) and fit every colour model; `fit` is the one asked for.
 
-    Patches with pixels in `saturated` (H, W) are left out of the fits (their Delta E is still reported).
+    Patches with pixels in `saturated` (H, W) are left out of the fits (their
+    in-sample Delta E is still reported; their leave-one-out figure is NaN).
     """
+    _check_model(model)
     linear = np.asarray(linear, dtype=np.float32)
     if linear.ndim != 3 or linear.shape[2] != 3:
         raise DataError(f"colour calibration needs an RGB image, got shape {linear.shape}")
@@ -315,4 +311,5 @@ def calibrate_color(linear, model="linear", saturated=None):
     rgb, clipped = patch_colors(linear, outlines, saturated)
     weights = (~clipped).astype(np.float64)
     fits = {m: fit_color_matrix(rgb, model=m, weights=weights) for m in COLOR_MODELS}
-    return ColorCalibration(fits[model], fits, rgb, clipped, outlines, (linear.shape[1], linear.shape[0]))
+    loo = {m: leave_one_out_delta_e(rgb, model=m, weights=weights) for m in COLOR_MODELS}
+    return ColorCalibration(fits[model], fits, loo, rgb, clipped, outlines, (linear.shape[1], linear.shape[0]))

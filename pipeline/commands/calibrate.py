@@ -87,9 +87,10 @@ def add_arguments(p):
     col.add_argument("raw", metavar="RAW_FILE", help="camera RAW file (e.g. .dng, .cr2)")
     col.add_argument(
         "--model",
-        choices=color_cal.COLOR_MODELS,
-        default="linear",
-        help="linear: 3x3 (default, keeps black black); affine: 3x4",
+        choices=list(color_cal.COLOR_MODELS),
+        default=color_cal.DEFAULT_COLOR_MODEL,
+        help="linear: 3x3; affine: 3x4; root-polynomial: 3x6 (Finlayson 2015); "
+        f"default {color_cal.DEFAULT_COLOR_MODEL}",
     )
     _add_common(col)
     lig = sub.add_parser(
@@ -277,11 +278,20 @@ def _color(args):
         "matrix": fit.matrix,
         "delta_e": fit.delta_e,
         "delta_e_mean": fit.delta_e_mean,
+        "delta_e_leave_one_out": cal.delta_e_loo[fit.model],
+        "delta_e_mean_leave_one_out": cal.delta_e_mean_leave_one_out,
         "input": "linear camera RGB from acquisition.raw.decode_linear (no white balance, no colour "
         "conversion), 0 = black level, 1 = white level",
         "output": "linear-rec709",
         "reference": "ColorChecker Classic 24, X-Rite 2005 CIELAB D50; Delta E 2000 in CIELAB D50 (Bradford)",
-        "by_model": {m: {"matrix": f.matrix, "delta_e_mean": f.delta_e_mean} for m, f in cal.fits.items()},
+        "by_model": {
+            m: {
+                "matrix": f.matrix,
+                "delta_e_mean": f.delta_e_mean,
+                "delta_e_mean_leave_one_out": cal.delta_e_mean_leave_one_out_by_model[m],
+            }
+            for m, f in cal.fits.items()
+        },
         "patch_rgb": cal.camera_rgb,
         "clipped": cal.clipped,
         "patch_outlines_px": cal.outlines,
@@ -293,17 +303,22 @@ def _color(args):
         "model": fit.model,
         "matrix": fit.matrix,
         "delta_e_mean": fit.delta_e_mean,
+        "delta_e_mean_leave_one_out": cal.delta_e_mean_leave_one_out,
         "delta_e": fit.delta_e,
+        "delta_e_leave_one_out": cal.delta_e_loo[fit.model],
         "delta_e_max": float(fit.delta_e.max()),
         "delta_e_mean_by_model": {m: f.delta_e_mean for m, f in cal.fits.items()},
+        "delta_e_mean_leave_one_out_by_model": cal.delta_e_mean_leave_one_out_by_model,
         "clipped_patches": [int(i) + 1 for i in np.flatnonzero(cal.clipped)],
     }
     worst = np.argsort(-fit.delta_e)[:3]
-    others = ", ".join(f"{m} {f.delta_e_mean:.2f}" for m, f in cal.fits.items() if m != fit.model)
+    loo = cal.delta_e_mean_leave_one_out_by_model
+    others = ", ".join(f"{m} {f.delta_e_mean:.2f} / {loo[m]:.2f}" for m, f in cal.fits.items() if m != fit.model)
     summary = (
         f"{out}: colour matrix ({fit.model}) from {Path(args.raw).name}: mean Delta E 2000 "
-        f"{fit.delta_e_mean:.2f}, max {fit.delta_e.max():.2f} (patches "
-        f"{', '.join(f'{i + 1}: {fit.delta_e[i]:.2f}' for i in worst)}); {others}"
+        f"{fit.delta_e_mean:.2f}, leave-one-patch-out {cal.delta_e_mean_leave_one_out:.2f}, max "
+        f"{fit.delta_e.max():.2f} (patches {', '.join(f'{i + 1}: {fit.delta_e[i]:.2f}' for i in worst)}); "
+        f"others (in-sample / leave-one-out): {others}"
     )
     if cal.clipped.any():
         summary += f"\n  clipped patches left out of the fit: {result['clipped_patches']}"

@@ -56,7 +56,7 @@ def test_camera_color_lights_pose_build_one_file(tmp_path, capsys, realdata):
     )
     cal = load_calibration(out)
     assert cal.camera_matrix.shape == (3, 3) and cal.image_size == (640, 480)
-    assert cal.color_matrix.shape == (3, 3) and cal.delta_e.shape == (24,)
+    assert cal.color_matrix.shape == (3, 6) and cal.delta_e.shape == (24,)
     np.testing.assert_allclose(cal.light_directions, d)
     assert set(cal.extrinsics) == {"cam07"}
     # running camera again replaces only its own section

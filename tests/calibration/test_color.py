@@ -1,28 +1,45 @@
-"""Colour: CIEDE2000 against Sharma et al. (2005), colour-space round trips, matrix fits, the real chart."""
+"""Colour: colour-science's conversions and CIEDE2000 against Sharma et al. (2005) and against our former
+numpy code (tests/calibration/_color_reference.py), the fits, leave-one-patch-out, the real chart."""
 
 import numpy as np
 import pytest
 
 from acquisition.raw import decode_linear
 from calibration.color import (
+    COLOR_MODELS,
     COLORCHECKER24_LAB_D50,
+    DEFAULT_COLOR_MODEL,
     apply_color_matrix,
     calibrate_color,
     delta_e_2000,
     fit_color_matrix,
     lab_d50_to_rec709,
-    lab_to_xyz,
+    leave_one_out_delta_e,
     rec709_to_lab_d50,
-    xyz_to_lab,
 )
+from tests.calibration import _color_reference as ours
 
 #: The published values have 4 decimals.
 DE_TOLERANCE = 1e-4
+#: colour-science's CIEDE2000 and ours are the same formula, term by term.
+SAME_FORMULA_TOLERANCE = 1e-10
 ROUND_TRIP_TOLERANCE = 1e-10
+#: colour-science takes the white points from the CIE xy chromaticities and derives the Rec.709 matrix
+#: from them; ours had ASTM E308's 5-decimal white points and a 7-decimal matrix. Measured on 1000 seeded
+#: colours in [-0.05, 1.2]: at most 0.017 in L*, a*, b*, 0.0064 Delta E 2000; back to RGB 3.2e-4.
+CONVENTION_LAB_TOLERANCE = 0.03
+CONVENTION_RGB_TOLERANCE = 1e-3
+CONVENTION_DE_TOLERANCE = 0.01
 #: A fit to exactly reachable colours must get (numerically) all the way.
 EXACT_FIT_DE = 1e-3
-#: Plain cv2.ccm on the same chart (docs/calibration.md): to beat.
+#: The BFGS fit (vectorized gradient) against our former BFGS + Nelder-Mead fit: the same optimum.
+FIT_AGREEMENT_DE = 1e-3
+#: Plain cv2.ccm on the same chart (docs/calibration.md): to beat in-sample.
 REFERENCE_DE = {"linear": 3.11, "affine": 2.43}
+#: The real chart's leave-one-patch-out mean Delta E of the default model (2.99 measured): a regression bound.
+REAL_CHART_LOO_BOUND = 3.1
+#: Leave-one-out means closer than this are a tie (root-polynomial 2.99, affine 3.00 on the real chart).
+LOO_TIE_DE = 0.05
 
 #: Sharma, Wu, Dalal (2005), Table 1: L1 a1 b1 L2 a2 b2 dE00, all 34 pairs.
 SHARMA_2005 = np.array(
@@ -69,6 +86,16 @@ def test_ciede2000_matches_sharma_2005():
     de = delta_e_2000(SHARMA_2005[:, :3], SHARMA_2005[:, 3:6])
     np.testing.assert_allclose(de, SHARMA_2005[:, 6], atol=DE_TOLERANCE)
     np.testing.assert_allclose(delta_e_2000(SHARMA_2005[:, 3:6], SHARMA_2005[:, :3]), de, atol=1e-12)
+    np.testing.assert_allclose(ours.delta_e_2000(SHARMA_2005[:, :3], SHARMA_2005[:, 3:6]), de, atol=DE_TOLERANCE)
+
+
+def test_ciede2000_is_our_former_formula(rng):
+    lab1 = rng.uniform([0, -100, -100], [100, 100, 100], size=(2000, 3))
+    lab2 = rng.uniform([0, -100, -100], [100, 100, 100], size=(2000, 3))
+    lab1[:100, 1:] = 0.0  # achromatic: hue 0 by convention
+    lab2[50:150, 1:] = 0.0
+    lab2[200:300] = lab1[200:300] * [1, -1, -1]  # opposite hues: the mean hue across 0/360 degrees
+    np.testing.assert_allclose(delta_e_2000(lab1, lab2), ours.delta_e_2000(lab1, lab2), atol=SAME_FORMULA_TOLERANCE)
 
 
 def test_ciede2000_broadcasts_and_propagates_nan(rng):
@@ -80,35 +107,91 @@ def test_ciede2000_broadcasts_and_propagates_nan(rng):
     assert np.isnan(delta_e_2000([np.nan, 0, 0], [50, 0, 0]))
 
 
+def test_conversions_match_our_former_ones(rng):
+    rgb = rng.uniform(-0.05, 1.2, size=(1000, 3))
+    lab = rec709_to_lab_d50(rgb)
+    np.testing.assert_allclose(lab, ours.rec709_to_lab_d50(rgb), atol=CONVENTION_LAB_TOLERANCE)
+    np.testing.assert_allclose(delta_e_2000(lab, ours.rec709_to_lab_d50(rgb)), 0.0, atol=CONVENTION_DE_TOLERANCE)
+    lab = rng.uniform([0, -100, -100], [100, 100, 100], size=(1000, 3))
+    np.testing.assert_allclose(lab_d50_to_rec709(lab), ours.lab_d50_to_rec709(lab), atol=CONVENTION_RGB_TOLERANCE)
+
+
 def test_colour_space_round_trips(rng):
     rgb = rng.uniform(0.001, 1.0, size=(100, 3))
     np.testing.assert_allclose(lab_d50_to_rec709(rec709_to_lab_d50(rgb)), rgb, atol=ROUND_TRIP_TOLERANCE)
     lab = rng.uniform([1, -60, -60], [99, 60, 60], size=(100, 3))
-    np.testing.assert_allclose(xyz_to_lab(lab_to_xyz(lab)), lab, atol=ROUND_TRIP_TOLERANCE)
+    np.testing.assert_allclose(rec709_to_lab_d50(lab_d50_to_rec709(lab)), lab, atol=ROUND_TRIP_TOLERANCE)
     np.testing.assert_allclose(rec709_to_lab_d50([1.0, 1.0, 1.0]), [100.0, 0.0, 0.0], atol=1e-4)
 
 
-@pytest.mark.parametrize("model", ["linear", "affine"])
+def _reachable(rng, model, n):
+    """Camera colours (n, 3), a true matrix of `model` and the CIELAB D50 colours (n, 3) it maps them to."""
+    camera = rng.uniform(0.02, 1.0, size=(n, 3))
+    shape = COLOR_MODELS[model]
+    truth = np.hstack([np.eye(3), np.zeros((3, shape[1] - 3))]) + rng.normal(scale=0.05, size=shape)
+    return camera, truth, rec709_to_lab_d50(apply_color_matrix(truth, camera))
+
+
+@pytest.mark.parametrize("model", list(COLOR_MODELS))
 def test_fit_recovers_a_known_matrix(rng, model):
-    target = lab_d50_to_rec709(COLORCHECKER24_LAB_D50)
-    truth = np.eye(3) + rng.normal(scale=0.2, size=(3, 3))
-    if model == "affine":
-        truth = np.hstack([truth, rng.normal(scale=0.01, size=(3, 1))])
-    # camera colours that the true matrix maps exactly onto the chart
-    camera = np.linalg.solve(truth[:, :3], (target - (truth[:, 3] if model == "affine" else 0)).T).T
-    fit = fit_color_matrix(camera, model=model)
+    camera, truth, lab = _reachable(rng, model, 24)
+    fit = fit_color_matrix(camera, lab, model=model)
+    assert fit.matrix.shape == COLOR_MODELS[model]
     assert fit.delta_e_mean < EXACT_FIT_DE
-    np.testing.assert_allclose(apply_color_matrix(fit.matrix, camera), target, atol=1e-4)
+    np.testing.assert_allclose(apply_color_matrix(fit.matrix, camera), apply_color_matrix(truth, camera), atol=1e-4)
 
 
-def test_real_chart_beats_plain_ccm(realdata):
+@pytest.mark.parametrize("model", ["linear", "affine"])
+def test_fit_reaches_our_former_fit(rng, model):
+    """Noisy chart colours: the colour-science fit reaches the optimum of our former fit (judged by the same
+    colour-science Delta E: the two conventions differ by up to 0.0064)."""
+    truth = np.eye(3) + rng.normal(scale=0.2, size=(3, 3))
+    camera = np.linalg.solve(truth, lab_d50_to_rec709(COLORCHECKER24_LAB_D50).T).T
+    camera *= 1.0 + rng.normal(scale=0.03, size=camera.shape)
+    fit = fit_color_matrix(camera, model=model)
+    former, _ = ours.fit_color_matrix(camera, COLORCHECKER24_LAB_D50, model=model)
+    former_de = delta_e_2000(rec709_to_lab_d50(apply_color_matrix(former, camera)), COLORCHECKER24_LAB_D50)
+    assert fit.delta_e_mean < former_de.mean() + FIT_AGREEMENT_DE, (fit.delta_e_mean, former_de.mean())
+
+
+def test_root_polynomial_commutes_with_exposure(rng):
+    matrix = np.hstack([np.eye(3), np.zeros((3, 3))]) + rng.normal(scale=0.1, size=(3, 6))
+    rgb = rng.uniform(0.0, 1.0, size=(50, 3))
+    np.testing.assert_allclose(apply_color_matrix(matrix, 7.5 * rgb), 7.5 * apply_color_matrix(matrix, rgb))
+    np.testing.assert_allclose(apply_color_matrix(matrix, np.zeros(3)), 0.0)
+    with pytest.raises(ValueError, match="3x3, 3x4 or 3x6"):
+        apply_color_matrix(np.zeros((3, 5)), rgb)
+
+
+def test_leave_one_out_on_reachable_colours_and_clipped_patches(rng):
+    camera, _, lab = _reachable(rng, "linear", 8)
+    weights = np.ones(len(camera))
+    weights[3] = 0.0
+    loo = leave_one_out_delta_e(camera, lab, "linear", weights)
+    assert np.isnan(loo[3])
+    np.testing.assert_allclose(np.delete(loo, 3), 0.0, atol=EXACT_FIT_DE)
+
+
+def test_real_chart_leave_one_out(realdata):
     image = decode_linear(realdata / "raw" / "colorchart.dng")
     cal = calibrate_color(image.rgb, saturated=image.saturated)
-    assert cal.outlines.shape == (24, 4, 2)
+    assert cal.outlines.shape == (24, 4, 2) and not cal.clipped.any()
+    assert cal.fit.model == DEFAULT_COLOR_MODEL
+    rows = ["patch " + " ".join(f"{m + ' in':>21s} {m + ' loo':>21s}" for m in COLOR_MODELS)]
+    for i in range(24):
+        rows.append(
+            f"{i + 1:5d} "
+            + " ".join(f"{cal.fits[m].delta_e[i]:21.2f} {cal.delta_e_loo[m][i]:21.2f}" for m in COLOR_MODELS)
+        )
+    loo = cal.delta_e_mean_leave_one_out_by_model
+    rows.append(" mean " + " ".join(f"{cal.fits[m].delta_e_mean:21.2f} {loo[m]:21.2f}" for m in COLOR_MODELS))
+    table = "\n".join(rows)
+    print("\nDelta E 2000 per patch, in-sample and leave-one-patch-out:\n" + table)
     for model, reference in REFERENCE_DE.items():
-        fit = cal.fits[model]
-        assert fit.delta_e.shape == (24,)
-        assert fit.delta_e_mean < reference, (model, fit.delta_e_mean)
+        assert cal.fits[model].delta_e_mean < reference, (model, table)
+    # the default has the lowest leave-one-out figure (within a tie), and that figure has not grown
+    assert loo[DEFAULT_COLOR_MODEL] <= min(loo.values()) + LOO_TIE_DE, table
+    assert cal.delta_e_mean_leave_one_out < REAL_CHART_LOO_BOUND, table
     # the grey row must come out ordered from white to black: the patch order is the chart's
     grey = apply_color_matrix(cal.fit.matrix, cal.camera_rgb[18:24])[:, 1]
     assert np.all(np.diff(grey) < 0)
