@@ -80,8 +80,8 @@ COLORCHECKER24_LAB_D50 = np.array(
 #: root-polynomial terms (R, G, B, sqrt(RG), sqrt(GB), sqrt(RB)), which also keeps black at black and
 #: commutes with exposure.
 COLOR_MODELS = {"linear": (3, 3), "affine": (3, 4), "root-polynomial": (3, 6)}
-#: The model `calibrate color` stores: lowest mean leave-one-patch-out Delta E on the real chart
-#: (docs/calibration.md), and exposure-invariant.
+#: The model `calibrate color` stores: the lowest mean leave-one-patch-out Delta E on the real chart
+#: (2.99, tied with the affine 3.00; docs/calibration.md), and unlike the affine exposure-invariant.
 DEFAULT_COLOR_MODEL = "root-polynomial"
 
 _D50 = colour.CCS_ILLUMINANTS["CIE 1931 2 Degree Standard Observer"]["D50"]

@@ -37,6 +37,7 @@ def test_camera_color_lights_pose_build_one_file(tmp_path, capsys, realdata):
     assert lights["projection"] == "orthographic", "the camera section is of another image size"
     color = run_json(capsys, "calibrate", "color", realdata / "raw" / "colorchart.dng", "--out", out)
     assert len(color["delta_e"]) == 24 and color["delta_e_mean"] < 3.11
+    assert len(color["delta_e_leave_one_out"]) == 24 and color["delta_e_mean_leave_one_out"] > color["delta_e_mean"]
     photo = realdata / "charuco-lifecam-480" / sorted(p.name for p in (realdata / "charuco-lifecam-480").iterdir())[0]
     pose = run_json(capsys, "calibrate", "pose", photo, "--names", "cam07", *CHARUCO, "--out", out)
     assert pose["extrinsics"]["cam07"]["residual_px"] < 1.0
