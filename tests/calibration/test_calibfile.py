@@ -57,6 +57,17 @@ def test_damaged_shapes_are_refused(tmp_path):
         load_calibration(path)
 
 
+@pytest.mark.parametrize("columns", [3, 4, 5, 6])
+def test_colour_matrices_of_the_three_models_load(tmp_path, columns):
+    path = tmp_path / "c.json"
+    update_calibration(path, "color", {"matrix": np.ones((3, columns))})
+    if columns == 5:
+        with pytest.raises(FormatError, match=r"expected \(3, 3\), \(3, 4\) or \(3, 6\)"):
+            load_calibration(path)
+    else:
+        assert load_calibration(path).color_matrix.shape == (3, columns)
+
+
 @pytest.mark.parametrize(
     "camera, match",
     [
