@@ -8,6 +8,10 @@ The controller *has* a port (opened with `serial.serial_for_url`, so a real
   the same bytes with the same sequence number, and the firmware answers a
   repeated sequence number from its reply cache, so a retried EXPOSE never fires
   twice;
+- each controller is one host session (protocol 2): `HELLO <session>` with a
+  random name empties the firmware's reply cache, so the next capture on the same
+  running dome, numbering its commands from 0 again, is executed, not answered
+  from the last one's cache;
 - a garbled reply is discarded and the command retried at once;
 - `! BOOT` (the device reset) triggers a new HELLO and a re-sync of the lights
   the host had switched on; an idempotent command in flight is then sent again,
@@ -16,13 +20,14 @@ The controller *has* a port (opened with `serial.serial_for_url`, so a real
   off and closes the port.
 """
 
+import secrets
 import time
 from collections import Counter, deque
 from dataclasses import dataclass
 
 import serial
 
-from acquisition.protocol import SEQ_MODULUS, Command, Err, Event, LineReader, encode, parse_reply
+from acquisition.protocol import PROTOCOL_VERSION, SEQ_MODULUS, Command, Err, Event, LineReader, encode, parse_reply
 from btfcore.directions import sampling
 from btfcore.errors import DeviceError, DeviceReset, DeviceTimeout, ProtocolError
 
@@ -85,6 +90,8 @@ class DomeController:
         self.events = deque(maxlen=100)
         self.lights_on = set()
         self.info = None
+        #: This host session's name, sent with every HELLO (64 random bits: two hosts never share one).
+        self.session = secrets.token_hex(8).upper()
         self._seq = 0
         self._reader = LineReader()
         self._lines = deque()
@@ -122,11 +129,17 @@ class DomeController:
     def hello(self):
         """Handshake; returns `DomeInfo` or raises `DeviceError` if the other end is not a dome."""
         try:
-            reply = self._transact("HELLO", handshake=True)
+            reply = self._transact("HELLO", self.session, handshake=True, refusal=True)
         except DeviceTimeout as e:
             raise DeviceError(
                 f"no dome answered HELLO on {self.url} ({e}); is the controller on and the port right?"
             ) from None
+        if isinstance(reply, Err) or reply.fields.get("proto") != str(PROTOCOL_VERSION):
+            said = f"{reply.code} {reply.text}" if isinstance(reply, Err) else f"proto={reply.fields.get('proto')}"
+            raise DeviceError(
+                f"the dome on {self.url} does not speak protocol {PROTOCOL_VERSION} ({said}); "
+                f"update its firmware (docs/protocol.md)"
+            )
         try:
             return DomeInfo(
                 reply.fields["dome"],
@@ -181,7 +194,8 @@ class DomeController:
         self._seq = (self._seq + 1) % SEQ_MODULUS
         return seq
 
-    def _transact(self, verb, *args, timeout_s=None, retries=None, handshake=False):
+    def _transact(self, verb, *args, timeout_s=None, retries=None, handshake=False, refusal=False):
+        """Send one command until its reply arrives; an `ERR` reply raises `DeviceError` (returned if `refusal`)."""
         self._handle_pending_events()
         timeout_s = self.timeout_s if timeout_s is None else timeout_s
         retries = self.retries if retries is None else retries
@@ -217,7 +231,7 @@ class DomeController:
                 if message.seq != command.seq:
                     self.stats["stale"] += 1
                     continue
-                if isinstance(message, Err):
+                if isinstance(message, Err) and not refusal:
                     raise DeviceError(
                         f"the dome refused {verb} {' '.join(command.args)}: {message.code} {message.text}"
                     )

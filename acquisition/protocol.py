@@ -11,6 +11,7 @@ Every malformed frame raises `ProtocolError` with the reason; nothing else
 escapes on garbage input. `docs/protocol.md` is the reference for firmware authors.
 """
 
+import binascii
 import re
 from dataclasses import dataclass, field
 
@@ -18,7 +19,9 @@ from btfcore.errors import ProtocolError
 
 __all__ = [
     "MAX_FRAME_BYTES",
+    "PROTOCOL_VERSION",
     "SEQ_MODULUS",
+    "SESSION_TOKEN",
     "VERBS",
     "crc16_ccitt_false",
     "crc16_ccitt_false_reference",
@@ -35,7 +38,11 @@ __all__ = [
 
 #: Longest frame either side may send, terminator included; longer input is garbage.
 MAX_FRAME_BYTES = 256
+#: Version 2: `HELLO <session>` scopes the firmware's reply cache to one host session.
+PROTOCOL_VERSION = 2
 SEQ_MODULUS = 65536
+#: A host session's name in `HELLO <session>`: 1 to 16 letters and digits.
+SESSION_TOKEN = re.compile(r"[0-9A-Za-z]{1,16}")
 VERBS = ("HELLO", "PING", "LIGHT", "ALLOFF", "EXPOSE", "STATUS", "RESET")
 
 _TOKEN = re.compile(r"[!-~]+")  # printable ASCII without space
@@ -44,29 +51,16 @@ _CODE = re.compile(r"[A-Z][A-Z0-9_]*")
 _CRC_HEX = re.compile(r"[0-9A-F]{4}")
 
 
-def _crc_table():
-    table = []
-    for byte in range(256):
-        crc = byte << 8
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1021) if crc & 0x8000 else (crc << 1)
-        table.append(crc & 0xFFFF)
-    return tuple(table)
-
-
-_TABLE = _crc_table()
-
-
 def crc16_ccitt_false(data):
-    """CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF, no reflection, no final xor) of `data` bytes."""
-    crc = 0xFFFF
-    for byte in data:
-        crc = ((crc << 8) & 0xFFFF) ^ _TABLE[(crc >> 8) ^ byte]
-    return crc
+    """CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF, no reflection, no final xor) of `data` bytes.
+
+    The standard library's CRC-CCITT (`binascii.crc_hqx`) is this CRC when started at 0xFFFF.
+    """
+    return binascii.crc_hqx(data, 0xFFFF)
 
 
 def crc16_ccitt_false_reference(data):
-    """Bit-by-bit definition of the same CRC, the reference for the table version."""
+    """Bit-by-bit definition of the same CRC, the reference for `crc16_ccitt_false`."""
     crc = 0xFFFF
     for byte in data:
         crc ^= byte << 8

@@ -4,20 +4,21 @@
 `Firmware.tick()` returns frames that are due without a command (the `! BOOT`
 after a reset, watchdog faults). The firmware never executes a repeated
 sequence number twice: the reply to each recent (seq, command) is cached and
-sent again, so a retried EXPOSE does not fire twice.
+sent again, so a retried EXPOSE does not fire twice. The cache belongs to one host
+session (protocol 2): a `HELLO` naming another session empties it, so a new
+host that numbers its commands from 0 again is obeyed, not answered from the cache.
 """
 
 import time
 from collections import OrderedDict
 from dataclasses import dataclass
 
-from acquisition.protocol import Err, Event, Ok, encode, parse_command
+from acquisition.protocol import PROTOCOL_VERSION, SESSION_TOKEN, Err, Event, Ok, encode, parse_command
 from btfcore import __version__
 from btfcore.errors import ProtocolError
 
 __all__ = ["Firmware", "FirmwareFaults", "PROTOCOL_VERSION", "REPLY_CACHE_SIZE", "MAX_EXPOSURE_US"]
 
-PROTOCOL_VERSION = 1
 #: How many recent replies are kept for repeated sequence numbers.
 REPLY_CACHE_SIZE = 64
 #: The longest exposure the firmware accepts (10 s).
@@ -69,6 +70,7 @@ class Firmware:
 
     def _boot(self):
         self._cache = OrderedDict()
+        self._session = None
         self._lights_on = {}
         self._booted_at = self._clock()
 
@@ -82,6 +84,8 @@ class Firmware:
         except ProtocolError:
             self.rejected_frames += 1
             return []  # a garbled command gets no reply; the host times out and retries the same seq
+        if command.verb == "HELLO" and command.args[:1] != (self._session,) and _is_session(command.args):
+            self._cache.clear()  # a new host session: its sequence numbers say nothing about the last one's
         key = command.seq
         cached = self._cache.get(key)
         if cached is not None and cached[0] == command:
@@ -130,13 +134,17 @@ class Firmware:
             return Err(c.seq, e.code, str(e))
 
     def _do_hello(self, c):
-        _arity(c, 0)
+        _arity(c, 1)
+        if not _is_session(c.args):
+            raise _BadArgument("BADARG", f"session {c.args[0]} is not 1 to 16 letters and digits")
+        self._session = c.args[0]
         fields = {
             "dome": self.dome_id,
             "fw": __version__,
             "proto": PROTOCOL_VERSION,
             "lights": self.n_lights,
             "cams": self.n_cameras,
+            "session": self._session,
         }
         if self.layout:
             fields["layout"] = self.layout
@@ -195,6 +203,10 @@ class _BadArgument(Exception):
     def __init__(self, code, text):
         super().__init__(text)
         self.code = code
+
+
+def _is_session(args):
+    return len(args) == 1 and SESSION_TOKEN.fullmatch(args[0]) is not None
 
 
 def _arity(c, n):

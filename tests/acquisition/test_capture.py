@@ -95,6 +95,17 @@ def test_full_plan_with_faults_journals_every_shot_once(source, tmp_path, capsys
     assert len(rejected) >= 1  # the truncated file is kept, not deleted
 
 
+def test_two_captures_in_a_row_on_one_running_dome_both_fire_every_shot(source, tmp_path, capsys):
+    """Each capture numbers its commands from 0; protocol 2 scopes the reply cache to one host session."""
+    with SimulatedDome(source, tmp_path / "drop") as dome:
+        for name in ("s1", "s2"):
+            assert main(_args(dome, tmp_path / "drop", tmp_path / name)) == 0
+            result = json.loads(capsys.readouterr().out)
+            assert result["shots"] == N_SHOTS and result["reshoots"] == 0
+            _check_complete(tmp_path / name)
+        assert dome.stats()["fired"] == 2 * N_SHOTS // 13  # one EXPOSE ... ALL per light and capture
+
+
 def test_sigkill_in_the_middle_then_resume(source, tmp_path, capsys):
     with SimulatedDome(source, tmp_path / "drop", DomeFaults(miss=0.02, seed=3)) as dome:
         session = tmp_path / "s"

@@ -5,6 +5,7 @@ import threading
 import pytest
 
 from acquisition.controller import DomeController
+from acquisition.protocol import Err
 from btfcore.errors import DeviceError, DeviceReset, DeviceTimeout
 from simulators.firmware import Firmware, FirmwareFaults
 from simulators.link import LinkFaults, PtyLink
@@ -42,7 +43,7 @@ def _controller(dome, **kw):
 def test_hello_reports_the_dome(dome):
     with _controller(dome) as c:
         assert c.info.n_lights == N_LIGHTS and c.info.n_cameras == N_CAMERAS
-        assert c.info.dome_id == "simdome-1" and c.info.protocol == 1
+        assert c.info.dome_id == "simdome-1" and c.info.protocol == 2
         c.ping()
 
 
@@ -70,6 +71,20 @@ def test_expose_fires_every_camera_once(dome):
         assert fields["cams"] == str(N_CAMERAS)
         c.expose(5, 1000, camera=7)
     assert sorted(dome.fired) == sorted([(i, 4, 2000) for i in range(N_CAMERAS)] + [(7, 5, 1000)])
+
+
+def test_a_second_host_session_is_executed_not_answered_from_the_cache(dome):
+    """Both hosts number their commands from 0: the second one's EXPOSE must fire (protocol 2)."""
+    for _ in range(2):
+        with _controller(dome) as c:
+            c.expose(3, 1000)
+    assert sorted(dome.fired) == sorted([(i, 3, 1000) for i in range(N_CAMERAS)] * 2)
+
+
+def test_a_version_1_device_is_refused_in_one_line(dome):
+    dome.firmware._do_hello = lambda c: Err(c.seq, "BADARG", "HELLO takes 0 arguments, got 1")
+    with pytest.raises(DeviceError, match="does not speak protocol 2 .*BADARG"):
+        _controller(dome)
 
 
 def test_refused_command_is_a_typed_error(dome):

@@ -34,7 +34,7 @@ def test_crc_check_value_and_reference(rng):
 @pytest.mark.parametrize(
     "message",
     [
-        Command(0, "HELLO"),
+        Command(0, "HELLO", ("5EED0001",)),
         Command(65535, "EXPOSE", ("3", "33333", "ALL")),
         Ok(7, {"dome": "d1", "lights": "151"}),
         Ok(8),
