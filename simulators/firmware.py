@@ -125,6 +125,23 @@ class Firmware:
         self._lights_on = {}
         self._boot_due = self._clock() + BOOT_DELAY_S
 
+    # -- the board, as tests and the link see it (the interface of simulators.native.NativeFirmware) ------
+    def filenos(self):
+        """Nothing to wait on: the firmware runs in the link's thread."""
+        return []
+
+    def lights_on(self):
+        """Indices of the lights that are on now."""
+        return set(self._lights_on)
+
+    def reboot(self):
+        """Power-cycle the board (`! BOOT` follows)."""
+        self._reset()
+
+    def close(self):
+        """Power off: every light goes dark."""
+        self._lights_on = {}
+
     # -- commands -------------------------------------------------------------------------------------
     def _execute(self, c):
         try:

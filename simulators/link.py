@@ -33,7 +33,11 @@ class LinkFaults:
 
 
 class PtyLink:
-    """Run `firmware` on a new pseudo-terminal in a background thread (`start`/`stop`, or `with`)."""
+    """Run `firmware` on a new pseudo-terminal in a background thread (`start`/`stop`, or `with`).
+
+    `firmware` is a `simulators.firmware.Firmware` or a `simulators.native.NativeFirmware`: lines from
+    the host go to its `handle`, and its `tick` is called whenever one of its `filenos` is ready (and at
+    least every 5 ms); `stop` closes it."""
 
     def __init__(self, firmware, link_path=None, faults=None):
         self.firmware = firmware
@@ -61,6 +65,7 @@ class PtyLink:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(timeout=5)
+        self.firmware.close()
         for fd in (self._master, self._slave):
             try:
                 os.close(fd)
@@ -82,8 +87,8 @@ class PtyLink:
     def _serve(self):
         reader = LineReader()
         while not self._stop.is_set():
-            ready, _, _ = select.select([self._master], [], [], _POLL_S)
-            if ready:
+            ready, _, _ = select.select([self._master, *self.firmware.filenos()], [], [], _POLL_S)
+            if self._master in ready:
                 try:
                     data = os.read(self._master, 4096)
                 except OSError:

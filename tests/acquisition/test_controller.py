@@ -1,4 +1,6 @@
-"""Contract tests of DomeController against the simulated firmware over a real pseudo-terminal."""
+"""Contract tests of DomeController over a real pseudo-terminal, run against every firmware:
+the Python simulation, the C host build and the C ATmega2560 build in simavr (`firmware/`;
+skipped with one line where `make firmware` could not build them)."""
 
 import threading
 
@@ -9,6 +11,7 @@ from acquisition.protocol import Err
 from btfcore.errors import DeviceError, DeviceReset, DeviceTimeout
 from simulators.firmware import Firmware, FirmwareFaults
 from simulators.link import LinkFaults, PtyLink
+from simulators.native import FIRMWARE_KINDS, NativeFirmware, missing_build
 
 N_LIGHTS, N_CAMERAS = 13, 13
 #: Short timeouts keep the fault tests quick; the firmware answers within milliseconds.
@@ -16,12 +19,17 @@ TIMEOUT_S = 0.15
 
 
 class Dome:
-    """A firmware whose cameras only record which (camera, light, exposure) were fired."""
+    """A firmware of `kind` whose cameras only record which (camera, light, exposure) were fired."""
 
-    def __init__(self, link_faults=None, firmware_faults=None, watchdog_s=30.0):
+    def __init__(self, kind, link_faults=None, firmware_faults=None, watchdog_s=30.0):
         self.fired = []
         self.lock = threading.Lock()
-        self.firmware = Firmware(N_LIGHTS, N_CAMERAS, self._fire, faults=firmware_faults, watchdog_s=watchdog_s)
+        if kind == "python":
+            self.firmware = Firmware(N_LIGHTS, N_CAMERAS, self._fire, faults=firmware_faults, watchdog_s=watchdog_s)
+        else:
+            self.firmware = NativeFirmware(
+                kind, N_LIGHTS, N_CAMERAS, self._fire, faults=firmware_faults, watchdog_s=watchdog_s
+            )
         self.link = PtyLink(self.firmware, faults=link_faults)
 
     def _fire(self, cameras, light, exposure_us):
@@ -29,9 +37,21 @@ class Dome:
             self.fired.extend((c, light, exposure_us) for c in cameras)
 
 
+@pytest.fixture(params=FIRMWARE_KINDS)
+def make_dome(request):
+    """Dome(**options) of each firmware kind; stopped after the test."""
+    reason = request.param != "python" and missing_build(request.param)
+    if reason:
+        pytest.skip(reason)
+    domes = []
+    yield lambda **options: domes.append(Dome(request.param, **options)) or domes[-1]
+    for d in domes:
+        d.link.stop()
+
+
 @pytest.fixture
-def dome():
-    d = Dome()
+def dome(make_dome):
+    d = make_dome()
     with d.link:
         yield d
 
@@ -54,7 +74,7 @@ def test_lights_and_status(dome):
         assert c.status()["lights_on"] == "3,5"
         c.light(3, False)
         assert c.status()["lights_on"] == "5"
-    assert dome.firmware._lights_on == {}  # leaving the block switched everything off
+    assert dome.firmware.lights_on() == set()  # leaving the block switched everything off
 
 
 def test_lights_off_after_an_error_in_the_block(dome):
@@ -62,7 +82,7 @@ def test_lights_off_after_an_error_in_the_block(dome):
         with _controller(dome) as c:
             c.light(2, True)
             raise RuntimeError("user code failed")
-    assert dome.firmware._lights_on == {}
+    assert dome.firmware.lights_on() == set()
 
 
 def test_expose_fires_every_camera_once(dome):
@@ -81,10 +101,12 @@ def test_a_second_host_session_is_executed_not_answered_from_the_cache(dome):
     assert sorted(dome.fired) == sorted([(i, 3, 1000) for i in range(N_CAMERAS)] * 2)
 
 
-def test_a_version_1_device_is_refused_in_one_line(dome):
-    dome.firmware._do_hello = lambda c: Err(c.seq, "BADARG", "HELLO takes 0 arguments, got 1")
-    with pytest.raises(DeviceError, match="does not speak protocol 2 .*BADARG"):
-        _controller(dome)
+def test_a_version_1_device_is_refused_in_one_line():
+    """A version-1 firmware refuses HELLO <session> (shown with the Python firmware, its HELLO of version 1)."""
+    d = Dome("python")
+    d.firmware._do_hello = lambda c: Err(c.seq, "BADARG", "HELLO takes 0 arguments, got 1")
+    with d.link, pytest.raises(DeviceError, match="does not speak protocol 2 .*BADARG"):
+        _controller(d)
 
 
 def test_refused_command_is_a_typed_error(dome):
@@ -95,8 +117,8 @@ def test_refused_command_is_a_typed_error(dome):
             c.expose(0, 99_000_000)
 
 
-def test_garbled_and_dropped_frames_are_retried_without_firing_twice():
-    d = Dome(link_faults=LinkFaults(garble=0.2, drop=0.1, seed=4))
+def test_garbled_and_dropped_frames_are_retried_without_firing_twice(make_dome):
+    d = make_dome(link_faults=LinkFaults(garble=0.2, drop=0.1, seed=4))
     with d.link:
         with DomeController(d.link.port, timeout_s=TIMEOUT_S, retries=12) as c:
             for light in range(N_LIGHTS):
@@ -106,8 +128,8 @@ def test_garbled_and_dropped_frames_are_retried_without_firing_twice():
     assert d.link.frames_garbled > 0 and d.link.frames_dropped > 0
 
 
-def test_a_reset_during_expose_resyncs_and_raises():
-    d = Dome(firmware_faults=FirmwareFaults(reset_at_expose=2))
+def test_a_reset_during_expose_resyncs_and_raises(make_dome):
+    d = make_dome(firmware_faults=FirmwareFaults(reset_at_expose=2))
     with d.link:
         with _controller(d) as c:
             c.light(6, True)
@@ -115,7 +137,7 @@ def test_a_reset_during_expose_resyncs_and_raises():
             with pytest.raises(DeviceReset, match="rebooted during EXPOSE"):
                 c.expose(2, 500)
             assert c.stats["resets"] == 1
-            assert d.firmware._lights_on.keys() == {6}  # the host's light state was restored
+            assert d.firmware.lights_on() == {6}  # the host's light state was restored
             c.expose(2, 500)  # the device works again
     assert [f for f in d.fired if f[0] == 0] == [(0, 1, 500), (0, 2, 500)]
 
@@ -132,16 +154,16 @@ def test_an_idle_reset_is_noticed_before_the_next_command(dome):
     import time
 
     with _controller(dome) as c:
-        dome.firmware._reset()
+        dome.firmware.reboot()
         time.sleep(0.2)
         c.ping()
         assert c.stats["resets"] == 1
 
 
-def test_watchdog_switches_a_forgotten_light_off():
+def test_watchdog_switches_a_forgotten_light_off(make_dome):
     import time
 
-    d = Dome(watchdog_s=0.05)
+    d = make_dome(watchdog_s=0.05)
     with d.link:
         with _controller(d) as c:
             c.light(2, True)
@@ -161,8 +183,8 @@ def test_a_device_that_echoes_is_not_a_dome():
         DomeController("loop://", timeout_s=TIMEOUT_S, retries=1)
 
 
-def test_silent_device_times_out():
-    d = Dome()
+def test_silent_device_times_out(make_dome):
+    d = make_dome()
     d.link.start()
     port = d.link.port
     d.link._stop.set()  # the firmware stops answering, the pseudo-terminal stays open
