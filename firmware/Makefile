@@ -32,7 +32,7 @@ avr: build/dome-avr.hex
 build/dome-avr.elf: $(CORE) avr/hal_avr.c $(HEADERS)
 	@mkdir -p build
 	$(AVR_CC) $(CFLAGS_COMMON) -mmcu=atmega2560 -DF_CPU=16000000UL -DDOME_SHUTTER_LINES=16 \
-	  -DDOME_FW_VERSION='"1.0.0+avr"' -ffunction-sections -fdata-sections -Wl,--gc-sections -o $@ $(CORE) avr/hal_avr.c
+	  -DDOME_FW_VERSION='"1.0.0+avr"' -DDOME_CACHE_SIZE=4 -ffunction-sections -fdata-sections -Wl,--gc-sections -o $@ $(CORE) avr/hal_avr.c
 
 build/dome-avr.hex: build/dome-avr.elf
 	$(AVR_OBJCOPY) -O ihex -R .eeprom $< $@

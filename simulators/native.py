@@ -78,6 +78,7 @@ class NativeFirmware:
         self.timing_errors = self.light_errors = 0
         self.triggers = []
         self._lights, self._lines, self._opened = frozenset(), frozenset(), None
+        self._held = set()
         self._n_lines = 0  # the board's shutter lines, from the width of its S reports
         self._last_expose = None
         self._lock = threading.Lock()
@@ -193,9 +194,13 @@ class NativeFirmware:
             return
         if on and not self._lines:
             self._opened = (stamp_us, self._lights)
-        elif not on and self._lines and self._opened:
+            self._held = set()
+        if self._opened:
+            self._held |= on  # a board sets its lines port by port: a shot holds the union
+        if not on and self._lines and self._opened:
             opened_us, lights = self._opened
-            self._shot(lights, self._lines, stamp_us - opened_us)
+            self._shot(lights, frozenset(self._held), stamp_us - opened_us)
+            self._opened = None
         self._lines = on
 
     def _shot(self, lights, lines, held_us):

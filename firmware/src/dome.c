@@ -224,9 +224,9 @@ static void expose(uint16_t light, uint32_t exposure_us, int32_t camera)
     }
     uint32_t start = hal_micros();
     hal_shutters_write(d.shutters);
-    while ((uint32_t)(hal_micros() - start) < exposure_us) {
-        if (exposure_us - (uint32_t)(hal_micros() - start) > 2000)
-            hal_idle(); /* the UART keeps receiving (interrupts or the kernel's buffer) */
+    for (uint32_t held = 0; held < exposure_us; held = hal_micros() - start) {
+        if (exposure_us - held > 2000)
+            hal_idle(); /* wakes within a millisecond; the UART keeps receiving meanwhile */
     }
     memset(d.shutters, 0, SHUTTER_BYTES);
     hal_shutters_write(d.shutters);

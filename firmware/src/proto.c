@@ -123,7 +123,7 @@ uint16_t proto_finish(struct proto_frame *f)
     uint16_t crc = proto_crc16(f->text, f->len);
     char *p = f->text + f->len;
     *p++ = '*';
-    for (int8_t shift = 12; shift >= 0; shift -= 4)
+    for (int shift = 12; shift >= 0; shift -= 4)
         *p++ = hex[(crc >> shift) & 0xF];
     *p++ = '\n';
     *p = '\0';
