@@ -35,6 +35,7 @@ from btfcore.worker import JobThread
 from simulators.camera import SampleHolder, SensorModel, SimulatedCamera, dome_cameras
 from simulators.firmware import Firmware, FirmwareFaults
 from simulators.link import LinkFaults, PtyLink
+from simulators.native import FIRMWARE_KINDS, NativeFirmware
 
 __all__ = ["DomeFaults", "ShotSource", "RenderedShots", "RecordedShots", "SimulatedDome", "layout_of", "holder_for"]
 
@@ -222,23 +223,37 @@ class _CameraRig:
 
 @dataclass
 class SimulatedDome:
-    """Firmware + pseudo-terminal + cameras. Use as a context manager; `port` is the device path."""
+    """Firmware + pseudo-terminal + cameras. Use as a context manager; `port` is the device path.
+
+    `firmware` chooses the controller: "python" (`simulators.firmware`), "host" or "avr" (the C
+    firmware of `firmware/`, see `simulators.native`; its shutter lines trigger the cameras)."""
 
     source: ShotSource
     drop_dir: Path
     faults: DomeFaults = field(default_factory=DomeFaults)
     link_path: str = None
+    firmware_kind: str = "python"
 
     def __post_init__(self):
+        if self.firmware_kind not in FIRMWARE_KINDS:
+            raise InputError(f"firmware {self.firmware_kind!r} is not one of {', '.join(FIRMWARE_KINDS)}")
         n = len(sampling(self.source.layout))
         Path(self.drop_dir).mkdir(parents=True, exist_ok=True)
         self.rig = _CameraRig(self.source, self.drop_dir, self.faults)
-        self.firmware = Firmware(
-            n, n, self.rig.fire, layout=self.source.layout, faults=FirmwareFaults(reset_at_expose=self.faults.reset)
-        )
-        self.link = PtyLink(
-            self.firmware, self.link_path, LinkFaults(self.faults.garble, self.faults.drop, self.faults.seed)
-        )
+        firmware_faults = FirmwareFaults(reset_at_expose=self.faults.reset)
+        if self.firmware_kind == "python":
+            self.firmware = Firmware(n, n, self.rig.fire, layout=self.source.layout, faults=firmware_faults)
+        else:
+            self.firmware = NativeFirmware(
+                self.firmware_kind, n, n, self.rig.fire, layout=self.source.layout, faults=firmware_faults
+            )
+        try:
+            self.link = PtyLink(
+                self.firmware, self.link_path, LinkFaults(self.faults.garble, self.faults.drop, self.faults.seed)
+            )
+        except BaseException:
+            self.firmware.close()
+            raise
 
     @property
     def port(self):
@@ -268,4 +283,12 @@ class SimulatedDome:
             "frames_garbled": self.link.frames_garbled,
             "frames_dropped": self.link.frames_dropped,
             "camera_errors": list(self.rig.errors),
+            **_native_stats(self.firmware),
         }
+
+
+def _native_stats(firmware):
+    """What the C firmware's recorded pins showed: shots whose LEDs or shutter time disagreed with the EXPOSE."""
+    if not isinstance(firmware, NativeFirmware):
+        return {}
+    return {"light_errors": firmware.light_errors, "timing_errors": firmware.timing_errors}

@@ -11,9 +11,11 @@ against the EXPOSE that was sent.
 """
 
 import os
+import re
 import select
 import signal
 import subprocess
+import tempfile
 import threading
 import time
 import tty
@@ -77,6 +79,10 @@ class NativeFirmware:
         self.exposes_received = self.fired = self.rejected_frames = 0
         self.timing_errors = self.light_errors = 0
         self.triggers = []
+        #: (board time in us, LED channels on) at every change of the LED driver outputs
+        self.light_changes = []
+        #: the harness's peak stack use of the AVR build, bytes (known after `close`)
+        self.stack_peak = None
         self._lights, self._lines, self._opened = frozenset(), frozenset(), None
         self._held = set()
         self._n_lines = 0  # the board's shutter lines, from the width of its S reports
@@ -92,7 +98,9 @@ class NativeFirmware:
             options += ["--layout", layout]
         binaries = firmware_build(kind)
         command = [str(binaries[0]), *options] + (["--elf", str(binaries[1])] if kind == "avr" else [])
-        self._process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        self._stderr_text = ""
+        self._stderr = tempfile.TemporaryFile()  # a pipe nobody reads could fill and stop the board
+        self._process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=self._stderr)
         os.set_blocking(self._process.stdout.fileno(), False)
         self._events = b""
         self._uart = LineReader()
@@ -103,14 +111,15 @@ class NativeFirmware:
         deadline = time.monotonic() + START_TIMEOUT_S
         while time.monotonic() < deadline and self._process.poll() is None:
             select.select(self.filenos(), [], [], 0.05)
+            self._pump_events()
             for frame in self._read_uart():
                 try:
                     if parse_reply(frame).body().startswith("! BOOT"):
                         return
                 except ProtocolError:
                     continue
-        error = self._process.stderr.read1(2000).decode(errors="replace").strip() if self._process.poll() else ""
         self.close()
+        error = self._stderr_text[-300:]
         raise InputError(f"the {self.kind} firmware did not boot within {START_TIMEOUT_S:.0f} s {error}".strip())
 
     # -- the interface of simulators.firmware.Firmware --------------------------------------------------
@@ -155,8 +164,13 @@ class NativeFirmware:
             except subprocess.TimeoutExpired:
                 self._process.kill()
                 self._process.wait()
-        for f in (self._process.stdout, self._process.stderr):
-            f.close()
+        if not self._stderr.closed:
+            self._stderr.seek(0)
+            self._stderr_text = self._stderr.read().decode(errors="replace").strip()
+            self._stderr.close()
+            self._process.stdout.close()
+            found = re.search(r"peak stack use (\d+) bytes", self._stderr_text)
+            self.stack_peak = int(found.group(1)) if found else None
         for fd in (self._master, self._slave):
             try:
                 os.close(fd)
@@ -191,6 +205,7 @@ class NativeFirmware:
     def _pins(self, kind, stamp_us, on):
         if kind == "L":
             self._lights = on
+            self.light_changes.append((stamp_us, on))
             return
         if on and not self._lines:
             self._opened = (stamp_us, self._lights)

@@ -9,12 +9,14 @@ from btfcore.errors import InputError
 from pipeline.commands.common import seed, size_type
 from simulators.dome import DomeFaults, RecordedShots, RenderedShots, SimulatedDome
 from simulators.materials import FAMILIES, render_measurement
+from simulators.native import FIRMWARE_KINDS, missing_build
 
 HELP = "run the simulated dome on a pseudo-terminal until stopped (Ctrl-C)"
 EXAMPLES = """examples:
   btfdome simulate --link /tmp/dome --drop-dir drop
   btfdome simulate --link /tmp/dome --drop-dir drop --measurement wood.zarr --faults garble=0.05,miss=0.02,reset=80
   btfdome simulate --link /tmp/dome --drop-dir drop --recorded sessions/wood-s1
+  btfdome simulate --link /tmp/dome --drop-dir drop --firmware avr   (the ATmega2560 build in simavr; make firmware)
 
 Then, in another shell:  btfdome capture --port /tmp/dome --drop-dir drop --plan measurement --sampling dome1-13 ...
 Faults: garble=P (frames garbled), drop=P (device frames lost), miss=P (camera ignores a trigger),
@@ -59,6 +61,13 @@ def add_arguments(p):
         type=float,
         help="photograph a uniform reference of this radiance instead of the sample (flat field)",
     )
+    p.add_argument(
+        "--firmware",
+        default="python",
+        choices=FIRMWARE_KINDS,
+        help="the controller behind the port: the Python simulation (default), the C firmware's host build, "
+        "or its ATmega2560 build in simavr (host and avr: build them with make firmware)",
+    )
     p.add_argument("--faults", default="", help="fault injection, e.g. garble=0.05,miss=0.02,reset=80")
     p.add_argument("--seed", type=seed, default=1, help="material seed (default 1)")
 
@@ -81,6 +90,8 @@ def run(args):
         raise InputError("--flat-radiance photographs a rendered reference; it cannot be used with --recorded")
     if Path(args.link).exists() or Path(args.link).is_symlink():
         raise InputError(f"{args.link} already exists; choose another --link or remove it")
+    if args.firmware != "python" and missing_build(args.firmware):
+        raise InputError(missing_build(args.firmware))
     with tempfile.TemporaryDirectory(prefix="btfdome-simulate-") as scratch:
         if args.recorded:
             source = RecordedShots(args.recorded)
@@ -92,11 +103,11 @@ def run(args):
                 render_measurement(args.family, args.texels, dirs, dirs, measurement, seed=args.seed)
             height, width = args.camera_size
             source = RenderedShots(measurement, camera_size=(width, height), flat_radiance=args.flat_radiance)
-        dome = SimulatedDome(source, Path(args.drop_dir), faults, link_path=args.link)
+        dome = SimulatedDome(source, Path(args.drop_dir), faults, link_path=args.link, firmware_kind=args.firmware)
         with dome:
             print(dome.port, flush=True)
             print(
-                f"simulated dome {dome.firmware.dome_id} on {dome.link.port} (link {args.link}): layout "
+                f"simulated dome ({args.firmware} firmware) on {dome.link.port} (link {args.link}): layout "
                 f"{source.layout}, drop folder {args.drop_dir}; Ctrl-C to stop",
                 file=sys.stderr,
                 flush=True,
