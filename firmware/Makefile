@@ -9,7 +9,7 @@ AVR_SIZE ?= avr-size
 AVR_OBJCOPY ?= avr-objcopy
 CFLAGS_COMMON := -std=c11 -Wall -Wextra -Werror -Wshadow -Wconversion -Os
 CORE := src/dome.c src/proto.c
-HEADERS := src/dome.h src/proto.h src/hal.h
+HEADERS := src/dome.h src/proto.h src/hal.h Makefile
 # ATmega2560: 256 KiB flash, 8 KiB RAM
 AVR_FLASH := 262144
 AVR_RAM := 8192

@@ -31,9 +31,10 @@ FIRMWARE_KINDS = ("python", "host", "avr")
 #: The build folder of `make firmware`.
 BUILD = Path(__file__).resolve().parents[1] / "firmware" / "build"
 _BINARIES = {"host": ("dome-host",), "avr": ("dome-simavr", "dome-avr.elf")}
-#: How far a measured shutter time may be from the commanded exposure: the host build sleeps on a
-#: shared machine (milliseconds of scheduling), simavr counts cycles (interrupts add microseconds).
-TIMING_TOLERANCE_US = {"host": 10_000, "avr": 50}
+#: How far a measured shutter time may be from the commanded exposure: the host build is an ordinary
+#: process (a loaded machine preempts it for tens of milliseconds: 19.8 ms seen on 2 shared cores);
+#: simavr counts cycles (the 4-us clock and interrupts: -1..+8 us measured).
+TIMING_TOLERANCE_US = {"host": 100_000, "avr": 50}
 #: Longest wait for the binary's first `! BOOT` (simavr loads the ELF first).
 START_TIMEOUT_S = 20.0
 
