@@ -9,6 +9,8 @@ import time
 import pytest
 
 from acquisition.controller import DomeController
+from acquisition.protocol import crc16_ccitt_false, parse_command, parse_reply
+from btfcore.errors import ProtocolError
 from simulators.link import PtyLink
 from simulators.native import BUILD, TIMING_TOLERANCE_US, NativeFirmware, missing_build
 
@@ -88,3 +90,57 @@ def test_avr_build_uses_at_most_half_of_flash_and_ram():
     assert firmware.stack_peak is not None
     assert flash <= AVR_FLASH // 2
     assert static_ram + firmware.stack_peak <= AVR_RAM // 2, (static_ram, firmware.stack_peak)
+
+
+def _frame(body):
+    return body.encode() + b"*%04X\n" % crc16_ccitt_false(body.encode())
+
+
+#: Frames the firmware must ignore (no reply), as `acquisition.protocol` rejects them.
+BAD_FRAMES = [
+    b"1 PING\n",
+    b"2 PING*12G4\n",
+    b"3 PING*1234\n",
+    _frame("4 PING").replace(b"PING", b"ping"),
+    b"\xff5 PING*0000\n",
+    b"6 PI\x01NG*0000\n",
+    _frame("70000 PING"),
+    _frame("-8 PING"),
+    _frame("9 FLY"),
+    _frame("10"),
+    _frame("11  PING"),
+    _frame(" 12 PING"),
+    _frame("13 PING "),
+    _frame("14 PI*NG"),
+    b"15 " + b"x" * 300 + b"\n",
+]
+
+
+def test_the_c_framing_accepts_exactly_what_the_python_parser_accepts(board, rng):
+    """Valid PINGs with distinct seq numbers, damaged copies of them and hand-made bad frames, sent back to back:
+    the board answers exactly the sequence numbers `parse_command` accepts."""
+    firmware, link, _ = board
+    link._stop.set()  # talk to the board's UART directly, without the link's thread
+    link._thread.join()
+    frames = list(BAD_FRAMES)
+    for seq in range(100, 160):
+        frame = bytearray(_frame(f"{seq} PING"))
+        if rng.random() < 0.5:
+            frame[int(rng.integers(len(frame) - 1))] = int(rng.integers(0, 256))
+        frames.append(bytes(frame).replace(b"\n", b"#", frame.count(b"\n") - 1))
+    accepted = set()
+    for frame in frames:
+        try:
+            accepted.add(parse_command(frame.rstrip(b"\n")).seq)
+        except ProtocolError:
+            pass
+    for frame in frames:
+        firmware.handle(frame.rstrip(b"\n"))
+    replied, deadline = [], time.monotonic() + 5
+    while time.monotonic() < deadline and len(replied) < len(accepted):
+        time.sleep(0.05)
+        replied += [parse_reply(f).seq for f in firmware.tick()]
+    time.sleep(0.2)
+    replied += [parse_reply(f).seq for f in firmware.tick()]
+    assert 20 < len(accepted) < len(frames)
+    assert sorted(replied) == sorted(accepted)

@@ -59,3 +59,10 @@ def test_bad_fault_spec_is_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert "sparks=3" in err and len(err.splitlines()) == 1
     assert main(["simulate", "--link", str(tmp_path / "d"), "--drop-dir", str(tmp_path), "--faults", "miss=2"]) == 2
+
+
+def test_an_unbuilt_firmware_is_one_line(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr("simulators.native.BUILD", tmp_path / "no-build")
+    code = main(["simulate", "--link", str(tmp_path / "d"), "--drop-dir", str(tmp_path), "--firmware", "avr"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and "make firmware" in err
