@@ -65,7 +65,7 @@ def _capture_args(port, drop, session, *extra):
         "--session",
         str(session),
         "--file-timeout",
-        "2",
+        "1",
         "--command-timeout",
         "0.3",
         "--exposure-us",
