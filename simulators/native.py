@@ -140,7 +140,10 @@ class NativeFirmware:
                 self.reboot()
                 return []
             self._last_expose = command.args
-        os.write(self._master, line + b"\n")
+        try:
+            os.write(self._master, line + b"\n")
+        except BlockingIOError:
+            pass  # the board's input is full: bytes lost, as a UART overrun loses them
         return []
 
     def tick(self):

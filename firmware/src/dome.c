@@ -10,7 +10,8 @@
 
 #define LIGHT_BYTES ((DOME_LIGHT_CHANNELS + 7) / 8)
 #define SHUTTER_BYTES ((DOME_SHUTTER_LINES + 7) / 8)
-/* The longest valid command body, "65535 EXPOSE 159 10000000 ALL" or a HELLO, fits; longer ones are refused. */
+/* Every valid command body fits ("65535 EXPOSE 159 10000000 ALL", a HELLO with its session); a longer one
+ * is refused (ERR, no effect) and not cached. */
 #define CACHED_COMMAND_MAX 40
 /* Cached reply bodies: long enough for HELLO; a longer STATUS is executed again when repeated (it has no effect). */
 #define CACHED_REPLY_MAX 128
