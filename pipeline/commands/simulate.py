@@ -118,4 +118,9 @@ def run(args):
         f"simulated dome stopped: {stats['exposes']} EXPOSE commands, {stats['files_written']} files written, "
         f"{stats['triggers_missed']} triggers missed, {stats['frames_garbled']} frames garbled"
     )
+    if "light_errors" in stats:
+        summary += (
+            f"; firmware pins: {stats['fired']} shutter openings, {stats['light_errors']} with another light than "
+            f"commanded, {stats['timing_errors']} held longer or shorter than commanded"
+        )
     return {"port": args.link, **stats}, summary
