@@ -106,6 +106,23 @@ def test_two_captures_in_a_row_on_one_running_dome_both_fire_every_shot(source, 
         assert dome.stats()["fired"] == 2 * N_SHOTS // 13  # one EXPOSE ... ALL per light and capture
 
 
+def test_a_capture_after_one_with_the_wrong_drop_folder_fires_every_shot(source, tmp_path, capsys):
+    """Issue 15: the first capture watches an empty folder and gives up; the rerun used to be answered from the
+    reply cache and fail ("delivered no usable file") every time."""
+    (tmp_path / "wrong").mkdir()
+    with SimulatedDome(source, tmp_path / "drop") as dome:
+        args = _args(dome, tmp_path / "wrong", tmp_path / "s1", "--file-timeout", "0.3", "--max-attempts", "1")
+        assert main(args) == 2
+        capsys.readouterr()
+        written = -1
+        while written != dome.stats()["files_written"]:  # the cameras finish the first capture's shots
+            written = dome.stats()["files_written"]
+            time.sleep(1)
+        assert main(_args(dome, tmp_path / "drop", tmp_path / "s2")) == 0
+    assert json.loads(capsys.readouterr().out)["reshoots"] == 0
+    _check_complete(tmp_path / "s2")
+
+
 def test_sigkill_in_the_middle_then_resume(source, tmp_path, capsys):
     with SimulatedDome(source, tmp_path / "drop", DomeFaults(miss=0.02, seed=3)) as dome:
         session = tmp_path / "s"
