@@ -10,6 +10,7 @@ simulated cameras on that line with the light the LED drivers showed, after chec
 against the EXPOSE that was sent.
 """
 
+import ctypes
 import os
 import re
 import select
@@ -101,7 +102,9 @@ class NativeFirmware:
         command = [str(binaries[0]), *options] + (["--elf", str(binaries[1])] if kind == "avr" else [])
         self._stderr_text = ""
         self._stderr = tempfile.TemporaryFile()  # a pipe nobody reads could fill and stop the board
-        self._process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=self._stderr)
+        self._process = subprocess.Popen(
+            command, stdout=subprocess.PIPE, stderr=self._stderr, preexec_fn=_end_with_parent
+        )
         os.set_blocking(self._process.stdout.fileno(), False)
         self._events = b""
         self._uart = LineReader()
@@ -240,6 +243,17 @@ class NativeFirmware:
         cameras = [c for c in range(self.n_cameras) if _line_of(c, self.n_cameras, self._n_lines) in lines]
         if light is not None and cameras:
             self._fire(cameras, light, exposure_us)
+
+
+def _end_with_parent():
+    """In the child: on Linux, SIGTERM when the simulator dies (even by SIGKILL), so no board runs on orphaned."""
+    try:
+        ctypes.CDLL(None).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+    except (OSError, AttributeError):
+        pass  # not Linux: the board ends when its terminal's other side is closed and it writes
+
+
+_PR_SET_PDEATHSIG = 1
 
 
 def _bit_set(hex_text):
