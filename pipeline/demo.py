@@ -15,26 +15,25 @@ the report (DIR/report.html).
 
 import json
 import os
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from acquisition.capture_stage import CaptureParams, capture
-from acquisition.measurement import Measurement, MeasurementWriter, Region
-from btfcore.directions import dome1_geometry, sampling, to_theta_phi
+from acquisition.measurement import Measurement, Region
+from btfcore.directions import dome1_geometry, sampling
 from btfcore.storage import write_atomic
 from pipeline.dome_run import dome_stages, enlarge_result
+from pipeline.outside_photos import crop_measurement, holder_dict, photograph_sample
 from pipeline.report import write_report
 from pipeline.runner import Runner, Stage
 from simulators.dome import RenderedShots, SimulatedDome, holder_for
 from simulators.materials import TEXEL_PITCH_MM, render_measurement
-from simulators.outside import photograph_board, photograph_large_sample
 from synthesis.baselines import guided_nn, write_eigen_textures
 from synthesis.btf import CompressedBTF
 from synthesis.compress import compress
-from synthesis.constraints import extract_constraints, read_constraint_set
+from synthesis.constraints import read_constraint_set
 from synthesis.enlarge import DEFAULT_BLEND_NOISE
 from synthesis.evaluate import abrdf_rmse, blur_measure
 
@@ -83,7 +82,7 @@ def _setup_stages(family, size, seed):
         )
         at = (n - size.sample) // 2
         compress(Measurement(r.path("truth.zarr")), r.path("truth.btf"), components=64, overwrite=True)
-        _crop(r.path("truth.zarr"), Region(at, at, size.sample, size.sample), r.path("sample-truth.zarr"))
+        crop_measurement(r.path("truth.zarr"), Region(at, at, size.sample, size.sample), r.path("sample-truth.zarr"))
         return {"sample_at": [at, at]}
 
     def flat(r):
@@ -94,41 +93,15 @@ def _setup_stages(family, size, seed):
             return capture(params, dome.port, r.path("flat-drop"), r.path("flat"), resume=resume)[0]
 
     def photos(r):
-        truth = Measurement(r.path("truth.zarr"))
-        ideal = extract_constraints(truth, "random10", seed=seed, progress=False)
-        pairs = [(c.view, c.light) for c in ideal.constraints]
-        holder = holder_for((n * TEXEL_PITCH_MM, n * TEXEL_PITCH_MM))
-        for name in ("photos", "board"):
-            if r.path(name).exists():
-                shutil.rmtree(r.path(name))  # an interrupted attempt: photograph again
-        shots = photograph_large_sample(
+        return photograph_sample(
             r.path("truth.zarr"),
-            r.path("photos"),
-            pairs,
+            r.folder,
+            kind="random10",
             camera_size=size.outside_camera,
+            board_photos=size.board_photos,
             seed=seed,
-            holder=holder,
             distance_factor=OUTSIDE_DISTANCE,
         )
-        photograph_board(
-            r.path("board"),
-            holder,
-            camera_size=size.outside_camera,
-            count=size.board_photos,
-            seed=seed + 1,
-            distance_factor=OUTSIDE_DISTANCE,
-        )
-        return {
-            "photos": [str(s["path"]) for s in shots],
-            "nominal": [_nominal(s["nominal_view"], s["nominal_light"]) for s in shots],
-            "light_positions": ["flash" if s["flash"] else s["light_pos_m"] for s in shots],
-            "holder": {
-                "squares": list(holder.squares),
-                "square_mm": holder.square_mm,
-                "marker_mm": holder.marker_mm,
-                "dictionary": holder.dictionary,
-            },
-        }
 
     return [
         Stage(
@@ -142,30 +115,9 @@ def _setup_stages(family, size, seed):
     ]
 
 
-def _nominal(view, light):
-    return "/".join(",".join(f"{float(a):.4f}" for a in to_theta_phi(np.asarray(d))) for d in (view, light))
-
-
-def _crop(source, region, out):
-    """The measured sample's truth: `region` of the large truth, as a measurement."""
-    m = Measurement(source)
-    rows, cols = region.slices
-    with MeasurementWriter(
-        out,
-        m.view_dirs,
-        m.light_dirs,
-        (region.h, region.w),
-        texel_pitch_mm=m.texel_pitch_mm,
-        provenance={"crop_of": str(source), "region": region.as_list()},
-        overwrite=True,
-    ) as w:
-        for v in range(m.n_views):
-            w.write_view(v, m.radiance[v, :, rows, cols])
-
-
 def _config(folder, size, setup):
     sample_mm = size.sample * TEXEL_PITCH_MM
-    holder = holder_for((sample_mm, sample_mm))
+    holder = holder_dict(holder_for((sample_mm, sample_mm)))
     photos = setup.result("photos")
     return {
         "dome": {
@@ -179,12 +131,7 @@ def _config(folder, size, setup):
             "radius_mm": 1000 * dome1_geometry().radius_m,  # where the simulated dome's cameras stand
         },
         "flatfield": {"session": str(setup.path("flat")), "radiance": FLAT_RADIANCE},
-        "holder": {
-            "squares": list(holder.squares),
-            "square_mm": holder.square_mm,
-            "marker_mm": holder.marker_mm,
-            "dictionary": holder.dictionary,
-        },
+        "holder": holder,
         "sample": {"texels": [size.sample, size.sample], "pitch_mm": TEXEL_PITCH_MM},
         "constraints": {
             "photos": photos["photos"],
