@@ -30,7 +30,7 @@ from btfcore.progress import progress_bar
 from synthesis.btf import BTFWriter
 from synthesis.distributed import ordered_map
 
-__all__ = ["compress", "log_matrix", "choose_eps", "exact_svd", "METHODS", "EPS_RELATIVE"]
+__all__ = ["compress", "factorize_channels", "log_matrix", "choose_eps", "exact_svd", "METHODS", "EPS_RELATIVE"]
 
 METHODS = ("auto", "exact", "randomized")
 #: eps of the range reduction, relative to the mean radiance of the measurement.
@@ -106,35 +106,43 @@ def _read(i, L):
     return L
 
 
+# The pass functions take L as (rows, h * w) or as a stack (channels, rows, h * w) of independent matrices.
+def _t(a):
+    """Transpose of the last two axes."""
+    return np.swapaxes(a, -1, -2)
+
+
 def _sketch(i, L, seed, width):
     """L @ Omega_i (rows, width), Omega_i Gaussian from (seed, tile index): the same on any worker."""
-    omega = np.random.default_rng([seed, i]).standard_normal((L.shape[1], width), dtype=np.float32)
+    omega = np.random.default_rng([seed, i]).standard_normal((L.shape[-1], width), dtype=np.float32)
     return (L @ omega).astype(np.float64)
 
 
 def _power(i, L, q32):
     """L L^T Q (rows, width): this tile's share of a power iteration."""
-    return (L @ (L.T @ q32)).astype(np.float64)
+    return (L @ (_t(L) @ q32)).astype(np.float64)
 
 
 def _gram(i, L, q32):
     """B B^T (width, width) with B = Q^T L: this tile's share of the projected Gram matrix."""
-    b = (q32.T @ L).astype(np.float64)
-    return b @ b.T
+    b = (_t(q32) @ L).astype(np.float64)
+    return b @ _t(b)
 
 
 def _project(i, L, u32):
     """U^T L (k, h * w): the tile's eigen-texture values."""
-    return u32.T @ L
+    return _t(u32) @ L
 
 
 class _TileStream:
     """Passes over the log data matrix, one texel tile at a time: on local threads or on a dask cluster."""
 
-    def __init__(self, source, region, eps, tile, workers, progress, client=None):
+    def __init__(self, source, region, eps, tile, workers, progress, client=None, matrix=None):
         self.source, self.region, self.eps = source, region, eps
         self.tiles = source.tiles(region, tile)
         self.workers, self.progress, self.client = workers, progress, client
+        # matrix(source, tile) -> the tile's data matrix; local threads only (workers open sources by path).
+        self.matrix = matrix or (lambda source, t: _log_tile(source, t, eps))
         self.passes = 0
 
     def map(self, fn, desc, *shared):
@@ -148,7 +156,7 @@ class _TileStream:
             items = [(opener, path, self.eps, fn, i, t) for i, t in enumerate(self.tiles)]
             yield from progress_bar(ordered_map(self.client, _remote_tile, items, shared), **bar)
             return
-        work = lambda it: fn(it[0], _log_tile(self.source, it[1], self.eps), *shared)
+        work = lambda it: fn(it[0], self.matrix(self.source, it[1]), *shared)
         with ThreadPoolExecutor(self.workers) as pool:
             yield from progress_bar(pool.map(work, enumerate(self.tiles)), **bar)
 
@@ -164,8 +172,44 @@ def _randomized_svd(stream, n_rows, k, oversample, power_iterations, seed):
         q = np.linalg.qr(y)[0]
     g = sum(stream.map(_gram, f"compress: gram {total}/{total}", q.astype(np.float32)))
     lam, w = np.linalg.eigh(g)
-    order = np.argsort(lam)[::-1][:k]
-    return q @ w[:, order], np.sqrt(np.clip(lam[order], 0.0, None))
+    order = np.argsort(lam, axis=-1)[..., ::-1][..., :k]
+    w = np.take_along_axis(w, order[..., None, :], axis=-1)
+    return q @ w, np.sqrt(np.clip(np.take_along_axis(lam, order, axis=-1), 0.0, None))
+
+
+def factorize_channels(
+    source,
+    transform,
+    components,
+    *,
+    seed=0,
+    oversample=DEFAULT_OVERSAMPLE,
+    power_iterations=DEFAULT_POWER_ITERATIONS,
+    block_bytes=DEFAULT_BLOCK_BYTES,
+    workers=None,
+    progress=True,
+):
+    """Truncated SVD of each channel of `transform(radiance)`, streamed over the source's texel tiles.
+
+    `transform` maps one tile's radiance (n_views, n_lights, h, w, 3) to
+    float32 values (channels, rows, h * w); each channel is factorized on its
+    own by the randomized method of `compress` (local threads). Returns U
+    (channels, rows, k) float32, S (channels, k) float64, the tiles, and a
+    generator of (tile, U^T values (channels, k, h * w)) over them in order
+    (one more pass, run when iterated).
+    """
+    rows, texels = source.n_views * source.n_lights, source.height * source.width
+    if not 1 <= components <= min(rows, texels):
+        raise InputError(
+            f"--components {components} is not possible here: use 1 to {min(rows, texels)} "
+            f"(rows {rows} = views x lights, texels {texels})"
+        )
+    tile = _tile_shape(3 * rows, source.tile, block_bytes)
+    matrix = lambda src, t: transform(src.read_region(t))
+    stream = _TileStream(source, None, None, tile, workers or min(2, os.cpu_count() or 1), progress, matrix=matrix)
+    U, S = _randomized_svd(stream, rows, components, oversample, power_iterations, seed)
+    U32 = U.astype(np.float32)
+    return U32, S, stream.tiles, zip(stream.tiles, stream.map(_project, "refit: write", U32))
 
 
 def compress(

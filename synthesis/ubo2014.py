@@ -40,7 +40,7 @@ from btfcore.errors import DataError, FormatError, InputError
 from btfcore.progress import progress_bar
 from btfcore.storage import atomic_output
 from synthesis.btf import UBO_SIGNATURE, BTFWriter
-from synthesis.compress import compress
+from synthesis.compress import compress, factorize_channels
 
 __all__ = [
     "SIGNATURE",
@@ -50,6 +50,9 @@ __all__ = [
     "DTYPES",
     "UBO2014File",
     "decode_color_model",
+    "encode_color_model",
+    "EXPORT_MODELS",
+    "DEFAULT_EXPORT_MODEL",
     "import_ubo2014",
     "export_ubo2014",
 ]
@@ -62,6 +65,9 @@ COLOR_MODELS = {0: "RGB", 1: "YUV", 3: "PCA", 4: "YCoCg", 9: "Ylog_UV", 11: "Ylo
 #: Models the format knows but we do not decode (not linear RGB, or not 3 channels).
 _UNSUPPORTED_MODELS = {2: "LAB", 5: "SPECTRAL", 6: "SPECTRAL_LINEAR", 10: "Ylog_Ulog_Vlog"}
 LOG_RGB = 12
+#: Colour models we write; 11 (as the Bonn database's files) is decoded by every public reader.
+EXPORT_MODELS = (11, 0, LOG_RGB)
+DEFAULT_EXPORT_MODEL = 11
 #: Scalar types by their size byte.
 _SCALARS = {2: np.dtype("<f2"), 4: np.dtype("<f4"), 8: np.dtype("<f8")}
 #: Export precision names -> size byte.
@@ -69,6 +75,7 @@ DTYPES = {"half": 2, "single": 4}
 #: Largest finite half float.
 _HALF_MAX = 65504.0
 _YUV_TO_RGB = np.array([[1.0, 0.0, 1.13983], [1.0, -0.39465, -0.5806], [1.0, 2.03211, 0.0]])
+_RGB_TO_YUV = np.linalg.inv(_YUV_TO_RGB)
 _YCOCG_TO_RGB = np.array([[1.0, 1.0, -1.0], [1.0, 0.0, 1.0], [1.0, -1.0, -1.0]])
 #: Header version we write: 4 has the cosine flag, the XML string and channel names.
 _HEADER_VERSION = 4
@@ -324,7 +331,7 @@ class UBO2014File:
     def sxv(self, c, region):
         """Channel c's SxV for a region: (k, h * w) float32."""
         rows, cols = region.slices
-        block = self.channels[c].SxV.reshape(self.height, self.width, -1)[rows, cols]
+        block = self.channels[c].SxV.reshape(self.height, self.width, -1)[::-1][rows, cols]
         return np.ascontiguousarray(block.reshape(-1, self.channels[c].k).T, dtype=np.float32)
 
     def decode(self, lv, region):
@@ -444,31 +451,78 @@ def _meta_header(btf, xml, names):
     )
 
 
-def export_ubo2014(btf, out, *, dtype="half", overwrite=False, progress=True):
-    """Write the compressed BTF `btf` as a DFMF file (colour model 12, log RGB) at `out`.
+def encode_color_model(rgb, model, eps=DRR_EPS):
+    """Linear RGB (3, ...) -> channel values (3, ...) float32 of colour model 0 or 11; inverts `decode_color_model`.
 
-    Channel c gets U[:, :, c, :] as its U (rows view * n_lights + light) and
-    SV as its SxV (texel y * W + x, y = our row); S holds the norms of SV's
-    rows. `dtype` is "half" or "single". Returns a dict with bytes,
-    components, dtype, eps, max_abs (largest stored magnitude).
+    Negative RGB is clipped to 0. Model 11: c0 = log(Y + eps), c1 = U / (Y + eps), c2 = V / (Y + eps)
+    (Bonn's YUV); the chroma ratios are bounded (|c1| < 3.9, |c2| < 2.1) for RGB >= 0.
+    """
+    rgb = np.maximum(np.asarray(rgb, np.float32), np.float32(0))
+    if model == 0:
+        return rgb
+    if model != 11:
+        raise InputError(f"colour model {model} cannot be encoded; choose one of {', '.join(map(str, EXPORT_MODELS))}")
+    yuv = np.tensordot(_RGB_TO_YUV.astype(np.float32), rgb, 1)
+    y = np.maximum(yuv[0], np.float32(0)) + np.float32(eps)
+    return np.stack([np.log(y), yuv[1] / y, yuv[2] / y])
+
+
+def export_ubo2014(
+    btf, out, *, color_model=DEFAULT_EXPORT_MODEL, components=None, dtype="half", seed=0, overwrite=False, progress=True
+):
+    """Write the compressed BTF `btf` as a DFMF file at `out` in colour model 11 (default), 0 or 12.
+
+    Model 12 (log RGB) writes our factors exactly (up to `dtype`); models 11
+    and 0 re-fit each channel with `components` (default: the BTF's k) by
+    `synthesis.compress.factorize_channels`, then decode the written file and
+    compare it with the BTF. `dtype` is "half" or "single". Returns a dict
+    with bytes, components, dtype, eps, color_model, max_abs (largest stored
+    magnitude), max_value (largest radiance), and for a re-fit refit_rms
+    (relative RMS error over all values) and refit_worst_image_rms (the
+    largest relative RMS of one (view, light) image), both also in the file's XML.
     """
     if dtype not in DTYPES:
         raise InputError(f"unknown --dtype '{dtype}'; choose one of {', '.join(DTYPES)}")
+    if color_model not in EXPORT_MODELS:
+        known = ", ".join(f"{m} ({COLOR_MODELS[m]})" for m in EXPORT_MODELS)
+        raise InputError(f"unknown --color-model {color_model}; choose one of {known}")
+    if color_model == LOG_RGB:
+        if components is not None:
+            raise InputError(
+                "--components applies only to a re-fit (colour models 11 and 0); model 12 keeps the BTF's k"
+            )
+        return _export_log_rgb(btf, out, dtype, overwrite, progress)
+    return _export_refit(btf, out, color_model, components or btf.components, dtype, seed, overwrite, progress)
+
+
+def _file_header(btf, xml, model, k):
+    """Signature, meta-data header, directions, texture size and the DFMF header for colour model `model`."""
+    header = bytearray(SIGNATURE)
+    header += _meta_header(btf, xml, [b"R", b"G", b"B"] if model in (0, LOG_RGB) else [b"Y", b"U", b"V"])
+    header += struct.pack("<I", btf.n_views)
+    light_angles = _angles(btf.light_dirs).tobytes()
+    for angles in _angles(btf.view_dirs):
+        header += angles.tobytes() + struct.pack("<I", btf.n_lights) + light_angles
+    header += struct.pack("<III", btf.width, btf.height, 0)
+    header += struct.pack("<Ii3f9f", k, model, 0.0, 0.0, 0.0, *np.eye(3).ravel())
+    return header
+
+
+def _xml(btf, eps, extra=""):
+    return (
+        f'<btfdome version={quoteattr(__version__)} eps="{eps!r}" '
+        f"color_space={quoteattr(btf.color_space or '')}{extra}/>"
+    ).encode()
+
+
+def _export_log_rgb(btf, out, dtype, overwrite, progress):
+    """Colour model 12: channel c gets U[:, :, c, :] as its U (rows view * n_lights + light) and SV as its
+    SxV (texel y * W + x, y counted from our last row up, as btf.hh reads it); S holds the norms of SV's rows."""
     scalar = DTYPES[dtype]
     np_dtype = _SCALARS[scalar]
     nv, nl, _, k = btf.U.shape
     H, W = btf.height, btf.width
-    xml = (
-        f'<btfdome version={quoteattr(__version__)} eps="{btf.eps!r}" color_space={quoteattr(btf.color_space or "")}/>'
-    ).encode()
-    header = bytearray(SIGNATURE)
-    header += _meta_header(btf, xml, [b"R", b"G", b"B"])
-    header += struct.pack("<I", nv)
-    light_angles = _angles(btf.light_dirs).tobytes()
-    for angles in _angles(btf.view_dirs):
-        header += angles.tobytes() + struct.pack("<I", nl) + light_angles
-    header += struct.pack("<III", W, H, 0)
-    header += struct.pack("<Ii3f9f", k, LOG_RGB, 0.0, 0.0, 0.0, *np.eye(3).ravel())
+    header = _file_header(btf, _xml(btf, btf.eps), LOG_RGB, k)
     band_rows = max(1, _BAND_VALUES // (k * W))
     sq_norms = np.zeros(k)
     max_abs = float(np.abs(btf.U).max())
@@ -480,10 +534,11 @@ def export_ubo2014(btf, out, *, dtype="half", overwrite=False, progress=True):
             s_positions.append(f.tell())
             f.write(np.zeros(k, np_dtype).tobytes())
             f.write(_cast(btf.U[:, :, c, :].reshape(nv * nl, k), np_dtype, "U").tobytes())
-            for y0 in progress_bar(
-                range(0, H, band_rows), desc=f"export: channel {'RGB'[c]}", enabled=progress, unit="band"
+            # The file's texel rows run bottom-up: bands from our last row up, each flipped.
+            for y1 in progress_bar(
+                range(H, 0, -band_rows), desc=f"export: channel {'RGB'[c]}", enabled=progress, unit="band"
             ):
-                band = np.asarray(btf.SV[:, y0 : y0 + band_rows, :], np.float32).reshape(k, -1).T
+                band = np.asarray(btf.SV[:, max(0, y1 - band_rows) : y1, :][:, ::-1], np.float32).reshape(k, -1).T
                 if c == 0:
                     sq_norms += (band.astype(np.float64) ** 2).sum(axis=0)
                     max_abs = max(max_abs, float(np.abs(band).max()))
@@ -492,7 +547,102 @@ def export_ubo2014(btf, out, *, dtype="half", overwrite=False, progress=True):
             f.seek(pos)
             f.write(np.sqrt(sq_norms).astype(np_dtype).tobytes())
         size = f.seek(0, 2)
-    return {"bytes": size, "components": k, "dtype": dtype, "eps": btf.eps, "color_model": LOG_RGB, "max_abs": max_abs}
+    return {
+        "bytes": size,
+        "components": k,
+        "dtype": dtype,
+        "eps": btf.eps,
+        "color_model": LOG_RGB,
+        "color_model_name": COLOR_MODELS[LOG_RGB],
+        "max_abs": max_abs,
+    }
+
+
+def _export_refit(btf, out, model, k, dtype, seed, overwrite, progress):
+    """Colour models 11 and 0: re-fit each channel, write the factors, then measure the file against the BTF."""
+    scalar = DTYPES[dtype]
+    np_dtype = _SCALARS[scalar]
+    nv, nl = btf.n_views, btf.n_lights
+    H, W = btf.height, btf.width
+
+    def transform(block):
+        rgb = np.moveaxis(block, -1, 0).reshape(3, nv * nl, -1)
+        return encode_color_model(rgb, model)
+
+    U, S, _, projections = factorize_channels(btf, transform, k, seed=seed, progress=progress)
+    placeholder = _format_error(0.0)
+    xml = _xml(btf, DRR_EPS, f' refit_rms="{placeholder}" refit_worst_image_rms="{placeholder}"')
+    header = _file_header(btf, xml, model, k)
+    max_abs = float(np.abs(U).max())
+    with atomic_output(out, overwrite, remove_stale=True) as tmp:
+        with open(tmp, "wb") as f:
+            f.write(header)
+            sxv_offsets = []
+            for c in range(3):
+                f.write(struct.pack("<BIII", scalar, k, nv * nl, H * W))
+                f.write(S[c].astype(np_dtype).tobytes())
+                f.write(_cast(U[c], np_dtype, "U").tobytes())
+                sxv_offsets.append(f.tell())
+                f.seek(H * W * k * np_dtype.itemsize, 1)
+            f.truncate()
+        maps = [np.memmap(tmp, np_dtype, mode="r+", offset=o, shape=(H, W, k)) for o in sxv_offsets]
+        sxv = [m[::-1] for m in maps]  # indexed by our rows; the file's run bottom-up
+        for t, values in projections:
+            rows, cols = t.slices
+            max_abs = max(max_abs, float(np.abs(values).max()))
+            for c in range(3):
+                sxv[c][rows, cols] = _cast(values[c].T, np_dtype, "SxV").reshape(t.h, t.w, k)
+        for m in maps:
+            m.flush()
+        del sxv, maps
+        errors = _refit_errors(btf, tmp, progress)
+        _patch_xml(tmp, len(SIGNATURE), xml, placeholder, errors)
+        size = Path(tmp).stat().st_size
+    return {
+        "bytes": size,
+        "components": k,
+        "dtype": dtype,
+        "eps": DRR_EPS,
+        "color_model": model,
+        "color_model_name": COLOR_MODELS[model],
+        "max_abs": max_abs,
+        **errors,
+    }
+
+
+def _format_error(value):
+    """Fixed-width text of an error, so that the XML string can be patched in place."""
+    return f"{value:.6e}"
+
+
+def _refit_errors(btf, path, progress):
+    """Relative RMS errors of the DFMF file at `path` (decoded by `UBO2014File`) against `btf`, and its peak."""
+    written = UBO2014File(path)
+    err = np.zeros((btf.n_views, btf.n_lights))
+    ref = np.zeros_like(err)
+    peak = 0.0
+    for t in progress_bar(btf.tiles(), desc="export: refit error", enabled=progress, unit="tile"):
+        truth = btf.read_region(t).astype(np.float64)
+        err += ((written.read_region(t) - truth) ** 2).sum(axis=(2, 3, 4))
+        ref += (truth**2).sum(axis=(2, 3, 4))
+        peak = max(peak, float(truth.max()))
+    per_image = np.sqrt(err / np.maximum(ref, np.finfo(float).tiny))
+    return {
+        "refit_rms": float(np.sqrt(err.sum() / max(ref.sum(), np.finfo(float).tiny))),
+        "refit_worst_image_rms": float(per_image.max()),
+        "max_value": peak,
+    }
+
+
+def _patch_xml(path, header_start, xml, placeholder, errors):
+    """Write the measured errors over the XML placeholders (same width, so no byte moves)."""
+    text = xml
+    for key in ("refit_rms", "refit_worst_image_rms"):
+        text = text.replace(f'{key}="{placeholder}"'.encode(), f'{key}="{_format_error(errors[key])}"'.encode())
+    with open(path, "r+b") as f:
+        # The XML string follows the fixed meta-data fields, the cosine flag and its length.
+        f.seek(header_start + _META.size + 8)
+        f.write(text)
 
 
 def _cast(values, dtype, what):

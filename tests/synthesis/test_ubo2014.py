@@ -1,6 +1,7 @@
 """UBO2014 (DFMF) import and export, checked against a small independent decoder written from docs/formats.md."""
 
 import json
+import re
 import struct
 
 import numpy as np
@@ -8,11 +9,18 @@ import pytest
 from distributed import Client, LocalCluster
 
 from acquisition.measurement import Region
-from btfcore.errors import FormatError
+from btfcore.errors import FormatError, InputError
 from pipeline.cli import main
 from synthesis.btf import CompressedBTF
 from synthesis.compress import compress
-from synthesis.ubo2014 import DRR_EPS, UBO2014File, decode_color_model, export_ubo2014, import_ubo2014
+from synthesis.ubo2014 import (
+    DRR_EPS,
+    UBO2014File,
+    decode_color_model,
+    encode_color_model,
+    export_ubo2014,
+    import_ubo2014,
+)
 
 #: Unit roundoff of half floats (11-bit significand) and their smallest normal magnitude.
 HALF_UNIT_ROUNDOFF = 2.0**-11
@@ -23,6 +31,12 @@ FLOAT32_RTOL = 1e-5
 YUV_ROUND_TRIP_ATOL = 1e-4
 #: A full-rank re-fit of decoded radiance reproduces it to float32 round-off, relative to the peak.
 FULL_RANK_REFIT_RTOL = 1e-3
+#: Worst-image relative RMS of the default export (model 11) of the wood fixture at the BTF's k = 12, half
+#: floats (measured 0.14%; model 0 needs k = 64 for the same).
+REFIT_EXPORT_RMS = 0.003
+#: A full-rank import adds float32 round-off and the clipping of negative values to the export's error.
+ROUND_TRIP_SLACK = 0.05
+ROUND_TRIP_ATOL = 1e-4
 
 
 # --- an independent reader and writer of the byte layout, written from docs/formats.md ---------------
@@ -102,7 +116,8 @@ def _render_log_rgb(f, view, light):
     """Image (H, W, 3) of a colour-model-12 file the way the Bonn readers decode it (eps = 1e-5)."""
     lv = view * len(f["lights"]) + light
     chans = [np.exp(SxV @ U[lv]) - 1e-5 for _, U, SxV in f["channels"]]
-    return np.stack(chans, axis=-1).reshape(f["height"], f["width"], 3)
+    # Texel rows run bottom-up in the file (as btf.hh reads it and the Bonn database's files hold them).
+    return np.stack(chans, axis=-1).reshape(f["height"], f["width"], 3)[::-1]
 
 
 def _write_dfmf(
@@ -164,7 +179,7 @@ def wood_btf(wood_measurement, tmp_path_factory):
 
 @pytest.mark.parametrize("dtype", ["half", "single"])
 def test_export_then_import_gives_back_the_same_btf(wood_btf, tmp_path, dtype):
-    stats = export_ubo2014(wood_btf, tmp_path / "w.ubo", dtype=dtype, progress=False)
+    stats = export_ubo2014(wood_btf, tmp_path / "w.ubo", color_model=12, dtype=dtype, progress=False)
     back = import_ubo2014(tmp_path / "w.ubo", tmp_path / "back.btf", progress=False)
     assert back["mode"] == "exact" and back["components"] == wood_btf.components == stats["components"]
     b = CompressedBTF(tmp_path / "back.btf")
@@ -178,7 +193,7 @@ def test_export_then_import_gives_back_the_same_btf(wood_btf, tmp_path, dtype):
 
 
 def test_images_decoded_by_an_independent_reader_match_ours(wood_btf, tmp_path):
-    export_ubo2014(wood_btf, tmp_path / "w.ubo", dtype="half", progress=False)
+    export_ubo2014(wood_btf, tmp_path / "w.ubo", color_model=12, dtype="half", progress=False)
     f = _read_dfmf(tmp_path / "w.ubo")
     assert f["model"] == 12 and (f["height"], f["width"]) == (wood_btf.height, wood_btf.width)
     np.testing.assert_allclose(_sph(f["views"]), wood_btf.view_dirs, atol=1e-6)
@@ -255,7 +270,7 @@ def test_a_ylog_file_is_decoded_and_refitted(tmp_path, rng, dome13):
     _write_dfmf(tmp_path / "y.ubo", views, lights, size, channels, model=11)
     src = UBO2014File(tmp_path / "y.ubo")
     decoded = src.read_region(Region.full(*size))  # (nv, nl, h, w, 3)
-    expected = rgb.reshape(3, len(views), len(lights), *size).transpose(1, 2, 3, 4, 0)
+    expected = rgb.reshape(3, len(views), len(lights), *size).transpose(1, 2, 3, 4, 0)[:, :, ::-1]  # bottom-up
     np.testing.assert_allclose(decoded, expected, rtol=1e-4, atol=YUV_ROUND_TRIP_ATOL)
     full_rank = rows * 3
     stats = import_ubo2014(tmp_path / "y.ubo", tmp_path / "y.btf", components=full_rank, progress=False)
@@ -300,11 +315,11 @@ def test_the_cosine_flag_divides_by_the_light_cosine(tmp_path, rng, dome13):
     src = UBO2014File(tmp_path / "cos.ubo")
     assert not src.is_exact_log()
     img = src.image(1, 2)
-    np.testing.assert_allclose(img, rgb[:, 1 * 3 + 2].T.reshape(*size, 3), rtol=1e-4)
+    np.testing.assert_allclose(img, rgb[:, 1 * 3 + 2].T.reshape(*size, 3)[::-1], rtol=1e-4)
 
 
 def _a_file(tmp_path, wood_btf):
-    export_ubo2014(wood_btf, tmp_path / "good.ubo", dtype="half", progress=False)
+    export_ubo2014(wood_btf, tmp_path / "good.ubo", color_model=12, dtype="half", progress=False)
     return (tmp_path / "good.ubo").read_bytes()
 
 
@@ -346,7 +361,8 @@ def test_an_unsupported_colour_model_exits_2_naming_it(tmp_path, capsys, rng, do
 
 
 def test_export_and_import_commands(tmp_path, wood_btf, capsys):
-    assert main(["export", str(wood_btf.path), "--format", "ubo2014", "--out", str(tmp_path / "w.ubo"), "--json"]) == 0
+    args = ["export", str(wood_btf.path), "--format", "ubo2014", "--color-model", "12"]
+    assert main([*args, "--out", str(tmp_path / "w.ubo"), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert (
         out["format"] == "ubo2014" and out["color_model"] == 12 and out["bytes"] == (tmp_path / "w.ubo").stat().st_size
@@ -359,3 +375,43 @@ def test_export_and_import_commands(tmp_path, wood_btf, capsys):
     assert "re-fit" in _cli_error(
         capsys, "import", tmp_path / "w.ubo", "--out", tmp_path / "s.btf", "--components", "3"
     )
+    assert "model 12 keeps" in _cli_error(capsys, *args, "--components", "3", "--out", tmp_path / "x.ubo")
+
+
+def test_the_default_export_is_colour_model_11_and_prints_its_error(tmp_path, wood_btf, capsys):
+    assert main(["export", str(wood_btf.path), "--out", str(tmp_path / "d.ubo")]) == 0
+    text = capsys.readouterr().out
+    assert "colour model 11" in text and "re-fit error:" in text and "relative RMS" in text
+    f = _read_dfmf(tmp_path / "d.ubo")
+    assert f["model"] == 11 and all(U.shape[1] == wood_btf.components for _, U, _ in f["channels"])
+    src = UBO2014File(tmp_path / "d.ubo")
+    stored = {k.decode(): float(v) for k, v in re.findall(rb'(refit_\w+)="([^"]+)"', src.xml)}
+    assert f"{100 * stored['refit_rms']:.3f}%" in text and stored["refit_rms"] <= stored["refit_worst_image_rms"]
+    assert src.eps == DRR_EPS
+
+
+def test_a_refit_export_round_trips_within_its_stated_error(tmp_path, wood_btf):
+    stats = export_ubo2014(wood_btf, tmp_path / "r.ubo", progress=False)
+    assert stats["color_model"] == 11 and stats["refit_worst_image_rms"] < REFIT_EXPORT_RMS
+    # Import at full rank, so that what comes back is what the file holds (exact up to float32 round-off).
+    rows = 3 * wood_btf.n_views * wood_btf.n_lights
+    back = import_ubo2014(tmp_path / "r.ubo", tmp_path / "r.btf", components=rows, progress=False)
+    assert back["mode"] == "refit"
+    got, truth = CompressedBTF(tmp_path / "r.btf"), wood_btf
+    err = ref = 0.0
+    for t in truth.tiles():
+        a, b = got.read_region(t).astype(np.float64), truth.read_region(t).astype(np.float64)
+        err, ref = err + ((a - b) ** 2).sum(), ref + (b**2).sum()
+    assert np.sqrt(err / ref) <= stats["refit_rms"] * (1 + ROUND_TRIP_SLACK) + ROUND_TRIP_ATOL
+
+
+def test_encode_inverts_decode_for_the_models_we_write(rng):
+    rgb = rng.uniform(0.0, 2.0, (3, 50)).astype(np.float32)
+    for model in (0, 11):
+        back = decode_color_model(encode_color_model(rgb, model), model)
+        np.testing.assert_allclose(back, rgb, rtol=1e-5, atol=YUV_ROUND_TRIP_ATOL)
+
+
+def test_an_unknown_export_colour_model_is_refused(tmp_path, wood_btf):
+    with pytest.raises(InputError, match="choose one of 11"):
+        export_ubo2014(wood_btf, tmp_path / "x.ubo", color_model=9, progress=False)
