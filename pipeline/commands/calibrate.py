@@ -14,6 +14,7 @@ from btfcore.storage import check_output_path
 from calibration import color as color_cal
 from calibration import geometric, lights
 from calibration.calibfile import load_calibration, read_calibration_json, update_calibration
+from calibration.light_files import read_light_file, write_lp
 from calibration.residual_plot import write_residuals_png
 
 HELP = "calibrate the camera, colour or lights (writes or updates calibration.json)"
@@ -22,7 +23,8 @@ EXAMPLES = """examples:
       --dictionary DICT_4X4_1000 --out calibration.json
   btfdome calibrate camera chess/*.png --board chessboard --squares 11x11 --square-mm 25.4 --out calibration.json
   btfdome calibrate color chart.dng --out calibration.json --json
-  btfdome calibrate lights chrome.*.png --sphere-mask chrome.mask.png --out calibration.json
+  btfdome calibrate lights chrome.*.png --sphere-mask chrome.mask.png --out calibration.json --lp-out dome.lp
+  btfdome calibrate lights-file dome.lp --out calibration.json
   btfdome calibrate pose cam00.jpg cam01.jpg --board charuco --squares 8x8 --square-mm 25.4 --out calibration.json
 
 An existing calibration.json is updated: only the section being calibrated is
@@ -115,7 +117,18 @@ def add_arguments(p):
         action="store_true",
         help="assume an orthographic view even when the json holds intrinsics of this image size",
     )
+    lig.add_argument("--lp-out", metavar="FILE.lp", help="also write the directions as a Relight .lp file")
     _add_common(lig)
+    lfile = sub.add_parser(
+        "lights-file",
+        help="light directions from a Relight .lp or .dome file",
+        description="Light directions (and a .dome's positions in mm) from the files labs already have: "
+        "Relight's .lp ([count line,] [FILE] x y z per light, spaces or tabs) or .dome JSON; "
+        "writes the 'lights' section.",
+    )
+    lfile.add_argument("file", metavar="FILE", help="Relight .lp or .dome file")
+    lfile.add_argument("--lp-out", metavar="FILE.lp", help="also write the directions as a Relight .lp file")
+    _add_common(lfile)
     pose = sub.add_parser(
         "pose",
         help="camera extrinsics from photos of the board under the sample",
@@ -391,7 +404,11 @@ def _lights(args):
         "matte_check_deg": check,
         "matte_roughness": roughness,
     }
+    if args.lp_out:
+        check_output_path(args.lp_out)
     update_calibration(out, "lights", section)
+    if args.lp_out:
+        write_lp(args.lp_out, directions, [f.name for f in files])
     theta = np.degrees(np.arccos(np.clip(directions[:, 2], -1, 1)))
     result = {
         "out": str(out),
@@ -467,5 +484,34 @@ def _pose(args):
     return result, "\n".join(lines)
 
 
+def _lights_file(args):
+    out = _check_out(args.out)
+    if args.lp_out:
+        check_output_path(args.lp_out)
+    f = read_light_file(args.file)
+    directions = f.unit_directions()
+    section = {
+        "frame": "camera: x right, y up, z towards the camera",
+        "projection": f"from {Path(args.file).name}",
+        "directions": directions,
+        "intensities": None,
+        "positions": f.positions,
+        "images": list(f.names) if f.names else None,
+        "source_file": str(args.file),
+    }
+    update_calibration(out, "lights", section)
+    if args.lp_out:
+        write_lp(args.lp_out, f.directions, f.names)
+    result = {"out": str(out), "directions": directions, "positions": f.positions, "names": f.names}
+    theta = np.degrees(np.arccos(np.clip(directions[:, 2], -1, 1)))
+    summary = (
+        f"{out}: {len(directions)} light directions from {args.file}"
+        + (", with positions (mm)" if f.positions is not None else "")
+        + f"; angle from the view axis {theta.min():.1f} .. {theta.max():.1f} deg"
+    )
+    return result, summary
+
+
 def run(args):
-    return {"camera": _camera, "color": _color, "lights": _lights, "pose": _pose}[args.kind](args)
+    kinds = {"camera": _camera, "color": _color, "lights": _lights, "lights-file": _lights_file, "pose": _pose}
+    return kinds[args.kind](args)

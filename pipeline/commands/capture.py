@@ -4,6 +4,7 @@ from acquisition.controller import DEFAULT_RETRIES, DEFAULT_TIMEOUT_S, DomeContr
 from acquisition.plan import DEFAULT_EXPOSURE_US, PLAN_KINDS, constraint_plan, flatfield_plan, measurement_plan
 from acquisition.session import CaptureSession
 from btfcore.errors import InputError
+from calibration.light_files import read_light_file
 from pipeline.commands.common import direction_type, positive_int, view_light_type
 
 HELP = "run a capture plan on the dome into a crash-safe, resumable session folder"
@@ -14,6 +15,8 @@ EXAMPLES = """examples:
   btfdome capture --port /tmp/dome --drop-dir drop --plan constraints --pairs 0,0/0,0 30,90/60,180 --session c1
   btfdome capture --port /tmp/dome --drop-dir drop --plan constraints --mean-view 0,0 --brackets 3 --session mean1
   btfdome capture --port /dev/ttyUSB0 --drop-dir /data/tether --plan flatfield --sampling dome1 --session flat1
+  btfdome capture --port /dev/ttyUSB0 --drop-dir /data/tether --plan measurement --sampling dome1 \
+      --lights-from our-dome.lp --session wood-s2
 
 --plan flatfield: every camera once, with a uniform reference (light panel) in place of the sample.
 
@@ -55,6 +58,12 @@ def add_arguments(p):
         default=DEFAULT_EXPOSURE_US,
         help=f"middle exposure in microseconds (default {DEFAULT_EXPOSURE_US})",
     )
+    p.add_argument(
+        "--lights-from",
+        metavar="FILE",
+        help="the dome's light directions from a Relight .lp or .dome file (light i = dome light i), "
+        "instead of its layout's",
+    )
     p.add_argument("--session", required=True, help="session folder to create (or continue with --resume)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted session of the same plan")
     p.add_argument(
@@ -84,8 +93,22 @@ def add_arguments(p):
     )
 
 
+def _dome_lights(args, info, lights):
+    """The dome's light directions: its layout's, or those of --lights-from (light i = dome light i)."""
+    if not args.lights_from:
+        return lights
+    f = read_light_file(args.lights_from)
+    if len(f.directions) != info.n_lights:
+        raise InputError(
+            f"{args.lights_from} lists {len(f.directions)} lights, the dome has {info.n_lights}; "
+            "give one direction per dome light, in the dome's order"
+        )
+    return f.unit_directions()
+
+
 def _plan(args, info):
     cameras, lights = info.directions()
+    lights = _dome_lights(args, info, lights)
     if args.plan in ("measurement", "flatfield"):
         if args.pairs or args.mean_view:
             raise InputError("--pairs and --mean-view belong to --plan constraints")

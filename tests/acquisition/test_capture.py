@@ -250,3 +250,36 @@ def test_unknown_port_is_exit_2(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert code == 2 and "cannot open port" in err and len(err.splitlines()) == 1
     assert not (tmp_path / "s").exists()
+
+
+def _constraint_args(dome, drop, session, *extra):
+    args = _args(dome, drop, session, "--pairs", "0,0/30,75", *extra)
+    args[args.index("measurement")] = "constraints"
+    return args
+
+
+def test_lights_from_a_relight_lp_file_maps_plan_lights_to_the_file_order(source, tmp_path, capsys):
+    from btfcore.directions import sampling, to_theta_phi
+    from calibration.light_files import write_lp
+
+    dirs = sampling("dome1-13").directions
+    reverse = dirs[::-1]
+    write_lp(tmp_path / "dome.lp", reverse, [f"l{i:02d}.jpg" for i in range(len(dirs))])
+    with SimulatedDome(source, tmp_path / "drop") as dome:
+        assert main(_constraint_args(dome, tmp_path / "drop", tmp_path / "a")) == 0
+        assert (
+            main(_constraint_args(dome, tmp_path / "drop", tmp_path / "b", "--lights-from", str(tmp_path / "dome.lp")))
+            == 0
+        )
+        capsys.readouterr()
+        write_lp(tmp_path / "short.lp", dirs[:5])
+        code = main(
+            _constraint_args(dome, tmp_path / "drop", tmp_path / "c", "--lights-from", str(tmp_path / "short.lp"))
+        )
+        assert code == 2 and "lists 5 lights, the dome has 13" in capsys.readouterr().err
+    plan_a = json.loads((tmp_path / "a" / "session.json").read_text())["plan"]
+    plan_b = json.loads((tmp_path / "b" / "session.json").read_text())["plan"]
+    (light_a,), (light_b,) = plan_a["lights"], plan_b["lights"]
+    assert light_b == len(dirs) - 1 - light_a
+    theta, phi = to_theta_phi(reverse[light_b])
+    assert (round(float(theta)), round(float(phi))) == (30, 75)

@@ -7,6 +7,7 @@ import cv2
 import numpy as np
 
 from calibration.calibfile import load_calibration, update_calibration
+from calibration.light_files import read_lp
 from tests.cli_helpers import assert_one_line_error, run, run_json
 
 CHARUCO = [
@@ -31,9 +32,14 @@ def test_camera_color_lights_pose_build_one_file(tmp_path, capsys, realdata):
     assert (tmp_path / "calibration.residuals.png").stat().st_size > 0
     chrome = realdata / "chrome-sphere"
     images = [chrome / f"chrome.{i}.png" for i in (3, 0, 7)]
-    lights = run_json(capsys, "calibrate", "lights", *images, "--sphere-mask", chrome / "chrome.mask.png", "--out", out)
+    mask = chrome / "chrome.mask.png"
+    lp = tmp_path / "chrome.lp"
+    lights = run_json(capsys, "calibrate", "lights", *images, "--sphere-mask", mask, "--out", out, "--lp-out", lp)
     d = np.array(lights["directions"])
     assert d.shape == (3, 3) and np.allclose(np.linalg.norm(d, axis=1), 1.0)
+    from_lp = read_lp(lp)
+    np.testing.assert_array_equal(from_lp.directions, d)  # JSON and .lp both carry float64 exactly
+    assert from_lp.names == ("chrome.3.png", "chrome.0.png", "chrome.7.png")
     assert lights["projection"] == "orthographic", "the camera section is of another image size"
     color = run_json(capsys, "calibrate", "color", realdata / "raw" / "colorchart.dng", "--out", out)
     assert len(color["delta_e"]) == 24 and color["delta_e_mean"] < 3.11
