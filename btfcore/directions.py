@@ -6,6 +6,7 @@ texel image is the sample seen from above with row 0 at the +y edge.
 Angles are in degrees: theta from the normal, phi from +x towards +y.
 """
 
+import math
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -143,6 +144,23 @@ class Sampling:
         tri = self._triangulation
         inside = tri.find_simplex(_disk_coordinates(q)) >= 0 if tri is not None else np.zeros(len(q), bool)
         return (near | inside).reshape(shape)
+
+    def weights_at(self, direction):
+        """`interpolation_weights` of one direction (3,), for callers that go one query at a time (a
+        renderer's plugin): the same indices and weights, at a fraction of the cost inside the hull."""
+        x, y, z = (float(c) for c in direction)
+        tri = self._triangulation
+        if tri is not None:
+            r = math.degrees(math.atan2(math.hypot(x, y), z)) / 90.0
+            phi = math.atan2(y, x)
+            p = np.array([[r * math.cos(phi), r * math.sin(phi)]])
+            s = int(tri.find_simplex(p)[0])
+            if s >= 0:
+                t = tri.transform[s]
+                b = t[:2] @ (p[0] - t[2])
+                return tri.simplices[s].astype(np.int64), np.clip([b[0], b[1], 1.0 - b[0] - b[1]], 0.0, None)
+        idx, w = self.interpolation_weights(np.array([x, y, z]))
+        return idx, w
 
     def interpolation_weights(self, directions):
         """Indices and weights (..., 3) that interpolate a function sampled here at the queries.

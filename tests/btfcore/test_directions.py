@@ -113,3 +113,20 @@ def test_dome1_geometry_puts_cameras_and_lights_on_the_hemisphere():
     g = dome1_geometry(0.5)
     np.testing.assert_allclose(np.linalg.norm(g.camera_positions, axis=1), 0.5)
     np.testing.assert_allclose(g.light_positions, g.camera_positions)
+
+
+#: weights_at and interpolation_weights compute the same barycentric weights by different float paths.
+WEIGHTS_AT_ATOL = 1e-9
+
+
+@pytest.mark.parametrize("name", ["dome1", "dome1-13"])
+def test_weights_at_matches_interpolation_weights(rng, name):
+    s = sampling(name)
+    theta, phi = rng.uniform(0, 89, 300), rng.uniform(0, 360, 300)
+    queries = np.concatenate([from_theta_phi(theta, phi), s.directions[:5]])
+    values = rng.normal(size=len(s))  # a function on the sampling, interpolated both ways
+    idx, w = s.interpolation_weights(queries)
+    for q, i, wi in zip(queries, idx, w):
+        i1, w1 = s.weights_at(q)
+        assert abs(float(w1 @ values[i1]) - float(wi @ values[i])) <= WEIGHTS_AT_ATOL
+        assert abs(float(w1.sum()) - 1.0) <= WEIGHTS_AT_ATOL
