@@ -569,7 +569,7 @@ def _export_refit(btf, out, model, k, dtype, seed, overwrite, progress):
         rgb = np.moveaxis(block, -1, 0).reshape(3, nv * nl, -1)
         return encode_color_model(rgb, model)
 
-    U, S, _, projections = factorize_channels(btf, transform, k, seed=seed, progress=progress)
+    U, S, tiles, projections = factorize_channels(btf, transform, k, seed=seed, progress=progress)
     placeholder = _format_error(0.0)
     xml = _xml(btf, DRR_EPS, f' refit_rms="{placeholder}" refit_worst_image_rms="{placeholder}"')
     header = _file_header(btf, xml, model, k)
@@ -595,7 +595,7 @@ def _export_refit(btf, out, model, k, dtype, seed, overwrite, progress):
         for m in maps:
             m.flush()
         del sxv, maps
-        errors = _refit_errors(btf, tmp, progress)
+        errors = _refit_errors(btf, tmp, tiles, progress)
         _patch_xml(tmp, len(SIGNATURE), xml, placeholder, errors)
         size = Path(tmp).stat().st_size
     return {
@@ -615,13 +615,14 @@ def _format_error(value):
     return f"{value:.6e}"
 
 
-def _refit_errors(btf, path, progress):
-    """Relative RMS errors of the DFMF file at `path` (decoded by `UBO2014File`) against `btf`, and its peak."""
+def _refit_errors(btf, path, tiles, progress):
+    """Relative RMS errors of the DFMF file at `path` (decoded by `UBO2014File`) against `btf`, and its peak;
+    over `tiles` (the re-fit's, sized so that one tile's data fits its memory bound)."""
     written = UBO2014File(path)
     err = np.zeros((btf.n_views, btf.n_lights))
     ref = np.zeros_like(err)
     peak = 0.0
-    for t in progress_bar(btf.tiles(), desc="export: refit error", enabled=progress, unit="tile"):
+    for t in progress_bar(tiles, desc="export: refit error", enabled=progress, unit="tile"):
         truth = btf.read_region(t).astype(np.float64)
         err += ((written.read_region(t) - truth) ** 2).sum(axis=(2, 3, 4))
         ref += (truth**2).sum(axis=(2, 3, 4))

@@ -15,7 +15,7 @@ A folder holds v{view:03d}_l{light:03d}.exr (linear float) or .png (16-bit linea
 and directions.json: {"views": [[x,y,z], ...], "lights": [[x,y,z], ...]}, z = surface normal.
 
 A file is read as UBO2014 DFMF (signature !DFMF08FCR). Log-RGB files (colour
-model 12, as `btfdome export` writes) are imported exactly; other colour
+model 12, as `btfdome export --color-model 12` writes) are imported exactly; other colour
 models (e.g. 11, the UBO2014 database's) are decoded and re-fitted with
 --components components (default: the file's largest per-channel count)."""
 

@@ -5,11 +5,13 @@ import zarr
 from acquisition.measurement import Measurement, MeasurementWriter, Region
 from btfcore.errors import DataError, InputError
 from synthesis.btf import CompressedBTF, from_log
-from synthesis.compress import compress, exact_svd, log_matrix
+from synthesis.compress import compress, exact_svd, factorize_channels, log_matrix
 from synthesis.evaluate import abrdf_rmse
 
 #: Relative agreement of streamed and exact singular values on a small case.
 SINGULAR_VALUE_RTOL = 1e-4
+#: The randomized SVD's truncation error above the optimal (Eckart-Young) one, relative.
+RANDOMIZED_EXCESS = 0.05
 #: Largest relative ABRDF error of a simulated material at k = 64 (its noise alone is 1%).
 K64_MAX_RELATIVE_ERROR = 0.03
 
@@ -93,3 +95,23 @@ def test_nan_found_while_streaming_is_refused_and_nothing_written(tmp_path, rng,
     with pytest.raises(DataError, match="NaN"):
         compress(Measurement(m.path), tmp_path / "x.btf", components=4, method=method, eps=0.01, progress=False)
     assert not (tmp_path / "x.btf").exists()
+
+
+def test_factorize_channels_matches_numpy_svd_per_channel(tmp_path, rng, dome13):
+    """The per-channel streaming SVD (the UBO2014 re-fit) against LAPACK on each channel's own matrix."""
+    m, data = _low_rank_measurement(tmp_path / "m.zarr", rng, dome13[:5])
+    nv, nl, h, w, _ = data.shape
+    transform = lambda block: np.sqrt(np.moveaxis(block, -1, 0).reshape(3, nv * nl, -1))  # any nonlinear map
+    U, S, tiles, projections = factorize_channels(m, transform, 6, block_bytes=20 * 1024, progress=False)
+    assert U.shape == (3, nv * nl, 6) and S.shape == (3, 6) and len(tiles) > 1
+    sv = np.zeros((3, 6, h, w), np.float32)
+    for t, values in projections:
+        sv[:, :, t.y : t.y + t.h, t.x : t.x + t.w] = values.reshape(3, 6, t.h, t.w)
+    full = transform(data.reshape(nv, nl, h * w, 1, 3)).astype(np.float64)  # (3, rows, texels)
+    for c in range(3):
+        s_exact = np.linalg.svd(full[c], compute_uv=False)
+        np.testing.assert_allclose(S[c][:4], s_exact[:4], rtol=SINGULAR_VALUE_RTOL)
+        # U^T of the data, expanded again, is the best rank-6 approximation (up to the randomized method's error).
+        rec = U[c].astype(np.float64) @ sv[c].reshape(6, -1)
+        best = np.sqrt((s_exact[6:] ** 2).sum())
+        assert np.linalg.norm(rec - full[c]) <= best * (1 + RANDOMIZED_EXCESS) + 1e-4 * np.linalg.norm(full[c])
