@@ -580,7 +580,8 @@ def _export_refit(btf, out, model, k, dtype, seed, overwrite, progress):
             sxv_offsets = []
             for c in range(3):
                 f.write(struct.pack("<BIII", scalar, k, nv * nl, H * W))
-                f.write(S[c].astype(np_dtype).tobytes())
+                # S is informative (no reader uses it); a large matrix's exceed half floats, so it is clipped.
+                f.write(np.minimum(S[c], np.finfo(np_dtype).max).astype(np_dtype).tobytes())
                 f.write(_cast(U[c], np_dtype, "U").tobytes())
                 sxv_offsets.append(f.tell())
                 f.seek(H * W * k * np_dtype.itemsize, 1)
