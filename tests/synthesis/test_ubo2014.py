@@ -31,7 +31,7 @@ FLOAT32_RTOL = 1e-5
 YUV_ROUND_TRIP_ATOL = 1e-4
 #: A full-rank re-fit of decoded radiance reproduces it to float32 round-off, relative to the peak.
 FULL_RANK_REFIT_RTOL = 1e-3
-#: Worst-image relative RMS of the default export (model 11) of the wood fixture at the BTF's k = 12, half
+#: Worst-image relative RMS of the default export (model 11) of the wood fixture (or a corner) at k = 12, half
 #: floats (measured 0.14%; model 0 needs k = 64 for the same).
 REFIT_EXPORT_RMS = 0.003
 #: A full-rank import adds float32 round-off and the clipping of negative values to the export's error.
@@ -390,14 +390,17 @@ def test_the_default_export_is_colour_model_11_and_prints_its_error(tmp_path, wo
     assert src.eps == DRR_EPS
 
 
-def test_a_refit_export_round_trips_within_its_stated_error(tmp_path, wood_btf):
-    stats = export_ubo2014(wood_btf, tmp_path / "r.ubo", progress=False)
+def test_a_refit_export_round_trips_within_its_stated_error(tmp_path, wood_measurement):
+    # A 32 x 24 corner keeps the full-rank import's SVD small.
+    compress(wood_measurement, tmp_path / "c.btf", components=12, region=Region(0, 0, 32, 24), progress=False)
+    truth = CompressedBTF(tmp_path / "c.btf")
+    stats = export_ubo2014(truth, tmp_path / "r.ubo", progress=False)
     assert stats["color_model"] == 11 and stats["refit_worst_image_rms"] < REFIT_EXPORT_RMS
     # Import at full rank, so that what comes back is what the file holds (exact up to float32 round-off).
-    rows = 3 * wood_btf.n_views * wood_btf.n_lights
+    rows = 3 * truth.n_views * truth.n_lights
     back = import_ubo2014(tmp_path / "r.ubo", tmp_path / "r.btf", components=rows, progress=False)
     assert back["mode"] == "refit"
-    got, truth = CompressedBTF(tmp_path / "r.btf"), wood_btf
+    got = CompressedBTF(tmp_path / "r.btf")
     err = ref = 0.0
     for t in truth.tiles():
         a, b = got.read_region(t).astype(np.float64), truth.read_region(t).astype(np.float64)
