@@ -6,8 +6,10 @@ same object from their configuration, so every value is checked by one `__post_i
 
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+
+import numpy as np
 
 from acquisition.cameras import DEFAULT_FILE_TIMEOUT_S, HotFolderCamera, camera_folder
 from acquisition.capture import DEFAULT_MAX_ATTEMPTS, run_plan
@@ -33,8 +35,8 @@ log = logging.getLogger(__name__)
 class CaptureParams:
     """What a capture needs besides the dome: the plan and the host's timeouts.
 
-    `pairs` are ((view theta, phi), (light theta, phi)) in degrees for a constraint plan, `mean_views`
-    (theta, phi) views lit by every light; times in seconds, exposures in microseconds."""
+    `pairs` are (view (3,), light (3,)) unit vectors for a constraint plan, `mean_views` views (3,) lit by
+    every light; times in seconds, exposures in microseconds."""
 
     plan: str
     sampling: str = "dome1"
@@ -46,6 +48,10 @@ class CaptureParams:
     command_timeout_s: float = DEFAULT_TIMEOUT_S
     retries: int = DEFAULT_RETRIES
     max_attempts: int = DEFAULT_MAX_ATTEMPTS
+    #: the dome's light directions (n_lights, 3) in its own order, replacing those of its layout (e.g. from
+    #: a Relight .lp file); `lights_source` names where they came from, for messages
+    light_dirs: np.ndarray = field(default=None, repr=False)
+    lights_source: str = None
 
     def __post_init__(self):
         if self.plan not in PLAN_KINDS:
@@ -71,6 +77,13 @@ class CaptureParams:
     def make_plan(self, info):
         """The capture plan for the dome that `info` (its HELLO) describes."""
         cameras, lights = info.directions()
+        if self.light_dirs is not None:
+            if len(self.light_dirs) != info.n_lights:
+                raise InputError(
+                    f"{self.lights_source or 'the light directions'} lists {len(self.light_dirs)} lights, the "
+                    f"dome has {info.n_lights}; give one direction per dome light, in the dome's order"
+                )
+            lights = np.asarray(self.light_dirs, dtype=np.float64)
         if self.plan in ("measurement", "flatfield"):
             make = measurement_plan if self.plan == "measurement" else flatfield_plan
             return make(self.sampling, cameras, lights, brackets=self.brackets, exposure_us=self.exposure_us)

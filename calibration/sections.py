@@ -277,4 +277,5 @@ def lights_section(images, sphere_mask, out, matte=None, matte_mask=None, matte_
         "matte_check_deg": check,
         "matte_roughness": roughness,
         "matte_roughness_fitted": matte_roughness is None,
+        "images": section["images"],
     }

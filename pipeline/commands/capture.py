@@ -3,6 +3,7 @@ from acquisition.capture import DEFAULT_MAX_ATTEMPTS
 from acquisition.capture_stage import CaptureParams, capture
 from acquisition.controller import DEFAULT_RETRIES, DEFAULT_TIMEOUT_S
 from acquisition.plan import DEFAULT_EXPOSURE_US, PLAN_KINDS
+from calibration.light_files import read_light_file
 from pipeline.commands.common import direction_type, positive_int, view_light_type
 
 INTERRUPTED = "the session keeps every verified shot; run the same command with --resume to go on"
@@ -14,6 +15,8 @@ EXAMPLES = """examples:
   btfdome capture --port /tmp/dome --drop-dir drop --plan constraints --pairs 0,0/0,0 30,90/60,180 --session c1
   btfdome capture --port /tmp/dome --drop-dir drop --plan constraints --mean-view 0,0 --brackets 3 --session mean1
   btfdome capture --port /dev/ttyUSB0 --drop-dir /data/tether --plan flatfield --sampling dome1 --session flat1
+  btfdome capture --port /dev/ttyUSB0 --drop-dir /data/tether --plan measurement --sampling dome1 \
+      --lights-from our-dome.lp --session wood-s2
 
 --plan flatfield: every camera once, with a uniform reference (light panel) in place of the sample.
 
@@ -54,6 +57,12 @@ def add_arguments(p):
         type=positive_int,
         default=DEFAULT_EXPOSURE_US,
         help=f"middle exposure in microseconds (default {DEFAULT_EXPOSURE_US})",
+    )
+    p.add_argument(
+        "--lights-from",
+        metavar="FILE",
+        help="the dome's light directions from a Relight .lp or .dome file (light i = dome light i), "
+        "instead of its layout's",
     )
     p.add_argument("--session", required=True, help="session folder to create (or continue with --resume)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted session of the same plan")
@@ -97,6 +106,8 @@ def params_from_args(args):
         command_timeout_s=args.command_timeout,
         retries=args.retries,
         max_attempts=args.max_attempts,
+        light_dirs=None if args.lights_from is None else read_light_file(args.lights_from).unit_directions(),
+        lights_source=args.lights_from,
     )
 
 
