@@ -1,10 +1,13 @@
+import sys
 import tempfile
 
 import numpy as np
 
+from btfcore.directions import Sampling, to_theta_phi
 from btfcore.errors import DataError, InputError
 from pipeline.commands.common import add_output, direction_type, positive_int
 from synthesis.btf import CompressedBTF, open_source
+from synthesis.constraint_model import COVER_TOLERANCE_DEG
 from synthesis.render import render_flat, save_render
 
 HELP = "render a measurement or compressed BTF as a flat sample, or on a mesh with Mitsuba 3"
@@ -75,9 +78,27 @@ def _render_mitsuba(args):
     return image
 
 
+def _outside_samplings(args):
+    """Warnings for a --view or --light outside the source's own directions (the image extrapolates)."""
+    source = open_source(args.source, check_chunks=False)
+    warnings = []
+    for what, direction, dirs in (("view", args.view, source.view_dirs), ("light", args.light, source.light_dirs)):
+        measured = Sampling.from_directions(what, dirs)
+        if not measured.covers(direction, COVER_TOLERANCE_DEG):
+            theta = float(to_theta_phi(np.asarray(direction))[0])
+            warnings.append(
+                f"the {what} at {theta:.1f} degrees lies outside {args.source}'s {what}s (up to "
+                f"{measured.theta_phi[0].max():.1f} degrees): the image extrapolates and is not measured data"
+            )
+    return warnings
+
+
 def run(args):
     if args.exposure is not None and not args.exposure > 0:
         raise InputError(f"--exposure must be positive, got {args.exposure}")
+    warnings = _outside_samplings(args)
+    for warning in warnings:
+        print(f"btfdome render: warning: {warning}", file=sys.stderr)
     if args.renderer == "mitsuba":
         image = _render_mitsuba(args)
     else:
@@ -98,5 +119,6 @@ def run(args):
         "renderer": args.renderer,
         "exposure": exposure,
         "mean_radiance": float(image.mean()),
+        "warnings": warnings,
     }
     return result, f"wrote {args.out} ({w}x{h}, {args.renderer}, mean radiance {image.mean():.4g})"

@@ -470,3 +470,16 @@ def test_constraints_and_enlarge_commands(tmp_path, capsys):
             tmp_path / "x.btf",
             match="0 < --alpha <= 1e+06, 0 <= --beta",
         )
+
+
+def test_render_outside_the_btfs_directions_warns_that_it_extrapolates(tmp_path, capsys, stores):
+    inside = run_json(
+        capsys, "render", stores / "m.btf", "--view", "0,0", "--light", "30,15", "--out", tmp_path / "a.png"
+    )
+    assert inside["warnings"] == []
+    code, out, err = run(capsys, "render", stores / "m.btf", "--light", "60,30", "--out", tmp_path / "b.png")
+    assert code == 0 and (tmp_path / "b.png").exists()
+    assert err.strip() == (
+        f"btfdome render: warning: the light at 60.0 degrees lies outside {stores / 'm.btf'}'s lights "
+        "(up to 30.0 degrees): the image extrapolates and is not measured data"
+    )
