@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 
 from acquisition.image_files import image_files, read_image
+from acquisition.session import CaptureSession
 from btfcore.errors import DataError, InputError
 from btfcore.progress import progress_bar
 from btfcore.storage import check_output_path
@@ -133,7 +134,8 @@ DISTANCE_TOLERANCE = 0.15
 def pose_section(images, spec, out, names=None, expected_distance_mm=None):
     """Extrinsics (board -> camera) of each camera from one photo each of the board `spec`; needs the
     'camera' section of `out`, updates its 'extrinsics' section (other cameras are kept). `names` are
-    the cameras' names, one per photo (default: the files' stems). With `expected_distance_mm` (e.g.
+    the cameras' names, one per photo (default: a capture session's camera of each shot, else the file's
+    stem). With `expected_distance_mm` (e.g.
     the dome's radius) a median board-to-camera distance off by more than `DISTANCE_TOLERANCE` is
     refused before anything is written: the board's square size is wrong."""
     out = check_calibration_out(out)
@@ -144,7 +146,7 @@ def pose_section(images, spec, out, names=None, expected_distance_mm=None):
         )
     k = geometric.Intrinsics(cal.camera_matrix, cal.distortion, cal.image_size)
     files = image_files(images)
-    names = list(names) if names else [f.stem for f in files]
+    names = list(names) if names else _camera_names(files)
     if len(names) != len(files):
         raise InputError(f"{len(names)} --names for {len(files)} photos; give one name per photo")
     repeated = sorted({n for n in names if names.count(n) > 1})
@@ -178,6 +180,22 @@ def pose_section(images, spec, out, names=None, expected_distance_mm=None):
     extrinsics.update(poses)
     update_calibration(out, "extrinsics", extrinsics)
     return {"out": str(out), "extrinsics": poses}
+
+
+def _camera_names(files):
+    """Each photo's camera name: the journal's camera for a shot of a capture session (SESSION/raw/...),
+    else the file's stem."""
+    sessions, names = {}, []
+    for f in files:
+        folder = f.resolve().parent.parent
+        if f.resolve().parent.name == "raw" and (folder / "session.json").is_file():
+            if folder not in sessions:
+                entries = CaptureSession.resume(folder, lock=False).entries.values()
+                sessions[folder] = {Path(e["file"]).name: e["camera"] for e in entries}
+            names.append(sessions[folder].get(f.name, f.stem))
+        else:
+            names.append(f.stem)
+    return names
 
 
 def _camera_matrix_for(out, size, orthographic):

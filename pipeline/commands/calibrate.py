@@ -133,7 +133,12 @@ def add_arguments(p):
         "updates the 'extrinsics' section (other cameras are kept).",
     )
     pose.add_argument("images", nargs="+", metavar="IMAGES", help="one photo per camera")
-    pose.add_argument("--names", nargs="+", help="camera names, one per photo (default: file stems)")
+    pose.add_argument(
+        "--names",
+        nargs="+",
+        help="camera names, one per photo (default: for shots of a capture session, their camera "
+        "from its journal, e.g. cam007; else the file stems)",
+    )
     pose.add_argument(
         "--distance-mm",
         type=float,

@@ -1,6 +1,8 @@
 import argparse
+import json
+from pathlib import Path
 
-from btfcore.errors import InputError
+from btfcore.errors import FormatError, InputError
 from calibration.geometric import board_spec
 from pipeline.commands.common import add_output, position_type, size_type, view_light_type
 from reprojection.geometry import TexelGrid
@@ -12,6 +14,8 @@ EXAMPLES = """examples:
   btfdome rectify photo00.dng photo01.dng --calibration calibration.json --sample sample.btf \\
       --nominal 0,0/0,0 30,90/30,270 --light-position flash --light-position=-0.1,0.2,0.3 --texels 512x512 \\
       --squares 10x10 --square-mm 15 --sample-at 128,128 --out constraints/
+  btfdome rectify --photo-list outside/photos/photos.json --calibration photo-cal.json --sample sample.btf \\
+      --texels 64x64 --squares 10x10 --square-mm 3 --sample-at 16,16 --out constraints/
   btfdome rectify photos/*.dng --calibration calibration.json --sample sample.btf --nominal 0,0/0,0 \\
       --flash --texels 256x256 --squares 10x10 --square-mm 8 --sample-at 64,64 --out top/ --json
 
@@ -35,18 +39,23 @@ def _light(text):
 
 
 def add_arguments(p):
-    p.add_argument("photos", nargs="+", help="RAW photos of the large sample on its holder (e.g. .dng)")
+    p.add_argument("photos", nargs="*", help="RAW photos of the large sample on its holder (e.g. .dng)")
+    p.add_argument(
+        "--photo-list",
+        metavar="PHOTOS.json",
+        help="instead of PHOTOS, --nominal and --light-position: a list of the photos with each one's nominal "
+        "pair and light, as btfdome photograph writes it (photos/photos.json, docs/formats.md)",
+    )
     p.add_argument("--calibration", required=True, help="calibration.json with the photos' camera section")
     p.add_argument("--sample", required=True, help="compressed BTF of the measured sample")
     p.add_argument(
         "--nominal",
-        required=True,
         nargs="+",
         type=view_light_type,
         metavar="VIEW/LIGHT",
         help="nominal directions, one THETA,PHI/THETA,PHI per photo",
     )
-    lights = p.add_mutually_exclusive_group(required=True)
+    lights = p.add_mutually_exclusive_group()
     lights.add_argument(
         "--light-position",
         action="append",
@@ -79,7 +88,32 @@ def add_arguments(p):
     add_output(p, "constraint-set folder to write")
 
 
+def _photo_list(path):
+    """(photos, nominals, light positions) of a photo list (photos.json of btfdome photograph)."""
+    path = Path(path)
+    try:
+        entries = json.loads(path.read_text())["photos"]
+        photos = [str(path.parent / e["file"]) for e in entries]
+        nominals = [view_light_type(e["nominal"]) for e in entries]
+        lights = [FLASH if e["flash"] else tuple(float(v) for v in e["light_pos_m"]) for e in entries]
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such photo list") from None
+    except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError, ValueError, argparse.ArgumentTypeError):
+        raise FormatError(
+            f"{path}: not a photo list (JSON with 'photos': [{{file, nominal, flash, light_pos_m}}, ...])"
+        ) from None
+    if not entries:
+        raise FormatError(f"{path}: the photo list is empty")
+    return photos, nominals, lights
+
+
 def run(args):
+    if args.photo_list:
+        if args.photos or args.nominal or args.light_position or args.flash:
+            raise InputError("--photo-list gives the photos, their nominal pairs and lights; give none of them besides")
+        args.photos, args.nominal, args.light_position = _photo_list(args.photo_list)
+    elif not (args.photos and args.nominal and (args.light_position or args.flash)):
+        raise InputError("give the photos with --nominal and --light-position (or --flash), or --photo-list")
     rows, cols = args.texels
     pitch = args.pitch_mm
     if pitch is None:

@@ -112,6 +112,19 @@ def run(args):
                 file=sys.stderr,
                 flush=True,
             )
+            n = len(sampling(source.layout))
+            print(
+                f"  cameras cam000 .. cam{n - 1:03d}, lights 0 .. {n - 1} at the {source.layout} directions",
+                file=sys.stderr,
+            )
+            holder = getattr(source, "holder", None)
+            if holder is not None:
+                print(
+                    f"  holder board: --squares {holder.squares[0]}x{holder.squares[1]} --square-mm "
+                    f"{holder.square_mm:g} --marker-mm {holder.marker_mm:g} --dictionary {holder.dictionary}",
+                    file=sys.stderr,
+                    flush=True,
+                )
             _serve(dome)
             stats = dome.stats()
     summary = (
