@@ -12,8 +12,8 @@ import pytest
 RUN_MD = Path(__file__).resolve().parents[2] / "docs" / "run.md"
 SECTION = "## Step by step on the simulated dome"
 #: The walkthrough's result at its size (64 x 64 wood, centre 32 x 32 measured): the error against the truth
-#: stays below this share of the truth's ABRDF RMS (a broken stage gives several times more).
-MAX_RELATIVE_ERROR = 0.25
+#: stays below this share of the truth's ABRDF RMS (measured: 3.75%; a broken stage gives several times more).
+MAX_RELATIVE_ERROR = 0.10
 #: Generous for a loaded 2-core machine (about 3 minutes when it is quiet).
 TIMEOUT_S = 1800
 
