@@ -17,6 +17,7 @@ from pipeline.commands import (
     render,
     run,
     simulate,
+    view,
 )
 from pipeline.commands import import_ as import_cmd
 
@@ -39,4 +40,5 @@ COMMANDS = {
     "run": run,
     "demo": demo,
     "export": export,
+    "view": view,
 }

@@ -1,0 +1,187 @@
+"""A compressed BTF made ready for the page: half-float U and SV, an SV pyramid, direction lookup tables.
+
+The page reconstructs radiance(v, l, p) = exp(U[v, l] @ SV[:, p]) - eps in its fragment shader; this module
+lays the arrays out as WebGL2 textures expect them (little-endian float16, RGBA-interleaved) and
+describes them in a JSON header (`meta`). Everything is computed once, when the server starts or an
+export is written, and then served as bytes.
+
+- Each component j is scaled so that max |SV_j| = 1 (and U[..., j] by the same factor, so U @ SV is
+  unchanged): half floats then keep their 11 significant bits for every component.
+- SV levels: level 0 is the full resolution, each next level the 2x2 mean of the previous one (a mean in
+  the log domain, which is what a mipmap of the eigen-textures means), until the longer side is at most
+  `LOD_MIN_SIDE`. The page loads the coarsest level first and draws as soon as it is there.
+- Direction lookup (one per sampling): the azimuthal-equidistant disk (radius theta / 90 degrees, the
+  disk `btfcore.directions.Sampling.interpolation_weights` interpolates in) cut into `LOOKUP_SIZE` squared
+  cells; each cell names the Delaunay triangle (three sample indices) or, outside the sampling's hull,
+  the nearest hull edge (two indices) that holds its centre. The shader computes the barycentric or edge
+  weights itself from the samples' disk positions, so the weights are exact, not cell-quantized.
+"""
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from btfcore.directions import Sampling, from_theta_phi, to_theta_phi
+from btfcore.errors import InputError
+from btfcore.progress import progress_bar
+from synthesis.btf import CompressedBTF, open_source
+from synthesis.render import auto_exposure
+
+__all__ = ["LOOKUP_SIZE", "LOD_MIN_SIDE", "U_TEXTURE_WIDTH", "PreparedBTF", "prepare", "direction_lookup"]
+
+#: Cells per side of each direction lookup table. A cell smaller than the sampling's triangles is all that
+#: matters: the shader also tries the eight neighbouring cells' triangles and edges where a direction lies
+#: outside its own cell's triangle.
+LOOKUP_SIZE = 256
+#: The coarsest SV level has at most this many texels along its longer side.
+LOD_MIN_SIDE = 128
+#: Width of the U texture in RGBA texels (WebGL2 guarantees at least 2048).
+U_TEXTURE_WIDTH = 2048
+#: Cell kinds in the lookup table's fourth channel.
+CELL_TRIANGLE, CELL_EDGE = 0, 1
+#: A cell centre counts as inside a triangle when no barycentric weight is below this.
+_INSIDE_TOLERANCE = 1e-9
+
+
+@dataclass
+class PreparedBTF:
+    """One BTF as served: `meta` (JSON-able dict) and the named binary files (bytes)."""
+
+    name: str
+    meta: dict
+    files: dict = field(default_factory=dict)
+
+    def meta_bytes(self):
+        return json.dumps(self.meta).encode()
+
+
+def direction_lookup(directions, size=LOOKUP_SIZE):
+    """The lookup table of a sampling: uint16 (size, size, 4) = (i0, i1, i2, kind) per disk cell, and the
+    samples float32 (2, n, 4): row 0 their disk coordinates (x, y, 0, 0), row 1 their unit vectors
+    (x, y, z, 0). Row r, column c is the cell centred at x = -1 + (c + 0.5) * 2 / size, y = -1 + (r + 0.5) * 2 / size.
+    """
+    s = Sampling.from_directions("lookup", directions)
+    theta, phi = s.theta_phi
+    disk = np.column_stack([theta / 90 * np.cos(np.radians(phi)), theta / 90 * np.sin(np.radians(phi))])
+    centres = -1 + (np.arange(size) + 0.5) * 2 / size
+    x, y = np.meshgrid(centres, centres)
+    r = np.minimum(np.hypot(x, y), 1.0)
+    queries = from_theta_phi(r * 90.0, np.degrees(np.arctan2(y, x))).reshape(-1, 3)
+    idx, _ = s.interpolation_weights(queries)
+    p = np.column_stack([r.ravel() * np.cos(np.arctan2(y, x).ravel()), r.ravel() * np.sin(np.arctan2(y, x).ravel())])
+    a, b, c = disk[idx[:, 0]], disk[idx[:, 1]], disk[idx[:, 2]]
+    det = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1])
+    safe = np.where(np.abs(det) > 1e-15, det, 1.0)
+    wb = ((p[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (p[:, 1] - a[:, 1])) / safe
+    wc = ((b[:, 0] - a[:, 0]) * (p[:, 1] - a[:, 1]) - (p[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1])) / safe
+    inside = (np.abs(det) > 1e-15) & (np.minimum(np.minimum(wb, wc), 1 - wb - wc) >= -_INSIDE_TOLERANCE)
+    table = np.empty((size * size, 4), np.uint16)
+    table[:, :3] = idx
+    table[:, 3] = np.where(inside, CELL_TRIANGLE, CELL_EDGE)
+    samples = np.zeros((2, len(disk), 4), np.float32)
+    samples[0, :, :2] = disk
+    samples[1, :, :3] = s.directions
+    return table.reshape(size, size, 4), samples
+
+
+def _half(a):
+    return np.ascontiguousarray(a, dtype="<f2").tobytes()
+
+
+def _downsample(sv):
+    """2x2 mean of (k, h, w) float32 -> (k, ceil(h/2), ceil(w/2)); an odd last row/column is repeated."""
+    k, h, w = sv.shape
+    sv = np.pad(sv, ((0, 0), (0, h % 2), (0, w % 2)), mode="edge")
+    return 0.25 * (sv[:, 0::2, 0::2] + sv[:, 1::2, 0::2] + sv[:, 0::2, 1::2] + sv[:, 1::2, 1::2])
+
+
+def _rgba_layers(sv):
+    """(k4, h, w) -> (k4 / 4, h, w, 4): four components per RGBA texel, one texture-array layer each."""
+    k4, h, w = sv.shape
+    return sv.reshape(k4 // 4, 4, h, w).transpose(0, 2, 3, 1)
+
+
+def _open(path):
+    """The compressed BTF at `path`; a measurement is refused with the command that compresses it (a UBO2014
+    file by `open_source`, with the command that imports it)."""
+    source = open_source(path)
+    if not isinstance(source, CompressedBTF):
+        raise InputError(
+            f"{path} is a measurement; the viewer shows compressed BTFs: "
+            f"'btfdome compress {path} --out {path.stem}.btf' makes one"
+        )
+    return source
+
+
+def prepare(path, progress=True):
+    """Read the compressed BTF at `path` (a zarr group, see `synthesis.btf`) into a `PreparedBTF`."""
+    path = Path(path)
+    btf = _open(path)
+    nv, nl, _, k = btf.U.shape
+    k4 = -(-k // 4) * 4
+    h, w = btf.height, btf.width
+    sv = np.zeros((k4, h, w), np.float32)
+    tiles = btf.tiles()
+    for t in progress_bar(tiles, desc=f"reading {path.name}", enabled=progress, unit="tile"):
+        rows, cols = t.slices
+        sv[:k, rows, cols] = np.asarray(btf.SV[:, rows, cols], np.float32)
+    if not (np.isfinite(sv).all() and np.isfinite(btf.U).all()):
+        raise InputError(f"{path}: U or SV holds NaN or infinite values; fix the BTF")
+    scale = np.max(np.abs(sv.reshape(k4, -1)), axis=1)
+    scale[scale == 0] = 1.0
+    sv /= scale[:, None, None]
+    u = np.zeros((nv, nl, 3, k4), np.float32)
+    u[..., :k] = btf.U * scale[:k]
+    u_texels = nv * nl * 3 * k4 // 4
+    u_rows = -(-u_texels // U_TEXTURE_WIDTH)
+    u_flat = np.zeros(u_rows * U_TEXTURE_WIDTH * 4, np.float32)
+    u_flat[: u.size] = u.ravel()
+    files = {"U.bin": _half(u_flat)}
+    levels = []
+    level = sv
+    while True:
+        lh, lw = level.shape[1:]
+        name = f"SV{len(levels)}.bin"
+        files[name] = _half(_rgba_layers(level))
+        levels.append({"file": name, "width": lw, "height": lh, "bytes": len(files[name])})
+        if max(lh, lw) <= LOD_MIN_SIDE:
+            break
+        level = _downsample(level)
+    lookups = {}
+    for which, dirs in (("views", btf.view_dirs), ("lights", btf.light_dirs)):
+        table, samples = direction_lookup(dirs)
+        files[f"{which}_lookup.bin"] = table.astype("<u2").tobytes()
+        files[f"{which}_samples.bin"] = samples.astype("<f4").tobytes()
+        theta, phi = to_theta_phi(dirs)
+        lookups[which] = {"count": len(dirs), "theta_phi": np.column_stack([theta, phi]).round(4).tolist()}
+    meta = {
+        "name": path.name,
+        "width": w,
+        "height": h,
+        "components": k,
+        "layers": k4 // 4,
+        "n_views": nv,
+        "n_lights": nl,
+        "eps": btf.eps,
+        "u_width": U_TEXTURE_WIDTH,
+        "u_height": u_rows,
+        "lookup_size": LOOKUP_SIZE,
+        "levels": levels,
+        "views": lookups["views"],
+        "lights": lookups["lights"],
+        "default_exposure": _default_exposure(btf, u, level),
+        "texel_pitch_mm": btf.texel_pitch_mm,
+        "color_space": btf.color_space,
+    }
+    return PreparedBTF(path.name, meta, files)
+
+
+def _default_exposure(btf, u, coarsest):
+    """`synthesis.render.auto_exposure` at the view and light nearest the pole, on the coarsest SV level."""
+    pole = np.array([0.0, 0.0, 1.0])
+    v = Sampling.from_directions("views", btf.view_dirs).nearest(pole)
+    li = Sampling.from_directions("lights", btf.light_dirs).nearest(pole)
+    image = np.exp(np.einsum("ck,khw->hwc", u[v, li], coarsest)) - np.float32(btf.eps)
+    return float(auto_exposure(image))

@@ -1,0 +1,239 @@
+// GLSL ES 3.00 sources of the viewer. RADIANCE_FS reconstructs linear radiance per pixel into a float
+// framebuffer; COMPOSITE_FS applies exposure and the sRGB transfer (as synthesis/render.py's tonemap)
+// and lays out one BTF, two side by side, a wipe or their difference.
+"use strict";
+
+const FULLSCREEN_VS = `#version 300 es
+in vec2 aPos;
+void main() { gl_Position = vec4(aPos, 0.0, 1.0); }`;
+
+// LAYERS (components / 4, rounded up) is defined per BTF when the program is compiled.
+const RADIANCE_FS = `
+precision highp float;
+precision highp int;
+precision highp sampler2DArray;
+precision highp usampler2D;
+
+uniform sampler2D uU;            // U: RGBA16F, texel ((v * nLights + l) * 3 + c) * LAYERS + q
+uniform sampler2DArray uSV;      // SV: RGBA16F layers, four components each
+uniform usampler2D uViewLut, uLightLut;      // disk cell -> (i0, i1, i2, kind)
+uniform sampler2D uViewSamples, uLightSamples; // row 0: disk coordinates, row 1: unit vectors
+uniform int uNViews, uNLights, uLutSize, uUWidth;
+uniform ivec2 uTexSize;          // full-resolution texels (width, height)
+uniform ivec2 uLevelSize;        // texels of the loaded SV level
+uniform float uEps;
+uniform int uGeometry;           // 0 texels, 1 plane, 2 sphere, 3 cylinder, 4 cloth
+uniform int uInterp;             // 0 nearest sample, 1 interpolated
+uniform vec3 uView, uLight;      // camera and light directions (world = sample frame of the plane)
+uniform vec3 uRight, uUp;        // orthographic camera basis
+uniform vec2 uViewport;          // pixels of this view
+uniform float uZoom, uTiles;
+out vec4 outColor;
+
+const float PI = 3.14159265358979;
+
+vec2 diskOf(vec3 d) {
+  d = normalize(d);
+  float r = acos(clamp(d.z, -1.0, 1.0)) / (0.5 * PI);
+  float l = length(d.xy);
+  return l > 1e-12 ? r * d.xy / l : vec2(0.0);
+}
+
+// Indices and weights over a sampling, as btfcore.directions.Sampling.interpolation_weights
+// (nearest: the sample of largest dot product, weight 1).
+void weightsOf(vec3 d, usampler2D lut, sampler2D samples, int n, out ivec3 idx, out vec3 w) {
+  if (uInterp == 0) {
+    vec3 q = normalize(d);
+    float best = -2.0;
+    int bi = 0;
+    for (int i = 0; i < n; i++) {
+      float c = dot(q, texelFetch(samples, ivec2(i, 1), 0).xyz);
+      if (c > best) { best = c; bi = i; }
+    }
+    idx = ivec3(bi, 0, 0);
+    w = vec3(1.0, 0.0, 0.0);
+    return;
+  }
+  vec2 p = diskOf(d);
+  ivec2 cell = clamp(ivec2(floor((p * 0.5 + 0.5) * float(uLutSize))), ivec2(0), ivec2(uLutSize - 1));
+  // The cell's own entry, unless p lies outside its triangle: then the neighbouring cell whose triangle
+  // holds p, or else the nearest of the neighbours' hull edges (p is outside the hull).
+  float bestEdge = 1e30;
+  bool found = false;
+  for (int n = 0; n < 9 && !found; n++) {
+    ivec2 c = clamp(cell + ivec2(n == 0 ? 0 : (n - 1) % 3 - 1, n == 0 ? 0 : (n - 1) / 3 - 1), ivec2(0),
+                    ivec2(uLutSize - 1));
+    uvec4 e = texelFetch(lut, c, 0);
+    ivec3 ci = ivec3(e.xyz);
+    vec2 a = texelFetch(samples, ivec2(ci.x, 0), 0).xy;
+    vec2 b = texelFetch(samples, ivec2(ci.y, 0), 0).xy;
+    if (e.w == 0u) {
+      vec2 cc = texelFetch(samples, ivec2(ci.z, 0), 0).xy;
+      float det = (b.x - a.x) * (cc.y - a.y) - (cc.x - a.x) * (b.y - a.y);
+      float wb = ((p.x - a.x) * (cc.y - a.y) - (cc.x - a.x) * (p.y - a.y)) / det;
+      float wc = ((b.x - a.x) * (p.y - a.y) - (p.x - a.x) * (b.y - a.y)) / det;
+      vec3 bary = vec3(1.0 - wb - wc, wb, wc);
+      if (min(bary.x, min(bary.y, bary.z)) >= -1e-6 || n == 0) {
+        idx = ci;
+        w = max(bary, vec3(0.0));
+        found = min(bary.x, min(bary.y, bary.z)) >= -1e-6;
+      }
+    } else {
+      vec2 ab = b - a;
+      float len2 = dot(ab, ab);
+      float t = len2 > 0.0 ? clamp(dot(p - a, ab) / len2, 0.0, 1.0) : 0.0;
+      float dist = length(p - a - t * ab);
+      if (dist < bestEdge) {
+        bestEdge = dist;
+        idx = ci;
+        w = vec3(1.0 - t, t, 0.0);
+      }
+    }
+  }
+  w = mix(w, vec3(0.0), lessThan(w, vec3(1e-9)));
+  w /= (w.x + w.y + w.z);
+}
+
+vec4 uTexel(int t) { return texelFetch(uU, ivec2(t % uUWidth, t / uUWidth), 0); }
+
+// Linear RGB at texel (col, row) of the full-resolution grid for local view and light directions.
+vec3 radiance(vec2 texel, vec3 v, vec3 l) {
+  ivec3 iv, il;
+  vec3 wv, wl;
+  weightsOf(v, uViewLut, uViewSamples, uNViews, iv, wv);
+  weightsOf(l, uLightLut, uLightSamples, uNLights, il, wl);
+  ivec2 px = ivec2(floor(texel * vec2(uLevelSize) / vec2(uTexSize)));
+  px = ((px % uLevelSize) + uLevelSize) % uLevelSize;
+  int pairs[9];
+  float pw[9];
+  vec3 logv[9];
+  for (int a = 0; a < 3; a++) for (int b = 0; b < 3; b++) {
+    int s = a * 3 + b;
+    pairs[s] = iv[a] * uNLights + il[b];
+    pw[s] = wv[a] * wl[b];
+    logv[s] = vec3(0.0);
+  }
+  for (int q = 0; q < LAYERS; q++) {
+    vec4 sv = texelFetch(uSV, ivec3(px, q), 0);
+    for (int s = 0; s < 9; s++) {
+      if (pw[s] <= 0.0) continue;
+      int base = pairs[s] * 3 * LAYERS + q;
+      logv[s] += vec3(dot(uTexel(base), sv), dot(uTexel(base + LAYERS), sv), dot(uTexel(base + 2 * LAYERS), sv));
+    }
+  }
+  vec3 rgb = vec3(0.0);
+  for (int s = 0; s < 9; s++) if (pw[s] > 0.0) rgb += pw[s] * (exp(logv[s]) - uEps);
+  return rgb;
+}
+
+// Cloth: a sheet over [-1, 1]^2 folded along x, height CLOTH_A * sin(CLOTH_F * x).
+const float CLOTH_A = 0.12, CLOTH_F = 2.5 * PI;
+float clothZ(float x) { return CLOTH_A * sin(CLOTH_F * x); }
+
+void main() {
+  vec2 frag = gl_FragCoord.xy;
+  if (uGeometry == 0) {
+    // One texel per pixel at zoom 1, row 0 at the top; the URL's view and light for every texel.
+    vec2 texel = vec2(floor(frag.x / uZoom), floor((uViewport.y - frag.y) / uZoom));
+    outColor = vec4(radiance(texel + 0.5, uView, uLight), 1.0);
+    return;
+  }
+  vec2 ndc = (frag / uViewport) * 2.0 - 1.0;
+  ndc.x *= uViewport.x / uViewport.y;
+  vec3 origin = (ndc.x * uRight + ndc.y * uUp) / uZoom + 3.0 * uView;
+  vec3 dir = -uView;
+  vec3 n, tangent, p;
+  vec2 uv;  // texture coordinates in tiles: [0, 1) spans the texture once
+  bool hit = false;
+  if (uGeometry == 1 && dir.z < -1e-6) {
+    p = origin + (origin.z / -dir.z) * dir;
+    hit = abs(p.x) <= 1.0 && abs(p.y) <= 1.0;
+    n = vec3(0.0, 0.0, 1.0);
+    tangent = vec3(1.0, 0.0, 0.0);
+    uv = vec2((p.x + 1.0) * 0.5, (1.0 - p.y) * 0.5);
+  } else if (uGeometry == 2) {
+    float b = dot(origin, dir), c = dot(origin, origin) - 1.0, disc = b * b - c;
+    if (disc >= 0.0) {
+      p = origin + (-b - sqrt(disc)) * dir;
+      hit = true;
+      n = normalize(p);
+      float lon = atan(n.x, n.z), lat = asin(clamp(n.y, -1.0, 1.0));
+      tangent = vec3(cos(lon), 0.0, -sin(lon));
+      uv = vec2(lon / (2.0 * PI) + 0.5, 0.5 - lat / PI);
+    }
+  } else if (uGeometry == 3) {
+    // As synthesis.render.render_cylinder: axis y, radius 1, the texture's width spans half the
+    // circumference (0 facing +z at its middle column), its height the cylinder's.
+    float a = dir.x * dir.x + dir.z * dir.z;
+    float b = 2.0 * (origin.x * dir.x + origin.z * dir.z);
+    float c = origin.x * origin.x + origin.z * origin.z - 1.0;
+    float disc = b * b - 4.0 * a * c;
+    if (a > 1e-9 && disc >= 0.0) {
+      p = origin + ((-b - sqrt(disc)) / (2.0 * a)) * dir;
+      hit = abs(p.y) <= 1.0;
+      float angle = atan(p.x, p.z);
+      n = vec3(sin(angle), 0.0, cos(angle));
+      tangent = vec3(cos(angle), 0.0, -sin(angle));
+      uv = vec2(angle / PI + 0.5, (1.0 - p.y) * 0.5);
+    }
+  } else if (uGeometry == 4 && dir.z < -1e-6) {
+    // March from the slab's top to its bottom, then refine the crossing by bisection.
+    float t0 = (origin.z - CLOTH_A) / -dir.z, t1 = (origin.z + CLOTH_A) / -dir.z;
+    float prev = t0;
+    for (int i = 1; i <= 64 && !hit; i++) {
+      float t = mix(t0, t1, float(i) / 64.0);
+      vec3 q = origin + t * dir;
+      if (q.z <= clothZ(q.x)) {
+        float lo = prev, hi = t;
+        for (int j = 0; j < 20; j++) {
+          float m = 0.5 * (lo + hi);
+          vec3 r = origin + m * dir;
+          if (r.z <= clothZ(r.x)) hi = m; else lo = m;
+        }
+        p = origin + hi * dir;
+        hit = abs(p.x) <= 1.0 && abs(p.y) <= 1.0;
+        float slope = CLOTH_A * CLOTH_F * cos(CLOTH_F * p.x);
+        n = normalize(vec3(-slope, 0.0, 1.0));
+        tangent = normalize(vec3(1.0, 0.0, slope));
+        uv = vec2((p.x + 1.0) * 0.5, (1.0 - p.y) * 0.5);
+      }
+      prev = t;
+    }
+  }
+  if (!hit) { outColor = vec4(0.0); return; }
+  vec3 bitangent = cross(n, tangent);
+  mat3 toLocal = transpose(mat3(tangent, bitangent, n));
+  vec3 v = toLocal * uView, l = toLocal * uLight;
+  if (v.z <= 0.0 || l.z <= 0.0) { outColor = vec4(0.0, 0.0, 0.0, 1.0); return; }
+  vec2 texel = fract(uv * uTiles) * vec2(uTexSize);
+  outColor = vec4(radiance(texel, v, l), 1.0);
+}`;
+
+const COMPOSITE_FS = `#version 300 es
+precision highp float;
+uniform sampler2D uA, uB;
+uniform int uMode;        // 0 one BTF, 1 side by side, 2 wipe, 3 difference |A - B|
+uniform float uExposure, uWipe, uDiffGain;
+uniform float uViewWidth;  // pixels of one view (the left half in side-by-side mode)
+out vec4 outColor;
+
+vec3 srgb(vec3 x) {
+  x = clamp(x, 0.0, 1.0);
+  return mix(1.055 * pow(x, vec3(1.0 / 2.4)) - 0.055, 12.92 * x, lessThanEqual(x, vec3(0.0031308)));
+}
+
+void main() {
+  ivec2 px = ivec2(gl_FragCoord.xy);
+  vec4 c;
+  if (uMode == 1) {
+    c = px.x < int(uViewWidth) ? texelFetch(uA, px, 0) : texelFetch(uB, px - ivec2(int(uViewWidth), 0), 0);
+  } else if (uMode == 2) {
+    c = gl_FragCoord.x < uWipe * uViewWidth ? texelFetch(uA, px, 0) : texelFetch(uB, px, 0);
+  } else if (uMode == 3) {
+    vec4 a = texelFetch(uA, px, 0), b = texelFetch(uB, px, 0);
+    c = vec4(abs(a.rgb - b.rgb) * uDiffGain, max(a.a, b.a));
+  } else {
+    c = texelFetch(uA, px, 0);
+  }
+  outColor = c.a > 0.0 ? vec4(srgb(c.rgb * uExposure), 1.0) : vec4(0.18, 0.18, 0.2, 1.0);
+}`;

@@ -1,0 +1,470 @@
+// The btfdome viewer: loads compressed BTFs (half-float U and an SV level pyramid, see viewer/data.py),
+// reconstructs them per pixel with WebGL2 and keeps its state in the URL:
+//   ?view=THETA,PHI&light=THETA,PHI&geometry=texels|plane|sphere|cylinder|cloth&exposure=E|auto&btf=0
+//    &compare=side|wipe|diff&with=1&wipe=0.5&interp=linear|nearest&tiles=1&zoom=1&size=512&follow=1&lod=0
+// After the frame of a state is drawn (from the finest level it loads) window.btfdomeReady is true.
+"use strict";
+
+const GEOMETRIES = ["texels", "plane", "sphere", "cylinder", "cloth"];
+const COMPARE = ["none", "side", "wipe", "diff"];
+const AUTO_PERCENTILE = 99.0, AUTO_WHITE = 0.9; // as synthesis/render.py's auto_exposure
+const LUMA = [0.2126, 0.7152, 0.0722];
+
+window.btfdomeReady = false;
+window.btfdomeError = null;
+window.btfdomeTiming = {};
+
+const el = (id) => document.getElementById(id);
+
+function parseState() {
+  const q = new URLSearchParams(location.search);
+  const pair = (name, dflt) => {
+    const v = (q.get(name) || dflt).split(",").map(Number);
+    if (v.length !== 2 || !v.every(Number.isFinite)) throw new Error(`${name}=${q.get(name)} is not THETA,PHI`);
+    return [Math.min(90, Math.max(0, v[0])), ((v[1] % 360) + 360) % 360];
+  };
+  const num = (name, dflt) => {
+    const v = Number(q.get(name) ?? dflt);
+    if (!Number.isFinite(v)) throw new Error(`${name}=${q.get(name)} is not a number`);
+    return v;
+  };
+  const choice = (name, list, dflt) => {
+    const v = q.get(name) || dflt;
+    if (!list.includes(v)) throw new Error(`${name}=${v}: choose one of ${list.join(", ")}`);
+    return v;
+  };
+  return {
+    view: pair("view", "30,0"),
+    light: pair("light", "45,90"),
+    geometry: choice("geometry", GEOMETRIES, "plane"),
+    exposure: q.get("exposure") || "",
+    btf: num("btf", 0),
+    compare: choice("compare", COMPARE, "none"),
+    with: num("with", 1),
+    wipe: num("wipe", 0.5),
+    interp: choice("interp", ["linear", "nearest"], "linear"),
+    tiles: num("tiles", 1),
+    zoom: num("zoom", 1),
+    size: num("size", 512),
+    follow: q.get("follow") === "1",
+    lod: num("lod", 0),
+    diffgain: num("diffgain", 4),
+  };
+}
+
+function writeState(s) {
+  const f = (a) => `${+a[0].toFixed(2)},${+a[1].toFixed(2)}`;
+  const q = new URLSearchParams();
+  q.set("view", f(s.view));
+  q.set("light", f(s.light));
+  q.set("geometry", s.geometry);
+  if (s.exposure) q.set("exposure", s.exposure);
+  q.set("btf", s.btf);
+  if (s.compare !== "none") { q.set("compare", s.compare); q.set("with", s.with); }
+  if (s.compare === "wipe") q.set("wipe", s.wipe);
+  if (s.interp !== "linear") q.set("interp", s.interp);
+  if (s.tiles !== 1) q.set("tiles", s.tiles);
+  if (s.zoom !== 1) q.set("zoom", s.zoom);
+  if (s.size !== 512) q.set("size", s.size);
+  if (s.follow) q.set("follow", "1");
+  if (s.lod) q.set("lod", s.lod);
+  history.replaceState(null, "", "?" + q.toString());
+}
+
+function dirOf([theta, phi]) {
+  const t = (theta * Math.PI) / 180, p = (phi * Math.PI) / 180;
+  return [Math.sin(t) * Math.cos(p), Math.sin(t) * Math.sin(p), Math.cos(t)];
+}
+const cross = (a, b) => [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
+const normalize = (a) => { const l = Math.hypot(...a); return a.map((x) => x / l); };
+
+// Orthographic camera looking along -view, +y up (as render_cylinder); z up when looking along y.
+function cameraBasis(view) {
+  const up = Math.abs(view[1]) > 0.999 ? [0, 0, 1] : [0, 1, 0];
+  const right = normalize(cross(up, view));
+  return [right, cross(view, right)];
+}
+
+async function fetchBytes(url, progress) {
+  const r = await fetch(url);
+  if (!r.ok) throw new Error(`${url}: HTTP ${r.status}`);
+  const reader = r.body.getReader();
+  const chunks = [];
+  let size = 0;
+  for (;;) {
+    const { done, value } = await reader.read();
+    if (done) break;
+    chunks.push(value);
+    size += value.length;
+    progress(value.length);
+  }
+  const out = new Uint8Array(size);
+  let at = 0;
+  for (const c of chunks) { out.set(c, at); at += c.length; }
+  return out.buffer;
+}
+
+class Progress {
+  constructor(total) { this.total = total; this.done = 0; el("progress").hidden = false; this.show(); }
+  add(n) { this.done += n; this.show(); }
+  show() {
+    el("progress").max = this.total;
+    el("progress").value = this.done;
+    el("progress-text").textContent = `${(this.done / 1048576).toFixed(1)} / ${(this.total / 1048576).toFixed(1)} MiB`;
+  }
+  finish() { el("progress").hidden = true; el("progress-text").textContent = ""; }
+}
+
+function compile(gl, type, source) {
+  const s = gl.createShader(type);
+  gl.shaderSource(s, source);
+  gl.compileShader(s);
+  if (!gl.getShaderParameter(s, gl.COMPILE_STATUS)) throw new Error("shader: " + gl.getShaderInfoLog(s));
+  return s;
+}
+
+function program(gl, fs) {
+  const p = gl.createProgram();
+  gl.attachShader(p, compile(gl, gl.VERTEX_SHADER, FULLSCREEN_VS));
+  gl.attachShader(p, compile(gl, gl.FRAGMENT_SHADER, fs));
+  gl.bindAttribLocation(p, 0, "aPos");
+  gl.linkProgram(p);
+  if (!gl.getProgramParameter(p, gl.LINK_STATUS)) throw new Error("program: " + gl.getProgramInfoLog(p));
+  const u = {};
+  for (let i = 0; i < gl.getProgramParameter(p, gl.ACTIVE_UNIFORMS); i++) {
+    const name = gl.getActiveUniform(p, i).name;
+    u[name] = gl.getUniformLocation(p, name);
+  }
+  return { p, u };
+}
+
+function texture(gl, target = gl.TEXTURE_2D) {
+  const t = gl.createTexture();
+  gl.bindTexture(target, t);
+  for (const k of [gl.TEXTURE_MIN_FILTER, gl.TEXTURE_MAG_FILTER]) gl.texParameteri(target, k, gl.NEAREST);
+  for (const k of [gl.TEXTURE_WRAP_S, gl.TEXTURE_WRAP_T]) gl.texParameteri(target, k, gl.CLAMP_TO_EDGE);
+  return t;
+}
+
+// One BTF on the GPU: its textures, its radiance program and its float framebuffer.
+class GpuBTF {
+  constructor(gl, meta, base) {
+    this.gl = gl;
+    this.meta = meta;
+    this.base = base;
+    this.level = null;
+    this.prog = program(gl, `#version 300 es\n#define LAYERS ${meta.layers}\n` + RADIANCE_FS);
+  }
+
+  async loadTables(progress) {
+    const gl = this.gl, m = this.meta;
+    const [u, vl, ll, vs, ls] = await Promise.all(
+      ["U.bin", "views_lookup.bin", "lights_lookup.bin", "views_samples.bin", "lights_samples.bin"].map((f) =>
+        fetchBytes(this.base + f, (n) => progress.add(n))));
+    this.uTex = texture(gl);
+    gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA16F, m.u_width, m.u_height, 0, gl.RGBA, gl.HALF_FLOAT, new Uint16Array(u));
+    const lut = (buf) => {
+      const t = texture(gl);
+      gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA16UI, m.lookup_size, m.lookup_size, 0, gl.RGBA_INTEGER,
+        gl.UNSIGNED_SHORT, new Uint16Array(buf));
+      return t;
+    };
+    const samples = (buf, n) => {
+      const t = texture(gl);
+      gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA32F, n, 2, 0, gl.RGBA, gl.FLOAT, new Float32Array(buf));
+      return t;
+    };
+    this.viewLut = lut(vl);
+    this.lightLut = lut(ll);
+    this.viewSamples = samples(vs, m.n_views);
+    this.lightSamples = samples(ls, m.n_lights);
+  }
+
+  async loadLevel(index, progress) {
+    const gl = this.gl, lv = this.meta.levels[index];
+    const data = await fetchBytes(this.base + lv.file, (n) => progress.add(n));
+    const t = texture(gl, gl.TEXTURE_2D_ARRAY);
+    gl.texImage3D(gl.TEXTURE_2D_ARRAY, 0, gl.RGBA16F, lv.width, lv.height, this.meta.layers, 0, gl.RGBA,
+      gl.HALF_FLOAT, new Uint16Array(data));
+    if (this.svTex) gl.deleteTexture(this.svTex);
+    this.svTex = t;
+    this.level = index;
+  }
+
+  // Draw linear radiance into this BTF's float framebuffer of w x h pixels.
+  render(state, w, h) {
+    const gl = this.gl, m = this.meta, u = this.prog.u;
+    if (!this.fbo || this.fboW !== w || this.fboH !== h) {
+      if (this.fbo) { gl.deleteFramebuffer(this.fbo); gl.deleteTexture(this.fboTex); }
+      this.fboTex = texture(gl);
+      gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA32F, w, h, 0, gl.RGBA, gl.FLOAT, null);
+      this.fbo = gl.createFramebuffer();
+      gl.bindFramebuffer(gl.FRAMEBUFFER, this.fbo);
+      gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.TEXTURE_2D, this.fboTex, 0);
+      if (gl.checkFramebufferStatus(gl.FRAMEBUFFER) !== gl.FRAMEBUFFER_COMPLETE) {
+        throw new Error("this browser cannot render to float framebuffers (EXT_color_buffer_float)");
+      }
+      this.fboW = w;
+      this.fboH = h;
+    }
+    gl.bindFramebuffer(gl.FRAMEBUFFER, this.fbo);
+    gl.viewport(0, 0, w, h);
+    gl.useProgram(this.prog.p);
+    const bind = (unit, target, tex, name) => {
+      gl.activeTexture(gl.TEXTURE0 + unit);
+      gl.bindTexture(target, tex);
+      gl.uniform1i(u[name], unit);
+    };
+    bind(0, gl.TEXTURE_2D, this.uTex, "uU");
+    bind(1, gl.TEXTURE_2D_ARRAY, this.svTex, "uSV");
+    bind(2, gl.TEXTURE_2D, this.viewLut, "uViewLut");
+    bind(3, gl.TEXTURE_2D, this.lightLut, "uLightLut");
+    bind(4, gl.TEXTURE_2D, this.viewSamples, "uViewSamples");
+    bind(5, gl.TEXTURE_2D, this.lightSamples, "uLightSamples");
+    const lv = m.levels[this.level];
+    const view = dirOf(state.view), light = state.follow ? view : dirOf(state.light);
+    const [right, up] = cameraBasis(view);
+    gl.uniform1i(u.uNViews, m.n_views);
+    gl.uniform1i(u.uNLights, m.n_lights);
+    gl.uniform1i(u.uLutSize, m.lookup_size);
+    gl.uniform1i(u.uUWidth, m.u_width);
+    gl.uniform2i(u.uTexSize, m.width, m.height);
+    gl.uniform2i(u.uLevelSize, lv.width, lv.height);
+    gl.uniform1f(u.uEps, m.eps);
+    gl.uniform1i(u.uGeometry, GEOMETRIES.indexOf(state.geometry));
+    gl.uniform1i(u.uInterp, state.interp === "nearest" ? 0 : 1);
+    gl.uniform3fv(u.uView, view);
+    gl.uniform3fv(u.uLight, light);
+    gl.uniform3fv(u.uRight, right);
+    gl.uniform3fv(u.uUp, up);
+    gl.uniform2f(u.uViewport, w, h);
+    gl.uniform1f(u.uZoom, state.zoom);
+    gl.uniform1f(u.uTiles, state.tiles);
+    gl.drawArrays(gl.TRIANGLES, 0, 3);
+  }
+
+  // numpy.percentile's linear interpolation of the luminance, as synthesis/render.py's auto_exposure.
+  autoExposure(w, h) {
+    const gl = this.gl, px = new Float32Array(w * h * 4);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, this.fbo);
+    gl.readPixels(0, 0, w, h, gl.RGBA, gl.FLOAT, px);
+    const luma = new Float32Array(w * h);
+    for (let i = 0; i < w * h; i++) {
+      luma[i] = Math.fround(Math.fround(px[4 * i] * LUMA[0]) + Math.fround(px[4 * i + 1] * LUMA[1]) +
+        Math.fround(px[4 * i + 2] * LUMA[2]));
+    }
+    luma.sort();
+    const pos = (AUTO_PERCENTILE / 100) * (luma.length - 1), lo = Math.floor(pos);
+    const level = luma[lo] + (luma[Math.min(lo + 1, luma.length - 1)] - luma[lo]) * (pos - lo);
+    return level > 0 ? AUTO_WHITE / level : 1.0;
+  }
+}
+
+class Viewer {
+  constructor(index) {
+    this.index = index;
+    this.canvas = el("view");
+    const gl = this.canvas.getContext("webgl2", { antialias: false, preserveDrawingBuffer: true, alpha: false });
+    if (!gl) throw new Error("this browser has no WebGL2");
+    if (!gl.getExtension("EXT_color_buffer_float")) throw new Error("this browser cannot render to float textures");
+    gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
+    this.gl = gl;
+    this.tri = gl.createBuffer();
+    gl.bindBuffer(gl.ARRAY_BUFFER, this.tri);
+    gl.bufferData(gl.ARRAY_BUFFER, new Float32Array([-1, -1, 3, -1, -1, 3]), gl.STATIC_DRAW);
+    gl.enableVertexAttribArray(0);
+    gl.vertexAttribPointer(0, 2, gl.FLOAT, false, 0, 0);
+    this.composite = program(gl, COMPOSITE_FS);
+    this.btfs = {};
+    this.finalLoaded = false;
+  }
+
+  shown(state) {
+    const ids = [state.btf];
+    if (state.compare !== "none") ids.push(state.with);
+    for (const i of ids) {
+      if (!(i >= 0 && i < this.index.length && Number.isInteger(i))) {
+        throw new Error(`btf=${i}: this server has BTFs 0 to ${this.index.length - 1}`);
+      }
+    }
+    return ids;
+  }
+
+  // Load the shown BTFs: tables first, then SV levels coarsest to finest, drawing after each level.
+  async load(state) {
+    const t0 = performance.now();
+    const ids = this.shown(state).filter((i) => !this.btfs[i]);
+    const metas = await Promise.all(ids.map((i) => fetch(this.index[i].meta).then((r) => r.json())));
+    const levelsOf = (m) => [...m.levels.keys()].filter((l) => l >= Math.min(state.lod, m.levels.length - 1)).reverse();
+    let total = 0;
+    metas.forEach((m) => {
+      total += m.u_width * m.u_height * 8 + 2 * (m.lookup_size ** 2 * 8) + 32 * (m.n_views + m.n_lights);
+      for (const l of levelsOf(m)) total += m.levels[l].bytes;
+    });
+    const progress = new Progress(total);
+    const gpus = ids.map((i, j) => new GpuBTF(this.gl, metas[j], this.index[i].meta.replace(/meta\.json$/, "")));
+    await Promise.all(gpus.map((g) => g.loadTables(progress)));
+    const steps = Math.max(...metas.map((m) => levelsOf(m).length));
+    for (let s = 0; s < steps; s++) {
+      await Promise.all(gpus.map((g) => {
+        const ls = levelsOf(g.meta);
+        return s < ls.length ? g.loadLevel(ls[s], progress) : null;
+      }));
+      ids.forEach((i, j) => { this.btfs[i] = gpus[j]; });
+      const last = s === steps - 1;
+      this.draw(state, last);
+      if (s === 0) window.btfdomeTiming.first_frame_ms = performance.now() - t0;
+    }
+    window.btfdomeTiming.load_ms = performance.now() - t0;
+    progress.finish();
+  }
+
+  viewSize(state) {
+    const m = this.btfs[state.btf].meta;
+    if (state.geometry === "texels") return [Math.round(m.width * state.zoom), Math.round(m.height * state.zoom)];
+    return [state.size, state.size];
+  }
+
+  // Draw the state; `final`: the finest level is in, so the frame is the state's (btfdomeReady).
+  draw(state, final = true) {
+    const gl = this.gl;
+    const t0 = performance.now();
+    const [w, h] = this.viewSize(state);
+    const ids = this.shown(state);
+    const a = this.btfs[ids[0]], b = this.btfs[ids[1] ?? ids[0]];
+    a.render(state, w, h);
+    if (b !== a) b.render(state, w, h);
+    const cw = state.compare === "side" ? 2 * w : w;
+    if (this.canvas.width !== cw || this.canvas.height !== h) {
+      this.canvas.width = cw;
+      this.canvas.height = h;
+      this.canvas.style.width = `${cw}px`;
+      this.canvas.style.height = `${h}px`;
+    }
+    let exposure = Number(state.exposure);
+    if (state.exposure === "auto") exposure = a.autoExposure(w, h);
+    else if (!(exposure > 0)) exposure = a.meta.default_exposure;
+    this.exposure = exposure;
+    const c = this.composite;
+    gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+    gl.viewport(0, 0, cw, h);
+    gl.useProgram(c.p);
+    gl.activeTexture(gl.TEXTURE0);
+    gl.bindTexture(gl.TEXTURE_2D, a.fboTex);
+    gl.uniform1i(c.u.uA, 0);
+    gl.activeTexture(gl.TEXTURE1);
+    gl.bindTexture(gl.TEXTURE_2D, b.fboTex);
+    gl.uniform1i(c.u.uB, 1);
+    gl.uniform1i(c.u.uMode, COMPARE.indexOf(state.compare));
+    gl.uniform1f(c.u.uExposure, exposure);
+    gl.uniform1f(c.u.uWipe, state.wipe);
+    gl.uniform1f(c.u.uDiffGain, state.diffgain);
+    gl.uniform1f(c.u.uViewWidth, w);
+    gl.drawArrays(gl.TRIANGLES, 0, 3);
+    gl.finish();
+    window.btfdomeTiming.frame_ms = performance.now() - t0;
+    showState(state, this, final);
+    if (final) requestAnimationFrame(() => { window.btfdomeReady = true; });
+  }
+}
+
+function showState(state, viewer, final) {
+  const fmt = (a) => `θ ${a[0].toFixed(1)}°, φ ${a[1].toFixed(1)}°`;
+  const a = viewer.btfs[state.btf];
+  const light = state.follow ? state.view : state.light;
+  el("angles").textContent = `view ${fmt(state.view)} · light ${fmt(light)}`;
+  el("info").textContent = `${a.meta.name}: ${a.meta.width}×${a.meta.height} texels, k = ${a.meta.components}, ` +
+    `level ${a.level}${final ? "" : " (loading finer levels)"} · exposure ${viewer.exposure.toPrecision(3)} · ` +
+    `frame ${window.btfdomeTiming.frame_ms.toFixed(0)} ms`;
+  window.btfdomeState = { ...state, exposure_used: viewer.exposure };
+}
+
+function bindControls(viewer, state) {
+  const redraw = () => {
+    window.btfdomeReady = false;
+    writeState(state);
+    const need = viewer.shown(state).some((i) => !viewer.btfs[i]);
+    if (need) viewer.load(state).catch(fail);
+    else requestAnimationFrame(() => { try { viewer.draw(state); } catch (e) { fail(e); } });
+    syncControls(state);
+  };
+  const names = viewer.index.map((b, i) => `<option value="${i}">${i}: ${b.name.replace(/[<>&"]/g, "")}</option>`);
+  el("btf").innerHTML = names.join("");
+  el("with").innerHTML = names.join("");
+  const on = (id, ev, f) => el(id).addEventListener(ev, (e) => { f(e.target); redraw(); });
+  on("geometry", "change", (t) => { state.geometry = t.value; });
+  on("btf", "change", (t) => { state.btf = Number(t.value); });
+  on("with", "change", (t) => { state.with = Number(t.value); });
+  on("compare", "change", (t) => { state.compare = t.value; });
+  on("interp", "change", (t) => { state.interp = t.value; });
+  on("follow", "change", (t) => { state.follow = t.checked; });
+  on("tiles", "change", (t) => { state.tiles = Math.max(0.25, Number(t.value) || 1); });
+  on("exposure", "input", (t) => { state.exposure = String(+(2 ** Number(t.value)).toPrecision(4)); });
+  on("wipe", "input", (t) => { state.wipe = Number(t.value); });
+  on("light-theta", "input", (t) => { state.light[0] = Number(t.value); });
+  on("light-phi", "input", (t) => { state.light[1] = Number(t.value); });
+  // Drag turns the object (the view direction); shift-drag or the right button moves the light.
+  let last = null;
+  viewer.canvas.addEventListener("contextmenu", (e) => e.preventDefault());
+  viewer.canvas.addEventListener("pointerdown", (e) => {
+    last = [e.clientX, e.clientY, e.shiftKey || e.button === 2];
+    viewer.canvas.setPointerCapture(e.pointerId);
+  });
+  viewer.canvas.addEventListener("pointerup", () => { last = null; });
+  viewer.canvas.addEventListener("pointermove", (e) => {
+    if (!last) return;
+    const dx = e.clientX - last[0], dy = e.clientY - last[1];
+    const target = last[2] && !state.follow ? state.light : state.view;
+    target[0] = Math.min(89, Math.max(0, target[0] + dy * 0.3));
+    target[1] = (((target[1] - dx * 0.5) % 360) + 360) % 360;
+    last = [e.clientX, e.clientY, last[2]];
+    redraw();
+  });
+  syncControls(state);
+}
+
+function syncControls(state) {
+  el("geometry").value = state.geometry;
+  el("btf").value = state.btf;
+  el("with").value = state.with;
+  el("compare").value = state.compare;
+  el("interp").value = state.interp;
+  el("follow").checked = state.follow;
+  el("tiles").value = state.tiles;
+  el("light-theta").value = state.light[0];
+  el("light-phi").value = state.light[1];
+  el("with-label").hidden = state.compare === "none";
+  el("wipe-label").hidden = state.compare !== "wipe";
+  const e = Number(state.exposure);
+  if (e > 0) el("exposure").value = Math.log2(e);
+}
+
+function fail(e) {
+  window.btfdomeError = String(e.message || e);
+  el("error").textContent = window.btfdomeError;
+  el("error").hidden = false;
+}
+
+async function main() {
+  try {
+    const state = parseState();
+    const index = await (await fetch("btfs.json")).json();
+    const viewer = new Viewer(index);
+    window.btfdomeViewer = viewer;
+    bindControls(viewer, state);
+    await viewer.load(state);
+    writeState(state);
+  } catch (e) {
+    fail(e);
+  }
+}
+
+// Mean frame time (ms) of n redraws of the current state, for benchmarks.
+window.btfdomeBench = (n) => {
+  const v = window.btfdomeViewer, s = parseState();
+  const t0 = performance.now();
+  for (let i = 0; i < n; i++) v.draw(s);
+  return (performance.now() - t0) / n;
+};
+
+main();
