@@ -44,8 +44,8 @@ def _remove_stale_temporaries(path):
 
 
 #: Files at the top of a folder that mark it as something btfdome wrote (a zarr store: a measurement or a
-#: compressed BTF; a constraint set), so that --overwrite may replace it.
-OUTPUT_MARKERS = ("zarr.json", "constraints.json")
+#: compressed BTF; a constraint set; a viewer site), so that --overwrite may replace it.
+OUTPUT_MARKERS = ("zarr.json", "constraints.json", "btfdome-site.json")
 
 
 def check_output_path(path, overwrite=False):

@@ -22,8 +22,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import Delaunay, QhullError
 
-from btfcore.directions import Sampling, from_theta_phi, to_theta_phi
+from btfcore.directions import Sampling, to_theta_phi
 from btfcore.errors import InputError
 from btfcore.progress import progress_bar
 from synthesis.btf import CompressedBTF, open_source
@@ -32,8 +33,8 @@ from synthesis.render import auto_exposure
 __all__ = ["LOOKUP_SIZE", "LOD_MIN_SIDE", "U_TEXTURE_WIDTH", "PreparedBTF", "prepare", "direction_lookup"]
 
 #: Cells per side of each direction lookup table. A cell smaller than the sampling's triangles is all that
-#: matters: the shader also tries the eight neighbouring cells' triangles and edges where a direction lies
-#: outside its own cell's triangle.
+#: matters: where a direction lies outside its own cell's triangle, the shader tries the eight neighbouring
+#: cells' triangles, and outside them all the hull edges.
 LOOKUP_SIZE = 256
 #: The coarsest SV level has at most this many texels along its longer side.
 LOD_MIN_SIDE = 128
@@ -41,8 +42,6 @@ LOD_MIN_SIDE = 128
 U_TEXTURE_WIDTH = 2048
 #: Cell kinds in the lookup table's fourth channel.
 CELL_TRIANGLE, CELL_EDGE = 0, 1
-#: A cell centre counts as inside a triangle when no barycentric weight is below this.
-_INSIDE_TOLERANCE = 1e-9
 
 
 @dataclass
@@ -58,32 +57,38 @@ class PreparedBTF:
 
 
 def direction_lookup(directions, size=LOOKUP_SIZE):
-    """The lookup table of a sampling: uint16 (size, size, 4) = (i0, i1, i2, kind) per disk cell, and the
-    samples float32 (2, n, 4): row 0 their disk coordinates (x, y, 0, 0), row 1 their unit vectors
-    (x, y, z, 0). Row r, column c is the cell centred at x = -1 + (c + 0.5) * 2 / size, y = -1 + (r + 0.5) * 2 / size.
+    """The lookup table of a sampling, uint16 (size, size, 4) = (i0, i1, i2, kind) per disk cell, and its
+    samples, float32 (3, n, 4): row 0 their disk coordinates (x, y, 0, 0), row 1 their unit vectors
+    (x, y, z, 0), row 2 (first `n_hull` columns) the hull edges (i0, i1, 0, 0); returns (table, samples,
+    n_hull). Row r, column c of the table is the cell centred at x = -1 + (c + 0.5) * 2 / size,
+    y = -1 + (r + 0.5) * 2 / size; kind CELL_TRIANGLE names the Delaunay triangle holding the centre,
+    CELL_EDGE a centre outside the hull (the shader then looks for the nearest hull edge). The
+    triangulation is the one `Sampling.interpolation_weights` uses: scipy's Delaunay of the same disk
+    points (tests/viewer/test_data.py holds the two together).
     """
     s = Sampling.from_directions("lookup", directions)
     theta, phi = s.theta_phi
     disk = np.column_stack([theta / 90 * np.cos(np.radians(phi)), theta / 90 * np.sin(np.radians(phi))])
-    centres = -1 + (np.arange(size) + 0.5) * 2 / size
-    x, y = np.meshgrid(centres, centres)
-    r = np.minimum(np.hypot(x, y), 1.0)
-    queries = from_theta_phi(r * 90.0, np.degrees(np.arctan2(y, x))).reshape(-1, 3)
-    idx, _ = s.interpolation_weights(queries)
-    p = np.column_stack([r.ravel() * np.cos(np.arctan2(y, x).ravel()), r.ravel() * np.sin(np.arctan2(y, x).ravel())])
-    a, b, c = disk[idx[:, 0]], disk[idx[:, 1]], disk[idx[:, 2]]
-    det = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1])
-    safe = np.where(np.abs(det) > 1e-15, det, 1.0)
-    wb = ((p[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (p[:, 1] - a[:, 1])) / safe
-    wc = ((b[:, 0] - a[:, 0]) * (p[:, 1] - a[:, 1]) - (p[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1])) / safe
-    inside = (np.abs(det) > 1e-15) & (np.minimum(np.minimum(wb, wc), 1 - wb - wc) >= -_INSIDE_TOLERANCE)
-    table = np.empty((size * size, 4), np.uint16)
-    table[:, :3] = idx
-    table[:, 3] = np.where(inside, CELL_TRIANGLE, CELL_EDGE)
-    samples = np.zeros((2, len(disk), 4), np.float32)
+    samples = np.zeros((3, len(disk), 4), np.float32)
     samples[0, :, :2] = disk
     samples[1, :, :3] = s.directions
-    return table.reshape(size, size, 4), samples
+    table = np.zeros((size * size, 4), np.uint16)
+    table[:, 3] = CELL_EDGE
+    try:
+        tri = Delaunay(disk) if len(disk) >= 3 else None
+    except QhullError:  # collinear samplings have no triangles: the page then uses the nearest sample
+        tri = None
+    if tri is None:
+        return table.reshape(size, size, 4), samples, 0
+    centres = -1 + (np.arange(size) + 0.5) * 2 / size
+    x, y = np.meshgrid(centres, centres)
+    simplex = tri.find_simplex(np.column_stack([x.ravel(), y.ravel()]))
+    inside = simplex >= 0
+    table[inside, :3] = tri.simplices[simplex[inside]]
+    table[inside, 3] = CELL_TRIANGLE
+    hull = tri.convex_hull
+    samples[2, : len(hull), :2] = hull
+    return table.reshape(size, size, 4), samples, len(hull)
 
 
 def _half(a):
@@ -151,11 +156,15 @@ def prepare(path, progress=True):
         level = _downsample(level)
     lookups = {}
     for which, dirs in (("views", btf.view_dirs), ("lights", btf.light_dirs)):
-        table, samples = direction_lookup(dirs)
+        table, samples, n_hull = direction_lookup(dirs)
         files[f"{which}_lookup.bin"] = table.astype("<u2").tobytes()
         files[f"{which}_samples.bin"] = samples.astype("<f4").tobytes()
         theta, phi = to_theta_phi(dirs)
-        lookups[which] = {"count": len(dirs), "theta_phi": np.column_stack([theta, phi]).round(4).tolist()}
+        lookups[which] = {
+            "count": len(dirs),
+            "hull_edges": n_hull,
+            "theta_phi": np.column_stack([theta, phi]).round(4).tolist(),
+        }
     meta = {
         "name": path.name,
         "width": w,

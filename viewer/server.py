@@ -31,11 +31,11 @@ _JSON = "application/json"
 
 def site_files(prepared):
     """{relative path: (content type, bytes)} of the whole site for a list of `PreparedBTF`: the page's files,
-    `btfs.json` (the list of BTFs) and `btf/<i>/meta.json` and `btf/<i>/<file>` for each."""
+    `btfdome-site.json` (the list of BTFs) and `btf/<i>/meta.json` and `btf/<i>/<file>` for each."""
     static = resources.files("viewer") / "static"
     files = {name: (kind, (static / name).read_bytes()) for name, kind in STATIC_FILES.items()}
     index = [{"name": p.name, "meta": f"btf/{i}/meta.json"} for i, p in enumerate(prepared)]
-    files["btfs.json"] = (_JSON, json.dumps(index).encode())
+    files["btfdome-site.json"] = (_JSON, json.dumps(index).encode())
     for i, p in enumerate(prepared):
         files[f"btf/{i}/meta.json"] = (_JSON, p.meta_bytes())
         for name, data in p.files.items():

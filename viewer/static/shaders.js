@@ -17,8 +17,8 @@ precision highp usampler2D;
 uniform sampler2D uU;            // U: RGBA16F, texel ((v * nLights + l) * 3 + c) * LAYERS + q
 uniform sampler2DArray uSV;      // SV: RGBA16F layers, four components each
 uniform usampler2D uViewLut, uLightLut;      // disk cell -> (i0, i1, i2, kind)
-uniform sampler2D uViewSamples, uLightSamples; // row 0: disk coordinates, row 1: unit vectors
-uniform int uNViews, uNLights, uLutSize, uUWidth;
+uniform sampler2D uViewSamples, uLightSamples; // row 0: disk coordinates, 1: unit vectors, 2: hull edges
+uniform int uNViews, uNLights, uViewHull, uLightHull, uLutSize, uUWidth;
 uniform ivec2 uTexSize;          // full-resolution texels (width, height)
 uniform ivec2 uLevelSize;        // texels of the loaded SV level
 uniform float uEps;
@@ -31,6 +31,7 @@ uniform float uZoom, uTiles;
 out vec4 outColor;
 
 const float PI = 3.14159265358979;
+const float EDGE_TIE = 1e-6;
 
 vec2 diskOf(vec3 d) {
   d = normalize(d);
@@ -41,8 +42,8 @@ vec2 diskOf(vec3 d) {
 
 // Indices and weights over a sampling, as btfcore.directions.Sampling.interpolation_weights
 // (nearest: the sample of largest dot product, weight 1).
-void weightsOf(vec3 d, usampler2D lut, sampler2D samples, int n, out ivec3 idx, out vec3 w) {
-  if (uInterp == 0) {
+void weightsOf(vec3 d, usampler2D lut, sampler2D samples, int n, int nHull, out ivec3 idx, out vec3 w) {
+  if (uInterp == 0 || nHull == 0) {
     vec3 q = normalize(d);
     float best = -2.0;
     int bi = 0;
@@ -56,38 +57,46 @@ void weightsOf(vec3 d, usampler2D lut, sampler2D samples, int n, out ivec3 idx, 
   }
   vec2 p = diskOf(d);
   ivec2 cell = clamp(ivec2(floor((p * 0.5 + 0.5) * float(uLutSize))), ivec2(0), ivec2(uLutSize - 1));
-  // The cell's own entry, unless p lies outside its triangle: then the neighbouring cell whose triangle
-  // holds p, or else the nearest of the neighbours' hull edges (p is outside the hull).
-  float bestEdge = 1e30;
-  bool found = false;
-  for (int n = 0; n < 9 && !found; n++) {
+  // The triangle of the cell, or of a neighbouring cell, that holds p; outside them all, the nearest
+  // hull edge (as Sampling.interpolation_weights outside the hull: the first of equally near edges).
+  for (int n = 0; n < 9; n++) {
     ivec2 c = clamp(cell + ivec2(n == 0 ? 0 : (n - 1) % 3 - 1, n == 0 ? 0 : (n - 1) / 3 - 1), ivec2(0),
                     ivec2(uLutSize - 1));
     uvec4 e = texelFetch(lut, c, 0);
+    if (e.w != 0u) continue;
     ivec3 ci = ivec3(e.xyz);
     vec2 a = texelFetch(samples, ivec2(ci.x, 0), 0).xy;
     vec2 b = texelFetch(samples, ivec2(ci.y, 0), 0).xy;
-    if (e.w == 0u) {
-      vec2 cc = texelFetch(samples, ivec2(ci.z, 0), 0).xy;
-      float det = (b.x - a.x) * (cc.y - a.y) - (cc.x - a.x) * (b.y - a.y);
-      float wb = ((p.x - a.x) * (cc.y - a.y) - (cc.x - a.x) * (p.y - a.y)) / det;
-      float wc = ((b.x - a.x) * (p.y - a.y) - (p.x - a.x) * (b.y - a.y)) / det;
-      vec3 bary = vec3(1.0 - wb - wc, wb, wc);
-      if (min(bary.x, min(bary.y, bary.z)) >= -1e-6 || n == 0) {
-        idx = ci;
-        w = max(bary, vec3(0.0));
-        found = min(bary.x, min(bary.y, bary.z)) >= -1e-6;
-      }
-    } else {
-      vec2 ab = b - a;
-      float len2 = dot(ab, ab);
-      float t = len2 > 0.0 ? clamp(dot(p - a, ab) / len2, 0.0, 1.0) : 0.0;
-      float dist = length(p - a - t * ab);
-      if (dist < bestEdge) {
-        bestEdge = dist;
-        idx = ci;
-        w = vec3(1.0 - t, t, 0.0);
-      }
+    vec2 cc = texelFetch(samples, ivec2(ci.z, 0), 0).xy;
+    float det = (b.x - a.x) * (cc.y - a.y) - (cc.x - a.x) * (b.y - a.y);
+    float wb = ((p.x - a.x) * (cc.y - a.y) - (cc.x - a.x) * (p.y - a.y)) / det;
+    float wc = ((b.x - a.x) * (p.y - a.y) - (p.x - a.x) * (b.y - a.y)) / det;
+    vec3 bary = vec3(1.0 - wb - wc, wb, wc);
+    if (min(bary.x, min(bary.y, bary.z)) >= -1e-6) {
+      idx = ci;
+      w = max(bary, vec3(0.0));
+      w = mix(w, vec3(0.0), lessThan(w, vec3(1e-9)));
+      w /= (w.x + w.y + w.z);
+      return;
+    }
+  }
+  // Near a hull vertex the vertex's two edges are equally near in float32; the one whose projection is
+  // not clamped to the vertex is the nearer in exact arithmetic.
+  float best = 1e30;
+  bool bestClamped = true;
+  for (int h = 0; h < nHull; h++) {
+    ivec2 edge = ivec2(texelFetch(samples, ivec2(h, 2), 0).xy);
+    vec2 a = texelFetch(samples, ivec2(edge.x, 0), 0).xy;
+    vec2 ab = texelFetch(samples, ivec2(edge.y, 0), 0).xy - a;
+    float s = dot(p - a, ab) / dot(ab, ab);
+    float t = clamp(s, 0.0, 1.0);
+    float dist = length(p - a - t * ab);
+    bool clamped = s != t;
+    if (dist < best - EDGE_TIE || (dist < best + EDGE_TIE && bestClamped && !clamped)) {
+      best = dist;
+      bestClamped = clamped;
+      idx = ivec3(edge, 0);
+      w = vec3(1.0 - t, t, 0.0);
     }
   }
   w = mix(w, vec3(0.0), lessThan(w, vec3(1e-9)));
@@ -100,8 +109,8 @@ vec4 uTexel(int t) { return texelFetch(uU, ivec2(t % uUWidth, t / uUWidth), 0); 
 vec3 radiance(vec2 texel, vec3 v, vec3 l) {
   ivec3 iv, il;
   vec3 wv, wl;
-  weightsOf(v, uViewLut, uViewSamples, uNViews, iv, wv);
-  weightsOf(l, uLightLut, uLightSamples, uNLights, il, wl);
+  weightsOf(v, uViewLut, uViewSamples, uNViews, uViewHull, iv, wv);
+  weightsOf(l, uLightLut, uLightSamples, uNLights, uLightHull, il, wl);
   ivec2 px = ivec2(floor(texel * vec2(uLevelSize) / vec2(uTexSize)));
   px = ((px % uLevelSize) + uLevelSize) % uLevelSize;
   int pairs[9];

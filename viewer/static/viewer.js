@@ -171,7 +171,7 @@ class GpuBTF {
     };
     const samples = (buf, n) => {
       const t = texture(gl);
-      gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA32F, n, 2, 0, gl.RGBA, gl.FLOAT, new Float32Array(buf));
+      gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA32F, n, 3, 0, gl.RGBA, gl.FLOAT, new Float32Array(buf));
       return t;
     };
     this.viewLut = lut(vl);
@@ -226,6 +226,8 @@ class GpuBTF {
     const [right, up] = cameraBasis(view);
     gl.uniform1i(u.uNViews, m.n_views);
     gl.uniform1i(u.uNLights, m.n_lights);
+    gl.uniform1i(u.uViewHull, m.views.hull_edges);
+    gl.uniform1i(u.uLightHull, m.lights.hull_edges);
     gl.uniform1i(u.uLutSize, m.lookup_size);
     gl.uniform1i(u.uUWidth, m.u_width);
     gl.uniform2i(u.uTexSize, m.width, m.height);
@@ -298,7 +300,7 @@ class Viewer {
     const levelsOf = (m) => [...m.levels.keys()].filter((l) => l >= Math.min(state.lod, m.levels.length - 1)).reverse();
     let total = 0;
     metas.forEach((m) => {
-      total += m.u_width * m.u_height * 8 + 2 * (m.lookup_size ** 2 * 8) + 32 * (m.n_views + m.n_lights);
+      total += m.u_width * m.u_height * 8 + 2 * (m.lookup_size ** 2 * 8) + 48 * (m.n_views + m.n_lights);
       for (const l of levelsOf(m)) total += m.levels[l].bytes;
     });
     const progress = new Progress(total);
@@ -421,6 +423,7 @@ function bindControls(viewer, state) {
     redraw();
   });
   syncControls(state);
+  return redraw;
 }
 
 function syncControls(state) {
@@ -448,12 +451,19 @@ function fail(e) {
 async function main() {
   try {
     const state = parseState();
-    const index = await (await fetch("btfs.json")).json();
+    const index = await (await fetch("btfdome-site.json")).json();
     const viewer = new Viewer(index);
     window.btfdomeViewer = viewer;
-    bindControls(viewer, state);
+    const redraw = bindControls(viewer, state);
     await viewer.load(state);
     writeState(state);
+    // Another state without reloading the page (tests and benchmarks): btfdomeSet("?view=...").
+    window.btfdomeSet = (search) => {
+      window.btfdomeReady = false;
+      history.replaceState(null, "", search);
+      try { Object.assign(state, parseState()); } catch (e) { fail(e); return; }
+      redraw();
+    };
   } catch (e) {
     fail(e);
   }
