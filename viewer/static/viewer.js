@@ -278,7 +278,7 @@ class Viewer {
     gl.vertexAttribPointer(0, 2, gl.FLOAT, false, 0, 0);
     this.composite = program(gl, COMPOSITE_FS);
     this.btfs = {};
-    this.finalLoaded = false;
+    this.onePixel = new Uint8Array(4);
   }
 
   shown(state) {
@@ -363,7 +363,8 @@ class Viewer {
     gl.uniform1f(c.u.uDiffGain, state.diffgain);
     gl.uniform1f(c.u.uViewWidth, w);
     gl.drawArrays(gl.TRIANGLES, 0, 3);
-    gl.finish();
+    // Reading one pixel waits for the frame (gl.finish need not), so frame_ms is the frame's real time.
+    gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, this.onePixel);
     window.btfdomeTiming.frame_ms = performance.now() - t0;
     showState(state, this, final);
     if (final) requestAnimationFrame(() => { window.btfdomeReady = true; });

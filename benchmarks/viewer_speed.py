@@ -1,0 +1,111 @@
+"""Benchmark: the browser viewer on a compressed BTF of N x N texels, k = 64, Dome I's 151 x 151 directions.
+
+Measures the server's preparation (reading SV, half floats, pyramid, lookups), the page's time to its
+first frame (the coarsest SV level) and to the full-resolution frame, and the frame time of redraws, in
+headless Chromium with software WebGL2 (SwiftShader). Target (issue 17): a 2048 x 2048 BTF opens
+within 10 s on the 2-core machine.
+Usage: python benchmarks/viewer_speed.py [--sizes 512,2048] [--out DIR]
+"""
+
+import argparse
+import sys
+import time
+from datetime import date
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _measure import machine, scratch_folder, table  # noqa: E402
+from btfcore.directions import sampling  # noqa: E402
+from synthesis.btf import BTFWriter  # noqa: E402
+from viewer import ViewerServer, prepare, site_files  # noqa: E402
+from viewer.browser import headless_chromium, wait_ready  # noqa: E402
+
+COMPONENTS = 64
+TARGET_OPEN_SECONDS = 10.0
+
+
+def make_btf(path, size, seed=0):
+    """A BTF with smooth random eigen-textures and random eigen-ABRDFs of decaying weight."""
+    if path.exists():
+        return path
+    rng = np.random.default_rng(seed)
+    dirs = sampling("dome1").directions
+    u = rng.normal(size=(len(dirs), len(dirs), 3, COMPONENTS)).astype(np.float32) / (1 + np.arange(COMPONENTS))
+    u[..., 0] = -2.0
+    tile = 256
+    with BTFWriter(path, u, (size, size), dirs, dirs, 1e-3, tile=tile) as w:
+        for r in range(0, size, tile):
+            for c in range(0, size, tile):
+                w.SV[:, r : r + tile, c : c + tile] = rng.normal(size=(COMPONENTS, tile, tile)).astype(np.float32)
+    return path
+
+
+def measure(driver, path):
+    t0 = time.perf_counter()
+    prepared = prepare(path, progress=False)
+    prep = time.perf_counter() - t0
+    with ViewerServer(site_files([prepared])) as server:
+        t1 = time.perf_counter()
+        driver.get(server.url + "?geometry=plane&view=30,0&light=45,90&size=512&btf=0")
+        wait_ready(driver, timeout=600)
+        ready = time.perf_counter() - t1
+        timing = driver.execute_script("return window.btfdomeTiming")
+        plane_ms = driver.execute_script("return window.btfdomeBench(3)")
+        driver.execute_script("window.btfdomeSet('?geometry=sphere&view=30,0&light=45,90&size=512&btf=0')")
+        wait_ready(driver)
+        sphere_ms = driver.execute_script("return window.btfdomeBench(3)")
+    mb = sum(len(b) for b in prepared.files.values()) / 1e6
+    return prep, timing["first_frame_ms"] / 1e3, ready, plane_ms, sphere_ms, mb, len(prepared.meta["levels"])
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--out", default=None, help="scratch folder (default: a temporary one)")
+    ap.add_argument("--sizes", default="512,2048")
+    args = ap.parse_args()
+    scratch = scratch_folder(args.out)
+    rows = []
+    driver = headless_chromium()
+    try:
+        for size in (int(s) for s in args.sizes.split(",")):
+            path = make_btf(scratch / f"random{size}.btf", size)
+            prep, first, ready, plane_ms, sphere_ms, mb, levels = measure(driver, path)
+            rows.append(
+                [
+                    f"{size}x{size}",
+                    f"{mb:.0f}",
+                    levels,
+                    f"{prep:.1f}",
+                    f"{prep + first:.1f}",
+                    f"{prep + ready:.1f}",
+                    f"{plane_ms:.0f}",
+                    f"{sphere_ms:.0f}",
+                ]
+            )
+    finally:
+        driver.quit()
+    print(
+        f"{machine()}, headless Chromium (SwiftShader WebGL2), k = {COMPONENTS}, 151 x 151 directions, {date.today()}"
+    )
+    print(
+        table(
+            [
+                "texels",
+                "served MB",
+                "SV levels",
+                "prepare s",
+                "first frame s (prepare + coarsest level)",
+                "full resolution s",
+                "frame ms (plane 512^2)",
+                "frame ms (sphere 512^2)",
+            ],
+            rows,
+        )
+    )
+    print(f"target: open within {TARGET_OPEN_SECONDS:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
