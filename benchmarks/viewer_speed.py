@@ -8,6 +8,7 @@ Usage: python benchmarks/viewer_speed.py [--sizes 512,2048] [--out DIR]
 """
 
 import argparse
+import os
 import sys
 import time
 from datetime import date
@@ -86,6 +87,8 @@ def main():
             )
     finally:
         driver.quit()
+    load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
+    print(f"load average at the end (1, 5, 15 min): {load}")
     print(
         f"{machine()}, headless Chromium (SwiftShader WebGL2), k = {COMPONENTS}, 151 x 151 directions, {date.today()}"
     )

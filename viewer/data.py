@@ -18,6 +18,7 @@ export is written, and then served as bytes.
 """
 
 import json
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -40,6 +41,8 @@ LOOKUP_SIZE = 256
 LOD_MIN_SIDE = 128
 #: Width of the U texture in RGBA texels (WebGL2 guarantees at least 2048).
 U_TEXTURE_WIDTH = 2048
+#: Threads that read and decompress SV tiles.
+_READ_THREADS = 4
 #: Cell kinds in the lookup table's fourth channel.
 CELL_TRIANGLE, CELL_EDGE = 0, 1
 
@@ -98,7 +101,8 @@ def _half(a):
 def _downsample(sv):
     """2x2 mean of (k, h, w) float32 -> (k, ceil(h/2), ceil(w/2)); an odd last row/column is repeated."""
     k, h, w = sv.shape
-    sv = np.pad(sv, ((0, 0), (0, h % 2), (0, w % 2)), mode="edge")
+    if h % 2 or w % 2:
+        sv = np.pad(sv, ((0, 0), (0, h % 2), (0, w % 2)), mode="edge")
     return 0.25 * (sv[:, 0::2, 0::2] + sv[:, 1::2, 0::2] + sv[:, 0::2, 1::2] + sv[:, 1::2, 1::2])
 
 
@@ -128,15 +132,25 @@ def prepare(path, progress=True):
     k4 = -(-k // 4) * 4
     h, w = btf.height, btf.width
     sv = np.zeros((k4, h, w), np.float32)
-    tiles = btf.tiles()
-    for t in progress_bar(tiles, desc=f"reading {path.name}", enabled=progress, unit="tile"):
+
+    def read(t):
         rows, cols = t.slices
         sv[:k, rows, cols] = np.asarray(btf.SV[:, rows, cols], np.float32)
-    if not (np.isfinite(sv).all() and np.isfinite(btf.U).all()):
+
+    # Tiles are read and decompressed in parallel (disjoint parts of `sv`).
+    with (
+        ThreadPoolExecutor(_READ_THREADS) as pool,
+        progress_bar(total=len(btf.tiles()), desc=f"reading {path.name}", enabled=progress, unit="tile") as bar,
+    ):
+        for _ in pool.map(read, btf.tiles()):
+            bar.update()
+    # max |SV_j| per component without a temporary of SV's size; NaN and infinities show in it
+    scale = np.maximum(np.max(sv.reshape(k4, -1), axis=1), -np.min(sv.reshape(k4, -1), axis=1))
+    if not (np.isfinite(scale).all() and np.isfinite(btf.U).all()):
         raise InputError(f"{path}: U or SV holds NaN or infinite values; fix the BTF")
-    scale = np.max(np.abs(sv.reshape(k4, -1)), axis=1)
     scale[scale == 0] = 1.0
-    sv /= scale[:, None, None]
+    for j in range(k4):
+        sv[j] /= scale[j]
     u = np.zeros((nv, nl, 3, k4), np.float32)
     u[..., :k] = btf.U * scale[:k]
     u_texels = nv * nl * 3 * k4 // 4
