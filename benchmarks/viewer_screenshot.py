@@ -19,7 +19,7 @@ from viewer import ViewerServer, prepare, site_files  # noqa: E402
 from viewer.browser import headless_chromium, wait_ready  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
-STATE = "?geometry=cylinder&view=20,15&light=40,60&size=420&btf=0&compare=side&with=1&tiles=2"
+STATE = "?geometry=cylinder&view=20,15&light=40,60&size=400&exposure=auto&btf=0&compare=side&with=1"
 
 
 def main():
@@ -40,7 +40,7 @@ def main():
         btfs.append(prepare(path, progress=False))
     driver = headless_chromium()
     try:
-        driver.set_window_size(1000, 640)
+        driver.set_window_size(1000, 600)
         with ViewerServer(site_files(btfs)) as server:
             driver.get(server.url + STATE)
             wait_ready(driver, timeout=300)

@@ -15,6 +15,7 @@ from datetime import date
 from pathlib import Path
 
 import numpy as np
+import psutil
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _measure import machine, scratch_folder, table  # noqa: E402
@@ -43,22 +44,46 @@ def make_btf(path, size, seed=0):
     return path
 
 
+def _browser_cpu(driver):
+    """CPU seconds (user + system) used so far by the browser and its helper processes."""
+    root = psutil.Process(driver.service.process.pid)
+    total = 0.0
+    for p in [root, *root.children(recursive=True)]:
+        try:
+            t = p.cpu_times()
+            total += t.user + t.system
+        except psutil.NoSuchProcess:
+            pass
+    return total
+
+
 def measure(driver, path):
-    t0 = time.perf_counter()
+    """Seconds (wall and CPU) to prepare, to the first frame and to the full-resolution frame; frame times."""
+    cpu0, t0 = time.process_time(), time.perf_counter()
     prepared = prepare(path, progress=False)
-    prep = time.perf_counter() - t0
+    prep, prep_cpu = time.perf_counter() - t0, time.process_time() - cpu0
     with ViewerServer(site_files([prepared])) as server:
-        t1 = time.perf_counter()
+        browser0, t1 = _browser_cpu(driver), time.perf_counter()
         driver.get(server.url + "?geometry=plane&view=30,0&light=45,90&size=512&btf=0")
         wait_ready(driver, timeout=600)
-        ready = time.perf_counter() - t1
+        ready, browser_cpu = time.perf_counter() - t1, _browser_cpu(driver) - browser0
         timing = driver.execute_script("return window.btfdomeTiming")
         plane_ms = driver.execute_script("return window.btfdomeBench(3)")
         driver.execute_script("window.btfdomeSet('?geometry=sphere&view=30,0&light=45,90&size=512&btf=0')")
         wait_ready(driver)
         sphere_ms = driver.execute_script("return window.btfdomeBench(3)")
     mb = sum(len(b) for b in prepared.files.values()) / 1e6
-    return prep, timing["first_frame_ms"] / 1e3, ready, plane_ms, sphere_ms, mb, len(prepared.meta["levels"])
+    return {
+        "mb": mb,
+        "levels": len(prepared.meta["levels"]),
+        "prep": prep,
+        "prep_cpu": prep_cpu,
+        "first": prep + timing["first_frame_ms"] / 1e3,
+        "ready": prep + ready,
+        "browser_cpu": browser_cpu,
+        "plane_ms": plane_ms,
+        "sphere_ms": sphere_ms,
+    }
 
 
 def main():
@@ -72,17 +97,17 @@ def main():
     try:
         for size in (int(s) for s in args.sizes.split(",")):
             path = make_btf(scratch / f"random{size}.btf", size)
-            prep, first, ready, plane_ms, sphere_ms, mb, levels = measure(driver, path)
+            m = measure(driver, path)
             rows.append(
                 [
                     f"{size}x{size}",
-                    f"{mb:.0f}",
-                    levels,
-                    f"{prep:.1f}",
-                    f"{prep + first:.1f}",
-                    f"{prep + ready:.1f}",
-                    f"{plane_ms:.0f}",
-                    f"{sphere_ms:.0f}",
+                    f"{m['mb']:.0f}",
+                    m["levels"],
+                    f"{m['prep']:.1f} ({m['prep_cpu']:.1f})",
+                    f"{m['first']:.1f}",
+                    f"{m['ready']:.1f} ({m['browser_cpu']:.1f})",
+                    f"{m['plane_ms']:.0f}",
+                    f"{m['sphere_ms']:.0f}",
                 ]
             )
     finally:
@@ -98,9 +123,9 @@ def main():
                 "texels",
                 "served MB",
                 "SV levels",
-                "prepare s",
+                "prepare s (CPU s)",
                 "first frame s (prepare + coarsest level)",
-                "full resolution s",
+                "full resolution s (browser CPU s)",
                 "frame ms (plane 512^2)",
                 "frame ms (sphere 512^2)",
             ],

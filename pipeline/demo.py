@@ -34,6 +34,7 @@ from synthesis.btf import CompressedBTF
 from synthesis.constraints import extract_constraints, read_constraint_set
 from synthesis.enlarge import DEFAULT_BLEND_NOISE
 from synthesis.evaluate import abrdf_rmse, blur_measure
+from viewer import export_site, prepare
 
 __all__ = ["DemoSize", "DEMO_SIZES", "DEFAULT_DEMO_SIZE", "run_demo", "DEMO_SAMPLING"]
 
@@ -273,6 +274,12 @@ def _demo_stages(config, setup, title):
             ),
         ]
         stages = {**setup.records, **r.records}
+        site = r.folder.parent / "viewer"
+        export_site(
+            [prepare(r.path("result.btf"), progress=False), prepare(setup.path("truth.btf"), progress=False)],
+            site,
+            overwrite=True,
+        )
         files = write_report(
             r.folder.parent,
             title=title,
@@ -282,13 +289,14 @@ def _demo_stages(config, setup, title):
             stages=stages,
             calibration=calibration,
             crop_at=(0, 0),
+            viewer="viewer/index.html?geometry=plane&view=30,0&light=45,90&btf=0&compare=wipe&with=1",
             notes=[
                 f"Full: {s['full']['abrdf_rmse'] / s['E_ref']:.2f} x E_ref; guided-nn "
                 f"{s['guided-nn']['abrdf_rmse'] / s['E_ref']:.2f} x E_ref.",
                 *(f"Warning from enlarge: {w}" for w in r.result("enlarge").get("warnings", [])),
             ],
         )
-        return {"files": [str(f) for f in files], "errors": errors}
+        return {"files": [str(f) for f in files] + [str(site)], "errors": errors}
 
     return [
         Stage(

@@ -113,8 +113,11 @@ def _table(headers, rows):
     return f"<table><tr>{head}</tr>{body}</table>"
 
 
-def write_report(folder, *, title, result, reference, errors, stages, calibration, notes=(), crop_at=(0, 0)):
+def write_report(
+    folder, *, title, result, reference, errors, stages, calibration, notes=(), crop_at=(0, 0), viewer=None
+):
     """Write `folder/report.html` and its PNG files; returns the list of files written.
+    viewer: relative URL of the result-against-truth viewer (a `btfdome view --export` site), linked if given.
 
     errors: list of dicts {method, abrdf_rmse, x_eref, blur}; stages: {name: {seconds, peak_rss_mb}};
     calibration: list of (what, text) lines; result, reference: sources with image(v, l).
@@ -140,6 +143,7 @@ def write_report(folder, *, title, result, reference, errors, stages, calibratio
 td,th{{border:1px solid #999;padding:3px 8px;text-align:right}} img{{max-width:100%}}</style></head><body>
 <h1>{html.escape(title)}</h1>
 {"".join(f"<p>{html.escape(n)}</p>" for n in notes)}
+{_viewer_link(viewer)}
 <h2>Errors (the paper's Table 1: average ABRDF RMSE, Eq. 11, linear radiance, against the truth)</h2>
 {_table(["method", "ABRDF RMSE", "x E_ref", "blur (decades)"], error_rows)}
 <p>E_ref: the whole truth compressed with the same number of components. Blur: RMS difference of the radially
@@ -160,3 +164,13 @@ run from 0 to 90 degrees across the cylinder.</p>
 """
     (folder / "report.html").write_text(doc)
     return [folder / "report.html", *files.values()]
+
+
+def _viewer_link(href):
+    if href is None:
+        return ""
+    return (
+        f'<p><a href="{html.escape(href)}">The result against the truth in the browser viewer</a> '
+        "(relit and turned in real time; serve this folder, e.g. <code>python -m http.server</code>, "
+        "since browsers do not load its data from a file:// page).</p>"
+    )

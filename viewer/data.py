@@ -1,9 +1,10 @@
 """A compressed BTF made ready for the page: half-float U and SV, an SV pyramid, direction lookup tables.
 
 The page reconstructs radiance(v, l, p) = exp(U[v, l] @ SV[:, p]) - eps in its fragment shader; this module
-lays the arrays out as WebGL2 textures expect them (little-endian float16, RGBA-interleaved) and
-describes them in a JSON header (`meta`). Everything is computed once, when the server starts or an
-export is written, and then served as bytes.
+lays the arrays out as WebGL2 textures expect them (little-endian float16: U in RGBA texels of four
+components, SV one texture-array layer per component, padded to a multiple of 4) and describes them in
+a JSON header (`meta`). Everything is computed once, when the server starts or an export is written,
+and then served as bytes.
 
 - Each component j is scaled so that max |SV_j| = 1 (and U[..., j] by the same factor, so U @ SV is
   unchanged): half floats then keep their 11 significant bits for every component.
@@ -94,22 +95,34 @@ def direction_lookup(directions, size=LOOKUP_SIZE):
     return table.reshape(size, size, 4), samples, len(hull)
 
 
-def _half(a):
-    return np.ascontiguousarray(a, dtype="<f2").tobytes()
+def _bytes(a, dtype):
+    """The array's bytes as `dtype` (a flat uint8 memoryview, no further copy)."""
+    return memoryview(np.ascontiguousarray(a, dtype).reshape(-1).view(np.uint8))
+
+
+def _half_planes(sv):
+    """(k4, h, w) float32 -> its bytes as half floats, converted one plane at a time (no SV-sized temporary)."""
+    out = np.empty(sv.shape, "<f2")
+    for j in range(len(sv)):
+        out[j] = sv[j]
+    return _bytes(out, "<f2")
 
 
 def _downsample(sv):
-    """2x2 mean of (k, h, w) float32 -> (k, ceil(h/2), ceil(w/2)); an odd last row/column is repeated."""
+    """2x2 mean of (k, h, w) float32 -> (k, ceil(h/2), ceil(w/2)); an odd last row/column is repeated.
+    One plane at a time, so that each plane's four reads stay in cache."""
     k, h, w = sv.shape
-    if h % 2 or w % 2:
-        sv = np.pad(sv, ((0, 0), (0, h % 2), (0, w % 2)), mode="edge")
-    return 0.25 * (sv[:, 0::2, 0::2] + sv[:, 1::2, 0::2] + sv[:, 0::2, 1::2] + sv[:, 1::2, 1::2])
-
-
-def _rgba_layers(sv):
-    """(k4, h, w) -> (k4 / 4, h, w, 4): four components per RGBA texel, one texture-array layer each."""
-    k4, h, w = sv.shape
-    return sv.reshape(k4 // 4, 4, h, w).transpose(0, 2, 3, 1)
+    out = np.empty((k, (h + 1) // 2, (w + 1) // 2), np.float32)
+    for j in range(k):
+        plane = sv[j]
+        if h % 2 or w % 2:
+            plane = np.pad(plane, ((0, h % 2), (0, w % 2)), mode="edge")
+        o = out[j]
+        np.add(plane[0::2, 0::2], plane[1::2, 0::2], out=o)
+        o += plane[0::2, 1::2]
+        o += plane[1::2, 1::2]
+        o *= 0.25
+    return out
 
 
 def _open(path):
@@ -157,13 +170,13 @@ def prepare(path, progress=True):
     u_rows = -(-u_texels // U_TEXTURE_WIDTH)
     u_flat = np.zeros(u_rows * U_TEXTURE_WIDTH * 4, np.float32)
     u_flat[: u.size] = u.ravel()
-    files = {"U.bin": _half(u_flat)}
+    files = {"U.bin": _bytes(u_flat, "<f2")}
     levels = []
     level = sv
     while True:
         lh, lw = level.shape[1:]
         name = f"SV{len(levels)}.bin"
-        files[name] = _half(_rgba_layers(level))
+        files[name] = _half_planes(level)
         levels.append({"file": name, "width": lw, "height": lh, "bytes": len(files[name])})
         if max(lh, lw) <= LOD_MIN_SIDE:
             break
@@ -171,8 +184,8 @@ def prepare(path, progress=True):
     lookups = {}
     for which, dirs in (("views", btf.view_dirs), ("lights", btf.light_dirs)):
         table, samples, n_hull = direction_lookup(dirs)
-        files[f"{which}_lookup.bin"] = table.astype("<u2").tobytes()
-        files[f"{which}_samples.bin"] = samples.astype("<f4").tobytes()
+        files[f"{which}_lookup.bin"] = _bytes(table, "<u2")
+        files[f"{which}_samples.bin"] = _bytes(samples, "<f4")
         theta, phi = to_theta_phi(dirs)
         lookups[which] = {
             "count": len(dirs),

@@ -31,8 +31,7 @@ def served_arrays(p):
     levels = []
     for lv in m["levels"]:
         raw = np.frombuffer(p.files[lv["file"]], "<f2").astype(np.float32)
-        layers = raw.reshape(m["layers"], lv["height"], lv["width"], 4)
-        levels.append(layers.transpose(0, 3, 1, 2).reshape(k4, lv["height"], lv["width"]))
+        levels.append(raw.reshape(k4, lv["height"], lv["width"]))
     return u.reshape(m["n_views"], m["n_lights"], 3, k4), levels
 
 

@@ -15,7 +15,7 @@ precision highp sampler2DArray;
 precision highp usampler2D;
 
 uniform sampler2D uU;            // U: RGBA16F, texel ((v * nLights + l) * 3 + c) * LAYERS + q
-uniform sampler2DArray uSV;      // SV: RGBA16F layers, four components each
+uniform sampler2DArray uSV;      // SV: R16F, one layer per component
 uniform usampler2D uViewLut, uLightLut;      // disk cell -> (i0, i1, i2, kind)
 uniform sampler2D uViewSamples, uLightSamples; // row 0: disk coordinates, 1: unit vectors, 2: hull edges
 uniform int uNViews, uNLights, uViewHull, uLightHull, uLutSize, uUWidth;
@@ -123,7 +123,9 @@ vec3 radiance(vec2 texel, vec3 v, vec3 l) {
     logv[s] = vec3(0.0);
   }
   for (int q = 0; q < LAYERS; q++) {
-    vec4 sv = texelFetch(uSV, ivec3(px, q), 0);
+    int j = 4 * q;
+    vec4 sv = vec4(texelFetch(uSV, ivec3(px, j), 0).r, texelFetch(uSV, ivec3(px, j + 1), 0).r,
+                   texelFetch(uSV, ivec3(px, j + 2), 0).r, texelFetch(uSV, ivec3(px, j + 3), 0).r);
     for (int s = 0; s < 9; s++) {
       if (pw[s] <= 0.0) continue;
       int base = pairs[s] * 3 * LAYERS + q;

@@ -184,7 +184,7 @@ class GpuBTF {
     const gl = this.gl, lv = this.meta.levels[index];
     const data = await fetchBytes(this.base + lv.file, (n) => progress.add(n));
     const t = texture(gl, gl.TEXTURE_2D_ARRAY);
-    gl.texImage3D(gl.TEXTURE_2D_ARRAY, 0, gl.RGBA16F, lv.width, lv.height, this.meta.layers, 0, gl.RGBA,
+    gl.texImage3D(gl.TEXTURE_2D_ARRAY, 0, gl.R16F, lv.width, lv.height, 4 * this.meta.layers, 0, gl.RED,
       gl.HALF_FLOAT, new Uint16Array(data));
     if (this.svTex) gl.deleteTexture(this.svTex);
     this.svTex = t;
