@@ -40,7 +40,7 @@ def main():
         btfs.append(prepare(path, progress=False))
     driver = headless_chromium()
     try:
-        driver.set_window_size(1000, 600)
+        driver.set_window_size(840, 740)
         with ViewerServer(site_files(btfs)) as server:
             driver.get(server.url + STATE)
             wait_ready(driver, timeout=300)
