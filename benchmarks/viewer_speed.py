@@ -68,10 +68,10 @@ def measure(driver, path):
         wait_ready(driver, timeout=600)
         ready, browser_cpu = time.perf_counter() - t1, _browser_cpu(driver) - browser0
         timing = driver.execute_script("return window.btfdomeTiming")
-        plane_ms = driver.execute_script("return window.btfdomeBench(3)")
+        plane_ms = driver.execute_script("return window.btfdomeBench(1)")
         driver.execute_script("window.btfdomeSet('?geometry=sphere&view=30,0&light=45,90&size=512&btf=0')")
         wait_ready(driver)
-        sphere_ms = driver.execute_script("return window.btfdomeBench(3)")
+        sphere_ms = driver.execute_script("return window.btfdomeBench(1)")
     mb = sum(len(b) for b in prepared.files.values()) / 1e6
     return {
         "mb": mb,

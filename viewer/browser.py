@@ -12,6 +12,8 @@ import numpy as np
 
 __all__ = ["BROWSER_FLAGS", "browser_missing", "headless_chromium", "wait_ready", "canvas_pixels", "element_pixels"]
 
+#: Seconds a script call may wait for the page (a frame of a large BTF in software takes seconds).
+SCRIPT_TIMEOUT_S = 600
 #: Software WebGL2 with float framebuffers; colours as the page writes them (sRGB, no scaling).
 BROWSER_FLAGS = (
     "--headless",
@@ -52,7 +54,10 @@ def headless_chromium():
     options.binary_location = browser
     for flag in BROWSER_FLAGS:
         options.add_argument(flag)
-    return webdriver.Chrome(service=Service(executable_path=driver), options=options)
+    d = webdriver.Chrome(service=Service(executable_path=driver), options=options)
+    # Software rendering of a large view can hold the page's thread for long: a script may wait for it.
+    d.set_script_timeout(SCRIPT_TIMEOUT_S)
+    return d
 
 
 def wait_ready(driver, timeout=120.0):

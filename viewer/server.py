@@ -8,9 +8,12 @@ refuses a request whose Host header is not the address it serves (403: a DNS-reb
 
 import json
 import logging
+import socket
 import threading
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from importlib import resources
+
+import psutil
 
 from btfcore.errors import InputError
 
@@ -57,8 +60,7 @@ class ViewerServer:
             raise InputError(f"cannot serve on {host}:{port} ({e.strerror or e}); choose another --port") from None
         self._httpd.daemon_threads = True
         self.host, self.port = host, self._httpd.server_address[1]
-        names = {host, "localhost"} if host in ("127.0.0.1", "localhost") else {host}
-        handler.allowed_hosts = {f"{name}:{self.port}" for name in names}
+        handler.allowed_hosts = {f"{name}:{self.port}" for name in _names_of(host)}
         self._thread = None
 
     @property
@@ -92,6 +94,23 @@ class ViewerServer:
         self.close()
 
 
+def _names_of(host):
+    """The names a browser may use for `host` in its Host header: the loopback's two, or for a wildcard
+    bind (0.0.0.0, ::) this machine's name and interface addresses; any other host as given."""
+    if host in ("127.0.0.1", "localhost"):
+        return {"127.0.0.1", "localhost"}
+    if host in ("0.0.0.0", "::", ""):
+        names = {"127.0.0.1", "localhost", socket.gethostname(), socket.getfqdn()}
+        for addresses in psutil.net_if_addrs().values():
+            for a in addresses:
+                if a.family == socket.AF_INET:
+                    names.add(a.address)
+                elif a.family == socket.AF_INET6:
+                    names.add(f"[{a.address.split('%')[0]}]")
+        return names
+    return {f"[{host}]" if ":" in host else host}
+
+
 class _Handler(BaseHTTPRequestHandler):
     table = {}
     allowed_hosts = set()
@@ -121,7 +140,10 @@ class _Handler(BaseHTTPRequestHandler):
         self.send_header("X-Content-Type-Options", "nosniff")
         self.end_headers()
         if body:
-            self.wfile.write(data)
+            try:
+                self.wfile.write(data)
+            except (BrokenPipeError, ConnectionResetError):  # the page went away mid-transfer (reload, close)
+                self.close_connection = True
 
     def _refuse(self, code, text):
         data = f"{code} {text}\n".encode()

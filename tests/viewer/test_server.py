@@ -3,6 +3,7 @@
 import http.client
 import os
 import signal
+import socket
 import subprocess
 import sys
 
@@ -135,3 +136,13 @@ def test_port_in_use_is_one_line_error(capsys, server, wood_btf):
     assert_one_line_error(
         capsys, "view", wood_btf, "--no-browser", "--port", server.port, match="choose another --port"
     )
+
+
+def test_wildcard_host_still_refuses_foreign_names(prepared):
+    """--host 0.0.0.0 answers this machine's names and addresses, and still not a rebinding page's."""
+    with ViewerServer(site_files(prepared), host="0.0.0.0") as s:
+        port = s.port
+        target = type("Target", (), {"host": "127.0.0.1", "port": port})
+        assert request(target, "/btfdome-site.json", host=f"localhost:{port}")[0] == 200
+        assert request(target, "/btfdome-site.json", host=f"{socket.gethostname()}:{port}")[0] == 200
+        assert request(target, "/btfdome-site.json", host=f"evil.example:{port}")[0] == 403

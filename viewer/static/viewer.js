@@ -89,19 +89,30 @@ async function fetchBytes(url, progress) {
   const r = await fetch(url);
   if (!r.ok) throw new Error(`${url}: HTTP ${r.status}`);
   const reader = r.body.getReader();
+  // One buffer of the announced size (a 2048 x 2048 level is 512 MiB: no second copy); chunks otherwise.
+  const announced = Number(r.headers.get("Content-Length"));
+  const encoded = r.headers.get("Content-Encoding");
+  const out = announced > 0 && !encoded ? new Uint8Array(announced) : null;
   const chunks = [];
-  let size = 0;
+  let filled = 0, size = 0;
   for (;;) {
     const { done, value } = await reader.read();
     if (done) break;
-    chunks.push(value);
+    if (out && !chunks.length && filled + value.length <= out.length) {
+      out.set(value, filled);
+      filled += value.length;
+    } else {
+      chunks.push(value);
+    }
     size += value.length;
     progress(value.length);
   }
-  const out = new Uint8Array(size);
-  let at = 0;
-  for (const c of chunks) { out.set(c, at); at += c.length; }
-  return out.buffer;
+  if (out && filled === out.length && !chunks.length) return out.buffer;
+  const all = new Uint8Array(size);
+  if (out) all.set(out.subarray(0, filled));
+  let at = filled;
+  for (const c of chunks) { all.set(c, at); at += c.length; }
+  return all.buffer;
 }
 
 class Progress {
