@@ -40,7 +40,8 @@ __all__ = ["LOOKUP_SIZE", "LOD_MIN_SIDE", "U_TEXTURE_WIDTH", "PreparedBTF", "pre
 LOOKUP_SIZE = 256
 #: The coarsest SV level has at most this many texels along its longer side.
 LOD_MIN_SIDE = 128
-#: Width of the U texture in RGBA texels (WebGL2 guarantees at least 2048).
+#: Width of the U texture in RGBA texels (WebGL2 guarantees at least 2048); each row holds whole
+#: direction pairs of 3 * k / 4 texels (channel-major).
 U_TEXTURE_WIDTH = 2048
 #: Threads that read and decompress SV tiles.
 _READ_THREADS = 4
@@ -166,11 +167,17 @@ def prepare(path, progress=True):
         sv[j] /= scale[j]
     u = np.zeros((nv, nl, 3, k4), np.float32)
     u[..., :k] = btf.U * scale[:k]
-    u_texels = nv * nl * 3 * k4 // 4
-    u_rows = -(-u_texels // U_TEXTURE_WIDTH)
-    u_flat = np.zeros(u_rows * U_TEXTURE_WIDTH * 4, np.float32)
-    u_flat[: u.size] = u.ravel()
-    files = {"U.bin": _bytes(u_flat, "<f2")}
+    # Whole pairs per texture row, so the shader finds a pair's row with one division, not one per fetch.
+    pair_texels = 3 * k4 // 4
+    if pair_texels > U_TEXTURE_WIDTH:
+        raise InputError(f"{path}: k = {k} components are more than the viewer's {4 * U_TEXTURE_WIDTH // 3}")
+    pairs_per_row = U_TEXTURE_WIDTH // pair_texels
+    u_rows = -(-(nv * nl) // pairs_per_row)
+    u_tex = np.zeros((u_rows * pairs_per_row, pair_texels * 4), np.float32)
+    u_tex[: nv * nl] = u.reshape(nv * nl, -1)
+    u_tex = u_tex.reshape(u_rows, pairs_per_row * pair_texels * 4)
+    u_tex = np.pad(u_tex, ((0, 0), (0, (U_TEXTURE_WIDTH - pairs_per_row * pair_texels) * 4)))
+    files = {"U.bin": _bytes(u_tex, "<f2")}
     levels = []
     level = sv
     while True:
@@ -203,6 +210,7 @@ def prepare(path, progress=True):
         "eps": btf.eps,
         "u_width": U_TEXTURE_WIDTH,
         "u_height": u_rows,
+        "u_pairs_per_row": pairs_per_row,
         "lookup_size": LOOKUP_SIZE,
         "levels": levels,
         "views": lookups["views"],

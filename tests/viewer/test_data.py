@@ -27,7 +27,9 @@ def served_arrays(p):
     """(U (nv, nl, 3, k4), [SV level (k4, h, w)]) decoded from the served bytes as the page lays them out."""
     m = p.meta
     k4 = 4 * m["layers"]
-    u = np.frombuffer(p.files["U.bin"], "<f2").astype(np.float32)[: m["n_views"] * m["n_lights"] * 3 * k4]
+    n, pair = m["n_views"] * m["n_lights"], 3 * k4
+    rows = np.frombuffer(p.files["U.bin"], "<f2").astype(np.float32).reshape(m["u_height"], 4 * m["u_width"])
+    u = rows[:, : m["u_pairs_per_row"] * pair].reshape(-1, pair)[:n]
     levels = []
     for lv in m["levels"]:
         raw = np.frombuffer(p.files[lv["file"]], "<f2").astype(np.float32)

@@ -14,11 +14,12 @@ precision highp int;
 precision highp sampler2DArray;
 precision highp usampler2D;
 
-uniform sampler2D uU;            // U: RGBA16F, texel ((v * nLights + l) * 3 + c) * LAYERS + q
+uniform sampler2D uU;            // U: RGBA16F; pair p = v * nLights + l at row p / uPairsPerRow,
+                                 // column (p % uPairsPerRow) * 3 * LAYERS + c * LAYERS + q
 uniform sampler2DArray uSV;      // SV: R16F, one layer per component
 uniform usampler2D uViewLut, uLightLut;      // disk cell -> (i0, i1, i2, kind)
 uniform sampler2D uViewSamples, uLightSamples; // row 0: disk coordinates, 1: unit vectors, 2: hull edges
-uniform int uNViews, uNLights, uViewHull, uLightHull, uLutSize, uUWidth;
+uniform int uNViews, uNLights, uViewHull, uLightHull, uLutSize, uPairsPerRow;
 uniform ivec2 uTexSize;          // full-resolution texels (width, height)
 uniform ivec2 uLevelSize;        // texels of the loaded SV level
 uniform float uEps;
@@ -103,7 +104,6 @@ void weightsOf(vec3 d, usampler2D lut, sampler2D samples, int n, int nHull, out 
   w /= (w.x + w.y + w.z);
 }
 
-vec4 uTexel(int t) { return texelFetch(uU, ivec2(t % uUWidth, t / uUWidth), 0); }
 
 // Linear RGB at texel (col, row) of the full-resolution grid for local view and light directions.
 vec3 radiance(vec2 texel, vec3 v, vec3 l) {
@@ -113,12 +113,13 @@ vec3 radiance(vec2 texel, vec3 v, vec3 l) {
   weightsOf(l, uLightLut, uLightSamples, uNLights, uLightHull, il, wl);
   ivec2 px = ivec2(floor(texel * vec2(uLevelSize) / vec2(uTexSize)));
   px = ((px % uLevelSize) + uLevelSize) % uLevelSize;
-  int pairs[9];
+  ivec2 pairs[9];  // where the pair's 3 * LAYERS texels start in the U texture
   float pw[9];
   vec3 logv[9];
   for (int a = 0; a < 3; a++) for (int b = 0; b < 3; b++) {
     int s = a * 3 + b;
-    pairs[s] = iv[a] * uNLights + il[b];
+    int pair = iv[a] * uNLights + il[b];
+    pairs[s] = ivec2((pair % uPairsPerRow) * 3 * LAYERS, pair / uPairsPerRow);
     pw[s] = wv[a] * wl[b];
     logv[s] = vec3(0.0);
   }
@@ -128,8 +129,9 @@ vec3 radiance(vec2 texel, vec3 v, vec3 l) {
                    texelFetch(uSV, ivec3(px, j + 2), 0).r, texelFetch(uSV, ivec3(px, j + 3), 0).r);
     for (int s = 0; s < 9; s++) {
       if (pw[s] <= 0.0) continue;
-      int base = pairs[s] * 3 * LAYERS + q;
-      logv[s] += vec3(dot(uTexel(base), sv), dot(uTexel(base + LAYERS), sv), dot(uTexel(base + 2 * LAYERS), sv));
+      ivec2 at = pairs[s] + ivec2(q, 0);
+      logv[s] += vec3(dot(texelFetch(uU, at, 0), sv), dot(texelFetch(uU, at + ivec2(LAYERS, 0), 0), sv),
+                      dot(texelFetch(uU, at + ivec2(2 * LAYERS, 0), 0), sv));
     }
   }
   vec3 rgb = vec3(0.0);

@@ -240,7 +240,7 @@ class GpuBTF {
     gl.uniform1i(u.uViewHull, m.views.hull_edges);
     gl.uniform1i(u.uLightHull, m.lights.hull_edges);
     gl.uniform1i(u.uLutSize, m.lookup_size);
-    gl.uniform1i(u.uUWidth, m.u_width);
+    gl.uniform1i(u.uPairsPerRow, m.u_pairs_per_row);
     gl.uniform2i(u.uTexSize, m.width, m.height);
     gl.uniform2i(u.uLevelSize, lv.width, lv.height);
     gl.uniform1f(u.uEps, m.eps);
