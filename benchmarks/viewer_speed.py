@@ -2,8 +2,9 @@
 
 Measures the server's preparation (reading SV, half floats, pyramid, lookups), the page's time to its
 first frame (the coarsest SV level) and to the full-resolution frame, and the frame time of redraws, in
-headless Chromium with software WebGL2 (SwiftShader). Target (issue 17): a 2048 x 2048 BTF opens
-within 10 s on the 2-core machine.
+headless Chromium with software WebGL2 (SwiftShader); then the same from the BTF's static export
+(`btfdome view --export DIR`, served again by `btfdome view DIR`: no preparation).
+Target (issue 17): a 2048 x 2048 BTF opens within 10 s on the 2-core machine.
 Usage: python benchmarks/viewer_speed.py [--sizes 512,2048] [--out DIR]
 """
 
@@ -21,7 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _measure import machine, scratch_folder, table  # noqa: E402
 from btfcore.directions import sampling  # noqa: E402
 from synthesis.btf import BTFWriter  # noqa: E402
-from viewer import ViewerServer, prepare, site_files  # noqa: E402
+from viewer import ViewerServer, export_site, prepare, read_site, site_files  # noqa: E402
 from viewer.browser import headless_chromium, wait_ready  # noqa: E402
 
 COMPONENTS = 64
@@ -72,8 +73,22 @@ def measure(driver, path):
         driver.execute_script("window.btfdomeSet('?geometry=sphere&view=30,0&light=45,90&size=512&btf=0')")
         wait_ready(driver)
         sphere_ms = driver.execute_script("return window.btfdomeBench(1)")
+        site = path.with_suffix(".site")
+        export_site([prepared], site, overwrite=True)
+    # Served again from the export: no preparation, only reading its files.
+    t2 = time.perf_counter()
+    files = read_site(site)
+    site_read = time.perf_counter() - t2
+    with ViewerServer(files) as server:
+        t3 = time.perf_counter()
+        driver.get(server.url + "?geometry=plane&view=30,0&light=45,90&size=512&btf=0")
+        wait_ready(driver, timeout=600)
+        site_ready = site_read + time.perf_counter() - t3
+        site_first = site_read + driver.execute_script("return window.btfdomeTiming")["first_frame_ms"] / 1e3
     mb = sum(len(b) for b in prepared.files.values()) / 1e6
     return {
+        "site_first": site_first,
+        "site_ready": site_ready,
         "mb": mb,
         "levels": len(prepared.meta["levels"]),
         "prep": prep,
@@ -106,6 +121,8 @@ def main():
                     f"{m['prep']:.1f} ({m['prep_cpu']:.1f})",
                     f"{m['first']:.1f}",
                     f"{m['ready']:.1f} ({m['browser_cpu']:.1f})",
+                    f"{m['site_first']:.1f}",
+                    f"{m['site_ready']:.1f}",
                     f"{m['plane_ms']:.0f}",
                     f"{m['sphere_ms']:.0f}",
                 ]
@@ -126,6 +143,8 @@ def main():
                 "prepare s (CPU s)",
                 "first frame s (prepare + coarsest level)",
                 "full resolution s (browser CPU s)",
+                "from its export: first frame s",
+                "from its export: full resolution s",
                 "frame ms (plane 512^2)",
                 "frame ms (sphere 512^2)",
             ],

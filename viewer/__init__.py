@@ -4,6 +4,6 @@
 
 from viewer.data import PreparedBTF, prepare
 from viewer.server import ViewerServer, site_files
-from viewer.site import export_site
+from viewer.site import export_site, is_site, read_site
 
-__all__ = ["PreparedBTF", "prepare", "ViewerServer", "site_files", "export_site"]
+__all__ = ["PreparedBTF", "prepare", "ViewerServer", "site_files", "export_site", "is_site", "read_site"]

@@ -17,7 +17,7 @@ import psutil
 
 from btfcore.errors import InputError
 
-__all__ = ["STATIC_FILES", "site_files", "ViewerServer"]
+__all__ = ["STATIC_FILES", "SITE_INDEX", "SITE_FORMAT", "SITE_VERSION", "site_files", "ViewerServer"]
 
 _logger = logging.getLogger(__name__)
 
@@ -28,21 +28,31 @@ STATIC_FILES = {
     "shaders.js": "text/javascript; charset=utf-8",
     "viewer.css": "text/css; charset=utf-8",
 }
-_BINARY = "application/octet-stream"
-_JSON = "application/json"
+#: The site's index: format, version and per BTF its name, header and data files.
+SITE_INDEX = "btfdome-site.json"
+SITE_FORMAT = "btfdome.viewer-site"
+SITE_VERSION = 1
+BINARY_TYPE = "application/octet-stream"
+JSON_TYPE = "application/json"
 
 
 def site_files(prepared):
     """{relative path: (content type, bytes)} of the whole site for a list of `PreparedBTF`: the page's files,
-    `btfdome-site.json` (the list of BTFs) and `btf/<i>/meta.json` and `btf/<i>/<file>` for each."""
+    `btfdome-site.json` (the list of BTFs and their files) and `btf/<i>/meta.json` and `btf/<i>/<file>` for each."""
     static = resources.files("viewer") / "static"
     files = {name: (kind, (static / name).read_bytes()) for name, kind in STATIC_FILES.items()}
-    index = [{"name": p.name, "meta": f"btf/{i}/meta.json"} for i, p in enumerate(prepared)]
-    files["btfdome-site.json"] = (_JSON, json.dumps(index).encode())
+    index = {
+        "format": SITE_FORMAT,
+        "format_version": SITE_VERSION,
+        "btfs": [
+            {"name": p.name, "meta": f"btf/{i}/meta.json", "files": sorted(p.files)} for i, p in enumerate(prepared)
+        ],
+    }
+    files[SITE_INDEX] = (JSON_TYPE, json.dumps(index).encode())
     for i, p in enumerate(prepared):
-        files[f"btf/{i}/meta.json"] = (_JSON, p.meta_bytes())
+        files[f"btf/{i}/meta.json"] = (JSON_TYPE, p.meta_bytes())
         for name, data in p.files.items():
-            files[f"btf/{i}/{name}"] = (_BINARY, data)
+            files[f"btf/{i}/{name}"] = (BINARY_TYPE, data)
     return files
 
 

@@ -76,7 +76,7 @@ def test_report_numbers_are_the_stage_outputs(demo):
     assert html.count("data:image/png;base64,") == 2
     assert 'href="viewer/index.html?' in html
     site = json.loads((out / "viewer" / "btfdome-site.json").read_text())
-    assert [b["name"] for b in site] == ["result.btf", "truth.btf"]
+    assert [b["name"] for b in site["btfs"]] == ["result.btf", "truth.btf"]
     stages = json.loads((out / "run" / "run.json").read_text())["stages"]
     for name in ("capture", "calibrate-dome", "assemble", "compress", "rectify", "enlarge"):
         assert f"<td>{name}</td><td>{stages[name]['seconds']:.1f}</td>" in html

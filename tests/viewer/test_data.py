@@ -10,7 +10,7 @@ from btfcore.directions import Sampling, from_theta_phi, sampling
 from synthesis.btf import BTFWriter, CompressedBTF
 from synthesis.ubo2014 import export_ubo2014
 from tests.cli_helpers import assert_one_line_error, run_json
-from viewer import prepare
+from viewer import export_site, prepare, read_site, site_files
 from viewer.data import CELL_TRIANGLE, direction_lookup
 
 #: Relative RMS of the radiance rebuilt from the served half floats against the float32 BTF.
@@ -164,7 +164,21 @@ def test_export_writes_the_site(capsys, wood_btf, wood_btf_k4, tmp_path):
     result = run_json(capsys, "view", wood_btf, wood_btf_k4, "--export", out)
     names = {str(p.relative_to(out)) for p in out.rglob("*") if p.is_file()}
     assert result["files"] == len(names) and {"index.html", "viewer.js", "btf/1/SV0.bin"} <= names
-    assert [b["name"] for b in json.loads((out / "btfdome-site.json").read_text())] == ["wood.btf", "wood-k4.btf"]
+    assert [b["name"] for b in json.loads((out / "btfdome-site.json").read_text())["btfs"]] == [
+        "wood.btf",
+        "wood-k4.btf",
+    ]
     assert_one_line_error(capsys, "view", wood_btf, "--export", out, match="exists")
     run_json(capsys, "view", wood_btf, "--export", out, "--overwrite")
     assert not (out / "btf" / "1").exists()
+
+
+def test_an_exported_site_is_served_again_as_it_is(capsys, prepared, tmp_path, wood_btf):
+    export_site(prepared, tmp_path / "site")
+    files = read_site(tmp_path / "site")
+    assert {name: bytes(data) for name, (_, data) in files.items()} == {
+        name: bytes(data) for name, (_, data) in site_files(prepared).items()
+    }
+    assert_one_line_error(capsys, "view", tmp_path / "site", wood_btf, "--no-browser", match="served alone")
+    (tmp_path / "site" / "btf" / "1" / "U.bin").unlink()
+    assert_one_line_error(capsys, "view", tmp_path / "site", "--no-browser", match="not a complete viewer site")

@@ -463,7 +463,7 @@ function fail(e) {
 async function main() {
   try {
     const state = parseState();
-    const index = await (await fetch("btfdome-site.json")).json();
+    const index = (await (await fetch("btfdome-site.json")).json()).btfs;
     const viewer = new Viewer(index);
     window.btfdomeViewer = viewer;
     const redraw = bindControls(viewer, state);
