@@ -16,7 +16,7 @@ BTF_EXTRACTOR_PINS := numpy==1.26.4 cython==0.29.37 setuptools wheel poetry-core
 
 FIRMWARE_DEBS := gcc make pkg-config gcc-avr binutils-avr avr-libc simavr libsimavr-dev libelf-dev
 
-.PHONY: test lint peers demo bench clean firmware firmware-tools
+.PHONY: test lint peers browser demo bench clean firmware firmware-tools
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -40,7 +40,15 @@ $(BTF_EXTRACTOR)/.installed:
 
 peers: $(BTF_EXTRACTOR)/.installed
 
-test: lint peers firmware
+# The viewer's browser tests drive Debian's chromium through chromium-driver: installed here when root on
+# Debian; elsewhere, or if apt-get fails, those tests skip with one line.
+browser:
+	@if ! command -v chromedriver >/dev/null 2>&1 && [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+		(apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver >/dev/null) \
+		|| echo "could not install chromium and chromium-driver: the viewer's browser tests will skip"; \
+	fi
+
+test: lint peers browser firmware
 	$(BIN)/python -m pytest -q
 
 # Not fatal: without the tools (not root, no apt-get, no network) the firmware tests skip with one line.

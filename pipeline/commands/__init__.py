@@ -18,6 +18,7 @@ from pipeline.commands import (
     render,
     run,
     simulate,
+    view,
 )
 from pipeline.commands import import_ as import_cmd
 
@@ -41,4 +42,5 @@ COMMANDS = {
     "run": run,
     "demo": demo,
     "export": export,
+    "view": view,
 }
