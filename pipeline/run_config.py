@@ -57,7 +57,7 @@ SCHEMA = {
     "synthesis": {
         "components": (int, _OPTIONAL, 64),
         "stages": (str, _OPTIONAL, "full"),
-        "blend_noise": (float, _OPTIONAL, DEFAULT_BLEND_NOISE),
+        "blend_noise": ("number or auto", _OPTIONAL, DEFAULT_BLEND_NOISE),
         "seed": (int, _OPTIONAL, 0),
     },
     "evaluation": {"truth": ("existing", _OPTIONAL, None)},
@@ -71,6 +71,8 @@ def _value(kind, value, where, base):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise bad
         return float(value)
+    if kind == "number or auto":
+        return value if value == "auto" else _value(float, value, where, base)
     if kind in (int, str):
         if isinstance(value, bool) or not isinstance(value, kind):
             raise bad

@@ -13,11 +13,24 @@ Fine detail has a fixed size in texels; the large-scale structure (the bend
 of wood rings, the leather crease, the drift of the carpet weave and its
 ornament) spans the whole generated size, so a small crop cannot be tiled
 into the whole.
+
+Held-out families (`HELD_OUT`, for validation only; no constant of the
+enlargement is chosen on them, docs/method.md): materials of other kinds
+built from real photographs that ship inside the scikit-image wheel
+(files of `skimage.data`, read from the installed package, never
+downloaded): `stone` (gravel.png: pebbles, height from the photo's
+shading, a wetter glossy region), `fabric` (grass.png: a glossy fibre pile,
+silk-like, the blades its threads) and `metal` (brick.png: a brick-wall
+relief embossed into glossy metal). The
+photo (512 x 512, grey) is cropped at a seeded offset (mirrored where the
+size is larger), low-passed into a height field, and modulates albedo,
+gloss and roughness; a seeded drift of tone and gloss spans the whole size.
 """
 
 import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -28,7 +41,16 @@ from btfcore import __version__
 from btfcore.errors import InputError
 from btfcore.progress import progress_bar
 
-__all__ = ["FAMILIES", "SurfaceMaps", "surface_maps", "MaterialRenderer", "render_measurement"]
+__all__ = [
+    "FAMILIES",
+    "DESIGN",
+    "HELD_OUT",
+    "PHOTOS",
+    "SurfaceMaps",
+    "surface_maps",
+    "MaterialRenderer",
+    "render_measurement",
+]
 
 #: Irradiance of the light on a surface facing it; a white Lambertian facing the light has radiance 1.
 LIGHT_IRRADIANCE = np.pi
@@ -161,7 +183,83 @@ def _carpet(shape, rng):
     return height, albedo, specular, roughness
 
 
-FAMILIES = {"wood": _wood, "leather": _leather, "carpet": _carpet}
+#: The photograph of each held-out family: `skimage.data` function and the file it reads from the wheel.
+PHOTOS = {"stone": "gravel.png", "fabric": "grass.png", "metal": "brick.png"}
+
+
+def _photo(family, shape, rng):
+    """The family's photograph as float32 (H, W) in [0, 1], cropped at a seeded offset (mirrored if larger)."""
+    from skimage import data  # imported here: only the held-out families need scikit-image
+
+    path = Path(data.__file__).parent / PHOTOS[family]
+    image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if image is None:
+        raise InputError(f"the '{family}' material needs {path} from scikit-image; reinstall scikit-image")
+    image = image.astype(np.float32) / 255.0
+    h, w = shape
+    reps = (int(np.ceil(h / image.shape[0])) + 1, int(np.ceil(w / image.shape[1])) + 1)
+    tiled = np.pad(image, ((0, (reps[0] - 1) * image.shape[0]), (0, (reps[1] - 1) * image.shape[1])), mode="symmetric")
+    oy = int(rng.integers(0, tiled.shape[0] - h + 1)) if tiled.shape[0] > h else 0
+    ox = int(rng.integers(0, tiled.shape[1] - w + 1)) if tiled.shape[1] > w else 0
+    return np.ascontiguousarray(tiled[oy : oy + h, ox : ox + w])
+
+
+def _drift(rng, shape):
+    """A smooth field over the whole size (about unit amplitude): the large-scale variation."""
+    return _noise(rng, shape, max(shape) / 2.0)
+
+
+def _stone(shape, rng):
+    photo = _photo("stone", shape, rng)
+    low = cv2.GaussianBlur(photo, (0, 0), 1.5)
+    # bright pebbles stand out of darker gaps; the gaps' depth sets the parallax and the shadows
+    height = 7.0 * (low - low.mean()) + 0.3 * _fbm(rng, shape, 2.0, octaves=2)
+    drift = _drift(rng, shape)
+    grey = np.array([0.42, 0.40, 0.36], np.float32)
+    warm = np.array([0.50, 0.38, 0.26], np.float32)
+    mix = _smoothstep(-1.0, 1.0, drift + 0.8 * _noise(rng, shape, 24.0))[..., None]
+    albedo = (grey + (warm - grey) * mix) * (0.35 + 0.9 * photo)[..., None]
+    wet = _smoothstep(0.3, 1.2, drift)  # a wetter, glossier region
+    roughness = np.clip(0.45 - 0.25 * wet - 0.1 * (photo - 0.5), 0.08, 0.8)
+    specular = 0.04 + 0.04 * wet
+    return height, albedo, specular, roughness
+
+
+def _fabric(shape, rng):
+    photo = _photo("fabric", shape, rng)
+    low = cv2.GaussianBlur(photo, (0, 0), 0.8)
+    # the blades are the pile's threads: bright threads stand high, dark gaps lie deep
+    height = 6.0 * (low - low.mean())
+    drift = _drift(rng, shape)
+    silk = np.array([0.52, 0.10, 0.22], np.float32)
+    gold = np.array([0.62, 0.46, 0.16], np.float32)
+    mix = _smoothstep(-0.6, 0.6, drift + 0.5 * np.sin(2 * np.pi * _grids(shape)[3] * 1.5))[..., None]
+    albedo = (silk + (gold - silk) * mix) * (0.45 + 0.8 * photo)[..., None]
+    # glossy threads (silk), duller gaps
+    roughness = np.clip(0.14 + 0.3 * (1.0 - photo) + 0.04 * drift, 0.08, 0.8)
+    specular = np.full(shape, 0.06, np.float32)
+    return height, albedo, specular, roughness
+
+
+def _metal(shape, rng):
+    photo = _photo("metal", shape, rng)
+    low = cv2.GaussianBlur(photo, (0, 0), 2.0)
+    # the brick relief embossed: bricks raised, mortar lines pressed in
+    relief = _smoothstep(0.25, 0.6, low)
+    height = 3.5 * relief + 0.6 * (photo - photo.mean())
+    drift = _drift(rng, shape)
+    tint = np.array([0.16, 0.13, 0.10], np.float32)
+    albedo = tint * (0.7 + 0.6 * photo)[..., None] * (1.0 + 0.15 * drift)[..., None]
+    # brushed-looking metal: smooth on the raised faces, rougher and duller in the pressed lines
+    roughness = np.clip(0.18 + 0.25 * (1.0 - relief) + 0.08 * drift, 0.08, 0.8)
+    specular = np.clip(0.55 + 0.2 * relief - 0.1 * drift, 0.2, 0.9).astype(np.float32)
+    return height, albedo, specular, roughness
+
+
+#: The families the enlargement was designed on, and those held out for validation.
+DESIGN = {"wood": _wood, "leather": _leather, "carpet": _carpet}
+HELD_OUT = {"stone": _stone, "fabric": _fabric, "metal": _metal}
+FAMILIES = {**DESIGN, **HELD_OUT}
 
 
 def surface_maps(family, size, seed):

@@ -45,8 +45,9 @@ def constrained_blend(b1, b2, model, b, alpha=1.0, beta=1.0, valid=None, rcond=0
     `rcond` > 0 truncates the pseudo-inverse (directions of A whose
     eigenvalue of A A^T is below rcond times the largest stay unconstrained).
     `noise` > 0 makes the constraint soft, as for targets with that standard
-    deviation (log radiance), and `prior` (k,) measures the distance to x0
-    in those per-component variances: the MAP estimate
+    deviation (log radiance; a scalar or one per row, (m,)), and `prior`
+    measures the distance to x0 in those variances ((k,) per component) or
+    that covariance ((k, k), the error covariance of x0): the MAP estimate
     x = x0 + P J^T (J P J^T + noise^2 I)^-1 (b - g(x) + J (x - x0)), iterated
     (Gauss-Newton) for mean constraints, one step for linear ones.
     `texels` (N,): flat indices of the rows' texels into the constraint set's
@@ -55,11 +56,12 @@ def constrained_blend(b1, b2, model, b, alpha=1.0, beta=1.0, valid=None, rcond=0
     """
     b1, b2, b = np.asarray(b1), np.asarray(b2), np.asarray(b)
     prior = np.ones(model.k) if prior is None else np.asarray(prior, np.float64)
+    noise2 = np.broadcast_to(np.asarray(noise, np.float64) ** 2, (model.m,))
     texels = _texels(model, len(b1), texels)
     x = np.empty(b1.shape, np.float64)
     gain = None
     if model.is_linear and not model.per_texel:
-        gain = _gain(model.A, prior, noise, rcond)
+        gain = _gain(model.A, prior, noise2, rcond)
     batch = BATCH if texels is None else max(1, min(BATCH, MAX_ROW_ELEMENTS // (model.m * model.k)))
     worst = 0.0
     for start in range(0, len(x), batch):
@@ -73,10 +75,10 @@ def constrained_blend(b1, b2, model, b, alpha=1.0, beta=1.0, valid=None, rcond=0
             r = _masked_residual(model, x[sl], bb, vb)
         elif model.is_linear:
             rows = model.rows(tb)  # built once per batch: the residuals below use them directly
-            x[sl] = x0 - np.einsum("nkm,nm->nk", _gain(rows, prior, noise, rcond), _rows_residual(rows, x0, bb, vb))
+            x[sl] = x0 - np.einsum("nkm,nm->nk", _gain(rows, prior, noise2, rcond), _rows_residual(rows, x0, bb, vb))
             r = _rows_residual(rows, x[sl], bb, vb)
         else:
-            x[sl] = _gauss_newton(model, x0, bb, vb, noise, prior, tb)
+            x[sl] = _gauss_newton(model, x0, bb, vb, noise2, prior, tb)
             r = _masked_residual(model, x[sl], bb, vb, tb)
         worst = max(worst, float(np.abs(r).max(initial=0.0)))
     return x, worst
@@ -105,40 +107,46 @@ def _texels(model, n, texels):
     return texels
 
 
-def _gain(A, prior, noise, rcond):
-    """P A^T (A P A^T + noise^2 I)^+ for A (m, k) or per texel (N, m, k): (k, m) or (N, k, m)."""
-    AP = A * prior
-    M = AP @ np.swapaxes(A, -1, -2) + noise**2 * np.eye(A.shape[-2])
+def _times_prior(A, prior):
+    """A P for rows A (..., m, k) and P the diagonal (k,) or the matrix (k, k) of `prior`."""
+    return A * prior if prior.ndim == 1 else A @ prior
+
+
+def _gain(A, prior, noise2, rcond):
+    """P A^T (A P A^T + diag(noise2))^+ for A (m, k) or per texel (N, m, k): (k, m) or (N, k, m)."""
+    AP = _times_prior(A, prior)
+    M = AP @ np.swapaxes(A, -1, -2) + np.diag(noise2)
     return np.swapaxes(AP, -1, -2) @ np.linalg.pinv(M, rcond=max(rcond, 1e-15), hermitian=True)
 
 
-def _gauss_newton(model, x0, b, valid, noise, prior, texels=None):
+def _gauss_newton(model, x0, b, valid, noise2, prior, texels=None):
     """Nonlinear constraints by Gauss-Newton, in the metric of `prior`.
 
-    With noise 0: minimum-norm steps from the current x onto the linearized
+    `noise2` (m,): the rows' noise variances. With noise 0: minimum-norm steps from the current x onto the linearized
     constraint until the residual vanishes (this converges where the plain
     Gauss-Newton step for the nearest point can oscillate). With noise > 0:
     the Gauss-Newton iteration of the MAP estimate around x0.
     """
+    soft = bool(np.any(noise2 > 0))
     x = x0.copy()
     for _ in range(GAUSS_NEWTON_ITERATIONS):
         J = model.jacobian(x, texels)
         r = -_masked_residual(model, x, b, valid, texels)
-        if noise > 0:
+        if soft:
             r += np.einsum("nmk,nk->nm", J, x - x0)
         elif np.abs(r).max() < RESIDUAL_TOLERANCE:
             break
         if valid is not None:
             J[~valid] = 0.0
             r[~valid] = 0.0
-        JP = J * prior
+        JP = _times_prior(J, prior)
         M = JP @ J.transpose(0, 2, 1)
         diag = np.arange(model.m)
-        M[:, diag, diag] += noise**2 + _RIDGE * np.trace(M, axis1=1, axis2=2)[:, None] + 1e-30
+        M[:, diag, diag] += noise2 + _RIDGE * np.trace(M, axis1=1, axis2=2)[:, None] + 1e-30
         step = (JP.transpose(0, 2, 1) @ np.linalg.solve(M, r[..., None]))[..., 0]
-        new = x0 + step if noise > 0 else x + step
+        new = x0 + step if soft else x + step
         moved = np.abs(new - x).max()
         x = new
-        if noise > 0 and moved < RESIDUAL_TOLERANCE:
+        if soft and moved < RESIDUAL_TOLERANCE:
             break
     return x

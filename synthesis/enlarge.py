@@ -25,6 +25,22 @@ photo and the sample); the blend meets the uncorrected photographs through
 the per-texel rows, with the sample's own values at its texels' actual
 directions inside its region.
 
+Weights from the data (docs/method.md): with `auto` (the default) the blend
+noise of every constraint row is the RMS of the sample's own residual there
+(photograph against the model of the sample's z, over the sample's texels).
+A band of the sample (`holdout`, a fraction of its width at its right side)
+is held out: the rest is the sample of a synthesis of the sample's region,
+run exactly as the outside is synthesized, and the band is compared with the
+measurement. Its errors give alpha and beta (the mix of before and after
+with the least error), the blend's prior (the error covariance of x0), the
+number of rounds (rounds stop when the band's error stops falling) and the
+self-estimate `estimated_abrdf_rmse` of the result.
+
+Never a non-finite BTF: a blended texel that is not finite or left the
+sample's range by more than `OUTSIDE_RANGE_FACTOR` times its width is reset
+to its unconstrained mix x0 (counted, with a warning), and the result is
+clipped to a box around the sample's range in which exp(U z) cannot overflow.
+
 w scales the constraint channels so that their total variance over the
 sample is CONSTRAINT_EMPHASIS times that of the eigen-textures, so that the
 photographs guide the nearest-neighbour search (measured in docs/method.md:
@@ -53,39 +69,61 @@ __all__ = [
     "STAGES",
     "BACKENDS",
     "FINAL_VOTES",
+    "PRIORS",
+    "AUTO",
     "DEFAULT_REFINE_PATCHES",
     "DEFAULT_BLEND_NOISE",
     "DEFAULT_ALPHA",
     "DEFAULT_BETA",
+    "DEFAULT_HOLDOUT",
     "constraint_weight",
     "texels_outside_sample",
+    "abrdf_errors",
+    "blend_noise_from_residuals",
+    "mix_weights",
+    "error_covariance",
+    "finite_box",
 ]
 
 STAGES = ("to", "to+ps", "full")
 #: How the last M-step of Texture Optimization sets a texel: the mean of its votes, or the best single vote.
 FINAL_VOTES = ("mean", "select")
+#: A weight given as this word is estimated from the inputs (docs/method.md).
+AUTO = "auto"
+#: The blend's prior around x0: the error covariance of x0 measured on the held-out band, or the sample's
+#: eigen-texture variances (the fourth session's choice).
+PRIORS = ("held-out", "sample")
 #: Total variance of the weighted constraint channels relative to the eigen-textures'.
 CONSTRAINT_EMPHASIS = 16.0
 #: Algorithm 1 stops when the relative mean change of the eigen-textures in a round is below this.
 DEFAULT_TOLERANCE = 1e-3
 DEFAULT_MAX_ROUNDS = 3
-#: The blend's weights of before (Texture Optimization) and after (Statistical Synthesis), Eq. 4: about the
-#: inverse of their error variances (after's ABRDF errors are 1.3 to 1.8 times before's; docs/method.md).
-DEFAULT_ALPHA, DEFAULT_BETA = 3.0, 1.0
+#: The blend's weights of before (Texture Optimization) and after (Statistical Synthesis), Eq. 4, and the
+#: photographs' noise: estimated from the inputs unless given as numbers.
+DEFAULT_ALPHA = DEFAULT_BETA = DEFAULT_BLEND_NOISE = AUTO
+#: Fraction of the sample's width held out (its right side) for the weights and the self-estimate.
+DEFAULT_HOLDOUT = 0.25
+#: At most this fraction may be held out: the rest is the sample of the held-out synthesis.
+MAX_HOLDOUT = 0.5
 #: After the paper's levels, passes at full resolution with these smaller neighbourhoods (docs/method.md):
 #: Kwatra's large-to-small neighbourhood sizes; they fit the photographs texel by texel.
 DEFAULT_REFINE_PATCHES = TOParams.refine_patches
 #: Above this condition number of the direction constraints, exact blending amplifies photo noise.
 ILL_CONDITIONED = 100.0
-#: The blend's default: soft constraints with this noise (log radiance); 0 is the paper's exact constraint.
-#: Soft 0.1 beat the exact blend in every row of the enlargement benchmark (docs/benchmarks.md).
-DEFAULT_BLEND_NOISE = 0.1
+#: The smallest blend noise `auto` gives (log radiance): a floor for photographs the basis fits exactly.
+MIN_AUTO_NOISE = 1e-3
+#: The smallest weight of before `auto` gives (alpha + beta = 1): check_parameters needs alpha > 0.
+MIN_AUTO_ALPHA = 1e-3
 #: Bounds on the weights (beyond them float32 arithmetic overflows; nothing useful lies there): lambda
 #: (20000 by default), alpha and beta (their ratio is what matters), the photos' noise in log radiance.
 MAX_LAMBDA, MAX_BLEND_WEIGHT, MAX_BLEND_NOISE = 1e9, 1e6, 100.0
 #: A result texel with an eigen-texture component beyond the sample's range [min, max] by more than this
 #: times the range's width has left the sample's appearance (e.g. an exact blend amplifying photo noise).
 OUTSIDE_RANGE_FACTOR = 1.0
+#: Largest log radiance U z the clipping box allows: exp of it stays far below float32's largest (3.4e38).
+MAX_LOG_RADIANCE = 60.0
+#: Texels per batch when decoding ABRDFs for the held-out errors (memory: batch x rows x 8 bytes).
+DECODE_BATCH = 256
 
 
 def constraint_weight(z, c, emphasis=CONSTRAINT_EMPHASIS):
@@ -121,54 +159,201 @@ def check_geometry(sample_hw, size, sample_at, cset_size):
         )
 
 
+def abrdf_errors(U, eps, z, z_ref):
+    """Per-texel ABRDF RMSE (n,) in linear radiance of eigen-texture vectors z (n, k) against z_ref (n, k),
+    both decoded with U (n_views, n_lights, 3, k) as exp(U z) - eps (Eq. 11 before the mean over texels)."""
+    rows = np.asarray(U, np.float64).reshape(-1, U.shape[-1])
+    out = np.empty(len(z))
+    for s in range(0, len(z), DECODE_BATCH):
+        a = np.exp(np.asarray(z[s : s + DECODE_BATCH], np.float64) @ rows.T)
+        b = np.exp(np.asarray(z_ref[s : s + DECODE_BATCH], np.float64) @ rows.T)
+        out[s : s + DECODE_BATCH] = np.sqrt(((a - b) ** 2).mean(axis=1))
+    return out
+
+
+def blend_noise_from_residuals(photo, model_value, valid, floor=MIN_AUTO_NOISE):
+    """Per-row blend noise (m,): the RMS over texels of log photograph (n, m) minus the model's value of the
+    sample there (n, m), where `valid` (n, m); at least `floor` (log radiance). A row valid nowhere gets the
+    RMS of all valid residuals."""
+    r2 = np.where(valid, (np.asarray(photo, np.float64) - model_value) ** 2, 0.0)
+    count = valid.sum(axis=0)
+    overall = r2.sum() / max(count.sum(), 1)
+    rms = np.sqrt(np.where(count > 0, r2.sum(axis=0) / np.maximum(count, 1), overall))
+    return np.maximum(rms, floor)
+
+
+def mix_weights(e_before, e_after, floor=MIN_AUTO_ALPHA):
+    """(alpha, beta) with alpha + beta = 1 minimizing the mean |alpha e_before + beta e_after|^2 over the
+    errors (n, k) of the two estimates (correlated errors allowed); alpha at least `floor`."""
+    d = e_before - e_after
+    dd = float((d * d).sum())
+    t = 1.0 if dd == 0 else float(-(e_after * d).sum() / dd)
+    t = min(max(t, floor), 1.0)
+    return t, 1.0 - t
+
+
+def error_covariance(e):
+    """Second-moment matrix (k, k) of errors e (n, k), shrunk towards its diagonal by k / (n + k)."""
+    n, k = e.shape
+    c = e.T @ e / max(n, 1)
+    s = k / (n + k)
+    return (1.0 - s) * c + s * np.diag(np.diag(c))
+
+
+def finite_box(U, z_sample, factor=OUTSIDE_RANGE_FACTOR, max_log=MAX_LOG_RADIANCE):
+    """Per-component bounds (low (k,), high (k,)): the sample's range widened by `factor` times its width on
+    each side, narrowed (towards the range itself) until every row of U (.., k) gives |U z| <= `max_log` in
+    the box, so exp(U z) is finite for every z in it."""
+    rows = np.asarray(U, np.float64).reshape(-1, U.shape[-1])
+    flat = np.asarray(z_sample, np.float64).reshape(-1, rows.shape[1])
+    low, high = flat.min(axis=0), flat.max(axis=0)
+    for f in (factor, factor / 2, 0.0):
+        lo, hi = low - f * (high - low), high + f * (high - low)
+        bound = np.abs(rows @ ((lo + hi) / 2)) + np.abs(rows) @ ((hi - lo) / 2)
+        if bound.max(initial=0.0) <= max_log:
+            return lo, hi
+    raise InputError(
+        f"the sample's own radiance reaches exp({bound.max():.0f}): its eigen-textures are damaged; "
+        "compress the sample again"
+    )
+
+
 def _pin(z, sample_z, sample_at):
     x, y = sample_at
     z[y : y + sample_z.shape[0], x : x + sample_z.shape[1]] = sample_z
 
 
-def _blend_rounds(
-    z,
-    z_sample,
-    stats,
-    model,
-    targets,
-    valid,
-    sample_at,
-    tolerance,
-    max_rounds,
-    alpha,
-    beta,
-    rcond,
-    noise,
-    progress,
-    texels,
-):
-    """Algorithm 1's loop: before -> PS -> blend(before, after), until the change is below `tolerance`."""
-    H, W, k = z.shape
-    prior = z_sample.reshape(-1, k).var(axis=0) if noise > 0 else None
-    changes = []
-    for _ in progress_bar(range(max_rounds), desc="PS + blend rounds", enabled=progress, unit="round"):
-        after = impose_statistics(z, stats, progress=False)
-        blended, _ = constrained_blend(
-            z.reshape(-1, k),
-            after.reshape(-1, k),
-            model,
-            targets.reshape(-1, model.m),
-            alpha,
-            beta,
-            valid.reshape(-1, model.m),
-            rcond,
-            noise,
-            prior,
-            texels,
-        )
+def _region(a, at, hw):
+    x, y = at
+    return a[y : y + hw[0], x : x + hw[1]]
+
+
+class _Problem:
+    """One synthesis: sample z (h, w, k) placed at `at` in an output of `size`, with the constraints' log
+        photographs (H, W, m), validity, blend targets, TO targets, the rows' blend noise (m,), and the texels'
+        flat indices into the constraint set's grid (per-texel operator) or None; `box` (low, high) (k,) bounds
+    a blended texel may not leave."""
+
+    def __init__(self, model, z, at, photos, valid, to_targets, noise_setting, texels, box):
+        h, w, k = z.shape
+        self.z, self.at, self.box = z, at, box
+        self.size = photos.shape[:2]
+        self.texels = texels
+        inside = None if texels is None else _region(texels.reshape(self.size), at, (h, w)).ravel()
+        self.c_sample = model.evaluate(z.reshape(-1, k)).reshape(h, w, model.m).astype(np.float32)
+        own = self.c_sample if inside is None else model.evaluate(z.reshape(-1, k), inside).reshape(h, w, model.m)
+        self.valid = valid.copy()
+        if noise_setting == AUTO:
+            self.noise = blend_noise_from_residuals(
+                _region(photos, at, (h, w)).reshape(-1, model.m),
+                own.reshape(-1, model.m),
+                _region(valid, at, (h, w)).reshape(-1, model.m),
+            )
+        else:
+            self.noise = np.full(model.m, float(noise_setting))
+        self.residual2 = _linear_residual2(model, _region(photos, at, (h, w)), own, _region(valid, at, (h, w)))
+        _pin(self.valid, np.ones(self.c_sample.shape, bool), at)
+        self.targets = photos.copy()
+        _pin(self.targets, own, at)
+        self.to_targets = to_targets.copy()
+        _pin(self.to_targets, self.c_sample, at)
+
+
+def _linear_residual2(model, photos, own, valid):
+    """Mean squared linear-radiance residual of the photographs (h, w, m) against the sample's own model
+    values (h, w, m) where valid: the sample's error (compression and photo noise) at the constraints' rows."""
+    a = np.exp(np.asarray(photos, np.float64)) - np.exp(np.asarray(own, np.float64))
+    return float((a[valid] ** 2).mean()) if valid.any() else 0.0
+
+
+def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=None):
+    """Run the stages on `problem`. `plan`: per round (alpha, beta, prior) to use, or None to derive the
+    rounds from `band` = (mask (H, W) bool of held-out texels, their true z (n, k), (n,) bool marking the
+    band's first half). Returns the result (H, W, k), figures (with `band`: the band's per-texel errors of
+    the result, cross-fitted for the blend) and the rounds' weights used."""
+    z, at = problem.z, problem.at
+    H, W = problem.size
+    k = z.shape[-1]
+    weight = constraint_weight(z.reshape(-1, k), problem.c_sample.reshape(-1, model.m))
+    sample = np.concatenate([z, weight * problem.c_sample], axis=2).astype(np.float32)
+    params = settings["to_params"]
+    X, history = texture_optimization(
+        sample, weight * problem.to_targets, problem.valid, at, k, params, nearest=nearest, progress=progress
+    )
+    result = np.ascontiguousarray(X[..., :k])
+    info = {"weight": weight, "to_changes": history, "round_changes": [], "reset": 0, "band": {}, "band_errors": None}
+    err = None
+    if band is not None:
+        err = settings["errors"](result[band[0]], band[1])
+        info["band"]["to"] = float(err.mean())
+        info["band_errors"] = err
+    if stages == "to":
+        return result, info, []
+    stats = SampleStatistics(z, settings["ps_params"])
+    if stages == "to+ps":
+        result = impose_statistics(result, stats, progress=progress)
+        _pin(result, z, at)
+        if band is not None:
+            info["band_errors"] = settings["errors"](result[band[0]], band[1])
+            info["band"]["to+ps"] = float(info["band_errors"].mean())
+        return result, info, []
+    rounds = settings["max_rounds"] if plan is None else len(plan)
+    used = []
+    flat_band = None if band is None else band[0].ravel()
+    for r in progress_bar(range(rounds), desc="PS + blend rounds", enabled=progress and rounds > 0, unit="round"):
+        after = impose_statistics(result, stats, progress=False)
+        weights = settings["weights"](result, after, band, None) if plan is None else plan[r]
+        blended, reset = _blend(problem, model, result, after, None, weights, settings["rcond"])
         new = blended.reshape(H, W, k).astype(np.float32)
-        _pin(new, z_sample, sample_at)
-        changes.append(float(np.abs(new - z).mean() / max(np.abs(z).mean(), 1e-12)))
-        z = new
-        if changes[-1] < tolerance:
+        _pin(new, z, at)
+        if band is not None:
+            # cross-fitted: each half of the band blended with the weights measured on the other half
+            first = band[2]
+            new_err = np.empty(len(first))
+            for fit, test in ((first, ~first), (~first, first)):
+                rows, _ = _blend(
+                    problem,
+                    model,
+                    result,
+                    after,
+                    flat_band,
+                    settings["weights"](result, after, band, fit),
+                    settings["rcond"],
+                )
+                new_err[test] = settings["errors"](rows[test], band[1][test])
+            if new_err.mean() >= err.mean():
+                break  # the held-out band says this round makes the result worse: stop before it
+            err = new_err
+        info["reset"] += reset
+        used.append(weights)
+        info["round_changes"].append(float(np.abs(new - result).mean() / max(np.abs(result).mean(), 1e-12)))
+        result = new
+        if info["round_changes"][-1] < settings["tolerance"]:
             break
-    return z, changes
+    if band is not None:
+        info["band"]["full"] = float(err.mean())
+    info["band_errors"] = err
+    return result, info, used
+
+
+def _blend(problem, model, before, after, select, weights, rcond):
+    """The constrained blend of before and after (H, W, k) at the texels `select` (flat bool, None: all):
+    rows (n, k) float64, with texels that are not finite or left the sample's range by more than
+    OUTSIDE_RANGE_FACTOR reset to x0; returns them and the number reset."""
+    alpha, beta, prior = weights
+    k = before.shape[-1]
+    pick = (lambda a: a.reshape(-1, a.shape[-1])) if select is None else (lambda a: a.reshape(-1, a.shape[-1])[select])
+    b1, b2 = pick(before).astype(np.float64), pick(after).astype(np.float64)
+    if prior is None and np.any(problem.noise > 0):
+        prior = problem.z.reshape(-1, k).var(axis=0)  # the sample's variances; the exact blend stays Euclidean
+    texels = problem.texels if problem.texels is None or select is None else problem.texels[select]
+    x, _ = constrained_blend(
+        b1, b2, model, pick(problem.targets), alpha, beta, pick(problem.valid), rcond, problem.noise, prior, texels
+    )
+    low, high = problem.box
+    bad = ~np.isfinite(x).all(axis=1) | np.any((x < low) | (x > high), axis=1)
+    x[bad] = ((alpha * b1 + beta * b2) / (alpha + beta))[bad]
+    return x, int(bad.sum())
 
 
 def check_parameters(
@@ -183,39 +368,84 @@ def check_parameters(
     beta=DEFAULT_BETA,
     blend_rcond=0.0,
     blend_noise=DEFAULT_BLEND_NOISE,
+    blend_prior="held-out",
+    holdout=DEFAULT_HOLDOUT,
     final_vote="mean",
     seed=0,
 ):
     """`InputError` (one line, in the command line's words) for parameters `enlarge` cannot use; returns the
-    refine patches as a tuple. `btfdome run` calls it on its configuration before the capture."""
+    refine patches as a tuple. `btfdome run` calls it on its configuration before the capture. `alpha`,
+    `beta` and `blend_noise` are numbers or `AUTO`."""
     if final_vote not in FINAL_VOTES:
         raise InputError(f"unknown --final-vote '{final_vote}'; choose one of {', '.join(FINAL_VOTES)}")
     if stages not in STAGES:
         raise InputError(f"unknown --stages '{stages}'; choose one of {', '.join(STAGES)}")
+    if blend_prior not in PRIORS:
+        raise InputError(f"unknown --blend-prior '{blend_prior}'; choose one of {', '.join(PRIORS)}")
     refine_patches = tuple(int(p) for p in refine_patches)
     if any(not 2 <= p < patch for p in refine_patches) or list(refine_patches) != sorted(refine_patches, reverse=True):
         raise InputError(
             f"--refine-patches must be decreasing sizes from below --patch ({patch}) down to 2, "
             f"got {','.join(map(str, refine_patches)) or 'none'}"
         )
+    number = lambda v: (
+        v if v == AUTO else (float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else None)
+    )
+    a, b, n = (number(v) for v in (alpha, beta, blend_noise))
+    if a is None or b is None or n is None:
+        raise InputError("--alpha, --beta and --blend-noise must be numbers or 'auto'")
     if (
         not 0 <= lambda_ <= MAX_LAMBDA
         or patch < 2
         or max_rounds < 1
         or not 0 < tolerance < np.inf
-        or not (0 < alpha <= MAX_BLEND_WEIGHT and 0 <= beta <= MAX_BLEND_WEIGHT)
+        or not (a == AUTO or 0 < a <= MAX_BLEND_WEIGHT)
+        or not (b == AUTO or 0 <= b <= MAX_BLEND_WEIGHT)
         or not 0 <= blend_rcond < 1
-        or not 0 <= blend_noise <= MAX_BLEND_NOISE
+        or not (n == AUTO or 0 <= n <= MAX_BLEND_NOISE)
+        or not 0 <= holdout <= MAX_HOLDOUT
     ):
         raise InputError(
             f"need 0 <= --lambda <= {MAX_LAMBDA:g}, --patch >= 2, at least one round, a positive "
             f"finite tolerance, 0 < --alpha <= {MAX_BLEND_WEIGHT:g}, 0 <= --beta <= "
-            f"{MAX_BLEND_WEIGHT:g}, 0 <= --blend-rcond < 1 and 0 <= --blend-noise <= "
-            f"{MAX_BLEND_NOISE:g}"
+            f"{MAX_BLEND_WEIGHT:g}, 0 <= --blend-rcond < 1, 0 <= --blend-noise <= "
+            f"{MAX_BLEND_NOISE:g} and 0 <= --holdout <= {MAX_HOLDOUT:g}"
+        )
+    if holdout == 0 and stages == "full" and (a == b == AUTO or blend_prior == "held-out"):
+        raise InputError(
+            "--alpha auto, --beta auto and --blend-prior held-out are measured on the held-out band: with "
+            "--holdout 0 give --alpha or --beta as a number and --blend-prior sample"
         )
     if not 0 <= seed:
         raise InputError(f"seed {seed} must be 0 or more")
     return refine_patches
+
+
+def _weights_rule(alpha, beta, blend_prior):
+    """The function `_synthesize` calls in each held-out round: (alpha, beta, prior) from the band's errors
+    of before and after (both `auto`), or the given numbers (one given: the other is 1); the prior the error
+    covariance of x0 on the band (`held-out`) or None (`sample`: the sample's variances)."""
+
+    def weights(before, after, band, subset):
+        e1 = before[band[0]].astype(np.float64) - band[1]
+        e2 = after[band[0]].astype(np.float64) - band[1]
+        if subset is not None:
+            e1, e2 = e1[subset], e2[subset]
+        a, b = mix_weights(e1, e2) if alpha == beta == AUTO else _fixed_weights(alpha, beta)
+        prior = error_covariance((a * e1 + b * e2) / (a + b)) if blend_prior == "held-out" else None
+        return a, b, prior
+
+    return weights
+
+
+def _fixed_weights(alpha, beta):
+    """alpha and beta as numbers where at least one is given; the other, if `AUTO`, is 1."""
+    return tuple(1.0 if v == AUTO else float(v) for v in (alpha, beta))
+
+
+def _summary(values):
+    values = np.asarray(values, np.float64)
+    return {"min": float(values.min()), "median": float(np.median(values)), "max": float(values.max())}
 
 
 def enlarge(
@@ -237,12 +467,15 @@ def enlarge(
     beta=DEFAULT_BETA,
     blend_rcond=0.0,
     blend_noise=DEFAULT_BLEND_NOISE,
+    blend_prior="held-out",
+    holdout=DEFAULT_HOLDOUT,
     final_vote="mean",
     operator=None,
     overwrite=False,
     progress=True,
 ):
-    """Synthesize the whole sample's BTF at `out` (H, W = `size`); returns figures as a dict.
+    """Synthesize the whole sample's BTF at `out` (H, W = `size`); returns figures as a dict, with the
+    self-estimate `estimated_abrdf_rmse` (linear radiance, Eq. 11 over the whole output) when `holdout` > 0.
 
     `operator`: the constraint operator (`synthesis.constraint_model.OPERATORS`), None for the set's own.
     """
@@ -258,6 +491,8 @@ def enlarge(
         beta=beta,
         blend_rcond=blend_rcond,
         blend_noise=blend_noise,
+        blend_prior=blend_prior,
+        holdout=holdout,
         final_vote=final_vote,
         seed=seed,
     )
@@ -266,70 +501,101 @@ def enlarge(
     model = ConstraintModel(btf.U, btf.view_dirs, btf.light_dirs, btf.eps, cset, operator)
     k = btf.components
     z = np.asarray(btf.SV[:], np.float32).transpose(1, 2, 0)
-    c_sample = model.evaluate(z.reshape(-1, k)).reshape(btf.height, btf.width, model.m).astype(np.float32)
-    weight = constraint_weight(z.reshape(-1, k), c_sample.reshape(-1, model.m))
-    targets, valid = model.targets(cset)
-    _pin(valid, np.ones(c_sample.shape, bool), sample_at)
-    to_targets, texels = targets, None
-    if model.per_texel:
-        to_targets = model.first_order_targets(cset, z)
-        texels = np.arange(size[0] * size[1])
-        region = texels.reshape(size)[sample_at[1] : sample_at[1] + btf.height, sample_at[0] : sample_at[0] + btf.width]
-        _pin(targets, model.evaluate(z.reshape(-1, k), region.ravel()).reshape(c_sample.shape), sample_at)
-    _pin(to_targets, c_sample, sample_at)
-    sample = np.concatenate([z, weight * c_sample], axis=2).astype(np.float32)
+    h, w = z.shape[:2]
+    photos, valid = model.targets(cset)
+    texels = np.arange(size[0] * size[1]) if model.per_texel else None
+    box = finite_box(btf.U, z)
     params = TOParams(
         patch=patch, lambda_=lambda_, seed=seed, discrete_final=final_vote == "select", refine_patches=refine_patches
     )
-    X, history = texture_optimization(
-        sample, weight * to_targets, valid, sample_at, k, params, nearest=nearest, progress=progress
-    )
-    result = np.ascontiguousarray(X[..., :k])
     stats_params = PSParams()
-    changes, warnings = [], []
+    settings = {
+        "to_params": params,
+        "ps_params": stats_params,
+        "max_rounds": max_rounds,
+        "tolerance": tolerance,
+        "rcond": blend_rcond,
+        "errors": lambda a, b: abrdf_errors(btf.U, btf.eps, a, b),
+        "weights": _weights_rule(alpha, beta, blend_prior),
+    }
+    warnings, notes = [], []
+    plan, estimate, held = None, None, None
+    if holdout > 0:
+        band_w = max(1, int(round(holdout * w)))
+        if w - band_w < patch or h < patch:
+            raise InputError(
+                f"the sample ({w}x{h} texels) is too small to hold out {band_w} of its columns and keep a "
+                f"sample of at least --patch ({patch}) texels; use a smaller --holdout, or --holdout 0"
+            )
+        x, y = sample_at
+        inside = (slice(y, y + h), slice(x, x + w))
+        train = np.ascontiguousarray(z[:, : w - band_w])
+        ho_texels = None if texels is None else np.ascontiguousarray(texels.reshape(size)[inside]).ravel()
+        ho_to = model.first_order_targets(cset, train)[inside] if model.per_texel else photos[inside]
+        problem = _Problem(model, train, (0, 0), photos[inside], valid[inside], ho_to, blend_noise, ho_texels, box)
+        mask = np.zeros((h, w), bool)
+        mask[:, w - band_w :] = True
+        first = np.zeros((h, band_w), bool)
+        first[: h // 2] = True  # the band's upper and lower halves cross-fit the weights
+        band = (mask, z[:, w - band_w :].reshape(-1, k).astype(np.float64), first.ravel())
+        held_result, held, plan = _synthesize(problem, model, stages, settings, None, nearest, progress, band)
+        band_errors = held["band_errors"]
+    main = _Problem(
+        model,
+        z,
+        sample_at,
+        photos,
+        valid,
+        model.first_order_targets(cset, z) if model.per_texel else photos,
+        blend_noise,
+        texels,
+        box,
+    )
+    if stages == "full" and plan is None:
+        plan = [(*_fixed_weights(alpha, beta), None)] * max_rounds
+    if held is not None:
+        # the sample's own error (compression, photo noise) adds to the band's synthesis error, texel by texel
+        outside = float(np.sqrt(band_errors**2 + main.residual2).mean())
+        n_in, n_all = h * w, size[0] * size[1]
+        estimate = (n_in * np.sqrt(main.residual2) + (n_all - n_in) * outside) / n_all
+        if stages == "full" and not plan:
+            notes.append(
+                "the held-out band was best without the blend (its first round raised the band's error), "
+                "so the result is Texture Optimization's"
+            )
     condition = model.condition
-    if stages == "full" and blend_rcond == 0 and blend_noise == 0 and condition > ILL_CONDITIONED:
+    if stages == "full" and blend_rcond == 0 and np.all(main.noise == 0) and condition > ILL_CONDITIONED:
         warnings.append(
             f"the direction constraints are ill-conditioned (condition number {condition:.3g}): "
-            "meeting them exactly amplifies noise in the photographs; consider --blend-noise "
-            f"{DEFAULT_BLEND_NOISE} (the default; docs/method.md)"
+            "meeting them exactly amplifies noise in the photographs; consider --blend-noise auto "
+            "(the default; docs/method.md)"
         )
-    if stages != "to":
-        stats = SampleStatistics(z, stats_params)
-        if stages == "to+ps":
-            result = impose_statistics(result, stats, progress=progress)
-            _pin(result, z, sample_at)
-        else:
-            result, changes = _blend_rounds(
-                result,
-                z,
-                stats,
-                model,
-                targets,
-                valid,
-                sample_at,
-                tolerance,
-                max_rounds,
-                alpha,
-                beta,
-                blend_rcond,
-                blend_noise,
-                progress,
-                texels,
-            )
-    outside = texels_outside_sample(result, z)
-    if outside:
+    result, info, used = _synthesize(main, model, stages, settings, plan, nearest, progress)
+    if info["reset"]:
         warnings.append(
-            f"{outside} of {size[0] * size[1]} texels left the sample's appearance (an eigen-texture "
-            f"component beyond the sample's range by more than {OUTSIDE_RANGE_FACTOR:g} times its "
-            "width): the result is not trustworthy there"
+            f"{info['reset']} blended texels left the sample's appearance (not finite, or an eigen-texture "
+            f"component beyond the sample's range by more than {OUTSIDE_RANGE_FACTOR:g} times its width) and "
+            "were reset to the unconstrained mix of before and after"
             + (
-                "; the exact blend amplified noise in the constraints, use --blend-noise "
-                f"{DEFAULT_BLEND_NOISE} (the default)"
-                if stages == "full" and blend_noise == 0
+                "; the exact blend amplified noise in the constraints, use --blend-noise auto (the default)"
+                if np.all(main.noise == 0)
                 else ""
             )
         )
+    result = np.clip(result, box[0].astype(np.float32), box[1].astype(np.float32))
+    outside_count = texels_outside_sample(result, z)
+    rounds = [{"alpha": a, "beta": b, "prior": "sample" if p is None else blend_prior} for a, b, p in used]
+    self_estimate = None
+    if held is not None:
+        self_estimate = {
+            "holdout": holdout,
+            "band_columns": int(band_w),
+            "band_abrdf_rmse": held["band"],
+            "sample_residual_rms": float(np.sqrt(main.residual2)),
+            "estimated_abrdf_rmse_outside": outside,
+            "estimated_abrdf_rmse": float(estimate),
+        }
+    blend = {"noise": _summary(main.noise), "noise_setting": blend_noise, "rounds": rounds}
     provenance = {
         "stage": "enlarge",
         "stages": stages,
@@ -349,7 +615,7 @@ def enlarge(
             "stride_fraction": params.stride_fraction,
             "constraint_emphasis": CONSTRAINT_EMPHASIS,
             "final_vote": final_vote,
-            "constraint_weight": weight,
+            "constraint_weight": info["weight"],
             "ps_channels": stats_params.channels,
             "ps_iterations": stats_params.iterations,
             "alpha": alpha,
@@ -358,11 +624,17 @@ def enlarge(
             "max_rounds": max_rounds,
             "blend_rcond": blend_rcond,
             "blend_noise": blend_noise,
+            "blend_prior": blend_prior,
+            "holdout": holdout,
             "seed": seed,
             "backend": backend_name,
         },
-        "round_changes": changes,
-        "texels_outside_sample": outside,
+        "blend": blend,
+        "round_changes": info["round_changes"],
+        "texels_reset": info["reset"],
+        "texels_outside_sample": outside_count,
+        "self_estimate": self_estimate,
+        "estimated_abrdf_rmse": None if estimate is None else float(estimate),
         "btfdome_version": __version__,
     }
     with BTFWriter(
@@ -384,11 +656,16 @@ def enlarge(
         "stages": stages,
         "seconds": time.perf_counter() - start,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-        "to_changes": history,
-        "round_changes": changes,
-        "constraint_weight": weight,
+        "to_changes": info["to_changes"],
+        "round_changes": info["round_changes"],
+        "constraint_weight": info["weight"],
         "backend": backend_name,
         "operator": model.operator,
-        "texels_outside_sample": outside,
+        "blend": blend,
+        "texels_reset": info["reset"],
+        "texels_outside_sample": outside_count,
+        "estimated_abrdf_rmse": None if estimate is None else float(estimate),
+        "self_estimate": self_estimate,
         "warnings": warnings,
+        "notes": notes,
     }

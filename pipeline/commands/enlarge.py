@@ -5,14 +5,14 @@ from pipeline.commands.common import add_output, position_type, positive_int, se
 from synthesis.btf import CompressedBTF
 from synthesis.constraints import read_constraint_set
 from synthesis.enlarge import (
+    AUTO,
     BACKENDS,
-    DEFAULT_ALPHA,
-    DEFAULT_BETA,
-    DEFAULT_BLEND_NOISE,
+    DEFAULT_HOLDOUT,
     DEFAULT_MAX_ROUNDS,
     DEFAULT_REFINE_PATCHES,
     DEFAULT_TOLERANCE,
     FINAL_VOTES,
+    PRIORS,
     STAGES,
     enlarge,
 )
@@ -22,7 +22,9 @@ EXAMPLES = """examples:
   btfdome enlarge sample.btf random10/ --size 512x512 --sample-at 128,128 --out result.btf
   btfdome enlarge sample.btf top/ --size 256x256 --sample-at 64,64 --out result.btf --seed 2 --json
 
---sample-at X,Y is the column and row of the sample's top-left texel in the output."""
+--sample-at X,Y is the column and row of the sample's top-left texel in the output. The blend's weights
+are estimated from the inputs ('auto', docs/method.md) on a band of the sample held out (--holdout), which
+also gives the self-estimate of the result's error (estimated_abrdf_rmse)."""
 
 
 def add_arguments(p):
@@ -69,24 +71,40 @@ def add_arguments(p):
     )
     p.add_argument(
         "--alpha",
-        type=float,
-        default=DEFAULT_ALPHA,
-        help=f"the blend's weight of the result before Statistical Synthesis (Eq. 4; default {DEFAULT_ALPHA:g})",
+        type=_auto_or_number,
+        default=AUTO,
+        help="the blend's weight of the result before Statistical Synthesis (Eq. 4; default auto: the "
+        "mix of before and after with the least error on the held-out band)",
     )
     p.add_argument(
         "--beta",
-        type=float,
-        default=DEFAULT_BETA,
-        help=f"the blend's weight of the result after it (default {DEFAULT_BETA:g}; 0: no Statistical "
+        type=_auto_or_number,
+        default=AUTO,
+        help="the blend's weight of the result after it (default auto, with --alpha; 0: no Statistical "
         "Synthesis in the result)",
     )
     p.add_argument(
         "--blend-noise",
-        type=float,
-        default=DEFAULT_BLEND_NOISE,
+        type=_auto_or_number,
+        default=AUTO,
         help="treat the photographs as noisy with this standard deviation in log radiance: soft "
-        "constraints weighed against the sample's eigen-texture variances (default "
-        f"{DEFAULT_BLEND_NOISE}; 0: met exactly, the paper's blend)",
+        "constraints (default auto: per constraint row, the RMS of the sample's own residual there; "
+        "0: met exactly, the paper's blend)",
+    )
+    p.add_argument(
+        "--blend-prior",
+        choices=PRIORS,
+        default="held-out",
+        help="the blend's metric around the mix of before and after: its error covariance measured on "
+        "the held-out band (default) or the sample's eigen-texture variances",
+    )
+    p.add_argument(
+        "--holdout",
+        type=float,
+        default=DEFAULT_HOLDOUT,
+        help="fraction of the sample's width (its right side) synthesized from the rest for the weights "
+        f"and the self-estimate (default {DEFAULT_HOLDOUT:g}; 0: none, then give --alpha, --beta and "
+        "--blend-prior sample)",
     )
     p.add_argument(
         "--blend-rcond",
@@ -105,6 +123,15 @@ def _patch_list(text):
         return tuple(int(v) for v in text.split(","))
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected sizes like 4,2 or 'none', got '{text}'") from None
+
+
+def _auto_or_number(text):
+    if text.strip().lower() == AUTO:
+        return AUTO
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number or 'auto', got '{text}'") from None
 
 
 def run(args):
@@ -126,13 +153,23 @@ def run(args):
         beta=args.beta,
         blend_rcond=args.blend_rcond,
         blend_noise=args.blend_noise,
+        blend_prior=args.blend_prior,
+        holdout=args.holdout,
         final_vote=args.final_vote,
         overwrite=args.overwrite,
     )
     for warning in r["warnings"]:
         print(f"btfdome enlarge: warning: {warning}", file=sys.stderr)
+    for note in r["notes"]:
+        print(f"btfdome enlarge: note: {note}", file=sys.stderr)
     h, w = args.size
+    estimate = r["estimated_abrdf_rmse"]
     return (
         r,
-        f"wrote {args.out}: {w}x{h} texels ({r['stages']}) in {r['seconds']:.1f} s, peak {r['peak_rss_mb']:.0f} MB",
+        f"wrote {args.out}: {w}x{h} texels ({r['stages']}) in {r['seconds']:.1f} s, peak {r['peak_rss_mb']:.0f} MB"
+        + (
+            ""
+            if estimate is None
+            else f"; estimated ABRDF RMSE {estimate:.4g} (from the held-out band of the sample, docs/method.md)"
+        ),
     )

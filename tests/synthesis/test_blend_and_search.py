@@ -115,3 +115,36 @@ def test_soft_mean_blend_solves_the_nonlinear_map_problem(small_sample, large_tr
     # Stationarity of the MAP objective: (x - x0) + J^T (g(x) - b) / noise^2 = 0.
     grad = (x - x0) + np.einsum("nmk,nm->nk", model.jacobian(x), model.evaluate(x) - b[:50]) / noise**2
     assert np.abs(grad).max() < 1e-5
+
+
+def _covariance(rng, k):
+    q = rng.normal(size=(k, k))
+    return q @ q.T / k + 0.1 * np.eye(k)
+
+
+def test_soft_blend_with_row_noise_and_a_full_prior_is_the_map_estimate(small_sample, large_truth, rng):
+    """Per-row noise N (m,) and a full prior P (k, k): the normal equations
+    (P^-1 + A^T N^-1 A) x = P^-1 x0 + A^T N^-1 b per texel, for the nominal and the per-texel path."""
+    model, b, _ = _model(small_sample, large_truth, "random10")
+    n = 20
+    noise = rng.uniform(0.02, 0.2, model.m)
+    prior = _covariance(rng, model.k)
+    x0 = rng.normal(size=(n, model.k))
+    x, _ = constrained_blend(x0, x0, model, b[:n], noise=noise, prior=prior)
+    A, inv = model.A, np.linalg.inv(prior)
+    lhs = inv + A.T @ (A / noise[:, None] ** 2)
+    expected = np.linalg.solve(lhs, (x0 @ inv + (b[:n] / noise**2) @ A).T).T
+    np.testing.assert_allclose(x, expected, atol=1e-8)
+
+
+def test_soft_mean_blend_with_row_noise_and_a_full_prior_is_stationary(small_sample, large_truth, rng):
+    model, b, _ = _model(small_sample, large_truth, "mean")
+    z = np.asarray(small_sample.SV[:]).reshape(model.k, -1).T[:50].astype(np.float64)
+    x0 = z + rng.normal(scale=0.2, size=z.shape)
+    noise = rng.uniform(0.03, 0.1, model.m)
+    prior = _covariance(rng, model.k)
+    x, _ = constrained_blend(x0, x0, model, b[:50], noise=noise, prior=prior)
+    # P^-1 (x - x0) + J^T N^-1 (g(x) - b) = 0
+    r = (model.evaluate(x) - b[:50]) / noise**2
+    grad = (x - x0) @ np.linalg.inv(prior) + np.einsum("nmk,nm->nk", model.jacobian(x), r)
+    assert np.abs(grad).max() < 1e-5

@@ -8,7 +8,7 @@ from synthesis.baselines import tile
 from synthesis.btf import BTFWriter, CompressedBTF
 from synthesis.constraint_model import ConstraintModel
 from synthesis.constraints import ConstraintSet, extract_constraints
-from synthesis.enlarge import DEFAULT_BLEND_NOISE, enlarge, texels_outside_sample
+from synthesis.enlarge import enlarge, texels_outside_sample
 from synthesis.evaluate import abrdf_rmse
 from synthesis.statistical import PSParams, SampleStatistics, impose_statistics, statistics_distance
 from synthesis.texture_optimization import TOParams, grid_positions, schedule
@@ -18,6 +18,9 @@ from tests.synthesis.conftest import AT, LARGE, SMALL
 RELATIVE_RESIDUAL = 1e-4
 #: Relative noise (log radiance, standard deviation) put on photographs to make an exact blend diverge.
 PHOTO_NOISE = 0.2
+#: The self-estimate on the 64x64 test setup is within this fraction of the true error (measured: see the
+#: test's output; the benchmark measures it at the paper's sizes, docs/benchmarks.md).
+SELF_ESTIMATE_TOLERANCE = 0.35
 
 
 @pytest.fixture(scope="module")
@@ -67,10 +70,14 @@ def test_after_the_blend_every_texel_meets_its_constraints(tmp_path, small_sampl
         stages="full",
         max_rounds=1,
         blend_noise=0.0,
+        alpha=3.0,
+        beta=1.0,
+        blend_prior="sample",
+        holdout=0.0,
         progress=False,
     )
     # Ten directions make an ill-conditioned system, and the user is told; one mean image does not.
-    assert bool(run["warnings"]) == (kind == "random10")
+    assert any("ill-conditioned" in w for w in run["warnings"]) == (kind == "random10")
     r = CompressedBTF(tmp_path / "r.btf")
     model = ConstraintModel(r.U, r.view_dirs, r.light_dirs, r.eps, cset)
     targets, _ = model.targets(cset)
@@ -79,11 +86,24 @@ def test_after_the_blend_every_texel_meets_its_constraints(tmp_path, small_sampl
     outside[AT[1] : AT[1] + SMALL[0], AT[0] : AT[0] + SMALL[1]] = False
     b = targets.reshape(-1, model.m)[outside.ravel()]
     residual = np.abs(model.evaluate(z[outside.ravel()]) - b).max(axis=1) / np.abs(b).max(axis=1)
-    assert residual.max() < RELATIVE_RESIDUAL
+    # Issue 14: texels the exact blend throws out of the sample's range are reset (never a non-finite BTF)
+    print(f"{kind}: {run['texels_reset']} of {outside.sum()} texels reset")
+    assert (residual >= RELATIVE_RESIDUAL).sum() <= run["texels_reset"]
+    assert run["texels_reset"] == 0 or kind == "random10"  # one well-conditioned mean image: no texel leaves
 
 
-def test_an_exact_blend_that_leaves_the_sample_is_reported(tmp_path, small_sample, random10, large_truth):
-    # Photographs with 20% noise: meeting them exactly throws texels far outside the sample's appearance.
+def _decoded_is_finite(path):
+    """Every radiance exp(U z) - eps of a written BTF is finite (all (view, light, channel) rows, all texels)."""
+    r = CompressedBTF(path)
+    rows = np.asarray(r.U, np.float64).reshape(-1, r.components)
+    z = np.asarray(r.SV[:], np.float64).reshape(r.components, -1)
+    with np.errstate(over="ignore"):
+        return bool(np.isfinite(np.exp(rows @ z)).all())
+
+
+def test_no_option_writes_non_finite_radiance(tmp_path, small_sample, random10, large_truth):
+    # Photographs with 20% noise: meeting them exactly (the paper's blend, --blend-noise 0 --alpha 1) throws
+    # texels far outside the sample's appearance; those are reset to the unconstrained mix, and said so.
     rng = np.random.default_rng(7)
     noisy = ConstraintSet(
         random10.size,
@@ -92,23 +112,49 @@ def test_an_exact_blend_that_leaves_the_sample_is_reported(tmp_path, small_sampl
             for c in random10.constraints
         ],
     )
-    runs = {
-        noise: enlarge(
-            small_sample, noisy, tmp_path / f"{noise}.btf", size=LARGE, sample_at=AT, blend_noise=noise, progress=False
-        )
-        for noise in (0.0, DEFAULT_BLEND_NOISE)
+    cases = {
+        "exact": dict(blend_noise=0.0, alpha=1.0, beta=1.0, blend_prior="sample", holdout=0.0),
+        "exact, held-out band": dict(blend_noise=0.0, alpha=1.0),
+        "auto": {},
     }
-    exact, soft = runs[0.0], runs[DEFAULT_BLEND_NOISE]
-    assert exact["texels_outside_sample"] > 0
-    assert CompressedBTF(tmp_path / "0.0.btf").provenance["texels_outside_sample"] == exact["texels_outside_sample"]
-    assert any("left the sample's appearance" in w and "--blend-noise" in w for w in exact["warnings"])
-    assert soft["texels_outside_sample"] == 0 and soft["warnings"] == []
-    with np.errstate(over="ignore"):  # the exact result's radiances overflow float32
-        e = {
-            noise: abrdf_rmse(CompressedBTF(tmp_path / f"{noise}.btf"), large_truth, progress=False)["abrdf_rmse"]
-            for noise in runs
-        }
-    assert np.isfinite(e[DEFAULT_BLEND_NOISE]) and not e[0.0] < 100 * e[DEFAULT_BLEND_NOISE]
+    runs = {
+        name: enlarge(small_sample, noisy, tmp_path / f"{i}.btf", size=LARGE, sample_at=AT, progress=False, **options)
+        for i, (name, options) in enumerate(cases.items())
+    }
+    exact, auto = runs["exact"], runs["auto"]
+    assert exact["texels_reset"] > 0 and exact["texels_outside_sample"] == 0
+    assert CompressedBTF(tmp_path / "0.btf").provenance["texels_reset"] == exact["texels_reset"]
+    assert any("were reset" in w and "--blend-noise auto" in w for w in exact["warnings"])
+    assert auto["texels_reset"] == 0 and auto["warnings"] == []
+    e = {}
+    for i, name in enumerate(cases):
+        assert _decoded_is_finite(tmp_path / f"{i}.btf"), name
+        e[name] = abrdf_rmse(CompressedBTF(tmp_path / f"{i}.btf"), large_truth, progress=False)["abrdf_rmse"]
+    print("64x64 leather random10, 20% photo noise, ABRDF RMSE: " + ", ".join(f"{n} {v:.4f}" for n, v in e.items()))
+    assert all(np.isfinite(v) for v in e.values()) and e["auto"] < e["exact"]
+
+
+def test_the_self_estimate_is_reported_and_near_the_true_error(tmp_path, small_sample, random10, large_truth):
+    r = enlarge(small_sample, random10, tmp_path / "r.btf", size=LARGE, sample_at=AT, progress=False)
+    true = abrdf_rmse(CompressedBTF(tmp_path / "r.btf"), large_truth, progress=False)["abrdf_rmse"]
+    estimate = r["estimated_abrdf_rmse"]
+    provenance = CompressedBTF(tmp_path / "r.btf").provenance
+    assert provenance["estimated_abrdf_rmse"] == estimate == r["self_estimate"]["estimated_abrdf_rmse"]
+    assert set(r["self_estimate"]["band_abrdf_rmse"]) == {"to", "full"}
+    rounds = r["blend"]["rounds"]
+    assert all(0 < w["alpha"] <= 1 and w["alpha"] + w["beta"] == pytest.approx(1) for w in rounds)
+    assert r["blend"]["noise"]["min"] > 0 and r["blend"]["noise_setting"] == "auto"
+    print(f"64x64 leather random10: estimated ABRDF RMSE {estimate:.4f}, true {true:.4f}")
+    assert abs(estimate - true) < SELF_ESTIMATE_TOLERANCE * true
+    r0 = enlarge(
+        small_sample, random10, tmp_path / "n.btf", size=LARGE, sample_at=AT, stages="to", holdout=0.0, progress=False
+    )
+    assert r0["estimated_abrdf_rmse"] is None and r0["self_estimate"] is None
+    with pytest.raises(InputError, match="measured on the held-out band"):
+        enlarge(small_sample, random10, tmp_path / "x", size=LARGE, sample_at=AT, holdout=0.0, progress=False)
+    with pytest.raises(InputError, match="too small to hold out"):
+        enlarge(small_sample, random10, tmp_path / "x", size=LARGE, sample_at=AT, holdout=0.5, patch=20, progress=False)
+    assert not (tmp_path / "x").exists()
 
 
 def test_texels_outside_sample_counts_components_beyond_the_range():
