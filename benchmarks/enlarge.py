@@ -1,16 +1,21 @@
-"""Benchmark: the paper's enlargement experiment on simulated wood, leather and carpet.
+"""Benchmark: the paper's enlargement experiment on simulated materials.
 
-For each family and configuration (sample 128x128 in the centre of 256x256,
-the paper's Fig. 3c; 256x256 in 512x512, Fig. 3b): render the whole
-sample's measurement (dome1-13) as ground truth, compress its centre
+For each family (the design families wood, leather, carpet and the held-out
+stone, fabric, metal, simulators.materials) and configuration (sample
+128x128 in the centre of 256x256, the paper's Fig. 3c; 256x256 in 512x512,
+Fig. 3b): render the whole sample's measurement (`--sampling`: dome1-13,
+dome1-25 with views to 60 degrees, or the full dome1 at a small size) as
+ground truth, compress its centre
 (k = 64) as the measured sample, extract the top, random10 and mean
 constraint sets, and compare the methods by average ABRDF RMSE (Eq. 11)
 against the truth, with E_ref (the whole truth compressed at k = 64) and
 the blur measure (RMS difference of radial log power spectra of renders,
-decades). `to`, `to+ps` and `full` run through `btfdome enlarge` in a child
+decades), and `full`'s self-estimate `estimated_abrdf_rmse` beside its true
+error. `to`, `to+ps` and `full` (`--stages`) run through `btfdome enlarge` in a child
 process, for seconds and peak memory (reported for `full`); `tile` and
 `guided-nn` are the baselines of benchmarks/baselines.py.
-Usage: python benchmarks/enlarge.py [--configs 128:256,256:512] [--families wood,leather,carpet]
+Usage: python benchmarks/enlarge.py [--configs 128:256,256:512] [--families wood,...,metal]
+       [--sampling dome1-13|dome1-25|dome1] [--kinds top,random10,mean] [--stages to,full]
 """
 
 import argparse
@@ -31,6 +36,7 @@ from synthesis.evaluate import abrdf_rmse, blur_measure  # noqa: E402
 
 KINDS = ("top", "random10", "mean")
 STAGES = ("to", "to+ps", "full")
+FAMILIES = ("wood", "leather", "carpet", "stone", "fabric", "metal")
 
 
 def _score(btf, truth):
@@ -40,11 +46,15 @@ def _score(btf, truth):
 def main():
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--configs", default="128:256,256:512", help="SAMPLE:OUTPUT sizes")
-    ap.add_argument("--families", default="wood,leather,carpet")
+    ap.add_argument("--families", default=",".join(FAMILIES))
+    ap.add_argument("--sampling", default="dome1-13", help="view and light sampling of the measurement")
+    ap.add_argument("--kinds", default=",".join(KINDS), help="constraint sets")
+    ap.add_argument("--stages", default=",".join(STAGES), help="enlarge stages to run (full always last)")
     ap.add_argument("--out", default=None, help="scratch folder (default: a temporary one)")
     ap.add_argument("--enlarge-args", default="", help="more arguments for btfdome enlarge, e.g. '--final-vote select'")
     args = ap.parse_args()
     extra = args.enlarge_args.split()
+    stages = [st for st in STAGES if st in args.stages.split(",")]
     scratch = scratch_folder(args.out)
     rows = []
     for config in args.configs.split(","):
@@ -60,7 +70,7 @@ def main():
                 "--size",
                 f"{N}x{N}",
                 "--sampling",
-                "dome1-13",
+                args.sampling,
                 "--out",
                 d / "truth.zarr",
                 "--overwrite",
@@ -84,7 +94,7 @@ def main():
             e_tile, b_tile = _score(
                 write_eigen_textures(d / "tile.btf", sample, tile(z, (N, N), (at, at)), overwrite=True), truth
             )
-            for kind in KINDS:
+            for kind in args.kinds.split(","):
                 run_btfdome(
                     "constraints", d / "truth.zarr", "--kind", kind, "--seed", 1, "--out", d / kind, "--overwrite"
                 )
@@ -97,7 +107,7 @@ def main():
                     return f"{e:.4f} ({e / e_ref:.2f}x) / {b:.3f}"
 
                 cells, timing = [], {}
-                for stage in STAGES:
+                for stage in stages:
                     timing[stage] = run_btfdome(
                         "enlarge",
                         d / "sample.btf",
@@ -114,7 +124,9 @@ def main():
                         "--overwrite",
                     )
                     cells.append(cell(*_score(CompressedBTF(d / "result.btf"), truth)))
-                seconds, rss, full = timing["full"]
+                seconds, rss, full = timing[stages[-1]]
+                true = _score(CompressedBTF(d / "result.btf"), truth)[0]
+                est = full["estimated_abrdf_rmse"]
                 rows.append(
                     [
                         family,
@@ -124,7 +136,8 @@ def main():
                         cell(e_tile, b_tile),
                         cell(e_gnn, b_gnn),
                         *cells,
-                        f"{timing['to'][0]:.1f}",
+                        "-" if est is None else f"{est:.4f} ({est / true - 1:+.0%})",
+                        f"{timing[stages[0]][0]:.1f}",
                         f"{seconds:.1f}",
                         f"{rss:.0f}",
                         str(len(full["round_changes"])),
@@ -133,8 +146,9 @@ def main():
                 print(" | ".join(rows[-1]), file=sys.stderr, flush=True)
             shutil.rmtree(d, ignore_errors=True)
     print(
-        f"enlarge, {date.today()}, {machine()}; enlarge arguments: {' '.join(extra) or 'defaults'}; "
-        "cells: ABRDF RMSE (x E_ref) / blur measure"
+        f"enlarge, {date.today()}, {machine()}; sampling {args.sampling}; enlarge arguments: "
+        f"{' '.join(extra) or 'defaults'}; cells: ABRDF RMSE (x E_ref) / blur measure; estimated: "
+        f"{stages[-1]}'s estimated_abrdf_rmse (its deviation from the true error)"
     )
     print(
         table(
@@ -145,12 +159,11 @@ def main():
                 "E_ref",
                 "tile",
                 "guided-nn",
-                "to",
-                "to+ps",
-                "full",
-                "to s",
-                "full s",
-                "full peak RSS MB",
+                *stages,
+                "estimated",
+                f"{stages[0]} s",
+                f"{stages[-1]} s",
+                f"{stages[-1]} peak RSS MB",
                 "rounds",
             ],
             rows,

@@ -213,15 +213,15 @@ def _stone(shape, rng):
     photo = _photo("stone", shape, rng)
     low = cv2.GaussianBlur(photo, (0, 0), 1.5)
     # bright pebbles stand out of darker gaps; the gaps' depth sets the parallax and the shadows
-    height = 7.0 * (low - low.mean()) + 0.3 * _fbm(rng, shape, 2.0, octaves=2)
+    height = 2.5 * (low - low.mean()) / max(float(low.std()), 1e-3) + 0.3 * _fbm(rng, shape, 2.0, octaves=2)
     drift = _drift(rng, shape)
     grey = np.array([0.42, 0.40, 0.36], np.float32)
     warm = np.array([0.50, 0.38, 0.26], np.float32)
     mix = _smoothstep(-1.0, 1.0, drift + 0.8 * _noise(rng, shape, 24.0))[..., None]
     albedo = (grey + (warm - grey) * mix) * (0.35 + 0.9 * photo)[..., None]
     wet = _smoothstep(0.3, 1.2, drift)  # a wetter, glossier region
-    roughness = np.clip(0.45 - 0.25 * wet - 0.1 * (photo - 0.5), 0.08, 0.8)
-    specular = 0.04 + 0.04 * wet
+    roughness = np.clip(0.25 - 0.17 * wet - 0.1 * (photo - 0.5), 0.06, 0.8)
+    specular = 0.05 + 0.07 * wet
     return height, albedo, specular, roughness
 
 
@@ -229,15 +229,15 @@ def _fabric(shape, rng):
     photo = _photo("fabric", shape, rng)
     low = cv2.GaussianBlur(photo, (0, 0), 0.8)
     # the blades are the pile's threads: bright threads stand high, dark gaps lie deep
-    height = 6.0 * (low - low.mean())
+    height = 1.5 * (low - low.mean()) / max(float(low.std()), 1e-3)
     drift = _drift(rng, shape)
     silk = np.array([0.52, 0.10, 0.22], np.float32)
     gold = np.array([0.62, 0.46, 0.16], np.float32)
     mix = _smoothstep(-0.6, 0.6, drift + 0.5 * np.sin(2 * np.pi * _grids(shape)[3] * 1.5))[..., None]
     albedo = (silk + (gold - silk) * mix) * (0.45 + 0.8 * photo)[..., None]
     # glossy threads (silk), duller gaps
-    roughness = np.clip(0.14 + 0.3 * (1.0 - photo) + 0.04 * drift, 0.08, 0.8)
-    specular = np.full(shape, 0.06, np.float32)
+    roughness = np.clip(0.07 + 0.15 * (1.0 - photo) + 0.02 * drift, 0.05, 0.8)
+    specular = np.full(shape, 0.1, np.float32)
     return height, albedo, specular, roughness
 
 
@@ -246,7 +246,7 @@ def _metal(shape, rng):
     low = cv2.GaussianBlur(photo, (0, 0), 2.0)
     # the brick relief embossed: bricks raised, mortar lines pressed in
     relief = _smoothstep(0.25, 0.6, low)
-    height = 3.5 * relief + 0.6 * (photo - photo.mean())
+    height = 5.0 * relief + 0.6 * (photo - photo.mean())
     drift = _drift(rng, shape)
     tint = np.array([0.16, 0.13, 0.10], np.float32)
     albedo = tint * (0.7 + 0.6 * photo)[..., None] * (1.0 + 0.15 * drift)[..., None]

@@ -4,7 +4,7 @@ import pytest
 from acquisition.measurement import Measurement
 from btfcore.directions import from_theta_phi
 from btfcore.errors import InputError
-from simulators.materials import FAMILIES, MaterialRenderer, render_measurement, surface_maps
+from simulators.materials import DESIGN, FAMILIES, HELD_OUT, PHOTOS, MaterialRenderer, render_measurement, surface_maps
 
 SIZE = (64, 64)
 #: A texel counts as in cast shadow when its radiance is below this fraction of the shadow-free radiance.
@@ -71,3 +71,20 @@ def test_render_measurement_writes_every_image(tmp_path, dome13):
     r = MaterialRenderer(surface_maps("carpet", (24, 32), 2), seed=2)
     np.testing.assert_allclose(m.image(2, 1), r.image(dome13[2], dome13[1], noise_key=(2, 1)), rtol=1e-6)
     assert m.provenance["family"] == "carpet" and m.provenance["seed"] == 2
+
+
+#: Gloss: with the light in the mirror direction of a 30-degree view, the brightest 1% of texels (facets
+#: facing the half vector) are at least this many times brighter than with the light at 90 degrees azimuth.
+MIN_GLOSS_RATIO = 3.0
+
+
+@pytest.mark.parametrize("family", HELD_OUT)
+def test_held_out_families_are_glossy_and_built_from_their_photograph(family):
+    maps = surface_maps(family, SIZE, 1)
+    r = MaterialRenderer(maps, noise=0.0)
+    view = from_theta_phi(30.0, 0.0)
+    mirror = r.image(view, from_theta_phi(30.0, 180.0)).mean(axis=2)
+    side = r.image(view, from_theta_phi(30.0, 90.0)).mean(axis=2)
+    ratio = np.percentile(mirror / np.maximum(side, 1e-6), 99)
+    assert ratio > MIN_GLOSS_RATIO, f"{family}: highlights only {ratio:.2f} times brighter"
+    assert family in PHOTOS and set(HELD_OUT).isdisjoint(DESIGN)
