@@ -521,7 +521,9 @@ def enlarge(
     warnings, notes = [], []
     plan, estimate, held = None, None, None
     if holdout > 0:
-        band_w = max(1, int(round(holdout * w)))
+        # the training part's width a multiple of the coarsest level's factor (TO resizes it by that factor)
+        step = max(params.levels)
+        band_w = w - (w - max(1, int(round(holdout * w)))) // step * step
         if w - band_w < patch or h < patch:
             raise InputError(
                 f"the sample ({w}x{h} texels) is too small to hold out {band_w} of its columns and keep a "

@@ -1,0 +1,78 @@
+"""`btfdome enlarge`'s weight options: auto by default, numbers override, and no combination writes a
+non-finite BTF (issue 14)."""
+
+import numpy as np
+import pytest
+
+from pipeline.cli import main
+from synthesis.btf import CompressedBTF
+from tests.cli_helpers import assert_one_line_error, run_json
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    d = tmp_path_factory.mktemp("enlarge-options")
+    argv = ["material", "--family", "stone", "--size", "48x48", "--sampling", "dome1-13", "--out", str(d / "big.zarr")]
+    assert main(argv) == 0
+    assert (
+        main(
+            ["compress", str(d / "big.zarr"), "--components", "32", "--region", "12,12,24,24"]
+            + ["--out", str(d / "s.btf")]
+        )
+        == 0
+    )
+    assert main(["constraints", str(d / "big.zarr"), "--kind", "random10", "--out", str(d / "random10")]) == 0
+    return d
+
+
+def _enlarge(d, *options):
+    return ["enlarge", d / "s.btf", d / "random10", "--size", "48x48", "--sample-at", "12,12", *options]
+
+
+def _finite(path):
+    r = CompressedBTF(path)
+    rows = np.asarray(r.U, np.float64).reshape(-1, r.components)
+    with np.errstate(over="ignore"):
+        return bool(np.isfinite(np.exp(rows @ np.asarray(r.SV[:], np.float64).reshape(r.components, -1))).all())
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        (),
+        ("--blend-noise", "0", "--alpha", "1"),
+        ("--blend-noise", "0", "--alpha", "1", "--beta", "1", "--holdout", "0", "--blend-prior", "sample"),
+        ("--blend-noise", "0.05", "--alpha", "auto", "--beta", "auto", "--blend-prior", "sample"),
+        ("--stages", "to", "--holdout", "0"),
+    ],
+)
+def test_every_option_gives_a_finite_btf(setup, capsys, options):
+    capsys.readouterr()
+    r = run_json(capsys, *_enlarge(setup, *options, "--out", setup / "r.btf", "--overwrite"))
+    assert _finite(setup / "r.btf")
+    if "--holdout" in options:
+        assert r["estimated_abrdf_rmse"] is None
+    else:
+        assert r["estimated_abrdf_rmse"] > 0
+        assert CompressedBTF(setup / "r.btf").provenance["estimated_abrdf_rmse"] == r["estimated_abrdf_rmse"]
+
+
+def test_the_summary_line_names_the_estimate(setup, capsys):
+    capsys.readouterr()
+    assert main([str(a) for a in _enlarge(setup, "--stages", "to", "--out", setup / "t.btf", "--overwrite")]) == 0
+    assert "estimated ABRDF RMSE" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "options, match",
+    [
+        (("--holdout", "0"), "measured on the held-out band"),
+        (("--holdout", "0.9"), "--holdout <= 0.5"),
+        (("--blend-noise", "loud"), "expected a number or 'auto'"),
+        (("--alpha", "-1"), "0 < --alpha"),
+        (("--blend-prior", "flat"), "invalid choice"),
+    ],
+)
+def test_bad_weight_options_are_one_line_errors(setup, capsys, options, match):
+    assert_one_line_error(capsys, *_enlarge(setup, *options, "--out", setup / "x.btf"), match=match)
+    assert not (setup / "x.btf").exists()
