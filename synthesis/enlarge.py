@@ -540,7 +540,7 @@ def enlarge(
         first = np.zeros((h, band_w), bool)
         first[: h // 2] = True  # the band's upper and lower halves cross-fit the weights
         band = (mask, z[:, w - band_w :].reshape(-1, k).astype(np.float64), first.ravel())
-        held_result, held, plan = _synthesize(problem, model, stages, settings, None, nearest, progress, band)
+        _, held, plan = _synthesize(problem, model, stages, settings, None, nearest, progress, band)
         band_errors = held["band_errors"]
     main = _Problem(
         model,

@@ -345,6 +345,12 @@ def test_enlarge_meets_the_uncorrected_photos_through_the_exact_operator(photos,
                 "1",
                 "--blend-noise",
                 "0",
+                "--alpha",
+                "3",
+                "--holdout",
+                "0",
+                "--blend-prior",
+                "sample",
                 "--out",
                 str(tmp_path / "big.btf"),
                 "--json",
@@ -352,7 +358,8 @@ def test_enlarge_meets_the_uncorrected_photos_through_the_exact_operator(photos,
         )
         == 0
     )
-    assert json.loads(capsys.readouterr().out)["operator"] == "exact"
+    result = json.loads(capsys.readouterr().out)
+    assert result["operator"] == "exact"
     big = CompressedBTF(tmp_path / "big.btf")
     assert big.provenance["operator"] == "exact"
     cset = read_constraint_set(tmp / "exact")
@@ -364,7 +371,8 @@ def test_enlarge_meets_the_uncorrected_photos_through_the_exact_operator(photos,
     z = np.asarray(big.SV[:], np.float64).reshape(model.k, -1).T
     b = targets.reshape(-1, model.m).astype(np.float64)[keep]
     residual = np.abs(model.evaluate(z[keep], np.flatnonzero(keep)) - b).max(axis=1) / np.abs(b).max(axis=1)
-    assert keep.mean() > 0.5 and residual.max() < RELATIVE_RESIDUAL, residual.max()
+    # issue 14: texels the exact blend throws out of the sample's range are reset (counted), the rest meet it
+    assert keep.mean() > 0.5 and (residual >= RELATIVE_RESIDUAL).sum() <= result["texels_reset"] < keep.sum() / 2
     # The nominal rows do not meet these photos: the per-texel operator is what the blend used.
     nominal = np.abs(z[keep] @ model.A.T - b).max(axis=1) / np.abs(b).max(axis=1)
     assert nominal.max() > NOMINAL_MISS
