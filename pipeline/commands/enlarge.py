@@ -1,6 +1,7 @@
 import argparse
 import sys
 
+from btfcore.errors import InputError
 from pipeline.commands.common import add_output, position_type, positive_int, seed, size_type
 from synthesis.btf import CompressedBTF
 from synthesis.constraints import read_constraint_set
@@ -22,7 +23,8 @@ EXAMPLES = """examples:
   btfdome enlarge sample.btf random10/ --size 512x512 --sample-at 128,128 --out result.btf
   btfdome enlarge sample.btf top/ --size 256x256 --sample-at 64,64 --out result.btf --seed 2 --json
 
---sample-at X,Y is the column and row of the sample's top-left texel in the output. The blend's weights
+--sample-at X,Y is the column and row of the sample's top-left texel in the output; a constraint set from
+btfdome rectify records where the sample lay, which is the default (another position is refused). The blend's weights
 are estimated from the inputs ('auto', docs/method.md) on a band of the sample held out (--holdout), which
 also gives the self-estimate of the result's error (estimated_abrdf_rmse)."""
 
@@ -31,7 +33,11 @@ def add_arguments(p):
     p.add_argument("sample", help="compressed BTF of the measured sample")
     p.add_argument("constraints", help="constraint-set folder on the output's texel grid")
     p.add_argument("--size", required=True, type=size_type, help="output WIDTHxHEIGHT in texels")
-    p.add_argument("--sample-at", required=True, type=position_type, help="X,Y of the sample in the output")
+    p.add_argument(
+        "--sample-at",
+        type=position_type,
+        help="X,Y of the sample in the output (default: where btfdome rectify placed it, from the constraint set)",
+    )
     p.add_argument(
         "--stages",
         choices=STAGES,
@@ -134,13 +140,30 @@ def _auto_or_number(text):
         raise argparse.ArgumentTypeError(f"expected a number or 'auto', got '{text}'") from None
 
 
+def _sample_at(args, cset):
+    """--sample-at, or the position the constraints were rectified with; a different one is refused."""
+    recorded = cset.provenance.get("sample_at")
+    recorded = tuple(int(v) for v in recorded) if recorded is not None else None
+    if args.sample_at is None:
+        if recorded is None:
+            raise InputError(f"{args.constraints} records no sample position; give --sample-at X,Y")
+        return recorded
+    if recorded is not None and tuple(args.sample_at) != recorded:
+        raise InputError(
+            f"--sample-at {args.sample_at[0]},{args.sample_at[1]} differs from {recorded[0]},{recorded[1]}, where "
+            f"{args.constraints} was rectified with the sample; leave --sample-at out, or rectify again"
+        )
+    return tuple(args.sample_at)
+
+
 def run(args):
+    cset = read_constraint_set(args.constraints)
     r = enlarge(
         CompressedBTF(args.sample),
-        read_constraint_set(args.constraints),
+        cset,
         args.out,
         size=args.size,
-        sample_at=args.sample_at,
+        sample_at=_sample_at(args, cset),
         stages=args.stages,
         lambda_=args.lambda_,
         patch=args.patch,

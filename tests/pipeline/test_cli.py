@@ -483,3 +483,16 @@ def test_render_outside_the_btfs_directions_warns_that_it_extrapolates(tmp_path,
         f"btfdome render: warning: the light at 60.0 degrees lies outside {stores / 'm.btf'}'s lights "
         "(up to 30.0 degrees): the image extrapolates and is not measured data"
     )
+
+
+def test_enlarge_takes_the_sample_position_the_constraints_were_rectified_with(tmp_path, capsys, stores):
+    cset = tmp_path / "c"
+    assert main(["constraints", str(stores / "m.zarr"), "--kind", "top", "--out", str(cset)]) == 0
+    capsys.readouterr()
+    args = ["enlarge", stores / "m.btf", cset, "--size", "40x32", "--out", tmp_path / "r.btf"]
+    assert_one_line_error(capsys, *args, match="records no sample position; give --sample-at")
+    index = json.loads((cset / "constraints.json").read_text())
+    index["provenance"]["sample_at"] = [0, 0]
+    (cset / "constraints.json").write_text(json.dumps(index))
+    assert_one_line_error(capsys, *args, "--sample-at", "4,4", match="differs from 0,0, where")
+    assert not (tmp_path / "r.btf").exists()
