@@ -197,6 +197,16 @@ def _demo_stages(config, setup, title):
             }
             for m in ("guided-nn", "to", "to+ps", "full")
         ]
+        estimate = r.result("enlarge").get("estimated_abrdf_rmse")
+        if estimate is not None:
+            errors.append(
+                {
+                    "method": "full, estimated by enlarge from the sample alone (no truth)",
+                    "abrdf_rmse": estimate,
+                    "x_eref": f"{estimate / s['E_ref']:.2f}",
+                    "blur": None,
+                }
+            )
         cal = r.result("calibrate-dome")
         photo_cal = r.result("calibrate-photos")
         calibration = [
