@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 
 from btfcore.errors import DataError, InputError
+from simulators._scene_numba import render_scene_numba
 from simulators.dng import CFA_PATTERNS, write_dng
 from simulators.materials import LIGHT_IRRADIANCE
 
@@ -29,6 +30,7 @@ __all__ = [
     "SensorModel",
     "SampleHolder",
     "render_scene",
+    "RENDER_METHODS",
     "expose",
     "SimulatedCamera",
 ]
@@ -130,20 +132,14 @@ class CameraModel:
         interpolated bilinearly between them; the distortion is smooth, so the interpolated normalized
         coordinates reproject within a ten-thousandth of a pixel (tested).
         """
-        us, vs = np.asarray(us, np.float64), np.asarray(vs, np.float64)
-        pitch = max(np.min(np.diff(us), initial=1.0), np.min(np.diff(vs), initial=1.0))
-        step = max(1, int(KNOT_SPACING * self.K[0, 0] / pitch))
-        iu, iv = _lattice_knots(len(us), step), _lattice_knots(len(vs), step)
-        uu, vv = np.meshgrid(us[iu], vs[iv])
-        uv = np.stack([uu, vv], axis=-1).reshape(-1, 1, 2)
-        knots = cv2.undistortPoints(uv, self.K, self.distortion, criteria=_UNDISTORT_CRITERIA).reshape(
-            len(iv), len(iu), 2
-        )
-        (u0, fu), (v0, fv) = _knot_weights(iu, len(us)), _knot_weights(iv, len(vs))
-        rows = knots[:, u0] * (1 - fu)[None, :, None] + knots[:, u0 + 1] * fu[None, :, None]  # along u first
-        xy = rows[v0] * (1 - fv)[:, None, None] + rows[v0 + 1] * fv[:, None, None]
+        lattice = _Lattice(self, us, vs)
+        return self.lattice_rows_plane_points(lattice, 0, lattice.shape[0])
+
+    def lattice_rows_plane_points(self, lattice, start, stop):
+        """Rows start:stop of `lattice_plane_points` of a `_Lattice` of this camera: (stop - start, n, 3)."""
+        xy = lattice.normalized(start, stop)
         d = xy[..., :1] * self.R[0] + xy[..., 1:] * self.R[1] + self.R[2]
-        return self._meet_plane(d.reshape(-1, 3)).reshape(len(vs), len(us), 3)
+        return self._meet_plane(d.reshape(-1, 3)).reshape(stop - start, lattice.shape[1], 3)
 
     def _meet_plane(self, d):
         """Points (n, 3) where rays from the centre along d (n, 3) meet z = 0, NaN where they miss it."""
@@ -152,6 +148,37 @@ class CameraModel:
             s = -c[2] / d[:, 2]
         s = np.where(s > 0, s, np.nan)
         return c + s[:, None] * d
+
+
+class _Lattice:
+    """A pixel lattice us (n,) x vs (m,) with its undistortion solved exactly at knots only.
+
+    `knots` (kv, ku, 2) are the normalized coordinates at every `step`-th lattice point of each axis (the
+    last included); `u0`, `fu` (n,) and `v0`, `fv` (m,) give each lattice point's knot interval and its
+    fraction within it. Small (about 1/step^2 of the lattice), so it is kept per camera.
+    """
+
+    def __init__(self, camera, us, vs):
+        us, vs = np.asarray(us, np.float64), np.asarray(vs, np.float64)
+        self.shape = (len(vs), len(us))
+        pitch = max(np.min(np.diff(us), initial=1.0), np.min(np.diff(vs), initial=1.0))
+        step = max(1, int(KNOT_SPACING * camera.K[0, 0] / pitch))
+        iu, iv = _lattice_knots(len(us), step), _lattice_knots(len(vs), step)
+        uu, vv = np.meshgrid(us[iu], vs[iv])
+        uv = np.stack([uu, vv], axis=-1).reshape(-1, 1, 2)
+        self.knots = cv2.undistortPoints(uv, camera.K, camera.distortion, criteria=_UNDISTORT_CRITERIA).reshape(
+            len(iv), len(iu), 2
+        )
+        (self.u0, self.fu), (self.v0, self.fv) = _knot_weights(iu, len(us)), _knot_weights(iv, len(vs))
+
+    def normalized(self, start, stop):
+        """Interpolated normalized coordinates (stop - start, n, 2) of lattice rows start:stop (along u first)."""
+        v0, fv = self.v0[start:stop], self.fv[start:stop]
+        used = slice(int(v0.min()), int(v0.max()) + 2)
+        knots = self.knots[used]
+        rows = knots[:, self.u0] * (1 - self.fu)[None, :, None] + knots[:, self.u0 + 1] * self.fu[None, :, None]
+        v0 = v0 - used.start
+        return rows[v0] * (1 - fv)[:, None, None] + rows[v0 + 1] * fv[:, None, None]
 
 
 def _lattice_knots(n, step):
@@ -374,57 +401,73 @@ def _board_albedo(holder, px_per_mm):
     return out
 
 
+@lru_cache(maxsize=4)
+def _supersampled_lattice(K_bytes, distortion_bytes, rows, cols, supersample):
+    """The `_Lattice` of the supersampled pixel centres of a lens (K, distortion as bytes of float64) and size.
+
+    It does not depend on the camera's pose, so every dome camera (one lens) and every photo of the outside
+    camera shares one: the undistortion is solved once per lens, and kept once.
+    """
+    lens = CameraModel(
+        cols // supersample,
+        rows // supersample,
+        np.frombuffer(K_bytes).reshape(3, 3),
+        np.frombuffer(distortion_bytes),
+        np.eye(3),
+        np.zeros(3),
+    )
+    # Centres of the supersampled pixels in camera pixel coordinates (pixel centres at integers).
+    us = (np.arange(cols) + 0.5) / supersample - 0.5
+    vs = (np.arange(rows) + 0.5) / supersample - 0.5
+    return _Lattice(lens, us, vs)
+
+
 class _SceneGeometry:
-    """What each supersampled pixel of one camera sees on the plane: fixed while the camera does not move."""
+    """What one camera sees on the plane, kept small: the undistortion at the lattice knots, the board texture.
+
+    Rendering recomputes each supersampled pixel's ray from the knots, so memory is the output image (plus,
+    for the numpy reference, one band of `_BAND_ROWS` rows) whatever the camera's size.
+    """
 
     def __init__(self, camera, holder, supersample):
         if int(supersample) < 1:
             raise InputError(f"supersample must be a positive integer, got {supersample}")
         ss = self.supersample = int(supersample)
+        self.camera, self.holder = camera, holder
         self.shape = (camera.height * ss, camera.width * ss)
-        # Centres of the supersampled pixels in camera pixel coordinates (pixel centres at integers).
-        us = (np.arange(self.shape[1]) + 0.5) / ss - 0.5
-        vs = (np.arange(self.shape[0]) + 0.5) / ss - 0.5
-        points = camera.lattice_plane_points(us, vs)
+        self.lattice = _supersampled_lattice(camera.K.tobytes(), camera.distortion.tobytes(), *self.shape, ss)
+        footprint_mm = 1000.0 * np.linalg.norm(camera.centre) / (camera.K[0, 0] * ss)
+        ppmm = 2.0 ** np.ceil(np.log2(max(_BOARD_TEXELS_PER_PIXEL / footprint_mm, _MIN_MARKER_PX / holder.marker_mm)))
+        self.board_ppmm = float(min(_MAX_BOARD_PX_PER_MM, ppmm))
+        self.board = _board_albedo(holder, self.board_ppmm)
+
+    def _band(self, start, stop):
+        """Per supersampled pixel of rows start:stop: plane points (m), in-sample mask, texel mm, albedo."""
+        holder = self.holder
+        points = self.camera.lattice_rows_plane_points(self.lattice, start, stop)
         hit = np.isfinite(points[..., 0])
         x_mm = np.where(hit, points[..., 0] * 1000.0, np.inf)
         y_mm = np.where(hit, points[..., 1] * 1000.0, np.inf)
-        self.points_m = np.where(hit[..., None], points, 0.0)
         sw, sh = holder.sample_size_mm
         bw, bh = holder.board_size_mm
-        self.in_sample = (np.abs(x_mm) <= sw / 2.0) & (np.abs(y_mm) <= sh / 2.0)
+        in_sample = (np.abs(x_mm) <= sw / 2.0) & (np.abs(y_mm) <= sh / 2.0)
         in_board = (np.abs(x_mm) <= bw / 2.0) & (np.abs(y_mm) <= bh / 2.0)
         # Millimetres from the sample's top-left (-x, +y) corner, for the texture lookup.
-        self.sample_x_mm = np.where(self.in_sample, x_mm + sw / 2.0, 0.0).astype(np.float32)
-        self.sample_y_mm = np.where(self.in_sample, sh / 2.0 - y_mm, 0.0).astype(np.float32)
-        self.sample_size_mm = (sw, sh)
-        footprint_mm = 1000.0 * np.linalg.norm(camera.centre) / (camera.K[0, 0] * ss)
-        ppmm = 2.0 ** np.ceil(np.log2(max(_BOARD_TEXELS_PER_PIXEL / footprint_mm, _MIN_MARKER_PX / holder.marker_mm)))
-        ppmm = min(_MAX_BOARD_PX_PER_MM, ppmm)
-        board = _board_albedo(holder, float(ppmm))
+        sample_x_mm = np.where(in_sample, x_mm + sw / 2.0, 0.0).astype(np.float32)
+        sample_y_mm = np.where(in_sample, sh / 2.0 - y_mm, 0.0).astype(np.float32)
+        ppmm = self.board_ppmm
         bx = np.where(in_board, (x_mm + bw / 2.0) * ppmm - 0.5, 0).astype(np.float32)
         by = np.where(in_board, (bh / 2.0 - y_mm) * ppmm - 0.5, 0).astype(np.float32)
-        board_albedo = cv2.remap(board, bx, by, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        self.albedo = np.where(
+        board_albedo = cv2.remap(self.board, bx, by, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        albedo = np.where(
             in_board, board_albedo, np.where(hit, np.float32(holder.background_albedo), np.float32(0.0))
         ).astype(np.float32)
-        self.albedo[self.in_sample] = 0.0
-        self._maps = {}
+        albedo[in_sample] = 0.0
+        return np.where(hit[..., None], points, 0.0), in_sample, sample_x_mm, sample_y_mm, albedo
 
-    def texel_maps(self, texture_shape):
-        """cv2.remap maps (col, row) into a texture of `texture_shape` (h, w)."""
-        key = tuple(texture_shape)
-        if key not in self._maps:
-            h, w = key
-            sw, sh = self.sample_size_mm
-            self._maps[key] = (
-                (self.sample_x_mm * np.float32(w / sw) - 0.5).astype(np.float32),
-                (self.sample_y_mm * np.float32(h / sh) - 0.5).astype(np.float32),
-            )
-        return self._maps[key]
-
-    def irradiance_factor(self, light_dir, light_pos_m):
-        """LIGHT_IRRADIANCE-relative irradiance on the plane: scalar (distant) or (Hs, Ws) (point light)."""
+    @staticmethod
+    def _light(light_dir, light_pos_m):
+        """(cosine of a distant light or None, position (3,) of a point light or None), checked."""
         if (light_dir is None) == (light_pos_m is None):
             raise InputError("give exactly one of light_dir (distant light) and light_pos_m (point light)")
         if light_dir is not None:
@@ -432,37 +475,94 @@ class _SceneGeometry:
             n = np.linalg.norm(l)
             if l.shape != (3,) or not np.isfinite(n) or n == 0:
                 raise InputError(f"light direction must be a non-zero 3-vector, got {light_dir}")
-            return max(float(l[2] / n), 0.0)
+            return max(float(l[2] / n), 0.0), None
         p = np.asarray(light_pos_m, dtype=np.float64)
         if p.shape != (3,) or not np.all(np.isfinite(p)) or p[2] <= 0:
             raise InputError(f"light position must be a 3-vector above the plane (z > 0), got {light_pos_m}")
-        to_light = p - self.points_m
+        return None, p
+
+    @staticmethod
+    def _irradiance_factor(points_m, cosine, position):
+        """LIGHT_IRRADIANCE-relative irradiance on the plane: scalar (distant) or (rows, cols) (point light)."""
+        if position is None:
+            return cosine
+        to_light = position - points_m
         r2 = np.einsum("...k,...k->...", to_light, to_light)
         cos = to_light[..., 2] / np.sqrt(r2)
         # Normalized to the irradiance the light gives the sample centre from its distance (inverse square law).
-        return (np.maximum(cos, 0.0) * (p @ p) / r2).astype(np.float32)
+        return (np.maximum(cos, 0.0) * (position @ position) / r2).astype(np.float32)
 
-    def render(self, texture, light_dir=None, light_pos_m=None):
-        texture = np.asarray(texture, dtype=np.float32)
+    @staticmethod
+    def _texture(texture):
+        texture = np.ascontiguousarray(texture, dtype=np.float32)
         if texture.ndim != 3 or texture.shape[2] != 3 or min(texture.shape[:2]) < 1:
             raise InputError(f"sample texture must be (h, w, 3), got {texture.shape}")
         if not np.all(np.isfinite(texture)) or np.any(texture < 0):
             raise DataError("sample texture has NaN, infinite or negative radiance")
-        shade = self.irradiance_factor(light_dir, light_pos_m)
-        map_col, map_row = self.texel_maps(texture.shape[:2])
-        # Texels are areas of constant radiance (a measured texel is the mean over its area), so a camera
-        # pixel inside one texel sees exactly that texel's value: nearest-texel lookup, then the supersampling
-        # box filter integrates pixels that straddle texel edges.
-        sample = cv2.remap(texture, map_col, map_row, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
-        lambert = self.albedo * np.float32(shade * LIGHT_IRRADIANCE / np.pi)
-        image = np.where(self.in_sample[..., None], sample, lambert[..., None])
-        if self.supersample == 1:
-            return image.astype(np.float32)
-        h, w = self.shape[0] // self.supersample, self.shape[1] // self.supersample
-        return cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA).astype(np.float32)
+        return texture
+
+    def render(self, texture, light_dir=None, light_pos_m=None):
+        """Radiance float32 (H, W, 3), in one compiled pass (`simulators._scene_numba`)."""
+        texture = self._texture(texture)
+        cosine, position = self._light(light_dir, light_pos_m)
+        lambert = (1.0 if position is not None else cosine) * LIGHT_IRRADIANCE / np.pi
+        light = np.zeros(4) if position is None else np.append(position, 1.0)
+        out = np.empty((self.camera.height, self.camera.width, 3), np.float32)
+        lat = self.lattice
+        render_scene_numba(
+            lat.knots,
+            lat.u0,
+            lat.fu,
+            lat.v0,
+            lat.fv,
+            self.camera.R,
+            self.camera.centre,
+            self.supersample,
+            np.array(self.holder.sample_size_mm, np.float64),
+            np.array(self.holder.board_size_mm, np.float64),
+            texture,
+            self.board,
+            self.board_ppmm,
+            float(self.holder.background_albedo),
+            float(lambert),
+            light,
+            out,
+        )
+        return out
+
+    def render_reference(self, texture, light_dir=None, light_pos_m=None):
+        """`render` with numpy and OpenCV arrays, `_BAND_ROWS` image rows at a time: the tested reference."""
+        texture = self._texture(texture)
+        cosine, position = self._light(light_dir, light_pos_m)
+        ss = self.supersample
+        h, w = texture.shape[:2]
+        sw, sh = self.holder.sample_size_mm
+        out = np.empty((self.camera.height, self.camera.width, 3), np.float32)
+        for top in range(0, self.camera.height, _BAND_ROWS):
+            bottom = min(top + _BAND_ROWS, self.camera.height)
+            points, in_sample, sample_x_mm, sample_y_mm, albedo = self._band(top * ss, bottom * ss)
+            shade = self._irradiance_factor(points, cosine, position)
+            map_col = (sample_x_mm * np.float32(w / sw) - 0.5).astype(np.float32)
+            map_row = (sample_y_mm * np.float32(h / sh) - 0.5).astype(np.float32)
+            # Texels are areas of constant radiance (a measured texel is the mean over its area), so a camera
+            # pixel inside one texel sees exactly that texel's value: nearest-texel lookup, then the
+            # supersampling box filter integrates pixels that straddle texel edges.
+            sample = cv2.remap(texture, map_col, map_row, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
+            lambert = albedo * np.float32(shade * LIGHT_IRRADIANCE / np.pi)
+            image = np.where(in_sample[..., None], sample, lambert[..., None]).astype(np.float32)
+            if ss > 1:
+                image = cv2.resize(image, (self.camera.width, bottom - top), interpolation=cv2.INTER_AREA)
+            out[top:bottom] = image
+        return out
 
 
-def render_scene(camera, holder, sample_texture, light_dir=None, *, light_pos_m=None, supersample=2):
+#: Image rows per band of the numpy reference renderer (its memory: one band of supersampled pixels).
+_BAND_ROWS = 32
+#: Valid `method` choices of `render_scene`: the compiled renderer and its numpy reference.
+RENDER_METHODS = ("numba", "numpy")
+
+
+def render_scene(camera, holder, sample_texture, light_dir=None, *, light_pos_m=None, supersample=2, method="numba"):
     """Linear radiance image float32 (H, W, 3) of the holder as `camera` sees it.
 
     Parameters
@@ -480,11 +580,18 @@ def render_scene(camera, holder, sample_texture, light_dir=None, *, light_pos_m=
         centre equals that of a distant light from the same direction.
     supersample : int
         Rays per pixel along each axis, averaged (box filter).
+    method : {"numba", "numpy"}
+        The compiled renderer or its numpy reference (band by band); they agree within
+        `docs/imaging.md`'s stated tolerance (tested).
 
     The sample texture is used as given (it already holds the light); the
     board and background are Lambertian and shaded here.
     """
-    return _SceneGeometry(camera, holder, supersample).render(sample_texture, light_dir, light_pos_m)
+    if method not in RENDER_METHODS:
+        raise InputError(f"unknown render method '{method}'; choose one of {', '.join(RENDER_METHODS)}")
+    geometry = _SceneGeometry(camera, holder, supersample)
+    render = geometry.render if method == "numba" else geometry.render_reference
+    return render(sample_texture, light_dir, light_pos_m)
 
 
 def _site_channels(shape, cfa):
@@ -530,7 +637,7 @@ class SimulatedCamera:
         self._geometry = None
 
     def render(self, sample_texture, light_dir=None, *, light_pos_m=None):
-        """Radiance image (H, W, 3) as `render_scene` gives it; the ray geometry is computed once."""
+        """Radiance image (H, W, 3) as `render_scene` gives it; the undistortion knots are computed once."""
         if self._geometry is None:
             self._geometry = _SceneGeometry(self.camera, self.holder, self.supersample)
         return self._geometry.render(sample_texture, light_dir, light_pos_m)

@@ -36,6 +36,8 @@ CORNER_BIAS_PX = 0.1
 CORNER_RMS_PX = 0.35
 #: Decoded DNG against the simulator's noise-free signal: z-scores of the mean over a patch of sites.
 MEAN_Z_LIMIT = 4.0
+#: The compiled renderer against its numpy reference, radiance (values up to about 1): float32 rounding only.
+RENDER_METHODS_ATOL = 1e-6
 
 DOME = dome1_geometry()
 
@@ -142,6 +144,26 @@ def test_render_matches_a_numpy_reference_on_sample_and_background(rng):
         board = ~inside & ~outside & (np.abs(x_mm) < bw / 2 - 0.01) & (np.abs(y_mm) < bh / 2 - 0.01)
         lo, hi = (a * light[2] for a in (holder.board_black, holder.board_white))
         assert np.all((image[board] >= lo - 1e-6) & (image[board] <= hi + 1e-6))
+
+
+@pytest.mark.parametrize("supersample", [1, 3])
+def test_compiled_renderer_matches_the_numpy_reference(rng, supersample):
+    """Random poses, textures, distant and point lights: the numba pass and the banded numpy reference agree."""
+    holder = SampleHolder(sample_size_mm=(30.0, 40.0), background_albedo=rng.uniform(0.1, 0.5))
+    for _ in range(3):
+        theta, phi = rng.uniform(0.0, 70.0), rng.uniform(0.0, 360.0)
+        cam = _camera(theta, phi, width=160, height=120, focal_px=rng.uniform(350.0, 600.0))
+        texture = rng.uniform(0.0, 1.0, (int(rng.integers(5, 60)), int(rng.integers(5, 60)), 3)).astype(np.float32)
+        light_dir = from_theta_phi(rng.uniform(0.0, 80.0), rng.uniform(0.0, 360.0))
+        light_pos = np.append(rng.uniform(-0.2, 0.2, 2), rng.uniform(0.1, 0.4))
+        for light in ({"light_dir": light_dir}, {"light_pos_m": light_pos}):
+            compiled = render_scene(cam, holder, texture, supersample=supersample, **light)
+            reference = render_scene(cam, holder, texture, supersample=supersample, method="numpy", **light)
+            assert compiled.dtype == np.float32 and compiled.shape == (120, 160, 3)
+            assert (compiled > 0).mean() > 0.5  # the scene is in the frame
+            np.testing.assert_allclose(compiled, reference, rtol=0, atol=RENDER_METHODS_ATOL)
+    with pytest.raises(InputError, match="render method"):
+        render_scene(cam, holder, texture, light_dir, method="opencl")
 
 
 def test_supersampling_is_a_box_filter_over_subpixels(rng):
