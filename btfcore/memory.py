@@ -1,0 +1,90 @@
+"""Peak resident memory of a process and its children, sampled on a thread.
+
+The operating system keeps a process's own peak (`ru_maxrss`), but not the peak of a process tree's sum,
+and a stage run in child processes (a dask worker, a child per stage) would escape it. `PeakMemory`
+samples the resident set size of the process and all its descendants every `interval_s` seconds and keeps
+the largest sum. A peak shorter than the interval between two samples can be missed, so the figure is a
+lower bound within about one interval's allocation.
+"""
+
+import threading
+
+import psutil
+
+__all__ = ["PeakMemory", "tree_rss_bytes", "DEFAULT_INTERVAL_S"]
+
+#: Seconds between two samples: short against any stage worth measuring, costing well under 1% of a core.
+DEFAULT_INTERVAL_S = 0.05
+
+
+def tree_rss_bytes(process):
+    """Resident bytes of a `psutil.Process` and all its descendants now (those that end meanwhile count 0)."""
+    total = 0
+    try:
+        members = [process, *process.children(recursive=True)]
+    except psutil.NoSuchProcess:
+        return 0
+    for member in members:
+        try:
+            total += member.memory_info().rss
+        except (psutil.NoSuchProcess, psutil.AccessDenied):
+            continue
+    return total
+
+
+class PeakMemory:
+    """Sample the resident memory of process `pid` (default: this one) and its children while in use.
+
+    ``with PeakMemory() as peak: work()`` then ``peak.peak_bytes`` (or ``peak.peak_mb``, MiB) is the
+    largest sum seen, ``peak.samples`` the number of samples taken. Also usable with `start` and `stop`.
+    """
+
+    def __init__(self, pid=None, interval_s=DEFAULT_INTERVAL_S):
+        if not interval_s > 0:
+            raise ValueError(f"sampling interval must be positive seconds, got {interval_s}")
+        self._process = psutil.Process(pid)
+        self.interval_s = float(interval_s)
+        self.peak_bytes = 0
+        self.samples = 0
+        self._stop = threading.Event()
+        self._thread = None
+
+    @property
+    def peak_mb(self):
+        """The peak in MiB."""
+        return self.peak_bytes / 2**20
+
+    def sample(self):
+        """Take one sample now; returns it (bytes)."""
+        now = tree_rss_bytes(self._process)
+        self.peak_bytes = max(self.peak_bytes, now)
+        self.samples += 1
+        return now
+
+    def _run(self):
+        while not self._stop.wait(self.interval_s):
+            self.sample()
+
+    def start(self):
+        if self._thread is not None:
+            raise RuntimeError("PeakMemory is already sampling")
+        self._stop.clear()
+        self.sample()
+        self._thread = threading.Thread(target=self._run, name="peak-memory", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self):
+        """Stop sampling (after one last sample); returns the peak in bytes."""
+        if self._thread is not None:
+            self._stop.set()
+            self._thread.join()
+            self._thread = None
+            self.sample()
+        return self.peak_bytes
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *exc):
+        self.stop()

@@ -1,0 +1,60 @@
+"""The peak-memory sampler sees the process's own memory and its children's."""
+
+import subprocess
+import sys
+import time
+
+import numpy as np
+import psutil
+import pytest
+
+from btfcore.memory import PeakMemory, tree_rss_bytes
+
+#: Bytes a test allocates (and touches), in the process or in a child.
+BLOCK = 200 * 2**20
+#: Share of such a block the sampled peak must show (the rest: pages the allocator keeps or shares).
+SEEN_FRACTION = 0.9
+INTERVAL_S = 0.01
+
+_CHILD = (
+    f"import sys, time, numpy as np\nblock = np.ones({BLOCK} // 8)\nprint('ready', flush=True)\nsys.stdin.readline()\n"
+)
+
+
+def test_peak_includes_the_process_own_allocation():
+    with PeakMemory(interval_s=INTERVAL_S) as peak:
+        before = peak.peak_bytes
+        block = np.ones(BLOCK // 8)
+        time.sleep(5 * INTERVAL_S)
+        del block
+    assert peak.samples >= 3
+    assert peak.peak_bytes - before >= SEEN_FRACTION * BLOCK
+
+
+def test_peak_includes_children_and_their_sum():
+    with PeakMemory(interval_s=INTERVAL_S) as peak:
+        children = [
+            subprocess.Popen([sys.executable, "-c", _CHILD], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+            for _ in range(2)
+        ]
+        try:
+            for child in children:
+                assert child.stdout.readline().strip() == "ready"
+            time.sleep(5 * INTERVAL_S)
+            alone = psutil.Process().memory_info().rss
+        finally:
+            for child in children:
+                child.communicate("\n", timeout=30)
+    assert peak.peak_bytes - alone >= 2 * SEEN_FRACTION * BLOCK
+    assert tree_rss_bytes(psutil.Process()) < peak.peak_bytes
+
+
+def test_bad_interval_and_double_start_are_refused():
+    with pytest.raises(ValueError, match="positive"):
+        PeakMemory(interval_s=0)
+    peak = PeakMemory(interval_s=INTERVAL_S).start()
+    try:
+        with pytest.raises(RuntimeError, match="already"):
+            peak.start()
+    finally:
+        peak.stop()
