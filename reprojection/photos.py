@@ -347,12 +347,14 @@ def rectify_photos(
                 f"photo {i + 1} ({photo_paths[i].name}): nominal {_describe(view)}/{_describe(light)} "
                 f"is not covered by the sample BTF's directions; use a measured view and light"
             )
-    results = []
-    for path, nominal, light in progress_bar(
-        list(zip(photo_paths, nominals, light_positions)), desc="rectify", unit="photo", enabled=progress
-    ):
-        results.append(
-            rectify_photo(
+    facts = []
+
+    def constraints():
+        # One photo's constraint at a time: the writer stores each before the next photo is rectified.
+        for path, nominal, light in progress_bar(
+            list(zip(photo_paths, nominals, light_positions)), desc="rectify", unit="photo", enabled=progress
+        ):
+            result = rectify_photo(
                 path,
                 nominal,
                 intrinsics,
@@ -364,7 +366,9 @@ def rectify_photos(
                 correction=correction,
                 max_deviation_deg=max_deviation_deg,
             )
-        )
+            facts.append(result.facts)
+            yield result.constraint
+
     provenance = {
         "stage": "rectify",
         "sample": str(btf.path),
@@ -373,16 +377,15 @@ def rectify_photos(
         "texel_pitch_mm": grid.pitch_mm,
         "correction": correction,
         "max_deviation_deg": max_deviation_deg,
-        "photos": [r.facts for r in results],
+        "photos": facts,
         "btfdome_version": __version__,
     }
-    cset = ConstraintSet(grid.shape, [r.constraint for r in results], provenance)
-    write_constraint_set(out_dir, cset, overwrite=overwrite)
+    write_constraint_set(out_dir, ConstraintSet(grid.shape, constraints(), provenance), overwrite=overwrite)
     return {
         "out": str(out_dir),
         "size": [grid.cols, grid.rows],
-        "constraints": len(results),
+        "constraints": len(facts),
         "correction": correction,
-        "photos": [r.facts for r in results],
+        "photos": facts,
         "seconds": time.perf_counter() - start,
     }

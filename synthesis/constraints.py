@@ -167,7 +167,9 @@ def _direction_map(folder, entry, key, size, where):
 
 
 def write_constraint_set(folder, cset, overwrite=False):
-    """Write a constraint set folder atomically."""
+    """Write a constraint set folder atomically. `cset.constraints` may be any iterable: it is consumed once,
+    each constraint stored before the next is taken (a generator keeps one constraint in memory), and the
+    provenance is written last (so the generator may still add to it)."""
     entries = []
     with atomic_output(folder, overwrite, remove_stale=True) as tmp:
         tmp.mkdir()

@@ -39,6 +39,24 @@ def test_extracted_sets_round_trip_through_the_folder_format(tmp_path, large_tru
     np.testing.assert_allclose(back.constraints[3].light, rand.constraints[3].light)
 
 
+def test_a_generator_of_constraints_is_written_one_at_a_time(tmp_path, rng):
+    """The writer stores each constraint before it takes the next, and writes the provenance last."""
+    taken = []
+
+    def constraints():
+        for i in range(3):
+            if taken:  # the previous constraint's image is on disk (in the hidden temporary folder) already
+                assert len(list(tmp_path.glob(f".c.partial*/c{len(taken) - 1:02d}.exr"))) == 1
+            image = rng.uniform(0.0, 1.0, (8, 12, 3)).astype(np.float32)
+            taken.append({"i": i, "mean": float(image.mean())})
+            yield Constraint("direction", from_theta_phi(10.0 * i, 0.0), image, from_theta_phi(0.0, 0.0))
+
+    write_constraint_set(tmp_path / "c", ConstraintSet((8, 12), constraints(), {"photos": taken}))
+    back = read_constraint_set(tmp_path / "c")
+    assert len(back) == 3 and back.provenance["photos"] == taken
+    assert [float(c.image.mean()) for c in back.constraints] == pytest.approx([t["mean"] for t in taken])
+
+
 def test_bad_constraint_folders(tmp_path, large_truth):
     write_constraint_set(tmp_path / "c", extract_constraints(large_truth, "top", progress=False))
     meta = json.loads((tmp_path / "c" / "constraints.json").read_text())
