@@ -69,7 +69,7 @@ def main():
         full = _median_ms(decode_linear, paths)
         half = _median_ms(lambda p: decode_linear(p, half_size=True), paths)
     print(f"machine: {machine()}; {args.width}x{args.height} px, {args.shots} shots, sample 48x48 texels")
-    print(f"camera set-up (ray geometry, once per camera): {setup_ms:.1f} ms")
+    print(f"first shot of each camera (lens lattice once, kernel compiled or loaded once): {setup_ms:.1f} ms")
     for name, ms in [
         ("capture (render + expose + write DNG)", capture),
         ("  render", render),

@@ -15,7 +15,7 @@ __all__ = ["render_scene_numba"]
 _F32_HALF = np.float32(0.5)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _board_lookup(board, bx, by):
     """Bilinear value of `board` at (bx, by) (column, row) as cv2.remap INTER_LINEAR with BORDER_REPLICATE."""
     rows, cols = board.shape
@@ -28,7 +28,7 @@ def _board_lookup(board, bx, by):
     return top * (1.0 - ay) + bottom * ay
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def render_scene_numba(
     knots, u0, fu, v0, fv, R, centre, ss, sample_mm, board_mm, texture, board, ppmm, background, lambert, light, out
 ):
@@ -49,21 +49,29 @@ def render_scene_numba(
     point = light[3] != 0.0
     light_r2 = light[0] * light[0] + light[1] * light[1] + light[2] * light[2]
     norm = 1.0 / (ss * ss)
+    # The knot rows kv and kv + 1 interpolated along u (as the reference does first), redone only when the
+    # supersampled row enters the next knot interval; then each supersample is a blend of two of them.
+    rows = np.empty((4, width * ss))
+    current = -1
+    acc = np.empty((width, 3))
     for r in range(height):
-        for c in range(width):
-            acc0 = acc1 = acc2 = 0.0
-            for i in range(ss):
-                vi = r * ss + i
-                kv, tv = v0[vi], fv[vi]
+        acc[:] = 0.0
+        for i in range(ss):
+            vi = r * ss + i
+            kv, tv = v0[vi], fv[vi]
+            if kv != current:
+                current = kv
+                for ui in range(width * ss):
+                    ku, tu = u0[ui], fu[ui]
+                    rows[0, ui] = knots[kv, ku, 0] * (1 - tu) + knots[kv, ku + 1, 0] * tu
+                    rows[1, ui] = knots[kv, ku, 1] * (1 - tu) + knots[kv, ku + 1, 1] * tu
+                    rows[2, ui] = knots[kv + 1, ku, 0] * (1 - tu) + knots[kv + 1, ku + 1, 0] * tu
+                    rows[3, ui] = knots[kv + 1, ku, 1] * (1 - tu) + knots[kv + 1, ku + 1, 1] * tu
+            for c in range(width):
                 for j in range(ss):
                     ui = c * ss + j
-                    ku, tu = u0[ui], fu[ui]
-                    x = (knots[kv, ku, 0] * (1 - tu) + knots[kv, ku + 1, 0] * tu) * (1 - tv) + (
-                        knots[kv + 1, ku, 0] * (1 - tu) + knots[kv + 1, ku + 1, 0] * tu
-                    ) * tv
-                    y = (knots[kv, ku, 1] * (1 - tu) + knots[kv, ku + 1, 1] * tu) * (1 - tv) + (
-                        knots[kv + 1, ku, 1] * (1 - tu) + knots[kv + 1, ku + 1, 1] * tu
-                    ) * tv
+                    x = rows[0, ui] * (1 - tv) + rows[2, ui] * tv
+                    y = rows[1, ui] * (1 - tv) + rows[3, ui] * tv
                     dx = x * R[0, 0] + y * R[1, 0] + R[2, 0]
                     dy = x * R[0, 1] + y * R[1, 1] + R[2, 1]
                     dz = x * R[0, 2] + y * R[1, 2] + R[2, 2]
@@ -78,9 +86,9 @@ def render_scene_numba(
                         col = np.rint(np.float32(np.float32(x_mm + sw / 2.0) * scale_col) - _F32_HALF)
                         row = np.rint(np.float32(np.float32(sh / 2.0 - y_mm) * scale_row) - _F32_HALF)
                         ic, ir = min(max(int(col), 0), tw - 1), min(max(int(row), 0), th - 1)
-                        acc0 += texture[ir, ic, 0]
-                        acc1 += texture[ir, ic, 1]
-                        acc2 += texture[ir, ic, 2]
+                        acc[c, 0] += texture[ir, ic, 0]
+                        acc[c, 1] += texture[ir, ic, 1]
+                        acc[c, 2] += texture[ir, ic, 2]
                         continue
                     if abs(x_mm) <= bw / 2.0 and abs(y_mm) <= bh / 2.0:
                         bx = np.float64(np.float32((x_mm + bw / 2.0) * ppmm - 0.5))
@@ -94,9 +102,10 @@ def render_scene_numba(
                         r2 = lx * lx + ly * ly + lz * lz
                         shade = lambert * max(lz / np.sqrt(r2), 0.0) * light_r2 / r2
                     value = albedo * shade
-                    acc0 += value
-                    acc1 += value
-                    acc2 += value
-            out[r, c, 0] = acc0 * norm
-            out[r, c, 1] = acc1 * norm
-            out[r, c, 2] = acc2 * norm
+                    acc[c, 0] += value
+                    acc[c, 1] += value
+                    acc[c, 2] += value
+        for c in range(width):
+            out[r, c, 0] = acc[c, 0] * norm
+            out[r, c, 1] = acc[c, 1] * norm
+            out[r, c, 2] = acc[c, 2] * norm
