@@ -38,6 +38,8 @@ CORNER_RMS_PX = 0.35
 MEAN_Z_LIMIT = 4.0
 #: The compiled renderer against its numpy reference, radiance (values up to about 1): float32 rounding only.
 RENDER_METHODS_ATOL = 1e-6
+#: Memory a shot may allocate (numpy, traced), in output images: no supersampled frame.
+SHOT_MEMORY_IMAGES = 2.0
 
 DOME = dome1_geometry()
 
@@ -164,6 +166,25 @@ def test_compiled_renderer_matches_the_numpy_reference(rng, supersample):
             np.testing.assert_allclose(compiled, reference, rtol=0, atol=RENDER_METHODS_ATOL)
     with pytest.raises(InputError, match="render method"):
         render_scene(cam, holder, texture, light_dir, method="opencl")
+
+
+def test_a_shot_allocates_about_its_output_image_whatever_the_supersampling(rng):
+    """16 supersamples per pixel: the old renderer kept some 100 bytes per supersample; this one the image."""
+    import tracemalloc
+
+    holder = SampleHolder()
+    model = _camera(20.0, 40.0, width=400, height=300, focal_px=1200.0)
+    camera = SimulatedCamera("cam000", model, SensorModel(), holder, supersample=4)
+    texture = rng.uniform(0.0, 1.0, (48, 48, 3)).astype(np.float32)
+    camera.render(texture, (0.0, 0.0, 1.0))  # the lens's lattice, once
+    tracemalloc.start()
+    try:
+        image = camera.render(texture, from_theta_phi(30.0, 10.0))
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert image.shape == (300, 400, 3) and image.max() > 0
+    assert peak <= SHOT_MEMORY_IMAGES * image.nbytes
 
 
 def test_supersampling_is_a_box_filter_over_subpixels(rng):
