@@ -6,9 +6,11 @@ Each stage is the `btfdome` command a user would run, in child processes: `btfdo
 firmware on a pseudo-terminal, cameras rendering DNGs) beside `btfdome capture` for the two captures. The
 peak resident memory of the process tree (children included) is sampled by `btfcore.memory.PeakMemory`.
 The calibration is written from the simulated cameras' true models (cameras this small show markers too
-small to detect; `btfdome calibrate` is not what is measured here). Prints one line per stage (wall
+small to detect; `btfdome calibrate` is not what is measured here). At 160x120 two grazing cameras (67.5
+degrees) see only about one pixel per texel across, and their flat field picks up the board beside the
+sample, which assembly refuses; 240x180 is the smallest default that assembles. Prints one line per stage (wall
 seconds, shots or images, peak MB) and whether every stage stays within --limit-mb (default 2048).
-Writes into a temporary folder (--out to keep it); a full dome1 session of 160x120 DNGs takes about 1.3 GB
+Writes into a temporary folder (--out to keep it); a full dome1 session of 240x180 DNGs takes about 2.2 GB
 of disk.
 """
 
@@ -119,12 +121,13 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sampling", default="dome1", help="the dome's views and lights (default dome1, 151 x 151)")
     parser.add_argument("--texels", type=int, default=16, help="sample size in texels, square (default 16)")
-    parser.add_argument("--camera", default="160x120", help="dome camera WIDTHxHEIGHT (default 160x120)")
+    parser.add_argument("--camera", default="240x180", help="dome camera WIDTHxHEIGHT (default 240x180)")
     parser.add_argument("--brackets", type=int, default=1, help="exposures per shot (default 1)")
     parser.add_argument("--family", default="wood", help="material family (default wood)")
     parser.add_argument("--components", type=int, default=64, help="compression components k (default 64)")
     parser.add_argument("--limit-mb", type=float, default=2048.0, help="peak per stage to stay within (MB)")
     parser.add_argument("--out", help="folder to keep the session in (default: a temporary one)")
+    parser.add_argument("--truth", help="an existing truth measurement (of --sampling, --texels) instead of rendering")
     args = parser.parse_args()
     env = {**os.environ, "BTFDOME_PROGRESS": "0"}
     env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).resolve().parents[1]), env.get("PYTHONPATH", "")])
@@ -143,25 +146,15 @@ def main():
             return result
 
         size = f"{args.texels}x{args.texels}"
-        stage(
-            "material (render the truth)",
-            n * n,
-            lambda: _run(
-                _btfdome(
-                    "material",
-                    "--family",
-                    args.family,
-                    "--size",
-                    size,
-                    "--sampling",
-                    args.sampling,
-                    "--out",
-                    out / "truth.zarr",
-                    "--json",
-                ),
-                env,
-            ),
-        )
+        if args.truth:
+            (out / "truth.zarr").symlink_to(Path(args.truth).resolve())
+        else:
+            material = ["material", "--family", args.family, "--size", size, "--sampling", args.sampling]
+            stage(
+                "material (render the truth)",
+                n * n,
+                lambda: _run(_btfdome(*material, "--out", out / "truth.zarr", "--json"), env),
+            )
         pitch = Measurement(out / "truth.zarr").texel_pitch_mm
         holder = holder_for((args.texels * pitch, args.texels * pitch))
         stage("capture flat field (simulate + capture)", n, lambda: _captured(out, "flat", "flatfield", args, env))
