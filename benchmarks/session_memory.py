@@ -34,7 +34,9 @@ from simulators.camera import dome_cameras  # noqa: E402
 from simulators.dome import holder_for  # noqa: E402
 
 FLAT_RADIANCE = 0.5
-EXPOSURE_US = 20000
+#: Exposure of the one bracket: dome1's grazing highlights reach radiance 2.2 in the wood truth, which
+#: 20 ms saturates (at about 1.7); 10 ms keeps them (at 3.3) with the rest well exposed.
+EXPOSURE_US = 10000
 #: Seconds the simulated dome may take to come up (it imports and opens its pseudo-terminal).
 DOME_START_S = 120
 
@@ -83,7 +85,7 @@ def _captured(out, name, plan, args, env):
             "--brackets",
             args.brackets if plan == "measurement" else 1,
             "--exposure-us",
-            EXPOSURE_US,
+            args.exposure_us,
             "--session",
             out / name,
             "--json",
@@ -123,6 +125,7 @@ def main():
     parser.add_argument("--texels", type=int, default=16, help="sample size in texels, square (default 16)")
     parser.add_argument("--camera", default="240x180", help="dome camera WIDTHxHEIGHT (default 240x180)")
     parser.add_argument("--brackets", type=int, default=1, help="exposures per shot (default 1)")
+    parser.add_argument("--exposure-us", type=int, default=EXPOSURE_US, help=f"exposure (default {EXPOSURE_US})")
     parser.add_argument("--family", default="wood", help="material family (default wood)")
     parser.add_argument("--components", type=int, default=64, help="compression components k (default 64)")
     parser.add_argument("--limit-mb", type=float, default=2048.0, help="peak per stage to stay within (MB)")
@@ -139,11 +142,12 @@ def main():
 
         def stage(name, count, fn):
             start = time.perf_counter()
-            with PeakMemory() as peak:
-                result = fn()
-            rows.append((name, count, time.perf_counter() - start, peak.peak_mb))
-            print(f"{name}: {rows[-1][2]:.1f} s, peak {peak.peak_mb:.0f} MB", file=sys.stderr, flush=True)
-            return result
+            try:
+                with PeakMemory() as peak:
+                    return fn()
+            finally:  # a failed stage still reports how far its memory went
+                rows.append((name, count, time.perf_counter() - start, peak.peak_mb))
+                print(f"{name}: {rows[-1][2]:.1f} s, peak {peak.peak_mb:.0f} MB", file=sys.stderr, flush=True)
 
         size = f"{args.texels}x{args.texels}"
         if args.truth:
