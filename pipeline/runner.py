@@ -5,28 +5,25 @@ A stage is done when `run.json` says so, its outputs still exist and the configu
 depends on (`Stage.inputs`, recorded with it) are unchanged; `force`, or a changed input, redoes a
 stage and every stage after it (they depend on it). A stage that
 fails leaves the earlier stages' outputs and records intact. Each record holds
-the stage's result, its wall time and its peak resident memory (sampled).
+the stage's result, its wall time and its peak resident memory (sampled, children included).
 """
 
 import json
 import sys
-import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import psutil
-
 from btfcore import __version__
 from btfcore.errors import FormatError, InputError
 from btfcore.jsonable import jsonable
+from btfcore.memory import PeakMemory
 from btfcore.storage import write_atomic
 
-__all__ = ["Stage", "Runner", "RUN_FORMAT", "RUN_VERSION", "PeakMemory", "read_run_record"]
+__all__ = ["Stage", "Runner", "RUN_FORMAT", "RUN_VERSION", "read_run_record"]
 
 RUN_FORMAT = "btfdome.run"
 RUN_VERSION = 1
-_MEMORY_SAMPLE_S = 0.05
 
 
 @dataclass
@@ -41,27 +38,6 @@ class Stage:
     describe: str = ""
     inputs: tuple = None
     keeps_data: bool = False
-
-
-class PeakMemory:
-    """Peak resident memory (MB) of this process while the block runs, sampled on a thread."""
-
-    def __enter__(self):
-        self._process = psutil.Process()
-        self.peak_mb = self._process.memory_info().rss / 2**20
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._sample, daemon=True)
-        self._thread.start()
-        return self
-
-    def _sample(self):
-        while not self._stop.wait(_MEMORY_SAMPLE_S):
-            self.peak_mb = max(self.peak_mb, self._process.memory_info().rss / 2**20)
-
-    def __exit__(self, *exc):
-        self._stop.set()
-        self._thread.join()
-        self.peak_mb = max(self.peak_mb, self._process.memory_info().rss / 2**20)
 
 
 def _log_to_stderr(line):
