@@ -12,11 +12,11 @@ import warnings
 import numpy as np
 
 from btfcore.errors import InputError
-from synthesis.nearest import nearest_numpy
+from synthesis.nearest import nearest_kdtree, nearest_numpy
 
 __all__ = ["OpenCLNearest", "find_device", "backend_nearest", "BACKENDS"]
 
-BACKENDS = ("auto", "numpy", "opencl")
+BACKENDS = ("auto", "kdtree", "numpy", "opencl")
 _GROUP = 64
 _TILE = 64
 
@@ -117,18 +117,21 @@ class OpenCLNearest:
 
 
 def backend_nearest(backend):
-    """(search function, backend name) for `auto` (an OpenCL GPU if there is one, else numpy), `numpy`, `opencl`."""
+    """(search function, backend name) for `auto` (an OpenCL GPU if there is one, else the k-d tree),
+    `kdtree`, `numpy` (the blocked BLAS search), `opencl`."""
     if backend not in BACKENDS:
         raise InputError(f"unknown --backend '{backend}'; choose one of {', '.join(BACKENDS)}")
     if backend == "numpy":
         return nearest_numpy, "numpy"
+    if backend == "kdtree":
+        return nearest_kdtree, "kdtree"
     device = find_device(gpu_only=backend == "auto")
     if device is None:
         if backend == "auto":
-            return nearest_numpy, "numpy"
+            return nearest_kdtree, "kdtree"
         raise InputError(
             "--backend opencl: no OpenCL device found; install a GPU driver or "
-            "pocl-binary-distribution, or use --backend numpy"
+            "pocl-binary-distribution, or use --backend kdtree"
         )
     search = OpenCLNearest(device)
     return search, search.name

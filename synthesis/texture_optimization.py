@@ -25,12 +25,14 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+import scipy.linalg
 from numpy.lib.stride_tricks import sliding_window_view
 
 from btfcore.progress import progress_bar
+from synthesis.kernels import vote
 from synthesis.nearest import nearest_numpy
 
-__all__ = ["TOParams", "texture_optimization", "grid_positions", "schedule"]
+__all__ = ["TOParams", "texture_optimization", "grid_positions", "schedule", "vote_reference"]
 
 #: Output patches whose full vectors are held at once while their features are computed.
 QUERY_BATCH = 16384
@@ -84,8 +86,9 @@ class _Features:
     def __init__(self, sample, patch, params, rng):
         self.patch = patch
         pixels = sample.reshape(-1, sample.shape[2]).astype(np.float64)
-        self.mean = pixels.mean(axis=0)
-        cov = np.cov(pixels - self.mean, rowvar=False)
+        mean = pixels.mean(axis=0)
+        cov = np.cov(pixels - mean, rowvar=False)
+        self.mean = mean.astype(np.float32)
         vals, vecs = np.linalg.eigh(cov)
         self.channels = vecs[:, np.argsort(vals)[::-1][: params.channel_dims]].astype(np.float32)
         reduced = self._reduce(sample)
@@ -100,9 +103,11 @@ class _Features:
         pick = rng.choice(len(vectors), min(len(vectors), params.pca_samples), replace=False)
         sub = vectors[pick].astype(np.float64)
         self.patch_mean = sub.mean(axis=0)
-        vals, vecs = np.linalg.eigh(np.cov(sub - self.patch_mean, rowvar=False))
-        dims = min(params.pca_dims, vecs.shape[1])
-        self.basis = vecs[:, np.argsort(vals)[::-1][:dims]].astype(np.float32)
+        cov = np.cov(sub - self.patch_mean, rowvar=False)
+        dims = min(params.pca_dims, len(cov))
+        # Only the leading eigenvectors (LAPACK's subset driver): their signs do not change distances.
+        vals, vecs = scipy.linalg.eigh(cov, subset_by_index=(len(cov) - dims, len(cov) - 1))
+        self.basis = vecs[:, np.argsort(vals)[::-1]].astype(np.float32)
         self.candidates = self._project(vectors)
 
     def _reduce(self, image):
@@ -125,8 +130,9 @@ class _Features:
         return out
 
 
-def _vote(sample, cy, cx, gy, gx, weights, shape, patch):
+def vote_reference(sample, cy, cx, gy, gx, weights, shape, patch):
     """Weighted mean of the sample patches at (cy, cx) pasted at (gy, gx): (H, W, C) and weight sum (H, W).
+    The numpy reference of `synthesis.kernels.vote`, which Texture Optimization uses.
 
     For one offset inside the patch the target texels of all patches are
     distinct, so each offset is one gather (np.take on the flattened sample,
@@ -225,7 +231,7 @@ def texture_optimization(
         gy, gx = gy.ravel(), gx.ravel()
         if X is None:
             pick = rng.integers(0, len(feats.cand_y), len(gy))
-            X, wsum = _vote(S, feats.cand_y[pick], feats.cand_x[pick], gy, gx, np.ones(len(gy)), shape, patch)
+            X, wsum = vote(S, feats.cand_y[pick], feats.cand_x[pick], gy, gx, np.ones(len(gy)), shape, patch)
         else:
             X = _resize(X, shape)
             wsum = np.ones(shape, np.float32)
@@ -238,7 +244,7 @@ def texture_optimization(
             idx, dist = nearest(feats.queries(X, gy, gx), feats.candidates)
             weights = (dist + 1e-6) ** ((params.robust_r - 2.0) / 2.0)
             weights /= weights.mean()
-            X_new, wsum = _vote(S, feats.cand_y[idx], feats.cand_x[idx], gy, gx, weights, shape, patch)
+            X_new, wsum = vote(S, feats.cand_y[idx], feats.cand_x[idx], gy, gx, weights, shape, patch)
             if params.discrete_final and n_pass == len(passes) - 1 and it == iterations - 1:
                 X_new = _select(
                     S, feats.cand_y[idx], feats.cand_x[idx], gy, gx, X_new, wsum, T, V, n_free, params.lambda_, patch

@@ -4,10 +4,12 @@ import pytest
 from synthesis.blend import constrained_blend
 from synthesis.constraint_model import ConstraintModel
 from synthesis.constraints import extract_constraints
-from synthesis.nearest import nearest_numpy, nearest_reference
+from synthesis.nearest import nearest_kdtree, nearest_numpy, nearest_reference
 
 #: Issue 3: after the blend every texel meets its direction constraints to this relative residual.
 RELATIVE_RESIDUAL = 1e-4
+#: Searches agree on squared distances to this relative tolerance (float32 results of float64 or BLAS sums).
+DISTANCE_RTOL = 1e-5
 #: The vectorized linear blend and a per-texel KKT reference agree this closely (A A^T has condition ~1e5).
 BLEND_ATOL = 1e-6
 
@@ -69,6 +71,23 @@ def test_blocked_search_matches_the_plain_reference(rng, block):
     np.testing.assert_allclose(dist, ref_dist, rtol=1e-4, atol=1e-4)
 
 
+@pytest.mark.parametrize("decay", [1.0, 0.8])
+def test_kdtree_search_matches_the_plain_reference(rng, decay):
+    """Exact: the nearest distance of every query; the same index wherever the runner-up is not a near-tie."""
+    scale = decay ** np.arange(24)
+    q = (rng.normal(size=(500, 24)) * scale).astype(np.float32)
+    c = (rng.normal(size=(2000, 24)) * scale).astype(np.float32)
+    idx, dist = nearest_kdtree(q, c)
+    ref_idx, ref_dist = nearest_reference(q, c)
+    np.testing.assert_allclose(dist, ref_dist, rtol=DISTANCE_RTOL)
+    d = ((q[:, None, :].astype(np.float64) - c[None]) ** 2).sum(-1)
+    runner_up = np.partition(d, 1, axis=1)[:, 1]
+    clear = runner_up - ref_dist > DISTANCE_RTOL * ref_dist
+    assert clear.mean() > 0.99
+    np.testing.assert_array_equal(idx[clear], ref_idx[clear])
+    assert idx.dtype == np.int64 and dist.dtype == np.float32
+
+
 def test_opencl_search_matches_numpy_on_pocl(rng):
     from synthesis.opencl import OpenCLNearest, find_device
 
@@ -88,8 +107,11 @@ def test_backends_are_chosen_and_checked():
     from synthesis.opencl import backend_nearest
 
     assert backend_nearest("numpy")[1] == "numpy"
+    assert backend_nearest("kdtree")[1] == "kdtree"
+    auto = backend_nearest("auto")[1]
+    assert auto == "kdtree" or auto.startswith("opencl:")
     assert backend_nearest("opencl")[1].startswith("opencl:")
-    with pytest.raises(InputError, match="auto, numpy, opencl"):
+    with pytest.raises(InputError, match="auto, kdtree, numpy, opencl"):
         backend_nearest("cuda")
 
 

@@ -182,8 +182,8 @@ def test_bad_geometry_is_explained(tmp_path, small_sample, random10):
     assert not (tmp_path / "x").exists()
 
 
-def test_numpy_and_opencl_backends_agree(tmp_path, small_sample, random10):
-    for backend in ("numpy", "opencl"):
+def test_numpy_kdtree_and_opencl_backends_agree(tmp_path, small_sample, random10):
+    for backend in ("numpy", "kdtree", "opencl"):
         r = enlarge(
             small_sample,
             random10,
@@ -196,9 +196,10 @@ def test_numpy_and_opencl_backends_agree(tmp_path, small_sample, random10):
             progress=False,
         )
         assert r["backend"].startswith(backend)
-    a, b = (np.asarray(CompressedBTF(tmp_path / f"{n}.btf").SV[:]) for n in ("numpy", "opencl"))
+    a, b, c = (np.asarray(CompressedBTF(tmp_path / f"{n}.btf").SV[:]) for n in ("numpy", "kdtree", "opencl"))
     # Identical neighbour choices give identical votes; float32 sums may differ in the last bits.
     np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(a, c, rtol=1e-4, atol=1e-4)
 
 
 def test_select_final_vote_copies_sample_texels(tmp_path, small_sample, random10):
