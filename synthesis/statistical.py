@@ -21,6 +21,8 @@ the rest are kept. Marginals are stored as QUANTILES quantiles, so sample
 and result may differ in size.
 """
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import cv2
@@ -140,11 +142,16 @@ def impose_statistics(image, stats, progress=True):
     """Image (H, W, k) with the sample's statistics imposed on its first channels; float32."""
     out = np.array(image, np.float32, copy=True)
     n = len(stats.channels)
-    for _ in progress_bar(range(stats.params.iterations), desc="statistical synthesis", enabled=progress, unit="it"):
-        for c in range(n):
-            out[..., c] = _impose_channel(
-                out[..., c].astype(np.float64), stats.channels[c], stats.n_scales, stats.params
-            )
+
+    def channel(c):
+        out[..., c] = _impose_channel(out[..., c].astype(np.float64), stats.channels[c], stats.n_scales, stats.params)
+
+    # Channels are independent and numpy's FFTs and sorts release the GIL: one thread per core.
+    with ThreadPoolExecutor(max_workers=min(n, os.cpu_count() or 1) or 1) as pool:
+        for _ in progress_bar(
+            range(stats.params.iterations), desc="statistical synthesis", enabled=progress, unit="it"
+        ):
+            list(pool.map(channel, range(n)))
     return out
 
 
