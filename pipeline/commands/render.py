@@ -79,13 +79,14 @@ def _render_mitsuba(args):
 
 
 def _outside_samplings(args):
-    """Warnings for a --view or --light outside the source's own directions (the image extrapolates)."""
+    """Warnings for a --view or --light further from the normal than the source's own directions (the image
+    extrapolates beyond what was measured)."""
     source = open_source(args.source, check_chunks=False)
     warnings = []
     for what, direction, dirs in (("view", args.view, source.view_dirs), ("light", args.light, source.light_dirs)):
         measured = Sampling.from_directions(what, dirs)
-        if not measured.covers(direction, COVER_TOLERANCE_DEG):
-            theta = float(to_theta_phi(np.asarray(direction))[0])
+        theta = float(to_theta_phi(np.asarray(direction))[0])
+        if theta > measured.theta_phi[0].max() + COVER_TOLERANCE_DEG:
             warnings.append(
                 f"the {what} at {theta:.1f} degrees lies outside {args.source}'s {what}s (up to "
                 f"{measured.theta_phi[0].max():.1f} degrees): the image extrapolates and is not measured data"
@@ -97,8 +98,6 @@ def run(args):
     if args.exposure is not None and not args.exposure > 0:
         raise InputError(f"--exposure must be positive, got {args.exposure}")
     warnings = _outside_samplings(args)
-    for warning in warnings:
-        print(f"btfdome render: warning: {warning}", file=sys.stderr)
     if args.renderer == "mitsuba":
         image = _render_mitsuba(args)
     else:
@@ -112,6 +111,8 @@ def run(args):
             f"{args.source}: the image at this view and light holds NaN or infinite radiance; fix the source data"
         )
     exposure = save_render(args.out, image, args.exposure, overwrite=args.overwrite)
+    for warning in warnings:
+        print(f"btfdome render: warning: {warning}", file=sys.stderr)
     h, w = image.shape[:2]
     result = {
         "out": args.out,
