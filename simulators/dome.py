@@ -148,6 +148,9 @@ class RenderedShots(ShotSource):
         sensor = sensor or SensorModel()
         self.cameras = [SimulatedCamera(f"cam{i:03d}", model, sensor, self.holder) for i, model in enumerate(models)]
         self._light_dirs = m.light_dirs
+        # load (or compile, in a fresh checkout) the compiled renderer now, not at the first trigger, whose
+        # files would otherwise arrive seconds late
+        self.cameras[0].render(np.zeros((2, 2, 3), np.float32), self._light_dirs[0])
 
     def write(self, camera, light, exposure_us, path, rng):
         if self.flat_radiance is None:
