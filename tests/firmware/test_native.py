@@ -17,7 +17,7 @@ from simulators.native import BUILD, TIMING_TOLERANCE_US, NativeFirmware, missin
 N = 13
 #: A watchdog short enough for a test; the board checks it every millisecond.
 WATCHDOG_S = 0.2
-#: The board's clock ticks in 1 ms (and the host build's loop polls at 1 ms).
+#: The board's clock ticks in 1 ms; the host build, a process, may be scheduled late (TIMING_TOLERANCE_US).
 WATCHDOG_SLACK_US = 3000
 #: ATmega2560: 256 KiB flash, 8 KiB RAM; the build must use at most half of each.
 AVR_FLASH, AVR_RAM = 262144, 8192
@@ -68,10 +68,11 @@ def test_watchdog_switches_every_light_off_within_its_time_when_the_host_goes_si
     link._thread.join()
     time.sleep(WATCHDOG_S + 0.3)
     assert firmware.lights_on() == set()
+    slack_us = WATCHDOG_SLACK_US if firmware.kind == "avr" else TIMING_TOLERANCE_US["host"]  # a host process
     for light in (0, 5, 12):
         on_us = next(t for t, lights in firmware.light_changes if light in lights)
         off_us = next(t for t, lights in firmware.light_changes if t > on_us and light not in lights)
-        assert WATCHDOG_S * 1e6 <= off_us - on_us <= WATCHDOG_S * 1e6 + WATCHDOG_SLACK_US, "board time, us"
+        assert WATCHDOG_S * 1e6 <= off_us - on_us <= WATCHDOG_S * 1e6 + slack_us, "board time, us"
     c.close()  # its ALLOFF finds no one: the lights were off already
 
 
