@@ -10,6 +10,7 @@ AVR_OBJCOPY ?= avr-objcopy
 CFLAGS_COMMON := -std=c11 -Wall -Wextra -Werror -Wshadow -Wconversion -Os
 CORE := src/dome.c src/proto.c
 HEADERS := src/dome.h src/proto.h src/hal.h Makefile
+POSIX := posix/process.c posix/process.h
 # ATmega2560: 256 KiB flash, 8 KiB RAM
 AVR_FLASH := 262144
 AVR_RAM := 8192
@@ -20,9 +21,9 @@ all: host $(if $(shell command -v $(AVR_CC)),avr) $(if $(wildcard /usr/include/s
 
 host: build/dome-host
 
-build/dome-host: $(CORE) host/hal_host.c $(HEADERS)
+build/dome-host: $(CORE) host/hal_host.c $(POSIX) $(HEADERS)
 	@mkdir -p build
-	$(CC) $(CFLAGS_COMMON) -DDOME_SHUTTER_LINES=160 -DDOME_FW_VERSION='"1.0.0+host"' -o $@ $(CORE) host/hal_host.c
+	$(CC) $(CFLAGS_COMMON) -DDOME_SHUTTER_LINES=160 -DDOME_FW_VERSION='"1.0.0+host"' -o $@ $(CORE) host/hal_host.c posix/process.c
 
 avr: build/dome-avr.hex
 	@$(AVR_SIZE) -A build/dome-avr.elf | awk -v flash=$(AVR_FLASH) -v ram=$(AVR_RAM) \
@@ -39,9 +40,9 @@ build/dome-avr.hex: build/dome-avr.elf
 
 sim: build/dome-simavr
 
-build/dome-simavr: sim/harness.c
+build/dome-simavr: sim/harness.c $(POSIX)
 	@mkdir -p build
-	$(CC) -std=gnu11 -Wall -Wextra -Werror -O2 $$(pkg-config --cflags simavr) -o $@ sim/harness.c \
+	$(CC) -std=gnu11 -Wall -Wextra -Werror -O2 $$(pkg-config --cflags simavr) -o $@ sim/harness.c posix/process.c \
 	  $$(pkg-config --libs simavr) -lelf -lpthread
 
 clean:

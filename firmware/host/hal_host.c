@@ -5,23 +5,20 @@
 #define _XOPEN_SOURCE 700
 #define _DEFAULT_SOURCE
 #include <errno.h>
-#include <fcntl.h>
 #include <poll.h>
-#include <signal.h>
 #include <stdio.h>
-#include <stdlib.h>
 #include <string.h>
 #include <termios.h>
 #include <time.h>
 #include <unistd.h>
 
+#include "../posix/process.h"
 #include "../src/dome.h"
 #include "../src/hal.h"
 
 static struct dome_config config = {"btfdome-host", "", 151, 151, 30000};
 static int uart = -1;
 static struct timespec started;
-static volatile sig_atomic_t power_cycle, stop;
 
 static uint64_t elapsed_us(void)
 {
@@ -65,7 +62,7 @@ static void report(char kind, const uint8_t *bits, unsigned nbytes)
         pos += snprintf(line + pos, sizeof line - (size_t)pos, "%02x", bits[i]);
     line[pos++] = '\n';
     if (write(STDOUT_FILENO, line, (size_t)pos) < 0)
-        stop = 1;
+        posix_stop = 1;
 }
 
 void hal_lights_write(const uint8_t *bits) { report('L', bits, (DOME_LIGHT_CHANNELS + 7) / 8); }
@@ -85,110 +82,36 @@ void hal_reboot(void)
 
 const struct dome_config *hal_config(void) { return &config; }
 
-static void on_signal(int sig)
-{
-    if (sig == SIGUSR1)
-        power_cycle = 1;
-    else
-        stop = 1;
-}
-
-static void usage(const char *why)
-{
-    fprintf(stderr,
-            "dome-host: %s\nusage: dome-host [--uart TTY] [--dome-id ID] [--layout NAME] [--lights N] "
-            "[--cameras N] [--watchdog-ms MS]\n",
-            why);
-    exit(2);
-}
-
-static unsigned long number(const char *text, unsigned long low, unsigned long high, const char *what)
-{
-    char *end;
-    errno = 0;
-    unsigned long v = strtoul(text, &end, 10);
-    if (errno || *end || end == text || v < low || v > high) {
-        char why[96];
-        snprintf(why, sizeof why, "%s must be a whole number %lu..%lu, got %s", what, low, high, text);
-        usage(why);
-    }
-    return v;
-}
-
-static void name(char *dst, const char *text, const char *what)
-{
-    size_t n = strlen(text);
-    if (n > DOME_NAME_MAX || strpbrk(text, " *=") != NULL) {
-        char why[96];
-        snprintf(why, sizeof why, "%s must be at most %d characters without spaces, '*' or '='", what,
-                 DOME_NAME_MAX);
-        usage(why);
-    }
-    memcpy(dst, text, n + 1);
-}
-
-static int open_uart(const char *path)
-{
-    int fd;
-    if (path) {
-        fd = open(path, O_RDWR | O_NOCTTY | O_NONBLOCK);
-        if (fd < 0) {
-            fprintf(stderr, "dome-host: cannot open %s: %s\n", path, strerror(errno));
-            exit(2);
-        }
-    } else {
-        fd = posix_openpt(O_RDWR | O_NOCTTY | O_NONBLOCK);
-        if (fd < 0 || grantpt(fd) || unlockpt(fd)) {
-            perror("dome-host: pseudo-terminal");
-            exit(1);
-        }
-        printf("P %s\n", ptsname(fd));
-        fflush(stdout);
-    }
-    struct termios t;
-    if (tcgetattr(fd, &t) == 0) {
-        cfmakeraw(&t);
-        cfsetspeed(&t, B115200);
-        tcsetattr(fd, TCSANOW, &t);
-    }
-    return fd;
-}
-
 int main(int argc, char **argv)
 {
     const char *path = NULL;
+    posix_set_usage("dome-host", "[--uart TTY] [--dome-id ID] [--layout NAME] [--lights N] [--cameras N] [--watchdog-ms MS]");
     for (int i = 1; i < argc; i += 2) {
         if (i + 1 >= argc)
-            usage("every option takes a value");
+            posix_usage("every option takes a value");
         const char *opt = argv[i], *val = argv[i + 1];
         if (!strcmp(opt, "--uart"))
             path = val;
         else if (!strcmp(opt, "--dome-id"))
-            name(config.dome_id, val, "--dome-id");
+            posix_name(config.dome_id, DOME_NAME_MAX, val, "--dome-id");
         else if (!strcmp(opt, "--layout"))
-            name(config.layout, val, "--layout");
+            posix_name(config.layout, DOME_NAME_MAX, val, "--layout");
         else if (!strcmp(opt, "--lights"))
-            config.n_lights = (uint16_t)number(val, 1, DOME_LIGHT_CHANNELS, "--lights");
+            config.n_lights = (uint16_t)posix_number(val, 1, DOME_LIGHT_CHANNELS, "--lights");
         else if (!strcmp(opt, "--cameras"))
-            config.n_cameras = (uint16_t)number(val, 1, 65535, "--cameras");
+            config.n_cameras = (uint16_t)posix_number(val, 1, 65535, "--cameras");
         else if (!strcmp(opt, "--watchdog-ms"))
-            config.watchdog_ms = (uint32_t)number(val, 1, 3600000, "--watchdog-ms");
+            config.watchdog_ms = (uint32_t)posix_number(val, 1, 3600000, "--watchdog-ms");
         else
-            usage("unknown option");
+            posix_usage("unknown option");
     }
     clock_gettime(CLOCK_MONOTONIC, &started);
-    struct sigaction sa;
-    memset(&sa, 0, sizeof sa);
-    sa.sa_handler = on_signal;
-    sigaction(SIGUSR1, &sa, NULL);
-    sigaction(SIGTERM, &sa, NULL);
-    sigaction(SIGINT, &sa, NULL);
-    signal(SIGPIPE, SIG_IGN);
-    uart = open_uart(path);
+    posix_signals();
+    uart = posix_open_uart(path);
     dome_init();
-    while (!stop) {
-        if (power_cycle) {
-            power_cycle = 0;
+    while (!posix_stop) {
+        if (posix_power_cycle) {
+            posix_power_cycle = 0;
             hal_reboot();
         }
         dome_poll();

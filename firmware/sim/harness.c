@@ -9,16 +9,14 @@
 #define _XOPEN_SOURCE 700
 #define _DEFAULT_SOURCE
 #include <errno.h>
-#include <fcntl.h>
 #include <poll.h>
-#include <signal.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
-#include <termios.h>
 #include <time.h>
 #include <unistd.h>
 
+#include "../posix/process.h"
 #include "avr_eeprom.h"
 #include "avr_ioport.h"
 #include "avr_spi.h"
@@ -46,7 +44,6 @@ static int xon = 1;
 static uint8_t chain[CHAIN_BYTES], latched[CHAIN_BYTES];
 static uint8_t portb, ddrb, porta, ddra, portc, ddrc;
 static uint8_t shown_lights[CHAIN_BYTES], shown_shutters[2];
-static volatile sig_atomic_t power_cycle, stop;
 
 static unsigned long long now_us(void) { return (unsigned long long)avr_cycles_to_usec(avr, avr->cycle); }
 
@@ -58,7 +55,7 @@ static void emit(char kind, const uint8_t *bits, int n)
         pos += snprintf(line + pos, sizeof line - (size_t)pos, "%02x", bits[i]);
     line[pos++] = '\n';
     if (write(STDOUT_FILENO, line, (size_t)pos) < 0)
-        stop = 1;
+        posix_stop = 1;
 }
 
 /* what the LED drivers and opto-couplers show, from the pins as the MCU drives them */
@@ -123,59 +120,6 @@ static void on_uart_out(struct avr_irq_t *irq, uint32_t value, void *param)
 static void on_xon(struct avr_irq_t *irq, uint32_t value, void *param) { (void)irq, (void)value, (void)param, xon = 1; }
 static void on_xoff(struct avr_irq_t *irq, uint32_t value, void *param) { (void)irq, (void)value, (void)param, xon = 0; }
 
-static void on_signal(int sig)
-{
-    if (sig == SIGUSR1)
-        power_cycle = 1;
-    else
-        stop = 1;
-}
-
-static void usage(const char *why)
-{
-    fprintf(stderr,
-            "dome-simavr: %s\nusage: dome-simavr --elf FILE [--uart TTY] [--dome-id ID] [--layout NAME] "
-            "[--lights N] [--cameras N] [--watchdog-ms MS]\n",
-            why);
-    exit(2);
-}
-
-static unsigned long number(const char *text, unsigned long low, unsigned long high)
-{
-    char *end;
-    errno = 0;
-    unsigned long v = strtoul(text, &end, 10);
-    if (errno || *end || end == text || v < low || v > high)
-        usage("a count is out of range");
-    return v;
-}
-
-static void name(char *dst, const char *text)
-{
-    if (strlen(text) > NAME_MAX_ || strpbrk(text, " *="))
-        usage("a name is longer than 16 characters or has a space, '*' or '='");
-    strcpy(dst, text);
-}
-
-static int open_uart(const char *path)
-{
-    int fd = path ? open(path, O_RDWR | O_NOCTTY | O_NONBLOCK) : posix_openpt(O_RDWR | O_NOCTTY | O_NONBLOCK);
-    if (fd < 0 || (!path && (grantpt(fd) || unlockpt(fd)))) {
-        fprintf(stderr, "dome-simavr: cannot open the UART's terminal: %s\n", strerror(errno));
-        exit(2);
-    }
-    if (!path) {
-        printf("P %s\n", ptsname(fd));
-        fflush(stdout);
-    }
-    struct termios t;
-    if (tcgetattr(fd, &t) == 0) {
-        cfmakeraw(&t);
-        tcsetattr(fd, TCSANOW, &t);
-    }
-    return fd;
-}
-
 static void wire(char port)
 {
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ(port), IOPORT_IRQ_PIN_ALL), on_port,
@@ -201,29 +145,31 @@ int main(int argc, char **argv)
 {
     const char *path = NULL, *elf = NULL;
     struct stored_config config = {CONFIG_MAGIC, "btfdome-avr", "", 151, 151, 30000};
+    posix_set_usage("dome-simavr",
+                    "--elf FILE [--uart TTY] [--dome-id ID] [--layout NAME] [--lights N] [--cameras N] [--watchdog-ms MS]");
     for (int i = 1; i < argc; i += 2) {
         if (i + 1 >= argc)
-            usage("every option takes a value");
+            posix_usage("every option takes a value");
         const char *opt = argv[i], *val = argv[i + 1];
         if (!strcmp(opt, "--uart"))
             path = val;
         else if (!strcmp(opt, "--elf"))
             elf = val;
         else if (!strcmp(opt, "--dome-id"))
-            name(config.dome_id, val);
+            posix_name(config.dome_id, NAME_MAX_, val, "--dome-id");
         else if (!strcmp(opt, "--layout"))
-            name(config.layout, val);
+            posix_name(config.layout, NAME_MAX_, val, "--layout");
         else if (!strcmp(opt, "--lights"))
-            config.n_lights = (uint16_t)number(val, 1, 8 * CHAIN_BYTES);
+            config.n_lights = (uint16_t)posix_number(val, 1, 8 * CHAIN_BYTES, "--lights");
         else if (!strcmp(opt, "--cameras"))
-            config.n_cameras = (uint16_t)number(val, 1, 65535);
+            config.n_cameras = (uint16_t)posix_number(val, 1, 65535, "--cameras");
         else if (!strcmp(opt, "--watchdog-ms"))
-            config.watchdog_ms = (uint32_t)number(val, 1, 3600000);
+            config.watchdog_ms = (uint32_t)posix_number(val, 1, 3600000, "--watchdog-ms");
         else
-            usage("unknown option");
+            posix_usage("unknown option");
     }
     if (!elf)
-        usage("--elf is required");
+        posix_usage("--elf is required");
     elf_firmware_t fw;
     memset(&fw, 0, sizeof fw);
     if (elf_read_firmware(elf, &fw)) {
@@ -252,20 +198,14 @@ int main(int argc, char **argv)
     wire('B');
     wire('C');
 
-    struct sigaction sa;
-    memset(&sa, 0, sizeof sa);
-    sa.sa_handler = on_signal;
-    sigaction(SIGUSR1, &sa, NULL);
-    sigaction(SIGTERM, &sa, NULL);
-    sigaction(SIGINT, &sa, NULL);
-    signal(SIGPIPE, SIG_IGN);
-    uart = open_uart(path);
+    posix_signals();
+    uart = posix_open_uart(path);
 
     struct timespec start;
     clock_gettime(CLOCK_MONOTONIC, &start);
     uint16_t stack_low = 0xFFFF;
     unsigned steps = 0;
-    while (!stop) {
+    while (!posix_stop) {
         int state = avr_run(avr);
         if (state == cpu_Done || state == cpu_Crashed) {
             fprintf(stderr, "dome-simavr: the firmware stopped (state %d)\n", state);
@@ -276,8 +216,8 @@ int main(int argc, char **argv)
             stack_low = sp;
         if (++steps % 256)
             continue;
-        if (power_cycle) {
-            power_cycle = 0;
+        if (posix_power_cycle) {
+            posix_power_cycle = 0;
             avr_reset(avr); /* the EEPROM keeps its contents, as on the board */
         }
         unsigned char c;
