@@ -13,6 +13,8 @@ Layout of a session folder:
   capture that stops leaves them there; resuming moves them to `rejected/`);
 - `rejected/`: files that arrived but failed verification, and files found in a
   camera's hot folder that belonged to no shot (kept, never deleted);
+- `late/`: files that arrived after their shot had been given up for lateness
+  (kept, never deleted, never journalled; the shot is taken again);
 - `session.lock`: held (flock) by the one process capturing into the session.
 
 Opening a session for resuming re-verifies every journalled file; lines whose
@@ -267,8 +269,16 @@ class CaptureSession:
 
     def reject(self, source, reason):
         """Keep a file that failed verification or belongs to no shot under `rejected/`."""
-        folder = self.folder / "rejected"
-        with _storage(f"keeping rejected file {Path(source).name}"):
+        self._set_aside("rejected", source, reason)
+
+    def keep_late(self, source, reason):
+        """Keep a file that came after its shot was given up under `late/`."""
+        self._set_aside("late", source, reason)
+
+    def _set_aside(self, name, source, reason):
+        """Move `source` into the session's folder `name`, its reason appended to `name/reasons.txt`."""
+        folder = self.folder / name
+        with _storage(f"keeping {name} file {Path(source).name}"):
             folder.mkdir(exist_ok=True)
             target = folder / f"{time.strftime('%Y%m%dT%H%M%S')}-{uuid.uuid4().hex[:6]}-{Path(source).name}"
             _move(Path(source), target)

@@ -12,13 +12,16 @@ tethering software would. Shots come from a `ShotSource`:
 - `RecordedShots`: a capture session (from a real dome or an earlier run); a
   fired (camera, light, exposure) is served by the recorded RAW file.
 
-Faults (`DomeFaults.parse("garble=0.05,miss=0.02,reset=80,truncate=40,dead=3")`):
+Faults (`DomeFaults.parse("garble=0.05,miss=0.02,reset=80,truncate=40,dead=3,lag=0.1,late=7,late_s=3")`):
 line noise, missed triggers, a device reset at the N-th EXPOSE, truncated files,
-cameras that never write.
+cameras that never write, slow cameras and files that arrive late. The cameras
+deliver in the order they were fired (one thread writes every file, as a camera
+writes its files in order), so a late file delays the files after it.
 """
 
 import os
 import shutil
+import time
 import uuid
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
@@ -28,7 +31,7 @@ import numpy as np
 
 from acquisition.cameras import camera_folder
 from acquisition.measurement import Measurement
-from acquisition.session import CaptureSession
+from acquisition.session import CaptureSession, sha256_file
 from btfcore.directions import dome1_geometry, sampling, sampling_names
 from btfcore.errors import InputError
 from btfcore.worker import JobThread
@@ -52,7 +55,10 @@ class DomeFaults:
     miss: per-camera probability of ignoring a trigger (no file);
     reset: the firmware reboots when the N-th EXPOSE arrives (0: never);
     truncate: ordinal numbers (1-based, over all files written) of files cut to half their size;
-    dead: camera indices that never write a file; seed: for all random choices.
+    dead: camera indices that never write a file;
+    lag: seconds each file takes to be written after the cameras took up its trigger (a slow link);
+    late: ordinal numbers of files (as truncate) that arrive `late_s` seconds later still;
+    seed: for all random choices.
     """
 
     garble: float = 0.0
@@ -61,33 +67,43 @@ class DomeFaults:
     reset: int = 0
     truncate: tuple = ()
     dead: tuple = ()
+    lag: float = 0.0
+    late: tuple = ()
+    late_s: float = 0.0
     seed: int = 0
 
     _PROBABILITIES = ("garble", "drop", "miss")
+    _SECONDS = ("lag", "late_s")
 
     @classmethod
     def parse(cls, spec):
-        """'garble=0.05,miss=0.02,reset=80,truncate=40+90,dead=3' -> DomeFaults (empty text: none)."""
+        """'garble=0.05,miss=0.02,reset=80,truncate=40+90,dead=3,late=7,late_s=3' -> DomeFaults (empty: none)."""
         values = {}
         for item in filter(None, (spec or "").split(",")):
             key, eq, value = item.partition("=")
             key = key.strip()
             if not eq or key not in cls.__dataclass_fields__ or key.startswith("_"):
                 raise InputError(
-                    f"fault '{item}' is not NAME=VALUE with NAME one of garble, drop, miss, reset, truncate, dead, seed"
+                    f"fault '{item}' is not NAME=VALUE with NAME one of garble, drop, miss, reset, truncate, dead, "
+                    "lag, late, late_s, seed"
                 )
             try:
                 if key in cls._PROBABILITIES:
                     values[key] = float(value)
                     if not 0 <= values[key] < 1:
                         raise ValueError
-                elif key in ("truncate", "dead"):
+                elif key in cls._SECONDS:
+                    values[key] = float(value)
+                    if not 0 <= values[key] < 3600:
+                        raise ValueError
+                elif key in ("truncate", "dead", "late"):
                     values[key] = tuple(int(v) for v in value.split("+"))
                 else:
                     values[key] = int(value)
             except ValueError:
                 raise InputError(
-                    f"fault '{item}': bad value (probabilities in [0, 1), counts whole numbers, lists joined with +)"
+                    f"fault '{item}': bad value (probabilities in [0, 1), seconds in [0, 3600), counts whole numbers, "
+                    "lists joined with +)"
                 ) from None
         return cls(**values)
 
@@ -193,6 +209,8 @@ class _CameraRig:
         self._rng = np.random.default_rng(faults.seed + 1)
         self.files_written = self.triggers_missed = self.files_truncated = 0
         self.errors = []  # a camera fault must not kill the simulated dome; kept for the tests
+        #: every file written: (camera, light, exposure_us, file name, sha256), for tests that check what was taken
+        self.written = []
         self._ordinal = 0
         self._jobs = JobThread("simulated-cameras", self._shoot, lambda e: self.errors.append(repr(e)))
 
@@ -220,6 +238,8 @@ class _CameraRig:
             size = tmp.stat().st_size
             os.truncate(tmp, size // 2)
             self.files_truncated += 1
+        time.sleep(self.faults.lag + (self.faults.late_s if self._ordinal in self.faults.late else 0.0))
+        self.written.append((camera, light, exposure_us, name, sha256_file(tmp)))
         os.replace(tmp, folder / name)
         self.files_written += 1
 

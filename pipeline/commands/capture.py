@@ -117,6 +117,7 @@ def run(args):
         f"{args.session}: {plan.describe()}\n"
         f"  {result['shots']} shots taken now, {result['skipped']} already done; {result['reshoots']} reshoots, "
         f"{result['retries']} command retries, {result['resets']} device resets, "
-        f"{result['rejected_files']} files set aside in rejected/; {result['seconds']:.1f} s"
+        f"{result['rejected_files']} files set aside in rejected/, {result['late_files']} late files in late/; "
+        f"{result['seconds']:.1f} s"
     )
     return result, summary

@@ -341,3 +341,31 @@ def test_lights_from_a_relight_lp_file_maps_plan_lights_to_the_file_order(source
     assert light_b == len(dirs) - 1 - light_a
     theta, phi = to_theta_phi(reverse[light_b])
     assert (round(float(theta)), round(float(phi))) == (30, 75)
+
+
+#: A slow camera link (each file written this long after its trigger reached the camera) and one file later still:
+#: the second file of the capture (light 1) comes `LATE_S + LAG_S` after its trigger, past `LATE_FILE_TIMEOUT_S`.
+LAG_S, LATE_S, LATE_FILE_TIMEOUT_S = 0.4, 1.3, "1"
+
+
+def test_a_late_file_is_set_aside_and_never_taken_for_another_shot(source, tmp_path, capsys):
+    """One camera lit by every light (13 triggers). Its file of light 1 comes after the file timeout, so the shot is
+    given up; the late file must go to `late/`, and every journalled file must be the one the camera took for that
+    shot (the files of the slow camera otherwise shift by one from the third light on: the bug seen under load)."""
+    faults = DomeFaults(lag=LAG_S, late=(2,), late_s=LATE_S)
+    with SimulatedDome(source, tmp_path / "drop", faults) as dome:
+        args = _args(
+            dome, tmp_path / "drop", tmp_path / "s", "--mean-view", "0,0", "--file-timeout", LATE_FILE_TIMEOUT_S
+        )
+        args[args.index("measurement")] = "constraints"
+        assert main(args) == 0
+    result = json.loads(capsys.readouterr().out)
+    written = {sha: (camera, light, name) for camera, light, _us, name, sha in dome.rig.written}
+    plan = json.loads((tmp_path / "s" / "session.json").read_text())["plan"]
+    entries = _check_complete(tmp_path / "s", n=13)
+    taken = {(e["view"], e["light"]): written[e["sha256"]][:2] for e in entries}
+    assert taken == {(e["view"], e["light"]): (plan["cameras"][e["view"]], plan["lights"][e["light"]]) for e in entries}
+    late_name = dome.rig.written[1][3]
+    assert [p.name.endswith(late_name) for p in (tmp_path / "s" / "late").glob("*IMG_*")] == [True]
+    # the camera sat out the rest of the first pass: lights 1 to 12 were taken in the second
+    assert result["late_files"] == 1 and result["reshoots"] == 12 and result["passes"] == 2
