@@ -38,6 +38,8 @@ __all__ = [
     "lab_d50_to_rec709",
     "find_colorchecker",
     "patch_colors",
+    "GreyRamp",
+    "grey_ramp",
     "fit_color_matrix",
     "leave_one_out_delta_e",
     "apply_color_matrix",
@@ -80,8 +82,8 @@ COLORCHECKER24_LAB_D50 = np.array(
 #: root-polynomial terms (R, G, B, sqrt(RG), sqrt(GB), sqrt(RB)), which also keeps black at black and
 #: commutes with exposure.
 COLOR_MODELS = {"linear": (3, 3), "affine": (3, 4), "root-polynomial": (3, 6)}
-#: The model `calibrate color` stores: the lowest mean leave-one-patch-out Delta E on the real chart
-#: (2.99, tied with the affine 3.00; docs/calibration.md), and unlike the affine exposure-invariant.
+#: The model `calibrate color` stores: tied for the lowest mean leave-one-patch-out Delta E on the real chart
+#: (2.77, the affine 2.73; docs/calibration.md), and unlike the affine exposure-invariant.
 DEFAULT_COLOR_MODEL = "root-polynomial"
 
 _D50 = colour.CCS_ILLUMINANTS["CIE 1931 2 Degree Standard Observer"]["D50"]
@@ -97,9 +99,17 @@ _REC709_TO_XYZ_D50 = (
     @ _SRGB.matrix_RGB_to_XYZ
 )
 
-#: Fraction (linear size) of each detected patch outline whose pixels are averaged: the
-#: outlines reach the patch borders, where the black frame bleeds in.
-PATCH_INNER_FRACTION = 0.6
+#: Fraction (linear size) of each detected patch outline whose pixels are averaged. On the real chart
+#: (`raw/colorchart.dng`, 2x views of the outlines in docs/calibration.md) cv2.mcc's outlines lie inside the
+#: patches, about 10 px from their blurred borders, so 0.9 of an outline stays on the patch's flat part
+#: and averages 2.25 times as many pixels as 0.6 did.
+PATCH_INNER_FRACTION = 0.9
+#: The chart's six neutral patches, white to black, in `COLORCHECKER24_LAB_D50` order.
+NEUTRAL_PATCHES = slice(18, 24)
+#: An additive offset in the neutral patches beyond this fraction of the white patch's value (in any
+#: channel) is reported: flare or a black level that does not match the sensor's, which no colour matrix
+#: can remove (the real chart: -0.3 % red, +1.3 % green, +1.8 % blue, see docs/calibration.md).
+GREY_OFFSET_WARNING = 0.01
 #: BFGS stopping tolerance on the gradient norm (mean Delta E per scaled matrix entry) and iteration cap.
 _FIT_GTOL, _FIT_MAXITER = 1e-6, 2000
 #: Forward-difference step for the gradient, relative to max(1, |entry|) of the scaled matrix.
@@ -167,6 +177,26 @@ def patch_colors(linear, outlines, saturated=None, inner=PATCH_INNER_FRACTION):
         colors[i] = pixels.mean(axis=0)
         clipped[i] = bool(np.any(saturated[mask > 0]))
     return colors, clipped
+
+
+@dataclass(frozen=True)
+class GreyRamp:
+    """Per channel, the line camera = gain * Y + offset through the neutral patches (Y: their reference
+    luminance, white = 1). `offset` (3,) as a fraction of the white patch's camera value; `residual` (6, 3)
+    each neutral patch's departure from the line relative to its own value, white to black. A camera that
+    sees the greys as neutral, without flare, has both near 0."""
+
+    offset: np.ndarray
+    residual: np.ndarray
+
+
+def grey_ramp(camera_rgb, reference_lab=COLORCHECKER24_LAB_D50):
+    """`GreyRamp` of the neutral patches (`NEUTRAL_PATCHES`) of linear camera colours (24, 3)."""
+    rgb = np.asarray(camera_rgb, dtype=np.float64)[NEUTRAL_PATCHES]
+    y = colour.Lab_to_XYZ(np.asarray(reference_lab, dtype=np.float64)[NEUTRAL_PATCHES], _D50)[:, 1]
+    design = np.stack([y, np.ones_like(y)], axis=1)
+    (gain, offset), *_ = np.linalg.lstsq(design, rgb, rcond=None)
+    return GreyRamp(offset / rgb[0], (rgb - design @ np.stack([gain, offset])) / rgb)
 
 
 def _design(rgb, model):
@@ -276,7 +306,8 @@ def leave_one_out_delta_e(camera_rgb, reference_lab=COLORCHECKER24_LAB_D50, mode
 
 @dataclass(frozen=True)
 class ColorCalibration:
-    """Result of `calibrate_color`: the chosen fit, all fits by model, leave-one-out Delta E by model, patch data."""
+    """Result of `calibrate_color`: the chosen fit, all fits by model, leave-one-out Delta E by model, patch data,
+    the neutral patches' `GreyRamp`."""
 
     fit: ColorFit
     fits: dict = field(repr=False)
@@ -285,6 +316,20 @@ class ColorCalibration:
     clipped: np.ndarray = field(repr=False)
     outlines: np.ndarray = field(repr=False)
     image_size: tuple
+    grey: GreyRamp = field(repr=False)
+
+    @property
+    def warnings(self):
+        """One-line warnings about the chart photo (an offset in the neutral patches)."""
+        offset = self.grey.offset
+        if np.max(np.abs(offset)) <= GREY_OFFSET_WARNING:
+            return []
+        rgb = "/".join(f"{100 * v:+.1f}" for v in offset)
+        return [
+            f"the grey patches are not neutral to the camera: an offset of R/G/B {rgb} % of the white patch "
+            "(flare from bright surroundings, or a black level that does not match the sensor's), which no colour "
+            "matrix removes; shade the lens and photograph the chart filling more of the frame"
+        ]
 
     @property
     def delta_e_mean_leave_one_out_by_model(self):
@@ -312,4 +357,5 @@ def calibrate_color(linear, model=DEFAULT_COLOR_MODEL, saturated=None):
     weights = (~clipped).astype(np.float64)
     fits = {m: fit_color_matrix(rgb, model=m, weights=weights) for m in COLOR_MODELS}
     loo = {m: leave_one_out_delta_e(rgb, model=m, weights=weights) for m in COLOR_MODELS}
-    return ColorCalibration(fits[model], fits, loo, rgb, clipped, outlines, (linear.shape[1], linear.shape[0]))
+    size = (linear.shape[1], linear.shape[0])
+    return ColorCalibration(fits[model], fits, loo, rgb, clipped, outlines, size, grey_ramp(rgb))

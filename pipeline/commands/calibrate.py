@@ -201,6 +201,7 @@ def _color(args):
             for m, f in cal.fits.items()
         },
         "patch_rgb": cal.camera_rgb,
+        "grey_offset": cal.grey.offset,
         "clipped": cal.clipped,
         "patch_outlines_px": cal.outlines,
         "source": Path(args.raw).name,
@@ -218,6 +219,9 @@ def _color(args):
         "delta_e_mean_by_model": {m: f.delta_e_mean for m, f in cal.fits.items()},
         "delta_e_mean_leave_one_out_by_model": cal.delta_e_mean_leave_one_out_by_model,
         "clipped_patches": [int(i) + 1 for i in np.flatnonzero(cal.clipped)],
+        "grey_offset": cal.grey.offset,
+        "grey_residual": cal.grey.residual,
+        "warnings": cal.warnings,
     }
     worst = np.argsort(-fit.delta_e)[:3]
     loo = cal.delta_e_mean_leave_one_out_by_model
@@ -230,6 +234,7 @@ def _color(args):
     )
     if cal.clipped.any():
         summary += f"\n  clipped patches left out of the fit: {result['clipped_patches']}"
+    summary += "".join(f"\n  warning: {w}" for w in cal.warnings)
     return result, summary
 
 

@@ -13,6 +13,7 @@ from calibration.color import (
     calibrate_color,
     delta_e_2000,
     fit_color_matrix,
+    grey_ramp,
     lab_d50_to_rec709,
     leave_one_out_delta_e,
     rec709_to_lab_d50,
@@ -30,16 +31,21 @@ ROUND_TRIP_TOLERANCE = 1e-10
 CONVENTION_LAB_TOLERANCE = 0.03
 CONVENTION_RGB_TOLERANCE = 1e-3
 CONVENTION_DE_TOLERANCE = 0.01
+#: A line through exact points comes back to rounding.
+GREY_LINE_TOLERANCE = 1e-12
 #: A fit to exactly reachable colours must get (numerically) all the way.
 EXACT_FIT_DE = 1e-3
 #: The BFGS fit (vectorized gradient) against our former BFGS + Nelder-Mead fit: the same optimum.
 FIT_AGREEMENT_DE = 1e-3
 #: Plain cv2.ccm on the same chart (docs/calibration.md): to beat in-sample.
 REFERENCE_DE = {"linear": 3.11, "affine": 2.43}
-#: The real chart's leave-one-patch-out mean Delta E of the default model (2.99 measured): a regression bound.
-REAL_CHART_LOO_BOUND = 3.1
-#: Leave-one-out means closer than this are a tie (root-polynomial 2.99, affine 3.00 on the real chart).
+#: The real chart's leave-one-patch-out mean Delta E of the default model (2.77 measured): a regression bound.
+REAL_CHART_LOO_BOUND = 2.85
+#: Leave-one-out means closer than this are a tie (root-polynomial 2.77, affine 2.73 on the real chart).
 LOO_TIE_DE = 0.05
+#: The real chart's neutral patches seen by the camera (measured offsets R/G/B -0.3/+1.3/+1.8 % of the white
+#: patch): the offset that `calibrate color` warns about is there.
+REAL_CHART_GREY_OFFSET_MIN = 0.01
 
 #: Sharma, Wu, Dalal (2005), Table 1: L1 a1 b1 L2 a2 b2 dE00, all 34 pairs.
 SHARMA_2005 = np.array(
@@ -172,6 +178,18 @@ def test_leave_one_out_on_reachable_colours_and_clipped_patches(rng):
     np.testing.assert_allclose(np.delete(loo, 3), 0.0, atol=EXACT_FIT_DE)
 
 
+def test_grey_ramp_recovers_a_known_offset(rng):
+    """Neutral patches seen as gain * Y + offset per channel: the offset (as a fraction of the white patch's
+    value) comes back and the residual is zero; the colour patches do not enter."""
+    y = ours.lab_to_xyz(COLORCHECKER24_LAB_D50)[18:24, 1]  # Y depends on L* alone
+    gain, offset = rng.uniform(0.5, 2.0, 3), rng.uniform(-0.01, 0.03, 3)
+    camera = rng.uniform(0.0, 1.0, (24, 3))
+    camera[18:24] = y[:, None] * gain + offset
+    ramp = grey_ramp(camera)
+    np.testing.assert_allclose(ramp.offset, offset / camera[18], atol=GREY_LINE_TOLERANCE)
+    np.testing.assert_allclose(ramp.residual, 0.0, atol=GREY_LINE_TOLERANCE)
+
+
 def test_real_chart_leave_one_out(realdata):
     image = decode_linear(realdata / "raw" / "colorchart.dng")
     cal = calibrate_color(image.rgb, saturated=image.saturated)
@@ -185,13 +203,18 @@ def test_real_chart_leave_one_out(realdata):
         )
     loo = cal.delta_e_mean_leave_one_out_by_model
     rows.append(" mean " + " ".join(f"{cal.fits[m].delta_e_mean:21.2f} {loo[m]:21.2f}" for m in COLOR_MODELS))
+    grey = cal.grey
+    rows.append("neutral patches (19 white .. 24 black): departure from the line camera = gain * Y + offset, %")
+    rows += [f"{19 + i:5d} " + " ".join(f"{100 * v:+6.1f}" for v in grey.residual[i]) for i in range(6)]
+    rows.append(" offset R/G/B, % of white: " + " ".join(f"{100 * v:+.2f}" for v in grey.offset))
     table = "\n".join(rows)
     print("\nDelta E 2000 per patch, in-sample and leave-one-patch-out:\n" + table)
+    assert np.max(grey.offset) > REAL_CHART_GREY_OFFSET_MIN and len(cal.warnings) == 1, table
     for model, reference in REFERENCE_DE.items():
         assert cal.fits[model].delta_e_mean < reference, (model, table)
     # the default has the lowest leave-one-out figure (within a tie), and that figure has not grown
     assert loo[DEFAULT_COLOR_MODEL] <= min(loo.values()) + LOO_TIE_DE, table
     assert cal.delta_e_mean_leave_one_out < REAL_CHART_LOO_BOUND, table
     # the grey row must come out ordered from white to black: the patch order is the chart's
-    grey = apply_color_matrix(cal.fit.matrix, cal.camera_rgb[18:24])[:, 1]
-    assert np.all(np.diff(grey) < 0)
+    greys = apply_color_matrix(cal.fit.matrix, cal.camera_rgb[18:24])[:, 1]
+    assert np.all(np.diff(greys) < 0)
