@@ -128,7 +128,8 @@ class _OwedFiles:
         self._owed = {}  # dome camera index -> [(time.monotonic() to wait until, what), ...] oldest first
 
     def owe(self, camera, wait_until, what, n=1):
-        self._owed.setdefault(camera.index, []).extend([(wait_until, what)] * n)
+        if n:
+            self._owed.setdefault(camera.index, []).extend([(wait_until, what)] * n)
 
     def settle(self, camera):
         """Wait for each file `camera` owes until its time and keep it under `late/`; one that does not come by
