@@ -369,3 +369,27 @@ def test_a_late_file_is_set_aside_and_never_taken_for_another_shot(source, tmp_p
     assert [p.name.endswith(late_name) for p in (tmp_path / "s" / "late").glob("*IMG_*")] == [True]
     # the camera sat out the rest of the first pass: lights 1 to 12 were taken in the second
     assert result["late_files"] == 1 and result["reshoots"] == 12 and result["passes"] == 2
+
+
+def test_a_second_file_of_a_trigger_fired_again_after_a_reset_is_set_aside(source, tmp_path, capsys):
+    """Two cameras under one light, one EXPOSE each: the dome reboots at the second, after the first camera
+    fired, so the trigger is fired again and that camera delivers two files. The first is the shot's (same
+    camera, light and exposure either way); the second must land in `late/`, not in the hot folder for the next
+    capture to trip over, nor in another shot."""
+    faults = DomeFaults(reset=2, lag=0.1)
+    with SimulatedDome(source, tmp_path / "drop", faults) as dome:
+        args = _args(dome, tmp_path / "drop", tmp_path / "s", "--pairs", "0,0/30,75", "30,15/30,75")
+        args[args.index("measurement")] = "constraints"
+        assert main(args + ["--file-timeout", LATE_FILE_TIMEOUT_S]) == 0
+    result = json.loads(capsys.readouterr().out)
+    written = {sha: (camera, light) for camera, light, _us, _name, sha in dome.rig.written}
+    plan = json.loads((tmp_path / "s" / "session.json").read_text())["plan"]
+    entries = _check_complete(tmp_path / "s", n=2)
+    assert {written[e["sha256"]] for e in entries} == {(plan["cameras"][e["view"]], plan["lights"][0]) for e in entries}
+    first = min(plan["cameras"])  # one EXPOSE per camera in index order: this one fired before the reboot
+    second = [name for camera, _l, _us, name, _sha in dome.rig.written if camera == first][1]
+    assert any(p.name.endswith(second) for p in (tmp_path / "s" / "late").glob("*IMG_*"))
+    assert not any(p.is_file() for p in (tmp_path / "drop").rglob("*"))
+    # every owed file came late or never: one extra per camera after the reboot, one per shot given up (the
+    # other camera's extra never comes: the reboot was before its EXPOSE ran)
+    assert result["resets"] == 1 and result["late_files"] + result["missed_triggers"] == 2 + result["reshoots"]
