@@ -38,11 +38,12 @@ def wood_small_dome13(tmp_path_factory):
     return path
 
 
-def _args(dome, drop, session, *extra):
+def capture_args(port, drop, session, *extra, file_timeout=FILE_TIMEOUT_S, command_timeout=COMMAND_TIMEOUT_S):
+    """`btfdome capture` of the dome1-13 measurement plan at `port` (also the AVR firmware's tests)."""
     return [
         "capture",
         "--port",
-        dome.port,
+        port,
         "--drop-dir",
         str(drop),
         "--plan",
@@ -52,14 +53,18 @@ def _args(dome, drop, session, *extra):
         "--session",
         str(session),
         "--file-timeout",
-        FILE_TIMEOUT_S,
+        str(file_timeout),
         "--command-timeout",
-        COMMAND_TIMEOUT_S,
+        str(command_timeout),
         "--exposure-us",
         "2000",
         "--json",
         *extra,
     ]
+
+
+def _args(dome, drop, session, *extra):
+    return capture_args(dome.port, drop, session, *extra)
 
 
 def _journal(session):

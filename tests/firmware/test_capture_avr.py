@@ -12,7 +12,7 @@ import pytest
 
 from pipeline.cli import main
 from simulators.native import missing_build
-from tests.acquisition.test_capture import N_SHOTS, _check_complete, _journal
+from tests.acquisition.test_capture import N_SHOTS, _check_complete, _journal, capture_args
 
 START_TIMEOUT_S = 120
 FAULTS = "garble=0.03,miss=0.02,reset=5,seed=11"
@@ -52,27 +52,7 @@ def avr_dome(tmp_path):
 
 
 def _capture_args(port, drop, session, *extra):
-    return [
-        "capture",
-        "--port",
-        port,
-        "--drop-dir",
-        str(drop),
-        "--plan",
-        "measurement",
-        "--sampling",
-        "dome1-13",
-        "--session",
-        str(session),
-        "--file-timeout",
-        "1",
-        "--command-timeout",
-        "0.3",
-        "--exposure-us",
-        "2000",
-        "--json",
-        *extra,
-    ]
+    return capture_args(port, drop, session, *extra, file_timeout=1, command_timeout=0.3)
 
 
 def test_capture_with_faults_and_a_reset_then_sigkill_and_resume(avr_dome, tmp_path, capsys):
