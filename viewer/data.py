@@ -2,15 +2,16 @@
 
 The page reconstructs radiance(v, l, p) = exp(U[v, l] @ SV[:, p]) - eps in its fragment shader; this module
 lays the arrays out as WebGL2 textures expect them (little-endian float16: U in RGBA texels of four
-components, SV one texture-array layer per component, padded to a multiple of 4) and describes them in
-a JSON header (`meta`). Everything is computed once, when the server starts or an export is written,
-and then served as bytes.
+components, SV one texture-array layer of RGBA texels per four components, padded to a multiple of 4)
+and describes them in a JSON header (`meta`). SV is read and its pyramid computed when the server starts
+or an export is written; each level's half floats are made when the page first asks for it.
 
 - Each component j is scaled so that max |SV_j| = 1 (and U[..., j] by the same factor, so U @ SV is
   unchanged): half floats then keep their 11 significant bits for every component.
 - SV levels: level 0 is the full resolution, each next level the 2x2 mean of the previous one (a mean in
   the log domain, which is what a mipmap of the eigen-textures means), until the longer side is at most
-  `LOD_MIN_SIDE`. The page loads the coarsest level first and draws as soon as it is there.
+  `LOD_MIN_SIDE`. The page draws from the coarsest level first, then from the level that matches the
+  screen (docs/viewer.md); finer levels are converted and sent only when a view needs them.
 - Direction lookup (one per sampling): the azimuthal-equidistant disk (radius theta / 90 degrees, the
   disk `btfcore.directions.Sampling.interpolation_weights` interpolates in) cut into `LOOKUP_SIZE` squared
   cells; each cell names the Delaunay triangle (three sample indices) or, outside the sampling's hull,
@@ -18,11 +19,14 @@ and then served as bytes.
   weights itself from the samples' disk positions, so the weights are exact, not cell-quantized.
 """
 
+import functools
 import json
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
 from scipy.spatial import Delaunay, QhullError
 
@@ -32,7 +36,16 @@ from btfcore.progress import progress_bar
 from synthesis.btf import CompressedBTF, open_source
 from synthesis.render import auto_exposure
 
-__all__ = ["LOOKUP_SIZE", "LOD_MIN_SIDE", "U_TEXTURE_WIDTH", "PreparedBTF", "prepare", "direction_lookup"]
+__all__ = [
+    "LOOKUP_SIZE",
+    "LOD_MIN_SIDE",
+    "U_TEXTURE_WIDTH",
+    "Deferred",
+    "PreparedBTF",
+    "prepare",
+    "resolve",
+    "direction_lookup",
+]
 
 #: Cells per side of each direction lookup table. A cell smaller than the sampling's triangles is all that
 #: matters: where a direction lies outside its own cell's triangle, the shader tries the eight neighbouring
@@ -101,20 +114,50 @@ def _bytes(a, dtype):
     return memoryview(np.ascontiguousarray(a, dtype).reshape(-1).view(np.uint8))
 
 
-def _half_planes(sv):
-    """(k4, h, w) float32 -> its bytes as half floats, converted one plane at a time (no SV-sized temporary)."""
-    out = np.empty(sv.shape, "<f2")
-    for j in range(len(sv)):
-        out[j] = sv[j]
+class Deferred:
+    """Bytes made on first use, once, by `make()` (thread-safe): a fine SV level is converted only when the
+    page asks for it, so the coarse levels are served while the finest is still float32. `len()` is known
+    at once (for the page's progress bar and the meta)."""
+
+    def __init__(self, make, size):
+        self._make, self._size, self._data = make, size, None
+        self._lock = threading.Lock()
+
+    def __len__(self):
+        return self._size
+
+    def get(self):
+        with self._lock:
+            if self._make is not None:
+                self._data = self._make()
+                self._make = None
+            return self._data
+
+
+def resolve(data):
+    """The bytes of a served file (a `Deferred` is made now)."""
+    return data.get() if isinstance(data, Deferred) else data
+
+
+def _interleaved_halves(sv, scale):
+    """(k4, h, w) float32 and its (k4,) scales -> bytes of (k4 / 4, h, w, 4) little-endian half floats
+    sv / scale (RGBA texels of four components), converted one plane at a time with OpenCV's vectorized
+    float16 conversion (the same rounding as numpy's astype, ten times faster)."""
+    k4, h, w = sv.shape
+    out = np.empty((k4 // 4, h, w, 4), "<f2")
+    for q in range(k4 // 4):
+        planes = [cv2.multiply(sv[j], float(1 / scale[j]), dtype=cv2.CV_16F) for j in range(4 * q, 4 * q + 4)]
+        cv2.merge(planes, dst=out[q])
     return _bytes(out, "<f2")
 
 
-def _downsample(sv):
+def _downsample(sv, pool=None):
     """2x2 mean of (k, h, w) float32 -> (k, ceil(h/2), ceil(w/2)); an odd last row/column is repeated.
-    One plane at a time, so that each plane's four reads stay in cache."""
+    One plane at a time (on `pool`'s threads where given), so that each plane's four reads stay in cache."""
     k, h, w = sv.shape
     out = np.empty((k, (h + 1) // 2, (w + 1) // 2), np.float32)
-    for j in range(k):
+
+    def one(j):
         plane = sv[j]
         if h % 2 or w % 2:
             plane = np.pad(plane, ((0, h % 2), (0, w % 2)), mode="edge")
@@ -123,6 +166,8 @@ def _downsample(sv):
         o += plane[0::2, 1::2]
         o += plane[1::2, 1::2]
         o *= 0.25
+
+    list((pool.map if pool else map)(one, range(k)))
     return out
 
 
@@ -139,7 +184,9 @@ def _open(path):
 
 
 def prepare(path, progress=True):
-    """Read the compressed BTF at `path` (a zarr group, see `synthesis.btf`) into a `PreparedBTF`."""
+    """Read the compressed BTF at `path` (a zarr group, see `synthesis.btf`) into a `PreparedBTF`. SV is read
+    and its pyramid computed now (in float32); each level's half floats are made when first served
+    (`Deferred`), coarsest first as the page asks, so the page draws before the full resolution is converted."""
     path = Path(path)
     btf = _open(path)
     nv, nl, _, k = btf.U.shape
@@ -151,20 +198,19 @@ def prepare(path, progress=True):
         rows, cols = t.slices
         sv[:k, rows, cols] = np.asarray(btf.SV[:, rows, cols], np.float32)
 
-    # Tiles are read and decompressed in parallel (disjoint parts of `sv`).
-    with (
-        ThreadPoolExecutor(_READ_THREADS) as pool,
-        progress_bar(total=len(btf.tiles()), desc=f"reading {path.name}", enabled=progress, unit="tile") as bar,
-    ):
-        for _ in pool.map(read, btf.tiles()):
-            bar.update()
+    # Tiles are read and decompressed in parallel (disjoint parts of `sv`), the pyramid's planes alike.
+    with ThreadPoolExecutor(_READ_THREADS) as pool:
+        with progress_bar(total=len(btf.tiles()), desc=f"reading {path.name}", enabled=progress, unit="tile") as bar:
+            for _ in pool.map(read, btf.tiles()):
+                bar.update()
+        pyramid = [sv]
+        while max(pyramid[-1].shape[1:]) > LOD_MIN_SIDE:
+            pyramid.append(_downsample(pyramid[-1], pool))
     # max |SV_j| per component without a temporary of SV's size; NaN and infinities show in it
     scale = np.maximum(np.max(sv.reshape(k4, -1), axis=1), -np.min(sv.reshape(k4, -1), axis=1))
     if not (np.isfinite(scale).all() and np.isfinite(btf.U).all()):
         raise InputError(f"{path}: U or SV holds NaN or infinite values; fix the BTF")
     scale[scale == 0] = 1.0
-    for j in range(k4):
-        sv[j] /= scale[j]
     u = np.zeros((nv, nl, 3, k4), np.float32)
     u[..., :k] = btf.U * scale[:k]
     # Whole pairs per texture row, so the shader finds a pair's row with one division, not one per fetch.
@@ -179,15 +225,11 @@ def prepare(path, progress=True):
     u_tex = np.pad(u_tex, ((0, 0), (0, (U_TEXTURE_WIDTH - pairs_per_row * pair_texels) * 4)))
     files = {"U.bin": _bytes(u_tex, "<f2")}
     levels = []
-    level = sv
-    while True:
+    for i, level in enumerate(pyramid):
         lh, lw = level.shape[1:]
-        name = f"SV{len(levels)}.bin"
-        files[name] = _half_planes(level)
-        levels.append({"file": name, "width": lw, "height": lh, "bytes": len(files[name])})
-        if max(lh, lw) <= LOD_MIN_SIDE:
-            break
-        level = _downsample(level)
+        name = f"SV{i}.bin"
+        files[name] = Deferred(functools.partial(_interleaved_halves, level, scale), level.size * 2)
+        levels.append({"file": name, "width": lw, "height": lh, "bytes": level.size * 2})
     lookups = {}
     for which, dirs in (("views", btf.view_dirs), ("lights", btf.light_dirs)):
         table, samples, n_hull = direction_lookup(dirs)
@@ -215,7 +257,7 @@ def prepare(path, progress=True):
         "levels": levels,
         "views": lookups["views"],
         "lights": lookups["lights"],
-        "default_exposure": _default_exposure(btf, u, level),
+        "default_exposure": _default_exposure(btf, u, pyramid[-1] / scale[:, None, None]),
         "texel_pitch_mm": btf.texel_pitch_mm,
         "color_space": btf.color_space,
     }

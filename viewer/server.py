@@ -16,6 +16,7 @@ from importlib import resources
 import psutil
 
 from btfcore.errors import InputError
+from viewer.data import resolve
 
 __all__ = ["STATIC_FILES", "SITE_INDEX", "SITE_FORMAT", "SITE_VERSION", "site_files", "ViewerServer"]
 
@@ -37,7 +38,8 @@ JSON_TYPE = "application/json"
 
 
 def site_files(prepared):
-    """{relative path: (content type, bytes)} of the whole site for a list of `PreparedBTF`: the page's files,
+    """{relative path: (content type, bytes or `viewer.data.Deferred`)} of the whole site for a list of
+    `PreparedBTF`: the page's files,
     `btfdome-site.json` (the list of BTFs and their files) and `btf/<i>/meta.json` and `btf/<i>/<file>` for each."""
     static = resources.files("viewer") / "static"
     files = {name: (kind, (static / name).read_bytes()) for name, kind in STATIC_FILES.items()}
@@ -143,6 +145,7 @@ class _Handler(BaseHTTPRequestHandler):
         if entry is None:
             return self._refuse(404, "not found")
         kind, data = entry
+        data = resolve(data)
         self.send_response(200)
         self.send_header("Content-Type", kind)
         self.send_header("Content-Length", str(len(data)))

@@ -6,6 +6,7 @@ from pathlib import Path
 
 from btfcore.errors import FormatError
 from btfcore.storage import atomic_output
+from viewer.data import resolve
 from viewer.server import BINARY_TYPE, JSON_TYPE, SITE_FORMAT, SITE_INDEX, SITE_VERSION, STATIC_FILES, site_files
 
 __all__ = ["export_site", "read_site", "is_site"]
@@ -19,7 +20,7 @@ def export_site(prepared, out, overwrite=False):
         for name, (_, data) in files.items():
             target = Path(tmp) / name
             target.parent.mkdir(parents=True, exist_ok=True)
-            target.write_bytes(data)
+            target.write_bytes(resolve(data))
     return {"out": str(out), "files": len(files), "bytes": sum(len(d) for _, d in files.values())}
 
 

@@ -11,7 +11,7 @@ from synthesis.btf import BTFWriter, CompressedBTF
 from synthesis.ubo2014 import export_ubo2014
 from tests.cli_helpers import assert_one_line_error, run_json
 from viewer import export_site, prepare, read_site, site_files
-from viewer.data import CELL_TRIANGLE, direction_lookup
+from viewer.data import CELL_TRIANGLE, direction_lookup, resolve
 
 #: Relative RMS of the radiance rebuilt from the served half floats against the float32 BTF.
 HALF_FLOAT_REL_RMS = 2e-3
@@ -32,8 +32,10 @@ def served_arrays(p):
     u = rows[:, : m["u_pairs_per_row"] * pair].reshape(-1, pair)[:n]
     levels = []
     for lv in m["levels"]:
-        raw = np.frombuffer(p.files[lv["file"]], "<f2").astype(np.float32)
-        levels.append(raw.reshape(k4, lv["height"], lv["width"]))
+        raw = np.frombuffer(resolve(p.files[lv["file"]]), "<f2").astype(np.float32)
+        assert raw.size * 2 == lv["bytes"] == len(p.files[lv["file"]])
+        layers = raw.reshape(m["layers"], lv["height"], lv["width"], 4)
+        levels.append(layers.transpose(0, 3, 1, 2).reshape(k4, lv["height"], lv["width"]))
     return u.reshape(m["n_views"], m["n_lights"], 3, k4), levels
 
 
@@ -177,7 +179,7 @@ def test_an_exported_site_is_served_again_as_it_is(capsys, prepared, tmp_path, w
     export_site(prepared, tmp_path / "site")
     files = read_site(tmp_path / "site")
     assert {name: bytes(data) for name, (_, data) in files.items()} == {
-        name: bytes(data) for name, (_, data) in site_files(prepared).items()
+        name: bytes(resolve(data)) for name, (_, data) in site_files(prepared).items()
     }
     assert_one_line_error(capsys, "view", tmp_path / "site", wood_btf, "--no-browser", match="served alone")
     (tmp_path / "site" / "btf" / "1" / "U.bin").unlink()

@@ -11,6 +11,7 @@ import pytest
 
 from tests.cli_helpers import assert_one_line_error
 from viewer import ViewerServer, site_files
+from viewer.data import resolve
 from viewer.server import STATIC_FILES
 
 REFUSED_PATHS = [
@@ -91,6 +92,7 @@ def test_serves_exactly_the_page_and_the_btfs(server, prepared):
         expected |= {f"btf/{i}/meta.json"} | {f"btf/{i}/{name}" for name in p.files}
     assert set(files) == expected
     for name, (_, data) in files.items():
+        data = resolve(data)
         status, headers, body = request(server, "/" + name)
         assert status == 200 and body == data and int(headers["Content-Length"]) == len(data)
     status, headers, body = request(server, "/btf/0/U.bin", method="HEAD")

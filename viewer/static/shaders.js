@@ -7,7 +7,8 @@ const FULLSCREEN_VS = `#version 300 es
 in vec2 aPos;
 void main() { gl_Position = vec4(aPos, 0.0, 1.0); }`;
 
-// LAYERS (components / 4, rounded up) is defined per BTF when the program is compiled.
+// LAYERS (components / 4, rounded up) is defined per BTF when the program is compiled, and SHARED where
+// every pixel has the same local directions (geometry texels and plane).
 const RADIANCE_FS = `
 precision highp float;
 precision highp int;
@@ -16,7 +17,7 @@ precision highp usampler2D;
 
 uniform sampler2D uU;            // U: RGBA16F; pair p = v * nLights + l at row p / uPairsPerRow,
                                  // column (p % uPairsPerRow) * 3 * LAYERS + c * LAYERS + q
-uniform sampler2DArray uSV;      // SV: R16F, one layer per component
+uniform sampler2DArray uSV;      // SV: RGBA16F, components 4q..4q+3 in layer q
 uniform usampler2D uViewLut, uLightLut;      // disk cell -> (i0, i1, i2, kind)
 uniform sampler2D uViewSamples, uLightSamples; // row 0: disk coordinates, 1: unit vectors, 2: hull edges
 uniform int uNViews, uNLights, uViewHull, uLightHull, uLutSize, uPairsPerRow;
@@ -105,14 +106,45 @@ void weightsOf(vec3 d, usampler2D lut, sampler2D samples, int n, int nHull, out 
 }
 
 
+// The texel of the loaded SV level under texel (col, row) of the full-resolution grid (wrapping).
+ivec2 levelTexel(vec2 texel) {
+  ivec2 px = ivec2(floor(texel * vec2(uLevelSize) / vec2(uTexSize)));
+  return ((px % uLevelSize) + uLevelSize) % uLevelSize;
+}
+
+#ifdef SHARED
+// Every pixel has the same local view and light (texels, plane): the page interpolated the directions
+// once and sends the U rows of the direction pairs with their weights (viewer.js sharedPairs).
+layout(std140) uniform Pairs {
+  vec4 uPairWeights[3];          // weight of pair s at [s / 4][s % 4]
+  vec4 uRows[9 * 3 * LAYERS];    // pair s, channel c, components 4q..4q+3 at (s * 3 + c) * LAYERS + q
+};
+uniform int uNPairs;
+
+vec3 radiance(vec2 texel, vec3 v, vec3 l) {
+  ivec2 px = levelTexel(texel);
+  vec4 sv[LAYERS];
+  for (int q = 0; q < LAYERS; q++) sv[q] = texelFetch(uSV, ivec3(px, q), 0);
+  vec3 rgb = vec3(0.0);
+  for (int s = 0; s < uNPairs; s++) {
+    vec3 logv = vec3(0.0);
+    int at = s * 3 * LAYERS;
+    for (int q = 0; q < LAYERS; q++) {
+      logv += vec3(dot(uRows[at + q], sv[q]), dot(uRows[at + LAYERS + q], sv[q]),
+                   dot(uRows[at + 2 * LAYERS + q], sv[q]));
+    }
+    rgb += uPairWeights[s / 4][s % 4] * (exp(logv) - uEps);
+  }
+  return rgb;
+}
+#else
 // Linear RGB at texel (col, row) of the full-resolution grid for local view and light directions.
 vec3 radiance(vec2 texel, vec3 v, vec3 l) {
   ivec3 iv, il;
   vec3 wv, wl;
   weightsOf(v, uViewLut, uViewSamples, uNViews, uViewHull, iv, wv);
   weightsOf(l, uLightLut, uLightSamples, uNLights, uLightHull, il, wl);
-  ivec2 px = ivec2(floor(texel * vec2(uLevelSize) / vec2(uTexSize)));
-  px = ((px % uLevelSize) + uLevelSize) % uLevelSize;
+  ivec2 px = levelTexel(texel);
   ivec2 pairs[9];  // where the pair's 3 * LAYERS texels start in the U texture
   float pw[9];
   vec3 logv[9];
@@ -124,9 +156,7 @@ vec3 radiance(vec2 texel, vec3 v, vec3 l) {
     logv[s] = vec3(0.0);
   }
   for (int q = 0; q < LAYERS; q++) {
-    int j = 4 * q;
-    vec4 sv = vec4(texelFetch(uSV, ivec3(px, j), 0).r, texelFetch(uSV, ivec3(px, j + 1), 0).r,
-                   texelFetch(uSV, ivec3(px, j + 2), 0).r, texelFetch(uSV, ivec3(px, j + 3), 0).r);
+    vec4 sv = texelFetch(uSV, ivec3(px, q), 0);
     for (int s = 0; s < 9; s++) {
       if (pw[s] <= 0.0) continue;
       ivec2 at = pairs[s] + ivec2(q, 0);
@@ -138,6 +168,7 @@ vec3 radiance(vec2 texel, vec3 v, vec3 l) {
   for (int s = 0; s < 9; s++) if (pw[s] > 0.0) rgb += pw[s] * (exp(logv[s]) - uEps);
   return rgb;
 }
+#endif
 
 // Cloth: a sheet over [-1, 1]^2 folded along x, height CLOTH_A * sin(CLOTH_F * x).
 const float CLOTH_A = 0.12, CLOTH_F = 2.5 * PI;

@@ -1,8 +1,9 @@
 // The btfdome viewer: loads compressed BTFs (half-float U and an SV level pyramid, see viewer/data.py),
 // reconstructs them per pixel with WebGL2 and keeps its state in the URL:
 //   ?view=THETA,PHI&light=THETA,PHI&geometry=texels|plane|sphere|cylinder|cloth&exposure=E|auto&btf=0
-//    &compare=side|wipe|diff&with=1&wipe=0.5&interp=linear|nearest&tiles=1&zoom=1&size=512&follow=1&lod=0
-// After the frame of a state is drawn (from the finest level it loads) window.btfdomeReady is true.
+//    &compare=side|wipe|diff&with=1&wipe=0.5&interp=linear|nearest&tiles=1&zoom=1&size=512&follow=1&lod=auto
+//    &shader=auto|pixel
+// After the frame of a state is drawn from the SV level that matches it, window.btfdomeReady is true.
 "use strict";
 
 const GEOMETRIES = ["texels", "plane", "sphere", "cylinder", "cloth"];
@@ -47,9 +48,18 @@ function parseState() {
     zoom: num("zoom", 1),
     size: num("size", 512),
     follow: q.get("follow") === "1",
-    lod: num("lod", 0),
+    lod: lodOf(q.get("lod")),
+    shader: choice("shader", ["auto", "pixel"], "auto"),
     diffgain: num("diffgain", 4),
   };
+}
+
+// lod=auto (the level that matches the view) or the index of the SV level to draw from (0: full resolution).
+function lodOf(text) {
+  if (text === null || text === "auto") return "auto";
+  const v = Number(text);
+  if (!(Number.isInteger(v) && v >= 0)) throw new Error(`lod=${text} is not auto or a level (0, 1, ...)`);
+  return v;
 }
 
 function writeState(s) {
@@ -67,7 +77,8 @@ function writeState(s) {
   if (s.zoom !== 1) q.set("zoom", s.zoom);
   if (s.size !== 512) q.set("size", s.size);
   if (s.follow) q.set("follow", "1");
-  if (s.lod) q.set("lod", s.lod);
+  if (s.lod !== "auto") q.set("lod", s.lod);
+  if (s.shader !== "auto") q.set("shader", s.shader);
   history.replaceState(null, "", "?" + q.toString());
 }
 
@@ -157,14 +168,55 @@ function texture(gl, target = gl.TEXTURE_2D) {
   return t;
 }
 
-// One BTF on the GPU: its textures, its radiance program and its float framebuffer.
+// float16 bits -> value, for the U rows the page interpolates itself.
+const HALF = (() => {
+  const t = new Float32Array(65536);
+  for (let h = 0; h < 65536; h++) {
+    const sign = h & 0x8000 ? -1 : 1, e = (h >> 10) & 31, f = h & 1023;
+    t[h] = e === 0 ? sign * f * 2 ** -24 : e === 31 ? (f ? NaN : sign * Infinity) : sign * (1 + f / 1024) * 2 ** (e - 15);
+  }
+  return t;
+})();
+// World units of the object along the texture's columns and rows (to find the level that matches the screen).
+const EXTENT = { plane: [2, 2], cloth: [2, 2], sphere: [2 * Math.PI, Math.PI], cylinder: [Math.PI, 2] };
+const EDGE_TIE = 1e-6; // as the shader's
+
+// One BTF on the GPU: its textures, its radiance programs and its float framebuffer.
 class GpuBTF {
   constructor(gl, meta, base) {
     this.gl = gl;
     this.meta = meta;
     this.base = base;
-    this.level = null;
-    this.prog = program(gl, `#version 300 es\n#define LAYERS ${meta.layers}\n` + RADIANCE_FS);
+    this.levels = new Map(); // SV level index -> texture
+    this.loading = new Map(); // SV level index -> promise of its texture
+    this.level = null;       // the level of the last frame
+    this.programs = {};
+    // The shared-directions program holds 9 pairs' U rows in a uniform block, if the block fits.
+    this.uboFloats = 4 * (3 + 27 * meta.layers);
+    this.canShare = 4 * this.uboFloats <= gl.getParameter(gl.MAX_UNIFORM_BLOCK_SIZE);
+  }
+
+  // The radiance program, compiled at its first use: `shared` for one local view and light per frame.
+  program(shared) {
+    const key = shared ? "shared" : "pixel";
+    if (!this.programs[key]) {
+      const gl = this.gl;
+      const defines = `#version 300 es\n#define LAYERS ${this.meta.layers}\n${shared ? "#define SHARED\n" : ""}`;
+      const prog = program(gl, defines + RADIANCE_FS);
+      if (shared) {
+        gl.uniformBlockBinding(prog.p, gl.getUniformBlockIndex(prog.p, "Pairs"), 0);
+        this.ubo = gl.createBuffer();
+        this.uboData = new Float32Array(this.uboFloats);
+      }
+      this.programs[key] = prog;
+    }
+    return this.programs[key];
+  }
+
+  // The U texture, lookups and samples (once, however many loads ask).
+  tables(progress) {
+    this.tablesLoaded ??= this.loadTables(progress);
+    return this.tablesLoaded;
   }
 
   async loadTables(progress) {
@@ -172,39 +224,152 @@ class GpuBTF {
     const [u, vl, ll, vs, ls] = await Promise.all(
       ["U.bin", "views_lookup.bin", "lights_lookup.bin", "views_samples.bin", "lights_samples.bin"].map((f) =>
         fetchBytes(this.base + f, (n) => progress.add(n))));
+    this.uHalf = new Uint16Array(u);
+    this.lookup = { views: new Uint16Array(vl), lights: new Uint16Array(ll) };
+    this.samples = { views: new Float32Array(vs), lights: new Float32Array(ls) };
     this.uTex = texture(gl);
-    gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA16F, m.u_width, m.u_height, 0, gl.RGBA, gl.HALF_FLOAT, new Uint16Array(u));
-    const lut = (buf) => {
+    gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA16F, m.u_width, m.u_height, 0, gl.RGBA, gl.HALF_FLOAT, this.uHalf);
+    const lut = (table) => {
       const t = texture(gl);
       gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA16UI, m.lookup_size, m.lookup_size, 0, gl.RGBA_INTEGER,
-        gl.UNSIGNED_SHORT, new Uint16Array(buf));
+        gl.UNSIGNED_SHORT, table);
       return t;
     };
-    const samples = (buf, n) => {
+    const samples = (values, n) => {
       const t = texture(gl);
-      gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA32F, n, 3, 0, gl.RGBA, gl.FLOAT, new Float32Array(buf));
+      gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA32F, n, 3, 0, gl.RGBA, gl.FLOAT, values);
       return t;
     };
-    this.viewLut = lut(vl);
-    this.lightLut = lut(ll);
-    this.viewSamples = samples(vs, m.n_views);
-    this.lightSamples = samples(ls, m.n_lights);
+    this.viewLut = lut(this.lookup.views);
+    this.lightLut = lut(this.lookup.lights);
+    this.viewSamples = samples(this.samples.views, m.n_views);
+    this.lightSamples = samples(this.samples.lights, m.n_lights);
   }
 
-  async loadLevel(index, progress) {
+  // The SV level that matches the view: the finest level with at least one texel per pixel where the object
+  // faces the camera (texels: one per pixel at zoom 1, so level 0), or the URL's lod=N.
+  targetLevel(state) {
+    const m = this.meta, n = m.levels.length;
+    if (state.lod !== "auto") return Math.min(n - 1, state.lod);
+    let perPixel = 1 / state.zoom;
+    if (state.geometry !== "texels") {
+      const [ex, ey] = EXTENT[state.geometry];
+      perPixel = (2 * state.tiles * Math.min(m.width / ex, m.height / ey)) / (state.size * state.zoom);
+    }
+    return Math.min(n - 1, Math.max(0, Math.floor(Math.log2(perPixel) + 1e-9)));
+  }
+
+  // The loaded level to draw the state from: the coarsest loaded one at or finer than its target, else the
+  // finest loaded (a coarse frame while the target streams).
+  drawLevel(state) {
+    const target = this.targetLevel(state), loaded = [...this.levels.keys()];
+    const fine = loaded.filter((l) => l <= target);
+    return fine.length ? Math.max(...fine) : Math.min(...loaded);
+  }
+
+  hasLevelFor(state) {
+    return this.drawLevel(state) <= this.targetLevel(state);
+  }
+
+  // SV level `index` as an RGBA16F texture array (once, however many loads ask).
+  loadLevel(index, progress) {
+    if (!this.loading.has(index)) this.loading.set(index, this.fetchLevel(index, progress));
+    return this.loading.get(index);
+  }
+
+  async fetchLevel(index, progress) {
     const gl = this.gl, lv = this.meta.levels[index];
     const data = await fetchBytes(this.base + lv.file, (n) => progress.add(n));
     const t = texture(gl, gl.TEXTURE_2D_ARRAY);
-    gl.texImage3D(gl.TEXTURE_2D_ARRAY, 0, gl.R16F, lv.width, lv.height, 4 * this.meta.layers, 0, gl.RED,
+    gl.texImage3D(gl.TEXTURE_2D_ARRAY, 0, gl.RGBA16F, lv.width, lv.height, this.meta.layers, 0, gl.RGBA,
       gl.HALF_FLOAT, new Uint16Array(data));
-    if (this.svTex) gl.deleteTexture(this.svTex);
-    this.svTex = t;
-    this.level = index;
+    this.levels.set(index, t);
+  }
+
+  // Indices and weights of direction d over the view or light sampling ("views", "lights"): the shader's
+  // weightsOf in double precision, so Sampling.interpolation_weights (nearest: largest dot product).
+  weights(which, d, nearest) {
+    const m = this.meta, n = m[which].count, nHull = m[which].hull_edges, size = m.lookup_size;
+    const s = this.samples[which], lut = this.lookup[which];
+    const q = normalize(d);
+    if (nearest || nHull === 0) {
+      let best = -2, bi = 0;
+      for (let i = 0; i < n; i++) {
+        const o = 4 * (n + i), c = q[0] * s[o] + q[1] * s[o + 1] + q[2] * s[o + 2];
+        if (c > best) { best = c; bi = i; }
+      }
+      return [[bi, 0, 0], [1, 0, 0]];
+    }
+    const r = Math.acos(Math.min(1, Math.max(-1, q[2]))) / (0.5 * Math.PI), len = Math.hypot(q[0], q[1]);
+    const p = len > 1e-12 ? [(r * q[0]) / len, (r * q[1]) / len] : [0, 0];
+    const cellOf = (x) => Math.min(size - 1, Math.max(0, Math.floor((x * 0.5 + 0.5) * size)));
+    const clampCell = (x) => Math.min(size - 1, Math.max(0, x));
+    const cx = cellOf(p[0]), cy = cellOf(p[1]);
+    const disk = (i) => [s[4 * i], s[4 * i + 1]];
+    const finish = (idx, w) => {
+      w = w.map((x) => (x < 1e-9 ? 0 : x));
+      const sum = w[0] + w[1] + w[2];
+      return [idx, w.map((x) => x / sum)];
+    };
+    for (let k = 0; k < 9; k++) {
+      const x = clampCell(cx + (k === 0 ? 0 : ((k - 1) % 3) - 1));
+      const y = clampCell(cy + (k === 0 ? 0 : Math.floor((k - 1) / 3) - 1));
+      const e = 4 * (y * size + x);
+      if (lut[e + 3] !== 0) continue;
+      const idx = [lut[e], lut[e + 1], lut[e + 2]];
+      const [a, b, c] = idx.map(disk);
+      const det = (b[0] - a[0]) * (c[1] - a[1]) - (c[0] - a[0]) * (b[1] - a[1]);
+      const wb = ((p[0] - a[0]) * (c[1] - a[1]) - (c[0] - a[0]) * (p[1] - a[1])) / det;
+      const wc = ((b[0] - a[0]) * (p[1] - a[1]) - (p[0] - a[0]) * (b[1] - a[1])) / det;
+      const bary = [1 - wb - wc, wb, wc];
+      if (Math.min(...bary) >= -1e-6) return finish(idx, bary.map((x) => Math.max(0, x)));
+    }
+    // Outside the hull: the nearest hull edge (ties as the shader's).
+    let best = Infinity, bestClamped = true, idx = [0, 0, 0], w = [1, 0, 0];
+    for (let h = 0; h < nHull; h++) {
+      const o = 4 * (2 * n + h), i0 = s[o], i1 = s[o + 1];
+      const a = disk(i0), bb = disk(i1), ab = [bb[0] - a[0], bb[1] - a[1]];
+      const sp = ((p[0] - a[0]) * ab[0] + (p[1] - a[1]) * ab[1]) / (ab[0] * ab[0] + ab[1] * ab[1]);
+      const t = Math.min(1, Math.max(0, sp));
+      const dist = Math.hypot(p[0] - a[0] - t * ab[0], p[1] - a[1] - t * ab[1]);
+      const clamped = sp !== t;
+      if (dist < best - EDGE_TIE || (dist < best + EDGE_TIE && bestClamped && !clamped)) {
+        best = dist;
+        bestClamped = clamped;
+        idx = [i0, i1, 0];
+        w = [1 - t, t, 0];
+      }
+    }
+    return finish(idx, w);
+  }
+
+  // Fill the uniform block of the shared program for one local view and light: the weights and U rows
+  // (half floats, as the U texture) of the direction pairs of non-zero weight. Returns the number of pairs.
+  sharedPairs(view, light, nearest) {
+    const m = this.meta, L = m.layers, row = 12 * L, out = this.uboData;
+    out.fill(0);
+    if (view[2] <= 0 || light[2] <= 0) return 0;
+    const [iv, wv] = this.weights("views", view, nearest), [il, wl] = this.weights("lights", light, nearest);
+    let count = 0;
+    for (let a = 0; a < 3; a++) {
+      for (let b = 0; b < 3; b++) {
+        const weight = wv[a] * wl[b];
+        if (!(weight > 0)) continue;
+        const pair = iv[a] * m.n_lights + il[b];
+        const start = 4 * (Math.floor(pair / m.u_pairs_per_row) * m.u_width + (pair % m.u_pairs_per_row) * 3 * L);
+        out[count] = weight;
+        for (let j = 0; j < row; j++) out[12 + count * row + j] = HALF[this.uHalf[start + j]];
+        count++;
+      }
+    }
+    return count;
   }
 
   // Draw linear radiance into this BTF's float framebuffer of w x h pixels.
   render(state, w, h) {
-    const gl = this.gl, m = this.meta, u = this.prog.u;
+    const gl = this.gl, m = this.meta;
+    const shared = this.canShare && state.shader === "auto" && (state.geometry === "texels" || state.geometry === "plane");
+    const prog = this.program(shared), u = prog.u;
     if (!this.fbo || this.fboW !== w || this.fboH !== h) {
       if (this.fbo) { gl.deleteFramebuffer(this.fbo); gl.deleteTexture(this.fboTex); }
       this.fboTex = texture(gl);
@@ -220,14 +385,15 @@ class GpuBTF {
     }
     gl.bindFramebuffer(gl.FRAMEBUFFER, this.fbo);
     gl.viewport(0, 0, w, h);
-    gl.useProgram(this.prog.p);
+    gl.useProgram(prog.p);
     const bind = (unit, target, tex, name) => {
       gl.activeTexture(gl.TEXTURE0 + unit);
       gl.bindTexture(target, tex);
       gl.uniform1i(u[name], unit);
     };
     bind(0, gl.TEXTURE_2D, this.uTex, "uU");
-    bind(1, gl.TEXTURE_2D_ARRAY, this.svTex, "uSV");
+    this.level = this.drawLevel(state);
+    bind(1, gl.TEXTURE_2D_ARRAY, this.levels.get(this.level), "uSV");
     bind(2, gl.TEXTURE_2D, this.viewLut, "uViewLut");
     bind(3, gl.TEXTURE_2D, this.lightLut, "uLightLut");
     bind(4, gl.TEXTURE_2D, this.viewSamples, "uViewSamples");
@@ -253,6 +419,13 @@ class GpuBTF {
     gl.uniform2f(u.uViewport, w, h);
     gl.uniform1f(u.uZoom, state.zoom);
     gl.uniform1f(u.uTiles, state.tiles);
+    if (shared) {
+      // texels: the URL's directions are the local ones; plane: the sample frame is the world frame.
+      gl.uniform1i(u.uNPairs, this.sharedPairs(view, light, state.interp === "nearest"));
+      gl.bindBuffer(gl.UNIFORM_BUFFER, this.ubo);
+      gl.bufferData(gl.UNIFORM_BUFFER, this.uboData, gl.DYNAMIC_DRAW);
+      gl.bindBufferBase(gl.UNIFORM_BUFFER, 0, this.ubo);
+    }
     gl.drawArrays(gl.TRIANGLES, 0, 3);
   }
 
@@ -303,33 +476,43 @@ class Viewer {
     return ids;
   }
 
-  // Load the shown BTFs: tables first, then SV levels coarsest to finest, drawing after each level.
+  // Load what the state needs: the tables of BTFs not yet loaded and their coarsest SV level, drawn at once
+  // (a first frame), then each shown BTF's level that matches the view, drawn again (btfdomeReady).
   async load(state) {
     const t0 = performance.now();
-    const ids = this.shown(state).filter((i) => !this.btfs[i]);
-    const metas = await Promise.all(ids.map((i) => fetch(this.index[i].meta).then((r) => r.json())));
-    const levelsOf = (m) => [...m.levels.keys()].filter((l) => l >= Math.min(state.lod, m.levels.length - 1)).reverse();
-    let total = 0;
-    metas.forEach((m) => {
-      total += m.u_width * m.u_height * 8 + 2 * (m.lookup_size ** 2 * 8) + 48 * (m.n_views + m.n_lights);
-      for (const l of levelsOf(m)) total += m.levels[l].bytes;
+    const shown = this.shown(state), fresh = shown.filter((i) => !this.btfs[i]);
+    const metas = await Promise.all(fresh.map((i) => fetch(this.index[i].meta).then((r) => r.json())));
+    fresh.forEach((i, j) => {
+      this.btfs[i] = new GpuBTF(this.gl, metas[j], this.index[i].meta.replace(/meta\.json$/, ""));
     });
-    const progress = new Progress(total);
-    const gpus = ids.map((i, j) => new GpuBTF(this.gl, metas[j], this.index[i].meta.replace(/meta\.json$/, "")));
-    await Promise.all(gpus.map((g) => g.loadTables(progress)));
-    const steps = Math.max(...metas.map((m) => levelsOf(m).length));
-    for (let s = 0; s < steps; s++) {
-      await Promise.all(gpus.map((g) => {
-        const ls = levelsOf(g.meta);
-        return s < ls.length ? g.loadLevel(ls[s], progress) : null;
-      }));
-      ids.forEach((i, j) => { this.btfs[i] = gpus[j]; });
-      const last = s === steps - 1;
-      this.draw(state, last);
-      if (s === 0) window.btfdomeTiming.first_frame_ms = performance.now() - t0;
+    const gpus = [...new Set(shown.map((i) => this.btfs[i]))];
+    const coarse = gpus.filter((g) => !g.levels.size);
+    let total = 0;
+    for (const g of gpus) {
+      const m = g.meta, need = new Set(g.levels.size ? [] : [m.levels.length - 1]);
+      if (!g.uTex) total += m.u_width * m.u_height * 8 + 2 * (m.lookup_size ** 2 * 8) + 48 * (m.n_views + m.n_lights);
+      if (!g.hasLevelFor(state)) need.add(g.targetLevel(state));
+      for (const l of need) total += m.levels[l].bytes;
     }
+    const progress = new Progress(total);
+    await Promise.all(gpus.map((g) => g.tables(progress)));
+    await Promise.all(coarse.map((g) => g.loadLevel(g.meta.levels.length - 1, progress)));
+    const more = gpus.some((g) => !g.hasLevelFor(state));
+    if (coarse.length && more) {
+      this.draw(state, false);
+      window.btfdomeTiming.first_frame_ms = performance.now() - t0;
+    }
+    if (more) {
+      await Promise.all(gpus.map((g) => (g.hasLevelFor(state) ? null : g.loadLevel(g.targetLevel(state), progress))));
+    }
+    this.draw(state, true);
+    if (coarse.length && !more) window.btfdomeTiming.first_frame_ms = performance.now() - t0;
     window.btfdomeTiming.load_ms = performance.now() - t0;
     progress.finish();
+  }
+
+  needsLoad(state) {
+    return this.shown(state).some((i) => !this.btfs[i] || !this.btfs[i].hasLevelFor(state));
   }
 
   viewSize(state) {
@@ -397,8 +580,7 @@ function bindControls(viewer, state) {
   const redraw = () => {
     window.btfdomeReady = false;
     writeState(state);
-    const need = viewer.shown(state).some((i) => !viewer.btfs[i]);
-    if (need) viewer.load(state).catch(fail);
+    if (viewer.needsLoad(state)) viewer.load(state).catch(fail);
     else requestAnimationFrame(() => { try { viewer.draw(state); } catch (e) { fail(e); } });
     syncControls(state);
   };
