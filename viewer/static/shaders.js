@@ -8,8 +8,9 @@ in vec2 aPos;
 void main() { gl_Position = vec4(aPos, 0.0, 1.0); }`;
 
 // LAYERS (components / 4, rounded up) is defined per BTF when the program is compiled, and SHARED where
-// every pixel has the same local directions (geometry texels and plane).
-const RADIANCE_FS = `
+// every pixel has the same local directions (geometry texels and plane): then the page interpolates the
+// directions once and compiles the frame's U rows into radiance() (sharedRadiance below).
+const RADIANCE_FS_TEMPLATE = `
 precision highp float;
 precision highp int;
 precision highp sampler2DArray;
@@ -113,30 +114,7 @@ ivec2 levelTexel(vec2 texel) {
 }
 
 #ifdef SHARED
-// Every pixel has the same local view and light (texels, plane): the page interpolated the directions
-// once and sends the U rows of the direction pairs with their weights (viewer.js sharedPairs).
-layout(std140) uniform Pairs {
-  vec4 uPairWeights[3];          // weight of pair s at [s / 4][s % 4]
-  vec4 uRows[9 * 3 * LAYERS];    // pair s, channel c, components 4q..4q+3 at (s * 3 + c) * LAYERS + q
-};
-uniform int uNPairs;
-
-vec3 radiance(vec2 texel, vec3 v, vec3 l) {
-  ivec2 px = levelTexel(texel);
-  vec4 sv[LAYERS];
-  for (int q = 0; q < LAYERS; q++) sv[q] = texelFetch(uSV, ivec3(px, q), 0);
-  vec3 rgb = vec3(0.0);
-  for (int s = 0; s < uNPairs; s++) {
-    vec3 logv = vec3(0.0);
-    int at = s * 3 * LAYERS;
-    for (int q = 0; q < LAYERS; q++) {
-      logv += vec3(dot(uRows[at + q], sv[q]), dot(uRows[at + LAYERS + q], sv[q]),
-                   dot(uRows[at + 2 * LAYERS + q], sv[q]));
-    }
-    rgb += uPairWeights[s / 4][s % 4] * (exp(logv) - uEps);
-  }
-  return rgb;
-}
+SHARED_RADIANCE
 #else
 // Linear RGB at texel (col, row) of the full-resolution grid for local view and light directions.
 vec3 radiance(vec2 texel, vec3 v, vec3 l) {
@@ -195,6 +173,7 @@ void main() {
     n = vec3(0.0, 0.0, 1.0);
     tangent = vec3(1.0, 0.0, 0.0);
     uv = vec2((p.x + 1.0) * 0.5, (1.0 - p.y) * 0.5);
+#ifndef SHARED  // the shared program draws texels and the plane only
   } else if (uGeometry == 2) {
     float b = dot(origin, dir), c = dot(origin, origin) - 1.0, disc = b * b - c;
     if (disc >= 0.0) {
@@ -243,6 +222,7 @@ void main() {
       }
       prev = t;
     }
+#endif
   }
   if (!hit) { outColor = vec4(0.0); return; }
   vec3 bitangent = cross(n, tangent);
@@ -252,6 +232,35 @@ void main() {
   vec2 texel = fract(uv * uTiles) * vec2(uTexSize);
   outColor = vec4(radiance(texel, v, l), 1.0);
 }`;
+
+// A float as a GLSL literal (exact: the shortest decimal that reads back as the same double).
+const glslFloat = (x) => { const t = String(x); return /[.e]/.test(t) ? t : t + ".0"; };
+
+// The shared program's radiance for one frame's direction pairs [{weight, rows}] (rows: Float32Array of
+// 3 * 4 * layers, channel-major, as a pair's U texels): the U rows are compiled into the program as
+// constants. SwiftShader reads a uniform block or a texture lane by lane, about 30 ns per vec4 and pixel;
+// constants cost nothing, and the program's compilation (about a second) is less than the loads of a
+// 512 x 512 frame at k = 64 (about 4 CPU seconds).
+function sharedRadiance(layers, pairs) {
+  const lines = ["vec3 radiance(vec2 texel, vec3 v, vec3 l) {", "  ivec2 px = levelTexel(texel);"];
+  for (let q = 0; q < layers; q++) lines.push(`  vec4 sv${q} = texelFetch(uSV, ivec3(px, ${q}), 0);`);
+  lines.push("  vec3 rgb = vec3(0.0);");
+  for (const { weight, rows } of pairs) {
+    const sum = (c) => [...Array(layers).keys()].map((q) => {
+      const at = 4 * (c * layers + q), v = [0, 1, 2, 3].map((i) => glslFloat(rows[at + i])).join(", ");
+      return `dot(vec4(${v}), sv${q})`;
+    }).join(" + ");
+    lines.push(`  rgb += ${glslFloat(weight)} * (exp(vec3(${sum(0)}, ${sum(1)}, ${sum(2)})) - uEps);`);
+  }
+  lines.push("  return rgb;", "}");
+  return lines.join("\n");
+}
+
+// The radiance program's source for a BTF of `layers` RGBA layers; with `pairs`, the shared program.
+function radianceSource(layers, pairs = null) {
+  const defines = `#version 300 es\n#define LAYERS ${layers}\n${pairs ? "#define SHARED\n" : ""}`;
+  return defines + RADIANCE_FS_TEMPLATE.replace("SHARED_RADIANCE", pairs ? sharedRadiance(layers, pairs) : "");
+}
 
 const COMPOSITE_FS = `#version 300 es
 precision highp float;

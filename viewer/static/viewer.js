@@ -180,6 +180,7 @@ const HALF = (() => {
 // World units of the object along the texture's columns and rows (to find the level that matches the screen).
 const EXTENT = { plane: [2, 2], cloth: [2, 2], sphere: [2 * Math.PI, Math.PI], cylinder: [Math.PI, 2] };
 const EDGE_TIE = 1e-6; // as the shader's
+const SHARED_PROGRAMS = 4; // shared-directions programs kept per BTF
 
 // One BTF on the GPU: its textures, its radiance programs and its float framebuffer.
 class GpuBTF {
@@ -190,27 +191,29 @@ class GpuBTF {
     this.levels = new Map(); // SV level index -> texture
     this.loading = new Map(); // SV level index -> promise of its texture
     this.level = null;       // the level of the last frame
-    this.programs = {};
-    // The shared-directions program holds 9 pairs' U rows in a uniform block, if the block fits.
-    this.uboFloats = 4 * (3 + 27 * meta.layers);
-    this.canShare = 4 * this.uboFloats <= gl.getParameter(gl.MAX_UNIFORM_BLOCK_SIZE);
+    this.pixelProgram = null;
+    this.sharedPrograms = new Map(); // source -> program, the most recently used last
   }
 
-  // The radiance program, compiled at its first use: `shared` for one local view and light per frame.
-  program(shared) {
-    const key = shared ? "shared" : "pixel";
-    if (!this.programs[key]) {
-      const gl = this.gl;
-      const defines = `#version 300 es\n#define LAYERS ${this.meta.layers}\n${shared ? "#define SHARED\n" : ""}`;
-      const prog = program(gl, defines + RADIANCE_FS);
-      if (shared) {
-        gl.uniformBlockBinding(prog.p, gl.getUniformBlockIndex(prog.p, "Pairs"), 0);
-        this.ubo = gl.createBuffer();
-        this.uboData = new Float32Array(this.uboFloats);
-      }
-      this.programs[key] = prog;
+  // The per-pixel radiance program (compiled at its first use), or with `pairs` the shared program of
+  // those direction pairs (the last SHARED_PROGRAMS are kept: a redraw of a state compiles nothing).
+  program(pairs) {
+    const gl = this.gl;
+    if (!pairs) {
+      this.pixelProgram ??= program(gl, radianceSource(this.meta.layers));
+      return this.pixelProgram;
     }
-    return this.programs[key];
+    const source = radianceSource(this.meta.layers, pairs);
+    let prog = this.sharedPrograms.get(source);
+    this.sharedPrograms.delete(source);
+    prog ??= program(gl, source);
+    this.sharedPrograms.set(source, prog);
+    for (const [key, old] of this.sharedPrograms) {
+      if (this.sharedPrograms.size <= SHARED_PROGRAMS) break;
+      gl.deleteProgram(old.p);
+      this.sharedPrograms.delete(key);
+    }
+    return prog;
   }
 
   // The U texture, lookups and samples (once, however many loads ask).
@@ -343,33 +346,34 @@ class GpuBTF {
     return finish(idx, w);
   }
 
-  // Fill the uniform block of the shared program for one local view and light: the weights and U rows
-  // (half floats, as the U texture) of the direction pairs of non-zero weight. Returns the number of pairs.
+  // The direction pairs of non-zero weight for one local view and light, [{weight, rows}], rows the pair's
+  // U texels (half floats, as the U texture) as a Float32Array of 3 * 4 * layers (channel-major).
   sharedPairs(view, light, nearest) {
-    const m = this.meta, L = m.layers, row = 12 * L, out = this.uboData;
-    out.fill(0);
-    if (view[2] <= 0 || light[2] <= 0) return 0;
+    const m = this.meta, n = 12 * m.layers, pairs = [];
+    if (view[2] <= 0 || light[2] <= 0) return pairs;
     const [iv, wv] = this.weights("views", view, nearest), [il, wl] = this.weights("lights", light, nearest);
-    let count = 0;
     for (let a = 0; a < 3; a++) {
       for (let b = 0; b < 3; b++) {
         const weight = wv[a] * wl[b];
         if (!(weight > 0)) continue;
         const pair = iv[a] * m.n_lights + il[b];
-        const start = 4 * (Math.floor(pair / m.u_pairs_per_row) * m.u_width + (pair % m.u_pairs_per_row) * 3 * L);
-        out[count] = weight;
-        for (let j = 0; j < row; j++) out[12 + count * row + j] = HALF[this.uHalf[start + j]];
-        count++;
+        const row = Math.floor(pair / m.u_pairs_per_row), col = (pair % m.u_pairs_per_row) * 3 * m.layers;
+        const start = 4 * (row * m.u_width + col), rows = new Float32Array(n);
+        for (let j = 0; j < n; j++) rows[j] = HALF[this.uHalf[start + j]];
+        pairs.push({ weight, rows });
       }
     }
-    return count;
+    return pairs;
   }
 
   // Draw linear radiance into this BTF's float framebuffer of w x h pixels.
   render(state, w, h) {
     const gl = this.gl, m = this.meta;
-    const shared = this.canShare && state.shader === "auto" && (state.geometry === "texels" || state.geometry === "plane");
-    const prog = this.program(shared), u = prog.u;
+    const view = dirOf(state.view), light = state.follow ? view : dirOf(state.light);
+    // texels: the URL's directions are every pixel's local ones; plane: its sample frame is the world's.
+    const shared = state.shader === "auto" && (state.geometry === "texels" || state.geometry === "plane");
+    const prog = this.program(shared ? this.sharedPairs(view, light, state.interp === "nearest") : null);
+    const u = prog.u;
     if (!this.fbo || this.fboW !== w || this.fboH !== h) {
       if (this.fbo) { gl.deleteFramebuffer(this.fbo); gl.deleteTexture(this.fboTex); }
       this.fboTex = texture(gl);
@@ -399,7 +403,6 @@ class GpuBTF {
     bind(4, gl.TEXTURE_2D, this.viewSamples, "uViewSamples");
     bind(5, gl.TEXTURE_2D, this.lightSamples, "uLightSamples");
     const lv = m.levels[this.level];
-    const view = dirOf(state.view), light = state.follow ? view : dirOf(state.light);
     const [right, up] = cameraBasis(view);
     gl.uniform1i(u.uNViews, m.n_views);
     gl.uniform1i(u.uNLights, m.n_lights);
@@ -419,13 +422,6 @@ class GpuBTF {
     gl.uniform2f(u.uViewport, w, h);
     gl.uniform1f(u.uZoom, state.zoom);
     gl.uniform1f(u.uTiles, state.tiles);
-    if (shared) {
-      // texels: the URL's directions are the local ones; plane: the sample frame is the world frame.
-      gl.uniform1i(u.uNPairs, this.sharedPairs(view, light, state.interp === "nearest"));
-      gl.bindBuffer(gl.UNIFORM_BUFFER, this.ubo);
-      gl.bufferData(gl.UNIFORM_BUFFER, this.uboData, gl.DYNAMIC_DRAW);
-      gl.bindBufferBase(gl.UNIFORM_BUFFER, 0, this.ubo);
-    }
     gl.drawArrays(gl.TRIANGLES, 0, 3);
   }
 
