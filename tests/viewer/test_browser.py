@@ -11,16 +11,20 @@ import threading
 import numpy as np
 import pytest
 
-from btfcore.directions import from_theta_phi, sampling, to_theta_phi
-from synthesis.btf import CompressedBTF
+from btfcore.directions import Sampling, from_theta_phi, sampling, to_theta_phi
+from synthesis.btf import BTFWriter, CompressedBTF
 from synthesis.render import auto_exposure, render_flat, tonemap
-from viewer import ViewerServer, export_site, site_files
+from viewer import ViewerServer, export_site, prepare, site_files
 from viewer.browser import browser_missing, canvas_pixels, element_pixels, headless_chromium, wait_ready
 
 #: The page's screenshot against `btfdome render`'s PNG: RMS difference over RMS value, 8-bit sRGB.
 REL_RMS_TOLERANCE = 0.02
 #: One pixel of the page against another computed the same way in another geometry (8-bit levels).
 PIXEL_LEVELS = 3
+#: The shared-directions program against the per-pixel one (8-bit levels; float32 against double weights).
+SHARED_LEVELS = 1
+#: The page's direction weights against Sampling.interpolation_weights (the samples' disk positions are float32).
+PAGE_WEIGHT_TOLERANCE = 1e-5
 
 #: Five view/light pairs (THETA,PHI degrees): on and between samples, inside and outside the hull.
 PAIRS = [("0,0", "30,60"), ("20,30", "40,100"), ("35,200", "10,300"), ("50,120", "60,45"), ("15,330", "70,170")]
@@ -119,6 +123,85 @@ def test_sphere_and_cylinder_centre_pixel_is_the_planes_at_its_local_angles(page
     flat = page(f"?geometry=texels&view={float(tv)!r},{float(pv)!r}&light={float(tl)!r},{float(pl)!r}&exposure=2&btf=0")
     centre = got[size // 2, size // 2].astype(int)
     assert np.abs(centre - flat[int(row), int(col)]).max() <= PIXEL_LEVELS, (centre, flat[int(row), int(col)])
+
+
+@pytest.mark.parametrize(
+    "query",
+    [
+        "geometry=texels&view=20,30&light=40,100",
+        "geometry=texels&view=50,120&light=60,45",
+        "geometry=texels&view=15,330&light=70,170&interp=nearest",
+        "geometry=plane&view=35,200&light=10,300&size=96",
+    ],
+)
+def test_shared_directions_program_equals_the_per_pixel_one(page, query):
+    """Texels and plane: one interpolation per frame, U rows compiled in; shader=pixel: per pixel, as the sphere."""
+    shared = page(f"?{query}&exposure=2&btf=0")
+    per_pixel = page(f"?{query}&exposure=2&btf=0&shader=pixel")
+    assert shared.std() > 0
+    assert np.abs(shared.astype(int) - per_pixel).max() <= SHARED_LEVELS
+
+
+@pytest.mark.parametrize("which", ["views", "lights"])
+def test_page_weights_are_interpolation_weights(driver, page, which, rng):
+    """viewer.js's weights (the shared program's directions): random, sample and outside-the-hull directions."""
+    s = sampling("dome1-13")
+    q = np.concatenate(
+        [
+            from_theta_phi(np.degrees(np.arccos(rng.uniform(0, 1, 150))), rng.uniform(0, 360, 150)),
+            s.directions,
+            from_theta_phi(rng.uniform(70, 90, 50), rng.uniform(0, 360, 50)),
+        ]
+    )
+    got = driver.execute_script(
+        "const g = window.btfdomeViewer.btfs[0];"
+        "return arguments[0].map((d) => [g.weights(arguments[1], d, false), g.weights(arguments[1], d, true)]);",
+        q.tolist(),
+        which,
+    )
+    ref_i, ref_w = Sampling.from_directions("dome1-13", s.directions).interpolation_weights(q)
+    dense = np.zeros((2, len(q), len(s)))
+    for row, ((gi, gw), _) in enumerate(got):
+        np.add.at(dense[0, row], gi, gw)
+    np.add.at(dense[1], (np.arange(len(q))[:, None], ref_i), ref_w)
+    np.testing.assert_allclose(dense[0], dense[1], atol=PAGE_WEIGHT_TOLERANCE)
+    assert [g[1][0][0] for g in got] == list(s.nearest(q))
+
+
+@pytest.fixture(scope="module")
+def levels_page(driver, tmp_path_factory):
+    """A random BTF of 300 x 300 texels, k = 4: SV levels 300, 150 and 75 texels wide."""
+    rng = np.random.default_rng(5)
+    dirs = sampling("dome1-13").directions
+    path = tmp_path_factory.mktemp("levels") / "levels.btf"
+    with BTFWriter(path, rng.normal(size=(13, 13, 3, 4)) * 0.2, (300, 300), dirs, dirs, 1e-3) as w:
+        w.SV[:] = rng.normal(size=(4, 300, 300)).astype(np.float32)
+    with ViewerServer(site_files([prepare(path, progress=False)])) as server:
+
+        def show(query):
+            driver.get(server.url + query)
+            wait_ready(driver)
+            return driver.execute_script(
+                "return [window.btfdomeState.level, [...window.btfdomeViewer.btfs[0].levels.keys()]]"
+            )
+
+        yield show
+
+
+@pytest.mark.parametrize(
+    "query, level",
+    [
+        ("geometry=plane&size=75", 2),  # four texels per pixel: the 75-texel level
+        ("geometry=plane&size=150", 1),  # two texels per pixel
+        ("geometry=sphere&size=96", 0),  # 300 texels around the sphere, 96 pixels across half of it
+        ("geometry=texels&zoom=0.5", 1),
+        ("geometry=plane&size=300&lod=2", 2),
+    ],
+)
+def test_the_page_draws_the_level_that_matches_the_view(levels_page, query, level):
+    """The coarsest level first (a preview), then the level of at least one texel per pixel, and no other."""
+    drawn, loaded = levels_page(f"?{query}&view=20,30&light=40,100&btf=0")
+    assert drawn == level and sorted(loaded) == sorted({2, level})
 
 
 def test_cloth_renders(page):

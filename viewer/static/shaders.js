@@ -268,6 +268,7 @@ uniform sampler2D uA, uB;
 uniform int uMode;        // 0 one BTF, 1 side by side, 2 wipe, 3 difference |A - B|
 uniform float uExposure, uWipe, uDiffGain;
 uniform float uViewWidth;  // pixels of one view (the left half in side-by-side mode)
+uniform int uDiv;          // pixels of the view per radiance pixel (a preview: more than 1)
 out vec4 outColor;
 
 vec3 srgb(vec3 x) {
@@ -279,14 +280,15 @@ void main() {
   ivec2 px = ivec2(gl_FragCoord.xy);
   vec4 c;
   if (uMode == 1) {
-    c = px.x < int(uViewWidth) ? texelFetch(uA, px, 0) : texelFetch(uB, px - ivec2(int(uViewWidth), 0), 0);
+    c = px.x < int(uViewWidth) ? texelFetch(uA, px / uDiv, 0)
+                               : texelFetch(uB, (px - ivec2(int(uViewWidth), 0)) / uDiv, 0);
   } else if (uMode == 2) {
-    c = gl_FragCoord.x < uWipe * uViewWidth ? texelFetch(uA, px, 0) : texelFetch(uB, px, 0);
+    c = gl_FragCoord.x < uWipe * uViewWidth ? texelFetch(uA, px / uDiv, 0) : texelFetch(uB, px / uDiv, 0);
   } else if (uMode == 3) {
-    vec4 a = texelFetch(uA, px, 0), b = texelFetch(uB, px, 0);
+    vec4 a = texelFetch(uA, px / uDiv, 0), b = texelFetch(uB, px / uDiv, 0);
     c = vec4(abs(a.rgb - b.rgb) * uDiffGain, max(a.a, b.a));
   } else {
-    c = texelFetch(uA, px, 0);
+    c = texelFetch(uA, px / uDiv, 0);
   }
   outColor = c.a > 0.0 ? vec4(srgb(c.rgb * uExposure), 1.0) : vec4(0.18, 0.18, 0.2, 1.0);
 }`;

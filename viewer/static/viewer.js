@@ -181,6 +181,7 @@ const HALF = (() => {
 const EXTENT = { plane: [2, 2], cloth: [2, 2], sphere: [2 * Math.PI, Math.PI], cylinder: [Math.PI, 2] };
 const EDGE_TIE = 1e-6; // as the shader's
 const SHARED_PROGRAMS = 4; // shared-directions programs kept per BTF
+const PREVIEW_DIV = 4; // the first frame, from the coarsest level, at a quarter of the resolution
 
 // One BTF on the GPU: its textures, its radiance programs and its float framebuffer.
 class GpuBTF {
@@ -367,7 +368,8 @@ class GpuBTF {
   }
 
   // Draw linear radiance into this BTF's float framebuffer of w x h pixels.
-  render(state, w, h) {
+  // `div`: pixels of the view per pixel drawn (a preview at 1 / div of the resolution in each direction).
+  render(state, w, h, div = 1) {
     const gl = this.gl, m = this.meta;
     const view = dirOf(state.view), light = state.follow ? view : dirOf(state.light);
     // texels: the URL's directions are every pixel's local ones; plane: its sample frame is the world's.
@@ -420,7 +422,7 @@ class GpuBTF {
     gl.uniform3fv(u.uRight, right);
     gl.uniform3fv(u.uUp, up);
     gl.uniform2f(u.uViewport, w, h);
-    gl.uniform1f(u.uZoom, state.zoom);
+    gl.uniform1f(u.uZoom, state.geometry === "texels" ? state.zoom / div : state.zoom);
     gl.uniform1f(u.uTiles, state.tiles);
     gl.drawArrays(gl.TRIANGLES, 0, 3);
   }
@@ -517,15 +519,17 @@ class Viewer {
     return [state.size, state.size];
   }
 
-  // Draw the state; `final`: the finest level is in, so the frame is the state's (btfdomeReady).
+  // Draw the state; `final`: its SV level is in, so the frame is the state's (btfdomeReady). Otherwise a
+  // preview from the loaded level, drawn at 1 / PREVIEW_DIV of the resolution (a frame costs per pixel).
   draw(state, final = true) {
     const gl = this.gl;
     const t0 = performance.now();
-    const [w, h] = this.viewSize(state);
+    const [w, h] = this.viewSize(state), div = final ? 1 : PREVIEW_DIV;
+    const rw = Math.ceil(w / div), rh = Math.ceil(h / div);
     const ids = this.shown(state);
     const a = this.btfs[ids[0]], b = this.btfs[ids[1] ?? ids[0]];
-    a.render(state, w, h);
-    if (b !== a) b.render(state, w, h);
+    a.render(state, rw, rh, div);
+    if (b !== a) b.render(state, rw, rh, div);
     const cw = state.compare === "side" ? 2 * w : w;
     if (this.canvas.width !== cw || this.canvas.height !== h) {
       this.canvas.width = cw;
@@ -534,7 +538,7 @@ class Viewer {
       this.canvas.style.height = `${h}px`;
     }
     let exposure = Number(state.exposure);
-    if (state.exposure === "auto") exposure = a.autoExposure(w, h);
+    if (state.exposure === "auto") exposure = a.autoExposure(rw, rh);
     else if (!(exposure > 0)) exposure = a.meta.default_exposure;
     this.exposure = exposure;
     const c = this.composite;
@@ -552,6 +556,7 @@ class Viewer {
     gl.uniform1f(c.u.uWipe, state.wipe);
     gl.uniform1f(c.u.uDiffGain, state.diffgain);
     gl.uniform1f(c.u.uViewWidth, w);
+    gl.uniform1i(c.u.uDiv, div);
     gl.drawArrays(gl.TRIANGLES, 0, 3);
     // Reading one pixel waits for the frame (gl.finish need not), so frame_ms is the frame's real time.
     gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, this.onePixel);
@@ -569,7 +574,7 @@ function showState(state, viewer, final) {
   el("info").textContent = `${a.meta.name}: ${a.meta.width}×${a.meta.height} texels, k = ${a.meta.components}, ` +
     `level ${a.level}${final ? "" : " (loading finer levels)"} · exposure ${viewer.exposure.toPrecision(3)} · ` +
     `frame ${window.btfdomeTiming.frame_ms.toFixed(0)} ms`;
-  window.btfdomeState = { ...state, exposure_used: viewer.exposure };
+  window.btfdomeState = { ...state, exposure_used: viewer.exposure, level: a.level };
 }
 
 function bindControls(viewer, state) {
