@@ -1,8 +1,11 @@
 """Benchmark: the browser viewer on a compressed BTF of N x N texels, k = 64, Dome I's 151 x 151 directions.
 
-Measures the server's preparation (reading SV, half floats, pyramid, lookups), the page's time to its
-first frame (the coarsest SV level) and to the full-resolution frame, and the frame time of redraws, in
-headless Chromium with software WebGL2 (SwiftShader); then the same from the BTF's static export
+Measures the server's preparation (reading SV, its pyramid, the lookups; half floats of a level are made when
+the page asks for it), then in headless Chromium with software WebGL2 (SwiftShader), from the page's
+navigation: the first frame (the coarsest SV level, at a quarter of the resolution), the page opened (the
+first complete frame of a 512 x 512 plane from the SV level that matches it) and the full resolution
+(`lod=0`, the time after opening); the frame time of redraws (plane: the shared-directions program; plane
+with `shader=pixel` and the sphere: per pixel); then the same from the BTF's static export
 (`btfdome view --export DIR`, served again by `btfdome view DIR`: no preparation).
 Target (issue 17): a 2048 x 2048 BTF opens within 10 s on the 2-core machine.
 Usage: python benchmarks/viewer_speed.py [--sizes 512,2048] [--out DIR]
@@ -58,21 +61,37 @@ def _browser_cpu(driver):
     return total
 
 
+QUERY = "?geometry=plane&view=30,0&light=45,90&size=512&btf=0"
+
+
+def _open(driver, url):
+    """Open the page; (first frame s, opened s, browser CPU s until opened), counted from its navigation."""
+    cpu0 = _browser_cpu(driver)
+    driver.get(url)
+    wait_ready(driver, timeout=600)
+    timing = driver.execute_script("return window.btfdomeTiming")
+    return timing["first_frame_ms"] / 1e3, timing["load_ms"] / 1e3, _browser_cpu(driver) - cpu0
+
+
+def _frame_ms(driver, query):
+    driver.execute_script("window.btfdomeSet(arguments[0])", query)
+    wait_ready(driver, timeout=600)
+    return driver.execute_script("return window.btfdomeBench(1)")
+
+
 def measure(driver, path):
-    """Seconds (wall and CPU) to prepare, to the first frame and to the full-resolution frame; frame times."""
+    """Seconds (wall and CPU) to prepare, to the first frame, to the page opened and to the full resolution;
+    frame times; the same from the static export."""
     cpu0, t0 = time.process_time(), time.perf_counter()
     prepared = prepare(path, progress=False)
     prep, prep_cpu = time.perf_counter() - t0, time.process_time() - cpu0
     with ViewerServer(site_files([prepared])) as server:
-        browser0, t1 = _browser_cpu(driver), time.perf_counter()
-        driver.get(server.url + "?geometry=plane&view=30,0&light=45,90&size=512&btf=0")
+        first, opened, browser_cpu = _open(driver, server.url + QUERY)
+        driver.execute_script("window.btfdomeSet(arguments[0])", QUERY + "&lod=0")
         wait_ready(driver, timeout=600)
-        ready, browser_cpu = time.perf_counter() - t1, _browser_cpu(driver) - browser0
-        timing = driver.execute_script("return window.btfdomeTiming")
-        plane_ms = driver.execute_script("return window.btfdomeBench(1)")
-        driver.execute_script("window.btfdomeSet('?geometry=sphere&view=30,0&light=45,90&size=512&btf=0')")
-        wait_ready(driver)
-        sphere_ms = driver.execute_script("return window.btfdomeBench(1)")
+        full = driver.execute_script("return window.btfdomeTiming")["load_ms"] / 1e3
+        frames = [_frame_ms(driver, QUERY), _frame_ms(driver, QUERY + "&shader=pixel")]
+        frames.append(_frame_ms(driver, QUERY.replace("plane", "sphere")))
         site = path.with_suffix(".site")
         export_site([prepared], site, overwrite=True)
     # Served again from the export: no preparation, only reading its files.
@@ -80,24 +99,19 @@ def measure(driver, path):
     files = read_site(site)
     site_read = time.perf_counter() - t2
     with ViewerServer(files) as server:
-        t3 = time.perf_counter()
-        driver.get(server.url + "?geometry=plane&view=30,0&light=45,90&size=512&btf=0")
-        wait_ready(driver, timeout=600)
-        site_ready = site_read + time.perf_counter() - t3
-        site_first = site_read + driver.execute_script("return window.btfdomeTiming")["first_frame_ms"] / 1e3
-    mb = sum(len(b) for b in prepared.files.values()) / 1e6
+        site_first, site_opened, _ = _open(driver, server.url + QUERY)
     return {
-        "site_first": site_first,
-        "site_ready": site_ready,
-        "mb": mb,
+        "mb": sum(len(b) for b in prepared.files.values()) / 1e6,
         "levels": len(prepared.meta["levels"]),
         "prep": prep,
         "prep_cpu": prep_cpu,
-        "first": prep + timing["first_frame_ms"] / 1e3,
-        "ready": prep + ready,
+        "first": prep + first,
+        "opened": prep + opened,
         "browser_cpu": browser_cpu,
-        "plane_ms": plane_ms,
-        "sphere_ms": sphere_ms,
+        "full": prep + opened + full,
+        "site_first": site_read + site_first,
+        "site_opened": site_read + site_opened,
+        "frames": frames,
     }
 
 
@@ -120,11 +134,11 @@ def main():
                     m["levels"],
                     f"{m['prep']:.1f} ({m['prep_cpu']:.1f})",
                     f"{m['first']:.1f}",
-                    f"{m['ready']:.1f} ({m['browser_cpu']:.1f})",
+                    f"{m['opened']:.1f} ({m['browser_cpu']:.1f})",
+                    f"{m['full']:.1f}",
                     f"{m['site_first']:.1f}",
-                    f"{m['site_ready']:.1f}",
-                    f"{m['plane_ms']:.0f}",
-                    f"{m['sphere_ms']:.0f}",
+                    f"{m['site_opened']:.1f}",
+                    *(f"{ms:.0f}" for ms in m["frames"]),
                 ]
             )
     finally:
@@ -141,11 +155,13 @@ def main():
                 "served MB",
                 "SV levels",
                 "prepare s (CPU s)",
-                "first frame s (prepare + coarsest level)",
-                "full resolution s (browser CPU s)",
+                "first frame s",
+                "opened s (browser CPU s)",
+                "full resolution s",
                 "from its export: first frame s",
-                "from its export: full resolution s",
+                "from its export: opened s",
                 "frame ms (plane 512^2)",
+                "frame ms (plane 512^2, shader=pixel)",
                 "frame ms (sphere 512^2)",
             ],
             rows,

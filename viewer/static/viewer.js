@@ -476,8 +476,8 @@ class Viewer {
 
   // Load what the state needs: the tables of BTFs not yet loaded and their coarsest SV level, drawn at once
   // (a first frame), then each shown BTF's level that matches the view, drawn again (btfdomeReady).
-  async load(state) {
-    const t0 = performance.now();
+  // btfdomeTiming's first_frame_ms and load_ms count from `t0` (the page's first load: from its navigation).
+  async load(state, t0 = performance.now()) {
     const shown = this.shown(state), fresh = shown.filter((i) => !this.btfs[i]);
     const metas = await Promise.all(fresh.map((i) => fetch(this.index[i].meta).then((r) => r.json())));
     fresh.forEach((i, j) => {
@@ -650,7 +650,7 @@ async function main() {
     const viewer = new Viewer(index);
     window.btfdomeViewer = viewer;
     const redraw = bindControls(viewer, state);
-    await viewer.load(state);
+    await viewer.load(state, 0);
     writeState(state);
     // Another state without reloading the page (tests and benchmarks): btfdomeSet("?view=...").
     window.btfdomeSet = (search) => {
