@@ -169,23 +169,28 @@ def test_page_weights_are_interpolation_weights(driver, page, which, rng):
 
 
 @pytest.fixture(scope="module")
-def levels_page(driver, tmp_path_factory):
-    """A random BTF of 300 x 300 texels, k = 4: SV levels 300, 150 and 75 texels wide."""
+def levels_page(tmp_path_factory):
+    """A random BTF of 300 x 300 texels, k = 4: SV levels 300, 150 and 75 texels wide, in a browser of its
+    own; `show(query)` opens it afresh (the page loads only what the state needs)."""
     rng = np.random.default_rng(5)
     dirs = sampling("dome1-13").directions
     path = tmp_path_factory.mktemp("levels") / "levels.btf"
     with BTFWriter(path, rng.normal(size=(13, 13, 3, 4)) * 0.2, (300, 300), dirs, dirs, 1e-3) as w:
         w.SV[:] = rng.normal(size=(4, 300, 300)).astype(np.float32)
-    with ViewerServer(site_files([prepare(path, progress=False)])) as server:
+    driver = headless_chromium()
+    try:
+        with ViewerServer(site_files([prepare(path, progress=False)])) as server:
 
-        def show(query):
-            driver.get(server.url + query)
-            wait_ready(driver)
-            return driver.execute_script(
-                "return [window.btfdomeState.level, [...window.btfdomeViewer.btfs[0].levels.keys()]]"
-            )
+            def show(query):
+                driver.get(server.url + query)
+                wait_ready(driver)
+                return driver.execute_script(
+                    "return [window.btfdomeState.level, [...window.btfdomeViewer.btfs[0].levels.keys()]]"
+                )
 
-        yield show
+            yield show
+    finally:
+        driver.quit()
 
 
 @pytest.mark.parametrize(

@@ -2,6 +2,7 @@
 direction lookups, each against a plain numpy reference."""
 
 import json
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
@@ -11,7 +12,7 @@ from synthesis.btf import BTFWriter, CompressedBTF
 from synthesis.ubo2014 import export_ubo2014
 from tests.cli_helpers import assert_one_line_error, run_json
 from viewer import export_site, prepare, read_site, site_files
-from viewer.data import CELL_TRIANGLE, direction_lookup, resolve
+from viewer.data import CELL_TRIANGLE, Deferred, direction_lookup, resolve
 
 #: Relative RMS of the radiance rebuilt from the served half floats against the float32 BTF.
 HALF_FLOAT_REL_RMS = 2e-3
@@ -81,6 +82,15 @@ def test_pyramid_levels_are_two_by_two_means(odd_btf):
         np.testing.assert_allclose(level[:5], expected, atol=LEVEL_TOLERANCE)
         assert not level[5:].any()
         expected = reference_downsample(expected)
+
+
+def test_a_level_is_made_once_when_first_served(odd_btf):
+    """The half floats of a level are made on the first request, once, however many ask at the same time."""
+    level = prepare(odd_btf[0], progress=False).files["SV0.bin"]
+    assert isinstance(level, Deferred) and len(level) == 8 * 301 * 263 * 2
+    with ThreadPoolExecutor(4) as pool:
+        made = list(pool.map(lambda _: resolve(level), range(8)))
+    assert all(m is made[0] for m in made) and len(made[0]) == len(level)
 
 
 def shader_weights(table, samples, n_hull, q):

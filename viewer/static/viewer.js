@@ -493,16 +493,18 @@ class Viewer {
       for (const l of need) total += m.levels[l].bytes;
     }
     const progress = new Progress(total);
-    await Promise.all(gpus.map((g) => g.tables(progress)));
-    await Promise.all(coarse.map((g) => g.loadLevel(g.meta.levels.length - 1, progress)));
+    await Promise.all([
+      ...gpus.map((g) => g.tables(progress)),
+      ...coarse.map((g) => g.loadLevel(g.meta.levels.length - 1, progress)),
+    ]);
     const more = gpus.some((g) => !g.hasLevelFor(state));
+    // The finer levels are requested before the first frame is drawn, so that they stream meanwhile.
+    const finer = gpus.map((g) => (g.hasLevelFor(state) ? null : g.loadLevel(g.targetLevel(state), progress)));
     if (coarse.length && more) {
       this.draw(state, false);
       window.btfdomeTiming.first_frame_ms = performance.now() - t0;
     }
-    if (more) {
-      await Promise.all(gpus.map((g) => (g.hasLevelFor(state) ? null : g.loadLevel(g.targetLevel(state), progress))));
-    }
+    await Promise.all(finer);
     this.draw(state, true);
     if (coarse.length && !more) window.btfdomeTiming.first_frame_ms = performance.now() - t0;
     window.btfdomeTiming.load_ms = performance.now() - t0;
