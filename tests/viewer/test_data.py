@@ -2,6 +2,7 @@
 direction lookups, each against a plain numpy reference."""
 
 import json
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
@@ -11,7 +12,7 @@ from synthesis.btf import BTFWriter, CompressedBTF
 from synthesis.ubo2014 import export_ubo2014
 from tests.cli_helpers import assert_one_line_error, run_json
 from viewer import export_site, prepare, read_site, site_files
-from viewer.data import CELL_TRIANGLE, direction_lookup
+from viewer.data import CELL_TRIANGLE, Deferred, direction_lookup, resolve
 
 #: Relative RMS of the radiance rebuilt from the served half floats against the float32 BTF.
 HALF_FLOAT_REL_RMS = 2e-3
@@ -32,8 +33,10 @@ def served_arrays(p):
     u = rows[:, : m["u_pairs_per_row"] * pair].reshape(-1, pair)[:n]
     levels = []
     for lv in m["levels"]:
-        raw = np.frombuffer(p.files[lv["file"]], "<f2").astype(np.float32)
-        levels.append(raw.reshape(k4, lv["height"], lv["width"]))
+        raw = np.frombuffer(resolve(p.files[lv["file"]]), "<f2").astype(np.float32)
+        assert raw.size * 2 == lv["bytes"] == len(p.files[lv["file"]])
+        layers = raw.reshape(m["layers"], lv["height"], lv["width"], 4)
+        levels.append(layers.transpose(0, 3, 1, 2).reshape(k4, lv["height"], lv["width"]))
     return u.reshape(m["n_views"], m["n_lights"], 3, k4), levels
 
 
@@ -79,6 +82,15 @@ def test_pyramid_levels_are_two_by_two_means(odd_btf):
         np.testing.assert_allclose(level[:5], expected, atol=LEVEL_TOLERANCE)
         assert not level[5:].any()
         expected = reference_downsample(expected)
+
+
+def test_a_level_is_made_once_when_first_served(odd_btf):
+    """The half floats of a level are made on the first request, once, however many ask at the same time."""
+    level = prepare(odd_btf[0], progress=False).files["SV0.bin"]
+    assert isinstance(level, Deferred) and len(level) == 8 * 301 * 263 * 2
+    with ThreadPoolExecutor(4) as pool:
+        made = list(pool.map(lambda _: resolve(level), range(8)))
+    assert all(m is made[0] for m in made) and len(made[0]) == len(level)
 
 
 def shader_weights(table, samples, n_hull, q):
@@ -177,7 +189,7 @@ def test_an_exported_site_is_served_again_as_it_is(capsys, prepared, tmp_path, w
     export_site(prepared, tmp_path / "site")
     files = read_site(tmp_path / "site")
     assert {name: bytes(data) for name, (_, data) in files.items()} == {
-        name: bytes(data) for name, (_, data) in site_files(prepared).items()
+        name: bytes(resolve(data)) for name, (_, data) in site_files(prepared).items()
     }
     assert_one_line_error(capsys, "view", tmp_path / "site", wood_btf, "--no-browser", match="served alone")
     (tmp_path / "site" / "btf" / "1" / "U.bin").unlink()

@@ -7,8 +7,10 @@ const FULLSCREEN_VS = `#version 300 es
 in vec2 aPos;
 void main() { gl_Position = vec4(aPos, 0.0, 1.0); }`;
 
-// LAYERS (components / 4, rounded up) is defined per BTF when the program is compiled.
-const RADIANCE_FS = `
+// LAYERS (components / 4, rounded up) is defined per BTF when the program is compiled, and SHARED where
+// every pixel has the same local directions (geometry texels and plane): then the page interpolates the
+// directions once and compiles the frame's U rows into radiance() (sharedRadiance below).
+const RADIANCE_FS_TEMPLATE = `
 precision highp float;
 precision highp int;
 precision highp sampler2DArray;
@@ -16,7 +18,7 @@ precision highp usampler2D;
 
 uniform sampler2D uU;            // U: RGBA16F; pair p = v * nLights + l at row p / uPairsPerRow,
                                  // column (p % uPairsPerRow) * 3 * LAYERS + c * LAYERS + q
-uniform sampler2DArray uSV;      // SV: R16F, one layer per component
+uniform sampler2DArray uSV;      // SV: RGBA16F, components 4q..4q+3 in layer q
 uniform usampler2D uViewLut, uLightLut;      // disk cell -> (i0, i1, i2, kind)
 uniform sampler2D uViewSamples, uLightSamples; // row 0: disk coordinates, 1: unit vectors, 2: hull edges
 uniform int uNViews, uNLights, uViewHull, uLightHull, uLutSize, uPairsPerRow;
@@ -105,14 +107,22 @@ void weightsOf(vec3 d, usampler2D lut, sampler2D samples, int n, int nHull, out 
 }
 
 
+// The texel of the loaded SV level under texel (col, row) of the full-resolution grid (wrapping).
+ivec2 levelTexel(vec2 texel) {
+  ivec2 px = ivec2(floor(texel * vec2(uLevelSize) / vec2(uTexSize)));
+  return ((px % uLevelSize) + uLevelSize) % uLevelSize;
+}
+
+#ifdef SHARED
+SHARED_RADIANCE
+#else
 // Linear RGB at texel (col, row) of the full-resolution grid for local view and light directions.
 vec3 radiance(vec2 texel, vec3 v, vec3 l) {
   ivec3 iv, il;
   vec3 wv, wl;
   weightsOf(v, uViewLut, uViewSamples, uNViews, uViewHull, iv, wv);
   weightsOf(l, uLightLut, uLightSamples, uNLights, uLightHull, il, wl);
-  ivec2 px = ivec2(floor(texel * vec2(uLevelSize) / vec2(uTexSize)));
-  px = ((px % uLevelSize) + uLevelSize) % uLevelSize;
+  ivec2 px = levelTexel(texel);
   ivec2 pairs[9];  // where the pair's 3 * LAYERS texels start in the U texture
   float pw[9];
   vec3 logv[9];
@@ -124,9 +134,7 @@ vec3 radiance(vec2 texel, vec3 v, vec3 l) {
     logv[s] = vec3(0.0);
   }
   for (int q = 0; q < LAYERS; q++) {
-    int j = 4 * q;
-    vec4 sv = vec4(texelFetch(uSV, ivec3(px, j), 0).r, texelFetch(uSV, ivec3(px, j + 1), 0).r,
-                   texelFetch(uSV, ivec3(px, j + 2), 0).r, texelFetch(uSV, ivec3(px, j + 3), 0).r);
+    vec4 sv = texelFetch(uSV, ivec3(px, q), 0);
     for (int s = 0; s < 9; s++) {
       if (pw[s] <= 0.0) continue;
       ivec2 at = pairs[s] + ivec2(q, 0);
@@ -138,6 +146,7 @@ vec3 radiance(vec2 texel, vec3 v, vec3 l) {
   for (int s = 0; s < 9; s++) if (pw[s] > 0.0) rgb += pw[s] * (exp(logv[s]) - uEps);
   return rgb;
 }
+#endif
 
 // Cloth: a sheet over [-1, 1]^2 folded along x, height CLOTH_A * sin(CLOTH_F * x).
 const float CLOTH_A = 0.12, CLOTH_F = 2.5 * PI;
@@ -164,6 +173,7 @@ void main() {
     n = vec3(0.0, 0.0, 1.0);
     tangent = vec3(1.0, 0.0, 0.0);
     uv = vec2((p.x + 1.0) * 0.5, (1.0 - p.y) * 0.5);
+#ifndef SHARED  // the shared program draws texels and the plane only
   } else if (uGeometry == 2) {
     float b = dot(origin, dir), c = dot(origin, origin) - 1.0, disc = b * b - c;
     if (disc >= 0.0) {
@@ -212,6 +222,7 @@ void main() {
       }
       prev = t;
     }
+#endif
   }
   if (!hit) { outColor = vec4(0.0); return; }
   vec3 bitangent = cross(n, tangent);
@@ -222,12 +233,42 @@ void main() {
   outColor = vec4(radiance(texel, v, l), 1.0);
 }`;
 
+// A float as a GLSL literal (exact: the shortest decimal that reads back as the same double).
+const glslFloat = (x) => { const t = String(x); return /[.e]/.test(t) ? t : t + ".0"; };
+
+// The shared program's radiance for one frame's direction pairs [{weight, rows}] (rows: Float32Array of
+// 3 * 4 * layers, channel-major, as a pair's U texels): the U rows are compiled into the program as
+// constants. SwiftShader reads a uniform block or a texture lane by lane, about 30 ns per vec4 and pixel;
+// constants cost nothing, and the program's compilation (about a second) is less than the loads of a
+// 512 x 512 frame at k = 64 (about 4 CPU seconds).
+function sharedRadiance(layers, pairs) {
+  const lines = ["vec3 radiance(vec2 texel, vec3 v, vec3 l) {", "  ivec2 px = levelTexel(texel);"];
+  for (let q = 0; q < layers; q++) lines.push(`  vec4 sv${q} = texelFetch(uSV, ivec3(px, ${q}), 0);`);
+  lines.push("  vec3 rgb = vec3(0.0);");
+  for (const { weight, rows } of pairs) {
+    const sum = (c) => [...Array(layers).keys()].map((q) => {
+      const at = 4 * (c * layers + q), v = [0, 1, 2, 3].map((i) => glslFloat(rows[at + i])).join(", ");
+      return `dot(vec4(${v}), sv${q})`;
+    }).join(" + ");
+    lines.push(`  rgb += ${glslFloat(weight)} * (exp(vec3(${sum(0)}, ${sum(1)}, ${sum(2)})) - uEps);`);
+  }
+  lines.push("  return rgb;", "}");
+  return lines.join("\n");
+}
+
+// The radiance program's source for a BTF of `layers` RGBA layers; with `pairs`, the shared program.
+function radianceSource(layers, pairs = null) {
+  const defines = `#version 300 es\n#define LAYERS ${layers}\n${pairs ? "#define SHARED\n" : ""}`;
+  return defines + RADIANCE_FS_TEMPLATE.replace("SHARED_RADIANCE", pairs ? sharedRadiance(layers, pairs) : "");
+}
+
 const COMPOSITE_FS = `#version 300 es
 precision highp float;
 uniform sampler2D uA, uB;
 uniform int uMode;        // 0 one BTF, 1 side by side, 2 wipe, 3 difference |A - B|
 uniform float uExposure, uWipe, uDiffGain;
 uniform float uViewWidth;  // pixels of one view (the left half in side-by-side mode)
+uniform int uDiv;          // pixels of the view per radiance pixel (a preview: more than 1)
 out vec4 outColor;
 
 vec3 srgb(vec3 x) {
@@ -239,14 +280,15 @@ void main() {
   ivec2 px = ivec2(gl_FragCoord.xy);
   vec4 c;
   if (uMode == 1) {
-    c = px.x < int(uViewWidth) ? texelFetch(uA, px, 0) : texelFetch(uB, px - ivec2(int(uViewWidth), 0), 0);
+    c = px.x < int(uViewWidth) ? texelFetch(uA, px / uDiv, 0)
+                               : texelFetch(uB, (px - ivec2(int(uViewWidth), 0)) / uDiv, 0);
   } else if (uMode == 2) {
-    c = gl_FragCoord.x < uWipe * uViewWidth ? texelFetch(uA, px, 0) : texelFetch(uB, px, 0);
+    c = gl_FragCoord.x < uWipe * uViewWidth ? texelFetch(uA, px / uDiv, 0) : texelFetch(uB, px / uDiv, 0);
   } else if (uMode == 3) {
-    vec4 a = texelFetch(uA, px, 0), b = texelFetch(uB, px, 0);
+    vec4 a = texelFetch(uA, px / uDiv, 0), b = texelFetch(uB, px / uDiv, 0);
     c = vec4(abs(a.rgb - b.rgb) * uDiffGain, max(a.a, b.a));
   } else {
-    c = texelFetch(uA, px, 0);
+    c = texelFetch(uA, px / uDiv, 0);
   }
   outColor = c.a > 0.0 ? vec4(srgb(c.rgb * uExposure), 1.0) : vec4(0.18, 0.18, 0.2, 1.0);
 }`;
