@@ -10,33 +10,22 @@ dome (capture over a pseudo-terminal, calibration from the markers, assembly,
 compression, rectification, enlargement), plus what only a simulation can
 do: E_ref of the compressed truth, the per-stage results (to, to+ps) and the
 guided-nn baseline on the same inputs, all evaluated against the truth, and
-the report (DIR/report.html).
+the report (DIR/report.html: `pipeline.report`, the layout of `btfdome run`'s with the truth's errors and
+renders added). Every stage runs in a child process of its own, so that its memory is returned when it
+ends; the simulated dome runs inside the capture stage's. So each stage's function imports the libraries
+it needs itself, as those of `pipeline.dome_run` do.
 """
 
 import json
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from functools import partial
 from pathlib import Path
 
-import numpy as np
-
-from acquisition.capture_stage import CaptureParams, capture
-from acquisition.measurement import Measurement, Region
-from btfcore.directions import dome1_geometry, sampling
+from btfcore.directions import dome1_geometry
 from btfcore.storage import write_atomic
-from pipeline.dome_run import dome_stages, enlarge_result
-from pipeline.outside_photos import crop_measurement, holder_dict, photograph_sample
-from pipeline.report import write_report
-from pipeline.runner import Runner, Stage
-from simulators.dome import RenderedShots, SimulatedDome, holder_for
-from simulators.materials import TEXEL_PITCH_MM, render_measurement
-from synthesis.baselines import guided_nn, write_eigen_textures
-from synthesis.btf import CompressedBTF
-from synthesis.compress import compress
-from synthesis.constraints import read_constraint_set
-from synthesis.enlarge import DEFAULT_BLEND_NOISE
-from synthesis.evaluate import abrdf_rmse, blur_measure
-from viewer import export_site, prepare
+from pipeline.dome_run import dome_stages
+from pipeline.runner import Runner, Stage, read_run_record
 
 __all__ = ["DemoSize", "DEMO_SIZES", "DEFAULT_DEMO_SIZE", "run_demo", "DEMO_SAMPLING"]
 
@@ -73,50 +62,96 @@ DEMO_SIZES = {
 DEFAULT_DEMO_SIZE = "paper"
 
 
-def _setup_stages(family, size, seed):
+def _truth(family, size, seed, r):
+    from acquisition.measurement import Measurement, Region
+    from btfcore.directions import sampling
+    from pipeline.outside_photos import crop_measurement
+    from simulators.materials import render_measurement
+    from synthesis.compress import compress
+
     n = size.large
+    dirs = sampling(DEMO_SAMPLING).directions
+    render_measurement(
+        family, (n, n), dirs, dirs, r.path("truth.zarr"), seed=seed, sampling_name=DEMO_SAMPLING, overwrite=True
+    )
+    at = (n - size.sample) // 2
+    compress(Measurement(r.path("truth.zarr")), r.path("truth.btf"), components=64, overwrite=True)
+    crop_measurement(r.path("truth.zarr"), Region(at, at, size.sample, size.sample), r.path("sample-truth.zarr"))
+    return {"sample_at": [at, at]}
 
-    def truth(r):
-        dirs = sampling(DEMO_SAMPLING).directions
-        render_measurement(
-            family, (n, n), dirs, dirs, r.path("truth.zarr"), seed=seed, sampling_name=DEMO_SAMPLING, overwrite=True
-        )
-        at = (n - size.sample) // 2
-        compress(Measurement(r.path("truth.zarr")), r.path("truth.btf"), components=64, overwrite=True)
-        crop_measurement(r.path("truth.zarr"), Region(at, at, size.sample, size.sample), r.path("sample-truth.zarr"))
-        return {"sample_at": [at, at]}
 
-    def flat(r):
-        source = RenderedShots(r.path("sample-truth.zarr"), camera_size=size.dome_camera, flat_radiance=FLAT_RADIANCE)
-        with SimulatedDome(source, r.path("flat-drop")) as dome:
-            params = CaptureParams(plan="flatfield", sampling=DEMO_SAMPLING, exposure_us=DOME_EXPOSURE_US)
-            resume = r.path("flat/session.json").exists()
-            return capture(params, dome.port, r.path("flat-drop"), r.path("flat"), resume=resume)[0]
+def _flat(size, r):
+    from acquisition.capture_stage import CaptureParams, capture
+    from simulators.dome import RenderedShots, SimulatedDome
 
-    def photos(r):
-        return photograph_sample(
-            r.path("truth.zarr"),
-            r.folder,
-            kind="random10",
-            camera_size=size.outside_camera,
-            board_photos=size.board_photos,
-            seed=seed,
-            distance_factor=OUTSIDE_DISTANCE,
-        )
+    source = RenderedShots(r.path("sample-truth.zarr"), camera_size=size.dome_camera, flat_radiance=FLAT_RADIANCE)
+    with SimulatedDome(source, r.path("flat-drop")) as dome:
+        params = CaptureParams(plan="flatfield", sampling=DEMO_SAMPLING, exposure_us=DOME_EXPOSURE_US)
+        resume = r.path("flat/session.json").exists()
+        return capture(params, dome.port, r.path("flat-drop"), r.path("flat"), resume=resume)[0]
 
+
+def _photos(size, seed, r):
+    from pipeline.outside_photos import photograph_sample
+
+    return photograph_sample(
+        r.path("truth.zarr"),
+        r.folder,
+        kind="random10",
+        camera_size=size.outside_camera,
+        board_photos=size.board_photos,
+        seed=seed,
+        distance_factor=OUTSIDE_DISTANCE,
+    )
+
+
+def _setup_stages(family, size, seed):
+    """The setup's stages, each in a child process of its own (their memory is returned when they end)."""
+    n = size.large
     return [
         Stage(
             "truth",
-            truth,
+            partial(_truth, family, size, seed),
             ("truth.zarr", "truth.btf", "sample-truth.zarr"),
             f"rendering the ground truth ({family}, {n}x{n} texels, {DEMO_SAMPLING})",
+            own_process=True,
         ),
-        Stage("flatfield", flat, ("flat",), "capturing the flat field on the simulated dome"),
-        Stage("photos", photos, ("photos", "board"), "photographing the whole sample from outside the dome"),
+        Stage(
+            "flatfield",
+            partial(_flat, size),
+            ("flat",),
+            "capturing the flat field on the simulated dome",
+            own_process=True,
+        ),
+        Stage(
+            "photos",
+            partial(_photos, size, seed),
+            ("photos", "board"),
+            "photographing the whole sample from outside the dome",
+            own_process=True,
+        ),
     ]
 
 
+def _on_simulated_dome(sample_truth, camera_size, drop_dir, port, run, r):
+    """`run(r)` (the capture stage) with the simulated dome of the sample's truth answering on `port`, both
+    in the stage's process: the dome's renderer ends with the capture."""
+    from simulators.dome import RenderedShots, SimulatedDome
+
+    port = Path(port)
+    if port.is_symlink():
+        os.unlink(port)  # left behind by a demo that was killed
+    source = RenderedShots(sample_truth, camera_size=camera_size)
+    with SimulatedDome(source, Path(drop_dir), link_path=str(port)):
+        return run(r)
+
+
 def _config(folder, size, setup):
+    from pipeline.outside_photos import holder_dict
+    from simulators.dome import holder_for
+    from simulators.materials import TEXEL_PITCH_MM
+    from synthesis.enlarge import DEFAULT_BLEND_NOISE
+
     sample_mm = size.sample * TEXEL_PITCH_MM
     holder = holder_dict(holder_for((sample_mm, sample_mm)))
     photos = setup.result("photos")
@@ -152,109 +187,115 @@ def _config(folder, size, setup):
 
 
 def _score(path, truth):
+    from synthesis.btf import CompressedBTF
+    from synthesis.evaluate import abrdf_rmse, blur_measure
+
     btf = CompressedBTF(path)
     return {"abrdf_rmse": abrdf_rmse(btf, truth, progress=False)["abrdf_rmse"], "blur": blur_measure(btf, truth)}
 
 
-def _demo_stages(config, setup, title):
-    truth_path = setup.path("truth.zarr")
+def _variants(config, r):
+    import numpy as np
 
-    def variants(r):
-        out = {}
-        for stages in ("to", "to+ps"):
-            name = f"result-{stages.replace('+', '-')}.btf"
-            out[stages] = enlarge_result(config, r.path("sample.btf"), r.path("constraints"), r.path(name), stages)[
-                "seconds"
-            ]
-        sample = CompressedBTF(r.path("sample.btf"))
-        cset = read_constraint_set(r.path("constraints"))
-        z = np.moveaxis(np.asarray(sample.SV), 0, 2)
-        write_eigen_textures(r.path("guided-nn.btf"), sample, guided_nn(sample, cset, z), overwrite=True)
-        return {"seconds": out}
+    from pipeline.dome_run import enlarge_result
+    from synthesis.baselines import guided_nn, write_eigen_textures
+    from synthesis.btf import CompressedBTF
+    from synthesis.constraints import read_constraint_set
 
-    def scores(r):
-        truth = Measurement(truth_path)
-        e_ref = abrdf_rmse(CompressedBTF(setup.path("truth.btf")), truth, progress=False)["abrdf_rmse"]
-        results = {"E_ref": e_ref}
-        for method, name in (
-            ("guided-nn", "guided-nn.btf"),
-            ("to", "result-to.btf"),
-            ("to+ps", "result-to-ps.btf"),
-            ("full", "result.btf"),
-        ):
-            results[method] = _score(r.path(name), truth)
-        return results
+    out = {}
+    for stages in ("to", "to+ps"):
+        name = f"result-{stages.replace('+', '-')}.btf"
+        out[stages] = enlarge_result(config, r.path("sample.btf"), r.path("constraints"), r.path(name), stages)[
+            "seconds"
+        ]
+    sample = CompressedBTF(r.path("sample.btf"))
+    cset = read_constraint_set(r.path("constraints"))
+    z = np.moveaxis(np.asarray(sample.SV), 0, 2)
+    write_eigen_textures(r.path("guided-nn.btf"), sample, guided_nn(sample, cset, z), overwrite=True)
+    return {"seconds": out}
 
-    def report(r):
-        s = r.result("scores")
-        errors = [{"method": "E_ref (compressed truth)", "abrdf_rmse": s["E_ref"], "x_eref": "1.00", "blur": None}]
-        errors += [
+
+def _scores(setup_folder, r):
+    from acquisition.measurement import Measurement
+    from synthesis.btf import CompressedBTF
+    from synthesis.evaluate import abrdf_rmse
+
+    truth = Measurement(setup_folder / "truth.zarr")
+    e_ref = abrdf_rmse(CompressedBTF(setup_folder / "truth.btf"), truth, progress=False)["abrdf_rmse"]
+    results = {"E_ref": e_ref}
+    for method, name in (
+        ("guided-nn", "guided-nn.btf"),
+        ("to", "result-to.btf"),
+        ("to+ps", "result-to-ps.btf"),
+        ("full", "result.btf"),
+    ):
+        results[method] = _score(r.path(name), truth)
+    return results
+
+
+def _report(setup_folder, title, r):
+    from acquisition.measurement import Measurement
+    from pipeline.report import write_report
+    from viewer import export_site, prepare
+
+    s = r.result("scores")
+    errors = [{"method": "E_ref (compressed truth)", "abrdf_rmse": s["E_ref"], "x_eref": "1.00", "blur": None}]
+    errors += [
+        {
+            "method": m,
+            "abrdf_rmse": s[m]["abrdf_rmse"],
+            "x_eref": f"{s[m]['abrdf_rmse'] / s['E_ref']:.2f}",
+            "blur": s[m]["blur"],
+        }
+        for m in ("guided-nn", "to", "to+ps", "full")
+    ]
+    estimate = r.result("enlarge").get("estimated_abrdf_rmse")
+    if estimate is not None:
+        errors.append(
             {
-                "method": m,
-                "abrdf_rmse": s[m]["abrdf_rmse"],
-                "x_eref": f"{s[m]['abrdf_rmse'] / s['E_ref']:.2f}",
-                "blur": s[m]["blur"],
+                "method": "full, estimated by enlarge from the sample alone (no truth)",
+                "abrdf_rmse": estimate,
+                "x_eref": f"{estimate / s['E_ref']:.2f}",
+                "blur": None,
             }
-            for m in ("guided-nn", "to", "to+ps", "full")
-        ]
-        estimate = r.result("enlarge").get("estimated_abrdf_rmse")
-        if estimate is not None:
-            errors.append(
-                {
-                    "method": "full, estimated by enlarge from the sample alone (no truth)",
-                    "abrdf_rmse": estimate,
-                    "x_eref": f"{estimate / s['E_ref']:.2f}",
-                    "blur": None,
-                }
-            )
-        cal = r.result("calibrate-dome")
-        photo_cal = r.result("calibrate-photos")
-        calibration = [
-            (
-                "dome cameras",
-                f"RMS {cal['camera']['rms_px']:.3f} px over {cal['camera']['views_used']} views, "
-                f"fx {cal['camera']['fx']:.1f}, rejected: {', '.join(cal['camera']['rejected']) or 'none'}",
-            ),
-            (
-                "outside camera",
-                f"RMS {photo_cal['rms_px']:.3f} px over {photo_cal['views_used']} board photos, "
-                f"fx {photo_cal['fx']:.1f}, rejected: {', '.join(photo_cal['rejected']) or 'none'}",
-            ),
-        ]
-        stages = {**setup.records, **r.records}
-        site = r.folder.parent / "viewer"
-        export_site(
-            [prepare(r.path("result.btf"), progress=False), prepare(setup.path("truth.btf"), progress=False)],
-            site,
-            overwrite=True,
         )
-        files = write_report(
-            r.folder.parent,
-            title=title,
-            result=CompressedBTF(r.path("result.btf")),
-            reference=Measurement(truth_path),
-            errors=errors,
-            stages=stages,
-            calibration=calibration,
-            crop_at=(0, 0),
-            viewer="viewer/index.html?geometry=plane&view=30,0&light=45,90&btf=0&compare=wipe&with=1",
-            notes=[
-                f"Full: {s['full']['abrdf_rmse'] / s['E_ref']:.2f} x E_ref; guided-nn "
-                f"{s['guided-nn']['abrdf_rmse'] / s['E_ref']:.2f} x E_ref.",
-                *(f"Warning from enlarge: {w}" for w in r.result("enlarge").get("warnings", [])),
-            ],
-        )
-        return {"files": [str(f) for f in files] + [str(site)], "errors": errors}
+    site = r.folder.parent / "viewer"
+    export_site(
+        [prepare(r.path("result.btf"), progress=False), prepare(setup_folder / "truth.btf", progress=False)],
+        site,
+        overwrite=True,
+    )
+    setup_records = read_run_record(setup_folder / "run.json")["stages"]
+    files = write_report(
+        r.folder.parent,
+        r.folder,
+        r.records,
+        title=title,
+        stages={**setup_records, **r.records},
+        truth=Measurement(setup_folder / "truth.zarr"),
+        errors=errors,
+        crop_at=(0, 0),
+        viewer="viewer/index.html?geometry=plane&view=30,0&light=45,90&btf=0&compare=wipe&with=1",
+        notes=[
+            f"Full: {s['full']['abrdf_rmse'] / s['E_ref']:.2f} x E_ref; guided-nn "
+            f"{s['guided-nn']['abrdf_rmse'] / s['E_ref']:.2f} x E_ref.",
+        ],
+    )
+    return {"files": [str(f) for f in files] + [str(site)], "errors": errors}
 
+
+def _demo_stages(config, setup_folder, title):
+    """The demo's own stages after the run's, each in a child process of its own."""
     return [
         Stage(
             "variants",
-            variants,
+            partial(_variants, config),
             ("result-to.btf", "result-to-ps.btf", "guided-nn.btf"),
             "the per-stage results and the guided-nn baseline",
+            own_process=True,
         ),
-        Stage("scores", scores, (), "errors against the truth"),
-        Stage("report", report, (), "writing the report"),
+        Stage("scores", partial(_scores, setup_folder), (), "errors against the truth", own_process=True),
+        Stage("report", partial(_report, setup_folder, title), (), "writing the report", own_process=True),
     ]
 
 
@@ -267,18 +308,29 @@ def run_demo(out, family="wood", size=DEFAULT_DEMO_SIZE, seed=1, force=None, log
     )
     setup.run()
     config = _config(out / "run", demo_size, setup)
-    stages = dome_stages(config)
+    dome = config["dome"]
+    stages = [
+        replace(
+            s,
+            run=partial(
+                _on_simulated_dome,
+                setup.path("sample-truth.zarr"),
+                demo_size.dome_camera,
+                dome["drop_dir"],
+                dome["port"],
+                s.run,
+            ),
+        )
+        if s.name == "capture"
+        else s
+        for s in dome_stages(config)
+    ]
     title = (
         f"btfdome demo: {family}, {demo_size.large}x{demo_size.large} texels from its "
         f"{demo_size.sample}x{demo_size.sample} centre measured on the simulated dome ({DEMO_SAMPLING})"
     )
-    runner = Runner(out / "run", stages + _demo_stages(config, setup, title), config, force=force, log=log)
-    port = Path(config["dome"]["port"])
-    if port.is_symlink():
-        os.unlink(port)  # left behind by a demo that was killed
-    source = RenderedShots(setup.path("sample-truth.zarr"), camera_size=demo_size.dome_camera)
-    with SimulatedDome(source, Path(config["dome"]["drop_dir"]), link_path=str(port)):
-        records = runner.run()
+    runner = Runner(out / "run", stages + _demo_stages(config, setup.folder, title), config, force=force, log=log)
+    records = runner.run()
     scores = records["scores"]["result"]
     summary = {
         "family": family,
@@ -288,7 +340,7 @@ def run_demo(out, family="wood", size=DEFAULT_DEMO_SIZE, seed=1, force=None, log
         "errors": {m: scores[m] for m in ("guided-nn", "to", "to+ps", "full")},
         "full_x_eref": scores["full"]["abrdf_rmse"] / scores["E_ref"],
         "stages": {
-            k: {"seconds": v["seconds"], "peak_rss_mb": v["peak_rss_mb"]}
+            k: {"seconds": v["seconds"], "cpu_seconds": v.get("cpu_seconds"), "peak_rss_mb": v["peak_rss_mb"]}
             for k, v in {**setup.records, **records}.items()
         },
     }

@@ -12,40 +12,34 @@ enlarge          synthesis.enlarge.enlarge               (btfdome enlarge)
 evaluate         synthesis.evaluate.abrdf_rmse against [evaluation] truth (only when given)
 
 Every value comes from a configuration checked by `pipeline.run_config` with the same parameter
-objects and checks the commands use.
+objects and checks the commands use. Each stage runs in a child process of its own (`Stage.own_process`):
+the child builds that stage from the same configuration and runs it. So each stage's function imports
+the libraries it needs itself (a fresh process that imported all of them would spend seconds and a
+few hundred MB on those it does not use).
 """
 
+import dataclasses
+import functools
 import sys
 from pathlib import Path
 
-from acquisition.capture_stage import CaptureParams, capture
-from acquisition.measurement import Measurement
-from acquisition.session import CaptureSession
-from btfcore.directions import parse_view_light
 from btfcore.errors import InputError
-from calibration.calibfile import load_calibration
-from calibration.geometric import board_spec
-from calibration.sections import camera_section, pose_section
 from pipeline.runner import Stage
-from reprojection.assemble import SampleLayout, assemble_session
-from reprojection.geometry import TexelGrid
-from reprojection.photos import FLASH, rectify_photos
-from synthesis.btf import CompressedBTF, open_source
-from synthesis.compress import compress
-from synthesis.constraints import read_constraint_set
-from synthesis.enlarge import enlarge
-from synthesis.evaluate import abrdf_rmse
 
 __all__ = ["dome_stages", "holder_spec", "capture_params", "enlarge_result"]
 
 
 def holder_spec(board):
     """The ChArUco board of a [holder] section (`squares` = [columns, rows], sizes in mm)."""
+    from calibration.geometric import board_spec
+
     return board_spec("charuco", tuple(board["squares"]), board["square_mm"], board["marker_mm"], board["dictionary"])
 
 
 def capture_params(dome, plan="measurement"):
     """The `CaptureParams` of a [dome] section."""
+    from acquisition.capture_stage import CaptureParams
+
     return CaptureParams(
         plan=plan,
         sampling=dome["sampling"],
@@ -61,6 +55,8 @@ def _capture(config):
     params = capture_params(d)
 
     def run(runner):
+        from acquisition.capture_stage import capture
+
         session = runner.path("session")
         resume = (session / "session.json").exists()
         return capture(params, d["port"], d["drop_dir"], session, resume=resume)[0]
@@ -77,6 +73,8 @@ def _capture(config):
 
 def _one_shot_per_camera(session_dir):
     """The shot of every camera under the plan's first light at the middle exposure: (files, names)."""
+    from acquisition.session import CaptureSession
+
     session = CaptureSession.resume(session_dir, lock=False)
     plan = session.plan
     bracket = len(plan.exposures_us) // 2
@@ -99,9 +97,10 @@ def _checked(camera, config):
 
 
 def _calibrate_dome(config):
-    holder = holder_spec(config["holder"])
-
     def run(runner):
+        from calibration.sections import camera_section, pose_section
+
+        holder = holder_spec(config["holder"])
         out = runner.path("dome-calibration.json")
         if out.exists():
             out.unlink()  # redone from scratch: no section of an earlier attempt survives
@@ -121,11 +120,14 @@ def _calibrate_dome(config):
 
 def _assemble(config):
     s, f, h = config["sample"], config["flatfield"], config["holder"]
-    width, height = s["texels"]
-    columns, rows = h["squares"]
-    layout = SampleLayout.on_board((height, width), s["pitch_mm"], (rows, columns), h["square_mm"])
 
     def run(runner):
+        from calibration.calibfile import load_calibration
+        from reprojection.assemble import SampleLayout, assemble_session
+
+        width, height = s["texels"]
+        columns, rows = h["squares"]
+        layout = SampleLayout.on_board((height, width), s["pitch_mm"], (rows, columns), h["square_mm"])
         return assemble_session(
             runner.path("session"),
             load_calibration(runner.path("dome-calibration.json")),
@@ -143,6 +145,9 @@ def _assemble(config):
 
 def _compress(config):
     def run(runner):
+        from acquisition.measurement import Measurement
+        from synthesis.compress import compress
+
         out = runner.path("sample.btf")
         stats = compress(
             Measurement(runner.path("sample.zarr")),
@@ -157,13 +162,14 @@ def _compress(config):
 
 def _calibrate_photos(config):
     c = config["constraints"]
-    holder = holder_spec(c["holder"])
 
     def run(runner):
+        from calibration.sections import camera_section
+
         out = runner.path("photo-calibration.json")
         if out.exists():
             out.unlink()
-        return _checked(camera_section(c["calibration_photos"], holder, out), config)
+        return _checked(camera_section(c["calibration_photos"], holder_spec(c["holder"]), out), config)
 
     return Stage(
         "calibrate-photos",
@@ -176,12 +182,16 @@ def _calibrate_photos(config):
 
 def _rectify(config):
     c = config["constraints"]
-    width, height = c["texels"]
-    grid = TexelGrid(height, width, config["sample"]["pitch_mm"])
-    nominals = [parse_view_light(text) for text in c["nominal"]]
-    lights = [p if p == FLASH else tuple(p) for p in c["light_positions"]]
 
     def run(runner):
+        from btfcore.directions import parse_view_light
+        from reprojection.geometry import TexelGrid
+        from reprojection.photos import FLASH, rectify_photos
+
+        width, height = c["texels"]
+        grid = TexelGrid(height, width, config["sample"]["pitch_mm"])
+        nominals = [parse_view_light(text) for text in c["nominal"]]
+        lights = [p if p == FLASH else tuple(p) for p in c["light_positions"]]
         return rectify_photos(
             c["photos"],
             nominals,
@@ -218,6 +228,10 @@ def enlarge_result(config, sample, constraints, out, stages):
     """Enlarge `sample` (a compressed BTF) with the constraint set `constraints` to `out` by the
     configuration's [constraints] and [synthesis] values and `stages`; returns enlarge's result dict
     (its warnings are printed on stderr, as `btfdome enlarge` prints them)."""
+    from synthesis.btf import CompressedBTF
+    from synthesis.constraints import read_constraint_set
+    from synthesis.enlarge import enlarge
+
     c, s = config["constraints"], config["synthesis"]
     width, height = c["texels"]
     result = enlarge(
@@ -257,13 +271,29 @@ def _enlarge(config):
 
 def _evaluate(config):
     def run(runner):
+        from synthesis.btf import open_source
+        from synthesis.evaluate import abrdf_rmse
+
         return abrdf_rmse(open_source(runner.path("result.btf")), open_source(config["evaluation"]["truth"]))
 
     return Stage("evaluate", run, (), "evaluating against the truth", inputs=("evaluation",))
 
 
 def dome_stages(config):
-    """The stages of a run for a checked configuration (`pipeline.run_config`)."""
+    """The stages of a run for a checked configuration (`pipeline.run_config`), each in its own process."""
+    return [
+        dataclasses.replace(s, run=functools.partial(_run_stage, s.name, config), own_process=True)
+        for s in _stages(config)
+    ]
+
+
+def _run_stage(name, config, context):
+    """Run the stage `name` of the configuration's stages (in the child process: a stage's own function is
+    a closure, which does not travel there; its configuration does)."""
+    return next(s for s in _stages(config) if s.name == name).run(context)
+
+
+def _stages(config):
     stages = [
         _capture(config),
         _calibrate_dome(config),

@@ -5,10 +5,14 @@ A stage is done when `run.json` says so, its outputs still exist and the configu
 depends on (`Stage.inputs`, recorded with it) are unchanged; `force`, or a changed input, redoes a
 stage and every stage after it (they depend on it). A stage that
 fails leaves the earlier stages' outputs and records intact. Each record holds
-the stage's result, its wall time and its peak resident memory (sampled, children included).
+the stage's result, its wall time, the CPU seconds of this process and of the child processes that ended
+during it, and its peak resident memory (the whole process tree, sampled). A stage marked `own_process`
+runs in a child process of its own (`pipeline.child`), so that the memory it takes is returned when it
+ends and the run's process stays small.
 """
 
 import json
+import resource
 import sys
 import time
 from dataclasses import dataclass, field
@@ -19,8 +23,9 @@ from btfcore.errors import FormatError, InputError
 from btfcore.jsonable import jsonable
 from btfcore.memory import PeakMemory
 from btfcore.storage import write_atomic
+from pipeline.child import run_in_child
 
-__all__ = ["Stage", "Runner", "RUN_FORMAT", "RUN_VERSION", "read_run_record"]
+__all__ = ["Stage", "Runner", "RunContext", "RUN_FORMAT", "RUN_VERSION", "read_run_record", "cpu_seconds"]
 
 RUN_FORMAT = "btfdome.run"
 RUN_VERSION = 1
@@ -28,9 +33,11 @@ RUN_VERSION = 1
 
 @dataclass
 class Stage:
-    """`name`; `run(runner) -> dict` (JSON-able result); `outputs`: paths relative to the run folder;
-    `inputs`: the configuration values it depends on, as dotted keys ("dome.sampling"; None: all of it);
-    `keeps_data`: its outputs are measurements that a changed input must not silently replace."""
+    """`name`; `run(context) -> dict` (JSON-able result; `context` a `RunContext`); `outputs`: paths
+    relative to the run folder; `inputs`: the configuration values it depends on, as dotted keys
+    ("dome.sampling"; None: all of it); `keeps_data`: its outputs are measurements that a changed input
+    must not silently replace; `own_process`: run it in a child process (then `run` must pickle: a
+    module-level function or a `functools.partial` of one)."""
 
     name: str
     run: callable
@@ -38,6 +45,29 @@ class Stage:
     describe: str = ""
     inputs: tuple = None
     keeps_data: bool = False
+    own_process: bool = False
+
+
+@dataclass
+class RunContext:
+    """What a stage sees of its run: the folder, the configuration and the records of the stages before it."""
+
+    folder: Path
+    config: dict
+    records: dict
+
+    def path(self, relative):
+        return self.folder / relative
+
+    def result(self, name):
+        """The recorded result of a completed stage."""
+        return self.records[name]["result"]
+
+
+def cpu_seconds():
+    """CPU seconds (user + system) of this process and of its child processes that have ended so far."""
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + children.ru_utime + children.ru_stime
 
 
 def _log_to_stderr(line):
@@ -159,12 +189,14 @@ class Runner:
             self.records.pop(stage.name, None)
             self._write_state()  # before the log line: whoever sees the line knows the stage is not done
             self.log(f"[{stage.name}] {stage.describe or 'running'}")
-            start = time.perf_counter()
+            context = RunContext(self.folder, self.config, json.loads(json.dumps(self.records)))
+            start, cpu = time.perf_counter(), cpu_seconds()
             with PeakMemory() as memory:
-                result = stage.run(self)
+                result = run_in_child(stage.run, context) if stage.own_process else stage.run(context)
             self.records[stage.name] = {
                 "status": "done",
                 "seconds": round(time.perf_counter() - start, 3),
+                "cpu_seconds": round(cpu_seconds() - cpu, 3),
                 "peak_rss_mb": round(memory.peak_mb, 1),
                 "result": jsonable(result),
                 "outputs": list(stage.outputs),

@@ -1,6 +1,8 @@
 from pathlib import Path
 
+from pipeline.child import run_in_child
 from pipeline.dome_run import dome_stages
+from pipeline.report import run_figures, run_warnings, write_run_report
 from pipeline.run_config import load_run_config
 from pipeline.runner import Runner
 
@@ -23,6 +25,9 @@ A real dome session, step by step (docs/run.md has a complete configuration file
      assemble, compress, calibrate the outside camera, rectify the photos, enlarge, evaluate.
   4. Interrupted (Ctrl-C, a crash, a power cut)? Run the same command again: finished stages are kept,
      the capture continues its session, the stage that was running is redone.
+  5. Look at RUN/report.html: the result's figures (its estimated error), renders of the sample and the
+     result, the constraint photos beside the result at their nominal view and light, the stages' time
+     and memory, the calibrations; the figures are printed at the end too.
 Stages: capture, calibrate-dome, assemble, compress, calibrate-photos, rectify, enlarge, evaluate."""
 
 
@@ -37,6 +42,21 @@ def run(args):
     folder = Path(args.out) if args.out else Path(args.config).with_suffix(".run")
     runner = Runner(folder, dome_stages(config), config, force=args.force)
     records = runner.run()
-    lines = [f"run {folder}: every stage done"]
-    lines += [f"  {name:16s} {r['seconds']:8.1f} s  {r['peak_rss_mb']:7.0f} MB" for name, r in records.items()]
-    return {"folder": str(folder), "stages": records}, "\n".join(lines)
+    # in a process of its own as the stages: its renders' memory is returned; written after every stage,
+    # from their outputs, it changes none of them
+    report = run_in_child(write_run_report, folder)[0]
+    figures, warnings = run_figures(records), run_warnings(records)
+    lines = [f"run {folder}: every stage done", "  stage              seconds  CPU seconds  peak RSS"]
+    lines += [
+        f"  {name:16s} {r['seconds']:9.1f} {_cpu(r):>12s} {r['peak_rss_mb']:7.0f} MB" for name, r in records.items()
+    ]
+    lines += [f"  {what}: {text}" for what, text in figures]
+    lines += [f"  warning ({stage}): {text}" for stage, text in warnings]
+    lines.append(f"report: {report}")
+    result = {"folder": str(folder), "stages": records, "report": report, "figures": dict(figures)}
+    return {**result, "warnings": [{"stage": s, "warning": w} for s, w in warnings]}, "\n".join(lines)
+
+
+def _cpu(record):
+    """A record's CPU seconds (records of versions before them have none)."""
+    return "" if record.get("cpu_seconds") is None else f"{record['cpu_seconds']:.1f}"

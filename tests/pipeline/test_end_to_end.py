@@ -1,7 +1,9 @@
 """End to end at tiny size: the demo on the simulated dome, killed and resumed, and its report's numbers."""
 
 import json
+import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -71,15 +73,52 @@ def test_report_numbers_are_the_stage_outputs(demo):
     assert float(rows["full"]) == pytest.approx(full, abs=5e-6)
     assert float(rows["guided-nn"]) == pytest.approx(gnn, abs=5e-6)
     assert float(rows["E_ref (compressed truth)"]) == pytest.approx(e_ref, abs=5e-6)
-    for name in ("report-renders.png", "report-cylinders.png"):
+    for name in ("report-renders.png", "report-constraints.png", "report-cylinders.png"):
         assert (out / name).stat().st_size > 1000
-    assert html.count("data:image/png;base64,") == 2
+    # the renders, the constraint photos beside the result, the cylinders, the two calibrations' residuals
+    assert html.count("data:image/png;base64,") == 5
     assert 'href="viewer/index.html?' in html
     site = json.loads((out / "viewer" / "btfdome-site.json").read_text())
     assert [b["name"] for b in site["btfs"]] == ["result.btf", "truth.btf"]
     stages = json.loads((out / "run" / "run.json").read_text())["stages"]
     for name in ("capture", "calibrate-dome", "assemble", "compress", "rectify", "enlarge"):
         assert f"<td>{name}</td><td>{stages[name]['seconds']:.1f}</td>" in html
+
+
+def _linked_files(html):
+    """The files report.html links (its embedded pictures' files among them), relative to it."""
+    return [h for h in re.findall(r'<a href="([^"?]+)"', html) if "://" not in h]
+
+
+def test_run_writes_its_report_and_prints_the_figures(demo, tmp_path, capsys):
+    """`btfdome run` on the demo's (simulated) session: a copy of its run folder, enlarge and evaluate redone."""
+    out, _ = demo
+    run = tmp_path / "run"
+    shutil.copytree(out / "run", run, symlinks=True, copy_function=os.link, ignore=shutil.ignore_patterns("drop"))
+    for name in ("report.html", "report-renders.png"):
+        assert not (run / name).exists()
+    state = json.loads((run / "run.json").read_text())
+    (tmp_path / "run.toml").write_text(_toml(state["config"], {}))
+    capsys.readouterr()
+    assert main(["run", str(tmp_path / "run.toml"), "--out", str(run), "--force", "enlarge"]) == 0
+    printed = capsys.readouterr()
+    records = json.loads((run / "run.json").read_text())["stages"]
+    estimate = records["enlarge"]["result"]["estimated_abrdf_rmse"]
+    assert records["capture"] == state["stages"]["capture"]  # kept: the dome is not needed again
+    assert "report" not in records  # written after the stages, it is none of them
+    html = (run / "report.html").read_text()
+    assert f"<td>estimated error</td><td>ABRDF RMSE {estimate:.5f}" in html
+    linked = _linked_files(html)
+    assert {"report-renders.png", "report-constraints.png", "report-cylinders.png"} <= set(linked)
+    for name in linked:
+        assert (run / name).stat().st_size > 1000, name
+    assert html.count("data:image/png;base64,") == 5
+    lines = printed.out.splitlines()
+    assert f"  estimated error: ABRDF RMSE {estimate:.5f}" in "\n".join(lines)
+    assert f"  capture: {records['capture']['result']['shots']} shots, 0 reshoots" in printed.out
+    assert any(line.startswith("  dome cameras: RMS ") for line in lines)
+    assert any(line.startswith("  compression: k = 64") for line in lines)
+    assert lines[-1] == f"report: {run / 'report.html'}"
 
 
 def test_killed_synthesis_resumes_without_redoing_finished_stages(demo, capsys):
