@@ -48,17 +48,21 @@ def run_in_child(function, *args):
     work = pickle.dumps((function, args))
     read_fd, write_fd = os.pipe()
     path = os.pathsep.join(p for p in (_ROOT, os.environ.get("PYTHONPATH")) if p)
-    try:
-        child = subprocess.Popen(
-            [sys.executable, "-c", _BOOT, str(write_fd), str(os.getpid())],
-            stdin=subprocess.PIPE,
-            pass_fds=(write_fd,),
-            start_new_session=True,
-            env={**os.environ, "PYTHONPATH": path},
-        )
-    finally:
-        os.close(write_fd)
-    with _forwarding_signals(child) as received, os.fdopen(read_fd, "rb") as answers:
+    # forwarding from before the child starts: a Ctrl-C meanwhile cannot leave it running unwaited
+    with _ForwardingSignals() as forwarding, os.fdopen(read_fd, "rb") as answers:
+        try:
+            child = subprocess.Popen(
+                [sys.executable, "-c", _BOOT, str(write_fd), str(os.getpid())],
+                stdin=subprocess.PIPE,
+                pass_fds=(write_fd,),
+                start_new_session=True,
+                env={**os.environ, "PYTHONPATH": path},
+            )
+        finally:
+            os.close(write_fd)
+        forwarding.child = child
+        if forwarding.received:
+            child.send_signal(signal.SIGINT)  # it came before the child was there to pass it on to
         try:
             child.stdin.write(setup + work)
             child.stdin.close()
@@ -66,8 +70,8 @@ def run_in_child(function, *args):
             pass  # the child ended before reading: its exit status says why
         answer = answers.read()
         child.wait()
-    if received:
-        received[0]()  # the signal's own handler, now that the child has cleaned up
+    if forwarding.received:
+        forwarding.received[0]()  # the signal's own handler, now that the child has cleaned up
     if not answer:
         how = f"was killed by {signal.Signals(-child.returncode).name}" if child.returncode < 0 else "ended"
         raise BtfdomeError(
@@ -86,12 +90,12 @@ def _name(function):
     return getattr(getattr(function, "func", function), "__qualname__", repr(function))
 
 
-class _forwarding_signals:
-    """While in use, SIGINT and a SIGTERM with a Python handler are passed on to `child` as SIGINT; the
-    list it yields gets the first such signal's original handler (a call that raises as the signal would)."""
+class _ForwardingSignals:
+    """While in use, SIGINT and a SIGTERM with a Python handler are passed on to `child` (once set) as
+    SIGINT; `received` gets the first such signal's own handler (a call that raises as the signal would)."""
 
-    def __init__(self, child):
-        self.child = child
+    def __init__(self):
+        self.child = None
         self.previous = {}
         self.received = []
 
@@ -99,7 +103,7 @@ class _forwarding_signals:
         if not self.received:
             previous = self.previous[signum]
             self.received.append(lambda: previous(signum, None))
-        if self.child.poll() is None:
+        if self.child is not None and self.child.poll() is None:
             self.child.send_signal(signal.SIGINT)
 
     def __enter__(self):
@@ -107,7 +111,7 @@ class _forwarding_signals:
             for signum in _FORWARDED:
                 if callable(signal.getsignal(signum)):
                     self.previous[signum] = signal.signal(signum, self._forward)
-        return self.received
+        return self
 
     def __exit__(self, *exc):
         for signum, handler in self.previous.items():
