@@ -48,8 +48,10 @@ def run_in_child(function, *args):
     work = pickle.dumps((function, args))
     read_fd, write_fd = os.pipe()
     path = os.pathsep.join(p for p in (_ROOT, os.environ.get("PYTHONPATH")) if p)
-    # forwarding from before the child starts: a Ctrl-C meanwhile cannot leave it running unwaited
+    # forwarding from before the child starts: a Ctrl-C meanwhile cannot leave it running unwaited; the
+    # child starts with SIGINT blocked (the mask is inherited) and takes it once its work is in hand
     with _ForwardingSignals() as forwarding, os.fdopen(read_fd, "rb") as answers:
+        mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
         try:
             child = subprocess.Popen(
                 [sys.executable, "-c", _BOOT, str(write_fd), str(os.getpid())],
@@ -60,6 +62,7 @@ def run_in_child(function, *args):
             )
         finally:
             os.close(write_fd)
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         forwarding.child = child
         if forwarding.received:
             child.send_signal(signal.SIGINT)  # it came before the child was there to pass it on to
@@ -144,6 +147,7 @@ def _child_main():
             handler.setFormatter(logging.Formatter(fmt))
             logger.addHandler(handler)
     try:
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # a Ctrl-C during the start-up counts now
         function, args = pickle.load(stdin)
         answer = pickle.dumps(("ok", jsonable(function(*args)), None))
     except BaseException as e:  # everything, KeyboardInterrupt and SystemExit too, goes back to the parent
