@@ -277,7 +277,11 @@ def run_figures(records):
     compress = _result(records, "compress")
     if compress is not None:
         rows.append(
-            ("compression", f"k = {compress['components']} ({compress['method']}, {compress['passes']} passes)")
+            (
+                "compression",
+                f"k = {compress['components']} ({compress['method']}, {compress['passes']} "
+                f"pass{'' if compress['passes'] == 1 else 'es'} over the measurement)",
+            )
         )
     photos = _result(records, "calibrate-photos")
     if photos is not None:

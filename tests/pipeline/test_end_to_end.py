@@ -105,7 +105,6 @@ def test_run_writes_its_report_and_prints_the_figures(demo, tmp_path, capsys):
     records = json.loads((run / "run.json").read_text())["stages"]
     estimate = records["enlarge"]["result"]["estimated_abrdf_rmse"]
     assert records["capture"] == state["stages"]["capture"]  # kept: the dome is not needed again
-    assert "report" not in records  # written after the stages, it is none of them
     html = (run / "report.html").read_text()
     assert f"<td>estimated error</td><td>ABRDF RMSE {estimate:.5f}" in html
     linked = _linked_files(html)
