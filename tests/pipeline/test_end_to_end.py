@@ -91,7 +91,7 @@ def _linked_files(html):
 
 
 def test_run_writes_its_report_and_prints_the_figures(demo, tmp_path, capsys):
-    """`btfdome run` on the demo's (simulated) session: a copy of its run folder, enlarge and evaluate redone."""
+    """`btfdome run` on the demo's (simulated) session: a copy of its run folder, evaluate redone."""
     out, _ = demo
     run = tmp_path / "run"
     shutil.copytree(out / "run", run, symlinks=True, copy_function=os.link, ignore=shutil.ignore_patterns("drop"))
@@ -100,7 +100,7 @@ def test_run_writes_its_report_and_prints_the_figures(demo, tmp_path, capsys):
     state = json.loads((run / "run.json").read_text())
     (tmp_path / "run.toml").write_text(_toml(state["config"], {}))
     capsys.readouterr()
-    assert main(["run", str(tmp_path / "run.toml"), "--out", str(run), "--force", "enlarge"]) == 0
+    assert main(["run", str(tmp_path / "run.toml"), "--out", str(run), "--force", "evaluate"]) == 0
     printed = capsys.readouterr()
     records = json.loads((run / "run.json").read_text())["stages"]
     estimate = records["enlarge"]["result"]["estimated_abrdf_rmse"]
