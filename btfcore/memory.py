@@ -4,21 +4,51 @@ The operating system keeps a process's own peak (`ru_maxrss`), but not the peak 
 and a stage run in child processes (a dask worker, a child per stage) would escape it. `PeakMemory`
 samples the resident set size of the process and all its descendants every `interval_s` seconds and keeps
 the largest sum. A peak shorter than the interval between two samples can be missed, so the figure is a
-lower bound within about one interval's allocation.
+lower bound within about one interval's allocation. On Linux a sample reads the tree's own /proc entries
+(`children` of each thread, `statm`): 0.9 ms of CPU on a loaded machine where psutil's
+`children(recursive=True)`, which reads every process of the system, took 4.9 ms, a tenth of a core at
+20 samples a second.
 """
 
+import os
 import threading
 
 import psutil
 
-__all__ = ["PeakMemory", "tree_rss_bytes", "DEFAULT_INTERVAL_S"]
+__all__ = ["PeakMemory", "tree_rss_bytes", "psutil_tree_rss_bytes", "DEFAULT_INTERVAL_S"]
 
 #: Seconds between two samples: short against any stage worth measuring, costing well under 1% of a core.
 DEFAULT_INTERVAL_S = 0.05
 
 
+_PAGE_BYTES = os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else 4096
+
+
 def tree_rss_bytes(process):
     """Resident bytes of a `psutil.Process` and all its descendants now (those that end meanwhile count 0)."""
+    if os.path.exists(f"/proc/{process.pid}/task/{process.pid}/children"):
+        return _proc_tree_rss_bytes(process.pid)
+    return psutil_tree_rss_bytes(process)
+
+
+def _proc_tree_rss_bytes(pid):
+    """`tree_rss_bytes` from /proc: each process's resident pages (statm), its children from its threads'."""
+    total, stack = 0, [pid]
+    while stack:
+        member = stack.pop()
+        try:
+            with open(f"/proc/{member}/statm") as f:
+                total += int(f.read().split()[1]) * _PAGE_BYTES
+            for task in os.listdir(f"/proc/{member}/task"):
+                with open(f"/proc/{member}/task/{task}/children") as f:
+                    stack += [int(child) for child in f.read().split()]
+        except (OSError, ValueError, IndexError):
+            continue  # it ended meanwhile (its children, if any, went to init: they are no longer ours)
+    return total
+
+
+def psutil_tree_rss_bytes(process):
+    """`tree_rss_bytes` by psutil (any system; the reference of the /proc reading)."""
     total = 0
     try:
         members = [process, *process.children(recursive=True)]

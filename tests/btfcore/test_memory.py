@@ -8,13 +8,15 @@ import numpy as np
 import psutil
 import pytest
 
-from btfcore.memory import PeakMemory, tree_rss_bytes
+from btfcore.memory import PeakMemory, psutil_tree_rss_bytes, tree_rss_bytes
 
 #: Bytes a test allocates (and touches), in the process or in a child.
 BLOCK = 200 * 2**20
 #: Share of such a block the sampled peak must show (the rest: pages the allocator keeps or shares).
 SEEN_FRACTION = 0.9
 INTERVAL_S = 0.01
+#: Two readings of a live process tree, one after the other, differ by what it allocated meanwhile.
+READ_TOLERANCE_BYTES = 8 * 2**20
 
 _CHILD = (
     f"import sys, time, numpy as np\nblock = np.ones({BLOCK} // 8)\nprint('ready', flush=True)\nsys.stdin.readline()\n"
@@ -33,15 +35,19 @@ def test_peak_includes_the_process_own_allocation():
 
 def test_peak_includes_children_and_their_sum():
     with PeakMemory(interval_s=INTERVAL_S) as peak:
+        # the second through a shell that stays: a grandchild counts as well
+        commands = [[sys.executable, "-c", _CHILD], ["sh", "-c", f'"{sys.executable}" -c "$0"; true', _CHILD]]
         children = [
-            subprocess.Popen([sys.executable, "-c", _CHILD], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-            for _ in range(2)
+            subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True) for command in commands
         ]
         try:
             for child in children:
                 assert child.stdout.readline().strip() == "ready"
             time.sleep(5 * INTERVAL_S)
             alone = psutil.Process().memory_info().rss
+            now = tree_rss_bytes(psutil.Process())
+            assert now - alone >= 2 * SEEN_FRACTION * BLOCK
+            assert now == pytest.approx(psutil_tree_rss_bytes(psutil.Process()), abs=READ_TOLERANCE_BYTES)
         finally:
             for child in children:
                 child.communicate("\n", timeout=30)
