@@ -17,7 +17,7 @@ import psutil
 
 __all__ = ["PeakMemory", "tree_rss_bytes", "psutil_tree_rss_bytes", "DEFAULT_INTERVAL_S"]
 
-#: Seconds between two samples: short against any stage worth measuring, costing well under 1% of a core.
+#: Seconds between two samples: short against any stage worth measuring, about 2% of a core (0.9 ms a sample).
 DEFAULT_INTERVAL_S = 0.05
 
 
