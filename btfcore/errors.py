@@ -4,6 +4,8 @@ Each is raised with a message that says what is wrong and what to do; the
 command line prints it as one line and exits with code 2.
 """
 
+import traceback
+
 __all__ = [
     "BtfdomeError",
     "InputError",
@@ -15,6 +17,7 @@ __all__ = [
     "DeviceReset",
     "CameraError",
     "StorageError",
+    "damaged_store_message",
 ]
 
 
@@ -56,3 +59,20 @@ class CameraError(BtfdomeError):
 
 class StorageError(BtfdomeError):
     """Writing to disk failed (full disk, file size limit, permissions); the session stays resumable."""
+
+
+#: Libraries that read and write the zarr stores: an exception raised inside them means a damaged store.
+STORE_LIBRARIES = ("zarr", "numcodecs")
+
+
+def damaged_store_message(exc):
+    """The one line for `exc` when it was raised inside STORE_LIBRARIES (a frame of its traceback lies in their
+    folders): a damaged or incomplete store; None for any other exception."""
+    inside = any(
+        set(frame.filename.replace("\\", "/").split("/")[:-1]) & set(STORE_LIBRARIES)
+        for frame in traceback.extract_tb(exc.__traceback__)
+    )
+    if not inside:
+        return None
+    first = str(exc).splitlines()[0] if str(exc) else "no message"
+    return f"a data store could not be read, it is damaged or incomplete ({type(exc).__name__}: {first})"

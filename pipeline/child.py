@@ -25,7 +25,7 @@ import threading
 import traceback
 from pathlib import Path
 
-from btfcore.errors import BtfdomeError, FormatError
+from btfcore.errors import BtfdomeError, FormatError, damaged_store_message
 from btfcore.jsonable import jsonable
 
 __all__ = ["run_in_child"]
@@ -35,9 +35,6 @@ _ROOT = str(Path(__file__).resolve().parents[1])
 _BOOT = "from pipeline.child import _child_main; _child_main()"
 #: Exceptions that come back as they are: the command line has a one-line message for each.
 _AS_THEY_ARE = (BtfdomeError, OSError, MemoryError, KeyboardInterrupt)
-#: The command line's libraries of a damaged store (pipeline/cli.py `_STORE_LIBRARIES`; cli imports this
-#: module's users, so it cannot be imported here): their exception is told as the command line tells it.
-_STORE_LIBRARIES = ("zarr", "numcodecs")
 _FORWARDED = (signal.SIGINT, signal.SIGTERM)
 _PR_SET_PDEATHSIG = 1
 
@@ -170,9 +167,9 @@ def _portable(e):
     """`e`, or an exception that pickles and says the same (see the module's docstring)."""
     if isinstance(e, KeyboardInterrupt):
         return KeyboardInterrupt()
-    if not isinstance(e, _AS_THEY_ARE) and _raised_in_store(e) and not os.environ.get("BTFDOME_DEBUG"):
-        first = str(e).splitlines()[0] if str(e) else "no message"
-        return FormatError(f"a data store could not be read, it is damaged or incomplete ({type(e).__name__}: {first})")
+    damaged = None if isinstance(e, _AS_THEY_ARE) else damaged_store_message(e)
+    if damaged and not os.environ.get("BTFDOME_DEBUG"):
+        return FormatError(damaged)
     try:
         back = pickle.loads(pickle.dumps(e))
         if type(back) is type(e) and str(back) == str(e):
@@ -180,10 +177,3 @@ def _portable(e):
     except Exception:
         pass
     return RuntimeError(f"{type(e).__name__}: {e}")
-
-
-def _raised_in_store(e):
-    return any(
-        set(frame.filename.replace("\\", "/").split("/")[:-1]) & set(_STORE_LIBRARIES)
-        for frame in traceback.extract_tb(e.__traceback__)
-    )

@@ -12,10 +12,9 @@ import os
 import signal
 import sys
 import threading
-import traceback
 
 from btfcore import __version__
-from btfcore.errors import BtfdomeError
+from btfcore.errors import BtfdomeError, damaged_store_message
 from btfcore.jsonable import jsonable
 from pipeline.commands import COMMANDS
 from pipeline.commands.common import add_verbose
@@ -23,9 +22,6 @@ from pipeline.commands.common import add_verbose
 __all__ = ["main", "build_parser"]
 
 EXIT_OK, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 2, 130
-#: Libraries that read and write the zarr stores: an exception raised inside them means a damaged store
-#: (one line, exit 2; with the environment variable BTFDOME_DEBUG set, the traceback instead).
-_STORE_LIBRARIES = ("zarr", "numcodecs")
 
 
 class _UsageError(Exception):
@@ -124,13 +120,11 @@ def main(argv=None):
             args, "not enough memory for this input; give a smaller size or region, or use a machine with more memory"
         )
     except Exception as e:
-        if not _raised_in(e, _STORE_LIBRARIES) or os.environ.get("BTFDOME_DEBUG"):
+        # a damaged store: one line, exit 2 (with the environment variable BTFDOME_DEBUG set, the traceback)
+        message = damaged_store_message(e)
+        if message is None or os.environ.get("BTFDOME_DEBUG"):
             raise
-        return _fail(
-            args,
-            f"a data store could not be read, it is damaged or incomplete "
-            f"({type(e).__name__}: {str(e).splitlines()[0] if str(e) else 'no message'})",
-        )
+        return _fail(args, message)
     finally:
         if handling_sigterm:
             signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
@@ -153,14 +147,6 @@ def _terminate(signum, frame):
 
 def _main_thread():
     return threading.current_thread() is threading.main_thread()
-
-
-def _raised_in(exc, packages):
-    """Whether `exc` was raised inside one of `packages` (a frame of its traceback lies in their folders)."""
-    return any(
-        set(frame.filename.replace("\\", "/").split("/")[:-1]) & set(packages)
-        for frame in traceback.extract_tb(exc.__traceback__)
-    )
 
 
 if __name__ == "__main__":
