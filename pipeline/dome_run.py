@@ -33,7 +33,7 @@ from reprojection.photos import FLASH, rectify_photos
 from synthesis.btf import CompressedBTF, open_source
 from synthesis.compress import compress
 from synthesis.constraints import read_constraint_set
-from synthesis.enlarge import enlarge
+from synthesis.enlarge import EnlargeParams, enlarge
 from synthesis.evaluate import abrdf_rmse
 
 __all__ = ["dome_stages", "holder_spec", "capture_params", "enlarge_result"]
@@ -226,9 +226,7 @@ def enlarge_result(config, sample, constraints, out, stages):
         out,
         size=(height, width),
         sample_at=tuple(c["sample_at"]),
-        stages=stages,
-        blend_noise=s["blend_noise"],
-        seed=s["seed"],
+        params=EnlargeParams(stages=stages, blend_noise=s["blend_noise"], seed=s["seed"]),
         overwrite=True,
     )
     for warning in result["warnings"]:

@@ -18,7 +18,7 @@ from reprojection.assemble import SampleLayout
 from reprojection.geometry import TexelGrid
 from reprojection.photos import CORRECTIONS
 from synthesis.constraint_model import COVER_TOLERANCE_DEG
-from synthesis.enlarge import DEFAULT_BLEND_NOISE, check_geometry, check_parameters
+from synthesis.enlarge import DEFAULT_BLEND_NOISE, EnlargeParams, check_geometry
 
 __all__ = ["SCHEMA", "load_run_config", "check_run_config"]
 
@@ -205,7 +205,7 @@ def _check_values(config):
     s = config["synthesis"]
     _positive("[synthesis] components", s["components"])
     with _where("[synthesis]"):
-        check_parameters(stages=s["stages"], blend_noise=s["blend_noise"], seed=s["seed"])
+        EnlargeParams(stages=s["stages"], blend_noise=s["blend_noise"], seed=s["seed"])
 
 
 def _check_nominal(nominal, sampling_name):

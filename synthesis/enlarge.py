@@ -49,6 +49,7 @@ emphasis 16 beats 1 on every constraint kind).
 
 import resource
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -64,7 +65,7 @@ from synthesis.texture_optimization import TOParams, texture_optimization
 
 __all__ = [
     "enlarge",
-    "check_parameters",
+    "EnlargeParams",
     "check_geometry",
     "STAGES",
     "BACKENDS",
@@ -112,7 +113,7 @@ DEFAULT_REFINE_PATCHES = TOParams.refine_patches
 ILL_CONDITIONED = 100.0
 #: The smallest blend noise `auto` gives (log radiance): a floor for photographs the basis fits exactly.
 MIN_AUTO_NOISE = 1e-3
-#: The smallest weight of before `auto` gives (alpha + beta = 1): check_parameters needs alpha > 0.
+#: The smallest weight of before `auto` gives (alpha + beta = 1): EnlargeParams needs alpha > 0.
 MIN_AUTO_ALPHA = 1e-3
 #: Bounds on the weights (beyond them float32 arithmetic overflows; nothing useful lies there): lambda
 #: (20000 by default), alpha and beta (their ratio is what matters), the photos' noise in log radiance.
@@ -356,69 +357,88 @@ def _blend(problem, model, before, after, select, weights, rcond):
     return x, int(bad.sum())
 
 
-def check_parameters(
-    *,
-    stages="full",
-    lambda_=20000.0,
-    patch=8,
-    refine_patches=DEFAULT_REFINE_PATCHES,
-    tolerance=DEFAULT_TOLERANCE,
-    max_rounds=DEFAULT_MAX_ROUNDS,
-    alpha=DEFAULT_ALPHA,
-    beta=DEFAULT_BETA,
-    blend_rcond=0.0,
-    blend_noise=DEFAULT_BLEND_NOISE,
-    blend_prior="held-out",
-    holdout=DEFAULT_HOLDOUT,
-    final_vote="mean",
-    seed=0,
-):
-    """`InputError` (one line, in the command line's words) for parameters `enlarge` cannot use; returns the
-    refine patches as a tuple. `btfdome run` calls it on its configuration before the capture. `alpha`,
-    `beta` and `blend_noise` are numbers or `AUTO`."""
-    if final_vote not in FINAL_VOTES:
-        raise InputError(f"unknown --final-vote '{final_vote}'; choose one of {', '.join(FINAL_VOTES)}")
-    if stages not in STAGES:
-        raise InputError(f"unknown --stages '{stages}'; choose one of {', '.join(STAGES)}")
-    if blend_prior not in PRIORS:
-        raise InputError(f"unknown --blend-prior '{blend_prior}'; choose one of {', '.join(PRIORS)}")
-    refine_patches = tuple(int(p) for p in refine_patches)
-    if any(not 2 <= p < patch for p in refine_patches) or list(refine_patches) != sorted(refine_patches, reverse=True):
-        raise InputError(
-            f"--refine-patches must be decreasing sizes from below --patch ({patch}) down to 2, "
-            f"got {','.join(map(str, refine_patches)) or 'none'}"
+@dataclass(frozen=True)
+class EnlargeParams:
+    """The enlargement's parameters, checked when made (`InputError`, one line in the command line's words).
+
+    `stages` one of STAGES; `lambda_` the control weight; `patch` the neighbourhood size (texels) and
+    `refine_patches` the smaller ones of the full-resolution passes (decreasing, below `patch`, at least 2);
+    `alpha`, `beta` and `blend_noise` numbers or `AUTO`; `holdout` the fraction of the sample's width held
+    out; `backend` one of BACKENDS. `btfdome enlarge`, `btfdome run` and Python callers all build one."""
+
+    stages: str = "full"
+    lambda_: float = 20000.0
+    patch: int = 8
+    refine_patches: tuple = DEFAULT_REFINE_PATCHES
+    seed: int = 0
+    backend: str = "auto"
+    tolerance: float = DEFAULT_TOLERANCE
+    max_rounds: int = DEFAULT_MAX_ROUNDS
+    alpha: object = DEFAULT_ALPHA
+    beta: object = DEFAULT_BETA
+    blend_rcond: float = 0.0
+    blend_noise: object = DEFAULT_BLEND_NOISE
+    blend_prior: str = "held-out"
+    holdout: float = DEFAULT_HOLDOUT
+    final_vote: str = "mean"
+
+    def __post_init__(self):
+        if self.final_vote not in FINAL_VOTES:
+            raise InputError(f"unknown --final-vote '{self.final_vote}'; choose one of {', '.join(FINAL_VOTES)}")
+        if self.stages not in STAGES:
+            raise InputError(f"unknown --stages '{self.stages}'; choose one of {', '.join(STAGES)}")
+        if self.blend_prior not in PRIORS:
+            raise InputError(f"unknown --blend-prior '{self.blend_prior}'; choose one of {', '.join(PRIORS)}")
+        if self.backend not in BACKENDS:
+            raise InputError(f"unknown --backend '{self.backend}'; choose one of {', '.join(BACKENDS)}")
+        refine = tuple(int(p) for p in self.refine_patches)
+        object.__setattr__(self, "refine_patches", refine)
+        patch = self.patch
+        if any(not 2 <= p < patch for p in refine) or list(refine) != sorted(refine, reverse=True):
+            raise InputError(
+                f"--refine-patches must be decreasing sizes from below --patch ({patch}) down to 2, "
+                f"got {','.join(map(str, refine)) or 'none'}"
+            )
+        number = lambda v: (
+            v if v == AUTO else (float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else None)
         )
-    number = lambda v: (
-        v if v == AUTO else (float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else None)
-    )
-    a, b, n = (number(v) for v in (alpha, beta, blend_noise))
-    if a is None or b is None or n is None:
-        raise InputError("--alpha, --beta and --blend-noise must be numbers or 'auto'")
-    if (
-        not 0 <= lambda_ <= MAX_LAMBDA
-        or patch < 2
-        or max_rounds < 1
-        or not 0 < tolerance < np.inf
-        or not (a == AUTO or 0 < a <= MAX_BLEND_WEIGHT)
-        or not (b == AUTO or 0 <= b <= MAX_BLEND_WEIGHT)
-        or not 0 <= blend_rcond < 1
-        or not (n == AUTO or 0 <= n <= MAX_BLEND_NOISE)
-        or not 0 <= holdout <= MAX_HOLDOUT
-    ):
-        raise InputError(
-            f"need 0 <= --lambda <= {MAX_LAMBDA:g}, --patch >= 2, at least one round, a positive "
-            f"finite tolerance, 0 < --alpha <= {MAX_BLEND_WEIGHT:g}, 0 <= --beta <= "
-            f"{MAX_BLEND_WEIGHT:g}, 0 <= --blend-rcond < 1, 0 <= --blend-noise <= "
-            f"{MAX_BLEND_NOISE:g} and 0 <= --holdout <= {MAX_HOLDOUT:g}"
+        a, b, n = (number(v) for v in (self.alpha, self.beta, self.blend_noise))
+        if a is None or b is None or n is None:
+            raise InputError("--alpha, --beta and --blend-noise must be numbers or 'auto'")
+        if (
+            not 0 <= self.lambda_ <= MAX_LAMBDA
+            or patch < 2
+            or self.max_rounds < 1
+            or not 0 < self.tolerance < np.inf
+            or not (a == AUTO or 0 < a <= MAX_BLEND_WEIGHT)
+            or not (b == AUTO or 0 <= b <= MAX_BLEND_WEIGHT)
+            or not 0 <= self.blend_rcond < 1
+            or not (n == AUTO or 0 <= n <= MAX_BLEND_NOISE)
+            or not 0 <= self.holdout <= MAX_HOLDOUT
+        ):
+            raise InputError(
+                f"need 0 <= --lambda <= {MAX_LAMBDA:g}, --patch >= 2, at least one round, a positive "
+                f"finite tolerance, 0 < --alpha <= {MAX_BLEND_WEIGHT:g}, 0 <= --beta <= "
+                f"{MAX_BLEND_WEIGHT:g}, 0 <= --blend-rcond < 1, 0 <= --blend-noise <= "
+                f"{MAX_BLEND_NOISE:g} and 0 <= --holdout <= {MAX_HOLDOUT:g}"
+            )
+        if self.holdout == 0 and self.stages == "full" and (a == b == AUTO or self.blend_prior == "held-out"):
+            raise InputError(
+                "--alpha auto, --beta auto and --blend-prior held-out are measured on the held-out band: with "
+                "--holdout 0 give --alpha or --beta as a number and --blend-prior sample"
+            )
+        if not 0 <= self.seed:
+            raise InputError(f"seed {self.seed} must be 0 or more")
+
+    def to_params(self):
+        """Texture Optimization's parameters."""
+        return TOParams(
+            patch=self.patch,
+            lambda_=self.lambda_,
+            seed=self.seed,
+            discrete_final=self.final_vote == "select",
+            refine_patches=self.refine_patches,
         )
-    if holdout == 0 and stages == "full" and (a == b == AUTO or blend_prior == "held-out"):
-        raise InputError(
-            "--alpha auto, --beta auto and --blend-prior held-out are measured on the held-out band: with "
-            "--holdout 0 give --alpha or --beta as a number and --blend-prior sample"
-        )
-    if not 0 <= seed:
-        raise InputError(f"seed {seed} must be 0 or more")
-    return refine_patches
 
 
 def _weights_rule(alpha, beta, blend_prior):
@@ -448,56 +468,19 @@ def _summary(values):
     return {"min": float(values.min()), "median": float(np.median(values)), "max": float(values.max())}
 
 
-def enlarge(
-    btf,
-    cset,
-    out,
-    *,
-    size,
-    sample_at,
-    stages="full",
-    lambda_=20000.0,
-    patch=8,
-    refine_patches=DEFAULT_REFINE_PATCHES,
-    seed=0,
-    backend="auto",
-    tolerance=DEFAULT_TOLERANCE,
-    max_rounds=DEFAULT_MAX_ROUNDS,
-    alpha=DEFAULT_ALPHA,
-    beta=DEFAULT_BETA,
-    blend_rcond=0.0,
-    blend_noise=DEFAULT_BLEND_NOISE,
-    blend_prior="held-out",
-    holdout=DEFAULT_HOLDOUT,
-    final_vote="mean",
-    operator=None,
-    overwrite=False,
-    progress=True,
-):
-    """Synthesize the whole sample's BTF at `out` (H, W = `size`); returns figures as a dict, with the
-    self-estimate `estimated_abrdf_rmse` (linear radiance, Eq. 11 over the whole output) when `holdout` > 0.
+def enlarge(btf, cset, out, *, size, sample_at, params=EnlargeParams(), operator=None, overwrite=False, progress=True):
+    """Synthesize the whole sample's BTF at `out` (H, W = `size`) with `params` (an `EnlargeParams`);
+    returns figures as a dict, with the self-estimate `estimated_abrdf_rmse` (linear radiance, Eq. 11 over
+    the whole output) when `params.holdout` > 0.
 
     `operator`: the constraint operator (`synthesis.constraint_model.OPERATORS`), None for the set's own.
     """
     start = time.perf_counter()
-    refine_patches = check_parameters(
-        stages=stages,
-        lambda_=lambda_,
-        patch=patch,
-        refine_patches=refine_patches,
-        tolerance=tolerance,
-        max_rounds=max_rounds,
-        alpha=alpha,
-        beta=beta,
-        blend_rcond=blend_rcond,
-        blend_noise=blend_noise,
-        blend_prior=blend_prior,
-        holdout=holdout,
-        final_vote=final_vote,
-        seed=seed,
-    )
+    p = params
+    stages, lambda_, patch, holdout, blend_noise = p.stages, p.lambda_, p.patch, p.holdout, p.blend_noise
+    alpha, beta, blend_prior, blend_rcond = p.alpha, p.beta, p.blend_prior, p.blend_rcond
     check_geometry((btf.height, btf.width), size, sample_at, cset.size)
-    nearest, backend_name = backend_nearest(backend)
+    nearest, backend_name = backend_nearest(p.backend)
     model = ConstraintModel(btf.U, btf.view_dirs, btf.light_dirs, btf.eps, cset, operator)
     k = btf.components
     z = np.asarray(btf.SV[:], np.float32).transpose(1, 2, 0)
@@ -505,15 +488,13 @@ def enlarge(
     photos, valid = model.targets(cset)
     texels = np.arange(size[0] * size[1]) if model.per_texel else None
     box = finite_box(btf.U, z)
-    params = TOParams(
-        patch=patch, lambda_=lambda_, seed=seed, discrete_final=final_vote == "select", refine_patches=refine_patches
-    )
+    to_params = p.to_params()
     stats_params = PSParams()
     settings = {
-        "to_params": params,
+        "to_params": to_params,
         "ps_params": stats_params,
-        "max_rounds": max_rounds,
-        "tolerance": tolerance,
+        "max_rounds": p.max_rounds,
+        "tolerance": p.tolerance,
         "rcond": blend_rcond,
         "errors": lambda a, b: abrdf_errors(btf.U, btf.eps, a, b),
         "weights": _weights_rule(alpha, beta, blend_prior),
@@ -522,7 +503,7 @@ def enlarge(
     plan, estimate, held = None, None, None
     if holdout > 0:
         # the training part's width a multiple of the coarsest level's factor (TO resizes it by that factor)
-        step = max(params.levels)
+        step = max(to_params.levels)
         band_w = w - (w - max(1, int(round(holdout * w)))) // step * step
         if w - band_w < patch or h < patch:
             raise InputError(
@@ -554,7 +535,7 @@ def enlarge(
         box,
     )
     if stages == "full" and plan is None:
-        plan = [(*_fixed_weights(alpha, beta), None)] * max_rounds
+        plan = [(*_fixed_weights(alpha, beta), None)] * p.max_rounds
     if held is not None:
         # the sample's own error (compression, photo noise) adds to the band's synthesis error, texel by texel
         outside = float(np.sqrt(band_errors**2 + main.residual2).mean())
@@ -609,26 +590,26 @@ def enlarge(
         "parameters": {
             "lambda": lambda_,
             "patch": patch,
-            "levels": list(params.levels),
-            "iterations": list(params.iterations),
-            "refine_patches": list(params.refine_patches),
-            "refine_first_iterations": params.refine_first_iterations,
-            "pca_dims": params.pca_dims,
-            "stride_fraction": params.stride_fraction,
+            "levels": list(to_params.levels),
+            "iterations": list(to_params.iterations),
+            "refine_patches": list(to_params.refine_patches),
+            "refine_first_iterations": to_params.refine_first_iterations,
+            "pca_dims": to_params.pca_dims,
+            "stride_fraction": to_params.stride_fraction,
             "constraint_emphasis": CONSTRAINT_EMPHASIS,
-            "final_vote": final_vote,
+            "final_vote": p.final_vote,
             "constraint_weight": info["weight"],
             "ps_channels": stats_params.channels,
             "ps_iterations": stats_params.iterations,
             "alpha": alpha,
             "beta": beta,
-            "tolerance": tolerance,
-            "max_rounds": max_rounds,
+            "tolerance": p.tolerance,
+            "max_rounds": p.max_rounds,
             "blend_rcond": blend_rcond,
             "blend_noise": blend_noise,
             "blend_prior": blend_prior,
             "holdout": holdout,
-            "seed": seed,
+            "seed": p.seed,
             "backend": backend_name,
         },
         "blend": blend,

@@ -15,6 +15,7 @@ from synthesis.enlarge import (
     FINAL_VOTES,
     PRIORS,
     STAGES,
+    EnlargeParams,
     enlarge,
 )
 
@@ -156,14 +157,9 @@ def _sample_at(args, cset):
     return tuple(args.sample_at)
 
 
-def run(args):
-    cset = read_constraint_set(args.constraints)
-    r = enlarge(
-        CompressedBTF(args.sample),
-        cset,
-        args.out,
-        size=args.size,
-        sample_at=_sample_at(args, cset),
+def params_from(args):
+    """The `EnlargeParams` of parsed arguments (checked: `InputError` on a bad combination)."""
+    return EnlargeParams(
         stages=args.stages,
         lambda_=args.lambda_,
         patch=args.patch,
@@ -179,6 +175,19 @@ def run(args):
         blend_prior=args.blend_prior,
         holdout=args.holdout,
         final_vote=args.final_vote,
+    )
+
+
+def run(args):
+    params = params_from(args)
+    cset = read_constraint_set(args.constraints)
+    r = enlarge(
+        CompressedBTF(args.sample),
+        cset,
+        args.out,
+        size=args.size,
+        sample_at=_sample_at(args, cset),
+        params=params,
         overwrite=args.overwrite,
     )
     for warning in r["warnings"]:

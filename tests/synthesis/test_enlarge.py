@@ -8,7 +8,7 @@ from synthesis.baselines import tile
 from synthesis.btf import BTFWriter, CompressedBTF
 from synthesis.constraint_model import ConstraintModel
 from synthesis.constraints import ConstraintSet, extract_constraints
-from synthesis.enlarge import enlarge, texels_outside_sample
+from synthesis.enlarge import EnlargeParams, enlarge, texels_outside_sample
 from synthesis.evaluate import abrdf_rmse
 from synthesis.statistical import PSParams, SampleStatistics, impose_statistics, statistics_distance
 from synthesis.texture_optimization import TOParams, grid_positions, schedule
@@ -41,8 +41,7 @@ def test_fixed_seed_gives_identical_output_and_the_sample_is_kept(tmp_path, smal
             tmp_path / f"r{i}.btf",
             size=LARGE,
             sample_at=AT,
-            seed=3,
-            stages="full",
+            params=EnlargeParams(seed=3, stages="full"),
             progress=False,
         )
         for i in range(2)
@@ -67,13 +66,9 @@ def test_after_the_blend_every_texel_meets_its_constraints(tmp_path, small_sampl
         tmp_path / "r.btf",
         size=LARGE,
         sample_at=AT,
-        stages="full",
-        max_rounds=1,
-        blend_noise=0.0,
-        alpha=3.0,
-        beta=1.0,
-        blend_prior="sample",
-        holdout=0.0,
+        params=EnlargeParams(
+            stages="full", max_rounds=1, blend_noise=0.0, alpha=3.0, beta=1.0, blend_prior="sample", holdout=0.0
+        ),
         progress=False,
     )
     # Ten directions make an ill-conditioned system, and the user is told; one mean image does not.
@@ -118,7 +113,15 @@ def test_no_option_writes_non_finite_radiance(tmp_path, small_sample, random10, 
         "auto": {},
     }
     runs = {
-        name: enlarge(small_sample, noisy, tmp_path / f"{i}.btf", size=LARGE, sample_at=AT, progress=False, **options)
+        name: enlarge(
+            small_sample,
+            noisy,
+            tmp_path / f"{i}.btf",
+            size=LARGE,
+            sample_at=AT,
+            params=EnlargeParams(**options),
+            progress=False,
+        )
         for i, (name, options) in enumerate(cases.items())
     }
     exact, auto = runs["exact"], runs["auto"]
@@ -147,13 +150,35 @@ def test_the_self_estimate_is_reported_and_near_the_true_error(tmp_path, small_s
     print(f"64x64 leather random10: estimated ABRDF RMSE {estimate:.4f}, true {true:.4f}")
     assert abs(estimate - true) < SELF_ESTIMATE_TOLERANCE * true
     r0 = enlarge(
-        small_sample, random10, tmp_path / "n.btf", size=LARGE, sample_at=AT, stages="to", holdout=0.0, progress=False
+        small_sample,
+        random10,
+        tmp_path / "n.btf",
+        size=LARGE,
+        sample_at=AT,
+        params=EnlargeParams(stages="to", holdout=0.0),
+        progress=False,
     )
     assert r0["estimated_abrdf_rmse"] is None and r0["self_estimate"] is None
     with pytest.raises(InputError, match="measured on the held-out band"):
-        enlarge(small_sample, random10, tmp_path / "x", size=LARGE, sample_at=AT, holdout=0.0, progress=False)
+        enlarge(
+            small_sample,
+            random10,
+            tmp_path / "x",
+            size=LARGE,
+            sample_at=AT,
+            params=EnlargeParams(holdout=0.0),
+            progress=False,
+        )
     with pytest.raises(InputError, match="too small to hold out"):
-        enlarge(small_sample, random10, tmp_path / "x", size=LARGE, sample_at=AT, holdout=0.5, patch=20, progress=False)
+        enlarge(
+            small_sample,
+            random10,
+            tmp_path / "x",
+            size=LARGE,
+            sample_at=AT,
+            params=EnlargeParams(holdout=0.5, patch=20),
+            progress=False,
+        )
     assert not (tmp_path / "x").exists()
 
 
@@ -169,7 +194,15 @@ def test_texels_outside_sample_counts_components_beyond_the_range():
 
 
 def test_statistical_step_moves_statistics_towards_the_sample(tmp_path, small_sample, random10):
-    enlarge(small_sample, random10, tmp_path / "to.btf", size=LARGE, sample_at=AT, stages="to", progress=False)
+    enlarge(
+        small_sample,
+        random10,
+        tmp_path / "to.btf",
+        size=LARGE,
+        sample_at=AT,
+        params=EnlargeParams(stages="to"),
+        progress=False,
+    )
     to = np.asarray(CompressedBTF(tmp_path / "to.btf").SV[:]).transpose(1, 2, 0)
     stats = SampleStatistics(np.asarray(small_sample.SV[:]).transpose(1, 2, 0), PSParams(n_scales=3))
     after = impose_statistics(to, stats, progress=False)
@@ -179,7 +212,15 @@ def test_statistical_step_moves_statistics_towards_the_sample(tmp_path, small_sa
 
 
 def test_to_beats_tiling_the_sample(tmp_path, small_sample, random10, large_truth):
-    enlarge(small_sample, random10, tmp_path / "r.btf", size=LARGE, sample_at=AT, stages="to", progress=False)
+    enlarge(
+        small_sample,
+        random10,
+        tmp_path / "r.btf",
+        size=LARGE,
+        sample_at=AT,
+        params=EnlargeParams(stages="to"),
+        progress=False,
+    )
     e_to = abrdf_rmse(CompressedBTF(tmp_path / "r.btf"), large_truth, progress=False)["abrdf_rmse"]
     z = np.asarray(small_sample.SV[:]).transpose(1, 2, 0)
     with BTFWriter(
@@ -200,8 +241,7 @@ def test_refinement_with_smaller_neighbourhoods_fits_the_truth_better(tmp_path, 
             tmp_path / f"{name}.btf",
             size=LARGE,
             sample_at=AT,
-            stages="to",
-            refine_patches=refine,
+            params=EnlargeParams(stages="to", refine_patches=refine),
             progress=False,
         )
         assert len(r["to_changes"]) == 3 + len(refine)
@@ -211,7 +251,13 @@ def test_refinement_with_smaller_neighbourhoods_fits_the_truth_better(tmp_path, 
     for bad in ((8,), (2, 4), (1,)):
         with pytest.raises(InputError, match="--refine-patches must be decreasing"):
             enlarge(
-                small_sample, random10, tmp_path / "x", size=LARGE, sample_at=AT, refine_patches=bad, progress=False
+                small_sample,
+                random10,
+                tmp_path / "x",
+                size=LARGE,
+                sample_at=AT,
+                params=EnlargeParams(refine_patches=bad),
+                progress=False,
             )
     assert not (tmp_path / "x").exists()
 
@@ -224,7 +270,15 @@ def test_bad_geometry_is_explained(tmp_path, small_sample, random10):
     with pytest.raises(InputError, match="on the output's grid"):
         enlarge(small_sample, random10, tmp_path / "x", size=(48, 48), sample_at=(0, 0), progress=False)
     with pytest.raises(InputError, match="choose one of to, to.ps, full"):
-        enlarge(small_sample, random10, tmp_path / "x", size=LARGE, sample_at=AT, stages="all", progress=False)
+        enlarge(
+            small_sample,
+            random10,
+            tmp_path / "x",
+            size=LARGE,
+            sample_at=AT,
+            params=EnlargeParams(stages="all"),
+            progress=False,
+        )
     assert not (tmp_path / "x").exists()
 
 
@@ -236,9 +290,7 @@ def test_numpy_kdtree_and_opencl_backends_agree(tmp_path, small_sample, random10
             tmp_path / f"{backend}.btf",
             size=LARGE,
             sample_at=AT,
-            stages="to",
-            backend=backend,
-            seed=1,
+            params=EnlargeParams(stages="to", backend=backend, seed=1),
             progress=False,
         )
         assert r["backend"].startswith(backend)
@@ -256,8 +308,7 @@ def test_select_final_vote_copies_sample_texels(tmp_path, small_sample, random10
         tmp_path / "s.btf",
         size=LARGE,
         sample_at=AT,
-        stages="to",
-        final_vote="select",
+        params=EnlargeParams(stages="to", final_vote="select"),
         progress=False,
     )
     out = np.asarray(CompressedBTF(tmp_path / "s.btf").SV[:]).reshape(small_sample.components, -1).T
@@ -265,4 +316,12 @@ def test_select_final_vote_copies_sample_texels(tmp_path, small_sample, random10
     dist = ((out[:, None, :] - sample[None]) ** 2).sum(-1).min(axis=1)
     assert dist.max() < 1e-8
     with pytest.raises(InputError, match="mean, select"):
-        enlarge(small_sample, random10, tmp_path / "x", size=LARGE, sample_at=AT, final_vote="median", progress=False)
+        enlarge(
+            small_sample,
+            random10,
+            tmp_path / "x",
+            size=LARGE,
+            sample_at=AT,
+            params=EnlargeParams(final_vote="median"),
+            progress=False,
+        )
