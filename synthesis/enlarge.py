@@ -48,8 +48,9 @@ emphasis 16 beats 1 on every constraint kind).
 """
 
 import resource
+import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -57,15 +58,18 @@ from btfcore import __version__
 from btfcore.errors import InputError
 from btfcore.progress import progress_bar
 from synthesis.blend import constrained_blend
-from synthesis.btf import BTFWriter
+from synthesis.btf import DEFAULT_TILE, BTFWriter
 from synthesis.constraint_model import ConstraintModel
+from synthesis.constraints import ConstraintSet
 from synthesis.opencl import BACKENDS, backend_nearest
 from synthesis.statistical import PSParams, SampleStatistics, impose_statistics
-from synthesis.texture_optimization import TOParams, texture_optimization
+from synthesis.texture_optimization import TOParams, sample_passes, texture_optimization
 
 __all__ = [
     "enlarge",
     "EnlargeParams",
+    "crop_constraints",
+    "SCHEDULERS",
     "check_geometry",
     "STAGES",
     "BACKENDS",
@@ -123,6 +127,16 @@ MAX_LAMBDA, MAX_BLEND_WEIGHT, MAX_BLEND_NOISE = 1e9, 1e6, 100.0
 OUTSIDE_RANGE_FACTOR = 1.0
 #: Largest log radiance U z the clipping box allows: exp of it stays far below float32's largest (3.4e38).
 MAX_LOG_RADIANCE = 60.0
+#: `tile` auto: tiles above this many output texels (below, the whole output in memory: the tested
+#: reference). Measured in docs/benchmarks.md: 1024x1024 in memory peaks near 4 GB.
+AUTO_TILE_TEXELS = 1024 * 1024
+#: Tile size (texels) of `tile` auto, and the halo of finished texels a tile is pinned to: at least the
+#: patch at the coarsest level (8 x 8 at 1/4 is 32 texels), docs/method.md.
+DEFAULT_TILE_SIZE, DEFAULT_HALO = 512, 32
+#: Tiles are multiples of this, so that the output's chunks (at most DEFAULT_TILE) never straddle two tiles.
+TILE_MULTIPLE = 16
+#: dask schedulers that run the tiles as tasks (`enlarge(scheduler=...)`, `btfdome enlarge --scheduler`).
+SCHEDULERS = ("synchronous", "threads")
 #: Texels per batch when decoding ABRDFs for the held-out errors (memory: batch x rows x 8 bytes).
 DECODE_BATCH = 256
 
@@ -259,6 +273,47 @@ class _Problem:
         self.to_targets = to_targets.copy()
         _pin(self.to_targets, self.c_sample, at)
 
+    known = rng = None
+
+    def pin(self, a):
+        """Set the sample's texels of `a` (H, W, k) to the sample."""
+        _pin(a, self.z, self.at)
+
+
+class _TileProblem:
+    """The synthesis of one tile's window (H, W): the whole sample z (h, w, k) as the source, its own
+    constraint values `c_sample` (h, w, m), the window's log photographs, validity and TO targets
+    (H, W, m), `texels` as for `_Problem` (into the window's grid), and the texels that are kept: `mask`
+    (H, W) bool with their values `known_z` (H, W, k) (finished neighbours and the sample's part in the
+    window). The known texels' targets are their own constraint values, as the sample's are in
+    `_Problem`. `noise` (m,) and `box` are the whole output's, from the sample."""
+
+    def __init__(self, model, z, c_sample, photos, valid, to_targets, noise, texels, box, known_z, mask, rng):
+        self.z, self.c_sample, self.at, self.box = z, c_sample, None, box
+        self.size = photos.shape[:2]
+        self.texels, self.noise, self.rng = texels, noise, rng
+        self.known_z, self.mask = known_z, mask
+        flat = mask.ravel()
+        kz = known_z.reshape(-1, z.shape[-1])[flat]
+        own = model.evaluate(kz, None if texels is None else texels[flat]).astype(np.float32)
+        self.nominal_known = model.evaluate(kz).astype(np.float32)
+        self.valid = valid
+        self.valid[mask] = True
+        self.targets = photos
+        self.targets[mask] = own
+        self.to_targets = to_targets if to_targets is not photos else photos.copy()
+        self.to_targets[mask] = self.nominal_known
+
+    def known(self, weight):
+        """Texture Optimization's kept texels: values (H, W, k + m) [z ; weight c(z)] and the mask."""
+        values = np.zeros(self.size + (self.z.shape[-1] + self.c_sample.shape[-1],), np.float32)
+        values[..., : self.z.shape[-1]] = self.known_z
+        values[self.mask, self.z.shape[-1] :] = weight * self.nominal_known
+        return values, self.mask
+
+    def pin(self, a):
+        a[self.mask] = self.known_z[self.mask]
+
 
 def _linear_residual2(model, photos, own, valid):
     """Mean squared linear-radiance residual of the photographs (h, w, m) against the sample's own model
@@ -278,8 +333,19 @@ def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=
     weight = constraint_weight(z.reshape(-1, k), problem.c_sample.reshape(-1, model.m))
     sample = np.concatenate([z, weight * problem.c_sample], axis=2).astype(np.float32)
     params = settings["to_params"]
+    known = None if problem.known is None else problem.known(weight)
     X, history = texture_optimization(
-        sample, weight * problem.to_targets, problem.valid, at, k, params, nearest=nearest, progress=progress
+        sample,
+        weight * problem.to_targets,
+        problem.valid,
+        at,
+        k,
+        params,
+        nearest=nearest,
+        progress=progress,
+        known=known,
+        passes=settings.get("passes"),
+        rng=problem.rng,
     )
     result = np.ascontiguousarray(X[..., :k])
     info = {"weight": weight, "to_changes": history, "round_changes": [], "reset": 0, "band": {}, "band_errors": None}
@@ -290,10 +356,10 @@ def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=
         info["band_errors"] = err
     if stages == "to":
         return result, info, []
-    stats = SampleStatistics(z, settings["ps_params"])
+    stats = settings.get("stats") or SampleStatistics(z, settings["ps_params"])
     if stages == "to+ps":
         result = impose_statistics(result, stats, progress=progress)
-        _pin(result, z, at)
+        problem.pin(result)
         if band is not None:
             info["band_errors"] = settings["errors"](result[band[0]], band[1])
             info["band"]["to+ps"] = float(info["band_errors"].mean())
@@ -306,7 +372,7 @@ def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=
         weights = settings["weights"](result, after, band, None) if plan is None else plan[r]
         blended, reset = _blend(problem, model, result, after, None, weights, settings["rcond"])
         new = blended.reshape(H, W, k).astype(np.float32)
-        _pin(new, z, at)
+        problem.pin(new)
         if band is not None:
             # cross-fitted: each half of the band blended with the weights measured on the other half
             first = band[2]
@@ -381,6 +447,11 @@ class EnlargeParams:
     blend_prior: str = "held-out"
     holdout: float = DEFAULT_HOLDOUT
     final_vote: str = "mean"
+    #: `AUTO` (tiles of DEFAULT_TILE_SIZE above AUTO_TILE_TEXELS output texels), 0 (the whole output in
+    #: memory) or the tile size in texels (a multiple of TILE_MULTIPLE, at least 4 x `patch`)
+    tile: object = AUTO
+    #: texels of the finished neighbours above and left of a tile that its synthesis is pinned to
+    halo: int = DEFAULT_HALO
 
     def __post_init__(self):
         if self.final_vote not in FINAL_VOTES:
@@ -429,6 +500,24 @@ class EnlargeParams:
             )
         if not 0 <= self.seed:
             raise InputError(f"seed {self.seed} must be 0 or more")
+        tile = self.tile
+        if tile != AUTO and (
+            isinstance(tile, bool)
+            or not isinstance(tile, (int, np.integer))
+            or (tile != 0 and (tile < 4 * patch or tile % TILE_MULTIPLE))
+        ):
+            raise InputError(
+                f"--tile must be 'auto', 0 (the whole output in memory) or a multiple of {TILE_MULTIPLE} of at "
+                f"least 4 x --patch ({4 * patch}) texels, got {tile}"
+            )
+        if isinstance(self.halo, bool) or not isinstance(self.halo, (int, np.integer)) or self.halo < patch:
+            raise InputError(f"--halo must be at least --patch ({patch}) texels, got {self.halo}")
+
+    def tile_for(self, size):
+        """The tile size for an output of `size` (H, W): 0 for the whole output in memory."""
+        if self.tile == AUTO:
+            return DEFAULT_TILE_SIZE if size[0] * size[1] > AUTO_TILE_TEXELS else 0
+        return int(self.tile)
 
     def to_params(self):
         """Texture Optimization's parameters."""
@@ -468,25 +557,225 @@ def _summary(values):
     return {"min": float(values.min()), "median": float(np.median(values)), "max": float(values.max())}
 
 
-def enlarge(btf, cset, out, *, size, sample_at, params=EnlargeParams(), operator=None, overwrite=False, progress=True):
+def crop_constraints(cset, window):
+    """The constraint set `cset` on the texels `window` (row slice, column slice) of its grid: views of its
+    images, masks and direction maps."""
+    rows, cols = window
+    size = (len(range(*rows.indices(cset.size[0]))), len(range(*cols.indices(cset.size[1]))))
+    cut = lambda a: None if a is None else a[rows, cols]
+    return ConstraintSet(
+        size,
+        [
+            replace(
+                c,
+                image=cut(c.image),
+                mask=cut(c.mask),
+                actual_view=cut(c.actual_view),
+                actual_light=cut(c.actual_light),
+            )
+            for c in cset.constraints
+        ],
+        cset.provenance,
+    )
+
+
+def _chunk(tile):
+    """The output's chunk side for tiles of `tile` texels: the largest multiple of TILE_MULTIPLE up to
+    DEFAULT_TILE that divides it (a chunk never holds texels of two tiles)."""
+    return max(c for c in range(TILE_MULTIPLE, min(tile, DEFAULT_TILE) + 1, TILE_MULTIPLE) if tile % c == 0)
+
+
+class _Tiling:
+    """Tiles (y0, y1, x0, x1) of `tile` texels in raster order over an output of `size` (H, W); each
+    tile's window reaches `halo` texels above and left of it (further for a narrow last tile, so that a
+    window has at least tile + halo texels where the output has them); `after[i]`: the earlier tiles its
+    window overlaps, whose texels it is pinned to."""
+
+    def __init__(self, size, tile, halo):
+        H, W = size
+        self.tiles, self.windows, self.after = [], [], []
+        for y0 in range(0, H, tile):
+            for x0 in range(0, W, tile):
+                y1, x1 = min(y0 + tile, H), min(x0 + tile, W)
+                wy0, wx0 = max(0, min(y0, y1 - tile) - halo), max(0, min(x0, x1 - tile) - halo)
+                self.tiles.append((y0, y1, x0, x1))
+                self.windows.append((wy0, y1, wx0, x1))
+                self.after.append(
+                    [
+                        j
+                        for j, (a0, a1, b0, b1) in enumerate(self.tiles[:-1])
+                        if a0 < y1 and a1 > wy0 and b0 < x1 and b1 > wx0
+                    ]
+                )
+
+    def __len__(self):
+        return len(self.tiles)
+
+
+def _synthesize_tiles(
+    tiling, btf, cset, main, model, stages, settings, plan, nearest, progress, SV, sample_at, params, scheduler
+):
+    """Synthesize the output tile by tile into SV (k, H, W) (zarr): each tile's window with its finished
+    neighbours and the sample's part in it kept (`_TileProblem`), the tile's texels clipped to the box and
+    written. The sample's passes of Texture Optimization and its statistics are computed once. Returns
+    the figures of `_synthesize` over all tiles (changes: texel-weighted means per step), the rounds'
+    weights and the number of texels outside the sample's range."""
+    z, k = main.z, main.z.shape[-1]
+    h, w = z.shape[:2]
+    x, y = sample_at
+    weight = constraint_weight(z.reshape(-1, k), main.c_sample.reshape(-1, model.m))
+    shared = {
+        **settings,
+        "passes": sample_passes(np.concatenate([z, weight * main.c_sample], axis=2), settings["to_params"]),
+        "stats": None if stages == "to" else SampleStatistics(z, settings["ps_params"]),
+    }
+    low, high = (b.astype(np.float32) for b in main.box)
+    results = [None] * len(tiling)
+    lock = threading.Lock()
+    bar = progress_bar(total=len(tiling), desc="tiles", enabled=progress, unit="tile")
+
+    def run(i, *_after):
+        (y0, y1, x0, x1), (wy0, wy1, wx0, wx1) = tiling.tiles[i], tiling.windows[i]
+        window = (slice(wy0, wy1), slice(wx0, wx1))
+        Hw, Ww = wy1 - wy0, wx1 - wx0
+        known_z = np.zeros((Hw, Ww, k), np.float32)
+        mask = np.ones((Hw, Ww), bool)
+        mask[y0 - wy0 :, x0 - wx0 :] = False  # the window beyond the tile: finished neighbours
+        if mask.any():
+            known_z[mask] = np.asarray(SV[:, window[0], window[1]], np.float32).transpose(1, 2, 0)[mask]
+        sy0, sy1, sx0, sx1 = max(wy0, y), min(wy1, y + h), max(wx0, x), min(wx1, x + w)
+        if sy0 < sy1 and sx0 < sx1:
+            known_z[sy0 - wy0 : sy1 - wy0, sx0 - wx0 : sx1 - wx0] = z[sy0 - y : sy1 - y, sx0 - x : sx1 - x]
+            mask[sy0 - wy0 : sy1 - wy0, sx0 - wx0 : sx1 - wx0] = True
+        figures = {"reset": 0, "to_changes": None, "round_changes": [], "texels": 0}
+        if mask.all():
+            result = known_z
+        else:
+            crop = crop_constraints(cset, window)
+            tmodel = ConstraintModel(btf.U, btf.view_dirs, btf.light_dirs, btf.eps, crop, model.operator)
+            photos, valid = tmodel.targets(crop)
+            to_targets = tmodel.first_order_targets(crop, z) if tmodel.per_texel else photos
+            texels = np.arange(Hw * Ww) if tmodel.per_texel else None
+            problem = _TileProblem(
+                tmodel,
+                z,
+                main.c_sample,
+                photos,
+                valid,
+                to_targets,
+                main.noise,
+                texels,
+                main.box,
+                known_z,
+                mask,
+                np.random.default_rng([params.seed, i]),
+            )
+            result, info, used = _synthesize(problem, tmodel, stages, shared, plan, nearest, False)
+            free = int((~mask).sum())
+            figures = {
+                "reset": info["reset"],
+                "to_changes": info["to_changes"],
+                "round_changes": info["round_changes"],
+                "texels": free,
+                "used": used,
+            }
+        out = np.clip(result[y0 - wy0 :, x0 - wx0 :], low, high)
+        figures["outside"] = texels_outside_sample(out, z)
+        SV[:, y0:y1, x0:x1] = np.ascontiguousarray(out.transpose(2, 0, 1))
+        results[i] = figures
+        with lock:
+            bar.update(1)
+
+    with bar:
+        if scheduler is None:
+            for i in range(len(tiling)):
+                run(i)
+        else:
+            import dask  # here, not at the top: a second's import that in-memory runs do not need
+
+            tasks = []
+            for i in range(len(tiling)):
+                tasks.append(dask.delayed(run, pure=False)(i, *(tasks[j] for j in tiling.after[i])))
+            dask.compute(*tasks, scheduler=scheduler)
+    synthesized = [r for r in results if r["texels"]]
+
+    def mean_over_tiles(rows):
+        return float(np.dot([v for v, _ in rows], [c for _, c in rows]) / sum(c for _, c in rows))
+
+    to_changes = (
+        [
+            [mean_over_tiles([(r["to_changes"][a][b], r["texels"]) for r in synthesized]) for b in range(len(level))]
+            for a, level in enumerate(synthesized[0]["to_changes"])
+        ]
+        if synthesized
+        else []
+    )
+    n_rounds = max((len(r["round_changes"]) for r in synthesized), default=0)
+    round_changes = [
+        mean_over_tiles([(r["round_changes"][j], r["texels"]) for r in synthesized if len(r["round_changes"]) > j])
+        for j in range(n_rounds)
+    ]
+    used = max((r["used"] for r in synthesized), key=len, default=[])
+    info = {
+        "weight": weight,
+        "to_changes": to_changes,
+        "round_changes": round_changes,
+        "reset": int(sum(r["reset"] for r in results)),
+        "tiles": len(tiling),
+    }
+    return info, used, int(sum(r["outside"] for r in results))
+
+
+def enlarge(
+    btf,
+    cset,
+    out,
+    *,
+    size,
+    sample_at,
+    params=EnlargeParams(),
+    operator=None,
+    overwrite=False,
+    progress=True,
+    scheduler=None,
+):
     """Synthesize the whole sample's BTF at `out` (H, W = `size`) with `params` (an `EnlargeParams`);
     returns figures as a dict, with the self-estimate `estimated_abrdf_rmse` (linear radiance, Eq. 11 over
     the whole output) when `params.holdout` > 0.
 
     `operator`: the constraint operator (`synthesis.constraint_model.OPERATORS`), None for the set's own.
+    `scheduler`: with tiles (`params.tile`), a dask scheduler (one of SCHEDULERS) that runs the tiles as
+    dask tasks, each after the neighbours it is pinned to; None: one after the other in raster order.
     """
+    if scheduler is not None and scheduler not in SCHEDULERS:
+        raise InputError(f"unknown --scheduler '{scheduler}'; choose one of {', '.join(SCHEDULERS)}")
     start = time.perf_counter()
     p = params
     stages, lambda_, patch, holdout, blend_noise = p.stages, p.lambda_, p.patch, p.holdout, p.blend_noise
     alpha, beta, blend_prior, blend_rcond = p.alpha, p.beta, p.blend_prior, p.blend_rcond
     check_geometry((btf.height, btf.width), size, sample_at, cset.size)
     nearest, backend_name = backend_nearest(p.backend)
-    model = ConstraintModel(btf.U, btf.view_dirs, btf.light_dirs, btf.eps, cset, operator)
+    tile = p.tile_for(size)
     k = btf.components
     z = np.asarray(btf.SV[:], np.float32).transpose(1, 2, 0)
     h, w = z.shape[:2]
-    photos, valid = model.targets(cset)
-    texels = np.arange(size[0] * size[1]) if model.per_texel else None
+    x, y = sample_at
+    inside = (slice(y, y + h), slice(x, x + w))
+    if tile:
+        # only the sample's region of the constraint set as a whole: the tiles crop their own windows
+        inner = crop_constraints(cset, inside)
+        model = ConstraintModel(btf.U, btf.view_dirs, btf.light_dirs, btf.eps, inner, operator)
+        photos, valid = model.targets(inner)
+        texels = np.arange(h * w) if model.per_texel else None
+        ho_photos, ho_valid, ho_texels = photos, valid, texels
+        ho_first = lambda train: model.first_order_targets(inner, train)
+    else:
+        model = ConstraintModel(btf.U, btf.view_dirs, btf.light_dirs, btf.eps, cset, operator)
+        photos, valid = model.targets(cset)
+        texels = np.arange(size[0] * size[1]) if model.per_texel else None
+        ho_photos, ho_valid = photos[inside], valid[inside]
+        ho_texels = None if texels is None else np.ascontiguousarray(texels.reshape(size)[inside]).ravel()
+        ho_first = lambda train: model.first_order_targets(cset, train)[inside]
     box = finite_box(btf.U, z)
     to_params = p.to_params()
     stats_params = PSParams()
@@ -510,12 +799,9 @@ def enlarge(btf, cset, out, *, size, sample_at, params=EnlargeParams(), operator
                 f"the sample ({w}x{h} texels) is too small to hold out {band_w} of its columns and keep a "
                 f"sample of at least --patch ({patch}) texels; use a smaller --holdout, or --holdout 0"
             )
-        x, y = sample_at
-        inside = (slice(y, y + h), slice(x, x + w))
         train = np.ascontiguousarray(z[:, : w - band_w])
-        ho_texels = None if texels is None else np.ascontiguousarray(texels.reshape(size)[inside]).ravel()
-        ho_to = model.first_order_targets(cset, train)[inside] if model.per_texel else photos[inside]
-        problem = _Problem(model, train, (0, 0), photos[inside], valid[inside], ho_to, blend_noise, ho_texels, box)
+        ho_to = ho_first(train) if model.per_texel else ho_photos
+        problem = _Problem(model, train, (0, 0), ho_photos, ho_valid, ho_to, blend_noise, ho_texels, box)
         mask = np.zeros((h, w), bool)
         mask[:, w - band_w :] = True
         first = np.zeros((h, band_w), bool)
@@ -526,10 +812,10 @@ def enlarge(btf, cset, out, *, size, sample_at, params=EnlargeParams(), operator
     main = _Problem(
         model,
         z,
-        sample_at,
+        (0, 0) if tile else sample_at,
         photos,
         valid,
-        model.first_order_targets(cset, z) if model.per_texel else photos,
+        model.first_order_targets(inner if tile else cset, z) if model.per_texel else photos,
         blend_noise,
         texels,
         box,
@@ -553,74 +839,8 @@ def enlarge(btf, cset, out, *, size, sample_at, params=EnlargeParams(), operator
             "meeting them exactly amplifies noise in the photographs; consider --blend-noise auto "
             "(the default; docs/method.md)"
         )
-    result, info, used = _synthesize(main, model, stages, settings, plan, nearest, progress)
-    if info["reset"]:
-        warnings.append(
-            f"{info['reset']} blended texels left the sample's appearance (not finite, or an eigen-texture "
-            f"component beyond the sample's range by more than {OUTSIDE_RANGE_FACTOR:g} times its width) and "
-            "were reset to the unconstrained mix of before and after"
-            + (
-                "; the exact blend amplified noise in the constraints, use --blend-noise auto (the default)"
-                if np.all(main.noise == 0)
-                else ""
-            )
-        )
-    result = np.clip(result, box[0].astype(np.float32), box[1].astype(np.float32))
-    outside_count = texels_outside_sample(result, z)
-    rounds = [{"alpha": a, "beta": b, "prior": "sample" if p is None else blend_prior} for a, b, p in used]
-    self_estimate = None
-    if held is not None:
-        self_estimate = {
-            "holdout": holdout,
-            "band_columns": int(band_w),
-            "band_abrdf_rmse": held["band"],
-            "sample_residual_rms": float(np.sqrt(main.residual2)),
-            "estimated_abrdf_rmse_outside": outside,
-            "estimated_abrdf_rmse": float(estimate),
-        }
-    blend = {"noise": _summary(main.noise), "noise_setting": blend_noise, "rounds": rounds}
-    provenance = {
-        "stage": "enlarge",
-        "stages": stages,
-        "sample": str(btf.path),
-        "constraints": cset.provenance,
-        "n_constraints": len(cset),
-        "operator": model.operator,
-        "sample_at": list(sample_at),
-        "parameters": {
-            "lambda": lambda_,
-            "patch": patch,
-            "levels": list(to_params.levels),
-            "iterations": list(to_params.iterations),
-            "refine_patches": list(to_params.refine_patches),
-            "refine_first_iterations": to_params.refine_first_iterations,
-            "pca_dims": to_params.pca_dims,
-            "stride_fraction": to_params.stride_fraction,
-            "constraint_emphasis": CONSTRAINT_EMPHASIS,
-            "final_vote": p.final_vote,
-            "constraint_weight": info["weight"],
-            "ps_channels": stats_params.channels,
-            "ps_iterations": stats_params.iterations,
-            "alpha": alpha,
-            "beta": beta,
-            "tolerance": p.tolerance,
-            "max_rounds": p.max_rounds,
-            "blend_rcond": blend_rcond,
-            "blend_noise": blend_noise,
-            "blend_prior": blend_prior,
-            "holdout": holdout,
-            "seed": p.seed,
-            "backend": backend_name,
-        },
-        "blend": blend,
-        "round_changes": info["round_changes"],
-        "texels_reset": info["reset"],
-        "texels_outside_sample": outside_count,
-        "self_estimate": self_estimate,
-        "estimated_abrdf_rmse": None if estimate is None else float(estimate),
-        "btfdome_version": __version__,
-    }
-    with BTFWriter(
+    provenance = {"stage": "enlarge"}
+    writer = BTFWriter(
         out,
         btf.U,
         size,
@@ -631,9 +851,99 @@ def enlarge(btf, cset, out, *, size, sample_at, params=EnlargeParams(), operator
         color_space=btf.color_space,
         provenance=provenance,
         extra_attrs={"sample_at": list(sample_at)},
+        tile=_chunk(tile) if tile else DEFAULT_TILE,
         overwrite=overwrite,
-    ) as writer:
-        writer.SV[:] = np.ascontiguousarray(result.transpose(2, 0, 1))
+    )
+    with writer:
+        if tile:
+            tiling = _Tiling(size, tile, p.halo)
+            info, used, outside_count = _synthesize_tiles(
+                tiling,
+                btf,
+                cset,
+                main,
+                model,
+                stages,
+                settings,
+                plan,
+                nearest,
+                progress,
+                writer.SV,
+                sample_at,
+                p,
+                scheduler,
+            )
+        else:
+            result, info, used = _synthesize(main, model, stages, settings, plan, nearest, progress)
+            result = np.clip(result, box[0].astype(np.float32), box[1].astype(np.float32))
+            outside_count = texels_outside_sample(result, z)
+            writer.SV[:] = np.ascontiguousarray(result.transpose(2, 0, 1))
+            del result
+        if info["reset"]:
+            warnings.append(
+                f"{info['reset']} blended texels left the sample's appearance (not finite, or an eigen-texture "
+                f"component beyond the sample's range by more than {OUTSIDE_RANGE_FACTOR:g} times its width) and "
+                "were reset to the unconstrained mix of before and after"
+                + (
+                    "; the exact blend amplified noise in the constraints, use --blend-noise auto (the default)"
+                    if np.all(main.noise == 0)
+                    else ""
+                )
+            )
+        rounds = [{"alpha": a, "beta": b, "prior": "sample" if p is None else blend_prior} for a, b, p in used]
+        self_estimate = None
+        if held is not None:
+            self_estimate = {
+                "holdout": holdout,
+                "band_columns": int(band_w),
+                "band_abrdf_rmse": held["band"],
+                "sample_residual_rms": float(np.sqrt(main.residual2)),
+                "estimated_abrdf_rmse_outside": outside,
+                "estimated_abrdf_rmse": float(estimate),
+            }
+        blend = {"noise": _summary(main.noise), "noise_setting": blend_noise, "rounds": rounds}
+        provenance.update(
+            {
+                "stages": stages,
+                "sample": str(btf.path),
+                "constraints": cset.provenance,
+                "n_constraints": len(cset),
+                "operator": model.operator,
+                "sample_at": list(sample_at),
+                "parameters": {
+                    "lambda": lambda_,
+                    "patch": patch,
+                    "levels": list(to_params.levels),
+                    "iterations": list(to_params.iterations),
+                    "refine_patches": list(to_params.refine_patches),
+                    "refine_first_iterations": to_params.refine_first_iterations,
+                    "pca_dims": to_params.pca_dims,
+                    "stride_fraction": to_params.stride_fraction,
+                    "constraint_emphasis": CONSTRAINT_EMPHASIS,
+                    "final_vote": p.final_vote,
+                    "constraint_weight": info["weight"],
+                    "ps_channels": stats_params.channels,
+                    "ps_iterations": stats_params.iterations,
+                    "alpha": alpha,
+                    "beta": beta,
+                    "tolerance": p.tolerance,
+                    "max_rounds": p.max_rounds,
+                    "blend_rcond": blend_rcond,
+                    "blend_noise": blend_noise,
+                    "blend_prior": blend_prior,
+                    "holdout": holdout,
+                    "seed": p.seed,
+                    "backend": backend_name,
+                },
+                "blend": blend,
+                "round_changes": info["round_changes"],
+                "texels_reset": info["reset"],
+                "texels_outside_sample": outside_count,
+                "self_estimate": self_estimate,
+                "estimated_abrdf_rmse": None if estimate is None else float(estimate),
+                "btfdome_version": __version__,
+            }
+        )
     return {
         "out": str(out),
         "stages": stages,

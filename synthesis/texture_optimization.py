@@ -32,7 +32,7 @@ from btfcore.progress import progress_bar
 from synthesis.kernels import vote
 from synthesis.nearest import nearest_numpy
 
-__all__ = ["TOParams", "texture_optimization", "grid_positions", "schedule", "vote_reference"]
+__all__ = ["TOParams", "texture_optimization", "sample_passes", "grid_positions", "schedule", "vote_reference"]
 
 #: Output patches whose full vectors are held at once while their features are computed.
 QUERY_BATCH = 16384
@@ -199,32 +199,87 @@ def _apply_control(x, wsum, target, valid, n_free, lambda_):
     x[..., n_free:] = (wsum[..., None] * x[..., n_free:] + lam * target) / (wsum[..., None] + lam)
 
 
+def _pass_patch(level_patch, s_shape, shape):
+    """The neighbourhood size of a pass: `level_patch`, at most half the (resized) sample and the output."""
+    return max(2, min(level_patch, s_shape[0] // 2, s_shape[1] // 2, shape[0], shape[1]))
+
+
+def sample_passes(sample, params=TOParams()):
+    """Per pass of `schedule(params)`: the sample resized (h', w', C), the pass's neighbourhood size and
+    its PCA features, computed once for outputs (tiles) whose every side is at least the sample's; seeded
+    by `params.seed`."""
+    rng = np.random.default_rng(params.seed)
+    h, w = sample.shape[:2]
+    out = []
+    for level, _, level_patch, _ in schedule(params):
+        s_shape = (max(1, round(h / level)), max(1, round(w / level)))
+        S = _resize(sample, s_shape)
+        patch = _pass_patch(level_patch, s_shape, s_shape)
+        out.append((S, patch, _Features(S, patch, params, rng)))
+    return out
+
+
+def _known_at(known, shape):
+    """Known values (h, w, C) and their mask (h, w) at a level's `shape`: the area mean of the known
+    texels, where more than half of a texel is known."""
+    values, mask = known
+    frac = _resize(mask[..., None].astype(np.float32), shape)[..., 0]
+    summed = _resize(values * mask[..., None], shape)
+    m = frac > 0.5
+    return summed / np.maximum(frac, 1e-12)[..., None], m
+
+
+def _keep(X, S, sy, sx, kept):
+    """Set the kept texels of X: the sample S at (sy, sx), or the known (values, mask) of `_known_at`."""
+    if kept is None:
+        X[sy : sy + S.shape[0], sx : sx + S.shape[1]] = S
+    else:
+        X[kept[1]] = kept[0][kept[1]]
+
+
 def texture_optimization(
-    sample, target, valid, sample_at, n_free, params=TOParams(), nearest=nearest_numpy, progress=True
+    sample,
+    target,
+    valid,
+    sample_at,
+    n_free,
+    params=TOParams(),
+    nearest=nearest_numpy,
+    progress=True,
+    known=None,
+    passes=None,
+    rng=None,
 ):
     """Synthesize X (H, W, C) from `sample` (h, w, C) with targets (H, W, C - n_free) where `valid`.
 
-    `sample_at` (x, y): where the sample lies in the output. Returns X and
-    the per-level lists of relative changes per iteration.
+    `sample_at` (x, y): where the sample lies in the output, its texels kept after every M-step. Or
+    `known` = (values (H, W, C), mask (H, W) bool): the texels kept (a tile's finished neighbours and
+    the sample's part in it), with `sample_at` None. `passes`: `sample_passes(sample, params)`, computed
+    once for many tiles; `rng` then draws the first pass's random start. Returns X and the per-level
+    lists of relative changes per iteration.
     """
-    rng = np.random.default_rng(params.seed)
+    rng = np.random.default_rng(params.seed) if rng is None else rng
     H, W = target.shape[:2]
     h, w = sample.shape[:2]
-    x0, y0 = sample_at
+    x0, y0 = sample_at if known is None else (0, 0)
     X = None
     history = []
-    passes = schedule(params)
-    for n_pass, (level, iterations, level_patch, stride_fraction) in enumerate(passes):
+    scheduled = schedule(params)
+    for n_pass, (level, iterations, level_patch, stride_fraction) in enumerate(scheduled):
         shape = (max(1, round(H / level)), max(1, round(W / level)))
         s_shape = (max(1, round(h / level)), max(1, round(w / level)))
-        S = _resize(sample, s_shape)
+        if passes is None:
+            S = _resize(sample, s_shape)
+            patch = _pass_patch(level_patch, s_shape, shape)
+            feats = _Features(S, patch, params, rng)
+        else:
+            S, patch, feats = passes[n_pass]
         T = _resize(target, shape)
         V = _resize(valid.astype(np.float32), shape) > 0.5
         sy = min(round(y0 / level), shape[0] - s_shape[0])
         sx = min(round(x0 / level), shape[1] - s_shape[1])
-        patch = max(2, min(level_patch, s_shape[0] // 2, s_shape[1] // 2, shape[0], shape[1]))
+        kept = None if known is None else _known_at(known, shape)
         stride = max(1, round(patch * stride_fraction))
-        feats = _Features(S, patch, params, rng)
         gy, gx = np.meshgrid(
             grid_positions(shape[0], patch, stride), grid_positions(shape[1], patch, stride), indexing="ij"
         )
@@ -236,7 +291,7 @@ def texture_optimization(
             X = _resize(X, shape)
             wsum = np.ones(shape, np.float32)
         _apply_control(X, wsum, T, V, n_free, params.lambda_)
-        X[sy : sy + s_shape[0], sx : sx + s_shape[1]] = S
+        _keep(X, S, sy, sx, kept)
         changes = []
         for it in progress_bar(
             range(iterations), desc=f"TO level 1/{level}, {patch}x{patch}", enabled=progress, unit="it"
@@ -245,12 +300,12 @@ def texture_optimization(
             weights = (dist + 1e-6) ** ((params.robust_r - 2.0) / 2.0)
             weights /= weights.mean()
             X_new, wsum = vote(S, feats.cand_y[idx], feats.cand_x[idx], gy, gx, weights, shape, patch)
-            if params.discrete_final and n_pass == len(passes) - 1 and it == iterations - 1:
+            if params.discrete_final and n_pass == len(scheduled) - 1 and it == iterations - 1:
                 X_new = _select(
                     S, feats.cand_y[idx], feats.cand_x[idx], gy, gx, X_new, wsum, T, V, n_free, params.lambda_, patch
                 )
             _apply_control(X_new, wsum, T, V, n_free, params.lambda_)
-            X_new[sy : sy + s_shape[0], sx : sx + s_shape[1]] = S
+            _keep(X_new, S, sy, sx, kept)
             changes.append(float(np.abs(X_new - X).mean() / max(np.abs(X).mean(), 1e-12)))
             X = X_new
         history.append(changes)
