@@ -13,7 +13,16 @@ worktree and its `btfdome enlarge` runs, in a child process importing REF's
 packages (with this environment's installed libraries), on the same inputs
 right after this tree's: both side by side in one run. Inputs (truth,
 sample, constraints) are made by this tree's code.
-Usage: python benchmarks/enlarge_scaling.py [--sizes 512,1024] [--compare REF]
+
+`--tile 0,512` runs every size in memory (0) and in tiles of 512 (issue 16,
+point 5: the tiled and in-memory results agree within 1% in ABRDF RMSE;
+4096x4096 from a 512x512 sample within 6 GB, in at most 1.1 times the
+1024x1024 time per texel). `--sample 512` measures from a 512x512 sample.
+Above TRUTH_MAX texels a side the truth is not rendered (4096x4096 x 169
+pairs would be 34 GB): the constraint images are rendered directly at the
+output's size, the sample from the material's maps around its place
+(MARGIN texels more on each side, then cut), and no ABRDF RMSE is given.
+Usage: python benchmarks/enlarge_scaling.py [--sizes 512,1024] [--sample 256] [--tile auto] [--compare REF]
 """
 
 import argparse
@@ -24,13 +33,23 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import fields
 from datetime import date
 from pathlib import Path
 
+import numpy as np
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _measure import _CHILD, machine, run_btfdome, scratch_folder, table  # noqa: E402
+from acquisition.measurement import Measurement  # noqa: E402
 
 SAMPLE = 256
+#: Largest output side with a rendered truth (1024: 169 images of 12 MB).
+TRUTH_MAX = 2048
+#: Texels rendered around the sample beyond its region when there is no truth (border effects of the
+#: material's filters stay outside the sample).
+MARGIN = 64
+FAMILY, SEED = "wood", 1
 ROOT = Path(__file__).resolve().parent.parent
 #: The child prints where `synthesis` came from, so that the run shows which code it measured.
 _WHERE = "import synthesis, sys; print('SYNTHESIS_AT', synthesis.__file__, file=sys.stderr)\n"
@@ -74,10 +93,12 @@ def checkout(ref, folder):
     return commit.stdout.strip()
 
 
-def make_inputs(d, n, at):
-    """Truth (n x n), the 256x256 sample at `at` compressed at k = 64, random10 constraints, in `d`."""
+def make_inputs(d, n, at, sample):
+    """Truth (n x n), the sample x sample sample at `at` compressed at k = 64, random10 constraints, in `d`."""
+    if n > TRUTH_MAX:
+        return make_inputs_without_truth(d, n, at, sample)
     run_btfdome(
-        "material", "--family", "wood", "--size", f"{n}x{n}", "--sampling", "dome1-13", "--out", d / "truth.zarr"
+        "material", "--family", FAMILY, "--size", f"{n}x{n}", "--sampling", "dome1-13", "--out", d / "truth.zarr"
     )
     run_btfdome(
         "compress",
@@ -85,11 +106,57 @@ def make_inputs(d, n, at):
         "--components",
         64,
         "--region",
-        f"{at},{at},{SAMPLE},{SAMPLE}",
+        f"{at},{at},{sample},{sample}",
         "--out",
         d / "sample.btf",
     )
     run_btfdome("constraints", d / "truth.zarr", "--kind", "random10", "--seed", 1, "--out", d / "c")
+
+
+class _RenderedMaterial:
+    """The material at the output's size as `extract_constraints` reads a measurement, each image rendered
+    when asked for (as `btfdome material` renders it)."""
+
+    def __init__(self, renderer, views, lights, path):
+        self.renderer, self.view_dirs, self.light_dirs, self.path = renderer, views, lights, path
+        self.n_views, self.n_lights = len(views), len(lights)
+        self.height, self.width = renderer.shape
+
+    def image(self, v, l):
+        return self.renderer.image(self.view_dirs[v], self.light_dirs[l], noise_key=(v, l))
+
+
+def make_inputs_without_truth(d, n, at, sample):
+    """random10 constraints rendered at n x n (no truth stored) and the sample measured from the maps'
+    cut around it, compressed at k = 64."""
+    from acquisition.measurement import MeasurementWriter, Region
+    from btfcore.directions import sampling
+    from simulators.materials import MaterialRenderer, SurfaceMaps, surface_maps
+    from synthesis.compress import compress
+    from synthesis.constraints import extract_constraints, write_constraint_set
+
+    dirs = sampling("dome1-13").directions
+    maps = surface_maps(FAMILY, (n, n), SEED)
+    full = _RenderedMaterial(MaterialRenderer(maps, seed=SEED), dirs, dirs, d / "no truth")
+    write_constraint_set(d / "c", extract_constraints(full, "random10", seed=1, progress=False))
+    del full
+    cut = slice(at - MARGIN, at + sample + MARGIN)
+    part = MaterialRenderer(
+        SurfaceMaps(*(np.ascontiguousarray(getattr(maps, f.name)[cut, cut]) for f in fields(maps))), seed=SEED
+    )
+    size = sample + 2 * MARGIN
+    with MeasurementWriter(d / "part.zarr", dirs, dirs, (size, size)) as writer:
+        for v, view in enumerate(dirs):
+            for l, light in enumerate(dirs):
+                writer.write_image(v, l, part.image(view, light, noise_key=(v, l)))
+    compress(
+        Measurement(d / "part.zarr"),
+        d / "sample.btf",
+        components=64,
+        region=Region(MARGIN, MARGIN, sample, sample),
+        progress=False,
+    )
+    shutil.rmtree(d / "part.zarr")
 
 
 def main():
@@ -97,8 +164,11 @@ def main():
     ap.add_argument("--sizes", default="512,1024")
     ap.add_argument("--out", default=None, help="scratch folder (default: a temporary one)")
     ap.add_argument("--compare", metavar="REF", default=None, help="a git commit to run side by side with this tree")
+    ap.add_argument("--sample", type=int, default=SAMPLE, help=f"sample side in texels (default {SAMPLE})")
+    ap.add_argument("--tile", default=None, help="btfdome enlarge --tile values to run, e.g. 0,512 (default: its own)")
+    ap.add_argument("--scheduler", default=None, help="btfdome enlarge --scheduler for tiled runs")
+    ap.add_argument("--keep", action="store_true", help="keep the inputs (in --out) for another run")
     args = ap.parse_args()
-    from acquisition.measurement import Measurement
     from synthesis.btf import CompressedBTF
     from synthesis.evaluate import abrdf_rmse
 
@@ -108,59 +178,71 @@ def main():
     if args.compare:
         ref_tree = Path(tempfile.mkdtemp(prefix="btfdome-ref-")) / "ref"
         codes.append((checkout(args.compare, ref_tree)[:10], ref_tree))
+    tiles = [None] if args.tile is None else args.tile.split(",")
     rows, first = [], {}
     try:
         for n in (int(v) for v in args.sizes.split(",")):
             d = scratch / str(n)
-            shutil.rmtree(d, ignore_errors=True)
-            d.mkdir(parents=True)
-            at = (n - SAMPLE) // 2
-            make_inputs(d, n, at)
-            truth = Measurement(d / "truth.zarr")
+            at = (n - args.sample) // 2
+            if not (args.keep and (d / "sample.btf").exists()):
+                shutil.rmtree(d, ignore_errors=True)
+                d.mkdir(parents=True)
+                make_inputs(d, n, at, args.sample)
+            truth = Measurement(d / "truth.zarr") if (d / "truth.zarr").exists() else None
             base = None
             for name, root in codes:
-                out = d / f"r-{len(rows)}.btf"
-                seconds, rss, r = run_enlarge(
-                    root,
-                    [d / "sample.btf", d / "c", "--size", f"{n}x{n}", "--sample-at", f"{at},{at}"]
-                    + ["--stages", "full", "--out", out],
-                )
-                rmse = abrdf_rmse(CompressedBTF(out), truth, progress=False)["abrdf_rmse"]
-                base = base or (seconds, rmse)
-                first.setdefault(name, seconds)
-                rows.append(
-                    [
-                        f"{n}x{n}",
-                        name,
-                        f"{seconds:.1f}",
-                        f"{rss:.0f}",
-                        f"{seconds / first[name]:.2f}",
-                        f"{seconds / base[0]:.2f}",
-                        f"{rmse:.5f}",
-                        f"{100 * (rmse / base[1] - 1):+.2f}%",
-                        str(len(r["round_changes"])),
-                        r["backend"],
-                    ]
-                )
-                print(" | ".join(rows[-1]), file=sys.stderr, flush=True)
-                shutil.rmtree(out, ignore_errors=True)
-            shutil.rmtree(d, ignore_errors=True)
+                for tile in tiles:
+                    out = d / f"r-{len(rows)}.btf"
+                    options = [] if tile is None else ["--tile", tile]
+                    if args.scheduler and tile not in (None, "0"):
+                        options += ["--scheduler", args.scheduler]
+                    seconds, rss, r = run_enlarge(
+                        root,
+                        [d / "sample.btf", d / "c", "--size", f"{n}x{n}", "--sample-at", f"{at},{at}"]
+                        + ["--stages", "full", "--out", out, *options],
+                    )
+                    rmse = abrdf_rmse(CompressedBTF(out), truth, progress=False)["abrdf_rmse"] if truth else None
+                    base = base or (seconds, rmse)
+                    first.setdefault(name, seconds)
+                    rows.append(
+                        [
+                            f"{n}x{n}",
+                            name,
+                            "default" if tile is None else str(r.get("tile", tile)),
+                            f"{seconds:.1f}",
+                            f"{rss:.0f}",
+                            f"{seconds / first[name]:.2f}",
+                            f"{seconds / base[0]:.2f}",
+                            "-" if rmse is None else f"{rmse:.5f}",
+                            "-" if rmse is None or base[1] is None else f"{100 * (rmse / base[1] - 1):+.2f}%",
+                            str(len(r["round_changes"])),
+                            r["backend"],
+                        ]
+                    )
+                    print(" | ".join(rows[-1]), file=sys.stderr, flush=True)
+                    shutil.rmtree(out, ignore_errors=True)
+            if not args.keep:
+                shutil.rmtree(d, ignore_errors=True)
     finally:
         if ref_tree is not None:
             subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(ref_tree)], check=False)
             shutil.rmtree(ref_tree.parent, ignore_errors=True)
-    print(f"enlarge_scaling, {date.today()}, {machine()}; sample {SAMPLE}x{SAMPLE}, k=64, random10, full")
+    print(
+        f"enlarge_scaling, {date.today()}, {machine()}, load average {os.getloadavg()[0]:.1f}; "
+        f"sample {args.sample}x{args.sample}, k=64, random10, full"
+    )
     print(
         table(
             [
                 "output",
                 "code",
+                "tile",
                 "seconds",
                 "peak RSS MB",
                 "x first size",
-                "x this tree",
+                "x first row",
                 "ABRDF RMSE",
-                "RMSE vs this tree",
+                "RMSE vs first row",
                 "rounds",
                 "backend",
             ],

@@ -593,6 +593,7 @@ class _Tiling:
 
     def __init__(self, size, tile, halo):
         H, W = size
+        columns = -(-W // tile)
         self.tiles, self.windows, self.after = [], [], []
         for y0 in range(0, H, tile):
             for x0 in range(0, W, tile):
@@ -602,9 +603,10 @@ class _Tiling:
                 self.windows.append((wy0, y1, wx0, x1))
                 self.after.append(
                     [
-                        j
-                        for j, (a0, a1, b0, b1) in enumerate(self.tiles[:-1])
-                        if a0 < y1 and a1 > wy0 and b0 < x1 and b1 > wx0
+                        r * columns + c
+                        for r in range(wy0 // tile, y0 // tile + 1)
+                        for c in range(wx0 // tile, x0 // tile + 1)
+                        if (r, c) != (y0 // tile, x0 // tile)
                     ]
                 )
 
@@ -941,6 +943,7 @@ def enlarge(
                 "texels_outside_sample": outside_count,
                 "self_estimate": self_estimate,
                 "estimated_abrdf_rmse": None if estimate is None else float(estimate),
+                "tiling": {"tile": tile, "halo": p.halo, "tiles": info["tiles"]} if tile else None,
                 "btfdome_version": __version__,
             }
         )
@@ -954,6 +957,8 @@ def enlarge(
         "constraint_weight": info["weight"],
         "backend": backend_name,
         "operator": model.operator,
+        "tile": tile,
+        "tiles": info["tiles"] if tile else 0,
         "blend": blend,
         "texels_reset": info["reset"],
         "texels_outside_sample": outside_count,

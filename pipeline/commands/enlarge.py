@@ -7,13 +7,17 @@ from synthesis.btf import CompressedBTF
 from synthesis.constraints import read_constraint_set
 from synthesis.enlarge import (
     AUTO,
+    AUTO_TILE_TEXELS,
     BACKENDS,
+    DEFAULT_HALO,
     DEFAULT_HOLDOUT,
     DEFAULT_MAX_ROUNDS,
     DEFAULT_REFINE_PATCHES,
+    DEFAULT_TILE_SIZE,
     DEFAULT_TOLERANCE,
     FINAL_VOTES,
     PRIORS,
+    SCHEDULERS,
     STAGES,
     EnlargeParams,
     enlarge,
@@ -23,6 +27,7 @@ HELP = "synthesize the BTF of the whole sample from a compressed sample and a co
 EXAMPLES = """examples:
   btfdome enlarge sample.btf random10/ --size 512x512 --sample-at 128,128 --out result.btf
   btfdome enlarge sample.btf top/ --size 256x256 --sample-at 64,64 --out result.btf --seed 2 --json
+  btfdome enlarge sample.btf big/ --size 4096x4096 --out result.btf --tile 512 --scheduler threads
 
 --sample-at X,Y is the column and row of the sample's top-left texel in the output; a constraint set from
 btfdome rectify records where the sample lay, which is the default (another position is refused). The blend's weights
@@ -120,6 +125,28 @@ def add_arguments(p):
         help="truncate the blend's pseudo-inverse below this relative eigenvalue of A A^T "
         "(default 0: constraints met exactly; see docs/method.md for noisy photographs)",
     )
+    p.add_argument(
+        "--tile",
+        type=_tile,
+        default=AUTO,
+        help=f"synthesize in tiles of this many texels square, each pinned to its finished neighbours, with "
+        f"memory bounded whatever the output size (default auto: tiles of {DEFAULT_TILE_SIZE} above "
+        f"{AUTO_TILE_TEXELS} output texels; 0: the whole output in memory; docs/method.md)",
+    )
+    p.add_argument(
+        "--halo",
+        type=positive_int,
+        default=DEFAULT_HALO,
+        help="texels of the finished neighbours above and left of a tile kept in its synthesis "
+        f"(default {DEFAULT_HALO})",
+    )
+    p.add_argument(
+        "--scheduler",
+        choices=SCHEDULERS,
+        default=None,
+        help="run the tiles as dask tasks on this local scheduler (threads: two tiles at once where their "
+        "neighbours are done); default: one after the other",
+    )
     add_output(p, "compressed BTF to write (zarr folder)")
 
 
@@ -130,6 +157,15 @@ def _patch_list(text):
         return tuple(int(v) for v in text.split(","))
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected sizes like 4,2 or 'none', got '{text}'") from None
+
+
+def _tile(text):
+    if text.strip().lower() == AUTO:
+        return AUTO
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of texels, 0 or 'auto', got '{text}'") from None
 
 
 def _auto_or_number(text):
@@ -175,6 +211,8 @@ def params_from(args):
         blend_prior=args.blend_prior,
         holdout=args.holdout,
         final_vote=args.final_vote,
+        tile=args.tile,
+        halo=args.halo,
     )
 
 
@@ -189,6 +227,7 @@ def run(args):
         sample_at=_sample_at(args, cset),
         params=params,
         overwrite=args.overwrite,
+        scheduler=args.scheduler,
     )
     for warning in r["warnings"]:
         print(f"btfdome enlarge: warning: {warning}", file=sys.stderr)

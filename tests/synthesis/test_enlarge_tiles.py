@@ -1,0 +1,140 @@
+"""The tiled enlargement (issue 16, point 5): the same result as the whole output in memory within a stated
+tolerance, memory that does not grow with the output, and dask tasks that give the same result."""
+
+import tracemalloc
+
+import numpy as np
+import pytest
+
+from acquisition.measurement import Measurement, Region
+from btfcore.errors import InputError
+from simulators.materials import render_measurement
+from synthesis.btf import CompressedBTF
+from synthesis.compress import compress
+from synthesis.constraints import extract_constraints, write_constraint_set
+from synthesis.enlarge import EnlargeParams, _Tiling, crop_constraints, enlarge
+from synthesis.evaluate import abrdf_rmse
+from tests.cli_helpers import assert_one_line_error
+
+#: Tiled and in-memory ABRDF RMSE against the truth agree within this fraction of the in-memory one
+#: (measured 96x96 in 48x48 tiles: see the test's output; at 1024x1024 in docs/benchmarks.md).
+TILED_RMSE_TOLERANCE = 0.03
+#: A tiled run's traced peak may grow by at most this factor when the output has four times the texels
+#: (measured: see the test's output); the whole output in memory grows by more than IN_MEMORY_GROWTH.
+TILED_PEAK_GROWTH, IN_MEMORY_GROWTH = 1.25, 2.0
+OUT, SAMPLE, AT, TILE, HALO = (96, 96), (48, 48), (24, 24), 48, 16
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory, dome13):
+    d = tmp_path_factory.mktemp("tiles")
+    render_measurement("leather", OUT, dome13, dome13, d / "truth.zarr", seed=5, progress=False)
+    truth = Measurement(d / "truth.zarr")
+    compress(truth, d / "sample.btf", components=32, region=Region(*AT, *SAMPLE), progress=False)
+    return truth, CompressedBTF(d / "sample.btf"), extract_constraints(truth, "random10", seed=1, progress=False)
+
+
+def test_tiles_cover_the_output_once_and_follow_their_neighbours():
+    tiling = _Tiling((100, 100), TILE, HALO)
+    covered = np.zeros((100, 100), int)
+    for i, ((y0, y1, x0, x1), (wy0, wy1, wx0, wx1)) in enumerate(zip(tiling.tiles, tiling.windows)):
+        covered[y0:y1, x0:x1] += 1
+        assert (wy1, wx1) == (y1, x1) and wy0 <= y0 and wx0 <= x0
+        # a window has the tile and the halo (more for a narrow last tile), within the output
+        assert wy1 - wy0 == min(y1, TILE + HALO) and wx1 - wx0 == min(x1, TILE + HALO)
+        # it waits for every earlier tile it overlaps, and only for those
+        overlaps = [
+            j
+            for j, (a0, a1, b0, b1) in enumerate(tiling.tiles)
+            if j != i and a0 < wy1 and a1 > wy0 and b0 < wx1 and b1 > wx0
+        ]
+        assert tiling.after[i] == overlaps and all(j < i for j in overlaps)
+    assert (covered == 1).all()
+
+
+def test_tiled_and_in_memory_agree_and_dask_threads_equal_one_after_the_other(tmp_path, setup):
+    truth, sample, cset = setup
+    errors, runs = {}, {}
+    for name, tile, scheduler in (("memory", 0, None), ("tiles", TILE, None), ("dask", TILE, "threads")):
+        params = EnlargeParams(tile=tile, halo=HALO)
+        runs[name] = enlarge(
+            sample,
+            cset,
+            tmp_path / f"{name}.btf",
+            size=OUT,
+            sample_at=AT,
+            params=params,
+            scheduler=scheduler,
+            progress=False,
+        )
+        errors[name] = abrdf_rmse(CompressedBTF(tmp_path / f"{name}.btf"), truth, progress=False)["abrdf_rmse"]
+    print(
+        f"96x96 leather random10, ABRDF RMSE: in memory {errors['memory']:.5f}, 48x48 tiles {errors['tiles']:.5f} "
+        f"({100 * (errors['tiles'] / errors['memory'] - 1):+.2f}%)"
+    )
+    assert runs["memory"]["tiles"] == 0 and runs["tiles"]["tiles"] == 4
+    assert abs(errors["tiles"] - errors["memory"]) <= TILED_RMSE_TOLERANCE * errors["memory"]
+    # the self-estimate comes from the sample alone: the same either way
+    assert runs["tiles"]["estimated_abrdf_rmse"] == runs["memory"]["estimated_abrdf_rmse"]
+    tiled, dask = (np.asarray(CompressedBTF(tmp_path / f"{n}.btf").SV[:]) for n in ("tiles", "dask"))
+    np.testing.assert_array_equal(tiled, dask)
+    x, y = AT
+    np.testing.assert_allclose(tiled[:, y : y + SAMPLE[0], x : x + SAMPLE[1]], np.asarray(sample.SV[:]), atol=1e-6)
+    provenance = CompressedBTF(tmp_path / "tiles.btf").provenance
+    assert provenance["tiling"] == {"tile": TILE, "halo": HALO, "tiles": 4}
+    assert CompressedBTF(tmp_path / "memory.btf").provenance["tiling"] is None
+
+
+def _traced_peak(*args, **options):
+    """Peak traced bytes of `enlarge(*args, **options)`."""
+    tracemalloc.start()
+    try:
+        enlarge(*args, **options)
+        return tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+
+
+def test_tiled_memory_does_not_grow_with_the_output(tmp_path, setup):
+    """Traced peak (numpy's allocations included) of Texture Optimization in 32x32 tiles at 48x48 and
+    96x96 outputs (the same 16x16 sample): bounded; in memory it grows with the output."""
+    truth, _, cset = setup
+    compress(truth, tmp_path / "s.btf", components=16, region=Region(40, 40, 16, 16), progress=False)
+    sample = CompressedBTF(tmp_path / "s.btf")
+    peaks = {}
+    for n in (48, 96):
+        lo = (96 - n) // 2
+        crop = crop_constraints(cset, (slice(lo, lo + n), slice(lo, lo + n)))
+        for tile in (0, 32):
+            params = EnlargeParams(stages="to", holdout=0.0, tile=tile, halo=8)
+            at = (40 - lo, 40 - lo)
+            peaks[n, tile] = _traced_peak(
+                sample, crop, tmp_path / f"{n}-{tile}.btf", size=(n, n), sample_at=at, params=params, progress=False
+            )
+    print(", ".join(f"{n}x{n} {'tiles' if t else 'in memory'}: {p / 2**20:.1f} MiB" for (n, t), p in peaks.items()))
+    assert peaks[96, 32] <= TILED_PEAK_GROWTH * peaks[48, 32]
+    assert peaks[96, 0] > IN_MEMORY_GROWTH * peaks[48, 0]
+
+
+@pytest.mark.parametrize(
+    "options, match",
+    [
+        (dict(tile=40), "--tile must be 'auto', 0"),
+        (dict(tile=16), "at least 4 x --patch (32)"),
+        (dict(tile="big"), "--tile must be"),
+        (dict(halo=4), "--halo must be at least --patch (8)"),
+    ],
+)
+def test_bad_tiling_is_refused(options, match):
+    with pytest.raises(InputError, match=match.replace("(", r"\(").replace(")", r"\)")):
+        EnlargeParams(**options)
+
+
+def test_the_command_line_refuses_a_bad_tile_in_one_line(tmp_path, setup, capsys):
+    _, sample, cset = setup
+    write_constraint_set(tmp_path / "c", cset)
+    argv = ["enlarge", sample.path, tmp_path / "c", "--size", "96x96", "--sample-at", "24,24", "--out", tmp_path / "x"]
+    assert_one_line_error(capsys, *argv, "--tile", "20", match="--tile must be")
+    assert_one_line_error(capsys, *argv, "--tile", "lots", match="expected a number of texels")
+    assert_one_line_error(capsys, *argv, "--scheduler", "cluster", match="invalid choice")
+    assert not (tmp_path / "x").exists()
