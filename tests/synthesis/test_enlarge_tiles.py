@@ -22,6 +22,9 @@ TILED_RMSE_TOLERANCE = 0.03
 #: A tiled run's traced peak may grow by at most this factor when the output has four times the texels
 #: (measured: see the test's output); the whole output in memory grows by more than IN_MEMORY_GROWTH.
 TILED_PEAK_GROWTH, IN_MEMORY_GROWTH = 1.25, 2.0
+#: At the tiles' borders the step between neighbouring texels (outside the sample) may exceed the in-memory
+#: result's step there by at most this factor: no seam (measured: see the test's output).
+SEAM_FACTOR = 1.25
 OUT, SAMPLE, AT, TILE, HALO = (96, 96), (48, 48), (24, 24), 48, 16
 
 
@@ -52,6 +55,15 @@ def test_tiles_cover_the_output_once_and_follow_their_neighbours():
     assert (covered == 1).all()
 
 
+def _border_steps(path):
+    """Eigen-texture step |z(p) - z(p')| across the tiles' inner borders (column TILE - 1 to TILE and row
+    TILE - 1 to TILE, outside the sample's rows and columns) relative to the mean step: 1 is no seam."""
+    z = np.asarray(CompressedBTF(path).SV[:], np.float64)
+    dx, dy = (np.linalg.norm(np.diff(z, axis=a), axis=0) for a in (2, 1))
+    away = np.r_[0 : AT[1], AT[1] + SAMPLE[0] : OUT[0]]
+    return dx[away, TILE - 1].mean() / dx[away].mean(), dy[TILE - 1, away].mean() / dy[:, away].mean()
+
+
 def test_tiled_and_in_memory_agree_and_dask_threads_equal_one_after_the_other(tmp_path, setup):
     truth, sample, cset = setup
     errors, runs = {}, {}
@@ -73,6 +85,9 @@ def test_tiled_and_in_memory_agree_and_dask_threads_equal_one_after_the_other(tm
         f"({100 * (errors['tiles'] / errors['memory'] - 1):+.2f}%)"
     )
     assert runs["memory"]["tiles"] == 0 and runs["tiles"]["tiles"] == 4
+    seams = {name: _border_steps(tmp_path / f"{name}.btf") for name in ("memory", "tiles")}
+    print(f"step across the tiles' borders / mean step (column, row): {seams}")
+    assert all(t <= SEAM_FACTOR * m for t, m in zip(seams["tiles"], seams["memory"]))
     assert abs(errors["tiles"] - errors["memory"]) <= TILED_RMSE_TOLERANCE * errors["memory"]
     # the self-estimate comes from the sample alone: the same either way
     assert runs["tiles"]["estimated_abrdf_rmse"] == runs["memory"]["estimated_abrdf_rmse"]
