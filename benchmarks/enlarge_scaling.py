@@ -18,10 +18,12 @@ sample, constraints) are made by this tree's code.
 point 5: the tiled and in-memory results agree within 1% in ABRDF RMSE;
 4096x4096 from a 512x512 sample within 6 GB, in at most 1.1 times the
 1024x1024 time per texel). `--sample 512` measures from a 512x512 sample.
-Above TRUTH_MAX texels a side the truth is not rendered (4096x4096 x 169
-pairs would be 34 GB): the constraint images are rendered directly at the
-output's size, the sample from the material's maps around its place
-(MARGIN texels more on each side, then cut), and no ABRDF RMSE is given.
+Above TRUTH_MAX texels a side no truth is rendered (4096x4096 x 169 pairs
+would be 34 GB, and rendering even its 10 constraint images takes an hour
+on a loaded 2-core machine): the BASE x BASE inputs are grown by mirroring
+every constraint image outwards around them (the sample stays at the
+centre, on its own photographs), and no ABRDF RMSE is given; such a size
+measures memory and time only.
 Usage: python benchmarks/enlarge_scaling.py [--sizes 512,1024] [--sample 256] [--tile auto] [--compare REF]
 """
 
@@ -33,7 +35,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import fields
+from dataclasses import replace
 from datetime import date
 from pathlib import Path
 
@@ -46,10 +48,9 @@ from acquisition.measurement import Measurement  # noqa: E402
 SAMPLE = 256
 #: Largest output side with a rendered truth (1024: 169 images of 12 MB).
 TRUTH_MAX = 2048
-#: Texels rendered around the sample beyond its region when there is no truth (border effects of the
-#: material's filters stay outside the sample).
-MARGIN = 64
-FAMILY, SEED = "wood", 1
+#: Above TRUTH_MAX, the inputs are those of this output side grown by mirroring.
+BASE = 1024
+FAMILY = "wood"
 ROOT = Path(__file__).resolve().parent.parent
 #: The child prints where `synthesis` came from, so that the run shows which code it measured.
 _WHERE = "import synthesis, sys; print('SYNTHESIS_AT', synthesis.__file__, file=sys.stderr)\n"
@@ -113,50 +114,26 @@ def make_inputs(d, n, at, sample):
     run_btfdome("constraints", d / "truth.zarr", "--kind", "random10", "--seed", 1, "--out", d / "c")
 
 
-class _RenderedMaterial:
-    """The material at the output's size as `extract_constraints` reads a measurement, each image rendered
-    when asked for (as `btfdome material` renders it)."""
-
-    def __init__(self, renderer, views, lights, path):
-        self.renderer, self.view_dirs, self.light_dirs, self.path = renderer, views, lights, path
-        self.n_views, self.n_lights = len(views), len(lights)
-        self.height, self.width = renderer.shape
-
-    def image(self, v, l):
-        return self.renderer.image(self.view_dirs[v], self.light_dirs[l], noise_key=(v, l))
-
-
 def make_inputs_without_truth(d, n, at, sample):
-    """random10 constraints rendered at n x n (no truth stored) and the sample measured from the maps'
-    cut around it, compressed at k = 64."""
-    from acquisition.measurement import MeasurementWriter, Region
-    from btfcore.directions import sampling
-    from simulators.materials import MaterialRenderer, SurfaceMaps, surface_maps
-    from synthesis.compress import compress
-    from synthesis.constraints import extract_constraints, write_constraint_set
+    """The inputs of a BASE x BASE output (made in `d`'s sibling folder BASE, or kept there from an earlier
+    run with --keep) grown to n x n: every constraint image mirrored outwards (numpy's symmetric padding)
+    so that the BASE image, with the sample in its centre, lies at the centre; the sample is BASE's."""
+    from synthesis.constraints import ConstraintSet, read_constraint_set, write_constraint_set
 
-    dirs = sampling("dome1-13").directions
-    maps = surface_maps(FAMILY, (n, n), SEED)
-    full = _RenderedMaterial(MaterialRenderer(maps, seed=SEED), dirs, dirs, d / "no truth")
-    write_constraint_set(d / "c", extract_constraints(full, "random10", seed=1, progress=False))
-    del full
-    cut = slice(at - MARGIN, at + sample + MARGIN)
-    part = MaterialRenderer(
-        SurfaceMaps(*(np.ascontiguousarray(getattr(maps, f.name)[cut, cut]) for f in fields(maps))), seed=SEED
+    base = d.parent / str(BASE)
+    base_at = (BASE - sample) // 2
+    if not (base / "sample.btf").exists():
+        shutil.rmtree(base, ignore_errors=True)
+        base.mkdir(parents=True)
+        make_inputs(base, BASE, base_at, sample)
+    small = read_constraint_set(base / "c")
+    before, after = at - base_at, n - BASE - (at - base_at)
+    grown = (
+        replace(c, image=np.pad(c.image, ((before, after), (before, after), (0, 0)), mode="symmetric"))
+        for c in small.constraints
     )
-    size = sample + 2 * MARGIN
-    with MeasurementWriter(d / "part.zarr", dirs, dirs, (size, size)) as writer:
-        for v, view in enumerate(dirs):
-            for l, light in enumerate(dirs):
-                writer.write_image(v, l, part.image(view, light, noise_key=(v, l)))
-    compress(
-        Measurement(d / "part.zarr"),
-        d / "sample.btf",
-        components=64,
-        region=Region(MARGIN, MARGIN, sample, sample),
-        progress=False,
-    )
-    shutil.rmtree(d / "part.zarr")
+    write_constraint_set(d / "c", ConstraintSet((n, n), grown, small.provenance))
+    shutil.copytree(base / "sample.btf", d / "sample.btf")
 
 
 def main():
