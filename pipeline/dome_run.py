@@ -230,7 +230,7 @@ def enlarge_result(config, sample, constraints, out, stages):
     (its warnings are printed on stderr, as `btfdome enlarge` prints them)."""
     from synthesis.btf import CompressedBTF
     from synthesis.constraints import read_constraint_set
-    from synthesis.enlarge import enlarge
+    from synthesis.enlarge import EnlargeParams, enlarge
 
     c, s = config["constraints"], config["synthesis"]
     width, height = c["texels"]
@@ -240,9 +240,7 @@ def enlarge_result(config, sample, constraints, out, stages):
         out,
         size=(height, width),
         sample_at=tuple(c["sample_at"]),
-        stages=stages,
-        blend_noise=s["blend_noise"],
-        seed=s["seed"],
+        params=EnlargeParams(stages=stages, blend_noise=s["blend_noise"], seed=s["seed"]),
         overwrite=True,
     )
     for warning in result["warnings"]:

@@ -48,7 +48,9 @@ emphasis 16 beats 1 on every constraint kind).
 """
 
 import resource
+import threading
 import time
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -56,15 +58,18 @@ from btfcore import __version__
 from btfcore.errors import InputError
 from btfcore.progress import progress_bar
 from synthesis.blend import constrained_blend
-from synthesis.btf import BTFWriter
+from synthesis.btf import DEFAULT_TILE, BTFWriter
 from synthesis.constraint_model import ConstraintModel
+from synthesis.constraints import ConstraintSet
 from synthesis.opencl import BACKENDS, backend_nearest
 from synthesis.statistical import PSParams, SampleStatistics, impose_statistics
-from synthesis.texture_optimization import TOParams, texture_optimization
+from synthesis.texture_optimization import TOParams, sample_passes, texture_optimization
 
 __all__ = [
     "enlarge",
-    "check_parameters",
+    "EnlargeParams",
+    "crop_constraints",
+    "SCHEDULERS",
     "check_geometry",
     "STAGES",
     "BACKENDS",
@@ -112,7 +117,7 @@ DEFAULT_REFINE_PATCHES = TOParams.refine_patches
 ILL_CONDITIONED = 100.0
 #: The smallest blend noise `auto` gives (log radiance): a floor for photographs the basis fits exactly.
 MIN_AUTO_NOISE = 1e-3
-#: The smallest weight of before `auto` gives (alpha + beta = 1): check_parameters needs alpha > 0.
+#: The smallest weight of before `auto` gives (alpha + beta = 1): EnlargeParams needs alpha > 0.
 MIN_AUTO_ALPHA = 1e-3
 #: Bounds on the weights (beyond them float32 arithmetic overflows; nothing useful lies there): lambda
 #: (20000 by default), alpha and beta (their ratio is what matters), the photos' noise in log radiance.
@@ -122,6 +127,16 @@ MAX_LAMBDA, MAX_BLEND_WEIGHT, MAX_BLEND_NOISE = 1e9, 1e6, 100.0
 OUTSIDE_RANGE_FACTOR = 1.0
 #: Largest log radiance U z the clipping box allows: exp of it stays far below float32's largest (3.4e38).
 MAX_LOG_RADIANCE = 60.0
+#: `tile` auto: tiles above this many output texels (below, the whole output in memory: the tested
+#: reference). Measured in docs/benchmarks.md: 1024x1024 in memory peaks near 4 GB.
+AUTO_TILE_TEXELS = 1024 * 1024
+#: Tile size (texels) of `tile` auto, and the halo of finished texels a tile is pinned to: at least the
+#: patch at the coarsest level (8 x 8 at 1/4 is 32 texels), docs/method.md.
+DEFAULT_TILE_SIZE, DEFAULT_HALO = 512, 32
+#: Tiles are multiples of this, so that the output's chunks (at most DEFAULT_TILE) never straddle two tiles.
+TILE_MULTIPLE = 16
+#: dask schedulers that run the tiles as tasks (`enlarge(scheduler=...)`, `btfdome enlarge --scheduler`).
+SCHEDULERS = ("synchronous", "threads")
 #: Texels per batch when decoding ABRDFs for the held-out errors (memory: batch x rows x 8 bytes).
 DECODE_BATCH = 256
 
@@ -258,6 +273,47 @@ class _Problem:
         self.to_targets = to_targets.copy()
         _pin(self.to_targets, self.c_sample, at)
 
+    known = rng = None
+
+    def pin(self, a):
+        """Set the sample's texels of `a` (H, W, k) to the sample."""
+        _pin(a, self.z, self.at)
+
+
+class _TileProblem:
+    """The synthesis of one tile's window (H, W): the whole sample z (h, w, k) as the source, its own
+    constraint values `c_sample` (h, w, m), the window's log photographs, validity and TO targets
+    (H, W, m), `texels` as for `_Problem` (into the window's grid), and the texels that are kept: `mask`
+    (H, W) bool with their values `known_z` (H, W, k) (finished neighbours and the sample's part in the
+    window). The known texels' targets are their own constraint values, as the sample's are in
+    `_Problem`. `noise` (m,) and `box` are the whole output's, from the sample."""
+
+    def __init__(self, model, z, c_sample, photos, valid, to_targets, noise, texels, box, known_z, mask, rng):
+        self.z, self.c_sample, self.at, self.box = z, c_sample, None, box
+        self.size = photos.shape[:2]
+        self.texels, self.noise, self.rng = texels, noise, rng
+        self.known_z, self.mask = known_z, mask
+        flat = mask.ravel()
+        kz = known_z.reshape(-1, z.shape[-1])[flat]
+        own = model.evaluate(kz, None if texels is None else texels[flat]).astype(np.float32)
+        self.nominal_known = model.evaluate(kz).astype(np.float32)
+        self.valid = valid
+        self.valid[mask] = True
+        self.targets = photos
+        self.targets[mask] = own
+        self.to_targets = to_targets if to_targets is not photos else photos.copy()
+        self.to_targets[mask] = self.nominal_known
+
+    def known(self, weight):
+        """Texture Optimization's kept texels: values (H, W, k + m) [z ; weight c(z)] and the mask."""
+        values = np.zeros(self.size + (self.z.shape[-1] + self.c_sample.shape[-1],), np.float32)
+        values[..., : self.z.shape[-1]] = self.known_z
+        values[self.mask, self.z.shape[-1] :] = weight * self.nominal_known
+        return values, self.mask
+
+    def pin(self, a):
+        a[self.mask] = self.known_z[self.mask]
+
 
 def _linear_residual2(model, photos, own, valid):
     """Mean squared linear-radiance residual of the photographs (h, w, m) against the sample's own model
@@ -277,8 +333,19 @@ def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=
     weight = constraint_weight(z.reshape(-1, k), problem.c_sample.reshape(-1, model.m))
     sample = np.concatenate([z, weight * problem.c_sample], axis=2).astype(np.float32)
     params = settings["to_params"]
+    known = None if problem.known is None else problem.known(weight)
     X, history = texture_optimization(
-        sample, weight * problem.to_targets, problem.valid, at, k, params, nearest=nearest, progress=progress
+        sample,
+        weight * problem.to_targets,
+        problem.valid,
+        at,
+        k,
+        params,
+        nearest=nearest,
+        progress=progress,
+        known=known,
+        passes=settings.get("passes"),
+        rng=problem.rng,
     )
     result = np.ascontiguousarray(X[..., :k])
     info = {"weight": weight, "to_changes": history, "round_changes": [], "reset": 0, "band": {}, "band_errors": None}
@@ -289,10 +356,10 @@ def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=
         info["band_errors"] = err
     if stages == "to":
         return result, info, []
-    stats = SampleStatistics(z, settings["ps_params"])
+    stats = settings.get("stats") or SampleStatistics(z, settings["ps_params"])
     if stages == "to+ps":
         result = impose_statistics(result, stats, progress=progress)
-        _pin(result, z, at)
+        problem.pin(result)
         if band is not None:
             info["band_errors"] = settings["errors"](result[band[0]], band[1])
             info["band"]["to+ps"] = float(info["band_errors"].mean())
@@ -305,7 +372,7 @@ def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=
         weights = settings["weights"](result, after, band, None) if plan is None else plan[r]
         blended, reset = _blend(problem, model, result, after, None, weights, settings["rcond"])
         new = blended.reshape(H, W, k).astype(np.float32)
-        _pin(new, z, at)
+        problem.pin(new)
         if band is not None:
             # cross-fitted: each half of the band blended with the weights measured on the other half
             first = band[2]
@@ -356,69 +423,111 @@ def _blend(problem, model, before, after, select, weights, rcond):
     return x, int(bad.sum())
 
 
-def check_parameters(
-    *,
-    stages="full",
-    lambda_=20000.0,
-    patch=8,
-    refine_patches=DEFAULT_REFINE_PATCHES,
-    tolerance=DEFAULT_TOLERANCE,
-    max_rounds=DEFAULT_MAX_ROUNDS,
-    alpha=DEFAULT_ALPHA,
-    beta=DEFAULT_BETA,
-    blend_rcond=0.0,
-    blend_noise=DEFAULT_BLEND_NOISE,
-    blend_prior="held-out",
-    holdout=DEFAULT_HOLDOUT,
-    final_vote="mean",
-    seed=0,
-):
-    """`InputError` (one line, in the command line's words) for parameters `enlarge` cannot use; returns the
-    refine patches as a tuple. `btfdome run` calls it on its configuration before the capture. `alpha`,
-    `beta` and `blend_noise` are numbers or `AUTO`."""
-    if final_vote not in FINAL_VOTES:
-        raise InputError(f"unknown --final-vote '{final_vote}'; choose one of {', '.join(FINAL_VOTES)}")
-    if stages not in STAGES:
-        raise InputError(f"unknown --stages '{stages}'; choose one of {', '.join(STAGES)}")
-    if blend_prior not in PRIORS:
-        raise InputError(f"unknown --blend-prior '{blend_prior}'; choose one of {', '.join(PRIORS)}")
-    refine_patches = tuple(int(p) for p in refine_patches)
-    if any(not 2 <= p < patch for p in refine_patches) or list(refine_patches) != sorted(refine_patches, reverse=True):
-        raise InputError(
-            f"--refine-patches must be decreasing sizes from below --patch ({patch}) down to 2, "
-            f"got {','.join(map(str, refine_patches)) or 'none'}"
+@dataclass(frozen=True)
+class EnlargeParams:
+    """The enlargement's parameters, checked when made (`InputError`, one line in the command line's words).
+
+    `stages` one of STAGES; `lambda_` the control weight; `patch` the neighbourhood size (texels) and
+    `refine_patches` the smaller ones of the full-resolution passes (decreasing, below `patch`, at least 2);
+    `alpha`, `beta` and `blend_noise` numbers or `AUTO`; `holdout` the fraction of the sample's width held
+    out; `backend` one of BACKENDS. `btfdome enlarge`, `btfdome run` and Python callers all build one."""
+
+    stages: str = "full"
+    lambda_: float = 20000.0
+    patch: int = 8
+    refine_patches: tuple = DEFAULT_REFINE_PATCHES
+    seed: int = 0
+    backend: str = "auto"
+    tolerance: float = DEFAULT_TOLERANCE
+    max_rounds: int = DEFAULT_MAX_ROUNDS
+    alpha: object = DEFAULT_ALPHA
+    beta: object = DEFAULT_BETA
+    blend_rcond: float = 0.0
+    blend_noise: object = DEFAULT_BLEND_NOISE
+    blend_prior: str = "held-out"
+    holdout: float = DEFAULT_HOLDOUT
+    final_vote: str = "mean"
+    #: `AUTO` (tiles of DEFAULT_TILE_SIZE above AUTO_TILE_TEXELS output texels), 0 (the whole output in
+    #: memory) or the tile size in texels (a multiple of TILE_MULTIPLE, at least 4 x `patch`)
+    tile: object = AUTO
+    #: texels of the finished neighbours above and left of a tile that its synthesis is pinned to
+    halo: int = DEFAULT_HALO
+
+    def __post_init__(self):
+        if self.final_vote not in FINAL_VOTES:
+            raise InputError(f"unknown --final-vote '{self.final_vote}'; choose one of {', '.join(FINAL_VOTES)}")
+        if self.stages not in STAGES:
+            raise InputError(f"unknown --stages '{self.stages}'; choose one of {', '.join(STAGES)}")
+        if self.blend_prior not in PRIORS:
+            raise InputError(f"unknown --blend-prior '{self.blend_prior}'; choose one of {', '.join(PRIORS)}")
+        if self.backend not in BACKENDS:
+            raise InputError(f"unknown --backend '{self.backend}'; choose one of {', '.join(BACKENDS)}")
+        refine = tuple(int(p) for p in self.refine_patches)
+        object.__setattr__(self, "refine_patches", refine)
+        patch = self.patch
+        if any(not 2 <= p < patch for p in refine) or list(refine) != sorted(refine, reverse=True):
+            raise InputError(
+                f"--refine-patches must be decreasing sizes from below --patch ({patch}) down to 2, "
+                f"got {','.join(map(str, refine)) or 'none'}"
+            )
+        number = lambda v: (
+            v if v == AUTO else (float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else None)
         )
-    number = lambda v: (
-        v if v == AUTO else (float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else None)
-    )
-    a, b, n = (number(v) for v in (alpha, beta, blend_noise))
-    if a is None or b is None or n is None:
-        raise InputError("--alpha, --beta and --blend-noise must be numbers or 'auto'")
-    if (
-        not 0 <= lambda_ <= MAX_LAMBDA
-        or patch < 2
-        or max_rounds < 1
-        or not 0 < tolerance < np.inf
-        or not (a == AUTO or 0 < a <= MAX_BLEND_WEIGHT)
-        or not (b == AUTO or 0 <= b <= MAX_BLEND_WEIGHT)
-        or not 0 <= blend_rcond < 1
-        or not (n == AUTO or 0 <= n <= MAX_BLEND_NOISE)
-        or not 0 <= holdout <= MAX_HOLDOUT
-    ):
-        raise InputError(
-            f"need 0 <= --lambda <= {MAX_LAMBDA:g}, --patch >= 2, at least one round, a positive "
-            f"finite tolerance, 0 < --alpha <= {MAX_BLEND_WEIGHT:g}, 0 <= --beta <= "
-            f"{MAX_BLEND_WEIGHT:g}, 0 <= --blend-rcond < 1, 0 <= --blend-noise <= "
-            f"{MAX_BLEND_NOISE:g} and 0 <= --holdout <= {MAX_HOLDOUT:g}"
+        a, b, n = (number(v) for v in (self.alpha, self.beta, self.blend_noise))
+        if a is None or b is None or n is None:
+            raise InputError("--alpha, --beta and --blend-noise must be numbers or 'auto'")
+        if (
+            not 0 <= self.lambda_ <= MAX_LAMBDA
+            or patch < 2
+            or self.max_rounds < 1
+            or not 0 < self.tolerance < np.inf
+            or not (a == AUTO or 0 < a <= MAX_BLEND_WEIGHT)
+            or not (b == AUTO or 0 <= b <= MAX_BLEND_WEIGHT)
+            or not 0 <= self.blend_rcond < 1
+            or not (n == AUTO or 0 <= n <= MAX_BLEND_NOISE)
+            or not 0 <= self.holdout <= MAX_HOLDOUT
+        ):
+            raise InputError(
+                f"need 0 <= --lambda <= {MAX_LAMBDA:g}, --patch >= 2, at least one round, a positive "
+                f"finite tolerance, 0 < --alpha <= {MAX_BLEND_WEIGHT:g}, 0 <= --beta <= "
+                f"{MAX_BLEND_WEIGHT:g}, 0 <= --blend-rcond < 1, 0 <= --blend-noise <= "
+                f"{MAX_BLEND_NOISE:g} and 0 <= --holdout <= {MAX_HOLDOUT:g}"
+            )
+        if self.holdout == 0 and self.stages == "full" and (a == b == AUTO or self.blend_prior == "held-out"):
+            raise InputError(
+                "--alpha auto, --beta auto and --blend-prior held-out are measured on the held-out band: with "
+                "--holdout 0 give --alpha or --beta as a number and --blend-prior sample"
+            )
+        if not 0 <= self.seed:
+            raise InputError(f"seed {self.seed} must be 0 or more")
+        tile = self.tile
+        if tile != AUTO and (
+            isinstance(tile, bool)
+            or not isinstance(tile, (int, np.integer))
+            or (tile != 0 and (tile < 4 * patch or tile % TILE_MULTIPLE))
+        ):
+            raise InputError(
+                f"--tile must be 'auto', 0 (the whole output in memory) or a multiple of {TILE_MULTIPLE} of at "
+                f"least 4 x --patch ({4 * patch}) texels, got {tile}"
+            )
+        if isinstance(self.halo, bool) or not isinstance(self.halo, (int, np.integer)) or self.halo < patch:
+            raise InputError(f"--halo must be at least --patch ({patch}) texels, got {self.halo}")
+
+    def tile_for(self, size):
+        """The tile size for an output of `size` (H, W): 0 for the whole output in memory."""
+        if self.tile == AUTO:
+            return DEFAULT_TILE_SIZE if size[0] * size[1] > AUTO_TILE_TEXELS else 0
+        return int(self.tile)
+
+    def to_params(self):
+        """Texture Optimization's parameters."""
+        return TOParams(
+            patch=self.patch,
+            lambda_=self.lambda_,
+            seed=self.seed,
+            discrete_final=self.final_vote == "select",
+            refine_patches=self.refine_patches,
         )
-    if holdout == 0 and stages == "full" and (a == b == AUTO or blend_prior == "held-out"):
-        raise InputError(
-            "--alpha auto, --beta auto and --blend-prior held-out are measured on the held-out band: with "
-            "--holdout 0 give --alpha or --beta as a number and --blend-prior sample"
-        )
-    if not 0 <= seed:
-        raise InputError(f"seed {seed} must be 0 or more")
-    return refine_patches
 
 
 def _weights_rule(alpha, beta, blend_prior):
@@ -448,6 +557,177 @@ def _summary(values):
     return {"min": float(values.min()), "median": float(np.median(values)), "max": float(values.max())}
 
 
+def crop_constraints(cset, window):
+    """The constraint set `cset` on the texels `window` (row slice, column slice) of its grid: views of its
+    images, masks and direction maps."""
+    rows, cols = window
+    size = (len(range(*rows.indices(cset.size[0]))), len(range(*cols.indices(cset.size[1]))))
+    cut = lambda a: None if a is None else a[rows, cols]
+    return ConstraintSet(
+        size,
+        [
+            replace(
+                c,
+                image=cut(c.image),
+                mask=cut(c.mask),
+                actual_view=cut(c.actual_view),
+                actual_light=cut(c.actual_light),
+            )
+            for c in cset.constraints
+        ],
+        cset.provenance,
+    )
+
+
+def _chunk(tile):
+    """The output's chunk side for tiles of `tile` texels: the largest multiple of TILE_MULTIPLE up to
+    DEFAULT_TILE that divides it (a chunk never holds texels of two tiles)."""
+    return max(c for c in range(TILE_MULTIPLE, min(tile, DEFAULT_TILE) + 1, TILE_MULTIPLE) if tile % c == 0)
+
+
+class _Tiling:
+    """Tiles (y0, y1, x0, x1) of `tile` texels in raster order over an output of `size` (H, W); each
+    tile's window reaches `halo` texels above and left of it (further for a narrow last tile, so that a
+    window has at least tile + halo texels where the output has them); `after[i]`: the earlier tiles its
+    window overlaps, whose texels it is pinned to."""
+
+    def __init__(self, size, tile, halo):
+        H, W = size
+        columns = -(-W // tile)
+        self.tiles, self.windows, self.after = [], [], []
+        for y0 in range(0, H, tile):
+            for x0 in range(0, W, tile):
+                y1, x1 = min(y0 + tile, H), min(x0 + tile, W)
+                wy0, wx0 = max(0, min(y0, y1 - tile) - halo), max(0, min(x0, x1 - tile) - halo)
+                self.tiles.append((y0, y1, x0, x1))
+                self.windows.append((wy0, y1, wx0, x1))
+                self.after.append(
+                    [
+                        r * columns + c
+                        for r in range(wy0 // tile, y0 // tile + 1)
+                        for c in range(wx0 // tile, x0 // tile + 1)
+                        if (r, c) != (y0 // tile, x0 // tile)
+                    ]
+                )
+
+    def __len__(self):
+        return len(self.tiles)
+
+
+def _synthesize_tiles(
+    tiling, btf, cset, main, model, stages, settings, plan, nearest, progress, SV, sample_at, params, scheduler
+):
+    """Synthesize the output tile by tile into SV (k, H, W) (zarr): each tile's window with its finished
+    neighbours and the sample's part in it kept (`_TileProblem`), the tile's texels clipped to the box and
+    written. The sample's passes of Texture Optimization and its statistics are computed once. Returns
+    the figures of `_synthesize` over all tiles (changes: texel-weighted means per step), the rounds'
+    weights and the number of texels outside the sample's range."""
+    z, k = main.z, main.z.shape[-1]
+    h, w = z.shape[:2]
+    x, y = sample_at
+    weight = constraint_weight(z.reshape(-1, k), main.c_sample.reshape(-1, model.m))
+    shared = {
+        **settings,
+        "passes": sample_passes(np.concatenate([z, weight * main.c_sample], axis=2), settings["to_params"]),
+        "stats": None if stages == "to" else SampleStatistics(z, settings["ps_params"]),
+    }
+    low, high = (b.astype(np.float32) for b in main.box)
+    results = [None] * len(tiling)
+    lock = threading.Lock()
+    bar = progress_bar(total=len(tiling), desc="tiles", enabled=progress, unit="tile")
+
+    def run(i, *_after):
+        (y0, y1, x0, x1), (wy0, wy1, wx0, wx1) = tiling.tiles[i], tiling.windows[i]
+        window = (slice(wy0, wy1), slice(wx0, wx1))
+        Hw, Ww = wy1 - wy0, wx1 - wx0
+        known_z = np.zeros((Hw, Ww, k), np.float32)
+        mask = np.ones((Hw, Ww), bool)
+        mask[y0 - wy0 :, x0 - wx0 :] = False  # the window beyond the tile: finished neighbours
+        if mask.any():
+            known_z[mask] = np.asarray(SV[:, window[0], window[1]], np.float32).transpose(1, 2, 0)[mask]
+        sy0, sy1, sx0, sx1 = max(wy0, y), min(wy1, y + h), max(wx0, x), min(wx1, x + w)
+        if sy0 < sy1 and sx0 < sx1:
+            known_z[sy0 - wy0 : sy1 - wy0, sx0 - wx0 : sx1 - wx0] = z[sy0 - y : sy1 - y, sx0 - x : sx1 - x]
+            mask[sy0 - wy0 : sy1 - wy0, sx0 - wx0 : sx1 - wx0] = True
+        figures = {"reset": 0, "to_changes": None, "round_changes": [], "texels": 0}
+        if mask.all():
+            result = known_z
+        else:
+            crop = crop_constraints(cset, window)
+            tmodel = ConstraintModel(btf.U, btf.view_dirs, btf.light_dirs, btf.eps, crop, model.operator)
+            photos, valid = tmodel.targets(crop)
+            to_targets = tmodel.first_order_targets(crop, z) if tmodel.per_texel else photos
+            texels = np.arange(Hw * Ww) if tmodel.per_texel else None
+            problem = _TileProblem(
+                tmodel,
+                z,
+                main.c_sample,
+                photos,
+                valid,
+                to_targets,
+                main.noise,
+                texels,
+                main.box,
+                known_z,
+                mask,
+                np.random.default_rng([params.seed, i]),
+            )
+            result, info, used = _synthesize(problem, tmodel, stages, shared, plan, nearest, False)
+            free = int((~mask).sum())
+            figures = {
+                "reset": info["reset"],
+                "to_changes": info["to_changes"],
+                "round_changes": info["round_changes"],
+                "texels": free,
+                "used": used,
+            }
+        out = np.clip(result[y0 - wy0 :, x0 - wx0 :], low, high)
+        figures["outside"] = texels_outside_sample(out, z)
+        SV[:, y0:y1, x0:x1] = np.ascontiguousarray(out.transpose(2, 0, 1))
+        results[i] = figures
+        with lock:
+            bar.update(1)
+
+    with bar:
+        if scheduler is None:
+            for i in range(len(tiling)):
+                run(i)
+        else:
+            import dask  # here, not at the top: a second's import that in-memory runs do not need
+
+            tasks = []
+            for i in range(len(tiling)):
+                tasks.append(dask.delayed(run, pure=False)(i, *(tasks[j] for j in tiling.after[i])))
+            dask.compute(*tasks, scheduler=scheduler)
+    synthesized = [r for r in results if r["texels"]]
+
+    def mean_over_tiles(rows):
+        return float(np.dot([v for v, _ in rows], [c for _, c in rows]) / sum(c for _, c in rows))
+
+    to_changes = (
+        [
+            [mean_over_tiles([(r["to_changes"][a][b], r["texels"]) for r in synthesized]) for b in range(len(level))]
+            for a, level in enumerate(synthesized[0]["to_changes"])
+        ]
+        if synthesized
+        else []
+    )
+    n_rounds = max((len(r["round_changes"]) for r in synthesized), default=0)
+    round_changes = [
+        mean_over_tiles([(r["round_changes"][j], r["texels"]) for r in synthesized if len(r["round_changes"]) > j])
+        for j in range(n_rounds)
+    ]
+    used = max((r["used"] for r in synthesized), key=len, default=[])
+    info = {
+        "weight": weight,
+        "to_changes": to_changes,
+        "round_changes": round_changes,
+        "reset": int(sum(r["reset"] for r in results)),
+        "tiles": len(tiling),
+    }
+    return info, used, int(sum(r["outside"] for r in results))
+
+
 def enlarge(
     btf,
     cset,
@@ -455,65 +735,57 @@ def enlarge(
     *,
     size,
     sample_at,
-    stages="full",
-    lambda_=20000.0,
-    patch=8,
-    refine_patches=DEFAULT_REFINE_PATCHES,
-    seed=0,
-    backend="auto",
-    tolerance=DEFAULT_TOLERANCE,
-    max_rounds=DEFAULT_MAX_ROUNDS,
-    alpha=DEFAULT_ALPHA,
-    beta=DEFAULT_BETA,
-    blend_rcond=0.0,
-    blend_noise=DEFAULT_BLEND_NOISE,
-    blend_prior="held-out",
-    holdout=DEFAULT_HOLDOUT,
-    final_vote="mean",
+    params=EnlargeParams(),
     operator=None,
     overwrite=False,
     progress=True,
+    scheduler=None,
 ):
-    """Synthesize the whole sample's BTF at `out` (H, W = `size`); returns figures as a dict, with the
-    self-estimate `estimated_abrdf_rmse` (linear radiance, Eq. 11 over the whole output) when `holdout` > 0.
+    """Synthesize the whole sample's BTF at `out` (H, W = `size`) with `params` (an `EnlargeParams`);
+    returns figures as a dict, with the self-estimate `estimated_abrdf_rmse` (linear radiance, Eq. 11 over
+    the whole output) when `params.holdout` > 0.
 
     `operator`: the constraint operator (`synthesis.constraint_model.OPERATORS`), None for the set's own.
+    `scheduler`: with tiles (`params.tile`), a dask scheduler (one of SCHEDULERS) that runs the tiles as
+    dask tasks, each after the neighbours it is pinned to; None: one after the other in raster order.
     """
+    if scheduler is not None and scheduler not in SCHEDULERS:
+        raise InputError(f"unknown --scheduler '{scheduler}'; choose one of {', '.join(SCHEDULERS)}")
     start = time.perf_counter()
-    refine_patches = check_parameters(
-        stages=stages,
-        lambda_=lambda_,
-        patch=patch,
-        refine_patches=refine_patches,
-        tolerance=tolerance,
-        max_rounds=max_rounds,
-        alpha=alpha,
-        beta=beta,
-        blend_rcond=blend_rcond,
-        blend_noise=blend_noise,
-        blend_prior=blend_prior,
-        holdout=holdout,
-        final_vote=final_vote,
-        seed=seed,
-    )
+    p = params
+    stages, lambda_, patch, holdout, blend_noise = p.stages, p.lambda_, p.patch, p.holdout, p.blend_noise
+    alpha, beta, blend_prior, blend_rcond = p.alpha, p.beta, p.blend_prior, p.blend_rcond
     check_geometry((btf.height, btf.width), size, sample_at, cset.size)
-    nearest, backend_name = backend_nearest(backend)
-    model = ConstraintModel(btf.U, btf.view_dirs, btf.light_dirs, btf.eps, cset, operator)
+    nearest, backend_name = backend_nearest(p.backend)
+    tile = p.tile_for(size)
     k = btf.components
     z = np.asarray(btf.SV[:], np.float32).transpose(1, 2, 0)
     h, w = z.shape[:2]
-    photos, valid = model.targets(cset)
-    texels = np.arange(size[0] * size[1]) if model.per_texel else None
+    x, y = sample_at
+    inside = (slice(y, y + h), slice(x, x + w))
+    if tile:
+        # only the sample's region of the constraint set as a whole: the tiles crop their own windows
+        inner = crop_constraints(cset, inside)
+        model = ConstraintModel(btf.U, btf.view_dirs, btf.light_dirs, btf.eps, inner, operator)
+        photos, valid = model.targets(inner)
+        texels = np.arange(h * w) if model.per_texel else None
+        ho_photos, ho_valid, ho_texels = photos, valid, texels
+        ho_first = lambda train: model.first_order_targets(inner, train)
+    else:
+        model = ConstraintModel(btf.U, btf.view_dirs, btf.light_dirs, btf.eps, cset, operator)
+        photos, valid = model.targets(cset)
+        texels = np.arange(size[0] * size[1]) if model.per_texel else None
+        ho_photos, ho_valid = photos[inside], valid[inside]
+        ho_texels = None if texels is None else np.ascontiguousarray(texels.reshape(size)[inside]).ravel()
+        ho_first = lambda train: model.first_order_targets(cset, train)[inside]
     box = finite_box(btf.U, z)
-    params = TOParams(
-        patch=patch, lambda_=lambda_, seed=seed, discrete_final=final_vote == "select", refine_patches=refine_patches
-    )
+    to_params = p.to_params()
     stats_params = PSParams()
     settings = {
-        "to_params": params,
+        "to_params": to_params,
         "ps_params": stats_params,
-        "max_rounds": max_rounds,
-        "tolerance": tolerance,
+        "max_rounds": p.max_rounds,
+        "tolerance": p.tolerance,
         "rcond": blend_rcond,
         "errors": lambda a, b: abrdf_errors(btf.U, btf.eps, a, b),
         "weights": _weights_rule(alpha, beta, blend_prior),
@@ -522,19 +794,16 @@ def enlarge(
     plan, estimate, held = None, None, None
     if holdout > 0:
         # the training part's width a multiple of the coarsest level's factor (TO resizes it by that factor)
-        step = max(params.levels)
+        step = max(to_params.levels)
         band_w = w - (w - max(1, int(round(holdout * w)))) // step * step
         if w - band_w < patch or h < patch:
             raise InputError(
                 f"the sample ({w}x{h} texels) is too small to hold out {band_w} of its columns and keep a "
                 f"sample of at least --patch ({patch}) texels; use a smaller --holdout, or --holdout 0"
             )
-        x, y = sample_at
-        inside = (slice(y, y + h), slice(x, x + w))
         train = np.ascontiguousarray(z[:, : w - band_w])
-        ho_texels = None if texels is None else np.ascontiguousarray(texels.reshape(size)[inside]).ravel()
-        ho_to = model.first_order_targets(cset, train)[inside] if model.per_texel else photos[inside]
-        problem = _Problem(model, train, (0, 0), photos[inside], valid[inside], ho_to, blend_noise, ho_texels, box)
+        ho_to = ho_first(train) if model.per_texel else ho_photos
+        problem = _Problem(model, train, (0, 0), ho_photos, ho_valid, ho_to, blend_noise, ho_texels, box)
         mask = np.zeros((h, w), bool)
         mask[:, w - band_w :] = True
         first = np.zeros((h, band_w), bool)
@@ -545,16 +814,16 @@ def enlarge(
     main = _Problem(
         model,
         z,
-        sample_at,
+        (0, 0) if tile else sample_at,
         photos,
         valid,
-        model.first_order_targets(cset, z) if model.per_texel else photos,
+        model.first_order_targets(inner if tile else cset, z) if model.per_texel else photos,
         blend_noise,
         texels,
         box,
     )
     if stages == "full" and plan is None:
-        plan = [(*_fixed_weights(alpha, beta), None)] * max_rounds
+        plan = [(*_fixed_weights(alpha, beta), None)] * p.max_rounds
     if held is not None:
         # the sample's own error (compression, photo noise) adds to the band's synthesis error, texel by texel
         outside = float(np.sqrt(band_errors**2 + main.residual2).mean())
@@ -572,74 +841,8 @@ def enlarge(
             "meeting them exactly amplifies noise in the photographs; consider --blend-noise auto "
             "(the default; docs/method.md)"
         )
-    result, info, used = _synthesize(main, model, stages, settings, plan, nearest, progress)
-    if info["reset"]:
-        warnings.append(
-            f"{info['reset']} blended texels left the sample's appearance (not finite, or an eigen-texture "
-            f"component beyond the sample's range by more than {OUTSIDE_RANGE_FACTOR:g} times its width) and "
-            "were reset to the unconstrained mix of before and after"
-            + (
-                "; the exact blend amplified noise in the constraints, use --blend-noise auto (the default)"
-                if np.all(main.noise == 0)
-                else ""
-            )
-        )
-    result = np.clip(result, box[0].astype(np.float32), box[1].astype(np.float32))
-    outside_count = texels_outside_sample(result, z)
-    rounds = [{"alpha": a, "beta": b, "prior": "sample" if p is None else blend_prior} for a, b, p in used]
-    self_estimate = None
-    if held is not None:
-        self_estimate = {
-            "holdout": holdout,
-            "band_columns": int(band_w),
-            "band_abrdf_rmse": held["band"],
-            "sample_residual_rms": float(np.sqrt(main.residual2)),
-            "estimated_abrdf_rmse_outside": outside,
-            "estimated_abrdf_rmse": float(estimate),
-        }
-    blend = {"noise": _summary(main.noise), "noise_setting": blend_noise, "rounds": rounds}
-    provenance = {
-        "stage": "enlarge",
-        "stages": stages,
-        "sample": str(btf.path),
-        "constraints": cset.provenance,
-        "n_constraints": len(cset),
-        "operator": model.operator,
-        "sample_at": list(sample_at),
-        "parameters": {
-            "lambda": lambda_,
-            "patch": patch,
-            "levels": list(params.levels),
-            "iterations": list(params.iterations),
-            "refine_patches": list(params.refine_patches),
-            "refine_first_iterations": params.refine_first_iterations,
-            "pca_dims": params.pca_dims,
-            "stride_fraction": params.stride_fraction,
-            "constraint_emphasis": CONSTRAINT_EMPHASIS,
-            "final_vote": final_vote,
-            "constraint_weight": info["weight"],
-            "ps_channels": stats_params.channels,
-            "ps_iterations": stats_params.iterations,
-            "alpha": alpha,
-            "beta": beta,
-            "tolerance": tolerance,
-            "max_rounds": max_rounds,
-            "blend_rcond": blend_rcond,
-            "blend_noise": blend_noise,
-            "blend_prior": blend_prior,
-            "holdout": holdout,
-            "seed": seed,
-            "backend": backend_name,
-        },
-        "blend": blend,
-        "round_changes": info["round_changes"],
-        "texels_reset": info["reset"],
-        "texels_outside_sample": outside_count,
-        "self_estimate": self_estimate,
-        "estimated_abrdf_rmse": None if estimate is None else float(estimate),
-        "btfdome_version": __version__,
-    }
-    with BTFWriter(
+    provenance = {"stage": "enlarge"}
+    writer = BTFWriter(
         out,
         btf.U,
         size,
@@ -650,9 +853,100 @@ def enlarge(
         color_space=btf.color_space,
         provenance=provenance,
         extra_attrs={"sample_at": list(sample_at)},
+        tile=_chunk(tile) if tile else DEFAULT_TILE,
         overwrite=overwrite,
-    ) as writer:
-        writer.SV[:] = np.ascontiguousarray(result.transpose(2, 0, 1))
+    )
+    with writer:
+        if tile:
+            tiling = _Tiling(size, tile, p.halo)
+            info, used, outside_count = _synthesize_tiles(
+                tiling,
+                btf,
+                cset,
+                main,
+                model,
+                stages,
+                settings,
+                plan,
+                nearest,
+                progress,
+                writer.SV,
+                sample_at,
+                p,
+                scheduler,
+            )
+        else:
+            result, info, used = _synthesize(main, model, stages, settings, plan, nearest, progress)
+            result = np.clip(result, box[0].astype(np.float32), box[1].astype(np.float32))
+            outside_count = texels_outside_sample(result, z)
+            writer.SV[:] = np.ascontiguousarray(result.transpose(2, 0, 1))
+            del result
+        if info["reset"]:
+            warnings.append(
+                f"{info['reset']} blended texels left the sample's appearance (not finite, or an eigen-texture "
+                f"component beyond the sample's range by more than {OUTSIDE_RANGE_FACTOR:g} times its width) and "
+                "were reset to the unconstrained mix of before and after"
+                + (
+                    "; the exact blend amplified noise in the constraints, use --blend-noise auto (the default)"
+                    if np.all(main.noise == 0)
+                    else ""
+                )
+            )
+        rounds = [{"alpha": a, "beta": b, "prior": "sample" if p is None else blend_prior} for a, b, p in used]
+        self_estimate = None
+        if held is not None:
+            self_estimate = {
+                "holdout": holdout,
+                "band_columns": int(band_w),
+                "band_abrdf_rmse": held["band"],
+                "sample_residual_rms": float(np.sqrt(main.residual2)),
+                "estimated_abrdf_rmse_outside": outside,
+                "estimated_abrdf_rmse": float(estimate),
+            }
+        blend = {"noise": _summary(main.noise), "noise_setting": blend_noise, "rounds": rounds}
+        provenance.update(
+            {
+                "stages": stages,
+                "sample": str(btf.path),
+                "constraints": cset.provenance,
+                "n_constraints": len(cset),
+                "operator": model.operator,
+                "sample_at": list(sample_at),
+                "parameters": {
+                    "lambda": lambda_,
+                    "patch": patch,
+                    "levels": list(to_params.levels),
+                    "iterations": list(to_params.iterations),
+                    "refine_patches": list(to_params.refine_patches),
+                    "refine_first_iterations": to_params.refine_first_iterations,
+                    "pca_dims": to_params.pca_dims,
+                    "stride_fraction": to_params.stride_fraction,
+                    "constraint_emphasis": CONSTRAINT_EMPHASIS,
+                    "final_vote": p.final_vote,
+                    "constraint_weight": info["weight"],
+                    "ps_channels": stats_params.channels,
+                    "ps_iterations": stats_params.iterations,
+                    "alpha": alpha,
+                    "beta": beta,
+                    "tolerance": p.tolerance,
+                    "max_rounds": p.max_rounds,
+                    "blend_rcond": blend_rcond,
+                    "blend_noise": blend_noise,
+                    "blend_prior": blend_prior,
+                    "holdout": holdout,
+                    "seed": p.seed,
+                    "backend": backend_name,
+                },
+                "blend": blend,
+                "round_changes": info["round_changes"],
+                "texels_reset": info["reset"],
+                "texels_outside_sample": outside_count,
+                "self_estimate": self_estimate,
+                "estimated_abrdf_rmse": None if estimate is None else float(estimate),
+                "tiling": {"tile": tile, "halo": p.halo, "tiles": info["tiles"]} if tile else None,
+                "btfdome_version": __version__,
+            }
+        )
     return {
         "out": str(out),
         "stages": stages,
@@ -663,6 +957,8 @@ def enlarge(
         "constraint_weight": info["weight"],
         "backend": backend_name,
         "operator": model.operator,
+        "tile": tile,
+        "tiles": info["tiles"] if tile else 0,
         "blend": blend,
         "texels_reset": info["reset"],
         "texels_outside_sample": outside_count,
