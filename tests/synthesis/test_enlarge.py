@@ -28,24 +28,18 @@ def random10(large_truth):
     return extract_constraints(large_truth, "random10", seed=1, progress=False)
 
 
+def _enlarge(sample, cset, out, **params):
+    """`enlarge` of `sample` to LARGE at AT with EnlargeParams(**params), without a progress bar."""
+    return enlarge(sample, cset, out, size=LARGE, sample_at=AT, params=EnlargeParams(**params), progress=False)
+
+
 def test_grid_positions_cover_the_whole_size():
     assert grid_positions(20, 8, 2).tolist() == [0, 2, 4, 6, 8, 10, 12]
     assert grid_positions(21, 8, 4).tolist() == [0, 4, 8, 12, 13]
 
 
 def test_fixed_seed_gives_identical_output_and_the_sample_is_kept(tmp_path, small_sample, random10, large_truth):
-    runs = [
-        enlarge(
-            small_sample,
-            random10,
-            tmp_path / f"r{i}.btf",
-            size=LARGE,
-            sample_at=AT,
-            params=EnlargeParams(seed=3, stages="full"),
-            progress=False,
-        )
-        for i in range(2)
-    ]
+    runs = [_enlarge(small_sample, random10, tmp_path / f"r{i}.btf", seed=3, stages="full") for i in range(2)]
     a, b = (np.asarray(CompressedBTF(tmp_path / f"r{i}.btf").SV[:]) for i in range(2))
     np.testing.assert_array_equal(a, b)
     x, y = AT
@@ -60,16 +54,17 @@ def test_fixed_seed_gives_identical_output_and_the_sample_is_kept(tmp_path, smal
 @pytest.mark.parametrize("kind", ["random10", "mean"])
 def test_after_the_blend_every_texel_meets_its_constraints(tmp_path, small_sample, large_truth, kind):
     cset = extract_constraints(large_truth, kind, seed=1, progress=False)
-    run = enlarge(
+    run = _enlarge(
         small_sample,
         cset,
         tmp_path / "r.btf",
-        size=LARGE,
-        sample_at=AT,
-        params=EnlargeParams(
-            stages="full", max_rounds=1, blend_noise=0.0, alpha=3.0, beta=1.0, blend_prior="sample", holdout=0.0
-        ),
-        progress=False,
+        stages="full",
+        max_rounds=1,
+        blend_noise=0.0,
+        alpha=3.0,
+        beta=1.0,
+        blend_prior="sample",
+        holdout=0.0,
     )
     # Ten directions make an ill-conditioned system, and the user is told; one mean image does not.
     assert any("ill-conditioned" in w for w in run["warnings"]) == (kind == "random10")
@@ -113,15 +108,7 @@ def test_no_option_writes_non_finite_radiance(tmp_path, small_sample, random10, 
         "auto": {},
     }
     runs = {
-        name: enlarge(
-            small_sample,
-            noisy,
-            tmp_path / f"{i}.btf",
-            size=LARGE,
-            sample_at=AT,
-            params=EnlargeParams(**options),
-            progress=False,
-        )
+        name: _enlarge(small_sample, noisy, tmp_path / f"{i}.btf", **options)
         for i, (name, options) in enumerate(cases.items())
     }
     exact, auto = runs["exact"], runs["auto"]
@@ -138,7 +125,7 @@ def test_no_option_writes_non_finite_radiance(tmp_path, small_sample, random10, 
 
 
 def test_the_self_estimate_is_reported_and_near_the_true_error(tmp_path, small_sample, random10, large_truth):
-    r = enlarge(small_sample, random10, tmp_path / "r.btf", size=LARGE, sample_at=AT, progress=False)
+    r = _enlarge(small_sample, random10, tmp_path / "r.btf")
     true = abrdf_rmse(CompressedBTF(tmp_path / "r.btf"), large_truth, progress=False)["abrdf_rmse"]
     estimate = r["estimated_abrdf_rmse"]
     provenance = CompressedBTF(tmp_path / "r.btf").provenance
@@ -149,36 +136,12 @@ def test_the_self_estimate_is_reported_and_near_the_true_error(tmp_path, small_s
     assert r["blend"]["noise"]["min"] > 0 and r["blend"]["noise_setting"] == "auto"
     print(f"64x64 leather random10: estimated ABRDF RMSE {estimate:.4f}, true {true:.4f}")
     assert abs(estimate - true) < SELF_ESTIMATE_TOLERANCE * true
-    r0 = enlarge(
-        small_sample,
-        random10,
-        tmp_path / "n.btf",
-        size=LARGE,
-        sample_at=AT,
-        params=EnlargeParams(stages="to", holdout=0.0),
-        progress=False,
-    )
+    r0 = _enlarge(small_sample, random10, tmp_path / "n.btf", stages="to", holdout=0.0)
     assert r0["estimated_abrdf_rmse"] is None and r0["self_estimate"] is None
     with pytest.raises(InputError, match="measured on the held-out band"):
-        enlarge(
-            small_sample,
-            random10,
-            tmp_path / "x",
-            size=LARGE,
-            sample_at=AT,
-            params=EnlargeParams(holdout=0.0),
-            progress=False,
-        )
+        _enlarge(small_sample, random10, tmp_path / "x", holdout=0.0)
     with pytest.raises(InputError, match="too small to hold out"):
-        enlarge(
-            small_sample,
-            random10,
-            tmp_path / "x",
-            size=LARGE,
-            sample_at=AT,
-            params=EnlargeParams(holdout=0.5, patch=20),
-            progress=False,
-        )
+        _enlarge(small_sample, random10, tmp_path / "x", holdout=0.5, patch=20)
     assert not (tmp_path / "x").exists()
 
 
@@ -194,15 +157,7 @@ def test_texels_outside_sample_counts_components_beyond_the_range():
 
 
 def test_statistical_step_moves_statistics_towards_the_sample(tmp_path, small_sample, random10):
-    enlarge(
-        small_sample,
-        random10,
-        tmp_path / "to.btf",
-        size=LARGE,
-        sample_at=AT,
-        params=EnlargeParams(stages="to"),
-        progress=False,
-    )
+    _enlarge(small_sample, random10, tmp_path / "to.btf", stages="to")
     to = np.asarray(CompressedBTF(tmp_path / "to.btf").SV[:]).transpose(1, 2, 0)
     stats = SampleStatistics(np.asarray(small_sample.SV[:]).transpose(1, 2, 0), PSParams(n_scales=3))
     after = impose_statistics(to, stats, progress=False)
@@ -212,15 +167,7 @@ def test_statistical_step_moves_statistics_towards_the_sample(tmp_path, small_sa
 
 
 def test_to_beats_tiling_the_sample(tmp_path, small_sample, random10, large_truth):
-    enlarge(
-        small_sample,
-        random10,
-        tmp_path / "r.btf",
-        size=LARGE,
-        sample_at=AT,
-        params=EnlargeParams(stages="to"),
-        progress=False,
-    )
+    _enlarge(small_sample, random10, tmp_path / "r.btf", stages="to")
     e_to = abrdf_rmse(CompressedBTF(tmp_path / "r.btf"), large_truth, progress=False)["abrdf_rmse"]
     z = np.asarray(small_sample.SV[:]).transpose(1, 2, 0)
     with BTFWriter(
@@ -235,30 +182,14 @@ def test_to_beats_tiling_the_sample(tmp_path, small_sample, random10, large_trut
 def test_refinement_with_smaller_neighbourhoods_fits_the_truth_better(tmp_path, small_sample, random10, large_truth):
     errors = {}
     for name, refine in (("paper", ()), ("refined", (4, 2))):
-        r = enlarge(
-            small_sample,
-            random10,
-            tmp_path / f"{name}.btf",
-            size=LARGE,
-            sample_at=AT,
-            params=EnlargeParams(stages="to", refine_patches=refine),
-            progress=False,
-        )
+        r = _enlarge(small_sample, random10, tmp_path / f"{name}.btf", stages="to", refine_patches=refine)
         assert len(r["to_changes"]) == 3 + len(refine)
         errors[name] = abrdf_rmse(CompressedBTF(tmp_path / f"{name}.btf"), large_truth, progress=False)["abrdf_rmse"]
     print(f"64x64 leather random10, TO: 8x8 only {errors['paper']:.4f}, then 4x4 and 2x2 {errors['refined']:.4f}")
     assert errors["refined"] < errors["paper"]
     for bad in ((8,), (2, 4), (1,)):
         with pytest.raises(InputError, match="--refine-patches must be decreasing"):
-            enlarge(
-                small_sample,
-                random10,
-                tmp_path / "x",
-                size=LARGE,
-                sample_at=AT,
-                params=EnlargeParams(refine_patches=bad),
-                progress=False,
-            )
+            _enlarge(small_sample, random10, tmp_path / "x", refine_patches=bad)
     assert not (tmp_path / "x").exists()
 
 
@@ -270,29 +201,13 @@ def test_bad_geometry_is_explained(tmp_path, small_sample, random10):
     with pytest.raises(InputError, match="on the output's grid"):
         enlarge(small_sample, random10, tmp_path / "x", size=(48, 48), sample_at=(0, 0), progress=False)
     with pytest.raises(InputError, match="choose one of to, to.ps, full"):
-        enlarge(
-            small_sample,
-            random10,
-            tmp_path / "x",
-            size=LARGE,
-            sample_at=AT,
-            params=EnlargeParams(stages="all"),
-            progress=False,
-        )
+        _enlarge(small_sample, random10, tmp_path / "x", stages="all")
     assert not (tmp_path / "x").exists()
 
 
 def test_numpy_kdtree_and_opencl_backends_agree(tmp_path, small_sample, random10):
     for backend in ("numpy", "kdtree", "opencl"):
-        r = enlarge(
-            small_sample,
-            random10,
-            tmp_path / f"{backend}.btf",
-            size=LARGE,
-            sample_at=AT,
-            params=EnlargeParams(stages="to", backend=backend, seed=1),
-            progress=False,
-        )
+        r = _enlarge(small_sample, random10, tmp_path / f"{backend}.btf", stages="to", backend=backend, seed=1)
         assert r["backend"].startswith(backend)
     a, b, c = (np.asarray(CompressedBTF(tmp_path / f"{n}.btf").SV[:]) for n in ("numpy", "kdtree", "opencl"))
     # Identical neighbour choices give identical votes; float32 sums may differ in the last bits.
@@ -302,26 +217,10 @@ def test_numpy_kdtree_and_opencl_backends_agree(tmp_path, small_sample, random10
 
 def test_select_final_vote_copies_sample_texels(tmp_path, small_sample, random10):
     """With the discrete last M-step every texel is one of the sample's eigen-texture vectors."""
-    enlarge(
-        small_sample,
-        random10,
-        tmp_path / "s.btf",
-        size=LARGE,
-        sample_at=AT,
-        params=EnlargeParams(stages="to", final_vote="select"),
-        progress=False,
-    )
+    _enlarge(small_sample, random10, tmp_path / "s.btf", stages="to", final_vote="select")
     out = np.asarray(CompressedBTF(tmp_path / "s.btf").SV[:]).reshape(small_sample.components, -1).T
     sample = np.asarray(small_sample.SV[:]).reshape(small_sample.components, -1).T
     dist = ((out[:, None, :] - sample[None]) ** 2).sum(-1).min(axis=1)
     assert dist.max() < 1e-8
     with pytest.raises(InputError, match="mean, select"):
-        enlarge(
-            small_sample,
-            random10,
-            tmp_path / "x",
-            size=LARGE,
-            sample_at=AT,
-            params=EnlargeParams(final_vote="median"),
-            progress=False,
-        )
+        _enlarge(small_sample, random10, tmp_path / "x", final_vote="median")
