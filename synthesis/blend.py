@@ -113,9 +113,16 @@ def _times_prior(A, prior):
 
 
 def _gain(A, prior, noise2, rcond):
-    """P A^T (A P A^T + diag(noise2))^+ for A (m, k) or per texel (N, m, k): (k, m) or (N, k, m)."""
+    """P A^T (A P A^T + diag(noise2))^+ for A (m, k) or per texel (N, m, k): (k, m) or (N, k, m).
+
+    With every noise2 > 0 and no truncation the matrix is positive definite and is solved (LU): the same
+    gain as the pseudo-inverse (tests/synthesis/test_blend_and_search.py) at a tenth of its time, and
+    without the batched eigendecomposition that OpenBLAS's threads slow twentyfold on small matrices.
+    """
     AP = _times_prior(A, prior)
     M = AP @ np.swapaxes(A, -1, -2) + np.diag(noise2)
+    if rcond == 0 and np.all(noise2 > 0):
+        return np.swapaxes(np.linalg.solve(M, AP), -1, -2)
     return np.swapaxes(AP, -1, -2) @ np.linalg.pinv(M, rcond=max(rcond, 1e-15), hermitian=True)
 
 

@@ -170,3 +170,27 @@ def test_soft_mean_blend_with_row_noise_and_a_full_prior_is_stationary(small_sam
     r = (model.evaluate(x) - b[:50]) / noise**2
     grad = (x - x0) @ np.linalg.inv(prior) + np.einsum("nmk,nm->nk", model.jacobian(x), r)
     assert np.abs(grad).max() < 1e-5
+
+
+#: The solved gain and the pseudo-inverse's agree this closely (relative; M has condition below ~1e4 here).
+GAIN_RTOL = 1e-9
+
+
+@pytest.mark.parametrize("prior_kind", ["diagonal", "full"])
+def test_solved_gain_equals_the_pseudo_inverse_reference(rng, prior_kind):
+    """With noise > 0 everywhere the gain is solved, not pseudo-inverted: the same matrix, batched and single."""
+    from synthesis.blend import _gain
+
+    n, m, k = 7, 12, 20
+    rows = rng.normal(size=(n, m, k))
+    prior = rng.uniform(0.1, 2.0, k) if prior_kind == "diagonal" else _covariance(rng, k)
+    noise2 = rng.uniform(0.01, 0.1, m) ** 2
+    for A in (rows, rows[0]):
+        AP = A * prior if prior.ndim == 1 else A @ prior
+        M = AP @ np.swapaxes(A, -1, -2) + np.diag(noise2)
+        reference = np.swapaxes(AP, -1, -2) @ np.linalg.pinv(M, hermitian=True)
+        np.testing.assert_allclose(_gain(A, prior, noise2, 0.0), reference, rtol=GAIN_RTOL, atol=0)
+    # a zero noise or a truncation keeps the pseudo-inverse (singular A P A^T stays allowed)
+    singular = np.concatenate([rows[0, :3], rows[0, :3]])
+    gain = _gain(singular, np.ones(k), np.zeros(6), 0.0)
+    assert np.all(np.isfinite(gain))
