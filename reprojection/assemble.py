@@ -25,7 +25,7 @@ from btfcore.progress import progress_bar
 from btfcore.storage import check_output_path
 from calibration.color import apply_color_matrix
 from reprojection.geometry import TexelGrid, camera_from_board_pose
-from reprojection.rectify import rectify
+from reprojection.rectify import photo_window, rectify
 from synthesis.distributed import ordered_results
 
 __all__ = [
@@ -110,17 +110,20 @@ def _shot_files(session, view, light):
 def rectified_shot(files, exposures_s, camera, grid):
     """Decode a bracket, merge it and rectify it: `Rectified` on `grid`. A module-level task with small
     arguments, so it runs on local threads or on dask.distributed workers alike."""
+    window = photo_window(camera, grid)
+    x0, y0, x1, y1 = window
     raws = []
     for path, exposure in zip(files, exposures_s):
         raw = decode_linear(path)
-        raws.append((raw.rgb, exposure, raw.saturated))
+        if (raw.rgb.shape[1], raw.rgb.shape[0]) != camera.size:
+            raise DataError(
+                f"{path}: a photo of {raw.rgb.shape[1]}x{raw.rgb.shape[0]} pixels, but the camera was "
+                f"calibrated at {camera.size[0]}x{camera.size[1]}"
+            )
+        # only the pixels the rectification reads are merged
+        raws.append((raw.rgb[y0:y1, x0:x1], exposure, raw.saturated[y0:y1, x0:x1]))
     radiance, valid = merge_brackets(raws)
-    if (radiance.shape[1], radiance.shape[0]) != camera.size:
-        raise DataError(
-            f"photos of {radiance.shape[1]}x{radiance.shape[0]} pixels, but the camera was calibrated "
-            f"at {camera.size[0]}x{camera.size[1]}"
-        )
-    return rectify(radiance, camera, grid, invalid=~valid)
+    return rectify(radiance, camera, grid, invalid=~valid, window=window)
 
 
 def _rectified_all(session, calibration, layout, pairs, *, client, desc, progress):

@@ -12,6 +12,8 @@ inside the photograph, in front of the camera, and on no invalid pixel
 (saturated, masked).
 """
 
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import cv2
@@ -23,6 +25,7 @@ __all__ = [
     "Rectified",
     "rectify",
     "rectify_reference",
+    "photo_window",
     "pixels_per_texel",
     "supersampling",
     "footprint_inset",
@@ -38,6 +41,8 @@ MAX_SUPERSAMPLE = 16
 #: so the sub-samples keep this far inside the texel's edges: the mean then sees the texel, not its
 #: neighbours (docs/reprojection.md: assembly error 3.2% -> 2.4%, constraint photos 6.7% -> 5.6%).
 FOOTPRINT_INSET_PX = 1.0
+#: Sample maps kept per process (most recently used): an assembly rectifies every light of a camera in turn.
+MAPS_CACHED = 4
 #: ... but cover at least the central fifth of the texel (few pixels per texel).
 MAX_INSET = 0.4
 
@@ -70,13 +75,47 @@ def footprint_inset(camera, grid, s):
     return 0.0 if s <= 1 else min(MAX_INSET, FOOTPRINT_INSET_PX / pixels_per_texel(camera, grid))
 
 
+_maps_cache = OrderedDict()
+_maps_lock = threading.Lock()
+
+
 def _maps(camera, grid, s):
-    points = grid.points(s, footprint_inset(camera, grid, s))
+    """Sample positions uv (rows*s, cols*s, 2) float32 in photo pixels, `inside` (rows*s, cols*s) bool and
+    the photo window (x0, y0, x1, y1) they read; read-only arrays, cached per camera (by value) and grid."""
+    key = (camera.size, camera.K.tobytes(), camera.distortion.tobytes(), camera.R.tobytes(), camera.t.tobytes())
+    inset = footprint_inset(camera, grid, s)
+    key += (grid, s, inset)
+    with _maps_lock:
+        if key in _maps_cache:
+            _maps_cache.move_to_end(key)
+            return _maps_cache[key]
+    points = grid.points(s, inset)
     uv = camera.project(points).astype(np.float32)
     in_front = camera.depth(points) > 0
     w, h = camera.size
     inside = in_front & (uv[..., 0] >= 0) & (uv[..., 0] <= w - 1) & (uv[..., 1] >= 0) & (uv[..., 1] <= h - 1)
-    return uv, inside
+    # bilinear reads floor(u) and floor(u) + 1; remap's 1/32-pixel rounding can move either by one
+    low = np.floor(uv.reshape(-1, 2).min(axis=0)) - 1
+    high = np.floor(uv.reshape(-1, 2).max(axis=0)) + 3
+    window = (
+        int(np.clip(low[0], 0, w)),
+        int(np.clip(low[1], 0, h)),
+        int(np.clip(high[0], 1, w)),
+        int(np.clip(high[1], 1, h)),
+    )
+    uv.flags.writeable = inside.flags.writeable = False
+    with _maps_lock:
+        _maps_cache[key] = uv, inside, window
+        while len(_maps_cache) > MAPS_CACHED:
+            _maps_cache.popitem(last=False)
+    return uv, inside, window
+
+
+def photo_window(camera, grid, supersample=None):
+    """(x0, y0, x1, y1): the pixels x0 <= x < x1, y0 <= y < y1 of the photo that `rectify` reads for `grid`.
+    A photo cropped to it and passed with `window=` rectifies to the same texels as the whole photo."""
+    s = supersampling(camera, grid) if supersample is None else int(supersample)
+    return _maps(camera, grid, s)[2]
 
 
 def _box(values, s):
@@ -87,14 +126,19 @@ def _box(values, s):
     return values.reshape(r, s, c, s, *values.shape[2:]).mean(axis=(1, 3))
 
 
-def _check_image(image, camera, invalid):
+def _check_image(image, camera, invalid, window=None):
     image = np.asarray(image, dtype=np.float32)
     if image.ndim == 2:
         image = image[..., None]
-    if image.ndim != 3 or (image.shape[1], image.shape[0]) != camera.size:
+    expected = camera.size if window is None else (window[2] - window[0], window[3] - window[1])
+    if image.ndim != 3 or (image.shape[1], image.shape[0]) != expected:
         raise InputError(
             f"photo of {image.shape[1::-1] if image.ndim >= 2 else image.shape} pixels does not match "
-            f"the calibrated camera's {camera.size[0]}x{camera.size[1]}"
+            + (
+                f"the calibrated camera's {camera.size[0]}x{camera.size[1]}"
+                if window is None
+                else f"its window {expected[0]}x{expected[1]} at ({window[0]}, {window[1]})"
+            )
         )
     if invalid is None:
         invalid = np.zeros(image.shape[:2], bool)
@@ -104,11 +148,19 @@ def _check_image(image, camera, invalid):
     return image, invalid
 
 
-def rectify(image, camera, grid, *, invalid=None, supersample=None):
-    """Map a photo (H, W[, C]) taken by `camera` onto `grid`; `invalid` (H, W) marks unusable pixels."""
-    image, invalid = _check_image(image, camera, invalid)
+def rectify(image, camera, grid, *, invalid=None, supersample=None, window=None):
+    """Map a photo (H, W[, C]) taken by `camera` onto `grid`; `invalid` (H, W) marks unusable pixels.
+
+    `window`: `image` (and `invalid`) are the crop of the photo at `photo_window(camera, grid, supersample)`
+    (the same texels, from a seventh of a dome photo's pixels).
+    """
     s = supersampling(camera, grid) if supersample is None else int(supersample)
-    uv, inside = _maps(camera, grid, s)
+    uv, inside, own = _maps(camera, grid, s)
+    if window is not None and tuple(window) != own:
+        raise ValueError(f"window {tuple(window)} is not the rectification's {own}")
+    image, invalid = _check_image(image, camera, invalid, window)
+    if window is not None:
+        uv = uv - np.array(window[:2], np.float32)
     channels = [
         cv2.remap(image[..., c], uv[..., 0], uv[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         for c in range(image.shape[2])
@@ -128,7 +180,7 @@ def rectify_reference(image, camera, grid, *, invalid=None, supersample=1):
     """Plain numpy version of `rectify` (own bilinear interpolation), the reference for tests."""
     image, invalid = _check_image(image, camera, invalid)
     s = int(supersample)
-    uv, inside = _maps(camera, grid, s)
+    uv, inside, _ = _maps(camera, grid, s)
     u = np.clip(uv[..., 0].astype(np.float64), 0, camera.size[0] - 1)
     v = np.clip(uv[..., 1].astype(np.float64), 0, camera.size[1] - 1)
     u0 = np.minimum(np.floor(u).astype(int), camera.size[0] - 2)

@@ -6,7 +6,14 @@ import pytest
 from btfcore.directions import dome1_geometry, from_theta_phi
 from btfcore.errors import InputError
 from reprojection.geometry import PinholeCamera, TexelGrid, board_to_world, camera_from_board_pose
-from reprojection.rectify import light_directions, rectify, rectify_reference, supersampling, view_directions
+from reprojection.rectify import (
+    light_directions,
+    photo_window,
+    rectify,
+    rectify_reference,
+    supersampling,
+    view_directions,
+)
 from simulators.camera import SampleHolder, dome_cameras, render_scene
 
 #: Smooth textures survive render + rectify up to interpolation blur: relative RMS error.
@@ -57,6 +64,25 @@ def test_matches_the_numpy_reference(rng):
         both = fast.valid & ref.valid
         assert np.abs(fast.values[both] - ref.values[both]).max() < REFERENCE_ATOL
         assert np.mean(fast.valid == ref.valid) > MASK_AGREEMENT
+
+
+@pytest.mark.parametrize("grid", [TexelGrid(30, 40, 1.5), TexelGrid(200, 200, 2.0)], ids=["inside", "beyond"])
+def test_a_photo_cropped_to_its_window_rectifies_to_the_same_texels(rng, grid):
+    """The window holds every pixel the interpolation reads (also where texels fall off the photo, "beyond"):
+    bit-identical texels and validity from the crop; a crop elsewhere is refused."""
+    model = dome_cameras(dome1_geometry(), from_theta_phi(45, 120)[None], width=200, height=150)[0]
+    camera = _camera(model)
+    image = rng.random((150, 200, 3)).astype(np.float32)
+    invalid = rng.random((150, 200)) < 0.01
+    x0, y0, x1, y1 = window = photo_window(camera, grid)
+    if grid.rows == 30:
+        assert (x1 - x0) * (y1 - y0) < 0.5 * image.shape[0] * image.shape[1]
+    whole = rectify(image, camera, grid, invalid=invalid)
+    crop = rectify(image[y0:y1, x0:x1], camera, grid, invalid=invalid[y0:y1, x0:x1], window=window)
+    np.testing.assert_array_equal(crop.values, whole.values)
+    np.testing.assert_array_equal(crop.valid, whole.valid)
+    with pytest.raises(ValueError, match="window"):
+        rectify(image[y0:y1, x0:x1], camera, grid, window=(x0 + 1, y0, x1 + 1, y1))
 
 
 def test_texels_outside_the_photo_are_invalid():
