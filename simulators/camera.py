@@ -28,6 +28,8 @@ __all__ = [
     "look_at_camera",
     "dome_cameras",
     "SensorModel",
+    "site_signal",
+    "expose_signal",
     "SampleHolder",
     "render_scene",
     "RENDER_METHODS",
@@ -600,29 +602,38 @@ def _site_channels(shape, cfa):
     return np.tile(pattern, (shape[0] // 2, shape[1] // 2))
 
 
-def expose(radiance_image, exposure_s, sensor, rng):
-    """Expose a radiance image (H, W, 3) for `exposure_s` seconds: a uint16 (H, W) Bayer mosaic.
-
-    Electrons = radiance * sensitivity * exposure * vignetting, Poisson
-    distributed, plus Gaussian read noise; then the gain to digital numbers
-    (the full well maps to the white level), the black level offset,
-    rounding and clipping to [0, white level]. As in most cameras at base ISO
-    the converter clips, so saturated sites read exactly the white level.
-    """
+def site_signal(radiance_image, sensor):
+    """Electrons per second (H, W) float32 at each Bayer site of a radiance image (H, W, 3): the radiance of
+    the site's colour times the sensor's sensitivity and vignetting (what `expose` integrates)."""
     image = np.asarray(radiance_image, dtype=np.float32)
     if image.ndim != 3 or image.shape[2] != 3 or image.shape[0] % 2 or image.shape[1] % 2:
         raise InputError(f"radiance image must be (H, W, 3) with even H and W, got {image.shape}")
     if not np.all(np.isfinite(image)) or np.any(image < 0):
         raise DataError("radiance image has NaN, infinite or negative values")
+    h, w = image.shape[:2]
+    site = np.take_along_axis(image, _site_channels((h, w), sensor.cfa)[..., None], axis=2)[..., 0]
+    return site * np.float32(sensor.sensitivity) * _vignetting_map(h, w, sensor.vignetting)
+
+
+def expose_signal(signal, exposure_s, sensor, rng):
+    """Expose sites of `signal` electrons per second (H, W) for `exposure_s` seconds: a uint16 (H, W) mosaic.
+
+    Poisson distributed electrons plus Gaussian read noise; then the gain to digital numbers (the full well
+    maps to the white level), the black level offset, rounding and clipping to [0, white level]. As in most
+    cameras at base ISO the converter clips, so saturated sites read exactly the white level.
+    """
     if not (np.isfinite(exposure_s) and exposure_s > 0):
         raise InputError(f"exposure time must be positive seconds, got {exposure_s}")
-    h, w = image.shape[:2]
-    channels = _site_channels((h, w), sensor.cfa)
-    site = np.take_along_axis(image, channels[..., None], axis=2)[..., 0]
-    mean_e = site * (sensor.sensitivity * exposure_s) * _vignetting_map(h, w, sensor.vignetting)
-    electrons = rng.poisson(mean_e.astype(np.float64)) + rng.normal(0.0, sensor.read_noise_e, size=mean_e.shape)
+    mean_e = np.asarray(signal, np.float64) * exposure_s
+    electrons = rng.poisson(mean_e) + rng.normal(0.0, sensor.read_noise_e, size=mean_e.shape)
     dn = np.rint(sensor.black_level + electrons * sensor.gain_dn_per_e)
     return np.clip(dn, 0, sensor.white_level).astype(np.uint16)
+
+
+def expose(radiance_image, exposure_s, sensor, rng):
+    """Expose a radiance image (H, W, 3) for `exposure_s` seconds: a uint16 (H, W) Bayer mosaic
+    (`site_signal`, then `expose_signal`)."""
+    return expose_signal(site_signal(radiance_image, sensor), exposure_s, sensor, rng)
 
 
 class SimulatedCamera:
@@ -642,12 +653,20 @@ class SimulatedCamera:
             self._geometry = _SceneGeometry(self.camera, self.holder, self.supersample)
         return self._geometry.render(sample_texture, light_dir, light_pos_m)
 
+    def signal(self, sample_texture, light_dir=None, *, light_pos_m=None):
+        """Electrons per second (H, W) float32 at the sensor's sites for this scene (`site_signal` of `render`)."""
+        return site_signal(self.render(sample_texture, light_dir, light_pos_m=light_pos_m), self.sensor)
+
     def capture(self, sample_texture, light_dir, exposure_s, out_path, rng, *, light_pos_m=None, overwrite=False):
         """Render, expose and write a DNG to `out_path` (atomically: a hidden temporary name, then rename)."""
-        mosaic = expose(self.render(sample_texture, light_dir, light_pos_m=light_pos_m), exposure_s, self.sensor, rng)
+        signal = self.signal(sample_texture, light_dir, light_pos_m=light_pos_m)
+        self.write_exposure(signal, exposure_s, out_path, rng, overwrite=overwrite)
+
+    def write_exposure(self, signal, exposure_s, out_path, rng, *, overwrite=False):
+        """Expose a `signal` (H, W) of this camera (as `signal` gives it) and write the DNG, atomically."""
         write_dng(
             out_path,
-            mosaic,
+            expose_signal(signal, exposure_s, self.sensor, rng),
             cfa=self.sensor.cfa,
             black_level=self.sensor.black_level,
             white_level=self.sensor.white_level,

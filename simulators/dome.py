@@ -164,17 +164,24 @@ class RenderedShots(ShotSource):
         sensor = sensor or SensorModel()
         self.cameras = [SimulatedCamera(f"cam{i:03d}", model, sensor, self.holder) for i, model in enumerate(models)]
         self._light_dirs = m.light_dirs
+        #: camera -> (light, its site signal): the last scene each camera rendered (one float32 image each)
+        self._signals = {}
         # load (or compile, in a fresh checkout) the compiled renderer now, not at the first trigger, whose
         # files would otherwise arrive seconds late
         self.cameras[0].render(np.zeros((2, 2, 3), np.float32), self._light_dirs[0])
 
     def write(self, camera, light, exposure_us, path, rng):
-        if self.flat_radiance is None:
-            texture = self.measurement.image(camera, light)
-        else:
-            m = self.measurement
-            texture = np.full((m.height, m.width, 3), self.flat_radiance, np.float32)
-        self.cameras[camera].capture(texture, self._light_dirs[light], exposure_us / 1e6, path, rng)
+        # the brackets of a light follow one another: each camera's scene is rendered once for all of them
+        light_seen, signal = self._signals.get(camera, (None, None))
+        if light_seen != light:
+            if self.flat_radiance is None:
+                texture = self.measurement.image(camera, light)
+            else:
+                m = self.measurement
+                texture = np.full((m.height, m.width, 3), self.flat_radiance, np.float32)
+            signal = self.cameras[camera].signal(texture, self._light_dirs[light])
+            self._signals[camera] = light, signal
+        self.cameras[camera].write_exposure(signal, exposure_us / 1e6, path, rng)
         return True
 
 
