@@ -22,6 +22,9 @@ from simulators.outside import (
 
 SIZE = (24, 24)
 CAMERA_SIZE = (320, 240)
+#: The photos whose board is detected: at 320x240 the holder's markers are so small that the detection found
+#: only 4 of the 6 corners it needs for two of three noise seeds (whatever the noise model); 480x360: 3 of 3.
+BOARD_CAMERA_SIZE = (480, 360)
 #: Angles are exact up to floating point (degrees).
 ANGLE_TOL_DEG = 1e-6
 #: Interpolated texture against the plain per-texel loop (float32 storage).
@@ -75,11 +78,11 @@ def test_photo_texture_interpolates_the_truth(truth, rng):
 def test_photos_are_taken_off_nominal_with_a_point_light_or_a_flash(truth, tmp_path):
     pairs = [(0, 0), (3, 9), (truth.view_dirs[5], truth.light_dirs[0])]
     shots = photograph_large_sample(
-        truth.path, tmp_path / "shots", pairs, camera_size=CAMERA_SIZE, seed=2, offset_deg=4.0, progress=False
+        truth.path, tmp_path / "shots", pairs, camera_size=BOARD_CAMERA_SIZE, seed=2, offset_deg=4.0, progress=False
     )
     pitch = truth.texel_pitch_mm
     holder = holder_for((SIZE[1] * pitch, SIZE[0] * pitch))
-    lens = outside_lens(holder, CAMERA_SIZE)
+    lens = outside_lens(holder, BOARD_CAMERA_SIZE)
     spec = geometric.board_spec("charuco", holder.squares, holder.square_mm, holder.marker_mm, holder.dictionary)
     index = json.loads((tmp_path / "shots" / "photos.json").read_text())
     assert [p["file"] for p in index["photos"]] == ["photo00.dng", "photo01.dng", "photo02.dng"]
@@ -93,7 +96,7 @@ def test_photos_are_taken_off_nominal_with_a_point_light_or_a_flash(truth, tmp_p
         else:
             assert abs(_angle(shot["light_pos_m"], shot["nominal_light"]) - 4.0) < ANGLE_TOL_DEG
         raw = decode_linear(shot["path"])
-        assert raw.rgb.shape == (CAMERA_SIZE[1], CAMERA_SIZE[0], 3)
+        assert raw.rgb.shape == (BOARD_CAMERA_SIZE[1], BOARD_CAMERA_SIZE[0], 3)
         assert raw.saturated.mean() < 0.01  # auto exposure keeps the white squares below the white level
         assert len(geometric.detect_board(raw.rgb[..., ::-1], spec)) >= geometric.MIN_POINTS
 
