@@ -75,7 +75,7 @@ def constrained_blend(b1, b2, model, b, alpha=1.0, beta=1.0, valid=None, rcond=0
             r = _masked_residual(model, x[sl], bb, vb)
         elif model.is_linear:
             rows = model.rows(tb)  # built once per batch: the residuals below use them directly
-            x[sl] = x0 - np.einsum("nkm,nm->nk", _gain(rows, prior, noise2, rcond), _rows_residual(rows, x0, bb, vb))
+            x[sl] = x0 - _gain_times(rows, prior, noise2, rcond, _rows_residual(rows, x0, bb, vb))
             r = _rows_residual(rows, x[sl], bb, vb)
         else:
             x[sl] = _gauss_newton(model, x0, bb, vb, noise2, prior, tb)
@@ -112,18 +112,35 @@ def _times_prior(A, prior):
     return A * prior if prior.ndim == 1 else A @ prior
 
 
-def _gain(A, prior, noise2, rcond):
-    """P A^T (A P A^T + diag(noise2))^+ for A (m, k) or per texel (N, m, k): (k, m) or (N, k, m).
-
-    With every noise2 > 0 and no truncation the matrix is positive definite and is solved (LU): the same
-    gain as the pseudo-inverse (tests/synthesis/test_blend_and_search.py) at a tenth of its time, and
-    without the batched eigendecomposition that OpenBLAS's threads slow twentyfold on small matrices.
-    """
+def _system(A, prior, noise2):
+    """(A P, A P A^T + diag(noise2)) for rows A (m, k) or per texel (N, m, k)."""
     AP = _times_prior(A, prior)
-    M = AP @ np.swapaxes(A, -1, -2) + np.diag(noise2)
+    return AP, AP @ np.swapaxes(A, -1, -2) + np.diag(noise2)
+
+
+def _solve(M, B, noise2, rcond):
+    """M^+ B for the symmetric M (..., m, m) of `_system` and B (..., m, j).
+
+    With every noise2 > 0 and no truncation M is positive definite and is solved (LU): the same as the
+    pseudo-inverse (tests/synthesis/test_blend_and_search.py) at a fraction of its time, and without the
+    batched eigendecomposition that OpenBLAS's threads slow twentyfold on small matrices.
+    """
     if rcond == 0 and np.all(noise2 > 0):
-        return np.swapaxes(np.linalg.solve(M, AP), -1, -2)
-    return np.swapaxes(AP, -1, -2) @ np.linalg.pinv(M, rcond=max(rcond, 1e-15), hermitian=True)
+        return np.linalg.solve(M, B)
+    return np.linalg.pinv(M, rcond=max(rcond, 1e-15), hermitian=True) @ B
+
+
+def _gain(A, prior, noise2, rcond):
+    """P A^T (A P A^T + diag(noise2))^+ for A (m, k) or per texel (N, m, k): (k, m) or (N, k, m)."""
+    AP, M = _system(A, prior, noise2)
+    return np.swapaxes(_solve(M, AP, noise2, rcond), -1, -2)
+
+
+def _gain_times(A, prior, noise2, rcond, r):
+    """`_gain` (N, k, m) of per-texel rows A (N, m, k) applied to r (N, m): (N, k), one right-hand side
+    per texel instead of k."""
+    AP, M = _system(A, prior, noise2)
+    return np.einsum("nmk,nm->nk", AP, _solve(M, r[..., None], noise2, rcond)[..., 0])
 
 
 def _gauss_newton(model, x0, b, valid, noise2, prior, texels=None):

@@ -20,6 +20,7 @@ gives the photographs corrected to first order (`first_order_targets`).
 """
 
 import numpy as np
+import scipy.sparse
 
 from btfcore.directions import Sampling, to_theta_phi
 from btfcore.errors import InputError
@@ -103,16 +104,18 @@ class ConstraintModel:
         texel's actual directions. Memory N m k * 8 bytes: callers pass batches.
         """
         texels = np.asarray(texels)
-        out = np.broadcast_to(self._A, (len(texels),) + self._A.shape).copy()
+        n = len(texels)
+        out = np.broadcast_to(self._A, (n,) + self._A.shape).copy()
+        n_views, n_lights = self._U.shape[:2]
+        pairs_U = self._U.reshape(n_views * n_lights, -1)  # (pairs, 3 k)
         for r, _, (vi, vw, li, lw) in self.texel_rows:
-            vi, vw, li, lw = vi[texels], vw[texels], li[texels], lw[texels]
-            block = out[:, r : r + 3]
-            block[:] = 0.0
-            for a in range(3):
-                for b in range(3):
-                    w = vw[:, a] * lw[:, b]
-                    used = w > 0
-                    block[used] += w[used, None, None] * self._U[vi[used, a], li[used, b]]
+            # the 9 (view, light) vertex pairs of each texel and their weights, one sparse row per texel
+            pairs = vi[texels][:, :, None] * n_lights + li[texels][:, None, :]
+            weights = vw[texels][:, :, None] * lw[texels][:, None, :]
+            S = scipy.sparse.csr_matrix(
+                (weights.ravel(), pairs.ravel(), np.arange(0, 9 * n + 1, 9)), shape=(n, len(pairs_U))
+            )
+            out[:, r : r + 3] = (S @ pairs_U).reshape(n, 3, self.k)
         return out
 
     def _linear(self, z, texels):

@@ -178,8 +178,9 @@ GAIN_RTOL = 1e-9
 
 @pytest.mark.parametrize("prior_kind", ["diagonal", "full"])
 def test_solved_gain_equals_the_pseudo_inverse_reference(rng, prior_kind):
-    """With noise > 0 everywhere the gain is solved, not pseudo-inverted: the same matrix, batched and single."""
-    from synthesis.blend import _gain
+    """With noise > 0 everywhere the gain is solved, not pseudo-inverted: the same matrix, batched and single,
+    and the same product with a residual when only that is solved for."""
+    from synthesis.blend import _gain, _gain_times
 
     n, m, k = 7, 12, 20
     rows = rng.normal(size=(n, m, k))
@@ -190,6 +191,9 @@ def test_solved_gain_equals_the_pseudo_inverse_reference(rng, prior_kind):
         M = AP @ np.swapaxes(A, -1, -2) + np.diag(noise2)
         reference = np.swapaxes(AP, -1, -2) @ np.linalg.pinv(M, hermitian=True)
         np.testing.assert_allclose(_gain(A, prior, noise2, 0.0), reference, rtol=GAIN_RTOL, atol=0)
+    r = rng.normal(size=(n, m))
+    expected = np.einsum("nkm,nm->nk", _gain(rows, prior, noise2, 0.0), r)
+    np.testing.assert_allclose(_gain_times(rows, prior, noise2, 0.0, r), expected, rtol=GAIN_RTOL, atol=0)
     # a zero noise or a truncation keeps the pseudo-inverse (singular A P A^T stays allowed)
     singular = np.concatenate([rows[0, :3], rows[0, :3]])
     gain = _gain(singular, np.ones(k), np.zeros(6), 0.0)
