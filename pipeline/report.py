@@ -60,6 +60,8 @@ CROP_ZOOM = 4
 MIN_RENDER_PX = 256
 MAX_RENDER_PX = 512
 _GAP = 4
+#: JPEG quality of the pictures embedded in report.html (the PNG files beside it keep every bit).
+EMBED_JPEG_QUALITY = 90
 #: The rows of `run_figures` that the report shows under its calibration heading.
 _CALIBRATION_ROWS = ("dome cameras", "dome camera poses", "outside camera")
 _FILES = {
@@ -324,12 +326,21 @@ def _residual_plots(records):
     return plots
 
 
-def _img_tag(path, folder):
-    """The PNG embedded (the page is self-contained), linked to its file (relative to the page's `folder`)."""
+def _img_tag(path, folder, picture=False):
+    """The image embedded (the page is self-contained), linked to its PNG file (relative to the page's
+    `folder`). A `picture` (renders, photographs) is embedded as a JPEG of quality EMBED_JPEG_QUALITY, a
+    tenth of its PNG's bytes; plots stay PNG. The lossless PNG is the linked file."""
+    import cv2
+
     path = Path(path)
-    data = base64.b64encode(path.read_bytes()).decode()
     href = html.escape(Path(os.path.relpath(path, folder)).as_posix())
-    return f'<a href="{href}"><img src="data:image/png;base64,{data}" alt="{html.escape(path.name)}"></a>'
+    kind, data = "png", path.read_bytes()
+    if picture:
+        ok, jpeg = cv2.imencode(".jpg", cv2.imread(str(path)), [cv2.IMWRITE_JPEG_QUALITY, EMBED_JPEG_QUALITY])
+        if ok:
+            kind, data = "jpeg", jpeg.tobytes()
+    encoded = base64.b64encode(data).decode()
+    return f'<a href="{href}"><img src="data:image/{kind};base64,{encoded}" alt="{html.escape(path.name)}"></a>'
 
 
 def _table(headers, rows):
@@ -402,17 +413,17 @@ def write_report(
     sections += [
         f"<h2>Renders: {html.escape(columns)}</h2>",
         f"<p>Rows: {html.escape(pairs)}. The sample at the result's texel scale.</p>",
-        _img_tag(files["renders"], folder),
+        _img_tag(files["renders"], folder, picture=True),
         f"<h2>The constraint photos: photo | the result at the photo's nominal view and light | difference x "
         f"{DIFFERENCE_GAIN:g}</h2>",
         "<p>The result must reproduce the photos; the difference counts the photos' valid texels only "
         "(relative RMS difference: RMS of result - photo over the photo's RMS).</p>",
         _table(["row", "constraint", "valid texels", "relative RMS difference"], constraint_rows),
-        _img_tag(files["constraints"], folder),
+        _img_tag(files["constraints"], folder, picture=True),
         f"<h2>On a cylinder: {'the measured sample' if truth is None else 'the truth'} | the result</h2>",
         f"<p>Rows: {html.escape('; '.join(n for n, _ in CYLINDER_LIGHTS))}; the view and light angles in the "
         "surface frame run from 0 to 90 degrees across the cylinder.</p>",
-        _img_tag(files["cylinders"], folder),
+        _img_tag(files["cylinders"], folder, picture=True),
         "<h2>Stages</h2>",
         _table(
             ["stage", "seconds", "CPU seconds", "peak RSS MB"],

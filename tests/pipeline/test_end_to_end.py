@@ -76,7 +76,7 @@ def test_report_numbers_are_the_stage_outputs(demo):
     for name in ("report-renders.png", "report-constraints.png", "report-cylinders.png"):
         assert (out / name).stat().st_size > 1000
     # the renders, the constraint photos beside the result, the cylinders, the two calibrations' residuals
-    assert html.count("data:image/png;base64,") == 5
+    assert html.count("data:image/jpeg;base64,") == 3 and html.count("data:image/png;base64,") == 2
     assert 'href="viewer/index.html?' in html
     site = json.loads((out / "viewer" / "btfdome-site.json").read_text())
     assert [b["name"] for b in site["btfs"]] == ["result.btf", "truth.btf"]
@@ -111,7 +111,7 @@ def test_run_writes_its_report_and_prints_the_figures(demo, tmp_path, capsys):
     assert {"report-renders.png", "report-constraints.png", "report-cylinders.png"} <= set(linked)
     for name in linked:
         assert (run / name).stat().st_size > 1000, name
-    assert html.count("data:image/png;base64,") == 5
+    assert html.count("data:image/jpeg;base64,") == 3 and html.count("data:image/png;base64,") == 2
     lines = printed.out.splitlines()
     assert f"  estimated error: ABRDF RMSE {estimate:.5f}" in "\n".join(lines)
     assert f"  capture: {records['capture']['result']['shots']} shots, 0 reshoots" in printed.out
