@@ -194,25 +194,32 @@ def _score(path, truth):
     return {"abrdf_rmse": abrdf_rmse(btf, truth, progress=False)["abrdf_rmse"], "blur": blur_measure(btf, truth)}
 
 
-def _variants(config, r):
+#: The demo's Texture Optimization results beside the full one, written by its enlargement as snapshots.
+_SNAPSHOTS = {"to": "result-to.btf", "to+ps": "result-to-ps.btf"}
+
+
+def _enlarge_with_snapshots(config, r):
+    """The run's enlargement, also writing the 'to' and 'to+ps' results (the same BTFs as enlargements
+    with those stages, from the full run's own intermediate results: no second synthesis)."""
+    from pipeline.dome_run import enlarge_result
+
+    snapshots = {stage: r.path(name) for stage, name in _SNAPSHOTS.items()}
+    stages = config["synthesis"]["stages"]
+    return enlarge_result(config, r.path("sample.btf"), r.path("constraints"), r.path("result.btf"), stages, snapshots)
+
+
+def _guided_nn(r):
     import numpy as np
 
-    from pipeline.dome_run import enlarge_result
     from synthesis.baselines import guided_nn, write_eigen_textures
     from synthesis.btf import CompressedBTF
     from synthesis.constraints import read_constraint_set
 
-    out = {}
-    for stages in ("to", "to+ps"):
-        name = f"result-{stages.replace('+', '-')}.btf"
-        out[stages] = enlarge_result(config, r.path("sample.btf"), r.path("constraints"), r.path(name), stages)[
-            "seconds"
-        ]
     sample = CompressedBTF(r.path("sample.btf"))
     cset = read_constraint_set(r.path("constraints"))
     z = np.moveaxis(np.asarray(sample.SV), 0, 2)
     write_eigen_textures(r.path("guided-nn.btf"), sample, guided_nn(sample, cset, z), overwrite=True)
-    return {"seconds": out}
+    return {}
 
 
 def _scores(setup_folder, r):
@@ -288,10 +295,10 @@ def _demo_stages(config, setup_folder, title):
     """The demo's own stages after the run's, each in a child process of its own."""
     return [
         Stage(
-            "variants",
-            partial(_variants, config),
-            ("result-to.btf", "result-to-ps.btf", "guided-nn.btf"),
-            "the per-stage results and the guided-nn baseline",
+            "baseline",
+            _guided_nn,
+            ("guided-nn.btf",),
+            "the guided-nn baseline on the same sample and constraints",
             own_process=True,
         ),
         Stage("scores", partial(_scores, setup_folder), (), "errors against the truth", own_process=True),
@@ -309,8 +316,8 @@ def run_demo(out, family="wood", size=DEFAULT_DEMO_SIZE, seed=1, force=None, log
     setup.run()
     config = _config(out / "run", demo_size, setup)
     dome = config["dome"]
-    stages = [
-        replace(
+    replaced = {
+        "capture": lambda s: replace(
             s,
             run=partial(
                 _on_simulated_dome,
@@ -320,11 +327,12 @@ def run_demo(out, family="wood", size=DEFAULT_DEMO_SIZE, seed=1, force=None, log
                 dome["port"],
                 s.run,
             ),
-        )
-        if s.name == "capture"
-        else s
-        for s in dome_stages(config)
-    ]
+        ),
+        "enlarge": lambda s: replace(
+            s, run=partial(_enlarge_with_snapshots, config), outputs=s.outputs + tuple(_SNAPSHOTS.values())
+        ),
+    }
+    stages = [replaced.get(s.name, lambda s: s)(s) for s in dome_stages(config)]
     title = (
         f"btfdome demo: {family}, {demo_size.large}x{demo_size.large} texels from its "
         f"{demo_size.sample}x{demo_size.sample} centre measured on the simulated dome ({DEMO_SAMPLING})"

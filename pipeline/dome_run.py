@@ -224,10 +224,11 @@ def _rectify(config):
     )
 
 
-def enlarge_result(config, sample, constraints, out, stages):
+def enlarge_result(config, sample, constraints, out, stages, snapshots=None):
     """Enlarge `sample` (a compressed BTF) with the constraint set `constraints` to `out` by the
-    configuration's [constraints] and [synthesis] values and `stages`; returns enlarge's result dict
-    (its warnings are printed on stderr, as `btfdome enlarge` prints them)."""
+    configuration's [constraints] and [synthesis] values and `stages` (and `snapshots`, as
+    `synthesis.enlarge.enlarge` takes them); returns enlarge's result dict (its warnings are printed on
+    stderr, as `btfdome enlarge` prints them)."""
     from synthesis.btf import CompressedBTF
     from synthesis.constraints import read_constraint_set
     from synthesis.enlarge import EnlargeParams, enlarge
@@ -242,6 +243,7 @@ def enlarge_result(config, sample, constraints, out, stages):
         sample_at=tuple(c["sample_at"]),
         params=EnlargeParams(stages=stages, blend_noise=s["blend_noise"], seed=s["seed"]),
         overwrite=True,
+        snapshots=snapshots,
     )
     for warning in result["warnings"]:
         print(f"btfdome enlarge: warning: {warning}", file=sys.stderr)

@@ -57,6 +57,7 @@ import numpy as np
 from btfcore import __version__
 from btfcore.errors import InputError
 from btfcore.progress import progress_bar
+from btfcore.storage import check_output_path
 from synthesis.blend import constrained_blend
 from synthesis.btf import DEFAULT_TILE, BTFWriter
 from synthesis.constraint_model import ConstraintModel
@@ -322,11 +323,12 @@ def _linear_residual2(model, photos, own, valid):
     return float((a[valid] ** 2).mean()) if valid.any() else 0.0
 
 
-def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=None):
+def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=None, keep=None):
     """Run the stages on `problem`. `plan`: per round (alpha, beta, prior) to use, or None to derive the
     rounds from `band` = (mask (H, W) bool of held-out texels, their true z (n, k), (n,) bool marking the
     band's first half). Returns the result (H, W, k), figures (with `band`: the band's per-texel errors of
-    the result, cross-fitted for the blend) and the rounds' weights used."""
+    the result, cross-fitted for the blend) and the rounds' weights used. `keep(stage, result)`, with stages
+    "full": called with the results that stages "to" and "to+ps" would return."""
     z, at = problem.z, problem.at
     H, W = problem.size
     k = z.shape[-1]
@@ -356,6 +358,8 @@ def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=
         info["band_errors"] = err
     if stages == "to":
         return result, info, []
+    if keep is not None:
+        keep("to", result)
     stats = settings.get("stats") or SampleStatistics(z, settings["ps_params"])
     if stages == "to+ps":
         result = impose_statistics(result, stats, progress=progress)
@@ -369,6 +373,8 @@ def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=
     flat_band = None if band is None else band[0].ravel()
     for r in progress_bar(range(rounds), desc="PS + blend rounds", enabled=progress and rounds > 0, unit="round"):
         after = impose_statistics(result, stats, progress=False)
+        if keep is not None and r == 0:
+            keep("to+ps", _pinned(problem, after))
         weights = settings["weights"](result, after, band, None) if plan is None else plan[r]
         blended, reset = _blend(problem, model, result, after, None, weights, settings["rcond"])
         new = blended.reshape(H, W, k).astype(np.float32)
@@ -397,10 +403,19 @@ def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=
         result = new
         if info["round_changes"][-1] < settings["tolerance"]:
             break
+    if keep is not None and rounds == 0:
+        keep("to+ps", _pinned(problem, impose_statistics(result, stats, progress=False)))
     if band is not None:
         info["band"]["full"] = float(err.mean())
     info["band_errors"] = err
     return result, info, used
+
+
+def _pinned(problem, a):
+    """A copy of `a` (H, W, k) with the sample's texels set to the sample."""
+    a = a.copy()
+    problem.pin(a)
+    return a
 
 
 def _blend(problem, model, before, after, select, weights, rcond):
@@ -740,6 +755,7 @@ def enlarge(
     overwrite=False,
     progress=True,
     scheduler=None,
+    snapshots=None,
 ):
     """Synthesize the whole sample's BTF at `out` (H, W = `size`) with `params` (an `EnlargeParams`);
     returns figures as a dict, with the self-estimate `estimated_abrdf_rmse` (linear radiance, Eq. 11 over
@@ -748,11 +764,22 @@ def enlarge(
     `operator`: the constraint operator (`synthesis.constraint_model.OPERATORS`), None for the set's own.
     `scheduler`: with tiles (`params.tile`), a dask scheduler (one of SCHEDULERS) that runs the tiles as
     dask tasks, each after the neighbours it is pinned to; None: one after the other in raster order.
+    `snapshots`: {stage: path} for stages "to" and/or "to+ps", with stages "full" and the output in memory:
+    also writes the BTFs those stages would write (the same eigen-textures, tested), from this run's own
+    intermediate results, at the cost of writing them; their provenance names the run (`snapshot_of`).
     """
     if scheduler is not None and scheduler not in SCHEDULERS:
         raise InputError(f"unknown --scheduler '{scheduler}'; choose one of {', '.join(SCHEDULERS)}")
     start = time.perf_counter()
     p = params
+    snapshots = dict(snapshots or {})
+    if snapshots and (p.stages != "full" or set(snapshots) - {"to", "to+ps"} or p.tile_for(size)):
+        raise InputError(
+            "snapshots are the 'to' and 'to+ps' results of a 'full' run with the output in memory (tile 0), "
+            f"got {sorted(snapshots)} of stages {p.stages!r}"
+        )
+    for path in snapshots.values():
+        check_output_path(path, overwrite)
     stages, lambda_, patch, holdout, blend_noise = p.stages, p.lambda_, p.patch, p.holdout, p.blend_noise
     alpha, beta, blend_prior, blend_rcond = p.alpha, p.beta, p.blend_prior, p.blend_rcond
     check_geometry((btf.height, btf.width), size, sample_at, cset.size)
@@ -842,20 +869,41 @@ def enlarge(
             "(the default; docs/method.md)"
         )
     provenance = {"stage": "enlarge"}
-    writer = BTFWriter(
-        out,
-        btf.U,
-        size,
-        btf.view_dirs,
-        btf.light_dirs,
-        btf.eps,
-        texel_pitch_mm=btf.texel_pitch_mm,
-        color_space=btf.color_space,
-        provenance=provenance,
-        extra_attrs={"sample_at": list(sample_at)},
-        tile=_chunk(tile) if tile else DEFAULT_TILE,
-        overwrite=overwrite,
-    )
+
+    def writer_of(path, provenance):
+        return BTFWriter(
+            path,
+            btf.U,
+            size,
+            btf.view_dirs,
+            btf.light_dirs,
+            btf.eps,
+            texel_pitch_mm=btf.texel_pitch_mm,
+            color_space=btf.color_space,
+            provenance=provenance,
+            extra_attrs={"sample_at": list(sample_at)},
+            tile=_chunk(tile) if tile else DEFAULT_TILE,
+            overwrite=overwrite,
+        )
+
+    def keep(stage, result):
+        if stage not in snapshots:
+            return
+        snapshot = {
+            "stage": "enlarge",
+            "stages": stage,
+            "snapshot_of": str(out),
+            "sample": str(btf.path),
+            "constraints": cset.provenance,
+            "operator": model.operator,
+            "sample_at": list(sample_at),
+            "btfdome_version": __version__,
+        }
+        with writer_of(snapshots[stage], snapshot) as w:
+            clipped = np.clip(result, box[0].astype(np.float32), box[1].astype(np.float32))
+            w.SV[:] = np.ascontiguousarray(clipped.transpose(2, 0, 1))
+
+    writer = writer_of(out, provenance)
     with writer:
         if tile:
             tiling = _Tiling(size, tile, p.halo)
@@ -876,7 +924,9 @@ def enlarge(
                 scheduler,
             )
         else:
-            result, info, used = _synthesize(main, model, stages, settings, plan, nearest, progress)
+            result, info, used = _synthesize(
+                main, model, stages, settings, plan, nearest, progress, keep=keep if snapshots else None
+            )
             result = np.clip(result, box[0].astype(np.float32), box[1].astype(np.float32))
             outside_count = texels_outside_sample(result, z)
             writer.SV[:] = np.ascontiguousarray(result.transpose(2, 0, 1))

@@ -127,20 +127,20 @@ def test_killed_synthesis_resumes_without_redoing_finished_stages(demo, capsys):
         _demo(out, "--force", "enlarge"), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
     )
     for line in child.stderr:
-        # variants runs two more enlargements and the baseline: seconds long, so the kill lands inside it
-        if line.startswith("[variants]"):
+        # the baseline's stage starts a child interpreter (seconds of imports), so the kill lands inside it
+        if line.startswith("[baseline]"):
             break
     child.send_signal(signal.SIGKILL)
     child.wait()
     child.stderr.close()
     middle = json.loads((out / "run" / "run.json").read_text())["stages"]
-    assert "variants" not in middle and "enlarge" in middle and "compress" in middle
+    assert "baseline" not in middle and "enlarge" in middle and "compress" in middle
     capsys.readouterr()
     assert main(["demo", "--out", str(out), "--size", "tiny"]) == 0
     err = capsys.readouterr().err
     for name in ("capture", "calibrate-dome", "assemble", "compress", "rectify", "enlarge"):
         assert f"[{name}] done earlier, kept" in err
-    assert "[variants] the per-stage results" in err
+    assert "[baseline] the guided-nn baseline" in err
     after = json.loads((out / "run" / "run.json").read_text())["stages"]
     assert after["compress"] == before["compress"]
     assert after["enlarge"] == middle["enlarge"]
