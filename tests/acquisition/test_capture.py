@@ -20,6 +20,10 @@ N_SHOTS = 169  # dome1-13: 13 cameras x 13 lights
 #: Generous for a loaded 2-core machine; a missed trigger costs this long.
 FILE_TIMEOUT_S = "2"
 COMMAND_TIMEOUT_S = "0.2"
+#: The tests with missed triggers and a reset: each miss costs one file timeout and a reset up to
+#: `LATE_WAIT_TIMEOUTS` of them (36 s of the fault test at 2 s), and a file that still comes later only adds a
+#: reshoot, which those tests allow.
+FAULT_FILE_TIMEOUT_S = "1"
 
 
 @pytest.fixture(scope="module")
@@ -87,7 +91,7 @@ def _check_complete(session, n=N_SHOTS):
 def test_full_plan_with_faults_journals_every_shot_once(source, tmp_path, capsys):
     faults = DomeFaults(garble=0.05, miss=0.02, reset=6, truncate=(40,), seed=11)
     with SimulatedDome(source, tmp_path / "drop", faults) as dome:
-        assert main(_args(dome, tmp_path / "drop", tmp_path / "s")) == 0
+        assert main(_args(dome, tmp_path / "drop", tmp_path / "s", "--file-timeout", FAULT_FILE_TIMEOUT_S)) == 0
         stats = dome.stats()
     result = json.loads(capsys.readouterr().out)
     _check_complete(tmp_path / "s")
@@ -129,10 +133,11 @@ def test_a_capture_after_one_with_the_wrong_drop_folder_fires_every_shot(source,
 
 
 def test_sigkill_in_the_middle_then_resume(source, tmp_path, capsys):
+    fault_timeout = ("--file-timeout", FAULT_FILE_TIMEOUT_S)
     with SimulatedDome(source, tmp_path / "drop", DomeFaults(miss=0.02, seed=3)) as dome:
         session = tmp_path / "s"
         child = subprocess.Popen(
-            [sys.executable, "-m", "pipeline.cli", *_args(dome, tmp_path / "drop", session)],
+            [sys.executable, "-m", "pipeline.cli", *_args(dome, tmp_path / "drop", session, *fault_timeout)],
             stdout=subprocess.DEVNULL,
             stderr=subprocess.PIPE,
         )
@@ -148,7 +153,7 @@ def test_sigkill_in_the_middle_then_resume(source, tmp_path, capsys):
         child.stderr.close()
         done_before = len(_journal(session))
         assert 60 <= done_before < N_SHOTS
-        assert main(_args(dome, tmp_path / "drop", session, "--resume")) == 0
+        assert main(_args(dome, tmp_path / "drop", session, "--resume", *fault_timeout)) == 0
     result = json.loads(capsys.readouterr().out)
     entries = _check_complete(session)
     assert result["skipped"] == done_before and result["shots"] == N_SHOTS - done_before
