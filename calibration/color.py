@@ -12,20 +12,16 @@ colour-science's (`colour`).
 Method and measured figures: docs/calibration.md.
 """
 
+import functools
 import warnings
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import cv2
 import numpy as np
 from scipy.optimize import minimize
 
 from btfcore.errors import DataError, InputError
-
-with warnings.catch_warnings():
-    # colour-science announces at import that its plotting needs matplotlib, which we do not use
-    warnings.filterwarnings("ignore", message='"Matplotlib" related API', category=Warning)
-    import colour
-    from colour.characterisation import polynomial_expansion_Finlayson2015
 
 __all__ = [
     "COLORCHECKER24_LAB_D50",
@@ -86,18 +82,40 @@ COLOR_MODELS = {"linear": (3, 3), "affine": (3, 4), "root-polynomial": (3, 6)}
 #: (2.77, the affine 2.73; docs/calibration.md), and unlike the affine exposure-invariant.
 DEFAULT_COLOR_MODEL = "root-polynomial"
 
-_D50 = colour.CCS_ILLUMINANTS["CIE 1931 2 Degree Standard Observer"]["D50"]
-#: Rec.709 / sRGB with both matrices derived from its primaries and white point: IEC 61966-2-1's
-#: 4-decimal matrices (colour-science's default) are not each other's inverse (round trips off by 6e-5).
-_SRGB = colour.RGB_COLOURSPACES["sRGB"].copy()
-_SRGB.use_derived_transformation_matrices(True)
-#: Linear Rec.709 -> XYZ D50 (Bradford), one matrix for the fit's inner loop.
-_REC709_TO_XYZ_D50 = (
-    colour.adaptation.matrix_chromatic_adaptation_VonKries(
-        colour.xy_to_XYZ(_SRGB.whitepoint), colour.xy_to_XYZ(_D50), transform="Bradford"
+
+@functools.cache
+def _colour():
+    """colour-science, imported on first use: its import takes about a second of CPU, which every process
+    that imports this module only to apply a stored matrix (`reprojection.assemble`, so every `btfdome`
+    command and the run's assemble stage) would pay for nothing."""
+    with warnings.catch_warnings():
+        # colour-science announces at import that its plotting needs matplotlib, which we do not use
+        warnings.filterwarnings("ignore", message='"Matplotlib" related API', category=Warning)
+        import colour
+        import colour.characterisation
+    return colour
+
+
+class _Spaces(NamedTuple):
+    d50: np.ndarray
+    srgb: object
+    rec709_to_xyz_d50: np.ndarray
+
+
+@functools.cache
+def _spaces():
+    """The D50 white point (xy); Rec.709 / sRGB with both matrices derived from its primaries and white point
+    (IEC 61966-2-1's 4-decimal matrices, colour-science's default, are not each other's inverse: round trips
+    off by 6e-5); linear Rec.709 -> XYZ D50 (Bradford), one matrix for the fit's inner loop."""
+    colour = _colour()
+    d50 = colour.CCS_ILLUMINANTS["CIE 1931 2 Degree Standard Observer"]["D50"]
+    srgb = colour.RGB_COLOURSPACES["sRGB"].copy()
+    srgb.use_derived_transformation_matrices(True)
+    adaptation = colour.adaptation.matrix_chromatic_adaptation_VonKries(
+        colour.xy_to_XYZ(srgb.whitepoint), colour.xy_to_XYZ(d50), transform="Bradford"
     )
-    @ _SRGB.matrix_RGB_to_XYZ
-)
+    return _Spaces(d50, srgb, adaptation @ srgb.matrix_RGB_to_XYZ)
+
 
 #: Fraction (linear size) of each detected patch outline whose pixels are averaged. On the real chart
 #: (`raw/colorchart.dng`, 2x views of the outlines in docs/calibration.md) cv2.mcc's outlines lie inside the
@@ -118,17 +136,19 @@ _FIT_STEP = 1.5e-8
 
 def rec709_to_lab_d50(rgb):
     """Linear Rec.709 RGB (..., 3), white = 1 -> CIELAB D50 (..., 3) via Bradford adaptation (colour-science)."""
-    return colour.XYZ_to_Lab(colour.RGB_to_XYZ(rgb, _SRGB, _D50, "Bradford"), _D50)
+    colour, s = _colour(), _spaces()
+    return colour.XYZ_to_Lab(colour.RGB_to_XYZ(rgb, s.srgb, s.d50, "Bradford"), s.d50)
 
 
 def lab_d50_to_rec709(lab):
     """CIELAB D50 (..., 3) -> linear Rec.709 RGB (..., 3); inverse of `rec709_to_lab_d50`."""
-    return colour.XYZ_to_RGB(colour.Lab_to_XYZ(lab, _D50), _SRGB, _D50, "Bradford")
+    colour, s = _colour(), _spaces()
+    return colour.XYZ_to_RGB(colour.Lab_to_XYZ(lab, s.d50), s.srgb, s.d50, "Bradford")
 
 
 def delta_e_2000(lab1, lab2):
     """CIEDE2000 (Sharma, Wu and Dalal 2005) between CIELAB arrays (..., 3), broadcast; returns (...)."""
-    return colour.difference.delta_E_CIE2000(lab1, lab2)
+    return _colour().difference.delta_E_CIE2000(lab1, lab2)
 
 
 def _tone_map(linear):
@@ -193,7 +213,7 @@ class GreyRamp:
 def grey_ramp(camera_rgb, reference_lab=COLORCHECKER24_LAB_D50):
     """`GreyRamp` of the neutral patches (`NEUTRAL_PATCHES`) of linear camera colours (24, 3)."""
     rgb = np.asarray(camera_rgb, dtype=np.float64)[NEUTRAL_PATCHES]
-    y = colour.Lab_to_XYZ(np.asarray(reference_lab, dtype=np.float64)[NEUTRAL_PATCHES], _D50)[:, 1]
+    y = _colour().Lab_to_XYZ(np.asarray(reference_lab, dtype=np.float64)[NEUTRAL_PATCHES], _spaces().d50)[:, 1]
     design = np.stack([y, np.ones_like(y)], axis=1)
     (gain, offset), *_ = np.linalg.lstsq(design, rgb, rcond=None)
     return GreyRamp(offset / rgb[0], (rgb - design @ np.stack([gain, offset])) / rgb)
@@ -206,7 +226,7 @@ def _design(rgb, model):
         return rgb
     if model == "affine":
         return np.concatenate([rgb, np.ones(rgb.shape[:-1] + (1,))], axis=-1)
-    return polynomial_expansion_Finlayson2015(rgb, 2, root_polynomial_expansion=True)
+    return _colour().characterisation.polynomial_expansion_Finlayson2015(rgb, 2, root_polynomial_expansion=True)
 
 
 def apply_color_matrix(matrix, rgb):
@@ -267,10 +287,12 @@ def fit_color_matrix(camera_rgb, reference_lab=COLORCHECKER24_LAB_D50, model=DEF
     sw = np.sqrt(w)[:, None]
     start = np.linalg.lstsq(scaled * sw, lab_d50_to_rec709(ref) * sw, rcond=None)[0].T
 
+    colour, spaces = _colour(), _spaces()
+
     def losses(xs):
         """Weighted mean Delta E (k,) of k candidate scaled matrices (k, 3 * k_terms)."""
         pred = np.einsum("nj,kij->kni", scaled, xs.reshape(-1, *shape))
-        de = delta_e_2000(colour.XYZ_to_Lab(pred @ _REC709_TO_XYZ_D50.T, _D50), ref)
+        de = delta_e_2000(colour.XYZ_to_Lab(pred @ spaces.rec709_to_xyz_d50.T, spaces.d50), ref)
         return de @ w / w.sum()
 
     def loss_and_gradient(x):
