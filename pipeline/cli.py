@@ -16,7 +16,7 @@ import threading
 from btfcore import __version__
 from btfcore.errors import BtfdomeError, damaged_store_message
 from btfcore.jsonable import jsonable
-from pipeline.commands import COMMANDS
+from pipeline.commands import COMMANDS, command
 from pipeline.commands.common import add_verbose
 
 __all__ = ["main", "build_parser"]
@@ -36,7 +36,9 @@ class _Parser(argparse.ArgumentParser):
         raise _UsageError(self.prog, message)
 
 
-def build_parser():
+def build_parser(argv=None):
+    """The parser of every subcommand; with `argv` (the arguments it will parse) that name one, of that one only
+    (a command then imports its own libraries alone; `--help` before the command still lists them all)."""
     parser = _Parser(
         prog="btfdome",
         description="From the measurement dome to a finished BTF.",
@@ -45,7 +47,8 @@ def build_parser():
     parser.add_argument("--version", action="version", version=f"btfdome {__version__}")
     add_verbose(parser, 0)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-    for name, module in COMMANDS.items():
+    for name in _commands_to_build(argv):
+        module = command(name)
         p = sub.add_parser(
             name,
             help=module.HELP,
@@ -58,6 +61,16 @@ def build_parser():
         add_verbose(p)
         p.set_defaults(run=module.run)
     return parser
+
+
+def _commands_to_build(argv):
+    """The subcommand the arguments name (the first that is no option), or all of them."""
+    for arg in argv or ():
+        if arg in ("-h", "--help", "--version"):
+            break
+        if not arg.startswith("-"):
+            return [arg] if arg in COMMANDS else COMMANDS
+    return COMMANDS
 
 
 #: The packages whose module loggers (`logging.getLogger(__name__)`) the command line shows.
@@ -92,7 +105,8 @@ def _configure_logging(verbosity):
 
 def main(argv=None):
     """Run the command line; returns the exit code."""
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else argv
+    parser = build_parser(argv)
     try:
         args = parser.parse_args(argv)
     except _UsageError as e:
@@ -109,7 +123,7 @@ def main(argv=None):
     except BtfdomeError as e:
         return _fail(args, e)
     except KeyboardInterrupt:
-        kept = getattr(COMMANDS[args.command], "INTERRUPTED", "no partial output was left behind")
+        kept = getattr(command(args.command), "INTERRUPTED", "no partial output was left behind")
         print(f"btfdome {args.command}: interrupted; {kept}", file=sys.stderr)
         return EXIT_INTERRUPTED
     except OSError as e:  # the file system's word: no space, no permission, a path that cannot be made
