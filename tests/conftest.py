@@ -1,4 +1,4 @@
-"""Shared fixtures: small simulated measurements, made once per test session."""
+"""Shared fixtures: small simulated measurements and samples, made once per test session."""
 
 import zlib
 
@@ -8,6 +8,8 @@ import pytest
 from acquisition.measurement import Measurement
 from btfcore.directions import sampling
 from simulators.materials import render_measurement
+from simulators.outside import leather_scene
+from synthesis.compress import compress
 
 #: A small material that still has more texels and rows than k = 64 components.
 SMALL_SIZE = (48, 64)
@@ -23,6 +25,23 @@ def wood_measurement(tmp_path_factory, dome13):
     path = tmp_path_factory.mktemp("materials") / "wood.zarr"
     render_measurement("wood", SMALL_SIZE, dome13, dome13, path, seed=3, progress=False)
     return Measurement(path)
+
+
+@pytest.fixture(scope="session")
+def leather_scene64(tmp_path_factory):
+    """The outside-photo scene (`simulators.outside.leather_scene`, 64 x 64 texels) and its centre region
+    compressed at k = 32, made once for the photo tests of reprojection and synthesis. Returns `into(folder)`:
+    links `truth.zarr` and `sample.btf` into `folder` (read only) and returns (truth, region, holder)."""
+    scene = tmp_path_factory.mktemp("leather-scene")
+    truth, region, holder = leather_scene(scene, 64)
+    compress(truth, scene / "sample.btf", components=32, region=region, progress=False)
+
+    def into(folder):
+        for name in ("truth.zarr", "sample.btf"):
+            (folder / name).symlink_to(scene / name, target_is_directory=True)
+        return Measurement(folder / "truth.zarr"), region, holder
+
+    return into
 
 
 @pytest.fixture

@@ -17,9 +17,8 @@ from pipeline.cli import main
 from reprojection.geometry import PinholeCamera, TexelGrid
 from reprojection.photos import SampleBTFModel, _scale
 from simulators.dng import write_dng
-from simulators.outside import leather_scene, outside_lens, photograph_board, photograph_large_sample
+from simulators.outside import outside_lens, photograph_board, photograph_large_sample
 from synthesis.btf import CompressedBTF
-from synthesis.compress import compress
 from synthesis.constraints import extract_constraints, read_constraint_set
 
 LARGE, SMALL, AT = (64, 64), (32, 32), (16, 16)
@@ -99,11 +98,10 @@ def _rectify_args(setup, shots, out, *extra):
 
 
 @pytest.fixture(scope="module")
-def setup(tmp_path_factory):
+def setup(tmp_path_factory, leather_scene64):
     tmp = tmp_path_factory.mktemp("photos")
-    truth, region, holder = leather_scene(tmp, LARGE[0])
-    assert (region.x, region.y, region.h, region.w) == (*AT, *SMALL)
-    compress(truth, tmp / "sample.btf", components=32, region=region, progress=False)
+    truth, region, holder = leather_scene64(tmp)
+    assert (truth.height, truth.width) == LARGE and (region.x, region.y, region.h, region.w) == (*AT, *SMALL)
     boards = photograph_board(
         tmp / "boards", holder, camera_size=CAMERA_SIZE, count=BOARD_PHOTOS, seed=3, progress=False
     )

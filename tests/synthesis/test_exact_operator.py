@@ -14,10 +14,9 @@ import synthesis.blend
 from btfcore.directions import Sampling, sampling, to_theta_phi
 from btfcore.errors import InputError
 from pipeline.cli import main
-from simulators.outside import leather_scene, photograph_board, photograph_large_sample
+from simulators.outside import photograph_board, photograph_large_sample
 from synthesis.blend import constrained_blend
 from synthesis.btf import CompressedBTF
-from synthesis.compress import compress
 from synthesis.constraint_model import ConstraintModel
 from synthesis.constraints import Constraint, ConstraintSet, read_constraint_set
 
@@ -266,11 +265,10 @@ def _angles(d):
 
 
 @pytest.fixture(scope="module")
-def photos(tmp_path_factory):
+def photos(tmp_path_factory, leather_scene64):
     tmp = tmp_path_factory.mktemp("exact-photos")
-    truth, region, holder = leather_scene(tmp, PHOTO_LARGE[0])
-    assert (region.x, region.y) == PHOTO_AT
-    compress(truth, tmp / "sample.btf", components=32, region=region, progress=False)
+    truth, region, holder = leather_scene64(tmp)
+    assert (truth.height, truth.width) == PHOTO_LARGE and (region.x, region.y) == PHOTO_AT
     board = [
         "--squares",
         f"{holder.squares[0]}x{holder.squares[1]}",
