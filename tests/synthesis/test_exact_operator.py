@@ -66,9 +66,16 @@ def _plain_operator(U, dirs, cset):
     return np.concatenate([np.asarray(r) for r in rows], axis=1)
 
 
-@pytest.fixture
-def synthetic(rng):
-    """Random U (13, 13, 3, K) on dome1-13, true eigen-textures (H W, K), a per-texel "photographed" set."""
+#: Seeds the synthetic BTF, made once for the module: its photographs go through the plain per-texel loop
+#: (`_plain_operator`), the reference, which takes seconds; the properties checked on it hold for any draw.
+SYNTHETIC_SEED = 13
+
+
+@pytest.fixture(scope="module")
+def synthetic():
+    """Random U (13, 13, 3, K) on dome1-13, true eigen-textures (H W, K), a per-texel "photographed" set
+    (read only: the tests share it)."""
+    rng = np.random.default_rng(SYNTHETIC_SEED)
     dirs = sampling("dome1-13").directions
     U = rng.normal(scale=0.3, size=(13, 13, 3, K))
     z = rng.normal(size=(GRID[0] * GRID[1], K))
