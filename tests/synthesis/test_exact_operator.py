@@ -14,10 +14,9 @@ import synthesis.blend
 from btfcore.directions import Sampling, sampling, to_theta_phi
 from btfcore.errors import InputError
 from pipeline.cli import main
-from simulators.outside import leather_scene, photograph_board, photograph_large_sample
+from simulators.outside import photograph_board, photograph_large_sample
 from synthesis.blend import constrained_blend
 from synthesis.btf import CompressedBTF
-from synthesis.compress import compress
 from synthesis.constraint_model import ConstraintModel
 from synthesis.constraints import Constraint, ConstraintSet, read_constraint_set
 
@@ -67,9 +66,16 @@ def _plain_operator(U, dirs, cset):
     return np.concatenate([np.asarray(r) for r in rows], axis=1)
 
 
-@pytest.fixture
-def synthetic(rng):
-    """Random U (13, 13, 3, K) on dome1-13, true eigen-textures (H W, K), a per-texel "photographed" set."""
+#: Seeds the synthetic BTF, made once for the module: its photographs go through the plain per-texel loop
+#: (`_plain_operator`), the reference, which takes seconds; the properties checked on it hold for any draw.
+SYNTHETIC_SEED = 13
+
+
+@pytest.fixture(scope="module")
+def synthetic():
+    """Random U (13, 13, 3, K) on dome1-13, true eigen-textures (H W, K), a per-texel "photographed" set
+    (read only: the tests share it)."""
+    rng = np.random.default_rng(SYNTHETIC_SEED)
     dirs = sampling("dome1-13").directions
     U = rng.normal(scale=0.3, size=(13, 13, 3, K))
     z = rng.normal(size=(GRID[0] * GRID[1], K))
@@ -266,11 +272,10 @@ def _angles(d):
 
 
 @pytest.fixture(scope="module")
-def photos(tmp_path_factory):
+def photos(tmp_path_factory, leather_scene64):
     tmp = tmp_path_factory.mktemp("exact-photos")
-    truth, region, holder = leather_scene(tmp, PHOTO_LARGE[0])
-    assert (region.x, region.y) == PHOTO_AT
-    compress(truth, tmp / "sample.btf", components=32, region=region, progress=False)
+    truth, region, holder = leather_scene64(tmp)
+    assert (truth.height, truth.width) == PHOTO_LARGE and (region.x, region.y) == PHOTO_AT
     board = [
         "--squares",
         f"{holder.squares[0]}x{holder.squares[1]}",
