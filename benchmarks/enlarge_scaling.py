@@ -14,10 +14,14 @@ packages (with this environment's installed libraries), on the same inputs
 right after this tree's: both side by side in one run. Inputs (truth,
 sample, constraints) are made by this tree's code.
 
-`--tile 0,512` runs every size in memory (0) and in tiles of 512 (issue 16,
-point 5: the tiled and in-memory results agree within 1% in ABRDF RMSE;
-4096x4096 from a 512x512 sample within 6 GB, in at most 1.1 times the
-1024x1024 time per texel). `--sample 512` measures from a 512x512 sample.
+`--tile 0,512` runs every size in memory (0; not above TRUTH_MAX) and in
+tiles of 512 (issue 16, point 5: the tiled and in-memory results agree
+within 1% in ABRDF RMSE, "RMSE vs first row"; 4096x4096 from a 512x512
+sample within 6 GB, "tree peak MB", the resident memory of the enlarge
+process and its children sampled every TREE_INTERVAL_S; in at most 1.1
+times the 1024x1024 tiled time per texel, "s/texel x first tiled"), e.g.
+`--sizes 1024,4096 --sample 512 --tile 0,512`. `--sample 512` measures
+from a 512x512 sample.
 Above TRUTH_MAX texels a side no truth is rendered (4096x4096 x 169 pairs
 would be 34 GB, and rendering even its 10 constraint images takes an hour
 on a loaded 2-core machine): the BASE x BASE inputs are grown by mirroring
@@ -52,31 +56,41 @@ TRUTH_MAX = 2048
 BASE = 1024
 FAMILY = "wood"
 ROOT = Path(__file__).resolve().parent.parent
+#: Seconds between two samples of the child's process tree's resident memory (long runs: a few per second).
+TREE_INTERVAL_S = 0.2
 #: The child prints where `synthesis` came from, so that the run shows which code it measured.
 _WHERE = "import synthesis, sys; print('SYNTHESIS_AT', synthesis.__file__, file=sys.stderr)\n"
 
 
 def run_enlarge(code_root, args):
     """`btfdome enlarge ARGS --json` with the packages of `code_root` first on the path:
-    (seconds, peak RSS MB, result dict)."""
+    (seconds, peak RSS MB of the child, peak RSS MB of its process tree sampled, result dict)."""
+    from btfcore.memory import PeakMemory
+
     env = {**os.environ, "BTFDOME_PROGRESS": "0", "PYTHONPATH": str(code_root)}
     start = time.perf_counter()
-    proc = subprocess.run(
-        [sys.executable, "-c", _WHERE + _CHILD, "enlarge", *map(str, args), "--json"],
-        capture_output=True,
-        text=True,
-        env=env,
-        cwd=code_root,
-    )
-    seconds = time.perf_counter() - start
+    with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
+        proc = subprocess.Popen(
+            [sys.executable, "-c", _WHERE + _CHILD, "enlarge", *map(str, args), "--json"],
+            stdout=out,
+            stderr=err,
+            text=True,
+            env=env,
+            cwd=code_root,
+        )
+        with PeakMemory(proc.pid, interval_s=TREE_INTERVAL_S) as tree:
+            proc.wait()
+        seconds = time.perf_counter() - start
+        out.seek(0), err.seek(0)
+        stdout, stderr = out.read(), err.read()
     if proc.returncode != 0:
-        raise SystemExit(f"enlarge ({code_root}) failed:\n{proc.stderr}")
-    lines = proc.stderr.splitlines()
+        raise SystemExit(f"enlarge ({code_root}) failed:\n{stderr}")
+    lines = stderr.splitlines()
     peak_kb = [int(line.split()[1]) for line in lines if line.startswith("PEAK_RSS_KB")][0]
     where = [line.split(maxsplit=1)[1] for line in lines if line.startswith("SYNTHESIS_AT")][0]
     if not Path(where).resolve().is_relative_to(Path(code_root).resolve()):
         raise SystemExit(f"the child imported {where}, not the code under {code_root}")
-    return seconds, peak_kb / 1024.0, json.loads(proc.stdout)
+    return seconds, peak_kb / 1024.0, tree.peak_mb, json.loads(stdout)
 
 
 def checkout(ref, folder):
@@ -156,7 +170,7 @@ def main():
         ref_tree = Path(tempfile.mkdtemp(prefix="btfdome-ref-")) / "ref"
         codes.append((checkout(args.compare, ref_tree)[:10], ref_tree))
     tiles = [None] if args.tile is None else args.tile.split(",")
-    rows, first = [], {}
+    rows, first, per_texel = [], {}, {}
     try:
         for n in (int(v) for v in args.sizes.split(",")):
             d = scratch / str(n)
@@ -169,11 +183,13 @@ def main():
             base = None
             for name, root in codes:
                 for tile in tiles:
+                    if tile == "0" and n > TRUTH_MAX:
+                        continue  # the whole output in memory: beyond the machine (docs/method.md)
                     out = d / f"r-{len(rows)}.btf"
                     options = [] if tile is None else ["--tile", tile]
                     if args.scheduler and tile not in (None, "0"):
                         options += ["--scheduler", args.scheduler]
-                    seconds, rss, r = run_enlarge(
+                    seconds, rss, tree_mb, r = run_enlarge(
                         root,
                         [d / "sample.btf", d / "c", "--size", f"{n}x{n}", "--sample-at", f"{at},{at}"]
                         + ["--stages", "full", "--out", out, *options],
@@ -181,6 +197,8 @@ def main():
                     rmse = abrdf_rmse(CompressedBTF(out), truth, progress=False)["abrdf_rmse"] if truth else None
                     base = base or (seconds, rmse)
                     first.setdefault(name, seconds)
+                    if r["tile"]:
+                        per_texel.setdefault(name, seconds / (n * n))
                     rows.append(
                         [
                             f"{n}x{n}",
@@ -188,7 +206,9 @@ def main():
                             "default" if tile is None else str(r.get("tile", tile)),
                             f"{seconds:.1f}",
                             f"{rss:.0f}",
+                            f"{tree_mb:.0f}",
                             f"{seconds / first[name]:.2f}",
+                            f"{seconds / (n * n) / per_texel[name]:.2f}" if name in per_texel else "-",
                             f"{seconds / base[0]:.2f}",
                             "-" if rmse is None else f"{rmse:.5f}",
                             "-" if rmse is None or base[1] is None else f"{100 * (rmse / base[1] - 1):+.2f}%",
@@ -216,7 +236,9 @@ def main():
                 "tile",
                 "seconds",
                 "peak RSS MB",
+                "tree peak MB",
                 "x first size",
+                "s/texel x first tiled",
                 "x first row",
                 "ABRDF RMSE",
                 "RMSE vs first row",

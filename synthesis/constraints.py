@@ -14,14 +14,23 @@ paper's Eq. 10). A set is a folder (`format: btfdome.constraints`, version 1):
 
 `extract_constraints` makes the ideal sets of the paper's experiments from a
 full measurement of the large sample.
+
+`windowed_constraint_set` reads a set for the tiled enlargement: every image,
+mask and direction map is read once, one at a time, into a chunked zarr
+scratch store, so that a window `image[rows, cols]` reads only its chunks and
+memory does not grow with the set's size (docs/method.md, "Large outputs").
 """
 
 import json
+import shutil
+import tempfile
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
 import numpy as np
+import zarr
 
 from acquisition.measurement import check_radiance
 from btfcore import __version__
@@ -35,6 +44,7 @@ __all__ = [
     "Constraint",
     "ConstraintSet",
     "read_constraint_set",
+    "windowed_constraint_set",
     "write_constraint_set",
     "extract_constraints",
     "CONSTRAINT_KINDS",
@@ -51,12 +61,16 @@ TOP_TOLERANCE_DEG = 0.5
 RANDOM_PAIRS = 9
 #: Optional per-texel direction maps of a constraint (`Constraint` fields and constraints.json keys).
 _ACTUAL_KEYS = ("actual_view", "actual_light")
+#: Chunk side (texels) of the scratch store of `windowed_constraint_set`: a 544x544 window reads 9 to 16
+#: chunks of 0.75 MB (float RGB).
+SCRATCH_CHUNK = 256
 
 
 @dataclass
 class Constraint:
     """One constraint image (H, W, 3) float32 with its nominal directions and validity mask (H, W) bool;
-    `actual_view`, `actual_light` (H, W, 3): the directions each texel really had in a photograph, if known."""
+    `actual_view`, `actual_light` (H, W, 3): the directions each texel really had in a photograph, if known.
+    From `windowed_constraint_set` the arrays are zarr arrays: slice a window of them (numpy)."""
 
     kind: str
     view: np.ndarray
@@ -97,9 +111,13 @@ def _direction(value, where):
     return d
 
 
-def read_constraint_set(folder):
-    """Read and check a constraint-set folder; raise `InputError`/`FormatError` naming what is wrong."""
+def read_constraint_set(folder, store=None):
+    """Read and check a constraint-set folder; raise `InputError`/`FormatError` naming what is wrong.
+
+    `store`: a new folder; every image, mask and direction map is then written there as a chunked zarr array
+    as soon as it is read and checked, and the set holds those arrays (memory: one image while reading)."""
     folder = Path(folder)
+    keep = (lambda name, a: a) if store is None else _scratch_array(zarr.open_group(str(store), mode="w-"))
     index = folder / "constraints.json"
     if not index.is_file():
         raise InputError(f"{folder} is not a constraint set (no constraints.json); make one with btfdome constraints")
@@ -140,16 +158,42 @@ def read_constraint_set(folder):
                 f"is {size[1]}x{size[0]}; every constraint image must be on the set's grid"
             )
         check_radiance(image, image_path.name)
+        image = keep(f"c{i}", image)
         mask = None
         if e.get("mask"):
             mask_path = folder / str(e["mask"])
             raw = cv2.imread(str(mask_path), cv2.IMREAD_GRAYSCALE)
             if raw is None or raw.shape != size:
                 raise DataError(f"{where}: mask {e['mask']!r} is missing, unreadable or not {size[1]}x{size[0]}")
-            mask = raw > 0
-        actual = [_direction_map(folder, e, key, size, where) for key in _ACTUAL_KEYS]
+            mask = keep(f"c{i}-mask", raw > 0)
+        actual = [keep(f"c{i}-{key}", _direction_map(folder, e, key, size, where)) for key in _ACTUAL_KEYS]
         constraints.append(Constraint(kind, view, image, light, mask, *actual))
     return ConstraintSet(size, constraints, meta.get("provenance", {}))
+
+
+@contextmanager
+def windowed_constraint_set(folder, beside):
+    """The constraint set at `folder` read into a zarr scratch store (`read_constraint_set(folder, store)`) in a
+    hidden folder beside the path `beside` (on the output's disk, not in memory: /tmp may be a RAM disk),
+    removed when the context ends."""
+    beside = Path(beside)
+    scratch = Path(tempfile.mkdtemp(prefix=f".{beside.name}.constraints-", dir=beside.resolve().parent))
+    try:
+        yield read_constraint_set(folder, scratch / "set.zarr")
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
+def _scratch_array(group):
+    """keep(name, a): `a` (H, W[, 3]) stored in `group` as `name`, chunked SCRATCH_CHUNK square; None stays None."""
+
+    def keep(name, a):
+        if a is None:
+            return None
+        chunks = (SCRATCH_CHUNK, SCRATCH_CHUNK) + a.shape[2:]
+        return group.create_array(name, data=a, chunks=tuple(min(c, n) for c, n in zip(chunks, a.shape)))
+
+    return keep
 
 
 def _direction_map(folder, entry, key, size, where):

@@ -1,10 +1,11 @@
 import argparse
+import contextlib
 import sys
 
 from btfcore.errors import InputError
 from pipeline.commands.common import add_output, position_type, positive_int, seed, size_type
 from synthesis.btf import CompressedBTF
-from synthesis.constraints import read_constraint_set
+from synthesis.constraints import read_constraint_set, windowed_constraint_set
 from synthesis.enlarge import (
     AUTO,
     AUTO_TILE_TEXELS,
@@ -218,17 +219,22 @@ def params_from(args):
 
 def run(args):
     params = params_from(args)
-    cset = read_constraint_set(args.constraints)
-    r = enlarge(
-        CompressedBTF(args.sample),
-        cset,
-        args.out,
-        size=args.size,
-        sample_at=_sample_at(args, cset),
-        params=params,
-        overwrite=args.overwrite,
-        scheduler=args.scheduler,
-    )
+    with contextlib.ExitStack() as stack:
+        if params.tile_for(args.size):
+            # in tiles: the constraint images in a chunked scratch store, each tile reads its window
+            cset = stack.enter_context(windowed_constraint_set(args.constraints, args.out))
+        else:
+            cset = read_constraint_set(args.constraints)
+        r = enlarge(
+            CompressedBTF(args.sample),
+            cset,
+            args.out,
+            size=args.size,
+            sample_at=_sample_at(args, cset),
+            params=params,
+            overwrite=args.overwrite,
+            scheduler=args.scheduler,
+        )
     for warning in r["warnings"]:
         print(f"btfdome enlarge: warning: {warning}", file=sys.stderr)
     for note in r["notes"]:

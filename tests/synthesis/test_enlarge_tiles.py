@@ -1,7 +1,9 @@
 """The tiled enlargement (issue 16, point 5): the same result as the whole output in memory within a stated
 tolerance, memory that does not grow with the output, and dask tasks that give the same result."""
 
+import contextlib
 import tracemalloc
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -11,7 +13,13 @@ from btfcore.errors import InputError
 from simulators.materials import render_measurement
 from synthesis.btf import CompressedBTF
 from synthesis.compress import compress
-from synthesis.constraints import extract_constraints, write_constraint_set
+from synthesis.constraints import (
+    ConstraintSet,
+    extract_constraints,
+    read_constraint_set,
+    windowed_constraint_set,
+    write_constraint_set,
+)
 from synthesis.enlarge import EnlargeParams, _Tiling, crop_constraints, enlarge
 from synthesis.evaluate import abrdf_rmse
 from tests.cli_helpers import assert_one_line_error
@@ -22,6 +30,10 @@ TILED_RMSE_TOLERANCE = 0.03
 #: A tiled run's traced peak may grow by at most this factor when the output has four times the texels
 #: (measured: see the test's output); the whole output in memory grows by more than IN_MEMORY_GROWTH.
 TILED_PEAK_GROWTH, IN_MEMORY_GROWTH = 1.25, 2.0
+#: Reading the constraint set from its folder included, a tiled run's traced peak may grow with the output by
+#: at most this fraction of the growth of its constraint images' bytes (from `windowed_constraint_set`:
+#: one image while reading; measured: see the test's output); read whole, it grows by all of it.
+WINDOWED_IMAGE_GROWTH = 0.25
 #: At the tiles' borders the step between neighbouring texels (outside the sample) may exceed the in-memory
 #: result's step there by at most this factor: no seam (measured: see the test's output).
 SEAM_FACTOR = 1.25
@@ -129,6 +141,79 @@ def test_tiled_memory_does_not_grow_with_the_output(tmp_path, setup):
     print(", ".join(f"{n}x{n} {'tiles' if t else 'in memory'}: {p / 2**20:.1f} MiB" for (n, t), p in peaks.items()))
     assert peaks[96, 32] <= TILED_PEAK_GROWTH * peaks[48, 32]
     assert peaks[96, 0] > IN_MEMORY_GROWTH * peaks[48, 0]
+
+
+def test_a_windowed_set_is_the_set_and_its_windows_read_the_same(tmp_path, setup):
+    _, _, cset = setup
+    write_constraint_set(tmp_path / "c", cset)
+    whole = read_constraint_set(tmp_path / "c")
+    window = (slice(5, 77), slice(30, 96))
+    with windowed_constraint_set(tmp_path / "c", tmp_path / "out.btf") as windowed:
+        assert windowed.size == whole.size and windowed.provenance == whole.provenance
+        for a, b, c in zip(
+            crop_constraints(whole, window).constraints,
+            crop_constraints(windowed, window).constraints,
+            whole.constraints,
+        ):
+            assert isinstance(b.image, np.ndarray) and b.kind == a.kind and b.mask is a.mask is None
+            np.testing.assert_array_equal(b.image, a.image)
+            np.testing.assert_array_equal(b.view, c.view)
+        scratch = [p for p in tmp_path.iterdir() if p.name.startswith(".out.btf.constraints-")]
+        assert len(scratch) == 1
+    assert not scratch[0].exists()  # the scratch store is removed with the context
+
+
+def _grown_set(cset, n):
+    """`cset` (96x96) cropped or mirrored outwards (numpy's symmetric padding) to n x n around its centre."""
+    if n <= OUT[0]:
+        lo = (OUT[0] - n) // 2
+        return ConstraintSet((n, n), crop_constraints(cset, (slice(lo, lo + n),) * 2).constraints)
+    pad = ((n - OUT[0]) // 2,) * 2
+    return ConstraintSet(
+        (n, n), [replace(c, image=np.pad(c.image, (pad, pad, (0, 0)), mode="symmetric")) for c in cset.constraints]
+    )
+
+
+def _traced_run(sample, folder, out, n, params, windowed):
+    """Traced peak bytes of reading the set at `folder` (windowed or whole) and enlarging to n x n."""
+    at = ((n - sample.height) // 2,) * 2
+    tracemalloc.start()
+    try:
+        with windowed_constraint_set(folder, out) if windowed else contextlib.nullcontext() as c:
+            c = c or read_constraint_set(folder)
+            enlarge(sample, c, out, size=(n, n), sample_at=at, params=params, progress=False)
+            del c
+        return tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+
+
+def test_a_tiled_run_from_the_folder_does_not_hold_the_constraint_images(tmp_path, setup):
+    """Traced peak of reading the set from its folder and enlarging (Texture Optimization, 32x32 tiles) at
+    64x64 and 128x128 outputs (the same 16x16 sample): from `windowed_constraint_set` it does not grow with
+    the constraint images (10 x 12 bytes a texel); from `read_constraint_set` it grows by them."""
+    truth, _, cset = setup
+    compress(truth, tmp_path / "s.btf", components=16, region=Region(40, 40, 16, 16), progress=False)
+    sample = CompressedBTF(tmp_path / "s.btf")
+    params = EnlargeParams(stages="to", holdout=0.0, tile=32, halo=8, refine_patches=())
+    sizes = (64, 128)
+    for n in sizes:
+        write_constraint_set(tmp_path / f"c{n}", _grown_set(cset, n))
+    _traced_run(sample, tmp_path / "c64", tmp_path / "warm.btf", 64, params, True)  # zarr's first use: once
+    peaks = {
+        (n, windowed): _traced_run(sample, tmp_path / f"c{n}", tmp_path / f"{n}-{windowed}.btf", n, params, windowed)
+        for n in sizes
+        for windowed in (True, False)
+    }
+    images = 12 * len(cset) * (sizes[1] ** 2 - sizes[0] ** 2)
+    growth = {w: (peaks[sizes[1], w] - peaks[sizes[0], w]) / images for w in (True, False)}
+    print(
+        ", ".join(f"{n}x{n} {'windowed' if w else 'whole'}: {p / 2**20:.2f} MiB" for (n, w), p in peaks.items())
+        + f"; growth / the images' growth ({images / 2**20:.2f} MiB): windowed {growth[True]:.2f}, "
+        f"whole {growth[False]:.2f}"
+    )
+    assert growth[True] <= WINDOWED_IMAGE_GROWTH
+    assert growth[False] > 1 - WINDOWED_IMAGE_GROWTH
 
 
 @pytest.mark.parametrize(
