@@ -64,7 +64,8 @@ _WHERE = "import synthesis, sys; print('SYNTHESIS_AT', synthesis.__file__, file=
 
 def run_enlarge(code_root, args):
     """`btfdome enlarge ARGS --json` with the packages of `code_root` first on the path:
-    (seconds, peak RSS MB of the child, peak RSS MB of its process tree sampled, result dict)."""
+    (seconds, CPU seconds of the child (user + system: a loaded machine's wall time is several times its
+    own), peak RSS MB of the child, peak RSS MB of its process tree sampled, result dict)."""
     from btfcore.memory import PeakMemory
 
     env = {**os.environ, "BTFDOME_PROGRESS": "0", "PYTHONPATH": str(code_root)}
@@ -79,8 +80,9 @@ def run_enlarge(code_root, args):
             cwd=code_root,
         )
         with PeakMemory(proc.pid, interval_s=TREE_INTERVAL_S) as tree:
-            proc.wait()
+            _, status, usage = os.wait4(proc.pid, 0)
         seconds = time.perf_counter() - start
+        proc.returncode = os.waitstatus_to_exitcode(status)
         out.seek(0), err.seek(0)
         stdout, stderr = out.read(), err.read()
     if proc.returncode != 0:
@@ -90,7 +92,7 @@ def run_enlarge(code_root, args):
     where = [line.split(maxsplit=1)[1] for line in lines if line.startswith("SYNTHESIS_AT")][0]
     if not Path(where).resolve().is_relative_to(Path(code_root).resolve()):
         raise SystemExit(f"the child imported {where}, not the code under {code_root}")
-    return seconds, peak_kb / 1024.0, tree.peak_mb, json.loads(stdout)
+    return seconds, usage.ru_utime + usage.ru_stime, peak_kb / 1024.0, tree.peak_mb, json.loads(stdout)
 
 
 def checkout(ref, folder):
@@ -189,7 +191,7 @@ def main():
                     options = [] if tile is None else ["--tile", tile]
                     if args.scheduler and tile not in (None, "0"):
                         options += ["--scheduler", args.scheduler]
-                    seconds, rss, tree_mb, r = run_enlarge(
+                    seconds, cpu, rss, tree_mb, r = run_enlarge(
                         root,
                         [d / "sample.btf", d / "c", "--size", f"{n}x{n}", "--sample-at", f"{at},{at}"]
                         + ["--stages", "full", "--out", out, *options],
@@ -198,17 +200,22 @@ def main():
                     base = base or (seconds, rmse)
                     first.setdefault(name, seconds)
                     if r["tile"]:
-                        per_texel.setdefault(name, seconds / (n * n))
+                        per_texel.setdefault(name, (seconds / (n * n), cpu / (n * n)))
                     rows.append(
                         [
                             f"{n}x{n}",
                             name,
                             "default" if tile is None else str(r.get("tile", tile)),
                             f"{seconds:.1f}",
+                            f"{cpu:.1f}",
                             f"{rss:.0f}",
                             f"{tree_mb:.0f}",
                             f"{seconds / first[name]:.2f}",
-                            f"{seconds / (n * n) / per_texel[name]:.2f}" if name in per_texel else "-",
+                            (
+                                ", ".join(f"{v / (n * n) / b:.2f}" for v, b in zip((seconds, cpu), per_texel[name]))
+                                if name in per_texel
+                                else "-"
+                            ),
                             f"{seconds / base[0]:.2f}",
                             "-" if rmse is None else f"{rmse:.5f}",
                             "-" if rmse is None or base[1] is None else f"{100 * (rmse / base[1] - 1):+.2f}%",
@@ -235,10 +242,11 @@ def main():
                 "code",
                 "tile",
                 "seconds",
+                "CPU s",
                 "peak RSS MB",
                 "tree peak MB",
                 "x first size",
-                "s/texel x first tiled",
+                "s/texel x first tiled (wall, CPU)",
                 "x first row",
                 "ABRDF RMSE",
                 "RMSE vs first row",
