@@ -18,6 +18,7 @@ the libraries it needs itself (a fresh process that imported all of them would s
 few hundred MB on those it does not use).
 """
 
+import contextlib
 import dataclasses
 import functools
 import sys
@@ -229,20 +230,26 @@ def enlarge_result(config, sample, constraints, out, stages):
     configuration's [constraints] and [synthesis] values and `stages`; returns enlarge's result dict
     (its warnings are printed on stderr, as `btfdome enlarge` prints them)."""
     from synthesis.btf import CompressedBTF
-    from synthesis.constraints import read_constraint_set
+    from synthesis.constraints import read_constraint_set, windowed_constraint_set
     from synthesis.enlarge import EnlargeParams, enlarge
 
     c, s = config["constraints"], config["synthesis"]
     width, height = c["texels"]
-    result = enlarge(
-        CompressedBTF(sample),
-        read_constraint_set(constraints),
-        out,
-        size=(height, width),
-        sample_at=tuple(c["sample_at"]),
-        params=EnlargeParams(stages=stages, blend_noise=s["blend_noise"], seed=s["seed"]),
-        overwrite=True,
-    )
+    params = EnlargeParams(stages=stages, blend_noise=s["blend_noise"], seed=s["seed"])
+    with contextlib.ExitStack() as stack:
+        if params.tile_for((height, width)):
+            cset = stack.enter_context(windowed_constraint_set(constraints, out))  # each tile reads its window
+        else:
+            cset = read_constraint_set(constraints)
+        result = enlarge(
+            CompressedBTF(sample),
+            cset,
+            out,
+            size=(height, width),
+            sample_at=tuple(c["sample_at"]),
+            params=params,
+            overwrite=True,
+        )
     for warning in result["warnings"]:
         print(f"btfdome enlarge: warning: {warning}", file=sys.stderr)
     return result
