@@ -22,7 +22,7 @@ from synthesis.constraints import (
 )
 from synthesis.enlarge import EnlargeParams, _Tiling, crop_constraints, enlarge
 from synthesis.evaluate import abrdf_rmse
-from tests.cli_helpers import assert_one_line_error
+from tests.cli_helpers import assert_one_line_error, run_json
 
 #: Tiled and in-memory ABRDF RMSE against the truth agree within this fraction of the in-memory one
 #: (measured 96x96 in 48x48 tiles: see the test's output; at 1024x1024 in docs/benchmarks.md).
@@ -228,6 +228,23 @@ def test_a_tiled_run_from_the_folder_does_not_hold_the_constraint_images(tmp_pat
 def test_bad_tiling_is_refused(options, match):
     with pytest.raises(InputError, match=match.replace("(", r"\(").replace(")", r"\)")):
         EnlargeParams(**options)
+
+
+def test_the_command_line_in_tiles_reads_windows_and_gives_what_the_whole_set_gives(tmp_path, setup, capsys):
+    """`btfdome enlarge --tile` (the windowed set) writes the same bits as `enlarge` on the set read whole,
+    and leaves no scratch store beside its output."""
+    _, sample, cset = setup
+    write_constraint_set(tmp_path / "c", cset)
+    options = ["--stages", "to", "--holdout", "0", "--tile", TILE, "--halo", HALO]
+    argv = ["enlarge", sample.path, tmp_path / "c", "--size", "96x96", "--sample-at", "24,24", *options]
+    r = run_json(capsys, *argv, "--out", tmp_path / "cli.btf")
+    assert r["tiles"] == 4
+    params = EnlargeParams(stages="to", holdout=0.0, tile=TILE, halo=HALO)
+    whole = read_constraint_set(tmp_path / "c")
+    enlarge(sample, whole, tmp_path / "lib.btf", size=OUT, sample_at=AT, params=params, progress=False)
+    cli, lib = (np.asarray(CompressedBTF(tmp_path / f"{n}.btf").SV[:]) for n in ("cli", "lib"))
+    np.testing.assert_array_equal(cli, lib)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c", "cli.btf", "lib.btf"]
 
 
 def test_the_command_line_refuses_a_bad_tile_in_one_line(tmp_path, setup, capsys):
