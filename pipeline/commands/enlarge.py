@@ -132,7 +132,8 @@ def add_arguments(p):
         default=AUTO,
         help=f"synthesize in tiles of this many texels square, each pinned to its finished neighbours, with "
         f"memory bounded whatever the output size (default auto: tiles of {DEFAULT_TILE_SIZE} above "
-        f"{AUTO_TILE_TEXELS} output texels; 0: the whole output in memory; docs/method.md)",
+        f"{AUTO_TILE_TEXELS} output texels; 0: the whole output in memory; in tiles the constraint images are "
+        "copied into a scratch store beside --out, removed at the end; docs/method.md)",
     )
     p.add_argument(
         "--halo",
