@@ -23,7 +23,6 @@ memory does not grow with the set's size (docs/method.md, "Large outputs").
 
 import json
 import shutil
-import tempfile
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,7 +37,7 @@ from btfcore.directions import to_theta_phi
 from btfcore.errors import DataError, FormatError, InputError
 from btfcore.images import read_exr, write_exr
 from btfcore.progress import progress_bar
-from btfcore.storage import atomic_output
+from btfcore.storage import atomic_output, temporary_sibling
 
 __all__ = [
     "Constraint",
@@ -175,9 +174,10 @@ def read_constraint_set(folder, store=None):
 def windowed_constraint_set(folder, beside):
     """The constraint set at `folder` read into a zarr scratch store (`read_constraint_set(folder, store)`) in a
     hidden folder beside the path `beside` (on the output's disk, not in memory: /tmp may be a RAM disk),
-    removed when the context ends."""
-    beside = Path(beside)
-    scratch = Path(tempfile.mkdtemp(prefix=f".{beside.name}.constraints-", dir=beside.resolve().parent))
+    removed when the context ends. The folder is a temporary sibling of `beside` (`temporary_sibling`): if
+    the process is killed, the next atomic write of `beside` removes it as stale."""
+    scratch = temporary_sibling(Path(beside).resolve())
+    scratch.mkdir()
     try:
         yield read_constraint_set(folder, scratch / "set.zarr")
     finally:

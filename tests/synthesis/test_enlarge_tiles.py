@@ -158,7 +158,7 @@ def test_a_windowed_set_is_the_set_and_its_windows_read_the_same(tmp_path, setup
             assert isinstance(b.image, np.ndarray) and b.kind == a.kind and b.mask is a.mask is None
             np.testing.assert_array_equal(b.image, a.image)
             np.testing.assert_array_equal(b.view, c.view)
-        scratch = [p for p in tmp_path.iterdir() if p.name.startswith(".out.btf.constraints-")]
+        scratch = [p for p in tmp_path.iterdir() if p.name.startswith(".out.btf.partial-")]
         assert len(scratch) == 1
     assert not scratch[0].exists()  # the scratch store is removed with the context
 
