@@ -85,7 +85,9 @@ __all__ = [
     "texels_outside_sample",
     "abrdf_errors",
     "blend_noise_from_residuals",
+    "sample_errors",
     "mix_weights",
+    "band_gain",
     "error_covariance",
     "finite_box",
 ]
@@ -137,6 +139,9 @@ DEFAULT_TILE_SIZE, DEFAULT_HALO = 512, 32
 TILE_MULTIPLE = 16
 #: dask schedulers that run the tiles as tasks (`enlarge(scheduler=...)`, `btfdome enlarge --scheduler`).
 SCHEDULERS = ("synchronous", "threads")
+#: A blend round is kept only where the held-out band's gain exceeds this many standard errors of it
+#: (`band_gain`). Chosen on the design families (docs/method.md).
+KEEP_MARGIN = 0.0
 #: Texels per batch when decoding ABRDFs for the held-out errors (memory: batch x rows x 8 bytes).
 DECODE_BATCH = 256
 
@@ -266,7 +271,11 @@ class _Problem:
             )
         else:
             self.noise = np.full(model.m, float(noise_setting))
-        self.residual2 = _linear_residual2(model, _region(photos, at, (h, w)), own, _region(valid, at, (h, w)))
+        self.sample_error = sample_errors(
+            _region(photos, at, (h, w)).reshape(-1, model.m),
+            own.reshape(-1, model.m),
+            _region(valid, at, (h, w)).reshape(-1, model.m),
+        ).reshape(h, w)
         _pin(self.valid, np.ones(self.c_sample.shape, bool), at)
         self.targets = photos.copy()
         _pin(self.targets, own, at)
@@ -315,18 +324,22 @@ class _TileProblem:
         a[self.mask] = self.known_z[self.mask]
 
 
-def _linear_residual2(model, photos, own, valid):
-    """Mean squared linear-radiance residual of the photographs (h, w, m) against the sample's own model
-    values (h, w, m) where valid: the sample's error (compression and photo noise) at the constraints' rows."""
-    a = np.exp(np.asarray(photos, np.float64)) - np.exp(np.asarray(own, np.float64))
-    return float((a[valid] ** 2).mean()) if valid.any() else 0.0
+def sample_errors(photo, model_value, valid):
+    """Per-texel RMS (n,) over the valid rows (n, m) of the linear-radiance residual exp(log photograph) -
+    exp(the model's log value of the sample) (both (n, m)): the sample's own error (compression, photo
+    noise) at the constraints' rows, per texel as Eq. 11 takes it. The mean over the texels that have a
+    valid row where a texel has none."""
+    a = np.where(valid, (np.exp(np.asarray(photo, np.float64)) - np.exp(np.asarray(model_value, np.float64))) ** 2, 0)
+    count = valid.sum(axis=1)
+    rms = np.sqrt(a.sum(axis=1) / np.maximum(count, 1))
+    return np.where(count > 0, rms, rms[count > 0].mean() if np.any(count > 0) else 0.0)
 
 
 def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=None):
     """Run the stages on `problem`. `plan`: per round (alpha, beta, prior) to use, or None to derive the
     rounds from `band` = (mask (H, W) bool of held-out texels, their true z (n, k), (n,) bool marking the
-    band's first half). Returns the result (H, W, k), figures (with `band`: the band's per-texel errors of
-    the result, cross-fitted for the blend) and the rounds' weights used."""
+    band's first half, the band's shape (h, w)). Returns the result (H, W, k), figures (with `band`: the
+    band's per-texel errors of the result, cross-fitted for the blend) and the rounds' weights used."""
     z, at = problem.z, problem.at
     H, W = problem.size
     k = z.shape[-1]
@@ -388,8 +401,8 @@ def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=
                     settings["rcond"],
                 )
                 new_err[test] = settings["errors"](rows[test], band[1][test])
-            if new_err.mean() >= err.mean():
-                break  # the held-out band says this round makes the result worse: stop before it
+            if not _keep_round(err, new_err, band[3], settings["to_params"].patch):
+                break  # the held-out band shows no gain beyond its own noise: stop before this round
             err = new_err
         info["reset"] += reset
         used.append(weights)
@@ -401,6 +414,26 @@ def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=
         info["band"]["full"] = float(err.mean())
     info["band_errors"] = err
     return result, info, used
+
+
+def band_gain(err, new_err, shape, block):
+    """The band's mean per-texel gain err - new_err (both (n,), the band's texels in raster order of `shape`
+    (h, w)) and its standard error, from the means of `block` x `block` tiles of the band: texels closer
+    than a patch copy the same sample patches, so their gains are not independent. Tiles that do not fit
+    at the bottom or right are left out; at least two tiles (a narrower band: tiles as wide as the band)."""
+    h, w = shape
+    d = (np.asarray(err, np.float64) - new_err).reshape(h, w)
+    by, bx = max(1, min(block, h // 2)), max(1, min(block, w))
+    ty, tx = h // by, w // bx
+    means = d[: ty * by, : tx * bx].reshape(ty, by, tx, bx).mean(axis=(1, 3)).ravel()
+    return float(d.mean()), float(means.std(ddof=1) / np.sqrt(len(means)))
+
+
+def _keep_round(err, new_err, band_shape, block):
+    """Whether the band's per-texel errors (n,) before a round (`err`) and after it (`new_err`) show a gain
+    larger than KEEP_MARGIN times its standard error (`band_gain`)."""
+    gain, se = band_gain(err, new_err, band_shape, block)
+    return gain > KEEP_MARGIN * se
 
 
 def _blend(problem, model, before, after, select, weights, rcond):
@@ -808,7 +841,7 @@ def enlarge(
         mask[:, w - band_w :] = True
         first = np.zeros((h, band_w), bool)
         first[: h // 2] = True  # the band's upper and lower halves cross-fit the weights
-        band = (mask, z[:, w - band_w :].reshape(-1, k).astype(np.float64), first.ravel())
+        band = (mask, z[:, w - band_w :].reshape(-1, k).astype(np.float64), first.ravel(), (h, band_w))
         _, held, plan = _synthesize(problem, model, stages, settings, None, nearest, progress, band)
         band_errors = held["band_errors"]
     main = _Problem(
@@ -826,9 +859,9 @@ def enlarge(
         plan = [(*_fixed_weights(alpha, beta), None)] * p.max_rounds
     if held is not None:
         # the sample's own error (compression, photo noise) adds to the band's synthesis error, texel by texel
-        outside = float(np.sqrt(band_errors**2 + main.residual2).mean())
+        outside = float(np.sqrt(band_errors**2 + main.sample_error[:, w - band_w :].ravel() ** 2).mean())
         n_in, n_all = h * w, size[0] * size[1]
-        estimate = (n_in * np.sqrt(main.residual2) + (n_all - n_in) * outside) / n_all
+        estimate = (n_in * main.sample_error.mean() + (n_all - n_in) * outside) / n_all
         if stages == "full" and not plan:
             notes.append(
                 "the held-out band was best without the blend (its first round raised the band's error), "
@@ -899,7 +932,7 @@ def enlarge(
                 "holdout": holdout,
                 "band_columns": int(band_w),
                 "band_abrdf_rmse": held["band"],
-                "sample_residual_rms": float(np.sqrt(main.residual2)),
+                "sample_abrdf_rmse": float(main.sample_error.mean()),
                 "estimated_abrdf_rmse_outside": outside,
                 "estimated_abrdf_rmse": float(estimate),
             }

@@ -3,13 +3,24 @@
 import numpy as np
 
 from synthesis.btf import BTFWriter, CompressedBTF
-from synthesis.enlarge import abrdf_errors, blend_noise_from_residuals, error_covariance, finite_box, mix_weights
+from synthesis.enlarge import (
+    abrdf_errors,
+    band_gain,
+    blend_noise_from_residuals,
+    error_covariance,
+    finite_box,
+    mix_weights,
+    sample_errors,
+)
 from synthesis.evaluate import abrdf_rmse
 
 #: The decoded per-texel errors and `synthesis.evaluate.abrdf_rmse` (float32 files) agree this closely.
 DECODE_RTOL = 1e-4
 #: A grid search over the mix and the closed form agree within the grid's step.
 GRID_STEP = 1e-3
+#: Over many seeded bands without a true gain, the gain exceeds two of its standard errors about as often as a
+#: normal variable exceeds 2 (2.3%): at most this often.
+FALSE_GAIN_RATE = 0.06
 
 
 def test_mix_weights_minimize_the_mixed_error(rng):
@@ -71,3 +82,41 @@ def test_finite_box_keeps_every_radiance_finite(rng):
     assert (low <= flat.min(axis=0)).all() and (high >= flat.max(axis=0)).all()
     corners = np.array(np.meshgrid(*zip(low, high))).reshape(4, -1).T
     assert np.abs(corners @ U.reshape(-1, 4).T).max() <= 60.0 + 1e-9
+
+
+def test_band_gain_is_the_mean_with_the_standard_error_of_tile_means(rng):
+    h, w, b = 20, 13, 4
+    err, new = rng.random(h * w), rng.random(h * w)
+    gain, se = band_gain(err, new, (h, w), b)
+    d = (err - new).reshape(h, w)
+    means = [d[y : y + b, x : x + b].mean() for y in range(0, h - b + 1, b) for x in range(0, w - b + 1, b)]
+    assert np.isclose(gain, d.mean()) and np.isclose(se, np.std(means, ddof=1) / np.sqrt(len(means)))
+    narrow = (err - new)[: 2 * h].reshape(h, 2)  # a band narrower than a tile: tiles as wide as the band
+    means = [narrow[y : y + b].mean() for y in range(0, h - b + 1, b)]
+    se_narrow = band_gain(err[: 2 * h], new[: 2 * h], (h, 2), b)[1]
+    assert np.isclose(se_narrow, np.std(means, ddof=1) / np.sqrt(len(means)))
+
+
+def test_band_gain_rarely_sees_a_gain_in_correlated_noise(rng):
+    # per-tile offsets (texels that copy the same patches err together) and texel noise, no true gain
+    h, w, b, trials = 64, 16, 8, 400
+    false = 0
+    for _ in range(trials):
+        offsets = np.kron(rng.normal(size=(h // b, w // b)), np.ones((b, b)))
+        d = (offsets + rng.normal(size=(h, w))).ravel()
+        gain, se = band_gain(d, np.zeros_like(d), (h, w), b)
+        false += gain > 2 * se
+        naive = d.std() / np.sqrt(d.size)  # texels taken as independent: far too small here
+    assert false / trials <= FALSE_GAIN_RATE and naive < se / 2
+
+
+def test_sample_errors_are_per_texel_rms_of_the_linear_residual(rng):
+    photo, model = rng.normal(scale=0.5, size=(50, 7)), rng.normal(scale=0.5, size=(50, 7))
+    valid = rng.random((50, 7)) < 0.7
+    valid[3] = False
+    errors = sample_errors(photo, model, valid)
+    for t in range(50):
+        if t != 3:
+            v = valid[t]
+            assert np.isclose(errors[t], np.sqrt(((np.exp(photo[t, v]) - np.exp(model[t, v])) ** 2).mean()))
+    assert np.isclose(errors[3], np.delete(errors, 3).mean())
