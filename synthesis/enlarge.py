@@ -141,7 +141,7 @@ TILE_MULTIPLE = 16
 SCHEDULERS = ("synchronous", "threads")
 #: A blend round is kept only where the held-out band's gain exceeds this many standard errors of it
 #: (`band_gain`). Chosen on the design families (docs/method.md).
-KEEP_MARGIN = 0.0
+KEEP_MARGIN = 2.0
 #: Texels per batch when decoding ABRDFs for the held-out errors (memory: batch x rows x 8 bytes).
 DECODE_BATCH = 256
 
@@ -864,8 +864,8 @@ def enlarge(
         estimate = (n_in * main.sample_error.mean() + (n_all - n_in) * outside) / n_all
         if stages == "full" and not plan:
             notes.append(
-                "the held-out band was best without the blend (its first round raised the band's error), "
-                "so the result is Texture Optimization's"
+                "the held-out band was best without the blend (its first round gained less than "
+                f"{KEEP_MARGIN:g} standard errors on the band), so the result is Texture Optimization's"
             )
     condition = model.condition
     if stages == "full" and blend_rcond == 0 and np.all(main.noise == 0) and condition > ILL_CONDITIONED:

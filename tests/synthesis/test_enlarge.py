@@ -48,7 +48,9 @@ def test_fixed_seed_gives_identical_output_and_the_sample_is_kept(tmp_path, smal
     np.testing.assert_array_equal(r.U, small_sample.U)
     assert r.attrs["sample_at"] == list(AT) and r.provenance["stages"] == "full"
     assert len(runs[0]["to_changes"]) == len(schedule(TOParams())) and runs[0]["peak_rss_mb"] > 0
-    assert 1 <= len(runs[0]["round_changes"]) <= 3
+    # rounds are kept only where the held-out band gains beyond its noise; none kept is said so
+    rounds, notes = runs[0]["round_changes"], runs[0]["notes"]
+    assert len(rounds) <= 3 and (len(rounds) > 0) != any("best without the blend" in n for n in notes)
 
 
 @pytest.mark.parametrize("kind", ["random10", "mean"])
