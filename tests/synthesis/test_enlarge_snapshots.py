@@ -16,14 +16,16 @@ def _sv(path):
 
 @pytest.mark.parametrize("rounds", ["kept", "none"])
 def test_snapshots_equal_the_to_and_to_ps_runs(tmp_path, small_sample, large_truth, rounds, monkeypatch):
-    """With rounds, and with none ("none": a blend made worse, so the held-out band keeps no round and
-    the to+ps snapshot is made after the rounds; 'to' and 'to+ps' runs never blend)."""
+    """With rounds ("kept": no held-out band, so every round runs), and with none ("none": a blend made
+    worse, so the held-out band keeps no round and the to+ps snapshot is made after the rounds; 'to' and
+    'to+ps' runs never blend)."""
     import synthesis.enlarge as enlarge_module
 
     cset = extract_constraints(large_truth, "random10", seed=1, progress=False)
 
     def run(stages, out, **more):
-        params = EnlargeParams(stages=stages, seed=2, max_rounds=2)
+        fixed = dict(holdout=0.0, alpha=3.0, blend_prior="sample") if rounds == "kept" else {}
+        params = EnlargeParams(stages=stages, seed=2, max_rounds=2, **fixed)
         return enlarge(small_sample, cset, out, size=LARGE, sample_at=AT, params=params, progress=False, **more)
 
     if rounds == "none":
