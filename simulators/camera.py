@@ -30,7 +30,6 @@ __all__ = [
     "SensorModel",
     "site_signal",
     "expose_signal",
-    "EXACT_POISSON_BELOW_E",
     "SampleHolder",
     "render_scene",
     "RENDER_METHODS",
@@ -252,11 +251,6 @@ def dome_cameras(geometry, view_dirs, *, width, height, focal_px=None, holder=No
             )
         focal_px = FRAME_FILL / need
     return [look_at_camera(p, width=width, height=height, focal_px=focal_px, distortion=distortion) for p in positions]
-
-
-#: Mean electrons from which a site's Poisson count plus read noise is drawn from its normal approximation
-#: (the same mean and variance; the Poisson skewness left out is 1 / sqrt(mean) <= 0.03).
-EXACT_POISSON_BELOW_E = 1000.0
 
 
 @dataclass(frozen=True)
@@ -624,20 +618,14 @@ def site_signal(radiance_image, sensor):
 def expose_signal(signal, exposure_s, sensor, rng):
     """Expose sites of `signal` electrons per second (H, W) for `exposure_s` seconds: a uint16 (H, W) mosaic.
 
-    Poisson distributed electrons plus Gaussian read noise (above `EXACT_POISSON_BELOW_E` mean electrons the
-    sum's normal approximation, mean and variance exact, at a third of the time); then the gain to digital
-    numbers (the full well maps to the white level), the black level offset, rounding and clipping to
-    [0, white level]. As in most cameras at base ISO the converter clips, so saturated sites read exactly
-    the white level.
+    Poisson distributed electrons plus Gaussian read noise; then the gain to digital numbers (the full well
+    maps to the white level), the black level offset, rounding and clipping to [0, white level]. As in most
+    cameras at base ISO the converter clips, so saturated sites read exactly the white level.
     """
     if not (np.isfinite(exposure_s) and exposure_s > 0):
         raise InputError(f"exposure time must be positive seconds, got {exposure_s}")
     mean_e = np.asarray(signal, np.float64) * exposure_s
-    electrons = mean_e + np.sqrt(mean_e + sensor.read_noise_e**2) * rng.standard_normal(mean_e.shape)
-    low = mean_e < EXACT_POISSON_BELOW_E
-    if low.any():
-        dim = mean_e[low]
-        electrons[low] = rng.poisson(dim) + rng.normal(0.0, sensor.read_noise_e, size=dim.shape)
+    electrons = rng.poisson(mean_e) + rng.normal(0.0, sensor.read_noise_e, size=mean_e.shape)
     dn = np.rint(sensor.black_level + electrons * sensor.gain_dn_per_e)
     return np.clip(dn, 0, sensor.white_level).astype(np.uint16)
 

@@ -265,7 +265,7 @@ def test_sensor_noise_black_level_and_clipping(rng):
     electrons = level * sensor.full_well_e
     assert flat.mean() == pytest.approx(sensor.black_level + electrons * gain, rel=2e-4)
     assert flat.var() == pytest.approx(electrons * gain**2 + (sensor.read_noise_e * gain) ** 2 + 1 / 12, rel=0.03)
-    # 100 electrons: below EXACT_POISSON_BELOW_E, the Poisson draw itself (5000 above: its normal approximation)
+    # 100 electrons: shot noise still well above the read noise
     dim = expose(np.full((200, 200, 3), radiance / 50), 0.01, sensor, rng).astype(np.float64)
     assert dim.mean() == pytest.approx(sensor.black_level + electrons / 50 * gain, rel=2e-4)
     assert dim.var() == pytest.approx(electrons / 50 * gain**2 + (sensor.read_noise_e * gain) ** 2 + 1 / 12, rel=0.03)
