@@ -7,6 +7,7 @@ calibrated one is given). Only Bayer sensors (2x2 colour filter) are read.
 `docs/imaging.md` shows the measurements behind each setting.
 """
 
+import io
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -15,7 +16,8 @@ import numpy as np
 import rawpy
 import tifffile
 
-from btfcore.errors import FormatError, InputError
+from acquisition.dng import CFA_PATTERNS, MIN_DNG_SIDE, XYZ_TO_LINEAR_SRGB, dng_bytes
+from btfcore.errors import DataError, FormatError, InputError
 
 __all__ = ["SATURATION_FRACTION", "RawImage", "decode_linear", "check_raw"]
 
@@ -25,6 +27,13 @@ SATURATION_FRACTION = 0.99
 #: Full-size demosaicing (AHD) reads sites up to 2 pixels away, so saturation spreads that far.
 _DEMOSAIC_REACH_PX = 2
 _OUTPUT_MAX = 65535.0
+#: Sites a crop keeps beyond its window on every side. A crop's edges are interpolated as borders (5 sites) and
+#: AHD reads a site or two further: from a margin of 6 on, the window's pixels equal the whole photo's
+#: (measured on a simulated and the real Canon DNG; tests/acquisition/test_raw_window.py); 16 for safety.
+_CROP_MARGIN = 16
+#: A DNG's colour tags (ColorMatrix1/2, CameraCalibration1/2, AnalogBalance, CalibrationIlluminant1/2): a crop
+#: carries them as they are, so that LibRaw derives the same camera-to-RGB matrix to the last bit.
+_DNG_COLOR_TAGS = (50721, 50722, 50723, 50724, 50727, 50778, 50779)
 _EXPOSURE_TIME_TAG = 33434
 
 
@@ -76,9 +85,10 @@ def _with_subifds(pages):
 
 
 def _tiff_facts(path):
-    """(camera, exposure_s) from a TIFF-based raw (DNG, CR2, NEF, ...); raise FormatError if truncated.
+    """(camera, exposure_s, colour tags) from a TIFF-based raw (DNG, CR2, NEF, ...); raise FormatError if
+    truncated. The colour tags: IFD 0's `_DNG_COLOR_TAGS` as (code, type, count, value), for a crop's DNG.
 
-    Returns (None, None) for raws that are not TIFF files (LibRaw still reads them).
+    Returns (None, None, ()) for raws that are not TIFF files (LibRaw still reads them).
     """
     size = path.stat().st_size
     try:
@@ -100,10 +110,11 @@ def _tiff_facts(path):
             exposure = exposure.value if exposure is not None else exif.get("ExposureTime")
             make, model = (str(tags[c].value).strip() if c in tags else "" for c in (271, 272))
             unique = tags.get(50708)
+            color_tags = tuple((t.code, int(t.dtype), t.count, t.value) for t in tags if t.code in _DNG_COLOR_TAGS)
     except FormatError:
         raise
     except (tifffile.TiffFileError, ValueError, OSError, IndexError, KeyError, TypeError):
-        return None, None
+        return None, None, ()
     camera = model if model.lower().startswith(make.lower()) else f"{make} {model}".strip()
     if not camera and unique is not None:
         camera = str(unique.value).strip()
@@ -112,7 +123,7 @@ def _tiff_facts(path):
         seconds = exposure[0] / exposure[1]
     elif isinstance(exposure, (int, float)):
         seconds = float(exposure)
-    return camera or None, (seconds if seconds and seconds > 0 else None)
+    return camera or None, (seconds if seconds and seconds > 0 else None), color_tags
 
 
 def _existing(path):
@@ -162,12 +173,79 @@ def _white_balance_list(white_balance):
     return wb
 
 
-def _saturated_sites(raw):
-    """Bool (H, W) of visible raw sites at or above the saturation threshold."""
-    image = raw.raw_image_visible
-    black = np.asarray(raw.black_level_per_channel, dtype=np.float64)[raw.raw_colors_visible]
+def _saturated_sites(raw, box):
+    """Bool (h, w) of the visible raw sites in `box` (y0, y1, x0, x1) at or above the saturation threshold."""
+    y0, y1, x0, x1 = box
+    image = raw.raw_image_visible[y0:y1, x0:x1]
+    black = np.asarray(raw.black_level_per_channel, dtype=np.float64)[raw.raw_colors_visible[y0:y1, x0:x1]]
     threshold = black + SATURATION_FRACTION * (float(raw.white_level) - black)
     return image >= threshold
+
+
+def _crop_span(lo, hi, n, half_size):
+    """Sites [a, b) of one axis (n sites) whose crop decodes output pixels [lo, hi) as the whole photo does."""
+    if half_size:  # one pixel per 2x2 sites, nothing interpolated: the window's own sites
+        a, b = 2 * lo, min(n, 2 * hi)
+    else:
+        a, b = max(0, lo - _CROP_MARGIN), min(n, hi + _CROP_MARGIN)
+    b = min(n, max(b, a + MIN_DNG_SIDE))
+    a = min(a, b - MIN_DNG_SIDE)  # LibRaw's smallest raw
+    return max(0, a) // 2 * 2, b  # an even start keeps the CFA's phase
+
+
+def _crop_box(sites_shape, window, half_size):
+    """Sites (y0, y1, x0, x1) of the crop whose decoding holds `window` (x0, y0, x1, y1, output pixels) as the
+    whole photo's decoding does: the whole photo where `window` is None."""
+    h, w = sites_shape
+    if window is None:
+        return 0, h, 0, w
+    x0, y0, x1, y1 = (int(v) for v in window)
+    return (*_crop_span(y0, y1, h, half_size), *_crop_span(x0, x1, w, half_size))
+
+
+def _check_window(path, window, out_shape):
+    """Raise InputError unless `window` (x0, y0, x1, y1) is a non-empty part of an output of `out_shape`."""
+    h, w = out_shape
+    if len(window) != 4 or not (0 <= window[0] < window[2] <= w and 0 <= window[1] < window[3] <= h):
+        raise InputError(f"{path}: window {tuple(window)} (x0, y0, x1, y1) is not inside its {w}x{h} pixels")
+
+
+def _crop_dng(raw, box, color_tags):
+    """The DNG file (bytes) of the raw sites in `box` (y0, y1, x0, x1; y0 and x0 even): the same mosaic, CFA
+    phase, per-site black and white levels, and the source's `color_tags` (`_tiff_facts`) or, for a raw
+    without them, a colour matrix that gives LibRaw nearly the same camera-to-RGB matrix. AHD judges its
+    interpolation directions in CIELab through that matrix; with another one, near-ties go the other way."""
+    y0, y1, x0, x1 = box
+    colors = raw.raw_colors_visible[y0 : y0 + 2, x0 : x0 + 2].ravel()
+    letters = raw.color_desc.decode()
+    pattern = tuple("RGB".index(letters[c]) for c in colors)
+    cfa = next(name for name, sites in CFA_PATTERNS.items() if sites == pattern)
+    rgb_cam = np.asarray(raw.color_matrix, dtype=np.float64)[:, :3]
+    return dng_bytes(
+        raw.raw_image_visible[y0:y1, x0:x1],
+        cfa=cfa,
+        black_level=[raw.black_level_per_channel[c] for c in colors],
+        white_level=int(raw.white_level),
+        color_matrix=np.linalg.pinv(rgb_cam) @ XYZ_TO_LINEAR_SRGB,
+        color_tags=color_tags,
+    )
+
+
+def _postprocess(raw, white_balance, half_size):
+    """LibRaw's linear, unscaled 16-bit output (H, W, 3) of an open raw (settings: docs/imaging.md)."""
+    return raw.postprocess(
+        gamma=(1, 1),
+        no_auto_bright=True,
+        output_bps=16,
+        use_camera_wb=False,
+        use_auto_wb=False,
+        user_wb=white_balance,
+        output_color=rawpy.ColorSpace.raw,
+        adjust_maximum_thr=0.0,
+        user_flip=0,
+        half_size=half_size,
+        highlight_mode=rawpy.HighlightMode.Clip,
+    )
 
 
 def _pixel_mask(path, sites, shape, half_size):
@@ -186,7 +264,7 @@ def _pixel_mask(path, sites, shape, half_size):
     return cv2.dilate(sites.view(np.uint8), np.ones((size, size), np.uint8)).astype(bool)
 
 
-def decode_linear(path, *, white_balance=None, half_size=False):
+def decode_linear(path, *, white_balance=None, half_size=False, window=None, photo_size=None):
     """Decode a raw file to linear camera RGB.
 
     Parameters
@@ -199,48 +277,64 @@ def decode_linear(path, *, white_balance=None, half_size=False):
     half_size : bool
         One pixel per 2x2 block (greens averaged) instead of AHD demosaicing:
         half the resolution, about 3x faster, no interpolation.
+    window : (x0, y0, x1, y1) or None
+        Output pixels to decode (half-size pixels with `half_size`); None: all. Only a crop around the
+        window is demosaiced (written as a DNG in memory, docs/imaging.md), and its pixels equal those of
+        the whole photo's decoding bit for bit.
+    photo_size : (width, height) or None
+        Output pixels the whole photo must have (e.g. the size its camera was calibrated at); checked before
+        the window.
 
     Returns
     -------
     RawImage
-        `rgb` float32 (H, W, 3) (halved with `half_size`), `saturated` (H, W).
+        `rgb` float32 (H, W, 3) (halved with `half_size`; the window's with `window`), `saturated` (H, W).
 
     Raises
     ------
     InputError
-        The file does not exist.
+        The file does not exist, or `window` is not inside the photo.
+    DataError
+        The photo is not of `photo_size`.
     FormatError
         Truncated, unreadable or non-Bayer file (the message names the file).
     """
     path = _existing(path)
-    camera, exposure_s = _tiff_facts(path)
+    camera, exposure_s, color_tags = _tiff_facts(path)
     wb = _white_balance_list(white_balance)
     try:
         with rawpy.imread(str(path)) as raw:
             _check_bayer(path, raw)
-            sites = _saturated_sites(raw)
+            h, w = raw.raw_image_visible.shape
+            out_shape = ((h + 1) // 2, (w + 1) // 2) if half_size else (h, w)
+            if photo_size is not None and tuple(photo_size) != out_shape[::-1]:
+                raise DataError(
+                    f"{path}: a photo of {out_shape[1]}x{out_shape[0]} pixels, but {photo_size[0]}x{photo_size[1]} "
+                    "expected (the size its camera was calibrated at)"
+                )
+            if window is not None:
+                _check_window(path, window, out_shape)
+            box = _crop_box((h, w), window, half_size)
+            sites = _saturated_sites(raw, box)
             black = tuple(float(b) for b in raw.black_level_per_channel)
             white = float(raw.white_level)
-            out = raw.postprocess(
-                gamma=(1, 1),
-                no_auto_bright=True,
-                output_bps=16,
-                use_camera_wb=False,
-                use_auto_wb=False,
-                user_wb=wb,
-                output_color=rawpy.ColorSpace.raw,
-                adjust_maximum_thr=0.0,
-                user_flip=0,
-                half_size=half_size,
-                highlight_mode=rawpy.HighlightMode.Clip,
-            )
-    except FormatError:
+            if window is None:
+                out = _postprocess(raw, wb, half_size)
+            else:
+                with rawpy.imread(io.BytesIO(_crop_dng(raw, box, color_tags))) as crop:
+                    out = _postprocess(crop, wb, half_size)
+    except (FormatError, InputError, DataError):
         raise
     except (rawpy.LibRawError, OSError, ValueError) as e:
         raise _open_error(path, e) from e
     saturated = _pixel_mask(path, sites, out.shape, half_size)
     # With white balance multipliers above 1 a channel can clip in the 16-bit output before its raw site does.
     saturated |= np.any(out >= _OUTPUT_MAX, axis=2)
+    if window is not None:
+        step = 2 if half_size else 1
+        oy, ox = box[0] // step, box[2] // step
+        x0, y0, x1, y1 = (int(v) for v in window)
+        out, saturated = out[y0 - oy : y1 - oy, x0 - ox : x1 - ox], saturated[y0 - oy : y1 - oy, x0 - ox : x1 - ox]
     rgb = out.astype(np.float32) / np.float32(_OUTPUT_MAX)
     return RawImage(
         rgb=rgb,

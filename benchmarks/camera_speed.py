@@ -15,10 +15,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _measure import machine  # noqa: E402
+from acquisition.dng import write_dng  # noqa: E402
 from acquisition.raw import check_raw, decode_linear  # noqa: E402
 from btfcore.directions import dome1_geometry, sampling  # noqa: E402
 from simulators.camera import SampleHolder, SensorModel, SimulatedCamera, dome_cameras, expose  # noqa: E402
-from simulators.dng import write_dng  # noqa: E402
 
 
 def _median_ms(fn, items):

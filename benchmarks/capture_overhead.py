@@ -27,10 +27,10 @@ from _measure import machine, table  # noqa: E402
 from acquisition.cameras import HotFolderCamera, camera_folder  # noqa: E402
 from acquisition.capture import run_plan  # noqa: E402
 from acquisition.controller import DomeController  # noqa: E402
+from acquisition.dng import write_dng  # noqa: E402
 from acquisition.plan import Shot, measurement_plan  # noqa: E402
 from acquisition.session import CaptureSession  # noqa: E402
 from btfcore.directions import sampling  # noqa: E402
-from simulators.dng import write_dng  # noqa: E402
 from simulators.dome import RecordedShots, RenderedShots, SimulatedDome  # noqa: E402
 from simulators.firmware import Firmware  # noqa: E402
 from simulators.link import PtyLink  # noqa: E402

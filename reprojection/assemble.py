@@ -111,17 +111,11 @@ def rectified_shot(files, exposures_s, camera, grid):
     """Decode a bracket, merge it and rectify it: `Rectified` on `grid`. A module-level task with small
     arguments, so it runs on local threads or on dask.distributed workers alike."""
     window = photo_window(camera, grid)
-    x0, y0, x1, y1 = window
     raws = []
     for path, exposure in zip(files, exposures_s):
-        raw = decode_linear(path)
-        if (raw.rgb.shape[1], raw.rgb.shape[0]) != camera.size:
-            raise DataError(
-                f"{path}: a photo of {raw.rgb.shape[1]}x{raw.rgb.shape[0]} pixels, but the camera was "
-                f"calibrated at {camera.size[0]}x{camera.size[1]}"
-            )
-        # only the pixels the rectification reads are merged
-        raws.append((raw.rgb[y0:y1, x0:x1], exposure, raw.saturated[y0:y1, x0:x1]))
+        # only the pixels the rectification reads are decoded and merged
+        raw = decode_linear(path, window=window, photo_size=camera.size)
+        raws.append((raw.rgb, exposure, raw.saturated))
     radiance, valid = merge_brackets(raws)
     return rectify(radiance, camera, grid, invalid=~valid, window=window)
 

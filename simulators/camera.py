@@ -16,9 +16,9 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
+from acquisition.dng import CFA_PATTERNS, write_dng
 from btfcore.errors import DataError, InputError
 from simulators._scene_numba import render_scene_numba
-from simulators.dng import CFA_PATTERNS, write_dng
 from simulators.materials import LIGHT_IRRADIANCE
 
 __all__ = [
@@ -268,7 +268,7 @@ class SensorModel:
     vignetting : float
         Relative fall-off at the image corner, 0 = none (cos^4-like profile).
     cfa : str
-        Bayer layout, a key of `simulators.dng.CFA_PATTERNS`.
+        Bayer layout, a key of `acquisition.dng.CFA_PATTERNS`.
     sensitivity : float
         Electrons per unit radiance per second at the image centre: radiance
         0.5 fills half the well in 1/30 s.

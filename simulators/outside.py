@@ -24,13 +24,13 @@ from pathlib import Path
 
 import numpy as np
 
+from acquisition.dng import write_dng
 from acquisition.measurement import Measurement, Region
 from btfcore.directions import DomeGeometry, Sampling, from_theta_phi, sampling, to_theta_phi
 from btfcore.errors import InputError
 from btfcore.progress import progress_bar
 from btfcore.storage import atomic_output, check_output_path
 from simulators.camera import FRAME_FILL, SensorModel, dome_cameras, expose, look_at_camera, render_scene
-from simulators.dng import write_dng
 from simulators.dome import holder_for
 from simulators.materials import render_measurement
 

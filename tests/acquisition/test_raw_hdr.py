@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 import rawpy
 
+from acquisition.dng import write_dng
 from acquisition.hdr import merge_brackets, merge_to_exr
 from acquisition.raw import SATURATION_FRACTION, check_raw, decode_linear
 from btfcore.errors import DataError, FormatError, InputError
 from btfcore.images import read_exr, write_png
 from simulators.camera import SensorModel, expose
-from simulators.dng import write_dng
 
 REALDATA = Path(__file__).parents[2].parent / "shared" / "realdata"
 COLORCHART = REALDATA / "raw" / "colorchart.dng"

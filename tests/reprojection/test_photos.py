@@ -10,13 +10,13 @@ import json
 import numpy as np
 import pytest
 
+from acquisition.dng import write_dng
 from acquisition.raw import decode_linear
 from btfcore.directions import to_theta_phi
 from calibration.calibfile import load_calibration, update_calibration
 from pipeline.cli import main
 from reprojection.geometry import PinholeCamera, TexelGrid
 from reprojection.photos import SampleBTFModel, _scale
-from simulators.dng import write_dng
 from simulators.outside import outside_lens, photograph_board, photograph_large_sample
 from synthesis.btf import CompressedBTF
 from synthesis.constraints import extract_constraints, read_constraint_set

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 import rawpy
 
+from acquisition.dng import write_dng
 from acquisition.raw import check_raw, decode_linear
 from btfcore.directions import dome1_geometry, from_theta_phi, sampling
 from btfcore.errors import DataError, FormatError, InputError
@@ -19,7 +20,6 @@ from simulators.camera import (
     look_at_camera,
     render_scene,
 )
-from simulators.dng import write_dng
 from simulators.materials import LIGHT_IRRADIANCE
 
 #: Scene rendering's interpolated undistortion, reprojected, against the pixels it stands for.
