@@ -328,8 +328,9 @@ def decode_linear(path, *, white_balance=None, half_size=False, window=None, pho
     except (rawpy.LibRawError, OSError, ValueError) as e:
         raise _open_error(path, e) from e
     saturated = _pixel_mask(path, sites, out.shape, half_size)
-    # With white balance multipliers above 1 a channel can clip in the 16-bit output before its raw site does.
-    saturated |= np.any(out >= _OUTPUT_MAX, axis=2)
+    # With white balance multipliers above 1 a channel can clip in the 16-bit output before its raw site does
+    # (channel by channel: np.any over the short last axis takes 6 times as long).
+    saturated |= (out[..., 0] >= _OUTPUT_MAX) | (out[..., 1] >= _OUTPUT_MAX) | (out[..., 2] >= _OUTPUT_MAX)
     if window is not None:
         step = 2 if half_size else 1
         oy, ox = box[0] // step, box[2] // step
