@@ -24,6 +24,8 @@ MASK_AGREEMENT = 0.99
 #: Random texels of ~5 px read with the inset footprint: relative RMS error (measured 3e-4; 0.05 without
 #: the inset, where every texel mixes in its neighbours' edge pixels).
 INSET_RTOL = 0.005
+#: `PinholeCamera.project` (numpy) against `cv2.projectPoints`, pixels (measured 5e-13).
+PROJECT_TOLERANCE_PX = 1e-9
 
 
 def _smooth_texture(rng, shape):
@@ -150,3 +152,24 @@ def test_the_footprint_keeps_neighbouring_texels_out(rng, monkeypatch):
         f"RMS error {errors[0.0]:.4f} over the whole texel, {errors[rectify_module.FOOTPRINT_INSET_PX]:.4f} inset"
     )
     assert errors[rectify_module.FOOTPRINT_INSET_PX] < min(INSET_RTOL, 0.5 * errors[0.0])
+
+
+@pytest.mark.parametrize("coefficients", [4, 5, 8, 12, 14])
+def test_projection_equals_opencvs_for_every_distortion_model(coefficients):
+    import cv2
+
+    rng = np.random.default_rng(coefficients)
+    for _ in range(5):
+        R, _ = cv2.Rodrigues(rng.normal(0, 0.4, 3))
+        K = np.array([[rng.uniform(500, 4000), rng.uniform(-2, 2), rng.uniform(200, 1500)], [0, 0, 0], [0, 0, 1]])
+        K[1, 1:] = K[0, 0] * rng.uniform(0.95, 1.05), rng.uniform(200, 1100)
+        distortion = rng.normal(0, 0.05, coefficients)
+        camera = PinholeCamera((1600, 1200), K, distortion, R, np.array([0.01, -0.02, rng.uniform(0.3, 1.0)]))
+        points = rng.uniform(-0.1, 0.1, (20, 20, 3))
+        uv = camera.project(points)
+        assert uv.shape == (20, 20, 2)
+        np.testing.assert_allclose(uv, camera.project_reference(points), rtol=0, atol=PROJECT_TOLERANCE_PX)
+    # a point in the camera's own plane (depth exactly 0): OpenCV takes its z as 1
+    level = PinholeCamera((1600, 1200), K, distortion, np.eye(3), np.array([0.0, 0.0, 0.5]))
+    point = np.array([0.01, 0.02, -0.5])
+    np.testing.assert_allclose(level.project(point), level.project_reference(point), atol=PROJECT_TOLERANCE_PX)
