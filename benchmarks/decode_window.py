@@ -7,7 +7,9 @@ photo), CPU seconds per decode (median of REPEATS) and whether the window's pixe
 Projection: `PinholeCamera.project` against `project_reference` (cv2.projectPoints) for a rectification's
 points (the demo's outside photos: 256 x 256 texels x 4 x 4 sub-samples), CPU seconds and the largest
 difference in pixels.
-Usage: python benchmarks/decode_window.py [--sizes 1600x1200,2880x2160] [--share 0.14]
+With `--run DIR` (a finished demo's run folder, e.g. DEMO/run): also the assembly's CPU seconds per
+bracket pair (`reprojection.assemble.rectified_shot`: decode, merge, rectify) over SHOTS of its shots.
+Usage: python benchmarks/decode_window.py [--sizes 1600x1200,2880x2160] [--share 0.14] [--run DEMO/run]
 """
 
 import argparse
@@ -28,6 +30,8 @@ from acquisition.raw import decode_linear  # noqa: E402
 from reprojection.geometry import PinholeCamera  # noqa: E402
 
 REPEATS = 5
+#: Bracket pairs of a demo run timed with --run: every view at every fourth light.
+SHOTS_LIGHT_STEP = 4
 PROJECTED_POINTS = (256 * 4) ** 2
 
 
@@ -73,10 +77,39 @@ def projection_row():
     return [f"{PROJECTED_POINTS}", f"{numpy_s:.3f}", f"{opencv_s:.3f}", f"{opencv_s / numpy_s:.1f}", f"{diff:.1e}"]
 
 
+def assembly_row(run):
+    """CPU seconds per bracket pair of `rectified_shot` over a demo run's shots."""
+    import json
+
+    from acquisition.session import CaptureSession
+    from calibration.calibfile import load_calibration
+    from reprojection import assemble
+
+    config = json.loads((Path(run) / "run.json").read_text())["config"]
+    sample, holder = config["sample"], config["holder"]
+    layout = assemble.SampleLayout.on_board(
+        sample["texels"][::-1], sample["pitch_mm"], holder["squares"][::-1], holder["square_mm"]
+    )
+    session = CaptureSession.resume(Path(run) / "session", lock=False)
+    calibration = load_calibration(Path(run) / "dome-calibration.json")
+    poses = assemble.dome_cameras_from_calibration(calibration, set(session.plan.cameras))
+    cameras = {c: assemble._camera(calibration, poses[c], layout) for c in set(session.plan.cameras)}
+    items = [
+        (*assemble._shot_files(session, v, li), cameras[session.plan.cameras[v]], layout.grid)
+        for v in range(len(session.plan.cameras))
+        for li in range(0, len(session.plan.lights), SHOTS_LIGHT_STEP)
+    ]
+    start = time.process_time()
+    for item in items:
+        assemble.rectified_shot(*item)
+    return [str(run), f"{len(items)}", f"{(time.process_time() - start) / len(items):.3f}"]
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="1600x1200,2880x2160")
     ap.add_argument("--share", type=float, default=0.14, help="the window's share of the photo's pixels")
+    ap.add_argument("--run", default=None, help="a finished demo's run folder: time its assembly per shot")
     args = ap.parse_args()
     sizes = [tuple(int(v) for v in s.split("x")) for s in args.sizes.split(",")]
     print(f"# decode_window ({date.today()}, {machine()}), CPU s, median of {REPEATS}")
@@ -85,6 +118,9 @@ def main():
     print(table(["photo", "window (x0, y0, x1, y1)", "whole s", "window s", "x faster", "window equal"], rows))
     print()
     print(table(["points", "numpy s", "cv2.projectPoints s", "x faster", "max difference px"], [projection_row()]))
+    if args.run:
+        print()
+        print(table(["demo run", "bracket pairs", "CPU s per pair"], [assembly_row(args.run)]))
 
 
 if __name__ == "__main__":
