@@ -7,6 +7,8 @@ library, `write_atomic` small files written at once (JSON records).
 """
 
 import contextlib
+import ctypes
+import ctypes.util
 import os
 import re
 import shutil
@@ -39,16 +41,41 @@ def temporary_sibling(path):
     return path.with_name(f".{path.name}.partial-{_HOST}-{os.getpid()}-{uuid.uuid4().hex[:8]}")
 
 
+def _libc_syncfs():
+    """Linux's syncfs(fd) (flush the whole file system holding fd: data and metadata), or None elsewhere."""
+    name = ctypes.util.find_library("c")
+    syncfs = getattr(ctypes.CDLL(name, use_errno=True), "syncfs", None) if name else None
+    if syncfs is not None:
+        syncfs.argtypes, syncfs.restype = [ctypes.c_int], ctypes.c_int
+    return syncfs
+
+
+#: A folder (a zarr store of thousands of chunk files) is flushed with one syncfs where there is one: one
+#: journal commit instead of one per file (a 256x256-texel truth's 2623 fsyncs took 7.2 s of its 28 s; 1000
+#: files 2.1 to 2.6 s per file against 0.1 to 0.5 s by syncfs, measured on the 2-core machine).
+_SYNCFS = _libc_syncfs()
+
+
 def fsync_path(path):
-    """Flush a file, or a folder with everything in it, to the disk (so that a rename after it is durable)."""
+    """Flush a file, or a folder with everything in it, to the disk (so that a rename after it is durable).
+    A folder: one syncfs of its file system on Linux (it also flushes other files' pending writes there),
+    else each file and folder in it."""
     path = Path(path)
-    if path.is_dir():
+    if not path.is_dir():
+        _fsync_one(path, os.O_RDONLY)
+    elif _SYNCFS is not None:
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            if _SYNCFS(fd) != 0:
+                err = ctypes.get_errno()
+                raise OSError(err, f"syncfs: {os.strerror(err)}", str(path))
+        finally:
+            os.close(fd)
+    else:
         for folder, _, files in os.walk(path):
             for name in files:
                 _fsync_one(Path(folder) / name, os.O_RDONLY)
             _fsync_one(Path(folder), os.O_RDONLY)
-    else:
-        _fsync_one(path, os.O_RDONLY)
 
 
 def fsync_dir(path):

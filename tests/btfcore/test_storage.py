@@ -32,24 +32,43 @@ def test_write_atomic_keeps_the_old_file_when_the_write_fails(tmp_path, monkeypa
     assert sorted(p.name for p in tmp_path.iterdir()) == ["session.json"]
 
 
-def test_atomic_output_flushes_every_file_of_a_folder_before_the_rename(tmp_path, monkeypatch):
-    flushed = []
-    real_fsync = os.fsync
+@pytest.mark.parametrize("syncfs", [True, False], ids=["syncfs", "per-file"])
+def test_atomic_output_flushes_every_file_of_a_folder_before_the_rename(tmp_path, monkeypatch, syncfs):
+    """Linux flushes a folder with one syncfs of its file system; elsewhere every file and folder in it."""
+    if syncfs and storage._SYNCFS is None:
+        pytest.skip("no syncfs in this C library (not Linux)")
+    flushed, synced = [], []
+    real_fsync, real_syncfs = os.fsync, storage._SYNCFS
 
     def recording_fsync(fd):
         flushed.append(os.readlink(f"/proc/self/fd/{fd}"))
         real_fsync(fd)
 
+    def recording_syncfs(fd):
+        synced.append(os.readlink(f"/proc/self/fd/{fd}"))
+        return real_syncfs(fd)
+
     monkeypatch.setattr(os, "fsync", recording_fsync)
+    monkeypatch.setattr(storage, "_SYNCFS", recording_syncfs if syncfs else None)
     target = tmp_path / "store"
     with storage.atomic_output(target) as tmp:
         (tmp / "a").mkdir(parents=True)
         (tmp / "a" / "chunk").write_bytes(b"1")
         (tmp / "zarr.json").write_text("{}")
     names = [os.path.basename(p) for p in flushed]
-    assert {"chunk", "zarr.json", "a"} <= set(names)
+    if syncfs:
+        assert synced == [str(tmp)] and "chunk" not in names  # the whole temporary folder, before the rename
+    else:
+        assert {"chunk", "zarr.json", "a"} <= set(names) and not synced
     assert (target / "a" / "chunk").read_bytes() == b"1"
     assert flushed[-1] == str(tmp_path)  # the folder that holds the new name, after the rename
+
+
+def test_a_failing_syncfs_is_an_error(tmp_path, monkeypatch):
+    monkeypatch.setattr(storage, "_SYNCFS", lambda fd: -1)
+    (tmp_path / "store").mkdir()
+    with pytest.raises(OSError, match="syncfs"):
+        storage.fsync_path(tmp_path / "store")
 
 
 def test_atomic_output_refuses_an_existing_output_without_overwrite(tmp_path):
