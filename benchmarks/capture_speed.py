@@ -1,0 +1,186 @@
+"""CPU time per shot of the demo's capture stage, split between the simulated dome and the capture client.
+
+Usage: python benchmarks/capture_speed.py [--lights 2 --camera 1600x1200 --brackets 2 --profile 25
+       --compare REF]
+
+The demo's capture (`pipeline.demo._on_simulated_dome`): a 128x128 wood sample (`render_measurement`,
+dome1-13, seed 1: the demo's sample truth at size "paper") on the simulated dome, whose firmware, link
+and cameras run as threads of the capture's own process; `acquisition.capture_stage.capture` takes
+every camera's shots under the first --lights lights (a constraint plan of all views x those lights)
+at the demo's --brackets exposures. Measured in a child process: wall and CPU seconds per shot, the
+CPU of the simulator's threads (`simulated-cameras`, `simulated-dome`, from /proc before the dome
+stops) and the rest, the client's (main thread and verifier), after a small capture that compiles or loads
+the numba kernels (a fresh worktree has no cache). With --profile N the child also runs
+cProfile on every thread (thread CPU time as its clock) and prints the N functions of most own CPU
+per shot, by thread. With --compare REF (a git commit) the same child runs first in a temporary
+worktree of REF with this environment, then here, in this run (same load); the table shows both.
+"""
+
+import argparse
+import cProfile
+import json
+import os
+import pstats
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).parent))
+from _measure import machine, table  # noqa: E402
+
+SAMPLE_TEXELS = 128
+SAMPLING = "dome1-13"
+EXPOSURE_US = 20000
+#: The simulator's threads (`simulators.dome`: the camera rig's `JobThread`, `simulators.link.PtyLink`).
+SIMULATOR_THREADS = ("simulated-cameras", "simulated-dome")
+
+
+def _thread_cpu_s(names):
+    """CPU seconds (user + system) so far of this process's live threads whose names are in `names`."""
+    ids = {t.native_id for t in threading.enumerate() if t.name in names}
+    tick = os.sysconf("SC_CLK_TCK")
+    total = 0.0
+    for tid in ids:
+        fields = Path(f"/proc/self/task/{tid}/stat").read_text().rsplit(")", 1)[1].split()
+        total += (int(fields[11]) + int(fields[12])) / tick
+    return total
+
+
+def _profile_threads(profiles):
+    """Profile every thread started from now on with its own `cProfile.Profile` (thread CPU clock)."""
+
+    def start(*_):
+        profile = cProfile.Profile(time.thread_time)
+        profiles.append((threading.current_thread().name, profile))
+        profile.enable()
+
+    threading.setprofile(start)
+
+
+def _capture(tmp, args, profiles):
+    """Run the capture (after a small one that compiles or loads the numba kernels); returns (shots, wall s,
+    CPU s, simulator CPU s)."""
+    from acquisition.capture_stage import CaptureParams, capture
+    from btfcore.directions import sampling
+    from simulators.dome import RenderedShots, SimulatedDome
+    from simulators.materials import render_measurement
+
+    dirs = sampling(SAMPLING).directions
+    truth = tmp / "sample-truth.zarr"
+    size = (SAMPLE_TEXELS, SAMPLE_TEXELS)
+    render_measurement("wood", size, dirs, dirs, truth, seed=1, sampling_name=SAMPLING, progress=False)
+    width, height = (int(v) for v in args.camera.lower().split("x"))
+
+    def params(lights, brackets):
+        pairs = tuple((tuple(v), tuple(light)) for light in dirs[:lights] for v in dirs)
+        return CaptureParams(
+            plan="constraints", pairs=pairs, brackets=brackets, exposure_us=EXPOSURE_US, command_timeout_s=0.5
+        )
+
+    with SimulatedDome(RenderedShots(truth, camera_size=(160, 120)), tmp / "warm-drop") as dome:
+        capture(params(1, 1), dome.port, tmp / "warm-drop", tmp / "warm-session")
+    if args.profile:
+        _profile_threads(profiles)
+        main = cProfile.Profile(time.thread_time)
+        profiles.append(("MainThread", main))
+        main.enable()
+    wall, cpu = time.perf_counter(), time.process_time()
+    source = RenderedShots(truth, camera_size=(width, height))
+    with SimulatedDome(source, tmp / "drop") as dome:
+        result, _ = capture(params(args.lights, args.brackets), dome.port, tmp / "drop", tmp / "session")
+        simulator_cpu = _thread_cpu_s(SIMULATOR_THREADS)
+    wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+    if args.profile:
+        main.disable()
+        threading.setprofile(None)
+    return result["shots"], wall, cpu, simulator_cpu
+
+
+def _top(profiles, shots, n):
+    """The `n` functions of most own CPU per shot, per thread name: [(thread, function, ms per shot)]."""
+    rows = []
+    for name in dict(profiles):
+        stats = pstats.Stats(*[p for t, p in profiles if t == name])
+        entries = sorted(stats.stats.items(), key=lambda kv: -kv[1][2])[:n]
+        for (file, line, func), (_, calls, tottime, _, _) in entries:
+            where = f"{Path(file).parent.name}/{Path(file).name}:{line}" if line else file
+            rows.append([name, f"{func} ({where})", calls, f"{1000 * tottime / shots:.1f}"])
+    return rows
+
+
+def _child(args):
+    import simulators
+
+    profiles = []
+    with tempfile.TemporaryDirectory(prefix="capture-speed-") as tmp:
+        shots, wall, cpu, sim = _capture(Path(tmp), args, profiles)
+    out = {"shots": shots, "wall_s": wall, "cpu_s": cpu, "simulator_cpu_s": sim, "code": simulators.__file__}
+    if args.profile:
+        out["top"] = _top(profiles, shots, args.profile)
+    print(json.dumps(out))
+
+
+def _measure(tree, argv):
+    env = {**os.environ, "PYTHONPATH": str(tree), "BTFDOME_PROGRESS": "0"}
+    proc = subprocess.run(
+        [sys.executable, str(Path(__file__).resolve()), *argv, "--child"],
+        env=env,
+        cwd=tree,
+        capture_output=True,
+        text=True,
+    )
+    if proc.returncode != 0:
+        raise SystemExit(f"capture in {tree} failed:\n{proc.stderr[-3000:]}")
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    if not Path(result["code"]).resolve().is_relative_to(Path(tree).resolve()):
+        raise SystemExit(f"ran {result['code']}, not the code of {tree}")
+    return result
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--lights", type=int, default=2, help="lights of dome1-13 to shoot (default 2)")
+    parser.add_argument("--camera", default="1600x1200", help="dome camera WIDTHxHEIGHT (default 1600x1200)")
+    parser.add_argument("--brackets", type=int, default=2, help="exposures per light (default 2)")
+    parser.add_argument("--profile", type=int, default=0, metavar="N", help="print the N top functions per thread")
+    parser.add_argument("--compare", metavar="REF", help="git commit to measure as well, in a temporary worktree")
+    parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.child:
+        return _child(args)
+    argv = ["--lights", str(args.lights), "--camera", args.camera, "--brackets", str(args.brackets)]
+    argv += ["--profile", str(args.profile)]
+    trees = [("this tree", ROOT)]
+    with tempfile.TemporaryDirectory(prefix="capture-speed-ref-") as scratch:
+        if args.compare:
+            ref = Path(scratch) / "ref"
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(ref), args.compare], check=True)
+            trees.insert(0, (args.compare, ref))
+        try:
+            results = {name: _measure(tree, argv) for name, tree in trees}
+        finally:
+            if args.compare:
+                subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(ref)], check=True)
+    print(
+        f"machine: {machine()}; date {time.strftime('%Y-%m-%d')}; {SAMPLING} cameras {args.camera} px, "
+        f"{args.lights} lights x {args.brackets} brackets, cProfile {'on' if args.profile else 'off'}\n"
+    )
+    rows = []
+    for name, r in results.items():
+        n = r["shots"]
+        sim, client = r["simulator_cpu_s"] / n, (r["cpu_s"] - r["simulator_cpu_s"]) / n
+        rows.append([name, n, f"{r['wall_s'] / n:.3f}", f"{r['cpu_s'] / n:.3f}", f"{sim:.3f}", f"{client:.3f}"])
+    print(table(["code", "shots", "wall s/shot", "CPU s/shot", "simulator CPU s/shot", "client CPU s/shot"], rows))
+    for name, r in results.items():
+        if "top" in r:
+            print(f"\n{name}: own CPU per shot by thread (cProfile, thread CPU clock)\n")
+            print(table(["thread", "function", "calls", "ms/shot"], r["top"]))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
