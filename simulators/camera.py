@@ -18,6 +18,7 @@ import numpy as np
 
 from acquisition.dng import CFA_PATTERNS, write_dng
 from btfcore.errors import DataError, InputError
+from simulators._noise_numba import expose_numba
 from simulators._scene_numba import render_scene_numba
 from simulators.materials import LIGHT_IRRADIANCE
 
@@ -33,6 +34,7 @@ __all__ = [
     "SampleHolder",
     "render_scene",
     "RENDER_METHODS",
+    "EXPOSE_METHODS",
     "expose",
     "SimulatedCamera",
 ]
@@ -615,25 +617,43 @@ def site_signal(radiance_image, sensor):
     return site * np.float32(sensor.sensitivity) * _vignetting_map(h, w, sensor.vignetting)
 
 
-def expose_signal(signal, exposure_s, sensor, rng):
+#: Valid `method` choices of `expose_signal` and `expose`: the compiled exposure and its numpy reference.
+EXPOSE_METHODS = ("numba", "numpy")
+
+
+def expose_signal(signal, exposure_s, sensor, rng, *, method="numba"):
     """Expose sites of `signal` electrons per second (H, W) for `exposure_s` seconds: a uint16 (H, W) mosaic.
 
     Poisson distributed electrons plus Gaussian read noise; then the gain to digital numbers (the full well
     maps to the white level), the black level offset, rounding and clipping to [0, white level]. As in most
-    cameras at base ISO the converter clips, so saturated sites read exactly the white level.
+    cameras at base ISO the converter clips, so saturated sites read exactly the white level. `method`
+    "numba" (`simulators._noise_numba`) draws from `rng` in another order than the "numpy" reference, from
+    the same exact distributions (tested), so a seed gives other (but always the same) noise.
     """
+    if method not in EXPOSE_METHODS:
+        raise InputError(f"unknown exposure method '{method}'; choose one of {', '.join(EXPOSE_METHODS)}")
     if not (np.isfinite(exposure_s) and exposure_s > 0):
         raise InputError(f"exposure time must be positive seconds, got {exposure_s}")
+    if method == "numba":
+        signal = np.asarray(signal)
+        if signal.ndim != 2:
+            raise InputError(f"site signal must be (H, W), got shape {signal.shape}")
+        # float32 (what `site_signal` gives) as it is, anything else as float64 as the reference takes it
+        signal = np.ascontiguousarray(signal, np.float32 if signal.dtype == np.float32 else np.float64)
+        out = np.empty(signal.shape, np.uint16)
+        gain = sensor.gain_dn_per_e
+        expose_numba(signal, exposure_s, sensor.read_noise_e, gain, sensor.black_level, sensor.white_level, rng, out)
+        return out
     mean_e = np.asarray(signal, np.float64) * exposure_s
     electrons = rng.poisson(mean_e) + rng.normal(0.0, sensor.read_noise_e, size=mean_e.shape)
     dn = np.rint(sensor.black_level + electrons * sensor.gain_dn_per_e)
     return np.clip(dn, 0, sensor.white_level).astype(np.uint16)
 
 
-def expose(radiance_image, exposure_s, sensor, rng):
+def expose(radiance_image, exposure_s, sensor, rng, *, method="numba"):
     """Expose a radiance image (H, W, 3) for `exposure_s` seconds: a uint16 (H, W) Bayer mosaic
-    (`site_signal`, then `expose_signal`)."""
-    return expose_signal(site_signal(radiance_image, sensor), exposure_s, sensor, rng)
+    (`site_signal`, then `expose_signal` by `method`)."""
+    return expose_signal(site_signal(radiance_image, sensor), exposure_s, sensor, rng, method=method)
 
 
 class SimulatedCamera:

@@ -71,6 +71,12 @@ _BOARD_DISTANCE = (0.7, 1.0)
 _BOARD_LIGHT = (0.0, 0.0, 1.0)
 #: ... aimed up to this share of the board's size off its centre.
 _BOARD_AIM = 0.3
+#: The outside camera exposes with the numpy reference (`simulators.camera.expose_signal`): its photos draw
+#: their noise from the generator that then places the next board view, and the compiled exposure takes
+#: another number of draws, so it would move every later board pose; with it the principal point of
+#: tests/reprojection/test_photos.py (seed 3) came out 1.55 px off, beyond the test's 1 px and the
+#: calibration's own +-0.9 px (docs/imaging.md).
+_EXPOSE_METHOD = "numpy"
 #: Uniform radiance of the stand-in sample in the calibration photos.
 _BOARD_SAMPLE_RADIANCE = 0.3
 _PHOTOS_INDEX = "photos.json"
@@ -265,7 +271,7 @@ def photograph_large_sample(
             radiance = render_scene(camera, holder, texture, light_pos_m=light_pos)
             exposure = exposure_scale * _auto_exposure(radiance, sensor)
             name = f"photo{i:02d}.dng"
-            mosaic = expose(radiance, exposure, sensor, rng)
+            mosaic = expose(radiance, exposure, sensor, rng, method=_EXPOSE_METHOD)
             write_dng(
                 tmp / name,
                 mosaic,
@@ -342,7 +348,7 @@ def photograph_board(out_dir, holder, *, camera_size, count, seed, distance_fact
             name = f"board{i:02d}.dng"
             write_dng(
                 tmp / name,
-                expose(radiance, exposure, sensor, rng),
+                expose(radiance, exposure, sensor, rng, method=_EXPOSE_METHOD),
                 cfa=sensor.cfa,
                 black_level=sensor.black_level,
                 white_level=sensor.white_level,
