@@ -598,12 +598,6 @@ def render_scene(camera, holder, sample_texture, light_dir=None, *, light_pos_m=
     return render(sample_texture, light_dir, light_pos_m)
 
 
-def _site_channels(shape, cfa):
-    """Colour index (H, W) of each Bayer site."""
-    pattern = np.array(CFA_PATTERNS[cfa]).reshape(2, 2)
-    return np.tile(pattern, (shape[0] // 2, shape[1] // 2))
-
-
 def site_signal(radiance_image, sensor):
     """Electrons per second (H, W) float32 at each Bayer site of a radiance image (H, W, 3): the radiance of
     the site's colour times the sensor's sensitivity and vignetting (what `expose` integrates)."""
@@ -613,8 +607,12 @@ def site_signal(radiance_image, sensor):
     if not np.all(np.isfinite(image)) or np.any(image < 0):
         raise DataError("radiance image has NaN, infinite or negative values")
     h, w = image.shape[:2]
-    site = np.take_along_axis(image, _site_channels((h, w), sensor.cfa)[..., None], axis=2)[..., 0]
-    return site * np.float32(sensor.sensitivity) * _vignetting_map(h, w, sensor.vignetting)
+    site = np.empty((h, w), np.float32)
+    for i, colour in enumerate(CFA_PATTERNS[sensor.cfa]):  # the 2x2 sites in row order, each a strided view
+        site[i // 2 :: 2, i % 2 :: 2] = image[i // 2 :: 2, i % 2 :: 2, colour]
+    site *= np.float32(sensor.sensitivity)
+    site *= _vignetting_map(h, w, sensor.vignetting)
+    return site
 
 
 #: Valid `method` choices of `expose_signal` and `expose`: the compiled exposure and its numpy reference.
