@@ -5,8 +5,9 @@ squeeze, PTRS, from 10 electrons up, as numpy's own `Generator.poisson`; the mul
 below), plus Gaussian read noise; then gain, black level, rounding and clipping to a uint16. The draws
 come from the numpy `Generator` passed in, so a seed gives the same mosaic every time; they are not the
 numpy reference's draws (another order), but the same distribution (tested against the Poisson pmf).
-It is faster because the per-site set-up that only a rejected proposal needs is computed only then, and
-no float64 or int64 frame is allocated.
+It is faster because every site's first PTRS proposal and its quick acceptance (which takes about three
+in four) are computed for a block of sites in a loop without branches, which the compiler vectorizes,
+the costly part of PTRS's test only for the rest, and no float64 or int64 frame is allocated.
 """
 
 import math
@@ -18,8 +19,8 @@ __all__ = ["expose_numba"]
 
 #: From this mean on the Poisson draw is PTRS (Hormann 1993, as numpy), below it the multiplication method.
 _PTRS_FROM = 10.0
-#: Sites per block: PTRS's per-mean constants are computed for a block at a time (in the L1 cache).
-_BLOCK = 512
+#: Sites per block: their uniforms, first proposals and quick acceptance are computed a block at a time.
+_BLOCK = 1024
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -36,24 +37,34 @@ def _poisson_small(lam, rng):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _poisson_ptrs(lam, a, b, vr, rng):
-    """An exact Poisson draw (float) of a mean `lam` >= `_PTRS_FROM` by PTRS, given its a, b and v_r."""
-    while True:
+def _proposal(lam, a, b, u):
+    """PTRS's proposal (float) for the uniform u - 1/2 = `u`; -inf at its pole u = -1/2."""
+    return math.floor((2.0 * a / (0.5 - abs(u)) + b) * u + lam + 0.43)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _slow_accepts(lam, a, b, u, v, k):
+    """PTRS's test of a proposal k from (u, v) that its quick acceptance did not take."""
+    us = 0.5 - abs(u)
+    if us == 0.0 or k < 0.0 or (us < 0.013 and v > us):
+        return False
+    # log(v) + log(invalpha) - log(a / us^2 + b) <= -lam + k log(lam) - log(k!), with one logarithm on the
+    # left and Stirling's series for log(k!)
+    invalpha = 1.1239 + 1.1328 / (b - 3.4)
+    return math.log(v * invalpha / (a / (us * us) + b)) <= -lam + k * math.log(lam) - _log_factorial(k)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _ptrs_rest(lam, a, b, vr, u, v, k, rng):
+    """Finish PTRS for a mean `lam` >= `_PTRS_FROM` whose first proposal k from (u, v) the quick acceptance
+    did not take: its full test, then fresh proposals from `rng` until one is accepted."""
+    while not _slow_accepts(lam, a, b, u, v, k):
         u = rng.random() - 0.5
         v = rng.random()
-        us = 0.5 - abs(u)
-        if us == 0.0:
-            continue  # the proposal's pole (probability 2^-53): numpy's cast of -inf is undefined there
-        k = math.floor((2.0 * a / us + b) * u + lam + 0.43)
-        if us >= 0.07 and v <= vr:
+        k = _proposal(lam, a, b, u)
+        if 0.5 - abs(u) >= 0.07 and v <= vr:
             return k
-        if k < 0.0 or (us < 0.013 and v > us):
-            continue
-        # PTRS's acceptance test log(v) + log(invalpha) - log(a / us^2 + b) <= -lam + k log(lam) - log(k!),
-        # with one logarithm on the left and Stirling's series for log(k!) (k >= 0 here)
-        invalpha = 1.1239 + 1.1328 / (b - 3.4)
-        if math.log(v * invalpha / (a / (us * us) + b)) <= -lam + k * math.log(lam) - _log_factorial(k):
-            return k
+    return k
 
 
 #: log(k!) for k = 0..9, below where Stirling's series with `_STIRLING` is accurate to double precision.
@@ -98,18 +109,27 @@ def expose_numba(signal, exposure_s, read_noise_e, gain, black, white, rng, out)
     """
     sites, mosaic = signal.ravel(), out.ravel()
     lam, a, b, vr = np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK)
+    u, v, k = np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK)
+    taken = np.empty(_BLOCK, np.bool_)
     for start in range(0, sites.size, _BLOCK):
         n = min(_BLOCK, sites.size - start)
-        # PTRS's constants of each mean first, in a loop without draws (which the compiler vectorizes)
+        for i in range(n):
+            u[i] = rng.random() - 0.5
+            v[i] = rng.random()
+        # every site's first PTRS proposal and its quick acceptance, in a loop without draws or branches
+        # (which the compiler vectorizes); about three in four are taken here
         for i in range(n):
             lam[i] = np.float64(sites[start + i]) * exposure_s
             b[i] = 0.931 + 2.53 * math.sqrt(lam[i])
             a[i] = -0.059 + 0.02483 * b[i]
             vr[i] = 0.9277 - 3.6224 / (b[i] - 2.0)
+            k[i] = _proposal(lam[i], a[i], b[i], u[i])
+            taken[i] = (0.5 - abs(u[i]) >= 0.07) & (v[i] <= vr[i]) & (lam[i] >= _PTRS_FROM)
         for i in range(n):
             if lam[i] < _PTRS_FROM:
-                electrons = _poisson_small(lam[i], rng)
-            else:
-                electrons = _poisson_ptrs(lam[i], a[i], b[i], vr[i], rng)
-            dn = np.rint(black + (electrons + read_noise_e * rng.standard_normal()) * gain)
+                k[i] = _poisson_small(lam[i], rng)  # its first uniforms are left unused
+            elif not taken[i]:
+                k[i] = _ptrs_rest(lam[i], a[i], b[i], vr[i], u[i], v[i], k[i], rng)
+        for i in range(n):
+            dn = np.rint(black + (k[i] + read_noise_e * rng.standard_normal()) * gain)
             mosaic[start + i] = min(max(dn, 0.0), white)
