@@ -105,8 +105,10 @@ def expose_numba(signal, exposure_s, read_noise_e, gain, black, white, rng, out)
     """Expose `signal` float (H, W) electrons per second for `exposure_s` s into `out` uint16 (H, W).
 
     read_noise_e: standard deviation of the read noise (electrons); gain: digital numbers per electron;
-    black, white: digital numbers of no light and the clipping level; rng: a numpy Generator.
+    black, white: digital numbers of no light and the clipping level; rng: a numpy Generator. Returns the
+    number of sites whose mean is negative, NaN or infinite (left undrawn; the caller refuses the signal).
     """
+    invalid = 0
     sites, mosaic = signal.ravel(), out.ravel()
     lam, a, b, vr = np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK)
     u, v, k = np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK)
@@ -126,10 +128,13 @@ def expose_numba(signal, exposure_s, read_noise_e, gain, black, white, rng, out)
             k[i] = _proposal(lam[i], a[i], b[i], u[i])
             taken[i] = (0.5 - abs(u[i]) >= 0.07) & (v[i] <= vr[i]) & (lam[i] >= _PTRS_FROM)
         for i in range(n):
-            if lam[i] < _PTRS_FROM:
+            if not (0.0 <= lam[i] < np.inf):
+                invalid += 1
+            elif lam[i] < _PTRS_FROM:
                 k[i] = _poisson_small(lam[i], rng)  # its first uniforms are left unused
             elif not taken[i]:
                 k[i] = _ptrs_rest(lam[i], a[i], b[i], vr[i], u[i], v[i], k[i], rng)
         for i in range(n):
             dn = np.rint(black + (k[i] + read_noise_e * rng.standard_normal()) * gain)
             mosaic[start + i] = min(max(dn, 0.0), white)
+    return invalid

@@ -640,9 +640,15 @@ def expose_signal(signal, exposure_s, sensor, rng, *, method="numba"):
         signal = np.ascontiguousarray(signal, np.float32 if signal.dtype == np.float32 else np.float64)
         out = np.empty(signal.shape, np.uint16)
         gain = sensor.gain_dn_per_e
-        expose_numba(signal, exposure_s, sensor.read_noise_e, gain, sensor.black_level, sensor.white_level, rng, out)
+        invalid = expose_numba(
+            signal, exposure_s, sensor.read_noise_e, gain, sensor.black_level, sensor.white_level, rng, out
+        )
+        if invalid:
+            raise DataError(f"site signal has {invalid} negative, NaN or infinite values")
         return out
     mean_e = np.asarray(signal, np.float64) * exposure_s
+    if not np.all(mean_e >= 0) or not np.all(np.isfinite(mean_e)):
+        raise DataError("site signal has negative, NaN or infinite values")
     electrons = rng.poisson(mean_e) + rng.normal(0.0, sensor.read_noise_e, size=mean_e.shape)
     dn = np.rint(sensor.black_level + electrons * sensor.gain_dn_per_e)
     return np.clip(dn, 0, sensor.white_level).astype(np.uint16)

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from btfcore.errors import InputError
+from btfcore.errors import DataError, InputError
 from simulators.camera import EXPOSE_METHODS, SensorModel, expose_signal
 
 #: A chi-square test of the draws against the Poisson pmf must not reject them at this level (seeded, so
@@ -107,3 +107,12 @@ def test_compiled_exposure_repeats_for_a_seed_and_differs_between_seeds(rng):
 def test_unknown_exposure_method_is_refused():
     with pytest.raises(InputError, match="choose one of numba, numpy"):
         expose_signal(np.zeros((4, 4), np.float32), 0.01, SensorModel(), np.random.default_rng(0), method="gpu")
+
+
+@pytest.mark.parametrize("method", EXPOSE_METHODS)
+@pytest.mark.parametrize("bad", (-1.0, np.nan, np.inf))
+def test_a_negative_or_non_finite_signal_is_refused(method, bad):
+    signal = np.full((4, 6), 1e5, np.float32)
+    signal[2, 3] = bad
+    with pytest.raises(DataError, match="negative, NaN or infinite"):
+        expose_signal(signal, 0.01, SensorModel(), np.random.default_rng(0), method=method)
