@@ -23,8 +23,10 @@ def _eq11_reference(a, b):
     return per_texel.mean()
 
 
-def _store(path, data, dirs):
-    with MeasurementWriter(path, dirs, dirs, data.shape[2:4], tile=8) as w:
+def _store(path, data, dirs, tile=8):
+    """A measurement of `data` (n_views, n_lights, H, W, 3); 8-texel tiles by default, so that small stores have
+    several."""
+    with MeasurementWriter(path, dirs, dirs, data.shape[2:4], tile=tile) as w:
         for v in range(len(dirs)):
             w.write_view(v, data[v])
     return Measurement(path)
@@ -122,5 +124,6 @@ def test_blur_measure_is_zero_for_itself_and_grows_with_blur(tmp_path, wood_meas
             for v in range(wood_measurement.n_views)
         ]
     )
-    blurry = _store(tmp_path / "b.zarr", data, wood_measurement.view_dirs)
+    # one tile an image (the renders read whole images): 8-texel tiles made this test write 8112 chunk files
+    blurry = _store(tmp_path / "b.zarr", data, wood_measurement.view_dirs, tile=max(data.shape[2:4]))
     assert blur_measure(blurry, wood_measurement) > 0.3
