@@ -1,9 +1,11 @@
 """Shared fixtures: small simulated measurements and samples, made once per test session."""
 
+import os
 import zlib
 
 import numpy as np
 import pytest
+from threadpoolctl import threadpool_limits
 
 from acquisition.measurement import Measurement
 from btfcore.directions import sampling
@@ -13,6 +15,18 @@ from synthesis.compress import compress
 
 #: A small material that still has more texels and rows than k = 64 components.
 SMALL_SIZE = (48, 64)
+
+
+def pytest_configure(config):
+    """One BLAS thread (unless OPENBLAS_NUM_THREADS is set outside).
+
+    On 2 cores OpenBLAS threads beside the code's own (two workers per stage, dask threads) and any other load
+    spin: a 507 x 3072 SVD (compressing the 48 x 64 wood) took 7.7 s of CPU instead of 0.35 s on the loaded
+    machine. Child processes (the demo, the walkthrough) get the same through the variable.
+    """
+    if "OPENBLAS_NUM_THREADS" not in os.environ:
+        os.environ["OPENBLAS_NUM_THREADS"] = "1"
+        threadpool_limits(1, user_api="blas")
 
 
 @pytest.fixture(scope="session")
