@@ -1,7 +1,9 @@
 """Shared fixtures: small simulated measurements and samples, made once per test session."""
 
 import os
+import shutil
 import zlib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,10 +17,15 @@ from synthesis.compress import compress
 
 #: A small material that still has more texels and rows than k = 64 components.
 SMALL_SIZE = (48, 64)
+#: The tests' temporary folders go to this RAM file system when it has this much room: their stores are many
+#: small files, each fsync'd (`btfcore.storage`): on the disk four test files took 138 s, on /dev/shm 85 s.
+RAM_TEMP_ROOT, RAM_TEMP_MIN_FREE = Path("/dev/shm"), 4 * 2**30
 
 
 def pytest_configure(config):
-    """One BLAS thread (unless OPENBLAS_NUM_THREADS is set outside).
+    """One BLAS thread, and `tmp_path` and `tmp_path_factory` under RAM_TEMP_ROOT (pytest's numbered folders
+    there, the last three runs kept); OPENBLAS_NUM_THREADS, --basetemp or PYTEST_DEBUG_TEMPROOT set outside
+    are kept.
 
     On 2 cores OpenBLAS threads beside the code's own (two workers per stage, dask threads) and any other load
     spin: a 507 x 3072 SVD (compressing the 48 x 64 wood) took 7.7 s of CPU instead of 0.35 s on the loaded
@@ -27,6 +34,10 @@ def pytest_configure(config):
     if "OPENBLAS_NUM_THREADS" not in os.environ:
         os.environ["OPENBLAS_NUM_THREADS"] = "1"
         threadpool_limits(1, user_api="blas")
+    if config.option.basetemp or "PYTEST_DEBUG_TEMPROOT" in os.environ or not RAM_TEMP_ROOT.is_dir():
+        return
+    if shutil.disk_usage(RAM_TEMP_ROOT).free >= RAM_TEMP_MIN_FREE:
+        os.environ["PYTEST_DEBUG_TEMPROOT"] = str(RAM_TEMP_ROOT)
 
 
 @pytest.fixture(scope="session")
