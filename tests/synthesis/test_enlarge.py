@@ -28,6 +28,14 @@ def random10(large_truth):
     return extract_constraints(large_truth, "random10", seed=1, progress=False)
 
 
+@pytest.fixture(scope="module")
+def to_run(tmp_path_factory, small_sample, random10):
+    """Texture Optimization alone with the default parameters (4x4 and 2x2 refinement passes included), made
+    once for the tests that look at that run: (path, result)."""
+    path = tmp_path_factory.mktemp("to") / "to.btf"
+    return path, _enlarge(small_sample, random10, path, stages="to")
+
+
 def _enlarge(sample, cset, out, **params):
     """`enlarge` of `sample` to LARGE at AT with EnlargeParams(**params), without a progress bar."""
     return enlarge(sample, cset, out, size=LARGE, sample_at=AT, params=EnlargeParams(**params), progress=False)
@@ -158,9 +166,8 @@ def test_texels_outside_sample_counts_components_beyond_the_range():
     assert texels_outside_sample(z, sample) == 2
 
 
-def test_statistical_step_moves_statistics_towards_the_sample(tmp_path, small_sample, random10):
-    _enlarge(small_sample, random10, tmp_path / "to.btf", stages="to")
-    to = np.asarray(CompressedBTF(tmp_path / "to.btf").SV[:]).transpose(1, 2, 0)
+def test_statistical_step_moves_statistics_towards_the_sample(small_sample, to_run):
+    to = np.asarray(CompressedBTF(to_run[0]).SV[:]).transpose(1, 2, 0)
     stats = SampleStatistics(np.asarray(small_sample.SV[:]).transpose(1, 2, 0), PSParams(n_scales=3))
     after = impose_statistics(to, stats, progress=False)
     before_d, after_d = statistics_distance(to, stats), statistics_distance(after, stats)
@@ -168,9 +175,8 @@ def test_statistical_step_moves_statistics_towards_the_sample(tmp_path, small_sa
     assert after_d < 0.8 * before_d
 
 
-def test_to_beats_tiling_the_sample(tmp_path, small_sample, random10, large_truth):
-    _enlarge(small_sample, random10, tmp_path / "r.btf", stages="to")
-    e_to = abrdf_rmse(CompressedBTF(tmp_path / "r.btf"), large_truth, progress=False)["abrdf_rmse"]
+def test_to_beats_tiling_the_sample(tmp_path, small_sample, to_run, large_truth):
+    e_to = abrdf_rmse(CompressedBTF(to_run[0]), large_truth, progress=False)["abrdf_rmse"]
     z = np.asarray(small_sample.SV[:]).transpose(1, 2, 0)
     with BTFWriter(
         tmp_path / "t.btf", small_sample.U, LARGE, small_sample.view_dirs, small_sample.light_dirs, small_sample.eps
@@ -181,12 +187,19 @@ def test_to_beats_tiling_the_sample(tmp_path, small_sample, random10, large_trut
     assert e_to < e_tile
 
 
-def test_refinement_with_smaller_neighbourhoods_fits_the_truth_better(tmp_path, small_sample, random10, large_truth):
+def test_refinement_with_smaller_neighbourhoods_fits_the_truth_better(
+    tmp_path, small_sample, random10, large_truth, to_run
+):
+    assert EnlargeParams().refine_patches == (4, 2)  # the shared run is the refined one
+    paper = tmp_path / "paper.btf"
+    runs = {
+        "paper": (paper, _enlarge(small_sample, random10, paper, stages="to", refine_patches=()), ()),
+        "refined": (*to_run, (4, 2)),
+    }
     errors = {}
-    for name, refine in (("paper", ()), ("refined", (4, 2))):
-        r = _enlarge(small_sample, random10, tmp_path / f"{name}.btf", stages="to", refine_patches=refine)
+    for name, (path, r, refine) in runs.items():
         assert len(r["to_changes"]) == 3 + len(refine)
-        errors[name] = abrdf_rmse(CompressedBTF(tmp_path / f"{name}.btf"), large_truth, progress=False)["abrdf_rmse"]
+        errors[name] = abrdf_rmse(CompressedBTF(path), large_truth, progress=False)["abrdf_rmse"]
     print(f"64x64 leather random10, TO: 8x8 only {errors['paper']:.4f}, then 4x4 and 2x2 {errors['refined']:.4f}")
     assert errors["refined"] < errors["paper"]
     for bad in ((8,), (2, 4), (1,)):
