@@ -173,6 +173,7 @@ def test_unknown_version_and_nan_radiance_exit_2(tmp_path, capsys, stores):
 
 
 def test_mismatched_directions_exit_2(tmp_path, capsys, stores):
+    # 8x8 texels: the directions are compared before the sizes, so a smaller store gives the same refusal
     assert (
         main(
             [
@@ -180,7 +181,7 @@ def test_mismatched_directions_exit_2(tmp_path, capsys, stores):
                 "--family",
                 "leather",
                 "--size",
-                "40x32",
+                "8x8",
                 "--sampling",
                 "dome1-25",
                 "--out",
