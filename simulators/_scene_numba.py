@@ -5,6 +5,8 @@ arrays, band by band: interpolate the undistortion between the lattice knots, fo
 then look the point up (the sample's texel, nearest; the board's albedo, bilinear with replicated
 border; the background), shade the board and background, and average the
 supersamples. Nothing but the output image is allocated, so memory does not grow with the camera's size.
+Every pixel is computed on its own, in the same order whatever rows the call covers, so the frame can be
+rendered in row blocks on several threads (it releases the GIL) and is the same to the bit.
 """
 
 import numba
@@ -30,16 +32,33 @@ def _board_lookup(board, bx, by):
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def render_scene_numba(
-    knots, u0, fu, v0, fv, R, centre, ss, sample_mm, board_mm, texture, board, ppmm, background, lambert, light, out
+    knots,
+    u0,
+    fu,
+    v0,
+    fv,
+    R,
+    centre,
+    ss,
+    sample_mm,
+    board_mm,
+    texture,
+    board,
+    ppmm,
+    background,
+    lambert,
+    light,
+    first_row,
+    out,
 ):
-    """Render into `out` float32 (H, W, 3).
+    """Render image rows first_row:first_row + h into `out` float32 (h, W, 3).
 
     knots (kv, ku, 2), u0/fu (W ss,), v0/fv (H ss,): the `_Lattice` of the supersampled pixel centres; R (3, 3)
     and centre (3,): the camera's rotation and projection centre (m); ss: supersamples per axis; sample_mm,
     board_mm (2,): widths and heights (mm); texture float32 (h, w, 3); board float32: the board's albedo at
     `ppmm` pixels per mm; background: albedo off the board; lambert: irradiance / pi of a distant light
     facing the plane times its cosine, or of a point light at the sample centre; light (4,): (0, 0, 0, 0)
-    for a distant light, else (x, y, z, 1) of a point light (m).
+    for a distant light, else (x, y, z, 1) of a point light (m); first_row: the image row of out[0].
     """
     height, width = out.shape[0], out.shape[1]
     th, tw = texture.shape[0], texture.shape[1]
@@ -57,7 +76,7 @@ def render_scene_numba(
     for r in range(height):
         acc[:] = 0.0
         for i in range(ss):
-            vi = r * ss + i
+            vi = (first_row + r) * ss + i
             kv, tv = v0[vi], fv[vi]
             if kv != current:
                 current = kv

@@ -20,6 +20,7 @@ from acquisition.dng import CFA_PATTERNS, write_dng
 from btfcore.errors import DataError, InputError
 from simulators._noise_numba import expose_numba
 from simulators._scene_numba import render_scene_numba
+from simulators._threads import for_row_blocks
 from simulators.materials import LIGHT_IRRADIANCE
 
 __all__ = [
@@ -506,14 +507,15 @@ class _SceneGeometry:
         return texture
 
     def render(self, texture, light_dir=None, light_pos_m=None):
-        """Radiance float32 (H, W, 3), in one compiled pass (`simulators._scene_numba`)."""
+        """Radiance float32 (H, W, 3), in one compiled pass (`simulators._scene_numba`) split in row blocks over
+        the worker threads (`simulators._threads`)."""
         texture = self._texture(texture)
         cosine, position = self._light(light_dir, light_pos_m)
         lambert = (1.0 if position is not None else cosine) * LIGHT_IRRADIANCE / np.pi
         light = np.zeros(4) if position is None else np.append(position, 1.0)
         out = np.empty((self.camera.height, self.camera.width, 3), np.float32)
         lat = self.lattice
-        render_scene_numba(
+        scene = (
             lat.knots,
             lat.u0,
             lat.fu,
@@ -530,8 +532,9 @@ class _SceneGeometry:
             float(self.holder.background_albedo),
             float(lambert),
             light,
-            out,
         )
+        # row blocks on the worker threads: every pixel is computed alone, so the image is the same to the bit
+        for_row_blocks(lambda start, stop: render_scene_numba(*scene, start, out[start:stop]), out.shape[0])
         return out
 
     def render_reference(self, texture, light_dir=None, light_pos_m=None):
