@@ -8,7 +8,7 @@ dome1-13, seed 1: the demo's sample truth at size "paper") on the simulated dome
 and cameras run as threads of the capture's own process; `acquisition.capture_stage.capture` takes
 every camera's shots under the first --lights lights (a constraint plan of all views x those lights)
 at the demo's --brackets exposures. Measured in a child process: wall and CPU seconds per shot, the
-CPU of the simulator's threads (`simulated-cameras`, `simulated-dome`, from /proc before the dome
+CPU of the simulator's threads (`simulated-cameras*`, `simulated-dome`, from /proc before the dome
 stops) and the rest, the client's (main thread and verifier), after a small capture that compiles or loads
 the numba kernels (a fresh worktree has no cache). With --profile N the child also runs
 cProfile on every thread (thread CPU time as its clock) and prints the N functions of most own CPU
@@ -35,13 +35,14 @@ from _measure import machine, table  # noqa: E402
 SAMPLE_TEXELS = 128
 SAMPLING = "dome1-13"
 EXPOSURE_US = 20000
-#: The simulator's threads (`simulators.dome`: the camera rig's `JobThread`, `simulators.link.PtyLink`).
+#: Name prefixes of the simulator's threads (`simulators.dome`: the camera rig's `JobThread`,
+#: `simulators.link.PtyLink`; `simulators._threads`: the cameras' worker threads, if the code has them).
 SIMULATOR_THREADS = ("simulated-cameras", "simulated-dome")
 
 
 def _thread_cpu_s(names):
-    """CPU seconds (user + system) so far of this process's live threads whose names are in `names`."""
-    ids = {t.native_id for t in threading.enumerate() if t.name in names}
+    """CPU seconds (user + system) so far of this process's live threads whose names start with one of `names`."""
+    ids = {t.native_id for t in threading.enumerate() if t.name.startswith(names)}
     tick = os.sysconf("SC_CLK_TCK")
     total = 0.0
     for tid in ids:
@@ -88,11 +89,13 @@ def _capture(tmp, args, profiles):
         main = cProfile.Profile(time.thread_time)
         profiles.append(("MainThread", main))
         main.enable()
+    # the cameras' worker threads outlive a dome: leave out what they spent on the small capture
+    simulator_cpu = -_thread_cpu_s(SIMULATOR_THREADS)
     wall, cpu = time.perf_counter(), time.process_time()
     source = RenderedShots(truth, camera_size=(width, height))
     with SimulatedDome(source, tmp / "drop") as dome:
         result, _ = capture(params(args.lights, args.brackets), dome.port, tmp / "drop", tmp / "session")
-        simulator_cpu = _thread_cpu_s(SIMULATOR_THREADS)
+        simulator_cpu += _thread_cpu_s(SIMULATOR_THREADS)
     wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
     if args.profile:
         main.disable()
