@@ -4,6 +4,7 @@ One small pool for the whole process, of `worker_count()` - 1 threads (the calle
 itself), so the cameras never run more threads than NUMBA_NUM_THREADS however many frames are in flight.
 """
 
+import os
 import threading
 from concurrent.futures import ThreadPoolExecutor, wait
 
@@ -16,6 +17,15 @@ THREAD_NAME = "simulated-cameras-worker"
 
 _pool = None
 _pool_lock = threading.Lock()
+
+
+def _forget_pool():
+    global _pool
+    _pool = None
+
+
+# a forked child has the pool but not its threads: it starts its own, or its frames would wait forever
+os.register_at_fork(after_in_child=_forget_pool)
 
 
 def worker_count():
