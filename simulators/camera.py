@@ -20,7 +20,7 @@ from acquisition.dng import CFA_PATTERNS, write_dng
 from btfcore.errors import DataError, InputError
 from simulators._noise_numba import expose_numba
 from simulators._scene_numba import render_scene_numba
-from simulators._threads import for_row_blocks
+from simulators._threads import for_row_blocks, row_blocks
 from simulators.materials import LIGHT_IRRADIANCE
 
 __all__ = [
@@ -628,8 +628,9 @@ def expose_signal(signal, exposure_s, sensor, rng, *, method="numba"):
     Poisson distributed electrons plus Gaussian read noise; then the gain to digital numbers (the full well
     maps to the white level), the black level offset, rounding and clipping to [0, white level]. As in most
     cameras at base ISO the converter clips, so saturated sites read exactly the white level. `method`
-    "numba" (`simulators._noise_numba`) draws from `rng` in another order than the "numpy" reference, from
-    the same exact distributions (tested), so a seed gives other (but always the same) noise.
+    "numba" (`simulators._noise_numba`) draws in `_NOISE_STREAMS` row blocks on the worker threads, each from
+    a generator seeded from `rng`, so its draws are not the "numpy" reference's but come from the same exact
+    distributions (tested); a seed gives other (but always the same) noise.
     """
     if method not in EXPOSE_METHODS:
         raise InputError(f"unknown exposure method '{method}'; choose one of {', '.join(EXPOSE_METHODS)}")
@@ -642,10 +643,7 @@ def expose_signal(signal, exposure_s, sensor, rng, *, method="numba"):
         # float32 (what `site_signal` gives) as it is, anything else as float64 as the reference takes it
         signal = np.ascontiguousarray(signal, np.float32 if signal.dtype == np.float32 else np.float64)
         out = np.empty(signal.shape, np.uint16)
-        gain = sensor.gain_dn_per_e
-        invalid = expose_numba(
-            signal, exposure_s, sensor.read_noise_e, gain, sensor.black_level, sensor.white_level, rng, out
-        )
+        invalid = _expose_numba_streams(signal, exposure_s, sensor, rng, out)
         if invalid:
             raise DataError(f"site signal has {invalid} negative, NaN or infinite values")
         return out
@@ -655,6 +653,28 @@ def expose_signal(signal, exposure_s, sensor, rng, *, method="numba"):
     electrons = rng.poisson(mean_e) + rng.normal(0.0, sensor.read_noise_e, size=mean_e.shape)
     dn = np.rint(sensor.black_level + electrons * sensor.gain_dn_per_e)
     return np.clip(dn, 0, sensor.white_level).astype(np.uint16)
+
+
+#: Row blocks of a mosaic that `expose_signal` "numba" draws from a generator each, on the worker threads: a
+#: fixed number, so a seed gives the same mosaic however many threads there are.
+_NOISE_STREAMS = 8
+
+
+def _expose_numba_streams(signal, exposure_s, sensor, rng, out):
+    """`expose_numba` of `signal` (H, W) into `out` uint16 (H, W) in `_NOISE_STREAMS` row blocks at once, each
+    with its own PCG64 stream (`SeedSequence.spawn` of entropy drawn from `rng`); returns its invalid sites."""
+    blocks = row_blocks(signal.shape[0], _NOISE_STREAMS)
+    seeds = np.random.SeedSequence(rng.integers(0, 2**63, size=4)).spawn(len(blocks))
+    streams = [np.random.Generator(np.random.PCG64(seed)) for seed in seeds]
+    levels = (sensor.read_noise_e, sensor.gain_dn_per_e, sensor.black_level, sensor.white_level)
+
+    def expose_blocks(first, last):
+        invalid = 0
+        for (start, stop), stream in zip(blocks[first:last], streams[first:last]):
+            invalid += expose_numba(signal[start:stop], exposure_s, *levels, stream, out[start:stop])
+        return invalid
+
+    return sum(for_row_blocks(expose_blocks, len(blocks)))
 
 
 def expose(radiance_image, exposure_s, sensor, rng, *, method="numba"):
