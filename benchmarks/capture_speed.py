@@ -10,7 +10,9 @@ every camera's shots under the first --lights lights (a constraint plan of all v
 at the demo's --brackets exposures. Measured in a child process: wall and CPU seconds per shot, the
 CPU of the simulator's threads (`simulated-cameras*`, `simulated-dome`, from /proc before the dome
 stops) and the rest, the client's (main thread and verifier), after a small capture that compiles or loads
-the numba kernels (a fresh worktree has no cache). With --profile N the child also runs
+the numba kernels (a fresh worktree has no cache); and the camera thread's own CPU (`simulated-cameras`,
+which renders and exposes a shot's first row block while the worker threads do the others): the longest
+path of a shot, which bounds the wall time on a quiet machine. With --profile N the child also runs
 cProfile on every thread (thread CPU time as its clock) and prints the N functions of most own CPU
 per shot, by thread. With --compare REF (a git commit) the same child runs first in a temporary
 worktree of REF with this environment, then here, in this run (same load); the table shows both.
@@ -38,17 +40,23 @@ EXPOSURE_US = 20000
 #: Name prefixes of the simulator's threads (`simulators.dome`: the camera rig's `JobThread`,
 #: `simulators.link.PtyLink`; `simulators._threads`: the cameras' worker threads, if the code has them).
 SIMULATOR_THREADS = ("simulated-cameras", "simulated-dome")
+#: The camera rig's thread alone (`simulators.dome._CameraRig`).
+CAMERA_THREAD = "simulated-cameras"
 
 
-def _thread_cpu_s(names):
-    """CPU seconds (user + system) so far of this process's live threads whose names start with one of `names`."""
-    ids = {t.native_id for t in threading.enumerate() if t.name.startswith(names)}
+def _threads_cpu_s():
+    """{thread: CPU seconds (user + system) so far} of this process's live threads."""
     tick = os.sysconf("SC_CLK_TCK")
-    total = 0.0
-    for tid in ids:
-        fields = Path(f"/proc/self/task/{tid}/stat").read_text().rsplit(")", 1)[1].split()
-        total += (int(fields[11]) + int(fields[12])) / tick
-    return total
+    cpu = {}
+    for thread in threading.enumerate():
+        fields = Path(f"/proc/self/task/{thread.native_id}/stat").read_text().rsplit(")", 1)[1].split()
+        cpu[thread] = (int(fields[11]) + int(fields[12])) / tick
+    return cpu
+
+
+def _cpu_since(before, after, keep):
+    """CPU seconds from `before` to `after` (`_threads_cpu_s`) of the threads whose name `keep` accepts."""
+    return sum(s - before.get(t, 0.0) for t, s in after.items() if keep(t.name))
 
 
 def _profile_threads(profiles):
@@ -64,7 +72,7 @@ def _profile_threads(profiles):
 
 def _capture(tmp, args, profiles):
     """Run the capture (after a small one that compiles or loads the numba kernels); returns (shots, wall s,
-    CPU s, simulator CPU s)."""
+    CPU s, simulator CPU s, camera thread CPU s)."""
     from acquisition.capture_stage import CaptureParams, capture
     from btfcore.directions import sampling
     from simulators.dome import RenderedShots, SimulatedDome
@@ -90,17 +98,18 @@ def _capture(tmp, args, profiles):
         profiles.append(("MainThread", main))
         main.enable()
     # the cameras' worker threads outlive a dome: leave out what they spent on the small capture
-    simulator_cpu = -_thread_cpu_s(SIMULATOR_THREADS)
+    before = _threads_cpu_s()
     wall, cpu = time.perf_counter(), time.process_time()
     source = RenderedShots(truth, camera_size=(width, height))
     with SimulatedDome(source, tmp / "drop") as dome:
         result, _ = capture(params(args.lights, args.brackets), dome.port, tmp / "drop", tmp / "session")
-        simulator_cpu += _thread_cpu_s(SIMULATOR_THREADS)
+        after = _threads_cpu_s()
     wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
     if args.profile:
         main.disable()
         threading.setprofile(None)
-    return result["shots"], wall, cpu, simulator_cpu
+    simulator_cpu = _cpu_since(before, after, lambda name: name.startswith(SIMULATOR_THREADS))
+    return result["shots"], wall, cpu, simulator_cpu, _cpu_since(before, after, lambda name: name == CAMERA_THREAD)
 
 
 def _top(profiles, shots, n):
@@ -120,8 +129,9 @@ def _child(args):
 
     profiles = []
     with tempfile.TemporaryDirectory(prefix="capture-speed-") as tmp:
-        shots, wall, cpu, sim = _capture(Path(tmp), args, profiles)
-    out = {"shots": shots, "wall_s": wall, "cpu_s": cpu, "simulator_cpu_s": sim, "code": simulators.__file__}
+        shots, wall, cpu, sim, camera = _capture(Path(tmp), args, profiles)
+    out = {"shots": shots, "wall_s": wall, "cpu_s": cpu, "simulator_cpu_s": sim, "camera_thread_cpu_s": camera}
+    out["code"] = simulators.__file__
     if args.profile:
         out["top"] = _top(profiles, shots, args.profile)
     print(json.dumps(out))
@@ -176,8 +186,10 @@ def main():
     for name, r in results.items():
         n = r["shots"]
         sim, client = r["simulator_cpu_s"] / n, (r["cpu_s"] - r["simulator_cpu_s"]) / n
-        rows.append([name, n, f"{r['wall_s'] / n:.3f}", f"{r['cpu_s'] / n:.3f}", f"{sim:.3f}", f"{client:.3f}"])
-    print(table(["code", "shots", "wall s/shot", "CPU s/shot", "simulator CPU s/shot", "client CPU s/shot"], rows))
+        per_shot = (r["wall_s"] / n, r["cpu_s"] / n, sim, r["camera_thread_cpu_s"] / n, client)
+        rows.append([name, n, *(f"{v:.3f}" for v in per_shot)])
+    heads = ["wall s/shot", "CPU s/shot", "simulator CPU s/shot", "camera thread CPU s/shot", "client CPU s/shot"]
+    print(table(["code", "shots", *heads], rows))
     for name, r in results.items():
         if "top" in r:
             print(f"\n{name}: own CPU per shot by thread (cProfile, thread CPU clock)\n")
