@@ -1,5 +1,6 @@
 """Run a `btfdome` command in a child process and measure its wall time and peak resident memory."""
 
+import contextlib
 import json
 import os
 import platform
@@ -70,3 +71,36 @@ def scratch_folder(path=None):
     folder = Path(path or tempfile.mkdtemp(prefix="btfdome-bench-"))
     folder.mkdir(parents=True, exist_ok=True)
     return folder
+
+
+def run_script_in_tree(script, tree, argv, what):
+    """Run `script ARGV` in a child process with the packages of `tree` (a checkout) first on the path, for
+    side-by-side comparisons (`--compare REF`); returns the JSON object of its last stdout line, which must
+    name in "code" a file inside `tree` (so the run measured that tree's code). `what` names it in errors."""
+    env = {**os.environ, "PYTHONPATH": str(tree), "BTFDOME_PROGRESS": "0"}
+    proc = subprocess.run(
+        [sys.executable, str(Path(script).resolve()), *argv], env=env, cwd=tree, capture_output=True, text=True
+    )
+    if proc.returncode != 0:
+        raise SystemExit(f"{what} in {tree} failed:\n{proc.stderr[-3000:]}")
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    if not Path(result["code"]).resolve().is_relative_to(Path(tree).resolve()):
+        raise SystemExit(f"{what}: ran {result['code']}, not the code of {tree}")
+    return result
+
+
+@contextlib.contextmanager
+def trees_to_compare(root, ref, prefix):
+    """[(name, checkout)]: this tree `root`, preceded by `ref` (a git commit, or None) checked out detached
+    into a temporary git worktree, removed again at the end."""
+    trees = [("this tree", Path(root))]
+    with tempfile.TemporaryDirectory(prefix=prefix) as scratch:
+        if ref:
+            tree = Path(scratch) / "ref"
+            subprocess.run(["git", "-C", str(root), "worktree", "add", "--detach", str(tree), ref], check=True)
+            trees.insert(0, (ref, tree))
+        try:
+            yield trees
+        finally:
+            if ref:
+                subprocess.run(["git", "-C", str(root), "worktree", "remove", "--force", str(tree)], check=True)

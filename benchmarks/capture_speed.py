@@ -23,7 +23,6 @@ import cProfile
 import json
 import os
 import pstats
-import subprocess
 import sys
 import tempfile
 import threading
@@ -32,7 +31,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).parent))
-from _measure import machine, table  # noqa: E402
+from _measure import machine, run_script_in_tree, table, trees_to_compare  # noqa: E402
 
 SAMPLE_TEXELS = 128
 SAMPLING = "dome1-13"
@@ -138,20 +137,7 @@ def _child(args):
 
 
 def _measure(tree, argv):
-    env = {**os.environ, "PYTHONPATH": str(tree), "BTFDOME_PROGRESS": "0"}
-    proc = subprocess.run(
-        [sys.executable, str(Path(__file__).resolve()), *argv, "--child"],
-        env=env,
-        cwd=tree,
-        capture_output=True,
-        text=True,
-    )
-    if proc.returncode != 0:
-        raise SystemExit(f"capture in {tree} failed:\n{proc.stderr[-3000:]}")
-    result = json.loads(proc.stdout.strip().splitlines()[-1])
-    if not Path(result["code"]).resolve().is_relative_to(Path(tree).resolve()):
-        raise SystemExit(f"ran {result['code']}, not the code of {tree}")
-    return result
+    return run_script_in_tree(__file__, tree, [*argv, "--child"], "capture")
 
 
 def main():
@@ -167,17 +153,8 @@ def main():
         return _child(args)
     argv = ["--lights", str(args.lights), "--camera", args.camera, "--brackets", str(args.brackets)]
     argv += ["--profile", str(args.profile)]
-    trees = [("this tree", ROOT)]
-    with tempfile.TemporaryDirectory(prefix="capture-speed-ref-") as scratch:
-        if args.compare:
-            ref = Path(scratch) / "ref"
-            subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(ref), args.compare], check=True)
-            trees.insert(0, (args.compare, ref))
-        try:
-            results = {name: _measure(tree, argv) for name, tree in trees}
-        finally:
-            if args.compare:
-                subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(ref)], check=True)
+    with trees_to_compare(ROOT, args.compare, "capture-speed-ref-") as trees:
+        results = {name: _measure(tree, argv) for name, tree in trees}
     print(
         f"machine: {machine()}; date {time.strftime('%Y-%m-%d')}; {SAMPLING} cameras {args.camera} px, "
         f"{args.lights} lights x {args.brackets} brackets, cProfile {'on' if args.profile else 'off'}\n"

@@ -14,9 +14,7 @@ one after the other in this run; the table shows both, and how much faster this 
 
 import argparse
 import json
-import os
 import resource
-import subprocess
 import sys
 import tempfile
 import time
@@ -24,7 +22,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).parent))
-from _measure import machine  # noqa: E402
+from _measure import machine, run_script_in_tree, trees_to_compare  # noqa: E402
 
 #: Sample texture of the dome shots: texels and the seed of its uniform random radiance.
 TEXTURE_TEXELS = 128
@@ -88,20 +86,7 @@ def _child(args):
 
 
 def _measure(tree, part, argv):
-    env = {**os.environ, "PYTHONPATH": str(tree), "BTFDOME_PROGRESS": "0"}
-    proc = subprocess.run(
-        [sys.executable, str(Path(__file__).resolve()), *argv, "--child", part],
-        env=env,
-        cwd=tree,
-        capture_output=True,
-        text=True,
-    )
-    if proc.returncode != 0:
-        raise SystemExit(f"{part} in {tree} failed:\n{proc.stderr[-3000:]}")
-    result = json.loads(proc.stdout.strip().splitlines()[-1])
-    if not Path(result["code"]).resolve().is_relative_to(Path(tree).resolve()):
-        raise SystemExit(f"{part}: ran {result['code']}, not the code of {tree}")
-    return result
+    return run_script_in_tree(__file__, tree, [*argv, "--child", part], part)
 
 
 def main():
@@ -125,17 +110,8 @@ def main():
         "--photos",
         str(args.photos),
     ]
-    trees = [("this tree", ROOT)]
-    with tempfile.TemporaryDirectory(prefix="simulator-speed-ref-") as scratch:
-        if args.compare:
-            ref = Path(scratch) / "ref"
-            subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(ref), args.compare], check=True)
-            trees.insert(0, (args.compare, ref))
-        try:
-            results = {(name, part): _measure(tree, part, argv) for name, tree in trees for part in ("dome", "outside")}
-        finally:
-            if args.compare:
-                subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(ref)], check=True)
+    with trees_to_compare(ROOT, args.compare, "simulator-speed-ref-") as trees:
+        results = {(name, part): _measure(tree, part, argv) for name, tree in trees for part in ("dome", "outside")}
     print(
         f"machine: {machine()}; dome1-13 cameras {args.dome_camera} px x {args.lights} lights, "
         f"{args.photos} outside + {args.photos} board photos {args.outside_camera} px"
