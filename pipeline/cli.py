@@ -14,7 +14,6 @@ import sys
 import threading
 
 from btfcore import __version__
-from btfcore.blas import limit_blas_threads
 from btfcore.errors import BtfdomeError, damaged_store_message
 from btfcore.jsonable import jsonable
 from pipeline.commands import COMMANDS, command
@@ -107,7 +106,6 @@ def _configure_logging(verbosity):
 def main(argv=None):
     """Run the command line; returns the exit code."""
     argv = sys.argv[1:] if argv is None else argv
-    limit_blas_threads()  # before any command imports numpy: see btfcore.blas
     parser = build_parser(argv)
     try:
         args = parser.parse_args(argv)

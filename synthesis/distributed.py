@@ -12,7 +12,6 @@ local thread pool does.
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 
-from btfcore.blas import OWN_WORKERS
 from btfcore.errors import InputError
 
 __all__ = ["connect", "ordered_map", "ordered_results", "CONNECT_TIMEOUT_S", "TASKS_PER_THREAD", "LOCAL_WORKERS"]
@@ -21,8 +20,8 @@ __all__ = ["connect", "ordered_map", "ordered_results", "CONNECT_TIMEOUT_S", "TA
 CONNECT_TIMEOUT_S = 10
 #: Tasks in flight per worker thread: enough to keep workers busy, few enough to bound memory.
 TASKS_PER_THREAD = 2
-#: Threads of the local executor when no cluster is given (BLAS gets the cores they leave: `btfcore.blas`).
-LOCAL_WORKERS = OWN_WORKERS
+#: Threads of the local executor when no cluster is given.
+LOCAL_WORKERS = 2
 
 
 def connect(address, timeout=None):

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from threadpoolctl import threadpool_limits
 
 from acquisition.measurement import Measurement
-from btfcore.blas import limit_blas_threads
 from btfcore.directions import sampling
 from simulators.materials import render_measurement
 from simulators.outside import leather_scene
@@ -31,7 +31,9 @@ def pytest_configure(config):
     spin: a 507 x 3072 SVD (compressing the 48 x 64 wood) took 7.7 s of CPU instead of 0.35 s on the loaded
     machine. Child processes (the demo, the walkthrough) get the same through the variable.
     """
-    limit_blas_threads(1)
+    if "OPENBLAS_NUM_THREADS" not in os.environ:
+        os.environ["OPENBLAS_NUM_THREADS"] = "1"
+        threadpool_limits(1, user_api="blas")
     if config.option.basetemp or "PYTEST_DEBUG_TEMPROOT" in os.environ or not RAM_TEMP_ROOT.is_dir():
         return
     if shutil.disk_usage(RAM_TEMP_ROOT).free >= RAM_TEMP_MIN_FREE:
