@@ -1,45 +1,74 @@
 """Exact nearest-neighbour search over feature vectors (the E-step of Texture Optimization).
 
-`nearest_numpy`: squared distances |q|^2 - 2 q.c + |c|^2 in blocks of
-queries, one BLAS product per block into a reused buffer, then an argmin:
-exact, and bounded in memory by `block` x n_candidates floats.
+`nearest_numpy` (the CPU default): squared distances in blocks of queries,
+|c|^2 - 2 q.c from one BLAS product per block of [-2 q, 1] against
+[c; |c|^2] into a reused buffer, then an argmin, |q|^2 added to the
+minimum only: exact, and bounded in memory by `block` x n_candidates
+floats. Its cost does not depend on the data.
 
 `nearest_kdtree`: the same answer from a k-d tree (scipy's cKDTree, exact
-search, float64 distances). PCA-reduced patch vectors have a steeply falling
-spectrum, so the tree prunes most candidates: 3 to 7 times faster than the
-BLAS search on the enlargement's E-steps (docs/benchmarks.md). Both may
-differ where two candidates are within float32 rounding of each other.
+search, float64 distances). Its cost grows with the distance from a query
+to its nearest candidate: on Texture Optimization's real E-steps (patches
+still far from every sample patch) it is 1.5 to 10 times slower than the
+BLAS search; only where the output already copies the sample closely (the
+last 2x2 refinement) about as fast (docs/benchmarks.md, "The search on
+real E-steps"). Both may differ where two candidates are within float32
+rounding of each other.
 """
 
 import os
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from scipy.spatial import cKDTree
+from threadpoolctl import threadpool_limits
 
-__all__ = ["nearest_numpy", "nearest_kdtree", "nearest_reference"]
+__all__ = ["nearest_numpy", "nearest_kdtree", "nearest_reference", "search_workers"]
 
-#: Queries per block: the distance buffer holds block x n_candidates float32.
-DEFAULT_BLOCK = 256
+#: Queries per block: the distance buffer holds block x n_candidates float32 (64 x 30,000: 7.7 MB, in
+#: cache; 64 and 128 were fastest on the E-steps of docs/benchmarks.md, 256 is 25% slower).
+DEFAULT_BLOCK = 64
 
 
-def nearest_numpy(queries, candidates, block=DEFAULT_BLOCK):
-    """Index (n,) of the nearest candidate (M, d) to each query (n, d), and its squared distance (n,)."""
+def search_workers():
+    """Worker threads of `nearest_numpy`: the cores this process may run on."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
+def nearest_numpy(queries, candidates, block=DEFAULT_BLOCK, workers=None):
+    """Index (n,) of the nearest candidate (M, d) to each query (n, d), and its squared distance (n,) float32;
+    on `workers` threads (default `search_workers()`), the same result for any number."""
     q = np.ascontiguousarray(queries, np.float32)
     c = np.ascontiguousarray(candidates, np.float32)
-    ct = np.ascontiguousarray(c.T)
-    c_norm = np.einsum("md,md->m", c, c)
-    idx = np.empty(len(q), np.int64)
-    dist = np.empty(len(q), np.float32)
-    buf = np.empty((min(block, len(q)), len(c)), np.float32)
-    for start in range(0, len(q), block):
-        qb = q[start : start + block]
-        out = buf[: len(qb)]
-        np.matmul(qb, ct, out=out)
-        out *= -2.0
-        out += c_norm
-        best = np.argmin(out, axis=1)
-        idx[start : start + len(qb)] = best
-        dist[start : start + len(qb)] = out[np.arange(len(qb)), best] + np.einsum("nd,nd->n", qb, qb)
+    n, d = q.shape
+    # one product per block gives |c|^2 - 2 q.c: no separate passes over the buffer to scale and shift it
+    left = np.empty((n, d + 1), np.float32)
+    np.multiply(q, -2.0, out=left[:, :d])
+    left[:, d] = 1.0
+    right = np.empty((d + 1, len(c)), np.float32)
+    right[:d] = c.T
+    right[d] = np.einsum("md,md->m", c, c)
+    idx = np.empty(n, np.int64)
+    dist = np.empty(n, np.float32)
+
+    def search(starts):
+        buf = np.empty((min(block, n), len(c)), np.float32)
+        for start in starts:
+            out = buf[: min(block, n - start)]
+            np.matmul(left[start : start + block], right, out=out)
+            best = np.argmin(out, axis=1)
+            idx[start : start + len(out)] = best
+            dist[start : start + len(out)] = out[np.arange(len(out)), best]
+
+    starts = range(0, n, block)
+    workers = min(len(starts), search_workers() if workers is None else workers)
+    if workers <= 1:
+        search(starts)
+    else:
+        runs = [starts[len(starts) * i // workers : len(starts) * (i + 1) // workers] for i in range(workers)]
+        with threadpool_limits(1, user_api="blas"), ThreadPoolExecutor(workers) as pool:
+            list(pool.map(search, runs))
+    dist += np.einsum("nd,nd->n", q, q)
     return idx, np.maximum(dist, 0.0)
 
 

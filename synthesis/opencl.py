@@ -117,8 +117,8 @@ class OpenCLNearest:
 
 
 def backend_nearest(backend):
-    """(search function, backend name) for `auto` (an OpenCL GPU if there is one, else the k-d tree),
-    `kdtree`, `numpy` (the blocked BLAS search), `opencl`."""
+    """(search function, backend name) for `auto` (an OpenCL GPU if there is one, else the blocked BLAS
+    search), `kdtree`, `numpy` (the blocked BLAS search), `opencl`."""
     if backend not in BACKENDS:
         raise InputError(f"unknown --backend '{backend}'; choose one of {', '.join(BACKENDS)}")
     if backend == "numpy":
@@ -128,10 +128,10 @@ def backend_nearest(backend):
     device = find_device(gpu_only=backend == "auto")
     if device is None:
         if backend == "auto":
-            return nearest_kdtree, "kdtree"
+            return nearest_numpy, "numpy"
         raise InputError(
             "--backend opencl: no OpenCL device found; install a GPU driver or "
-            "pocl-binary-distribution, or use --backend kdtree"
+            "pocl-binary-distribution, or use --backend numpy (the CPU search)"
         )
     search = OpenCLNearest(device)
     return search, search.name

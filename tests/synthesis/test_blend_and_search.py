@@ -61,7 +61,7 @@ def test_invalid_texels_are_left_alone(small_sample, large_truth, rng):
     assert np.abs(model.evaluate(x[5:]) - b[5:10]).max() < 1e-8
 
 
-@pytest.mark.parametrize("block", [1, 7, 256])
+@pytest.mark.parametrize("block", [1, 7, 64, 256])
 def test_blocked_search_matches_the_plain_reference(rng, block):
     q = rng.normal(size=(97, 12)).astype(np.float32)
     c = rng.normal(size=(301, 12)).astype(np.float32)
@@ -69,6 +69,21 @@ def test_blocked_search_matches_the_plain_reference(rng, block):
     ref_idx, ref_dist = nearest_reference(q, c)
     np.testing.assert_array_equal(idx, ref_idx)
     np.testing.assert_allclose(dist, ref_dist, rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.parametrize("workers", [2, 3])
+def test_blocked_search_on_worker_threads_is_the_one_threads_result(rng, workers):
+    """The blocks shared by worker threads (each with one BLAS thread) give bit for bit the result of one
+    thread, and the plain reference's neighbours; a last block shorter than the others included."""
+    q = rng.normal(size=(1000, 24)).astype(np.float32)
+    c = rng.normal(size=(700, 24)).astype(np.float32)
+    one = nearest_numpy(q, c, block=64, workers=1)
+    many = nearest_numpy(q, c, block=64, workers=workers)
+    np.testing.assert_array_equal(many[0], one[0])
+    np.testing.assert_array_equal(many[1], one[1])
+    ref_idx, ref_dist = nearest_reference(q, c)
+    np.testing.assert_array_equal(many[0], ref_idx)
+    np.testing.assert_allclose(many[1], ref_dist, rtol=1e-4, atol=1e-4)
 
 
 @pytest.mark.parametrize("decay", [1.0, 0.8])
@@ -109,7 +124,7 @@ def test_backends_are_chosen_and_checked():
     assert backend_nearest("numpy")[1] == "numpy"
     assert backend_nearest("kdtree")[1] == "kdtree"
     auto = backend_nearest("auto")[1]
-    assert auto == "kdtree" or auto.startswith("opencl:")
+    assert auto == "numpy" or auto.startswith("opencl:")
     assert backend_nearest("opencl")[1].startswith("opencl:")
     with pytest.raises(InputError, match="auto, kdtree, numpy, opencl"):
         backend_nearest("cuda")
