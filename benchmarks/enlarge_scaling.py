@@ -24,10 +24,15 @@ times the 1024x1024 tiled time per texel, "s/texel x first tiled"), e.g.
 from a 512x512 sample.
 Above TRUTH_MAX texels a side no truth is rendered (4096x4096 x 169 pairs
 would be 34 GB, and rendering even its 10 constraint images takes an hour
-on a loaded 2-core machine): the BASE x BASE inputs are grown by mirroring
-every constraint image outwards around them (the sample stays at the
+on a loaded 2-core machine): the BASE x BASE inputs are grown by repeating
+every constraint image periodically around them (the sample stays at the
 centre, on its own photographs), and no ABRDF RMSE is given; such a size
-measures memory and time only.
+measures memory and time only. Periodic, not mirrored: a mirrored photograph
+under an oblique light is lit from the mirrored direction (shadows and
+highlights on the wrong side), an appearance no sample patch has, and the
+exact search slows down with the distance to the nearest patch (measured in
+docs/benchmarks.md: such tiles 1.5x slower). The copies' seams are the
+only texels unlike the material.
 Usage: python benchmarks/enlarge_scaling.py [--sizes 512,1024] [--sample 256] [--tile auto] [--compare REF]
 """
 
@@ -52,7 +57,7 @@ from acquisition.measurement import Measurement  # noqa: E402
 SAMPLE = 256
 #: Largest output side with a rendered truth (1024: 169 images of 12 MB).
 TRUTH_MAX = 2048
-#: Above TRUTH_MAX, the inputs are those of this output side grown by mirroring.
+#: Above TRUTH_MAX, the inputs are those of this output side repeated periodically.
 BASE = 1024
 FAMILY = "wood"
 ROOT = Path(__file__).resolve().parent.parent
@@ -132,7 +137,7 @@ def make_inputs(d, n, at, sample):
 
 def make_inputs_without_truth(d, n, at, sample):
     """The inputs of a BASE x BASE output (made in `d`'s sibling folder BASE, or kept there from an earlier
-    run with --keep) grown to n x n: every constraint image mirrored outwards (numpy's symmetric padding)
+    run with --keep) grown to n x n: every constraint image repeated periodically (numpy's wrap padding)
     so that the BASE image, with the sample in its centre, lies at the centre; the sample is BASE's."""
     from synthesis.constraints import ConstraintSet, read_constraint_set, write_constraint_set
 
@@ -145,7 +150,7 @@ def make_inputs_without_truth(d, n, at, sample):
     small = read_constraint_set(base / "c")
     before, after = at - base_at, n - BASE - (at - base_at)
     grown = (
-        replace(c, image=np.pad(c.image, ((before, after), (before, after), (0, 0)), mode="symmetric"))
+        replace(c, image=np.pad(c.image, ((before, after), (before, after), (0, 0)), mode="wrap"))
         for c in small.constraints
     )
     write_constraint_set(d / "c", ConstraintSet((n, n), grown, small.provenance))
