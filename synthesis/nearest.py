@@ -4,14 +4,18 @@
 |c|^2 - 2 q.c from one BLAS product per block of [-2 q, 1] against
 [c; |c|^2] into a reused buffer, then an argmin, |q|^2 added to the
 minimum only: exact, and bounded in memory by `block` x n_candidates
-floats. Its cost does not depend on the data.
+floats per worker. The blocks are shared by one worker thread per core,
+each with one BLAS thread: these thin products (inner dimension d + 1) gain
+nothing from BLAS's own threads, and the argmin is one thread. Its cost
+does not depend on the data.
 
 `nearest_kdtree`: the same answer from a k-d tree (scipy's cKDTree, exact
 search, float64 distances). Its cost grows with the distance from a query
 to its nearest candidate: on Texture Optimization's real E-steps (patches
-still far from every sample patch) it is 1.5 to 10 times slower than the
-BLAS search; only where the output already copies the sample closely (the
-last 2x2 refinement) about as fast (docs/benchmarks.md, "The search on
+still far from every sample patch) it is 2 to 14 times slower than the
+BLAS search at the levels' 8x8 passes and up to 1.7 times faster only in
+the 4x4 and 2x2 refinements, where the output already copies the sample;
+2.4 to 4 times slower over all E-steps (docs/benchmarks.md, "The search on
 real E-steps"). Both may differ where two candidates are within float32
 rounding of each other.
 """
