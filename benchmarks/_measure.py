@@ -91,14 +91,23 @@ def run_script_in_tree(script, tree, argv, what):
 
 @contextlib.contextmanager
 def trees_to_compare(root, ref, prefix):
-    """[(name, checkout)]: this tree `root`, preceded by `ref` (a git commit, or None) checked out detached
-    into a temporary git worktree, removed again at the end."""
+    """[(name, checkout)]: this tree `root`, preceded by `ref` (a git commit, or None; named by its short
+    commit) checked out detached into a temporary git worktree, removed again at the end."""
     trees = [("this tree", Path(root))]
     with tempfile.TemporaryDirectory(prefix=prefix) as scratch:
         if ref:
+            commit = subprocess.run(
+                ["git", "-C", str(root), "rev-parse", "--verify", f"{ref}^{{commit}}"], capture_output=True, text=True
+            )
+            if commit.returncode != 0:
+                raise SystemExit(f"--compare: '{ref}' is not a commit of {root}")
             tree = Path(scratch) / "ref"
-            subprocess.run(["git", "-C", str(root), "worktree", "add", "--detach", str(tree), ref], check=True)
-            trees.insert(0, (ref, tree))
+            subprocess.run(
+                ["git", "-C", str(root), "worktree", "add", "--detach", str(tree), commit.stdout.strip()],
+                check=True,
+                capture_output=True,
+            )
+            trees.insert(0, (commit.stdout.strip()[:10], tree))
         try:
             yield trees
         finally:

@@ -11,7 +11,7 @@ within 2%, and 1024x1024 within 4.2 times the 512x512 time (issue 16).
 `--compare REF` (a git commit): REF is checked out into a temporary git
 worktree and its `btfdome enlarge` runs, in a child process importing REF's
 packages (with this environment's installed libraries), on the same inputs
-right after this tree's: both side by side in one run. Inputs (truth,
+right before this tree's: both side by side in one run. Inputs (truth,
 sample, constraints) are made by this tree's code.
 
 `--tile 0,512` runs every size in memory (0; not above TRUTH_MAX) and in
@@ -51,7 +51,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _measure import _CHILD, machine, run_btfdome, scratch_folder, table  # noqa: E402
+from _measure import _CHILD, machine, run_btfdome, scratch_folder, table, trees_to_compare  # noqa: E402
 from acquisition.measurement import Measurement  # noqa: E402
 
 SAMPLE = 256
@@ -98,21 +98,6 @@ def run_enlarge(code_root, args):
     if not Path(where).resolve().is_relative_to(Path(code_root).resolve()):
         raise SystemExit(f"the child imported {where}, not the code under {code_root}")
     return seconds, usage.ru_utime + usage.ru_stime, peak_kb / 1024.0, tree.peak_mb, json.loads(stdout)
-
-
-def checkout(ref, folder):
-    """`ref` checked out (detached) into a new git worktree at `folder`; returns its full commit."""
-    commit = subprocess.run(
-        ["git", "-C", str(ROOT), "rev-parse", "--verify", f"{ref}^{{commit}}"], capture_output=True, text=True
-    )
-    if commit.returncode != 0:
-        raise SystemExit(f"--compare: '{ref}' is not a commit of {ROOT}")
-    subprocess.run(
-        ["git", "-C", str(ROOT), "worktree", "add", "--detach", str(folder), commit.stdout.strip()],
-        check=True,
-        capture_output=True,
-    )
-    return commit.stdout.strip()
 
 
 def make_inputs(d, n, at, sample):
@@ -171,14 +156,9 @@ def main():
     from synthesis.evaluate import abrdf_rmse
 
     scratch = scratch_folder(args.out)
-    codes = [("this tree", ROOT)]
-    ref_tree = None
-    if args.compare:
-        ref_tree = Path(tempfile.mkdtemp(prefix="btfdome-ref-")) / "ref"
-        codes.append((checkout(args.compare, ref_tree)[:10], ref_tree))
     tiles = [None] if args.tile is None else args.tile.split(",")
     rows, first, per_texel = [], {}, {}
-    try:
+    with trees_to_compare(ROOT, args.compare, "btfdome-ref-") as codes:
         for n in (int(v) for v in args.sizes.split(",")):
             d = scratch / str(n)
             at = (n - args.sample) // 2
@@ -232,10 +212,6 @@ def main():
                     shutil.rmtree(out, ignore_errors=True)
             if not args.keep:
                 shutil.rmtree(d, ignore_errors=True)
-    finally:
-        if ref_tree is not None:
-            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(ref_tree)], check=False)
-            shutil.rmtree(ref_tree.parent, ignore_errors=True)
     print(
         f"enlarge_scaling, {date.today()}, {machine()}, load average {os.getloadavg()[0]:.1f}; "
         f"sample {args.sample}x{args.sample}, k=64, random10, full"
