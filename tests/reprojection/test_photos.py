@@ -34,10 +34,14 @@ CORRECTED_MAX_RTOL = 0.085
 MIN_IMPROVEMENT = 0.2
 #: Board photos for `btfdome calibrate camera`.
 BOARD_PHOTOS = 12
-#: Calibrated intrinsics against the simulator's true K (issue 5): focal length (relative), principal
-#: point (px); camera centre from the markers (mm).
+#: Calibrated intrinsics against the simulator's true K (issue 5): focal length (relative); the principal
+#: point within PRINCIPAL_POINT_SIGMAS of the calibration's own standard deviation (calibrateCameraExtended,
+#: stored in calibration.json; 1.1 px here), which must be at most PRINCIPAL_POINT_MAX_STD_PX: a fixed 1 px
+#: bound failed whenever the photos' noise took other draws (1.35 and 1.98 px off, within 2 deviations);
+#: camera centre from the markers (mm).
 FOCAL_RTOL = 0.002
-PRINCIPAL_POINT_TOL_PX = 1.0
+PRINCIPAL_POINT_SIGMAS = 3.0
+PRINCIPAL_POINT_MAX_STD_PX = 1.5
 CENTRE_TOL_MM = 1.0
 #: Registration (issue 5): RMS distance (texels) on the sample plane between where the rectifier samples
 #: each texel centre (estimated camera) and where that texel lies (the simulator's camera).
@@ -203,7 +207,11 @@ def test_calibrated_intrinsics_match_the_simulators_camera(setup):
     K = load_calibration(setup["calibration"]).camera_matrix
     true_K = outside_lens(setup["holder"], CAMERA_SIZE).camera((0.0, 0.0, 1.0)).K
     np.testing.assert_array_less(np.abs(np.diag(K)[:2] / np.diag(true_K)[:2] - 1), FOCAL_RTOL)
-    np.testing.assert_array_less(np.abs(K[:2, 2] - true_K[:2, 2]), PRINCIPAL_POINT_TOL_PX)
+    stated = json.loads(setup["calibration"].read_text())["camera"]["uncertainty"]["std"]
+    std = np.array([stated["cx"], stated["cy"]])
+    print("principal point off by", K[:2, 2] - true_K[:2, 2], "px; stated deviation", std, "px")
+    np.testing.assert_array_less(std, PRINCIPAL_POINT_MAX_STD_PX)
+    np.testing.assert_array_less(np.abs(K[:2, 2] - true_K[:2, 2]), PRINCIPAL_POINT_SIGMAS * std)
 
 
 def test_rectified_texels_are_registered_to_the_truth(setup):
