@@ -184,7 +184,7 @@ def main():
                     rmse = abrdf_rmse(CompressedBTF(out), truth, progress=False)["abrdf_rmse"] if truth else None
                     base = base or (seconds, rmse)
                     first.setdefault(name, seconds)
-                    if r["tile"]:
+                    if r.get("tile"):  # codes before the tiles have no such key
                         per_texel.setdefault(name, (seconds / (n * n), cpu / (n * n)))
                     rows.append(
                         [
