@@ -70,6 +70,8 @@ def nearest_numpy(queries, candidates, block=DEFAULT_BLOCK, workers=None):
         search(starts)
     else:
         runs = [starts[len(starts) * i // workers : len(starts) * (i + 1) // workers] for i in range(workers)]
+        # the limit is process-wide: searches running at once (tiles as dask tasks) may see it lifted by the
+        # first to finish; that costs time (more threads than cores), never the result
         with threadpool_limits(1, user_api="blas"), ThreadPoolExecutor(workers) as pool:
             list(pool.map(search, runs))
     dist += np.einsum("nd,nd->n", q, q)
