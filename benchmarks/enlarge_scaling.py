@@ -31,7 +31,7 @@ measures memory and time only. Periodic, not mirrored: a mirrored photograph
 under an oblique light is lit from the mirrored direction (shadows and
 highlights on the wrong side), an appearance no sample patch has, and the
 exact search slows down with the distance to the nearest patch (measured in
-docs/benchmarks.md: such tiles 1.5x slower). The copies' seams are the
+docs/benchmarks.md: such tiles 1.5 to 2.3 times slower). The copies' seams are the
 only texels unlike the material.
 Usage: python benchmarks/enlarge_scaling.py [--sizes 512,1024] [--sample 256] [--tile auto] [--compare REF]
 """
