@@ -50,6 +50,7 @@ emphasis 16 beats 1 on every constraint kind).
 import resource
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -289,6 +290,12 @@ class _Problem:
         """Set the sample's texels of `a` (H, W, k) to the sample."""
         _pin(a, self.z, self.at)
 
+    def free(self):
+        """The texels that are synthesized, not pinned: flat (H * W,) bool."""
+        mask = np.ones(self.size, bool)
+        _pin(mask, np.zeros(self.z.shape[:2], bool), self.at)
+        return mask.ravel()
+
 
 class _TileProblem:
     """The synthesis of one tile's window (H, W): the whole sample z (h, w, k) as the source, its own
@@ -324,6 +331,9 @@ class _TileProblem:
     def pin(self, a):
         a[self.mask] = self.known_z[self.mask]
 
+    def free(self):
+        return ~self.mask.ravel()
+
 
 def sample_errors(photo, model_value, valid):
     """Per-texel RMS (n,) over the valid rows (n, m) of the linear-radiance residual exp(log photograph) -
@@ -337,8 +347,9 @@ def sample_errors(photo, model_value, valid):
 
 
 def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=None, keep=None):
-    """Run the stages on `problem`. `plan`: per round (alpha, beta, prior) to use, or None to derive the
-    rounds from `band` = (mask (H, W) bool of held-out texels, their true z (n, k), (n,) bool marking the
+    """Run the stages on `problem`. `plan`: per round (alpha, beta, prior) to use, a function returning
+    that list (called once Texture Optimization is done: the held-out band may run meanwhile), or None to
+    derive the rounds from `band` = (mask (H, W) bool of held-out texels, their true z (n, k), (n,) bool marking the
     band's first half, the band's shape (h, w)). Returns the result (H, W, k), figures (with `band`: the
     band's per-texel errors of the result, cross-fitted for the blend) and the rounds' weights used.
     `keep(stage, result)`, with stages "full": called with the results that stages "to" and "to+ps" would
@@ -374,6 +385,8 @@ def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=
         return result, info, []
     if keep is not None:
         keep("to", result)
+    if callable(plan):
+        plan = plan()
     stats = settings.get("stats") or SampleStatistics(z, settings["ps_params"])
     if stages == "to+ps":
         result = impose_statistics(result, stats, progress=progress)
@@ -385,14 +398,12 @@ def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=
     rounds = settings["max_rounds"] if plan is None else len(plan)
     used = []
     flat_band = None if band is None else band[0].ravel()
+    free = problem.free()  # the pinned texels' blend would be overwritten by the sample
     for r in progress_bar(range(rounds), desc="PS + blend rounds", enabled=progress and rounds > 0, unit="round"):
         after = impose_statistics(result, stats, progress=False)
         if keep is not None and r == 0:
             keep("to+ps", _pinned(problem, after))
         weights = settings["weights"](result, after, band, None) if plan is None else plan[r]
-        blended, reset = _blend(problem, model, result, after, None, weights, settings["rcond"])
-        new = blended.reshape(H, W, k).astype(np.float32)
-        problem.pin(new)
         if band is not None:
             # cross-fitted: each half of the band blended with the weights measured on the other half
             first = band[2]
@@ -411,6 +422,10 @@ def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=
             if not _keep_round(err, new_err, band[3], settings["to_params"].patch):
                 break  # the held-out band shows no gain beyond its own noise: stop before this round
             err = new_err
+        blended, reset = _blend(problem, model, result, after, free, weights, settings["rcond"])
+        new = result.copy()
+        new.reshape(-1, k)[free] = blended
+        problem.pin(new)
         info["reset"] += reset
         used.append(weights)
         info["round_changes"].append(float(np.abs(new - result).mean() / max(np.abs(result).mean(), 1e-12)))
@@ -852,7 +867,7 @@ def enlarge(
         "weights": _weights_rule(alpha, beta, blend_prior),
     }
     warnings, notes = [], []
-    plan, estimate, held = None, None, None
+    estimate, held, band_job = None, None, None
     if holdout > 0:
         # the training part's width a multiple of the coarsest level's factor (TO resizes it by that factor)
         step = max(to_params.levels)
@@ -870,8 +885,16 @@ def enlarge(
         first = np.zeros((h, band_w), bool)
         first[: h // 2] = True  # the band's upper and lower halves cross-fit the weights
         band = (mask, z[:, w - band_w :].reshape(-1, k).astype(np.float64), first.ravel(), (h, band_w))
-        _, held, plan = _synthesize(problem, model, stages, settings, None, nearest, progress, band)
-        band_errors = held["band_errors"]
+        # With the output in memory the band runs beside the output's Texture Optimization, which does not
+        # need the band's weights (the same numbers: each has its own seeded generator). Before the tiles
+        # otherwise, whose point is bounded memory.
+        pool = ThreadPoolExecutor(1, thread_name_prefix="held-out-band")
+        band_job = pool.submit(
+            _synthesize, problem, model, stages, settings, None, nearest, progress and bool(tile), band
+        )
+        pool.shutdown(wait=False)
+        if tile:
+            band_job.result()
     main = _Problem(
         model,
         z,
@@ -883,18 +906,13 @@ def enlarge(
         texels,
         box,
     )
-    if stages == "full" and plan is None:
-        plan = [(*_fixed_weights(alpha, beta), None)] * p.max_rounds
-    if held is not None:
-        # the sample's own error (compression, photo noise) adds to the band's synthesis error, texel by texel
-        outside = float(np.sqrt(band_errors**2 + main.sample_error[:, w - band_w :].ravel() ** 2).mean())
-        n_in, n_all = h * w, size[0] * size[1]
-        estimate = (n_in * main.sample_error.mean() + (n_all - n_in) * outside) / n_all
-        if stages == "full" and not plan:
-            notes.append(
-                "the held-out band was best without the blend (its first round gained less than "
-                f"{KEEP_MARGIN:g} standard errors on the band), so the result is Texture Optimization's"
-            )
+
+    def plan_of():
+        """The rounds' weights: the held-out band's (waiting for it), or the given ones for every round."""
+        if band_job is not None:
+            return band_job.result()[2]
+        return [(*_fixed_weights(alpha, beta), None)] * p.max_rounds if stages == "full" else None
+
     condition = model.condition
     if stages == "full" and blend_rcond == 0 and np.all(main.noise == 0) and condition > ILL_CONDITIONED:
         warnings.append(
@@ -949,7 +967,7 @@ def enlarge(
                 model,
                 stages,
                 settings,
-                plan,
+                plan_of(),
                 nearest,
                 progress,
                 writer.SV,
@@ -959,12 +977,23 @@ def enlarge(
             )
         else:
             result, info, used = _synthesize(
-                main, model, stages, settings, plan, nearest, progress, keep=keep if snapshots else None
+                main, model, stages, settings, plan_of, nearest, progress, keep=keep if snapshots else None
             )
             result = np.clip(result, box[0].astype(np.float32), box[1].astype(np.float32))
             outside_count = texels_outside_sample(result, z)
             writer.SV[:] = np.ascontiguousarray(result.transpose(2, 0, 1))
             del result
+        if band_job is not None:
+            _, held, plan = band_job.result()
+            # the sample's own error (compression, photo noise) adds to the band's synthesis error, texel by texel
+            outside = float(np.sqrt(held["band_errors"] ** 2 + main.sample_error[:, w - band_w :].ravel() ** 2).mean())
+            n_in, n_all = h * w, size[0] * size[1]
+            estimate = (n_in * main.sample_error.mean() + (n_all - n_in) * outside) / n_all
+            if stages == "full" and not plan:
+                notes.append(
+                    "the held-out band was best without the blend (its first round gained less than "
+                    f"{KEEP_MARGIN:g} standard errors on the band), so the result is Texture Optimization's"
+                )
         if info["reset"]:
             warnings.append(
                 f"{info['reset']} blended texels left the sample's appearance (not finite, or an eigen-texture "

@@ -32,7 +32,15 @@ from btfcore.progress import progress_bar
 from synthesis.kernels import vote
 from synthesis.nearest import nearest_numpy
 
-__all__ = ["TOParams", "texture_optimization", "sample_passes", "grid_positions", "schedule", "vote_reference"]
+__all__ = [
+    "TOParams",
+    "texture_optimization",
+    "sample_passes",
+    "grid_positions",
+    "schedule",
+    "free_patches",
+    "vote_reference",
+]
 
 #: Output patches whose full vectors are held at once while their features are computed.
 QUERY_BATCH = 16384
@@ -196,7 +204,8 @@ def schedule(params):
 def _apply_control(x, wsum, target, valid, n_free, lambda_):
     """M-step's control term on the constrained channels: (w x + lambda t) / (w + lambda) where valid."""
     lam = lambda_ * valid.astype(np.float32)
-    x[..., n_free:] = (wsum[..., None] * x[..., n_free:] + lam * target) / (wsum[..., None] + lam)
+    # texels no patch votes for (inside the kept ones, set after this) with no valid target: stay as they are
+    x[..., n_free:] = (wsum[..., None] * x[..., n_free:] + lam * target) / np.maximum(wsum[..., None] + lam, 1e-30)
 
 
 def _pass_patch(level_patch, s_shape, shape):
@@ -227,6 +236,23 @@ def _known_at(known, shape):
     summed = _resize(values * mask[..., None], shape)
     m = frac > 0.5
     return summed / np.maximum(frac, 1e-12)[..., None], m
+
+
+def _kept_mask(shape, S, sy, sx, kept):
+    """The texels (H, W) bool that `_keep` sets: the sample's rectangle, or the known mask."""
+    if kept is not None:
+        return kept[1]
+    mask = np.zeros(shape, bool)
+    mask[sy : sy + S.shape[0], sx : sx + S.shape[1]] = True
+    return mask
+
+
+def free_patches(kept_mask, gy, gx, patch):
+    """Which patches at (gy, gx) cover at least one texel outside `kept_mask` (H, W) bool: (n,) bool.
+    A patch inside the kept texels votes only for texels the M-step then sets to their kept values."""
+    free = np.pad(~kept_mask, ((1, 0), (1, 0))).cumsum(axis=0).cumsum(axis=1)
+    count = free[gy + patch, gx + patch] - free[gy, gx + patch] - free[gy + patch, gx] + free[gy, gx]
+    return count > 0
 
 
 def _keep(X, S, sy, sx, kept):
@@ -290,6 +316,11 @@ def texture_optimization(
         else:
             X = _resize(X, shape)
             wsum = np.ones(shape, np.float32)
+        # the E- and M-steps only for patches that reach a texel that is not kept (the rest vote in vain),
+        # and the robust weights normalized over them: patches inside the sample match themselves at
+        # distance 0 and took over 99% of the weight, making lambda's meaning depend on the sample's share
+        free = free_patches(_kept_mask(shape, S, sy, sx, kept), gy, gx, patch)
+        gy, gx = gy[free], gx[free]
         _apply_control(X, wsum, T, V, n_free, params.lambda_)
         _keep(X, S, sy, sx, kept)
         changes = []

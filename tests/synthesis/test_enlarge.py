@@ -1,8 +1,11 @@
+from concurrent.futures import Future
 from dataclasses import replace
 
 import numpy as np
 import pytest
 
+import synthesis.enlarge
+import synthesis.texture_optimization
 from btfcore.errors import InputError
 from synthesis.baselines import tile
 from synthesis.btf import BTFWriter, CompressedBTF
@@ -11,7 +14,7 @@ from synthesis.constraints import ConstraintSet, extract_constraints
 from synthesis.enlarge import EnlargeParams, enlarge, texels_outside_sample
 from synthesis.evaluate import abrdf_rmse
 from synthesis.statistical import PSParams, SampleStatistics, impose_statistics, statistics_distance
-from synthesis.texture_optimization import TOParams, grid_positions, schedule
+from synthesis.texture_optimization import TOParams, free_patches, grid_positions, schedule, texture_optimization
 from tests.synthesis.conftest import AT, LARGE, SMALL
 
 #: Issue 3: after the blend every texel meets its direction constraints to this relative residual.
@@ -44,6 +47,56 @@ def _enlarge(sample, cset, out, **params):
 def test_grid_positions_cover_the_whole_size():
     assert grid_positions(20, 8, 2).tolist() == [0, 2, 4, 6, 8, 10, 12]
     assert grid_positions(21, 8, 4).tolist() == [0, 4, 8, 12, 13]
+
+
+@pytest.mark.parametrize(("patch", "stride"), [(8, 2), (4, 2), (2, 1)])
+def test_free_patches_are_those_that_reach_a_texel_that_is_not_kept(patch, stride):
+    kept = np.random.default_rng(7).random((23, 29)) < 0.97
+    kept[4:16, 6:22] = True
+    gy, gx = np.meshgrid(grid_positions(23, patch, stride), grid_positions(29, patch, stride), indexing="ij")
+    gy, gx = gy.ravel(), gx.ravel()
+    expected = [not kept[y : y + patch, x : x + patch].all() for y, x in zip(gy, gx)]
+    free = free_patches(kept, gy, gx, patch)
+    assert free.tolist() == expected and 0 < free.sum() < len(free)
+
+
+def test_patches_inside_the_kept_texels_change_no_texel(monkeypatch):
+    """Without the control term (lambda 0: the robust weights' scale cancels in the votes' means), leaving
+    out the patches inside the sample gives the result of voting with every patch."""
+    rng = np.random.default_rng(11)
+    sample = rng.normal(size=(24, 24, 6)).astype(np.float32)
+    target = rng.normal(size=(48, 48, 2)).astype(np.float32)
+    valid = rng.random((48, 48, 2)) < 0.5
+    params = TOParams(levels=(2, 1), iterations=(2, 2), refine_patches=(4,), lambda_=0.0, pca_dims=8)
+    run = lambda: texture_optimization(sample, target, valid, (12, 10), 4, params, progress=False)[0]  # noqa: E731
+    skipped = run()
+    monkeypatch.setattr(synthesis.texture_optimization, "free_patches", lambda k, gy, gx, p: np.ones(len(gy), bool))
+    np.testing.assert_allclose(skipped, run(), rtol=1e-5, atol=1e-5)
+
+
+def test_the_band_beside_the_output_gives_the_numbers_of_the_band_first(tmp_path, small_sample, random10, monkeypatch):
+    beside = _enlarge(small_sample, random10, tmp_path / "a.btf", seed=3)
+
+    class AtOnce:
+        """An executor that runs a job when it is submitted: the held-out band before the output."""
+
+        def __init__(self, *args, **kwargs):
+            pass
+
+        def submit(self, fn, *args):
+            done = Future()
+            done.set_result(fn(*args))
+            return done
+
+        def shutdown(self, wait=True):
+            pass
+
+    monkeypatch.setattr(synthesis.enlarge, "ThreadPoolExecutor", AtOnce)
+    first = _enlarge(small_sample, random10, tmp_path / "b.btf", seed=3)
+    a, b = (np.asarray(CompressedBTF(tmp_path / f"{n}.btf").SV[:]) for n in "ab")
+    np.testing.assert_array_equal(a, b)
+    for key in ("estimated_abrdf_rmse", "round_changes", "blend", "notes"):
+        assert beside[key] == first[key]
 
 
 def test_fixed_seed_gives_identical_output_and_the_sample_is_kept(tmp_path, small_sample, random10, large_truth):
