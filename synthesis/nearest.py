@@ -21,7 +21,9 @@ rounding of each other.
 """
 
 import os
+import threading
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -32,6 +34,27 @@ __all__ = ["nearest_numpy", "nearest_kdtree", "nearest_reference", "search_worke
 #: Queries per block: the distance buffer holds block x n_candidates float32 (64 x 30,000: 7.7 MB, in
 #: cache; 64 and 128 were fastest on the E-steps of docs/benchmarks.md, 256 is 25% slower).
 DEFAULT_BLOCK = 64
+
+
+_blas = {"lock": threading.Lock(), "searches": 0, "limit": None}
+
+
+@contextmanager
+def _one_blas_thread():
+    """BLAS at one thread while any search runs. The limit is process-wide: searches that run at once
+    (the held-out band beside the output, tiles as dask tasks) share it, and the last to end lifts it (the
+    first to end lifting it gave the others' workers BLAS's own threads too: more threads than cores)."""
+    with _blas["lock"]:
+        if _blas["searches"] == 0:
+            _blas["limit"] = threadpool_limits(1, user_api="blas")
+        _blas["searches"] += 1
+    try:
+        yield
+    finally:
+        with _blas["lock"]:
+            _blas["searches"] -= 1
+            if _blas["searches"] == 0:
+                _blas["limit"].restore_original_limits()
 
 
 def search_workers():
@@ -70,9 +93,7 @@ def nearest_numpy(queries, candidates, block=DEFAULT_BLOCK, workers=None):
         search(starts)
     else:
         runs = [starts[len(starts) * i // workers : len(starts) * (i + 1) // workers] for i in range(workers)]
-        # the limit is process-wide: searches running at once (tiles as dask tasks) may see it lifted by the
-        # first to finish; that costs time (more threads than cores), never the result
-        with threadpool_limits(1, user_api="blas"), ThreadPoolExecutor(workers) as pool:
+        with _one_blas_thread(), ThreadPoolExecutor(workers) as pool:
             list(pool.map(search, runs))
     dist += np.einsum("nd,nd->n", q, q)
     return idx, np.maximum(dist, 0.0)
