@@ -51,6 +51,7 @@ import resource
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import nullcontext
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -63,6 +64,7 @@ from synthesis.blend import constrained_blend
 from synthesis.btf import DEFAULT_TILE, BTFWriter
 from synthesis.constraint_model import ConstraintModel
 from synthesis.constraints import ConstraintSet
+from synthesis.nearest import one_blas_thread
 from synthesis.opencl import BACKENDS, backend_nearest
 from synthesis.statistical import PSParams, SampleStatistics, impose_statistics
 from synthesis.texture_optimization import TOParams, sample_passes, texture_optimization
@@ -885,13 +887,17 @@ def enlarge(
         first = np.zeros((h, band_w), bool)
         first[: h // 2] = True  # the band's upper and lower halves cross-fit the weights
         band = (mask, z[:, w - band_w :].reshape(-1, k).astype(np.float64), first.ravel(), (h, band_w))
+
         # With the output in memory the band runs beside the output's Texture Optimization, which does not
-        # need the band's weights (the same numbers: each has its own seeded generator). Before the tiles
-        # otherwise, whose point is bounded memory.
+        # need the band's weights (the same numbers: each has its own seeded generator), both with one BLAS
+        # thread (two threads of work on the cores already: BLAS's own would spin beside them, 10% more
+        # CPU time). Before the tiles otherwise, whose point is bounded memory.
+        def held_out():
+            with nullcontext() if tile else one_blas_thread():
+                return _synthesize(problem, model, stages, settings, None, nearest, progress and bool(tile), band)
+
         pool = ThreadPoolExecutor(1, thread_name_prefix="held-out-band")
-        band_job = pool.submit(
-            _synthesize, problem, model, stages, settings, None, nearest, progress and bool(tile), band
-        )
+        band_job = pool.submit(held_out)
         pool.shutdown(wait=False)
         if tile:
             band_job.result()
@@ -976,9 +982,10 @@ def enlarge(
                 scheduler,
             )
         else:
-            result, info, used = _synthesize(
-                main, model, stages, settings, plan_of, nearest, progress, keep=keep if snapshots else None
-            )
+            with nullcontext() if band_job is None else one_blas_thread():
+                result, info, used = _synthesize(
+                    main, model, stages, settings, plan_of, nearest, progress, keep=keep if snapshots else None
+                )
             result = np.clip(result, box[0].astype(np.float32), box[1].astype(np.float32))
             outside_count = texels_outside_sample(result, z)
             writer.SV[:] = np.ascontiguousarray(result.transpose(2, 0, 1))

@@ -29,7 +29,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from threadpoolctl import threadpool_limits
 
-__all__ = ["nearest_numpy", "nearest_kdtree", "nearest_reference", "search_workers"]
+__all__ = ["nearest_numpy", "nearest_kdtree", "nearest_reference", "search_workers", "one_blas_thread"]
 
 #: Queries per block: the distance buffer holds block x n_candidates float32 (64 x 30,000: 7.7 MB, in
 #: cache; 64 and 128 were fastest on the E-steps of docs/benchmarks.md, 256 is 25% slower).
@@ -40,10 +40,11 @@ _blas = {"lock": threading.Lock(), "searches": 0, "limit": None}
 
 
 @contextmanager
-def _one_blas_thread():
-    """BLAS at one thread while any search runs. The limit is process-wide: searches that run at once
-    (the held-out band beside the output, tiles as dask tasks) share it, and the last to end lifts it (the
-    first to end lifting it gave the others' workers BLAS's own threads too: more threads than cores)."""
+def one_blas_thread():
+    """BLAS at one thread while any search (or other work that runs beside another) runs. The limit is
+    process-wide: work that runs at once (the held-out band beside the output, tiles as dask tasks) shares
+    it, and the last to end lifts it (the first to end lifting it gave the others' search workers BLAS's
+    own threads too: more threads than cores, measured 19-24 CPU s for one 512x512 run)."""
     with _blas["lock"]:
         if _blas["searches"] == 0:
             _blas["limit"] = threadpool_limits(1, user_api="blas")
@@ -93,7 +94,7 @@ def nearest_numpy(queries, candidates, block=DEFAULT_BLOCK, workers=None):
         search(starts)
     else:
         runs = [starts[len(starts) * i // workers : len(starts) * (i + 1) // workers] for i in range(workers)]
-        with _one_blas_thread(), ThreadPoolExecutor(workers) as pool:
+        with one_blas_thread(), ThreadPoolExecutor(workers) as pool:
             list(pool.map(search, runs))
     dist += np.einsum("nd,nd->n", q, q)
     return idx, np.maximum(dist, 0.0)
