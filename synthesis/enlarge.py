@@ -351,8 +351,8 @@ def sample_errors(photo, model_value, valid):
 def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=None, keep=None):
     """Run the stages on `problem`. `plan`: per round (alpha, beta, prior) to use, a function returning
     that list (called once Texture Optimization is done: the held-out band may run meanwhile), or None to
-    derive the rounds from `band` = (mask (H, W) bool of held-out texels, their true z (n, k), (n,) bool marking the
-    band's first half, the band's shape (h, w)). Returns the result (H, W, k), figures (with `band`: the
+    derive the rounds from `band` = (mask (H, W) bool of held-out texels, their true z (n, k), (n,) bool
+    marking the band's first half, the band's shape (h, w)). Returns the result (H, W, k), figures (with `band`: the
     band's per-texel errors of the result, cross-fitted for the blend) and the rounds' weights used.
     `keep(stage, result)`, with stages "full": called with the results that stages "to" and "to+ps" would
     return."""

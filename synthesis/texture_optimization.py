@@ -15,7 +15,10 @@ same energy: sharper, and better where many constraints identify the
 texel, see docs/method.md). The robust weights
 w_p = |x_p - s_NN(p)|^(r - 2) (r = 0.8, Kwatra's IRLS) are normalized to
 mean 1 so that lambda keeps one meaning. The texels where the sample itself
-lies are set to the sample after every M-step.
+lies (or a tile's finished neighbours) are set to their values after every
+M-step; the patches that cover only such texels take no part in the E- and
+M-steps (their votes would be overwritten, and at distance 0 from their own
+sample patch they took over 99% of the robust weight).
 
 Channels: the first `n_free` are free (the eigen-textures Z), the rest are
 constrained channels with targets (the weighted log constraint images).
