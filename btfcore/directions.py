@@ -11,7 +11,6 @@ from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
-from scipy.spatial import Delaunay, QhullError
 
 from btfcore.errors import InputError
 
@@ -139,6 +138,8 @@ class Sampling:
     def _triangulation(self):
         if len(self) < 3:
             return None
+        from scipy.spatial import Delaunay, QhullError  # here: a fifth of a second that most commands skip
+
         try:
             return Delaunay(self._plane)
         except QhullError:  # collinear samplings (e.g. one ring arc) have no triangles

@@ -26,7 +26,6 @@ from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 
 import numpy as np
-from scipy.spatial import cKDTree
 from threadpoolctl import threadpool_limits
 
 __all__ = ["nearest_numpy", "nearest_kdtree", "nearest_reference", "search_workers", "one_blas_thread"]
@@ -103,6 +102,8 @@ def nearest_numpy(queries, candidates, block=DEFAULT_BLOCK, workers=None):
 def nearest_kdtree(queries, candidates):
     """Index (n,) of the nearest candidate (M, d) to each query (n, d), and its squared distance (n,) float32;
     exact, by a k-d tree queried on all cores."""
+    from scipy.spatial import cKDTree  # here, not at the top: scipy.spatial is a fifth of a second to import
+
     tree = cKDTree(np.asarray(candidates, np.float64))
     dist, idx = tree.query(np.asarray(queries, np.float64), k=1, workers=os.cpu_count() or 1)
     return idx.astype(np.int64), (dist**2).astype(np.float32)

@@ -48,7 +48,9 @@ class PSParams:
 
 
 def _quantiles(values):
-    return np.quantile(np.asarray(values, np.float64).ravel(), np.linspace(0, 1, QUANTILES))
+    """The QUANTILES quantiles (linear interpolation) of `values`, sorted first: numpy selecting 512 order
+    statistics from unsorted values took 7 times a sort (27 against 4 ms at 512x512); the same values."""
+    return np.quantile(np.sort(np.asarray(values, np.float64), axis=None), np.linspace(0, 1, QUANTILES))
 
 
 def _match(values, quantiles):

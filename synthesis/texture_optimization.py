@@ -327,6 +327,7 @@ def texture_optimization(
         _apply_control(X, wsum, T, V, n_free, params.lambda_)
         _keep(X, S, sy, sx, kept)
         changes = []
+        scale = np.abs(X).mean()
         for it in progress_bar(
             range(iterations), desc=f"TO level 1/{level}, {patch}x{patch}", enabled=progress, unit="it"
         ):
@@ -340,7 +341,9 @@ def texture_optimization(
                 )
             _apply_control(X_new, wsum, T, V, n_free, params.lambda_)
             _keep(X_new, S, sy, sx, kept)
-            changes.append(float(np.abs(X_new - X).mean() / max(np.abs(X).mean(), 1e-12)))
-            X = X_new
+            step = np.subtract(X_new, X)
+            np.abs(step, out=step)
+            changes.append(float(step.mean() / max(scale, 1e-12)))
+            X, scale = X_new, np.abs(X_new).mean()
         history.append(changes)
     return X, history

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 import synthesis.enlarge
+import synthesis.statistical
 import synthesis.texture_optimization
 from btfcore.errors import InputError
 from synthesis.baselines import tile
@@ -217,6 +218,13 @@ def test_texels_outside_sample_counts_components_beyond_the_range():
     z[4, 0, 0] = -2.9  # within -1 - 2
     z[0, 5, 1] = -3.2
     assert texels_outside_sample(z, sample) == 2
+
+
+def test_quantiles_of_sorted_values_are_numpys_quantiles():
+    values = np.random.default_rng(5).normal(size=(97, 131))
+    values[3, :40] = 0.25  # ties
+    expected = np.quantile(values.ravel(), np.linspace(0, 1, synthesis.statistical.QUANTILES))
+    np.testing.assert_array_equal(synthesis.statistical._quantiles(values), expected)
 
 
 def test_statistical_step_moves_statistics_towards_the_sample(small_sample, to_run):
