@@ -204,11 +204,21 @@ def schedule(params):
     ] + refine
 
 
-def _apply_control(x, wsum, target, valid, n_free, lambda_):
-    """M-step's control term on the constrained channels: (w x + lambda t) / (w + lambda) where valid."""
+def _control(target, valid, lambda_):
+    """The control term of a pass, (lambda where valid (H, W, c), lambda t): constant over its iterations."""
     lam = lambda_ * valid.astype(np.float32)
+    return lam, lam * target
+
+
+def _apply_control(x, wsum, control, n_free):
+    """M-step's control term on the constrained channels: (w x + lambda t) / (w + lambda) where valid, with
+    `control` from `_control`."""
+    lam, lam_target = control
+    mixed = wsum[..., None] * x[..., n_free:]
+    mixed += lam_target
     # texels no patch votes for (inside the kept ones, set after this) with no valid target: stay as they are
-    x[..., n_free:] = (wsum[..., None] * x[..., n_free:] + lam * target) / np.maximum(wsum[..., None] + lam, 1e-30)
+    mixed /= np.maximum(wsum[..., None] + lam, 1e-30)
+    x[..., n_free:] = mixed
 
 
 def _pass_patch(level_patch, s_shape, shape):
@@ -324,7 +334,8 @@ def texture_optimization(
         # distance 0 and took over 99% of the weight, making lambda's meaning depend on the sample's share
         free = free_patches(_kept_mask(shape, S, sy, sx, kept), gy, gx, patch)
         gy, gx = gy[free], gx[free]
-        _apply_control(X, wsum, T, V, n_free, params.lambda_)
+        control = _control(T, V, params.lambda_)
+        _apply_control(X, wsum, control, n_free)
         _keep(X, S, sy, sx, kept)
         changes = []
         scale = np.abs(X).mean()
@@ -339,7 +350,7 @@ def texture_optimization(
                 X_new = _select(
                     S, feats.cand_y[idx], feats.cand_x[idx], gy, gx, X_new, wsum, T, V, n_free, params.lambda_, patch
                 )
-            _apply_control(X_new, wsum, T, V, n_free, params.lambda_)
+            _apply_control(X_new, wsum, control, n_free)
             _keep(X_new, S, sy, sx, kept)
             step = np.subtract(X_new, X)
             np.abs(step, out=step)
