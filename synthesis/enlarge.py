@@ -405,7 +405,6 @@ def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=
         after = impose_statistics(result, stats, progress=False)
         if keep is not None and r == 0:
             keep("to+ps", _pinned(problem, after))
-        weights = settings["weights"](result, after, band, None) if plan is None else plan[r]
         if band is not None:
             # cross-fitted: each half of the band blended with the weights measured on the other half
             first = band[2]
@@ -424,6 +423,7 @@ def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=
             if not _keep_round(err, new_err, band[3], settings["to_params"].patch):
                 break  # the held-out band shows no gain beyond its own noise: stop before this round
             err = new_err
+        weights = settings["weights"](result, after, band, None) if plan is None else plan[r]
         blended, reset = _blend(problem, model, result, after, free, weights, settings["rcond"])
         new = result.copy()
         new.reshape(-1, k)[free] = blended
