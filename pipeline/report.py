@@ -230,9 +230,9 @@ def run_figures(records):
         rows.append(
             (
                 "estimated error",
-                "not estimated (no held-out band)"
+                "not estimated (no held-out border)"
                 if estimate is None
-                else f"ABRDF RMSE {estimate:.5f} (linear radiance; the enlargement's estimate from a held-out band "
+                else f"ABRDF RMSE {estimate:.5f} (linear radiance; the enlargement's estimate from a held-out border "
                 "of the sample, no truth needed)",
             )
         )

@@ -5,6 +5,8 @@ Layout (`format: btfdome.btf`, `format_version: 1`, see docs/formats.md):
 - `U`   float32 (n_views, n_lights, 3, k)  eigen-ABRDFs
 - `SV`  float32 (k, H, W)                 eigen-textures (S V^T as an image)
 - `view_dirs`, `light_dirs` float64 (n, 3)
+- optional `compression_error` float32 (H, W): per-texel ABRDF RMSE (linear radiance) of the BTF against
+  the measurement it was compressed from (`btfdome compress` writes it)
 - attributes: `eps` of the log range reduction value' = log(value + eps),
   `size`, `texel_pitch_mm`, `color_space`, `provenance` (stages and parameters)
 
@@ -65,13 +67,21 @@ class CompressedBTF:
                 f"{self.path}: compressed BTF has no valid 'eps' attribute (a positive number), found {eps!r}"
             )
         self.eps = float(eps)
-        for name in ("U", "SV") if check_chunks else ():
+        #: per-texel compression error (H, W) (zarr array) where `btfdome compress` measured it, else None
+        self.compression_error = group["compression_error"] if "compression_error" in group else None
+        stored = ("U", "SV") + (() if self.compression_error is None else ("compression_error",))
+        for name in stored if check_chunks else ():
             check_chunks_present(group[name], name, self.attrs, self.path)
         nv, nl, c, k = self.U.shape
         if c != 3 or (nv, nl) != (len(self.view_dirs), len(self.light_dirs)) or self.SV.shape[0] != k:
             raise FormatError(
                 f"{self.path}: inconsistent shapes U {self.U.shape}, SV {self.SV.shape}, "
                 f"{len(self.view_dirs)} views, {len(self.light_dirs)} lights"
+            )
+        if self.compression_error is not None and self.compression_error.shape != self.SV.shape[1:]:
+            raise FormatError(
+                f"{self.path}: compression_error is {self.compression_error.shape}, not the texels' "
+                f"{self.SV.shape[1:]}"
             )
 
     n_views = property(lambda self: self.U.shape[0])
@@ -116,8 +126,9 @@ class CompressedBTF:
 class BTFWriter:
     """Create a compressed BTF store atomically; SV may be written tile by tile.
 
-    Use as a context manager: set `SV[:, rows, cols]` for every texel; the
-    store appears under `path` only when the block ends without error.
+    Use as a context manager: set `SV[:, rows, cols]` for every texel (and, with
+    `compression_error`, `compression_error[rows, cols]`); the store appears
+    under `path` only when the block ends without error.
     """
 
     def __init__(
@@ -135,8 +146,10 @@ class BTFWriter:
         extra_attrs=None,
         tile=DEFAULT_TILE,
         overwrite=False,
+        compression_error=False,
     ):
         self.path = Path(path)
+        self._with_error = compression_error
         self.U = np.asarray(U, np.float32)
         if self.U.ndim != 4 or self.U.shape[2] != 3:
             raise ValueError(f"U must be (n_views, n_lights, 3, k), got {self.U.shape}")
@@ -172,6 +185,16 @@ class BTFWriter:
             fill_value=0.0,
             config=STORE_EVERY_CHUNK,
         )
+        self.compression_error = None
+        if self._with_error:
+            self.compression_error = group.create_array(
+                "compression_error",
+                shape=self.size,
+                dtype="float32",
+                chunks=self._tile,
+                fill_value=np.nan,
+                config=STORE_EVERY_CHUNK,
+            )
         self._group = group
         return self
 

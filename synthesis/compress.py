@@ -10,6 +10,11 @@ representation). Two methods:
   a few tiles whatever the measurement's size. Passes over the data:
   1 (range) + power iterations + 1 (projected Gram) + 1 (write SV).
 
+The last pass also measures every texel's compression error (its ABRDF RMSE
+against the data, Eq. 11 in linear radiance), stored with the BTF as
+`compression_error`: the enlargement's self-estimate takes the sample's own
+error from it.
+
 Each pass maps a function over the tiles, on local threads or, given a
 `distributed.Client`, as tasks on a dask cluster (`synthesis.distributed`);
 per-tile results are summed in tile order either way.
@@ -30,7 +35,7 @@ from btfcore.progress import progress_bar
 from synthesis.btf import BTFWriter
 from synthesis.distributed import ordered_map
 
-__all__ = ["compress", "factorize_channels", "log_matrix", "choose_eps", "exact_svd", "METHODS", "EPS_RELATIVE"]
+__all__ = ["compress", "factorize_channels", "log_matrix", "choose_eps", "exact_svd", "texel_errors", "METHODS", "EPS_RELATIVE"]
 
 METHODS = ("auto", "exact", "randomized")
 #: eps of the range reduction, relative to the mean radiance of the measurement.
@@ -132,6 +137,31 @@ def _gram(i, L, q32):
 def _project(i, L, u32):
     """U^T L (k, h * w): the tile's eigen-texture values."""
     return _t(u32) @ L
+
+
+#: Bytes of float32 decoded at once when measuring the compression error (a few such buffers live at once).
+ERROR_BLOCK_BYTES = 16 * 2**20
+
+
+def texel_errors(L, u32, sv):
+    """Per-texel ABRDF RMSE (h * w,) float32 in linear radiance of the compressed values exp(U SV) - eps
+    against the data exp(L) - eps (L (rows, h * w) log values, U (rows, k), SV (k, h * w)): Eq. 11 before
+    the mean over texels, the compression's own error at every direction. In column blocks: memory
+    bounded by ERROR_BLOCK_BYTES."""
+    n = L.shape[1]
+    out = np.empty(n, np.float32)
+    step = max(1, ERROR_BLOCK_BYTES // (4 * L.shape[0]))
+    for s in range(0, n, step):
+        d = np.exp(u32 @ np.asarray(sv[:, s : s + step], np.float32))
+        d -= np.exp(L[:, s : s + step])
+        out[s : s + step] = np.sqrt(np.mean(np.square(d, out=d), axis=0, dtype=np.float64))
+    return out
+
+
+def _project_with_error(i, L, u32):
+    """The tile's eigen-texture values U^T L (k, h * w) and its per-texel compression error (h * w,)."""
+    sv = _t(u32) @ L
+    return sv, texel_errors(L, u32, sv)
 
 
 class _TileStream:
@@ -239,7 +269,8 @@ def compress(
     float32 round-off in the per-tile products.
 
     Returns a dict of figures: method, components, eps, singular_values,
-    passes, seconds, executor.
+    abrdf_rmse (the mean of the per-texel compression error, also in the
+    provenance), passes, seconds, executor.
     """
     start = time.perf_counter()
     if method not in METHODS:
@@ -276,6 +307,7 @@ def compress(
                 n_rows, t.h, t.w
             )
         U, S, SV = exact_svd(L.reshape(n_rows, n_cols), components)
+        error = texel_errors(L.reshape(n_rows, n_cols), U.astype(np.float32), SV)
         del L
     else:
         U, S = _randomized_svd(stream, n_rows, components, oversample, power_iterations, seed)
@@ -305,19 +337,26 @@ def compress(
         extra_attrs={"source_region": region.as_list()},
         tile=measurement.tile,
         overwrite=overwrite,
+        compression_error=True,
     ) as writer:
         if method == "exact":
             writer.SV[:] = SV.reshape(components, region.h, region.w)
+            writer.compression_error[:] = error.reshape(region.h, region.w)
+            error_sum = float(error.sum(dtype=np.float64))
         else:
-            for t, sv in zip(stream.tiles, stream.map(_project, "compress: write", U32)):
-                writer.SV[:, t.y - region.y : t.y - region.y + t.h, t.x - region.x : t.x - region.x + t.w] = sv.reshape(
-                    components, t.h, t.w
-                )
+            error_sum = 0.0
+            for t, (sv, err) in zip(stream.tiles, stream.map(_project_with_error, "compress: write", U32)):
+                window = (slice(t.y - region.y, t.y - region.y + t.h), slice(t.x - region.x, t.x - region.x + t.w))
+                writer.SV[(slice(None),) + window] = sv.reshape(components, t.h, t.w)
+                writer.compression_error[window] = err.reshape(t.h, t.w)
+                error_sum += float(err.sum(dtype=np.float64))
+        provenance["abrdf_rmse"] = error_sum / n_cols  # the mean compression error (updated before it is written)
     return {
         "method": method,
         "components": components,
         "eps": eps,
         "singular_values": [float(s) for s in S],
+        "abrdf_rmse": error_sum / n_cols,
         "passes": stream.passes,
         "seconds": time.perf_counter() - start,
         "executor": executor,

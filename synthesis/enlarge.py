@@ -28,10 +28,10 @@ directions inside its region.
 Weights from the data (docs/method.md): with `auto` (the default) the blend
 noise of every constraint row is the RMS of the sample's own residual there
 (photograph against the model of the sample's z, over the sample's texels).
-A band of the sample (`holdout`, a fraction of its width at its right side)
-is held out: the rest is the sample of a synthesis of the sample's region,
-run exactly as the outside is synthesized, and the band is compared with the
-measurement. Its errors give alpha and beta (the mix of before and after
+The sample's border (`holdout`, its width a fraction of the sample's shorter
+side) is held out: the inside is the sample of a synthesis of the sample's
+region, run exactly as the outside is synthesized (the sample surrounded by
+what is synthesized), and the border is compared with the measurement. Its errors give alpha and beta (the mix of before and after
 with the least error), the blend's prior (the error covariance of x0), the
 number of rounds (rounds stop when the band's error stops falling) and the
 self-estimate `estimated_abrdf_rmse` of the result.
@@ -85,6 +85,7 @@ __all__ = [
     "DEFAULT_ALPHA",
     "DEFAULT_BETA",
     "DEFAULT_HOLDOUT",
+    "MAX_HOLDOUT",
     "constraint_weight",
     "texels_outside_sample",
     "abrdf_errors",
@@ -101,7 +102,7 @@ STAGES = ("to", "to+ps", "full")
 FINAL_VOTES = ("mean", "select")
 #: A weight given as this word is estimated from the inputs (docs/method.md).
 AUTO = "auto"
-#: The blend's prior around x0: the error covariance of x0 measured on the held-out band, or the sample's
+#: The blend's prior around x0: the error covariance of x0 measured on the held-out border, or the sample's
 #: eigen-texture variances (the fourth session's choice).
 PRIORS = ("held-out", "sample")
 #: Total variance of the weighted constraint channels relative to the eigen-textures'.
@@ -112,10 +113,11 @@ DEFAULT_MAX_ROUNDS = 3
 #: The blend's weights of before (Texture Optimization) and after (Statistical Synthesis), Eq. 4, and the
 #: photographs' noise: estimated from the inputs unless given as numbers.
 DEFAULT_ALPHA = DEFAULT_BETA = DEFAULT_BLEND_NOISE = AUTO
-#: Fraction of the sample's width held out (its right side) for the weights and the self-estimate.
-DEFAULT_HOLDOUT = 0.25
-#: At most this fraction may be held out: the rest is the sample of the held-out synthesis.
-MAX_HOLDOUT = 0.5
+#: Width of the sample's border held out for the weights and the self-estimate, as a fraction of the
+#: sample's shorter side (0.125: the inner three quarters of each side are the held-out synthesis' sample).
+DEFAULT_HOLDOUT = 0.125
+#: At most this fraction may be held out: the inner half of each side is the held-out synthesis' sample.
+MAX_HOLDOUT = 0.25
 #: After the paper's levels, passes at full resolution with these smaller neighbourhoods (docs/method.md):
 #: Kwatra's large-to-small neighbourhood sizes; they fit the photographs texel by texel.
 DEFAULT_REFINE_PATCHES = TOParams.refine_patches
@@ -143,7 +145,7 @@ DEFAULT_TILE_SIZE, DEFAULT_HALO = 512, 32
 TILE_MULTIPLE = 16
 #: dask schedulers that run the tiles as tasks (`enlarge(scheduler=...)`, `btfdome enlarge --scheduler`).
 SCHEDULERS = ("synchronous", "threads")
-#: A blend round is kept only where the held-out band's gain exceeds this many standard errors of it
+#: A blend round is kept only where the held-out border's gain exceeds this many standard errors of it
 #: (`band_gain`). Chosen on the design families (docs/method.md).
 KEEP_MARGIN = 2.0
 #: Texels per batch when decoding ABRDFs for the held-out errors (memory: batch x rows x 8 bytes).
@@ -350,9 +352,9 @@ def sample_errors(photo, model_value, valid):
 
 def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=None, keep=None):
     """Run the stages on `problem`. `plan`: per round (alpha, beta, prior) to use, a function returning
-    that list (called once Texture Optimization is done: the held-out band may run meanwhile), or None to
+    that list (called once Texture Optimization is done: the held-out border may run meanwhile), or None to
     derive the rounds from `band` = (mask (H, W) bool of held-out texels, their true z (n, k), (n,) bool
-    marking the band's first half, the band's shape (h, w)). Returns the result (H, W, k), figures (with `band`: the
+    marking the held-out texels' first half). Returns the result (H, W, k), figures (with `band`: the
     band's per-texel errors of the result, cross-fitted for the blend) and the rounds' weights used.
     `keep(stage, result)`, with stages "full": called with the results that stages "to" and "to+ps" would
     return."""
@@ -420,8 +422,8 @@ def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=
                     settings["rcond"],
                 )
                 new_err[test] = settings["errors"](rows[test], band[1][test])
-            if not _keep_round(err, new_err, band[3], settings["to_params"].patch):
-                break  # the held-out band shows no gain beyond its own noise: stop before this round
+            if not _keep_round(err, new_err, band[0], settings["to_params"].patch):
+                break  # the held-out border shows no gain beyond its own noise: stop before this round
             err = new_err
         weights = settings["weights"](result, after, band, None) if plan is None else plan[r]
         blended, reset = _blend(problem, model, result, after, free, weights, settings["rcond"])
@@ -449,23 +451,31 @@ def _pinned(problem, a):
     return a
 
 
-def band_gain(err, new_err, shape, block):
-    """The band's mean per-texel gain err - new_err (both (n,), the band's texels in raster order of `shape`
-    (h, w)) and its standard error, from the means of `block` x `block` tiles of the band: texels closer
-    than a patch copy the same sample patches, so their gains are not independent. Tiles that do not fit
-    at the bottom or right are left out; at least two tiles (a narrower band: tiles as wide as the band)."""
-    h, w = shape
-    d = (np.asarray(err, np.float64) - new_err).reshape(h, w)
+def band_gain(err, new_err, mask, block):
+    """The held-out texels' mean per-texel gain err - new_err (both (n,), the texels of `mask` (h, w) bool in
+    raster order) and its standard error, from the means of tiles of about `block` x `block` texels on a
+    grid over the mask: texels closer than a patch copy the same sample patches, so their gains are not
+    independent. Only tiles wholly inside the mask count; tiles at most half the height and the width,
+    halved until at least two fit (a narrow band: tiles as wide as the band)."""
+    mask = np.asarray(mask, bool)
+    h, w = mask.shape
+    d = np.zeros((h, w))
+    d[mask] = np.asarray(err, np.float64) - new_err
     by, bx = max(1, min(block, h // 2)), max(1, min(block, w))
-    ty, tx = h // by, w // bx
-    means = d[: ty * by, : tx * bx].reshape(ty, by, tx, bx).mean(axis=(1, 3)).ravel()
-    return float(d.mean()), float(means.std(ddof=1) / np.sqrt(len(means)))
+    while True:
+        ty, tx = h // by, w // bx
+        inside = mask[: ty * by, : tx * bx].reshape(ty, by, tx, bx).all(axis=(1, 3))
+        if inside.sum() >= 2 or by == bx == 1:
+            break
+        by, bx = max(1, by // 2), max(1, bx // 2)
+    means = d[: ty * by, : tx * bx].reshape(ty, by, tx, bx).mean(axis=(1, 3))[inside]
+    return float(d[mask].mean()), float(means.std(ddof=1) / np.sqrt(len(means)))
 
 
-def _keep_round(err, new_err, band_shape, block):
-    """Whether the band's per-texel errors (n,) before a round (`err`) and after it (`new_err`) show a gain
+def _keep_round(err, new_err, mask, block):
+    """Whether the held-out texels' errors (n,) before a round (`err`) and after it (`new_err`) show a gain
     larger than KEEP_MARGIN times its standard error (`band_gain`)."""
-    gain, se = band_gain(err, new_err, band_shape, block)
+    gain, se = band_gain(err, new_err, mask, block)
     return gain > KEEP_MARGIN * se
 
 
@@ -495,8 +505,8 @@ class EnlargeParams:
 
     `stages` one of STAGES; `lambda_` the control weight; `patch` the neighbourhood size (texels) and
     `refine_patches` the smaller ones of the full-resolution passes (decreasing, below `patch`, at least 2);
-    `alpha`, `beta` and `blend_noise` numbers or `AUTO`; `holdout` the fraction of the sample's width held
-    out; `backend` one of BACKENDS. `btfdome enlarge`, `btfdome run` and Python callers all build one."""
+    `alpha`, `beta` and `blend_noise` numbers or `AUTO`; `holdout` the width of the sample's border held
+    out, a fraction of its shorter side; `backend` one of BACKENDS. `btfdome enlarge`, `btfdome run` and Python callers all build one."""
 
     stages: str = "full"
     lambda_: float = 20000.0
@@ -561,7 +571,7 @@ class EnlargeParams:
             )
         if self.holdout == 0 and self.stages == "full" and (a == b == AUTO or self.blend_prior == "held-out"):
             raise InputError(
-                "--alpha auto, --beta auto and --blend-prior held-out are measured on the held-out band: with "
+                "--alpha auto, --beta auto and --blend-prior held-out are measured on the held-out border: with "
                 "--holdout 0 give --alpha or --beta as a number and --blend-prior sample"
             )
         if not 0 <= self.seed:
@@ -871,22 +881,22 @@ def enlarge(
     warnings, notes = [], []
     estimate, held, band_job = None, None, None
     if holdout > 0:
-        # the training part's width a multiple of the coarsest level's factor (TO resizes it by that factor)
+        # the ring's width a multiple of the coarsest level's factor (TO resizes by that factor)
         step = max(to_params.levels)
-        band_w = w - (w - max(1, int(round(holdout * w)))) // step * step
-        if w - band_w < patch or h < patch:
+        ring = max(step, int(round(holdout * min(h, w) / step)) * step)
+        if min(h, w) - 2 * ring < patch:
             raise InputError(
-                f"the sample ({w}x{h} texels) is too small to hold out {band_w} of its columns and keep a "
-                f"sample of at least --patch ({patch}) texels; use a smaller --holdout, or --holdout 0"
+                f"the sample ({w}x{h} texels) is too small to hold out a border of {ring} texels and keep a "
+                f"sample of at least --patch ({patch}) texels inside it; use a smaller --holdout, or --holdout 0"
             )
-        train = np.ascontiguousarray(z[:, : w - band_w])
+        train = np.ascontiguousarray(z[ring : h - ring, ring : w - ring])
         ho_to = ho_first(train) if model.per_texel else ho_photos
-        problem = _Problem(model, train, (0, 0), ho_photos, ho_valid, ho_to, blend_noise, ho_texels, box)
-        mask = np.zeros((h, w), bool)
-        mask[:, w - band_w :] = True
-        first = np.zeros((h, band_w), bool)
-        first[: h // 2] = True  # the band's upper and lower halves cross-fit the weights
-        band = (mask, z[:, w - band_w :].reshape(-1, k).astype(np.float64), first.ravel(), (h, band_w))
+        problem = _Problem(model, train, (ring, ring), ho_photos, ho_valid, ho_to, blend_noise, ho_texels, box)
+        mask = np.ones((h, w), bool)
+        mask[ring : h - ring, ring : w - ring] = False
+        held_texels = np.flatnonzero(mask)
+        first = held_texels // w < h // 2  # the border's upper and lower halves cross-fit the weights
+        band = (mask, z.reshape(-1, k)[held_texels].astype(np.float64), first)
 
         # With the output in memory the band runs beside the output's Texture Optimization, which does not
         # need the band's weights (the same numbers: each has its own seeded generator), both with one BLAS
@@ -912,9 +922,16 @@ def enlarge(
         texels,
         box,
     )
+    # The sample's own error per texel (h, w): its compression error at every direction where `btfdome
+    # compress` measured it, else its residual at the photographs' rows (a few directions only)
+    measured = None if btf.compression_error is None else np.asarray(btf.compression_error[:], np.float64)
+    if measured is not None and np.all(np.isfinite(measured)):
+        sample_error, sample_error_from = measured, "compression"
+    else:
+        sample_error, sample_error_from = main.sample_error, "photographs"
 
     def plan_of():
-        """The rounds' weights: the held-out band's (waiting for it), or the given ones for every round."""
+        """The rounds' weights: the held-out border's (waiting for it), or the given ones for every round."""
         if band_job is not None:
             return band_job.result()[2]
         return [(*_fixed_weights(alpha, beta), None)] * p.max_rounds if stages == "full" else None
@@ -992,14 +1009,15 @@ def enlarge(
             del result
         if band_job is not None:
             _, held, plan = band_job.result()
-            # the sample's own error (compression, photo noise) adds to the band's synthesis error, texel by texel
-            outside = float(np.sqrt(held["band_errors"] ** 2 + main.sample_error[:, w - band_w :].ravel() ** 2).mean())
+            # the sample's own error adds to the held-out synthesis error (against the sample's z), texel by texel
+            own = sample_error.ravel()[held_texels]
+            outside = float(np.sqrt(held["band_errors"] ** 2 + own**2).mean())
             n_in, n_all = h * w, size[0] * size[1]
-            estimate = (n_in * main.sample_error.mean() + (n_all - n_in) * outside) / n_all
+            estimate = (n_in * sample_error.mean() + (n_all - n_in) * outside) / n_all
             if stages == "full" and not plan:
                 notes.append(
-                    "the held-out band was best without the blend (its first round gained less than "
-                    f"{KEEP_MARGIN:g} standard errors on the band), so the result is Texture Optimization's"
+                    "the held-out border was best without the blend (its first round gained less than "
+                    f"{KEEP_MARGIN:g} standard errors on it), so the result is Texture Optimization's"
                 )
         if info["reset"]:
             warnings.append(
@@ -1017,9 +1035,10 @@ def enlarge(
         if held is not None:
             self_estimate = {
                 "holdout": holdout,
-                "band_columns": int(band_w),
-                "band_abrdf_rmse": held["band"],
-                "sample_abrdf_rmse": float(main.sample_error.mean()),
+                "border_texels": int(ring),
+                "held_out_abrdf_rmse": held["band"],
+                "sample_abrdf_rmse": float(sample_error.mean()),
+                "sample_error_from": sample_error_from,
                 "estimated_abrdf_rmse_outside": outside,
                 "estimated_abrdf_rmse": float(estimate),
             }

@@ -41,7 +41,7 @@ _blas = {"lock": threading.Lock(), "searches": 0, "limit": None}
 @contextmanager
 def one_blas_thread():
     """BLAS at one thread while any search (or other work that runs beside another) runs. The limit is
-    process-wide: work that runs at once (the held-out band beside the output, tiles as dask tasks) shares
+    process-wide: work that runs at once (the held-out border beside the output, tiles as dask tasks) shares
     it, and the last to end lifts it (the first to end lifting it gave the others' search workers BLAS's
     own threads too: more threads than cores, measured 19-24 CPU s for one 512x512 run)."""
     with _blas["lock"]:

@@ -49,5 +49,6 @@ def run(args):
     result = {"out": args.out, **stats}
     return result, (
         f"wrote {args.out}: k = {stats['components']} ({stats['method']}, {stats['passes']} passes, "
-        f"{stats['seconds']:.1f} s), eps = {stats['eps']:.3g}"
+        f"{stats['seconds']:.1f} s), eps = {stats['eps']:.3g}, compression error "
+        f"{stats['abrdf_rmse']:.4g} (ABRDF RMSE, linear radiance)"
     )

@@ -17,6 +17,7 @@ from synthesis.enlarge import (
     DEFAULT_TILE_SIZE,
     DEFAULT_TOLERANCE,
     FINAL_VOTES,
+    MAX_HOLDOUT,
     PRIORS,
     SCHEDULERS,
     STAGES,
@@ -32,7 +33,7 @@ EXAMPLES = """examples:
 
 --sample-at X,Y is the column and row of the sample's top-left texel in the output; a constraint set from
 btfdome rectify records where the sample lay, which is the default (another position is refused). The blend's weights
-are estimated from the inputs ('auto', docs/method.md) on a band of the sample held out (--holdout), which
+are estimated from the inputs ('auto', docs/method.md) on the sample's border held out (--holdout), which
 also gives the self-estimate of the result's error (estimated_abrdf_rmse)."""
 
 
@@ -87,7 +88,7 @@ def add_arguments(p):
         type=_auto_or_number,
         default=AUTO,
         help="the blend's weight of the result before Statistical Synthesis (Eq. 4; default auto: the "
-        "mix of before and after with the least error on the held-out band)",
+        "mix of before and after with the least error on the held-out border)",
     )
     p.add_argument(
         "--beta",
@@ -109,15 +110,15 @@ def add_arguments(p):
         choices=PRIORS,
         default="held-out",
         help="the blend's metric around the mix of before and after: its error covariance measured on "
-        "the held-out band (default) or the sample's eigen-texture variances",
+        "the held-out border (default) or the sample's eigen-texture variances",
     )
     p.add_argument(
         "--holdout",
         type=float,
         default=DEFAULT_HOLDOUT,
-        help="fraction of the sample's width (its right side) synthesized from the rest for the weights "
-        f"and the self-estimate (default {DEFAULT_HOLDOUT:g}; 0: none, then give --alpha, --beta and "
-        "--blend-prior sample)",
+        help="width of the sample's border, as a fraction of its shorter side, synthesized from the "
+        f"inside for the weights and the self-estimate (default {DEFAULT_HOLDOUT:g}, at most "
+        f"{MAX_HOLDOUT:g}; 0: none, then give --alpha, --beta and --blend-prior sample)",
     )
     p.add_argument(
         "--blend-rcond",
@@ -248,6 +249,6 @@ def run(args):
         + (
             ""
             if estimate is None
-            else f"; estimated ABRDF RMSE {estimate:.4g} (from the held-out band of the sample, docs/method.md)"
+            else f"; estimated ABRDF RMSE {estimate:.4g} (from the held-out border of the sample, docs/method.md)"
         ),
     )

@@ -1,5 +1,7 @@
 from pathlib import Path
 
+import numpy as np
+
 from acquisition.session import CaptureSession
 from btfcore.errors import FormatError, InputError
 from calibration.calibfile import read_calibration_json
@@ -40,6 +42,10 @@ def _store(path):
     if isinstance(s, CompressedBTF):
         result.update(components=s.components, eps=s.eps, source_region=s.attrs.get("source_region"))
         extra = f", k = {s.components}, eps = {s.eps:.3g}"
+        if s.compression_error is not None:
+            error = float(np.mean(s.compression_error[:], dtype=np.float64))
+            result["compression_abrdf_rmse"] = error
+            extra += f", compression error {error:.4g} (ABRDF RMSE)"
     summary = f"{path}: {kind}, {s.width}x{s.height} texels, {len(s.view_dirs)} views x {len(s.light_dirs)} lights"
     return result, summary + extra
 

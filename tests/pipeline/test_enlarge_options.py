@@ -66,8 +66,8 @@ def test_the_summary_line_names_the_estimate(setup, capsys):
 @pytest.mark.parametrize(
     "options, match",
     [
-        (("--holdout", "0"), "measured on the held-out band"),
-        (("--holdout", "0.9"), "--holdout <= 0.5"),
+        (("--holdout", "0"), "measured on the held-out border"),
+        (("--holdout", "0.4"), "--holdout <= 0.25"),
         (("--blend-noise", "loud"), "expected a number or 'auto'"),
         (("--alpha", "-1"), "0 < --alpha"),
         (("--blend-prior", "flat"), "invalid choice"),

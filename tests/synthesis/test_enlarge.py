@@ -79,7 +79,7 @@ def test_the_band_beside_the_output_gives_the_numbers_of_the_band_first(tmp_path
     beside = _enlarge(small_sample, random10, tmp_path / "a.btf", seed=3)
 
     class AtOnce:
-        """An executor that runs a job when it is submitted: the held-out band before the output."""
+        """An executor that runs a job when it is submitted: the held-out border before the output."""
 
         def __init__(self, *args, **kwargs):
             pass
@@ -110,7 +110,7 @@ def test_fixed_seed_gives_identical_output_and_the_sample_is_kept(tmp_path, smal
     np.testing.assert_array_equal(r.U, small_sample.U)
     assert r.attrs["sample_at"] == list(AT) and r.provenance["stages"] == "full"
     assert len(runs[0]["to_changes"]) == len(schedule(TOParams())) and runs[0]["peak_rss_mb"] > 0
-    # rounds are kept only where the held-out band gains beyond its noise; none kept is said so
+    # rounds are kept only where the held-out border gains beyond its noise; none kept is said so
     rounds, notes = runs[0]["round_changes"], runs[0]["notes"]
     assert len(rounds) <= 3 and (len(rounds) > 0) != any("best without the blend" in n for n in notes)
 
@@ -168,7 +168,7 @@ def test_no_option_writes_non_finite_radiance(tmp_path, small_sample, random10, 
     )
     cases = {
         "exact": dict(blend_noise=0.0, alpha=1.0, beta=1.0, blend_prior="sample", holdout=0.0),
-        "exact, held-out band": dict(blend_noise=0.0, alpha=1.0),
+        "exact, held-out border": dict(blend_noise=0.0, alpha=1.0),
         "auto": {},
     }
     runs = {
@@ -194,7 +194,7 @@ def test_the_self_estimate_is_reported_and_near_the_true_error(tmp_path, small_s
     estimate = r["estimated_abrdf_rmse"]
     provenance = CompressedBTF(tmp_path / "r.btf").provenance
     assert provenance["estimated_abrdf_rmse"] == estimate == r["self_estimate"]["estimated_abrdf_rmse"]
-    assert set(r["self_estimate"]["band_abrdf_rmse"]) == {"to", "full"}
+    assert set(r["self_estimate"]["held_out_abrdf_rmse"]) == {"to", "full"}
     rounds = r["blend"]["rounds"]
     assert all(0 < w["alpha"] <= 1 and w["alpha"] + w["beta"] == pytest.approx(1) for w in rounds)
     assert r["blend"]["noise"]["min"] > 0 and r["blend"]["noise_setting"] == "auto"
@@ -202,10 +202,10 @@ def test_the_self_estimate_is_reported_and_near_the_true_error(tmp_path, small_s
     assert abs(estimate - true) < SELF_ESTIMATE_TOLERANCE * true
     r0 = _enlarge(small_sample, random10, tmp_path / "n.btf", stages="to", holdout=0.0)
     assert r0["estimated_abrdf_rmse"] is None and r0["self_estimate"] is None
-    with pytest.raises(InputError, match="measured on the held-out band"):
+    with pytest.raises(InputError, match="measured on the held-out border"):
         _enlarge(small_sample, random10, tmp_path / "x", holdout=0.0)
     with pytest.raises(InputError, match="too small to hold out"):
-        _enlarge(small_sample, random10, tmp_path / "x", holdout=0.5, patch=20)
+        _enlarge(small_sample, random10, tmp_path / "x", holdout=0.25, patch=40, halo=40)
     assert not (tmp_path / "x").exists()
 
 

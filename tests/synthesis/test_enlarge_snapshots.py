@@ -16,8 +16,8 @@ def _sv(path):
 
 @pytest.mark.parametrize("rounds", ["kept", "none"])
 def test_snapshots_equal_the_to_and_to_ps_runs(tmp_path, small_sample, large_truth, rounds, monkeypatch):
-    """With rounds ("kept": no held-out band, so every round runs), and with none ("none": a blend made
-    worse, so the held-out band keeps no round and the to+ps snapshot is made after the rounds; 'to' and
+    """With rounds ("kept": no held-out border, so every round runs), and with none ("none": a blend made
+    worse, so the held-out border keeps no round and the to+ps snapshot is made after the rounds; 'to' and
     'to+ps' runs never blend)."""
     import synthesis.enlarge as enlarge_module
 

@@ -87,14 +87,35 @@ def test_finite_box_keeps_every_radiance_finite(rng):
 def test_band_gain_is_the_mean_with_the_standard_error_of_tile_means(rng):
     h, w, b = 20, 13, 4
     err, new = rng.random(h * w), rng.random(h * w)
-    gain, se = band_gain(err, new, (h, w), b)
+    gain, se = band_gain(err, new, np.ones((h, w), bool), b)
     d = (err - new).reshape(h, w)
     means = [d[y : y + b, x : x + b].mean() for y in range(0, h - b + 1, b) for x in range(0, w - b + 1, b)]
     assert np.isclose(gain, d.mean()) and np.isclose(se, np.std(means, ddof=1) / np.sqrt(len(means)))
     narrow = (err - new)[: 2 * h].reshape(h, 2)  # a band narrower than a tile: tiles as wide as the band
     means = [narrow[y : y + b].mean() for y in range(0, h - b + 1, b)]
-    se_narrow = band_gain(err[: 2 * h], new[: 2 * h], (h, 2), b)[1]
+    se_narrow = band_gain(err[: 2 * h], new[: 2 * h], np.ones((h, 2), bool), b)[1]
     assert np.isclose(se_narrow, np.std(means, ddof=1) / np.sqrt(len(means)))
+
+
+def test_band_gain_of_a_border_counts_the_tiles_wholly_inside_it(rng):
+    h, w, ring, b = 24, 32, 8, 4
+    mask = np.ones((h, w), bool)
+    mask[ring:-ring, ring:-ring] = False
+    err, new = rng.random(mask.sum()), rng.random(mask.sum())
+    gain, se = band_gain(err, new, mask, b)
+    d = np.zeros((h, w))
+    d[mask] = err - new
+    means = [
+        d[y : y + b, x : x + b].mean()
+        for y in range(0, h, b)
+        for x in range(0, w, b)
+        if mask[y : y + b, x : x + b].all()
+    ]
+    assert len(means) == (h * w - (h - 2 * ring) * (w - 2 * ring)) // b**2
+    assert np.isclose(gain, (err - new).mean()) and np.isclose(se, np.std(means, ddof=1) / np.sqrt(len(means)))
+    thin = np.zeros((h, w), bool)
+    thin[:, :2] = True  # thinner than a tile: tiles halved until two fit
+    assert np.isfinite(band_gain(err[: thin.sum()], new[: thin.sum()], thin, b)[1])
 
 
 def test_band_gain_rarely_sees_a_gain_in_correlated_noise(rng):
@@ -104,7 +125,7 @@ def test_band_gain_rarely_sees_a_gain_in_correlated_noise(rng):
     for _ in range(trials):
         offsets = np.kron(rng.normal(size=(h // b, w // b)), np.ones((b, b)))
         d = (offsets + rng.normal(size=(h, w))).ravel()
-        gain, se = band_gain(d, np.zeros_like(d), (h, w), b)
+        gain, se = band_gain(d, np.zeros_like(d), np.ones((h, w), bool), b)
         false += gain > 2 * se
         naive = d.std() / np.sqrt(d.size)  # texels taken as independent: far too small here
     assert false / trials <= FALSE_GAIN_RATE and naive < se / 2
