@@ -80,8 +80,7 @@ class CompressedBTF:
             )
         if self.compression_error is not None and self.compression_error.shape != self.SV.shape[1:]:
             raise FormatError(
-                f"{self.path}: compression_error is {self.compression_error.shape}, not the texels' "
-                f"{self.SV.shape[1:]}"
+                f"{self.path}: compression_error is {self.compression_error.shape}, not the texels' {self.SV.shape[1:]}"
             )
 
     n_views = property(lambda self: self.U.shape[0])

@@ -35,7 +35,16 @@ from btfcore.progress import progress_bar
 from synthesis.btf import BTFWriter
 from synthesis.distributed import ordered_map
 
-__all__ = ["compress", "factorize_channels", "log_matrix", "choose_eps", "exact_svd", "texel_errors", "METHODS", "EPS_RELATIVE"]
+__all__ = [
+    "compress",
+    "factorize_channels",
+    "log_matrix",
+    "choose_eps",
+    "exact_svd",
+    "texel_errors",
+    "METHODS",
+    "EPS_RELATIVE",
+]
 
 METHODS = ("auto", "exact", "randomized")
 #: eps of the range reduction, relative to the mean radiance of the measurement.

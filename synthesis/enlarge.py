@@ -31,10 +31,11 @@ noise of every constraint row is the RMS of the sample's own residual there
 The sample's border (`holdout`, its width a fraction of the sample's shorter
 side) is held out: the inside is the sample of a synthesis of the sample's
 region, run exactly as the outside is synthesized (the sample surrounded by
-what is synthesized), and the border is compared with the measurement. Its errors give alpha and beta (the mix of before and after
-with the least error), the blend's prior (the error covariance of x0), the
-number of rounds (rounds stop when the band's error stops falling) and the
-self-estimate `estimated_abrdf_rmse` of the result.
+what is synthesized), and the border is compared with the measurement. Its
+errors give alpha and beta (the mix of before and after with the least
+error), the blend's prior (the error covariance of x0), the number of rounds
+(rounds stop when the border's error stops falling) and the self-estimate
+`estimated_abrdf_rmse` of the result.
 
 Never a non-finite BTF: a blended texel that is not finite or left the
 sample's range by more than `OUTSIDE_RANGE_FACTOR` times its width is reset
@@ -505,8 +506,9 @@ class EnlargeParams:
 
     `stages` one of STAGES; `lambda_` the control weight; `patch` the neighbourhood size (texels) and
     `refine_patches` the smaller ones of the full-resolution passes (decreasing, below `patch`, at least 2);
-    `alpha`, `beta` and `blend_noise` numbers or `AUTO`; `holdout` the width of the sample's border held
-    out, a fraction of its shorter side; `backend` one of BACKENDS. `btfdome enlarge`, `btfdome run` and Python callers all build one."""
+    `alpha`, `beta` and `blend_noise` numbers or `AUTO`; `holdout` the width of the sample's border held out,
+    a fraction of its shorter side; `backend` one of BACKENDS. `btfdome enlarge`, `btfdome run` and Python
+    callers all build one."""
 
     stages: str = "full"
     lambda_: float = 20000.0

@@ -3,7 +3,7 @@ import pytest
 import zarr
 
 from acquisition.measurement import Measurement, MeasurementWriter, Region
-from btfcore.errors import DataError, InputError
+from btfcore.errors import DataError, FormatError, InputError
 from synthesis.btf import CompressedBTF, from_log
 from synthesis.compress import compress, exact_svd, factorize_channels, log_matrix
 from synthesis.evaluate import abrdf_rmse
@@ -14,6 +14,8 @@ SINGULAR_VALUE_RTOL = 1e-4
 RANDOMIZED_EXCESS = 0.05
 #: Largest relative ABRDF error of a simulated material at k = 64 (its noise alone is 1%).
 K64_MAX_RELATIVE_ERROR = 0.03
+#: Relative agreement of the stored per-texel compression error with the float64 reference (float32 decode).
+TEXEL_ERROR_RTOL = 1e-3
 
 
 def _low_rank_measurement(path, rng, dirs, size=(30, 40), rank=6):
@@ -115,3 +117,37 @@ def test_factorize_channels_matches_numpy_svd_per_channel(tmp_path, rng, dome13)
         rec = U[c].astype(np.float64) @ sv[c].reshape(6, -1)
         best = np.sqrt((s_exact[6:] ** 2).sum())
         assert np.linalg.norm(rec - full[c]) <= best * (1 + RANDOMIZED_EXCESS) + 1e-4 * np.linalg.norm(full[c])
+
+
+@pytest.mark.parametrize("method", ["exact", "randomized"])
+def test_every_texel_s_compression_error_is_stored_and_is_the_evaluation_s(tmp_path, wood_measurement, method):
+    region = Region(6, 4, 40, 28)
+    stats = compress(
+        wood_measurement,
+        tmp_path / "c.btf",
+        components=6,
+        region=region,
+        method=method,
+        block_bytes=2**20,
+        progress=False,
+    )
+    b = CompressedBTF(tmp_path / "c.btf")
+    stored = np.asarray(b.compression_error[:], np.float64)
+    # the float64 reference: decode every direction, per-texel RMS over views, lights and channels
+    got = b.read_region(Region.full(b.height, b.width)).astype(np.float64)
+    truth = wood_measurement.read_region(region).astype(np.float64)
+    reference = np.sqrt(((got - truth) ** 2).mean(axis=(0, 1, 4)))
+    np.testing.assert_allclose(stored, reference, rtol=TEXEL_ERROR_RTOL, atol=1e-7)
+    mean = abrdf_rmse(b, wood_measurement, progress=False)["abrdf_rmse"]
+    assert stats["abrdf_rmse"] == pytest.approx(mean, rel=TEXEL_ERROR_RTOL)
+    assert b.provenance["abrdf_rmse"] == stats["abrdf_rmse"]
+    assert stored.std() > 0.1 * stored.mean()  # it varies from texel to texel: a map, not one number
+
+
+def test_a_btf_with_a_compression_error_of_the_wrong_shape_is_refused(tmp_path, wood_measurement):
+    compress(wood_measurement, tmp_path / "c.btf", components=4, region=Region(0, 0, 16, 12), progress=False)
+    group = zarr.open_group(str(tmp_path / "c.btf"), mode="a")
+    del group["compression_error"]
+    group.create_array("compression_error", data=np.zeros((3, 3), np.float32))
+    with pytest.raises(FormatError, match="compression_error"):
+        CompressedBTF(tmp_path / "c.btf", check_chunks=False)

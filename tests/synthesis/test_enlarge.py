@@ -209,6 +209,29 @@ def test_the_self_estimate_is_reported_and_near_the_true_error(tmp_path, small_s
     assert not (tmp_path / "x").exists()
 
 
+def test_the_sample_s_own_error_is_its_compression_error_where_compress_measured_it(tmp_path, small_sample, random10):
+    params = dict(stages="to")
+    r = _enlarge(small_sample, random10, tmp_path / "r.btf", **params)["self_estimate"]
+    assert r["sample_error_from"] == "compression"
+    assert r["sample_abrdf_rmse"] == pytest.approx(float(np.mean(small_sample.compression_error[:], dtype=np.float64)))
+    # the same sample without the map (made by another tool): the photographs' residuals stand in for it
+    z = np.asarray(small_sample.SV[:])
+    with BTFWriter(
+        tmp_path / "bare.btf",
+        small_sample.U,
+        z.shape[1:],
+        small_sample.view_dirs,
+        small_sample.light_dirs,
+        small_sample.eps,
+    ) as w:
+        w.SV[:] = z
+    bare = _enlarge(CompressedBTF(tmp_path / "bare.btf"), random10, tmp_path / "b.btf", **params)["self_estimate"]
+    assert bare["sample_error_from"] == "photographs"
+    # texels beside the sample synthesize alike; only the sample's own term differs
+    assert bare["held_out_abrdf_rmse"] == r["held_out_abrdf_rmse"]
+    assert bare["sample_abrdf_rmse"] != r["sample_abrdf_rmse"]
+
+
 def test_texels_outside_sample_counts_components_beyond_the_range():
     rng = np.random.default_rng(3)
     sample = rng.uniform(-1, 1, (8, 8, 4))
