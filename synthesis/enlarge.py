@@ -67,6 +67,7 @@ from synthesis.constraint_model import ConstraintModel
 from synthesis.constraints import ConstraintSet
 from synthesis.nearest import one_blas_thread
 from synthesis.opencl import BACKENDS, backend_nearest
+from synthesis.self_estimate import photo_contrast, regression_outside
 from synthesis.statistical import PSParams, SampleStatistics, impose_statistics
 from synthesis.texture_optimization import TOParams, sample_passes, texture_optimization
 
@@ -1013,7 +1014,20 @@ def enlarge(
             _, held, plan = band_job.result()
             # the sample's own error adds to the held-out synthesis error (against the sample's z), texel by texel
             own = sample_error.ravel()[held_texels]
-            outside = float(np.sqrt(held["band_errors"] ** 2 + own**2).mean())
+            total = np.sqrt(held["band_errors"] ** 2 + own**2)
+            # carried to the outside by its regression on the photographs' local contrast (synthesis.self_estimate)
+            contrast = photo_contrast(
+                lambda rows: model.targets(crop_constraints(cset, (rows, slice(None)))),
+                size,
+                model.m,
+                btf.eps,
+                patch + 1,
+            )
+            x_held = contrast[inside].ravel()[held_texels]
+            outside_texels = np.ones(size, bool)
+            outside_texels[inside] = False
+            x_outside = float(contrast[outside_texels].mean()) if outside_texels.any() else float(x_held.mean())
+            outside, slope = regression_outside(total, x_held, x_outside)
             n_in, n_all = h * w, size[0] * size[1]
             estimate = (n_in * sample_error.mean() + (n_all - n_in) * outside) / n_all
             if stages == "full" and not plan:
@@ -1041,6 +1055,8 @@ def enlarge(
                 "held_out_abrdf_rmse": held["band"],
                 "sample_abrdf_rmse": float(sample_error.mean()),
                 "sample_error_from": sample_error_from,
+                "held_out_total_abrdf_rmse": float(total.mean()),
+                "contrast": {"held_out": float(x_held.mean()), "outside": x_outside, "slope": slope},
                 "estimated_abrdf_rmse_outside": outside,
                 "estimated_abrdf_rmse": float(estimate),
             }
