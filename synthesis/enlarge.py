@@ -1016,8 +1016,11 @@ def enlarge(
             own = sample_error.ravel()[held_texels]
             total = np.sqrt(held["band_errors"] ** 2 + own**2)
             # carried to the outside by its regression on the photographs' local contrast (synthesis.self_estimate)
+            # (the whole output's photographs are in memory already without tiles, else read strip by strip)
             contrast = photo_contrast(
-                lambda rows: model.targets(crop_constraints(cset, (rows, slice(None)))),
+                (lambda rows: model.targets(crop_constraints(cset, (rows, slice(None)))))
+                if tile
+                else (lambda rows: (photos[rows], valid[rows])),
                 size,
                 model.m,
                 btf.eps,
