@@ -884,7 +884,7 @@ def enlarge(
     warnings, notes = [], []
     estimate, held, band_job = None, None, None
     if holdout > 0:
-        # the ring's width a multiple of the coarsest level's factor (TO resizes by that factor)
+        # the border's width a multiple of the coarsest level's factor (TO resizes by that factor)
         step = max(to_params.levels)
         ring = max(step, int(round(holdout * min(h, w) / step)) * step)
         if min(h, w) - 2 * ring < patch:
