@@ -43,6 +43,42 @@ def _score(btf, truth):
     return abrdf_rmse(btf, truth, progress=False)["abrdf_rmse"], blur_measure(btf, truth)
 
 
+def prepare_material(d, family, config, sampling):
+    """Render `family` at the output size into d/truth.zarr, compress all of it (E_ref) and its centre (the
+    measured sample, d/sample.btf, k = 64). config = (sample side, output side). Returns (truth
+    Measurement, sample CompressedBTF, E_ref)."""
+    n, N = config
+    at = (N - n) // 2
+    d.mkdir(parents=True, exist_ok=True)
+    run_btfdome(
+        "material",
+        "--family",
+        family,
+        "--size",
+        f"{N}x{N}",
+        "--sampling",
+        sampling,
+        "--out",
+        d / "truth.zarr",
+        "--overwrite",
+    )
+    run_btfdome("compress", d / "truth.zarr", "--components", 64, "--out", d / "ref.btf", "--overwrite")
+    run_btfdome(
+        "compress",
+        d / "truth.zarr",
+        "--components",
+        64,
+        "--region",
+        f"{at},{at},{n},{n}",
+        "--out",
+        d / "sample.btf",
+        "--overwrite",
+    )
+    truth = Measurement(d / "truth.zarr")
+    e_ref = abrdf_rmse(CompressedBTF(d / "ref.btf"), truth, progress=False)["abrdf_rmse"]
+    return truth, CompressedBTF(d / "sample.btf"), e_ref
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--configs", default="128:256,256:512", help="SAMPLE:OUTPUT sizes")
@@ -62,34 +98,7 @@ def main():
         at = (N - n) // 2
         for family in args.families.split(","):
             d = scratch / f"{family}-{N}"
-            d.mkdir(exist_ok=True)
-            run_btfdome(
-                "material",
-                "--family",
-                family,
-                "--size",
-                f"{N}x{N}",
-                "--sampling",
-                args.sampling,
-                "--out",
-                d / "truth.zarr",
-                "--overwrite",
-            )
-            run_btfdome("compress", d / "truth.zarr", "--components", 64, "--out", d / "ref.btf", "--overwrite")
-            run_btfdome(
-                "compress",
-                d / "truth.zarr",
-                "--components",
-                64,
-                "--region",
-                f"{at},{at},{n},{n}",
-                "--out",
-                d / "sample.btf",
-                "--overwrite",
-            )
-            truth = Measurement(d / "truth.zarr")
-            e_ref = abrdf_rmse(CompressedBTF(d / "ref.btf"), truth, progress=False)["abrdf_rmse"]
-            sample = CompressedBTF(d / "sample.btf")
+            truth, sample, e_ref = prepare_material(d, family, (n, N), args.sampling)
             z = np.asarray(sample.SV[:]).transpose(1, 2, 0)
             e_tile, b_tile = _score(
                 write_eigen_textures(d / "tile.btf", sample, tile(z, (N, N), (at, at)), overwrite=True), truth
