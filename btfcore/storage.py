@@ -26,6 +26,7 @@ __all__ = [
     "fsync_path",
     "fsync_dir",
     "check_output_path",
+    "check_output_is_not_an_input",
     "temporary_sibling",
     "OUTPUT_MARKERS",
 ]
@@ -152,6 +153,24 @@ def check_output_path(path, overwrite=False):
                 f"output: move the folder away or choose another output"
             )
     return path
+
+
+def check_output_is_not_an_input(out, inputs):
+    """Raise `InputError` when replacing `out` would destroy one of `inputs` ({name: path}): the same
+    file or folder (also through a link, or a name that differs only in case on a case-insensitive file
+    system), or a path inside it. Paths that do not exist are no inputs and are skipped."""
+    out = Path(out)
+    if not out.exists():
+        return
+    resolved = out.resolve()
+    for name, value in inputs.items():
+        path = Path(value)
+        if not path.exists():
+            continue
+        if os.path.samefile(path, out) or path.resolve().is_relative_to(resolved):
+            raise InputError(
+                f"--out {out} is also the input {name} ({value}): --overwrite would replace it; choose another output"
+            )
 
 
 def _remove(path):

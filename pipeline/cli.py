@@ -16,6 +16,7 @@ import threading
 from btfcore import __version__
 from btfcore.errors import BtfdomeError, damaged_store_message
 from btfcore.jsonable import jsonable
+from btfcore.storage import check_output_is_not_an_input
 from pipeline.commands import COMMANDS, command
 from pipeline.commands.common import add_verbose
 
@@ -59,7 +60,8 @@ def build_parser(argv=None):
         module.add_arguments(p)
         p.add_argument("--json", action="store_true", help="print one JSON object with the results on stdout")
         add_verbose(p)
-        p.set_defaults(run=module.run)
+        # the positional arguments are the command's inputs, which --out --overwrite must never replace
+        p.set_defaults(run=module.run, _input_args=[a.dest for a in p._actions if not a.option_strings])
     return parser
 
 
@@ -119,6 +121,8 @@ def main(argv=None):
     handling_sigterm = _main_thread()
     previous = signal.signal(signal.SIGTERM, _terminate) if handling_sigterm else None
     try:
+        if getattr(args, "overwrite", False) and getattr(args, "out", None):
+            check_output_is_not_an_input(args.out, _inputs(args))
         result, summary = args.run(args)
     except BtfdomeError as e:
         return _fail(args, e)
@@ -147,6 +151,17 @@ def main(argv=None):
     else:
         print(summary)
     return EXIT_OK
+
+
+def _inputs(args):
+    """{argument name: path} of the command's positional arguments (one entry per path of a list)."""
+    inputs = {}
+    for name in args._input_args:
+        value = getattr(args, name, None)
+        for i, v in enumerate(value if isinstance(value, list) else [value]):
+            if isinstance(v, str):
+                inputs[name if not isinstance(value, list) else f"{name} {i + 1}"] = v
+    return inputs
 
 
 def _fail(args, message):

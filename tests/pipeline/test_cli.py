@@ -324,6 +324,20 @@ def test_overwrite_replaces_only_earlier_outputs(tmp_path, capsys, monkeypatch):
     run_json(capsys, *material, "--out", tmp_path / "empty", "--overwrite")
 
 
+def test_overwrite_never_replaces_an_input(tmp_path, capsys):
+    material = ("material", "--family", "wood", "--size", "8x8", "--sampling", "dome1-13")
+    m, b = tmp_path / "m.zarr", tmp_path / "m.btf"
+    run_json(capsys, *material, "--out", m)
+    run_json(capsys, "compress", m, "--components", "4", "--out", b)
+    (tmp_path / "link.zarr").symlink_to(m)
+    for source, out in ((m, m), (tmp_path / "link.zarr", m), (m, tmp_path / "link.zarr"), (m / "radiance", m)):
+        assert_one_line_error(capsys, "compress", source, "--out", out, "--overwrite", match="is also the input")
+    assert_one_line_error(capsys, "export", b, "--out", b, "--overwrite", match="is also the input btf")
+    assert run_json(capsys, "info", m)["kind"] == "measurement"
+    assert run_json(capsys, "info", b)["kind"] == "compressed BTF"
+    run_json(capsys, "compress", m, "--components", "4", "--out", b, "--overwrite")  # an earlier output: replaced
+
+
 def test_no_command_and_help(capsys):
     assert main([]) == 2
     with pytest.raises(SystemExit) as e:
