@@ -67,6 +67,7 @@ from synthesis.constraint_model import ConstraintModel
 from synthesis.constraints import ConstraintSet
 from synthesis.nearest import one_blas_thread
 from synthesis.opencl import BACKENDS, backend_nearest
+from synthesis.placement import placement_correlation, search_window
 from synthesis.self_estimate import photo_contrast, regression_outside
 from synthesis.statistical import PSParams, SampleStatistics, impose_statistics
 from synthesis.texture_optimization import TOParams, sample_passes, texture_optimization
@@ -132,6 +133,11 @@ MIN_AUTO_ALPHA = 1e-3
 #: Bounds on the weights (beyond them float32 arithmetic overflows; nothing useful lies there): lambda
 #: (20000 by default), alpha and beta (their ratio is what matters), the photos' noise in log radiance.
 MAX_LAMBDA, MAX_BLEND_WEIGHT, MAX_BLEND_NOISE = 1e9, 1e6, 100.0
+#: The photographs must correlate at least this much with the sample somewhere near --sample-at, and no
+#: other placement near it may beat --sample-at by more than the margin, or the run warns (`_check_placement`;
+#: chosen on wood and leather: right placements 0.995-0.999, shifted ones at most 0.17, another material's
+#: photographs at most 0.12; the held-out families' right placements 0.965-1.000).
+PLACEMENT_MIN_CORRELATION, PLACEMENT_MARGIN = 0.5, 0.2
 #: A result texel with an eigen-texture component beyond the sample's range [min, max] by more than this
 #: times the range's width has left the sample's appearance (e.g. an exact blend amplifying photo noise).
 OUTSIDE_RANGE_FACTOR = 1.0
@@ -444,6 +450,38 @@ def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=
         info["band"]["full"] = float(err.mean())
     info["band_errors"] = err
     return result, info, used
+
+
+def _check_placement(model, cset, photos, valid, c_sample, size, sample_at):
+    """The photographs' agreement with the sample at `sample_at` (`synthesis.placement`), searched within
+    one sample size around it: {"correlation", "best", "best_at"} and a "warning" (None if they agree).
+    `photos`, `valid`: the whole output's log photographs, or None (tiles): the window is read then."""
+    h, w = c_sample.shape[:2]
+    rows, cols = search_window(size, (h, w), sample_at)
+    if photos is None:
+        photos, valid = model.targets(crop_constraints(cset, (rows, cols)))
+    else:
+        photos, valid = photos[rows, cols], valid[rows, cols]
+    x, y = sample_at
+    found = placement_correlation(photos, valid, c_sample, (x - cols.start, y - rows.start))
+    out = {"correlation": found["at"], "best": found["best"], "best_at": None, "warning": None}
+    if found["at"] is None:
+        return out  # the sample shows no texture in the photographs' rows: nothing to compare
+    best_at = (found["best_at"][0] + cols.start, found["best_at"][1] + rows.start)
+    out["best_at"] = list(best_at)
+    near = max(abs(best_at[0] - x), abs(best_at[1] - y)) <= found["factor"]
+    if found["best"] < PLACEMENT_MIN_CORRELATION:
+        out["warning"] = (
+            f"the photographs do not show the sample at --sample-at {x},{y} or near it (correlation "
+            f"{found['at']:.2f}, at most {found['best']:.2f} within {w}x{h} texels of it): are they of this "
+            "material, rectified with this sample?"
+        )
+    elif not near and found["best"] - found["at"] > PLACEMENT_MARGIN:
+        out["warning"] = (
+            f"the photographs match the sample at {best_at[0]},{best_at[1]} (correlation {found['best']:.2f}) "
+            f"much better than at --sample-at {x},{y} ({found['at']:.2f}): is --sample-at right?"
+        )
+    return out
 
 
 def _pinned(problem, a):
@@ -925,6 +963,10 @@ def enlarge(
         texels,
         box,
     )
+    placement = _check_placement(model, cset, photos if not tile else None, valid, main.c_sample, size, sample_at)
+    if placement["warning"]:
+        warnings.append(placement["warning"])
+    del placement["warning"]
     # The sample's own error per texel (h, w): its compression error at every direction where `btfdome
     # compress` measured it, else its residual at the photographs' rows (a few directions only)
     measured = None if btf.compression_error is None else np.asarray(btf.compression_error[:], np.float64)
@@ -1103,6 +1145,7 @@ def enlarge(
                 "texels_outside_sample": outside_count,
                 "self_estimate": self_estimate,
                 "estimated_abrdf_rmse": None if estimate is None else float(estimate),
+                "placement": placement,
                 "tiling": {"tile": tile, "halo": p.halo, "tiles": info["tiles"]} if tile else None,
                 "btfdome_version": __version__,
             }
@@ -1124,6 +1167,7 @@ def enlarge(
         "texels_outside_sample": outside_count,
         "estimated_abrdf_rmse": None if estimate is None else float(estimate),
         "self_estimate": self_estimate,
+        "placement": placement,
         "warnings": warnings,
         "notes": notes,
     }

@@ -487,6 +487,35 @@ def test_constraints_and_enlarge_commands(tmp_path, capsys):
         )
 
 
+def test_enlarge_warns_when_the_photographs_do_not_show_the_sample_where_it_is_placed(tmp_path, capsys):
+    def material(family, out):
+        run_json(capsys, "material", "--family", family, "--size", "48x48", "--sampling", "dome1-13", "--out", out)
+
+    material("wood", tmp_path / "wood.zarr")
+    material("leather", tmp_path / "leather.zarr")
+    region = ("--components", "16", "--region", "12,12,24,24", "--out", tmp_path / "s.btf")
+    run_json(capsys, "compress", tmp_path / "wood.zarr", *region)
+    for name in ("wood", "leather"):
+        run_json(capsys, "constraints", tmp_path / f"{name}.zarr", "--kind", "top", "--out", tmp_path / name)
+
+    def enlarge(cset, at):
+        args = ("enlarge", tmp_path / "s.btf", tmp_path / cset, "--size", "48x48", "--sample-at", at)
+        return run_json(capsys, *args, "--stages", "to", "--out", tmp_path / "r.btf", "--overwrite")
+
+    right = enlarge("wood", "12,12")
+    assert right["warnings"] == [] and right["placement"]["correlation"] > 0.9
+    assert right["placement"]["best_at"] == [12, 12]
+    moved = enlarge("wood", "4,20")
+    assert moved["placement"]["best_at"] == [12, 12]
+    assert moved["warnings"] == [
+        f"the photographs match the sample at 12,12 (correlation {moved['placement']['best']:.2f}) much better "
+        f"than at --sample-at 4,20 ({moved['placement']['correlation']:.2f}): is --sample-at right?"
+    ]
+    other = enlarge("leather", "12,12")
+    assert other["placement"]["best"] < 0.5
+    assert len(other["warnings"]) == 1 and "do not show the sample at --sample-at 12,12" in other["warnings"][0]
+
+
 def test_render_outside_the_btfs_directions_warns_that_it_extrapolates(tmp_path, capsys, stores):
     inside = run_json(
         capsys, "render", stores / "m.btf", "--view", "0,0", "--light", "30,15", "--out", tmp_path / "a.png"
