@@ -579,13 +579,20 @@ class EnlargeParams:
             raise InputError(f"unknown --blend-prior '{self.blend_prior}'; choose one of {', '.join(PRIORS)}")
         if self.backend not in BACKENDS:
             raise InputError(f"unknown --backend '{self.backend}'; choose one of {', '.join(BACKENDS)}")
+        patch = self.patch
+        if isinstance(patch, bool) or not isinstance(patch, (int, np.integer)) or patch < 2:
+            raise InputError(f"--patch must be a whole number of at least 2 texels, got {patch}")
         refine = tuple(int(p) for p in self.refine_patches)
         object.__setattr__(self, "refine_patches", refine)
-        patch = self.patch
         if any(not 2 <= p < patch for p in refine) or list(refine) != sorted(refine, reverse=True):
+            given = ",".join(map(str, refine)) or "none"
             raise InputError(
-                f"--refine-patches must be decreasing sizes from below --patch ({patch}) down to 2, "
-                f"got {','.join(map(str, refine)) or 'none'}"
+                f"--refine-patches must be decreasing sizes from below --patch ({patch}) down to 2, got {given}"
+                + (
+                    " (the default): give --refine-patches none or smaller sizes"
+                    if refine == DEFAULT_REFINE_PATCHES
+                    else ""
+                )
             )
         number = lambda v: (
             v if v == AUTO else (float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else None)
@@ -593,23 +600,25 @@ class EnlargeParams:
         a, b, n = (number(v) for v in (self.alpha, self.beta, self.blend_noise))
         if a is None or b is None or n is None:
             raise InputError("--alpha, --beta and --blend-noise must be numbers or 'auto'")
-        if (
-            not 0 <= self.lambda_ <= MAX_LAMBDA
-            or patch < 2
-            or self.max_rounds < 1
-            or not 0 < self.tolerance < np.inf
-            or not (a == AUTO or 0 < a <= MAX_BLEND_WEIGHT)
-            or not (b == AUTO or 0 <= b <= MAX_BLEND_WEIGHT)
-            or not 0 <= self.blend_rcond < 1
-            or not (n == AUTO or 0 <= n <= MAX_BLEND_NOISE)
-            or not 0 <= self.holdout <= MAX_HOLDOUT
-        ):
-            raise InputError(
-                f"need 0 <= --lambda <= {MAX_LAMBDA:g}, --patch >= 2, at least one round, a positive "
-                f"finite tolerance, 0 < --alpha <= {MAX_BLEND_WEIGHT:g}, 0 <= --beta <= "
-                f"{MAX_BLEND_WEIGHT:g}, 0 <= --blend-rcond < 1, 0 <= --blend-noise <= "
-                f"{MAX_BLEND_NOISE:g} and 0 <= --holdout <= {MAX_HOLDOUT:g}"
-            )
+        ranges = (
+            (0 <= self.lambda_ <= MAX_LAMBDA, f"--lambda must lie in 0..{MAX_LAMBDA:g}, got {self.lambda_:g}"),
+            (self.max_rounds >= 1, f"--max-rounds must be at least 1, got {self.max_rounds}"),
+            (0 < self.tolerance < np.inf, f"--tolerance must be positive and finite, got {self.tolerance:g}"),
+            (
+                a == AUTO or 0 < a <= MAX_BLEND_WEIGHT,
+                f"--alpha must be 'auto' or in (0, {MAX_BLEND_WEIGHT:g}], got {a}",
+            ),
+            (b == AUTO or 0 <= b <= MAX_BLEND_WEIGHT, f"--beta must be 'auto' or in 0..{MAX_BLEND_WEIGHT:g}, got {b}"),
+            (0 <= self.blend_rcond < 1, f"--blend-rcond must lie in [0, 1), got {self.blend_rcond:g}"),
+            (
+                n == AUTO or 0 <= n <= MAX_BLEND_NOISE,
+                f"--blend-noise must be 'auto' or in 0..{MAX_BLEND_NOISE:g}, got {n}",
+            ),
+            (0 <= self.holdout <= MAX_HOLDOUT, f"--holdout must lie in 0..{MAX_HOLDOUT:g}, got {self.holdout:g}"),
+        )
+        for ok, message in ranges:
+            if not ok:
+                raise InputError(message)
         if self.holdout == 0 and self.stages == "full" and (a == b == AUTO or self.blend_prior == "held-out"):
             raise InputError(
                 "--alpha auto, --beta auto and --blend-prior held-out are measured on the held-out border: with "
@@ -628,7 +637,10 @@ class EnlargeParams:
                 f"least 4 x --patch ({4 * patch}) texels, got {tile}"
             )
         if isinstance(self.halo, bool) or not isinstance(self.halo, (int, np.integer)) or self.halo < patch:
-            raise InputError(f"--halo must be at least --patch ({patch}) texels, got {self.halo}")
+            raise InputError(
+                f"--halo must be a whole number of at least --patch ({patch}) texels, got {self.halo}"
+                + (" (the default): give --halo with --patch" if self.halo == DEFAULT_HALO else "")
+            )
 
     def tile_for(self, size):
         """The tile size for an output of `size` (H, W): 0 for the whole output in memory."""

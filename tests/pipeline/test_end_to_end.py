@@ -179,7 +179,7 @@ def test_user_mistakes_are_one_line(tmp_path, capsys, demo):
     # Values a later stage would refuse are refused before the capture, not hours into the run.
     for n, (change, expected) in enumerate(
         [
-            ({"synthesis": {"blend_noise": -1.0}}, "[synthesis]: need 0 <= --lambda"),
+            ({"synthesis": {"blend_noise": -1.0}}, "[synthesis]: --blend-noise must be 'auto' or in 0..100, got -1.0"),
             ({"synthesis": {"seed": -1}}, "[synthesis]: seed -1 must be 0 or more"),
             ({"synthesis": {"stages": "all"}}, "[synthesis]: unknown --stages 'all'"),
             ({"synthesis": {"components": 0}}, "[synthesis] components must be a positive number"),

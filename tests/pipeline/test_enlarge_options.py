@@ -67,9 +67,14 @@ def test_the_summary_line_names_the_estimate(setup, capsys):
     "options, match",
     [
         (("--holdout", "0"), "measured on the held-out border"),
-        (("--holdout", "0.4"), "--holdout <= 0.25"),
+        (("--holdout", "0.4"), "--holdout must lie in 0..0.25, got 0.4"),
+        (("--holdout", "nan"), "--holdout must lie in 0..0.25, got nan"),
         (("--blend-noise", "loud"), "expected a number or 'auto'"),
-        (("--alpha", "-1"), "0 < --alpha"),
+        (("--blend-noise", "-1"), "--blend-noise must be 'auto' or in 0..100, got -1"),
+        (("--alpha", "-1"), "--alpha must be 'auto' or in (0, 1e+06], got -1"),
+        (("--tolerance", "-1"), "--tolerance must be positive and finite, got -1"),
+        (("--patch", "3"), "got 4,2 (the default): give --refine-patches none or smaller sizes"),
+        (("--patch", "1"), "--patch must be a whole number of at least 2 texels, got 1"),
         (("--blend-prior", "flat"), "invalid choice"),
     ],
 )

@@ -222,7 +222,7 @@ def test_a_tiled_run_from_the_folder_does_not_hold_the_constraint_images(tmp_pat
         (dict(tile=40), "--tile must be 'auto', 0"),
         (dict(tile=16), "at least 4 x --patch (32)"),
         (dict(tile="big"), "--tile must be"),
-        (dict(halo=4), "--halo must be at least --patch (8)"),
+        (dict(halo=4), "--halo must be a whole number of at least --patch (8) texels, got 4"),
     ],
 )
 def test_bad_tiling_is_refused(options, match):
