@@ -222,8 +222,10 @@ def _apply_control(x, wsum, control, n_free):
 
 
 def _pass_patch(level_patch, s_shape, shape):
-    """The neighbourhood size of a pass: `level_patch`, at most half the (resized) sample and the output."""
-    return max(2, min(level_patch, s_shape[0] // 2, s_shape[1] // 2, shape[0], shape[1]))
+    """The neighbourhood size of a pass: `level_patch`, at most half the (resized) sample and the output,
+    at least 2; 1 where a 2x2 neighbourhood would leave the sample a single candidate (a 2-texel side)."""
+    patch = max(2, min(level_patch, s_shape[0] // 2, s_shape[1] // 2, shape[0], shape[1]))
+    return patch if patch < min(s_shape) else max(1, min(s_shape) - 1)
 
 
 def sample_passes(sample, params=TOParams()):

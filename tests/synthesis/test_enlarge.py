@@ -75,6 +75,17 @@ def test_patches_inside_the_kept_texels_change_no_texel(monkeypatch):
     np.testing.assert_allclose(skipped, run(), rtol=1e-5, atol=1e-5)
 
 
+def test_a_sample_of_two_texels_at_the_coarsest_level_still_has_candidates(rng):
+    """An 8x8 sample is 2x2 at level 1/4: a 2x2 neighbourhood would be its only candidate (a covariance of
+    one patch: NaN, then a crash); the pass takes 1x1 neighbourhoods there (`--holdout 0.25` of a 24-texel
+    sample keeps such an inside)."""
+    sample = rng.normal(size=(8, 8, 6)).astype(np.float32)
+    target = rng.normal(size=(24, 24, 2)).astype(np.float32)
+    x, _ = texture_optimization(sample, target, np.ones((24, 24, 2), bool), (8, 8), 4, TOParams(), progress=False)
+    assert np.isfinite(x).all()
+    np.testing.assert_array_equal(x[8:16, 8:16], sample)
+
+
 def test_the_band_beside_the_output_gives_the_numbers_of_the_band_first(tmp_path, small_sample, random10, monkeypatch):
     beside = _enlarge(small_sample, random10, tmp_path / "a.btf", seed=3)
 
