@@ -219,6 +219,11 @@ def params_from(args):
     )
 
 
+def _no_round(result):
+    """Whether a `full` run kept no round of Statistical Synthesis and blend."""
+    return result["stages"] == "full" and not result["round_changes"]
+
+
 def run(args):
     params = params_from(args)
     with contextlib.ExitStack() as stack:
@@ -243,9 +248,10 @@ def run(args):
         print(f"btfdome enlarge: note: {note}", file=sys.stderr)
     h, w = args.size
     estimate = r["estimated_abrdf_rmse"]
+    stages = r["stages"] + ("; no blend round kept: Texture Optimization's result" if _no_round(r) else "")
     return (
         r,
-        f"wrote {args.out}: {w}x{h} texels ({r['stages']}) in {r['seconds']:.1f} s, peak {r['peak_rss_mb']:.0f} MB"
+        f"wrote {args.out}: {w}x{h} texels ({stages}) in {r['seconds']:.1f} s, peak {r['peak_rss_mb']:.0f} MB"
         + (
             ""
             if estimate is None

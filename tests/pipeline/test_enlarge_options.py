@@ -63,6 +63,17 @@ def test_the_summary_line_names_the_estimate(setup, capsys):
     assert "estimated ABRDF RMSE" in capsys.readouterr().out
 
 
+def test_the_summary_line_says_when_full_kept_no_round(setup, capsys):
+    capsys.readouterr()
+    paper = ("--blend-noise", "0", "--alpha", "1", "--beta", "1", "--holdout", "0", "--blend-prior", "sample")
+    for options, kept in (((), None), (paper, True), (("--max-rounds", "1", "--holdout", "0.25"), None)):
+        assert main([str(a) for a in _enlarge(setup, *options, "--out", setup / "f.btf", "--overwrite")]) == 0
+        out = capsys.readouterr().out
+        rounds = CompressedBTF(setup / "f.btf").provenance["round_changes"]
+        assert kept is None or bool(rounds) == kept
+        assert ("(full; no blend round kept: Texture Optimization's result)" in out) == (not rounds), out
+
+
 @pytest.mark.parametrize(
     "options, match",
     [
