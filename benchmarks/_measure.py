@@ -4,17 +4,33 @@ import contextlib
 import json
 import os
 import platform
+import resource
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+
+def own_peak_rss_mb():
+    """This process's own peak resident memory (MiB): VmHWM, not `ru_maxrss`, which Linux carries across fork
+    and exec (a child of a 2 GB benchmark reported 2 GB). The benchmarks' own copy of
+    `btfcore.memory.own_peak_rss_mb`, so that a child running an older tree (`--compare`) measures alike."""
+    try:
+        with open("/proc/self/status") as f:
+            return next(int(line.split()[1]) / 1024.0 for line in f if line.startswith("VmHWM:"))
+    except (OSError, StopIteration):
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        return peak / 2**20 if sys.platform == "darwin" else peak / 1024.0
+
+
 _CHILD = (
-    "import resource, sys\n"
+    "import sys\n"
+    f"sys.path.insert(0, {str(Path(__file__).resolve().parent)!r})\n"
+    "from _measure import own_peak_rss_mb\n"
     "from pipeline.cli import main\n"
     "rc = main(sys.argv[1:])\n"
-    "print('PEAK_RSS_KB', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)\n"
+    "print('PEAK_RSS_KB', round(own_peak_rss_mb() * 1024), file=sys.stderr)\n"
     "sys.exit(rc)\n"
 )
 

@@ -11,7 +11,6 @@ Usage: python benchmarks/compress_scaling.py [--out DIR] [--sizes 544,1088,2176]
 """
 
 import argparse
-import resource
 import shutil
 import sys
 from datetime import date
@@ -21,15 +20,11 @@ import numpy as np
 from distributed import Client, LocalCluster
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _measure import du_bytes, machine, run_btfdome, scratch_folder, table  # noqa: E402
+from _measure import du_bytes, machine, own_peak_rss_mb, run_btfdome, scratch_folder, table  # noqa: E402
 
 TARGET_RSS_MB = 2048.0
 #: The workers' own limit: above the target, so that a breach is measured rather than killed.
 WORKER_MEMORY_LIMIT = "4GiB"
-
-
-def _peak_rss_mb():
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def _distributed_compress(m, b):
@@ -43,7 +38,7 @@ def _distributed_compress(m, b):
         seconds, rss, stats = run_btfdome(
             "compress", m, "--components", 64, "--scheduler", cluster.scheduler_address, "--out", b, "--overwrite"
         )
-        workers = sorted(client.run(_peak_rss_mb).values())
+        workers = sorted(client.run(own_peak_rss_mb).values())
     return seconds, rss, workers, stats
 
 

@@ -14,7 +14,6 @@ one after the other in this run; the table shows both, and how much faster this 
 
 import argparse
 import json
-import resource
 import sys
 import tempfile
 import time
@@ -22,7 +21,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).parent))
-from _measure import machine, run_script_in_tree, trees_to_compare  # noqa: E402
+from _measure import machine, own_peak_rss_mb, run_script_in_tree, trees_to_compare  # noqa: E402
 
 #: Sample texture of the dome shots: texels and the seed of its uniform random radiance.
 TEXTURE_TEXELS = 128
@@ -81,7 +80,7 @@ def _child(args):
 
     with tempfile.TemporaryDirectory(prefix="simulator-speed-") as tmp:
         shots, wall, cpu = (_dome if args.child == "dome" else _outside)(args, Path(tmp))
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    peak = own_peak_rss_mb()
     print(json.dumps({"shots": shots, "wall_s": wall, "cpu_s": cpu, "peak_mb": peak, "code": simulators.__file__}))
 
 

@@ -11,17 +11,37 @@ lower bound within about one interval's allocation. On Linux a sample reads the 
 """
 
 import os
+import resource
+import sys
 import threading
 
 import psutil
 
-__all__ = ["PeakMemory", "tree_rss_bytes", "psutil_tree_rss_bytes", "DEFAULT_INTERVAL_S"]
+__all__ = ["PeakMemory", "tree_rss_bytes", "psutil_tree_rss_bytes", "own_peak_rss_mb", "DEFAULT_INTERVAL_S"]
 
 #: Seconds between two samples: short against any stage worth measuring, about 2% of a core (0.9 ms a sample).
 DEFAULT_INTERVAL_S = 0.05
 
 
 _PAGE_BYTES = os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else 4096
+
+
+def own_peak_rss_mb():
+    """This process's own peak resident memory (MiB) since it started its program.
+
+    Not `ru_maxrss`: Linux carries it across fork and exec, so a child started by a process holding 2 GB
+    reports at least 2 GB (measured: 1933 MB from a 2 GB parent against the child's own 11 MB). The high-water
+    mark of the process's own address space (/proc/self/status VmHWM) starts afresh at exec. Elsewhere
+    `ru_maxrss` (bytes on macOS, KiB on other systems)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return peak / 2**20 if sys.platform == "darwin" else peak / 1024.0
 
 
 def tree_rss_bytes(process):

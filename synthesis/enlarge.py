@@ -48,7 +48,6 @@ photographs guide the nearest-neighbour search (measured in docs/method.md:
 emphasis 16 beats 1 on every constraint kind).
 """
 
-import resource
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -59,6 +58,7 @@ import numpy as np
 
 from btfcore import __version__
 from btfcore.errors import InputError
+from btfcore.memory import own_peak_rss_mb
 from btfcore.progress import progress_bar
 from btfcore.storage import check_output_path
 from synthesis.blend import constrained_blend
@@ -1166,7 +1166,7 @@ def enlarge(
         "out": str(out),
         "stages": stages,
         "seconds": time.perf_counter() - start,
-        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        "peak_rss_mb": own_peak_rss_mb(),
         "to_changes": info["to_changes"],
         "round_changes": info["round_changes"],
         "constraint_weight": info["weight"],

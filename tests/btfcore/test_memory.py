@@ -8,7 +8,7 @@ import numpy as np
 import psutil
 import pytest
 
-from btfcore.memory import PeakMemory, psutil_tree_rss_bytes, tree_rss_bytes
+from btfcore.memory import PeakMemory, own_peak_rss_mb, psutil_tree_rss_bytes, tree_rss_bytes
 
 #: Bytes a test allocates (and touches), in the process or in a child.
 BLOCK = 200 * 2**20
@@ -31,6 +31,17 @@ def test_peak_includes_the_process_own_allocation():
         del block
     assert peak.samples >= 3
     assert peak.peak_bytes - before >= SEEN_FRACTION * BLOCK
+
+
+def test_a_child_s_own_peak_is_not_its_parent_s():
+    """A child started by a process holding BLOCK reports its own peak, not the parent's (`ru_maxrss`
+    carries the parent's across fork and exec on Linux); in-process an allocation shows."""
+    block = np.ones(BLOCK // 8)
+    assert own_peak_rss_mb() >= psutil.Process().memory_info().rss / 2**20 >= SEEN_FRACTION * BLOCK / 2**20
+    code = "from btfcore.memory import own_peak_rss_mb; print(own_peak_rss_mb())"
+    child = float(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout)
+    assert 0 < child < own_peak_rss_mb() - SEEN_FRACTION * BLOCK / 2**20
+    del block
 
 
 def test_peak_includes_children_and_their_sum():
