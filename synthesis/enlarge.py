@@ -135,7 +135,7 @@ MIN_AUTO_ALPHA = 1e-3
 MAX_LAMBDA, MAX_BLEND_WEIGHT, MAX_BLEND_NOISE = 1e9, 1e6, 100.0
 #: The photographs must correlate at least this much with the sample somewhere near --sample-at, and no
 #: other placement near it may beat --sample-at by more than the margin, or the run warns (`_check_placement`;
-#: chosen on wood and leather: right placements 0.995-0.999, shifted ones at most 0.17, another material's
+#: chosen on wood and leather: right placements 0.995-0.999, shifted ones at most 0.10, another material's
 #: photographs at most 0.12; the held-out families' right placements 0.965-1.000).
 PLACEMENT_MIN_CORRELATION, PLACEMENT_MARGIN = 0.5, 0.2
 #: A result texel with an eigen-texture component beyond the sample's range [min, max] by more than this
