@@ -66,7 +66,9 @@ class Region:
     def check_inside(self, height, width, what="the image"):
         """Raise `InputError` unless the region is non-empty and inside an H x W grid."""
         if self.w <= 0 or self.h <= 0:
-            raise InputError(f"region {self} is empty; width and height must be positive")
+            raise InputError(
+                f"region x={self.x},y={self.y},w={self.w},h={self.h} is empty; width and height must be positive"
+            )
         if self.x < 0 or self.y < 0 or self.x + self.w > width or self.y + self.h > height:
             raise InputError(
                 f"region x={self.x},y={self.y},w={self.w},h={self.h} lies outside {what} "

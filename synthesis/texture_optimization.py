@@ -342,7 +342,7 @@ def texture_optimization(
         changes = []
         scale = np.abs(X).mean()
         for it in progress_bar(
-            range(iterations), desc=f"TO level 1/{level}, {patch}x{patch}", enabled=progress, unit="it"
+            range(iterations), desc=f"TO at 1/{level} scale, {patch}x{patch}", enabled=progress, unit="it"
         ):
             idx, dist = nearest(feats.queries(X, gy, gx), feats.candidates)
             weights = (dist + 1e-6) ** ((params.robust_r - 2.0) / 2.0)

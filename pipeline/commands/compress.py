@@ -47,8 +47,9 @@ def run(args):
     else:
         stats = compress(m, args.out, **options)
     result = {"out": args.out, **stats}
+    passes = f"{stats['passes']} pass" + ("" if stats["passes"] == 1 else "es")
     return result, (
-        f"wrote {args.out}: k = {stats['components']} ({stats['method']}, {stats['passes']} passes, "
+        f"wrote {args.out}: k = {stats['components']} ({stats['method']}, {passes}, "
         f"{stats['seconds']:.1f} s), eps = {stats['eps']:.3g}, compression error "
         f"{stats['abrdf_rmse']:.4g} (ABRDF RMSE, linear radiance)"
     )

@@ -483,7 +483,7 @@ def test_constraints_and_enlarge_commands(tmp_path, capsys):
             value,
             "--out",
             tmp_path / "x.btf",
-            match="0 < --alpha <= 1e+06, 0 <= --beta",
+            match=f"{option} must",
         )
 
 
