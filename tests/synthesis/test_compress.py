@@ -31,6 +31,21 @@ def _low_rank_measurement(path, rng, dirs, size=(30, 40), rank=6):
     return Measurement(path), data
 
 
+#: exact_svd (Gram matrix, leading eigenvectors) against numpy's full SVD, float64.
+GRAM_RTOL = 1e-9
+
+
+@pytest.mark.parametrize("shape", [(60, 200), (200, 60)])
+def test_exact_svd_is_numpys_full_svd_truncated(rng, shape):
+    L = rng.normal(size=(shape[0], 12)) @ rng.normal(size=(12, shape[1])) + 0.01 * rng.normal(size=shape)
+    U, S, SV = exact_svd(L.astype(np.float32), 8)
+    u, s, vt = np.linalg.svd(L.astype(np.float32).astype(np.float64), full_matrices=False)
+    np.testing.assert_allclose(S, s[:8], rtol=GRAM_RTOL)
+    np.testing.assert_allclose(U @ SV, (u[:, :8] * s[:8]) @ vt[:8], atol=GRAM_RTOL * s[0])
+    np.testing.assert_allclose(U.T @ U, np.eye(8), atol=GRAM_RTOL)
+    assert U.shape == (shape[0], 8) and SV.shape == (8, shape[1])
+
+
 def test_streaming_randomized_svd_matches_numpy_exact_svd(tmp_path, rng, dome13):
     m, data = _low_rank_measurement(tmp_path / "m.zarr", rng, dome13[:5])
     eps = 0.01
