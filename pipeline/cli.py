@@ -9,6 +9,7 @@ import argparse
 import json
 import logging
 import os
+import re
 import signal
 import sys
 import threading
@@ -34,6 +35,9 @@ class _Parser(argparse.ArgumentParser):
     """An argparse parser that reports usage errors as one line, through `main`."""
 
     def error(self, message):
+        option = re.fullmatch(r"argument (--[\w-]+).*: expected one argument", message)
+        if option:  # argparse takes a value such as -1,0 for an option of its own
+            message += f"; a value that begins with '-' is written {option[1]}=VALUE"
         raise _UsageError(self.prog, message)
 
 

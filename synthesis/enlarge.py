@@ -642,6 +642,14 @@ class EnlargeParams:
                 + (" (the default): give --halo with --patch" if self.halo == DEFAULT_HALO else "")
             )
 
+    def unused_options(self):
+        """The blend's options given other than their defaults that `stages` below `full` does not use,
+        as command-line flags (a list; empty with `full`)."""
+        if self.stages == "full":
+            return []
+        default = EnlargeParams()
+        return [flag for name, flag in _BLEND_OPTIONS.items() if getattr(self, name) != getattr(default, name)]
+
     def tile_for(self, size):
         """The tile size for an output of `size` (H, W): 0 for the whole output in memory."""
         if self.tile == AUTO:
@@ -657,6 +665,18 @@ class EnlargeParams:
             discrete_final=self.final_vote == "select",
             refine_patches=self.refine_patches,
         )
+
+
+#: The `EnlargeParams` fields that only stages `full` uses (the rounds of Statistical Synthesis and blend).
+_BLEND_OPTIONS = {
+    "alpha": "--alpha",
+    "beta": "--beta",
+    "blend_noise": "--blend-noise",
+    "blend_prior": "--blend-prior",
+    "blend_rcond": "--blend-rcond",
+    "max_rounds": "--max-rounds",
+    "tolerance": "--tolerance",
+}
 
 
 def _weights_rule(alpha, beta, blend_prior):
@@ -932,11 +952,22 @@ def enlarge(
         "weights": _weights_rule(alpha, beta, blend_prior),
     }
     warnings, notes = [], []
+    unused = p.unused_options()
+    if unused:
+        notes.append(
+            f"{', '.join(unused)}: only --stages full uses them (its rounds of Statistical Synthesis and blend); "
+            f"they have no effect with --stages {stages}"
+        )
     estimate, held, band_job = None, None, None
     if holdout > 0:
         # the border's width a multiple of the coarsest level's factor (TO resizes by that factor)
         step = max(to_params.levels)
         ring = max(step, int(round(holdout * min(h, w) / step)) * step)
+        if holdout * min(h, w) < step / 2:
+            notes.append(
+                f"--holdout {holdout:g} is {holdout * min(h, w):.2g} texels of this sample; the held-out border "
+                f"is {ring} texels, the narrowest (a multiple of the coarsest level's factor {step})"
+            )
         if min(h, w) - 2 * ring < patch:
             raise InputError(
                 f"the sample ({w}x{h} texels) is too small to hold out a border of {ring} texels and keep a "

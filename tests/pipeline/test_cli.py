@@ -132,6 +132,11 @@ def test_bad_input_exits_2_with_one_line(tmp_path, capsys, stores):
         capsys, "render", b, "--view", "0,0", "--light", "30,0", "--out", tmp_path / "x.jpg", match="unknown image type"
     )
     assert_one_line_error(capsys, "compress", m, "--out", tmp_path / "no" / "dir" / "x.btf", match="does not exist")
+    # argparse takes a value that begins with '-' for an option: the line says how to write it
+    assert_one_line_error(
+        capsys, "render", b, "--view", "-10,0", "--light", "30,0", "--out", tmp_path / "x.png",
+        match="a value that begins with '-' is written --view=VALUE",
+    )  # fmt: skip
     assert not any(p.name.startswith(".") for p in tmp_path.iterdir())
 
 

@@ -92,3 +92,20 @@ def test_the_summary_line_says_when_full_kept_no_round(setup, capsys):
 def test_bad_weight_options_are_one_line_errors(setup, capsys, options, match):
     assert_one_line_error(capsys, *_enlarge(setup, *options, "--out", setup / "x.btf"), match=match)
     assert not (setup / "x.btf").exists()
+
+
+def test_blend_options_below_full_and_a_border_narrower_than_a_step_are_noted(setup, capsys):
+    capsys.readouterr()
+    argv = _enlarge(setup, "--stages", "to", "--alpha", "2", "--max-rounds", "2", "--out", setup / "n.btf")
+    r = run_json(capsys, *argv, "--overwrite")
+    assert any(n.startswith("--alpha, --max-rounds: only --stages full uses them") for n in r["notes"]), r["notes"]
+    assert not any("--holdout" in n for n in r["notes"])
+    # the defaults given explicitly are no news
+    r = run_json(capsys, *_enlarge(setup, "--stages", "to", "--alpha", "auto", "--out", setup / "n.btf", "--overwrite"))
+    assert r["notes"] == []
+    # 0.01 of a 24-texel sample is 0.24 texels: the border is the narrowest, 4 texels, and the run says so
+    r = run_json(
+        capsys, *_enlarge(setup, "--stages", "to", "--holdout", "0.01", "--out", setup / "n.btf", "--overwrite")
+    )
+    assert r["self_estimate"]["border_texels"] == 4
+    assert any("--holdout 0.01 is 0.24 texels" in n and "border is 4 texels" in n for n in r["notes"]), r["notes"]
