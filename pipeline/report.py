@@ -301,7 +301,9 @@ def run_figures(records):
             )
         )
     if enlarge is not None:
-        rows.append(("enlargement", f"stages {enlarge['stages']}, {len(enlarge.get('round_changes', []))} rounds"))
+        corrected = ", the correction learned on the held-out border" if enlarge.get("correction") else ""
+        rounds = len(enlarge.get("round_changes", []))
+        rows.append(("enlargement", f"stages {enlarge['stages']}{corrected}, {rounds} rounds"))
     return rows
 
 

@@ -53,6 +53,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import nullcontext
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -65,6 +66,7 @@ from synthesis.blend import constrained_blend
 from synthesis.btf import DEFAULT_TILE, BTFWriter
 from synthesis.constraint_model import ConstraintModel
 from synthesis.constraints import ConstraintSet
+from synthesis.correction import RADIUS, corrected, fit_correction, residual_map
 from synthesis.nearest import one_blas_thread
 from synthesis.opencl import BACKENDS, backend_nearest
 from synthesis.placement import placement_correlation, search_window
@@ -358,12 +360,21 @@ def sample_errors(photo, model_value, valid):
     return np.where(count > 0, rms, rms[count > 0].mean() if np.any(count > 0) else 0.0)
 
 
+class _Plan(NamedTuple):
+    """What stages `full` does after Texture Optimization: the correction learned on the held-out border
+    ({"K": (f + 1, k), "ridge": weight}, or None: none) and per round of Statistical Synthesis and blend
+    the weights (alpha, beta, prior)."""
+
+    correction: object
+    rounds: list
+
+
 def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=None, keep=None):
-    """Run the stages on `problem`. `plan`: per round (alpha, beta, prior) to use, a function returning
-    that list (called once Texture Optimization is done: the held-out border may run meanwhile), or None to
-    derive the rounds from `band` = (mask (H, W) bool of held-out texels, their true z (n, k), (n,) bool
-    marking the held-out texels' first half). Returns the result (H, W, k), figures (with `band`: the
-    band's per-texel errors of the result, cross-fitted for the blend) and the rounds' weights used.
+    """Run the stages on `problem`. `plan`: the `_Plan` to follow, a function returning it (called once
+    Texture Optimization is done: the held-out border may run meanwhile), or None to derive it from
+    `band` = (mask (H, W) bool of held-out texels, their true z (n, k), (n,) bool marking the held-out
+    texels' first half). Returns the result (H, W, k), figures (with `band`: the band's per-texel errors of
+    the result, cross-fitted for the correction and the blend) and the `_Plan` followed.
     `keep(stage, result)`, with stages "full": called with the results that stages "to" and "to+ps" would
     return."""
     z, at = problem.z, problem.at
@@ -394,7 +405,7 @@ def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=
         info["band"]["to"] = float(err.mean())
         info["band_errors"] = err
     if stages == "to":
-        return result, info, []
+        return result, info, _Plan(None, [])
     if keep is not None:
         keep("to", result)
     if callable(plan):
@@ -406,11 +417,24 @@ def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=
         if band is not None:
             info["band_errors"] = settings["errors"](result[band[0]], band[1])
             info["band"]["to+ps"] = float(info["band_errors"].mean())
-        return result, info, []
-    rounds = settings["max_rounds"] if plan is None else len(plan)
+        return result, info, _Plan(None, [])
+    free = problem.free()  # the pinned texels' blend would be overwritten by the sample
+    to_result = None if keep is None else result.copy()
+    if band is not None:
+        correction, err = _learn_correction(problem, model, result, band, err, settings)
+        if correction is not None:
+            info["band"]["correction"] = float(err.mean())
+    else:
+        correction = plan.correction
+        if correction is not None:
+            info["reset"] += _apply_correction(problem, model, result, free, correction["K"])
+    if correction is not None and keep is not None:
+        # stages to+ps: Statistical Synthesis of Texture Optimization's result, not of the corrected one
+        keep("to+ps", _pinned(problem, impose_statistics(to_result, stats, progress=False)))
+        keep = None
+    rounds = settings["max_rounds"] if plan is None else len(plan.rounds)
     used = []
     flat_band = None if band is None else band[0].ravel()
-    free = problem.free()  # the pinned texels' blend would be overwritten by the sample
     for r in progress_bar(range(rounds), desc="PS + blend rounds", enabled=progress and rounds > 0, unit="round"):
         after = impose_statistics(result, stats, progress=False)
         if keep is not None and r == 0:
@@ -433,7 +457,7 @@ def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=
             if not _keep_round(err, new_err, band[0], settings["to_params"].patch):
                 break  # the held-out border shows no gain beyond its own noise: stop before this round
             err = new_err
-        weights = settings["weights"](result, after, band, None) if plan is None else plan[r]
+        weights = settings["weights"](result, after, band, None) if plan is None else plan.rounds[r]
         blended, reset = _blend(problem, model, result, after, free, weights, settings["rcond"])
         new = result.copy()
         new.reshape(-1, k)[free] = blended
@@ -449,7 +473,46 @@ def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=
     if band is not None:
         info["band"]["full"] = float(err.mean())
     info["band_errors"] = err
-    return result, info, used
+    return result, info, _Plan(correction, used)
+
+
+def _learn_correction(problem, model, result, band, err, settings):
+    """Fit the correction (`synthesis.correction`) on the held-out border of `result` (H, W, k) with band
+    errors `err` (n,); kept when its cross-fitted gain on the border passes `_keep_round`: then the
+    border's texels of `result` become their cross-fitted corrections (in place). Returns ({"K", "ridge"}
+    or None, the border's errors after it)."""
+    mask, truth, first = band
+    rows, cols = np.nonzero(mask)
+    x = result[mask].astype(np.float64)
+    r = residual_map(model, result, problem.targets, problem.valid, problem.texels)
+    K, ridge, cross = fit_correction(r, rows, cols, truth - x, first)
+    new = _within_box(x + cross, x, problem.box)[0]
+    new_err = settings["errors"](new, truth)
+    if not _keep_round(err, new_err, mask, settings["to_params"].patch):
+        return None, err
+    result[mask] = new
+    return {"K": K, "ridge": ridge}, new_err
+
+
+def _apply_correction(problem, model, result, free, K):
+    """Add the correction K to the free texels (flat bool (H W,)) of `result` (H, W, k) in place; a texel
+    it takes out of the box (or to a non-finite value) keeps its value. Returns the number kept so."""
+    H, W, k = result.shape
+    rows, cols = np.divmod(np.flatnonzero(free), W)
+    r = residual_map(model, result, problem.targets, problem.valid, problem.texels)
+    x = result[rows, cols].astype(np.float64)
+    new, reset = _within_box(corrected(x, r, K, rows, cols), x, problem.box)
+    result[rows, cols] = new
+    return reset
+
+
+def _within_box(x, fallback, box):
+    """x (n, k) with the rows that are not finite or leave `box` (low (k,), high (k,)) set to `fallback`'s;
+    and their number."""
+    low, high = box
+    bad = ~np.isfinite(x).all(axis=1) | np.any((x < low) | (x > high), axis=1)
+    x[bad] = fallback[bad]
+    return x, int(bad.sum())
 
 
 def _check_placement(model, cset, photos, valid, c_sample, size, sample_at):
@@ -533,10 +596,7 @@ def _blend(problem, model, before, after, select, weights, rcond):
     x, _ = constrained_blend(
         b1, b2, model, pick(problem.targets), alpha, beta, pick(problem.valid), rcond, problem.noise, prior, texels
     )
-    low, high = problem.box
-    bad = ~np.isfinite(x).all(axis=1) | np.any((x < low) | (x > high), axis=1)
-    x[bad] = ((alpha * b1 + beta * b2) / (alpha + beta))[bad]
-    return x, int(bad.sum())
+    return _within_box(x, (alpha * b1 + beta * b2) / (alpha + beta), problem.box)
 
 
 @dataclass(frozen=True)
@@ -866,7 +926,7 @@ def _synthesize_tiles(
         mean_over_tiles([(r["round_changes"][j], r["texels"]) for r in synthesized if len(r["round_changes"]) > j])
         for j in range(n_rounds)
     ]
-    used = max((r["used"] for r in synthesized), key=len, default=[])
+    used = max((r["used"] for r in synthesized), key=lambda u: len(u.rounds), default=_Plan(None, []))
     info = {
         "weight": weight,
         "to_changes": to_changes,
@@ -1022,7 +1082,7 @@ def enlarge(
         """The rounds' weights: the held-out border's (waiting for it), or the given ones for every round."""
         if band_job is not None:
             return band_job.result()[2]
-        return [(*_fixed_weights(alpha, beta), None)] * p.max_rounds if stages == "full" else None
+        return _Plan(None, [(*_fixed_weights(alpha, beta), None)] * p.max_rounds) if stages == "full" else None
 
     condition = model.condition
     if stages == "full" and blend_rcond == 0 and np.all(main.noise == 0) and condition > ILL_CONDITIONED:
@@ -1118,10 +1178,11 @@ def enlarge(
             outside, slope = regression_outside(total, x_held, x_outside)
             n_in, n_all = h * w, size[0] * size[1]
             estimate = (n_in * sample_error.mean() + (n_all - n_in) * outside) / n_all
-            if stages == "full" and not plan:
+            if stages == "full" and not plan.rounds:
                 notes.append(
                     "the held-out border was best without the blend (its first round gained less than "
                     f"{KEEP_MARGIN:g} standard errors on it), so the result is Texture Optimization's"
+                    + (" with the correction learned on the border" if plan.correction else "")
                 )
         if info["reset"]:
             warnings.append(
@@ -1134,7 +1195,8 @@ def enlarge(
                     else ""
                 )
             )
-        rounds = [{"alpha": a, "beta": b, "prior": "sample" if p is None else blend_prior} for a, b, p in used]
+        rounds = [{"alpha": a, "beta": b, "prior": "sample" if p is None else blend_prior} for a, b, p in used.rounds]
+        correction = None if used.correction is None else {"ridge": used.correction["ridge"], "radius": RADIUS}
         self_estimate = None
         if held is not None:
             self_estimate = {
@@ -1182,6 +1244,7 @@ def enlarge(
                     "seed": p.seed,
                     "backend": backend_name,
                 },
+                "correction": correction,
                 "blend": blend,
                 "round_changes": info["round_changes"],
                 "texels_reset": info["reset"],
@@ -1205,6 +1268,7 @@ def enlarge(
         "operator": model.operator,
         "tile": tile,
         "tiles": info["tiles"] if tile else 0,
+        "correction": correction,
         "blend": blend,
         "texels_reset": info["reset"],
         "texels_outside_sample": outside_count,

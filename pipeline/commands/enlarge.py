@@ -248,7 +248,13 @@ def run(args):
         print(f"btfdome enlarge: note: {note}", file=sys.stderr)
     h, w = args.size
     estimate = r["estimated_abrdf_rmse"]
-    stages = r["stages"] + ("; no blend round kept: Texture Optimization's result" if _no_round(r) else "")
+    stages = r["stages"]
+    if _no_round(r):
+        stages += "; no blend round kept: Texture Optimization's result" + (
+            " with the border's correction" if r["correction"] else ""
+        )
+    elif r["stages"] == "full" and r["correction"]:
+        stages += "; with the border's correction"
     return (
         r,
         f"wrote {args.out}: {w}x{h} texels ({stages}) in {r['seconds']:.1f} s, peak {r['peak_rss_mb']:.0f} MB"

@@ -69,9 +69,14 @@ def test_the_summary_line_says_when_full_kept_no_round(setup, capsys):
     for options, kept in (((), None), (paper, True), (("--max-rounds", "1", "--holdout", "0.25"), None)):
         assert main([str(a) for a in _enlarge(setup, *options, "--out", setup / "f.btf", "--overwrite")]) == 0
         out = capsys.readouterr().out
-        rounds = CompressedBTF(setup / "f.btf").provenance["round_changes"]
+        provenance = CompressedBTF(setup / "f.btf").provenance
+        rounds, corrected = provenance["round_changes"], provenance["correction"] is not None
         assert kept is None or bool(rounds) == kept
-        assert ("(full; no blend round kept: Texture Optimization's result)" in out) == (not rounds), out
+        said = "(full; no blend round kept: Texture Optimization's result" + (
+            " with the border's correction)" if corrected else ")"
+        )
+        assert (said in out) == (not rounds), out
+        assert ("with the border's correction" in out) == corrected, out
 
 
 @pytest.mark.parametrize(

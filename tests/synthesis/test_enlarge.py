@@ -205,7 +205,9 @@ def test_the_self_estimate_is_reported_and_near_the_true_error(tmp_path, small_s
     estimate = r["estimated_abrdf_rmse"]
     provenance = CompressedBTF(tmp_path / "r.btf").provenance
     assert provenance["estimated_abrdf_rmse"] == estimate == r["self_estimate"]["estimated_abrdf_rmse"]
-    assert set(r["self_estimate"]["held_out_abrdf_rmse"]) == {"to", "full"}
+    held = r["self_estimate"]["held_out_abrdf_rmse"]
+    assert set(held) == {"to", "correction", "full"} if r["correction"] else {"to", "full"}
+    assert held["full"] <= held.get("correction", held["to"]) <= held["to"]  # each step kept only where it gains
     rounds = r["blend"]["rounds"]
     assert all(0 < w["alpha"] <= 1 and w["alpha"] + w["beta"] == pytest.approx(1) for w in rounds)
     assert r["blend"]["noise"]["min"] > 0 and r["blend"]["noise_setting"] == "auto"

@@ -1,0 +1,109 @@
+"""The correction learned on the held-out border (synthesis.correction) against plain numpy references."""
+
+import numpy as np
+import pytest
+
+from btfcore.directions import from_theta_phi
+from synthesis import correction
+from synthesis.constraint_model import ConstraintModel
+from synthesis.constraints import Constraint, ConstraintSet
+from synthesis.correction import (
+    RADIUS,
+    corrected,
+    correction_of,
+    fit_correction,
+    neighbourhood_features,
+    residual_map,
+    ridge_solve,
+)
+
+#: float64 arithmetic in a different order (Gram matrices and batches against one least-squares solve).
+REFERENCE_RTOL = 1e-8
+
+
+def _neighbourhood_reference(r, radius):
+    """Every texel's neighbourhood by np.pad 'reflect', (H, W, (2 radius + 1)^2 m), offsets in raster order."""
+    H, W = r.shape[:2]
+    p = np.pad(r, ((radius, radius), (radius, radius), (0, 0)), mode="reflect")
+    side = 2 * radius + 1
+    return np.concatenate([p[dy : dy + H, dx : dx + W] for dy in range(side) for dx in range(side)], axis=2)
+
+
+def _ridge_reference(F, Y, lam):
+    """The ridge solution by least squares on the augmented system [X; sqrt(reg) I] (offset unshrunk)."""
+    X = np.concatenate([F, np.ones((len(F), 1))], axis=1)
+    reg = lam * np.trace(F.T @ F) / F.shape[1]
+    D = np.sqrt(reg) * np.eye(X.shape[1])[:-1]
+    K, *_ = np.linalg.lstsq(np.concatenate([X, D]), np.concatenate([Y, np.zeros((len(D), Y.shape[1]))]), rcond=None)
+    return K
+
+
+@pytest.mark.parametrize("shape", [(7, 5, 3), (2, 9, 6), (4, 4, 1)])
+def test_neighbourhood_features_are_the_padded_neighbourhoods(rng, shape):
+    r = rng.normal(size=shape).astype(np.float32)
+    rows, cols = np.divmod(rng.permutation(shape[0] * shape[1])[:11], shape[1])
+    expected = _neighbourhood_reference(r, RADIUS)[rows, cols]
+    np.testing.assert_array_equal(neighbourhood_features(r, rows, cols), expected)
+
+
+def test_ridge_solve_is_the_augmented_least_squares(rng):
+    F, Y = rng.normal(size=(40, 6)), rng.normal(size=(40, 3))
+    X = np.concatenate([F, np.ones((40, 1))], axis=1)
+    for lam in (0.0, 0.01, 1.0):
+        np.testing.assert_allclose(
+            ridge_solve(X.T @ X, X.T @ Y, lam), _ridge_reference(F, Y, lam), rtol=1e-7, atol=1e-10
+        )
+
+
+def test_fit_correction_is_cross_fitted_ridge_with_the_best_weight(rng, monkeypatch):
+    monkeypatch.setattr(correction, "BATCH", 13)  # batches that split both halves
+    H, W, m, k = 12, 10, 2, 4
+    r = rng.normal(size=(H, W, m)).astype(np.float32)
+    rows, cols = np.divmod(np.arange(H * W), W)
+    F = _neighbourhood_reference(r, RADIUS)[rows, cols].astype(np.float64)
+    K_true = rng.normal(size=(F.shape[1] + 1, k))
+    Y = correction_of(F, K_true) + 0.5 * rng.normal(size=(len(F), k))
+    first = rows < H // 2
+    grid = (1e-3, 1e-1, 10.0)
+    K, lam, cross = fit_correction(r, rows, cols, Y, first, grid)
+    sse = {}
+    for g in grid:
+        c = np.empty_like(Y)
+        for fit, test in ((first, ~first), (~first, first)):
+            c[test] = correction_of(F[test], _ridge_reference(F[fit], Y[fit], g))
+        sse[g] = ((Y - c) ** 2).sum()
+        if g == lam:
+            np.testing.assert_allclose(cross, c, rtol=REFERENCE_RTOL, atol=1e-10)
+    assert lam == min(sse, key=sse.get)
+    np.testing.assert_allclose(K, _ridge_reference(F, Y, lam), rtol=REFERENCE_RTOL, atol=1e-10)
+    # the features predict the errors: the fit comes near the true gain
+    assert np.abs(K - K_true).max() < 0.5 * np.abs(K_true).max()
+
+
+def test_corrected_adds_the_correction_in_batches(rng, monkeypatch):
+    monkeypatch.setattr(correction, "BATCH", 5)
+    r = rng.normal(size=(6, 8, 3)).astype(np.float32)
+    rows, cols = np.divmod(rng.permutation(48)[:17], 8)
+    x, K = rng.normal(size=(17, 4)), rng.normal(size=(9 * 3 + 1, 4))
+    expected = x + _neighbourhood_reference(r, RADIUS)[rows, cols] @ K[:-1] + K[-1]
+    np.testing.assert_allclose(corrected(x, r, K, rows, cols), expected, rtol=REFERENCE_RTOL)
+
+
+def test_the_residual_map_is_the_photographs_minus_the_model(rng, small_sample, monkeypatch):
+    monkeypatch.setattr(correction, "BATCH", 7)
+    H, W = 5, 6
+    images = [rng.random((H, W, 3)).astype(np.float32) + 0.1 for _ in range(2)]
+    mask = rng.random((H, W)) > 0.3
+    cset = ConstraintSet(
+        (H, W),
+        [
+            Constraint("direction", from_theta_phi(0, 0), images[0], from_theta_phi(0, 0)),
+            Constraint("direction", from_theta_phi(0, 0), images[1], from_theta_phi(20, 90), mask),
+        ],
+    )
+    model = ConstraintModel(small_sample.U, small_sample.view_dirs, small_sample.light_dirs, small_sample.eps, cset)
+    targets, valid = model.targets(cset)
+    x = rng.normal(scale=0.1, size=(H, W, small_sample.components)).astype(np.float32)
+    expected = targets.reshape(-1, model.m) - model.evaluate(x.reshape(-1, x.shape[-1]))
+    expected = np.where(valid.reshape(-1, model.m), expected, 0.0).reshape(H, W, model.m)
+    np.testing.assert_allclose(residual_map(model, x, targets, valid), expected, rtol=1e-5, atol=1e-5)
