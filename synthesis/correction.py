@@ -66,8 +66,10 @@ def _mirror(i, n):
 
 def ridge_solve(G, B, lam):
     """K (f + 1, k) minimizing |X K - Y|^2 + lam * mean(diag(F^T F)) * |K without its last row|^2, from
-    G = X^T X (f + 1, f + 1) and B = X^T Y (f + 1, k) of X = [F, 1]: the offset is not shrunk."""
-    reg = np.full(len(G), lam * np.trace(G[:-1, :-1]) / max(len(G) - 1, 1))
+    G = X^T X (f + 1, f + 1) and B = X^T Y (f + 1, k) of X = [F, 1]: the offset is not shrunk. Features
+    that are all 0 (no valid constraint row anywhere) get K 0: the weight is then relative to 1."""
+    mean_square = np.trace(G[:-1, :-1]) / max(len(G) - 1, 1)
+    reg = np.full(len(G), lam * (mean_square if mean_square > 0 else 1.0))
     reg[-1] = 0.0
     return np.linalg.solve(G + np.diag(reg), B)
 

@@ -398,7 +398,15 @@ def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=
         rng=problem.rng,
     )
     result = np.ascontiguousarray(X[..., :k])
-    info = {"weight": weight, "to_changes": history, "round_changes": [], "reset": 0, "band": {}, "band_errors": None}
+    info = {
+        "weight": weight,
+        "to_changes": history,
+        "round_changes": [],
+        "reset": 0,
+        "correction_kept": 0,
+        "band": {},
+        "band_errors": None,
+    }
     err = None
     if band is not None:
         err = settings["errors"](result[band[0]], band[1])
@@ -427,7 +435,7 @@ def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=
     else:
         correction = plan.correction
         if correction is not None:
-            info["reset"] += _apply_correction(problem, model, result, free, correction["K"])
+            info["correction_kept"] = _apply_correction(problem, model, result, free, correction["K"])
     if correction is not None and keep is not None:
         # stages to+ps: Statistical Synthesis of Texture Optimization's result, not of the corrected one
         keep("to+ps", _pinned(problem, impose_statistics(to_result, stats, progress=False)))
@@ -858,7 +866,7 @@ def _synthesize_tiles(
         if sy0 < sy1 and sx0 < sx1:
             known_z[sy0 - wy0 : sy1 - wy0, sx0 - wx0 : sx1 - wx0] = z[sy0 - y : sy1 - y, sx0 - x : sx1 - x]
             mask[sy0 - wy0 : sy1 - wy0, sx0 - wx0 : sx1 - wx0] = True
-        figures = {"reset": 0, "to_changes": None, "round_changes": [], "texels": 0}
+        figures = {"reset": 0, "correction_kept": 0, "to_changes": None, "round_changes": [], "texels": 0}
         if mask.all():
             result = known_z
         else:
@@ -885,6 +893,7 @@ def _synthesize_tiles(
             free = int((~mask).sum())
             figures = {
                 "reset": info["reset"],
+                "correction_kept": info["correction_kept"],
                 "to_changes": info["to_changes"],
                 "round_changes": info["round_changes"],
                 "texels": free,
@@ -932,6 +941,7 @@ def _synthesize_tiles(
         "to_changes": to_changes,
         "round_changes": round_changes,
         "reset": int(sum(r["reset"] for r in results)),
+        "correction_kept": int(sum(r["correction_kept"] for r in results)),
         "tiles": len(tiling),
     }
     return info, used, int(sum(r["outside"] for r in results))
@@ -1184,6 +1194,12 @@ def enlarge(
                     f"{KEEP_MARGIN:g} standard errors on it), so the result is Texture Optimization's"
                     + (" with the correction learned on the border" if plan.correction else "")
                 )
+        if info["correction_kept"]:
+            warnings.append(
+                f"{info['correction_kept']} texels that the correction learned on the held-out border would have "
+                "taken out of the sample's appearance (not finite, or beyond the sample's range) kept Texture "
+                "Optimization's value"
+            )
         if info["reset"]:
             warnings.append(
                 f"{info['reset']} blended texels left the sample's appearance (not finite, or an eigen-texture "
@@ -1248,6 +1264,7 @@ def enlarge(
                 "blend": blend,
                 "round_changes": info["round_changes"],
                 "texels_reset": info["reset"],
+                "texels_uncorrected": info["correction_kept"],
                 "texels_outside_sample": outside_count,
                 "self_estimate": self_estimate,
                 "estimated_abrdf_rmse": None if estimate is None else float(estimate),
@@ -1271,6 +1288,7 @@ def enlarge(
         "correction": correction,
         "blend": blend,
         "texels_reset": info["reset"],
+        "texels_uncorrected": info["correction_kept"],
         "texels_outside_sample": outside_count,
         "estimated_abrdf_rmse": None if estimate is None else float(estimate),
         "self_estimate": self_estimate,

@@ -80,6 +80,19 @@ def test_fit_correction_is_cross_fitted_ridge_with_the_best_weight(rng, monkeypa
     assert np.abs(K - K_true).max() < 0.5 * np.abs(K_true).max()
 
 
+def test_residuals_that_are_zero_on_a_half_give_no_gain_from_it_and_no_error(rng):
+    # no valid constraint row on the first half of the border (masked photographs): a finite fit
+    H, W, m, k = 8, 6, 3, 2
+    r = rng.normal(size=(H, W, m)).astype(np.float32)
+    rows, cols = np.divmod(np.arange(H * W), W)
+    first = rows < H // 2
+    Y = rng.normal(size=(H * W, k))
+    for zero in (np.ones((H, W), bool), first.reshape(H, W)):
+        K, lam, cross = fit_correction(np.where(zero[..., None], 0, r), rows, cols, Y, first)
+        assert np.isfinite(K).all() and np.isfinite(cross).all()
+    np.testing.assert_array_equal(fit_correction(np.zeros_like(r), rows, cols, Y, first)[0][:-1], 0.0)
+
+
 def test_corrected_adds_the_correction_in_batches(rng, monkeypatch):
     monkeypatch.setattr(correction, "BATCH", 5)
     r = rng.normal(size=(6, 8, 3)).astype(np.float32)
