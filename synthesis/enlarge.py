@@ -4,10 +4,12 @@
    the sample's own log constraint values log C_S(z) (Eq. 2 and Eq. 10).
 2. Texture Optimization on I = [Z ; w log C_S] with targets w log C (the
    photographs), lambda pulling the constrained channels to them (Eq. 3).
-3. `to+ps`: Statistical Synthesis once on the TO result. `full`: rounds of
-   Statistical Synthesis (after = PS(before)) and the constrained blend of
-   before and after (Eqs. 4-6) until the relative change of the
-   eigen-textures is below `tolerance`, at most `max_rounds` rounds.
+3. `to+ps`: Statistical Synthesis once on the TO result. `full`: the
+   correction learned on the held-out border (`synthesis.correction`), then
+   rounds of Statistical Synthesis (after = PS(before)) and the constrained
+   blend of before and after (Eqs. 4-6) until the relative change of the
+   eigen-textures is below `tolerance`, at most `max_rounds` rounds; the
+   correction and each round only where the border gains.
 4. The constraint channels are dropped; the result is a compressed BTF with
    the sample's U and the synthesized eigen-textures as SV. The texels where
    the sample lies are the sample's after every stage.
@@ -403,7 +405,7 @@ def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=
         "to_changes": history,
         "round_changes": [],
         "reset": 0,
-        "correction_kept": 0,
+        "uncorrected": 0,
         "band": {},
         "band_errors": None,
     }
@@ -435,7 +437,7 @@ def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=
     else:
         correction = plan.correction
         if correction is not None:
-            info["correction_kept"] = _apply_correction(problem, model, result, free, correction["K"])
+            info["uncorrected"] = _apply_correction(problem, model, result, free, correction["K"])
     if correction is not None and keep is not None:
         # stages to+ps: Statistical Synthesis of Texture Optimization's result, not of the corrected one
         keep("to+ps", _pinned(problem, impose_statistics(to_result, stats, progress=False)))
@@ -866,7 +868,7 @@ def _synthesize_tiles(
         if sy0 < sy1 and sx0 < sx1:
             known_z[sy0 - wy0 : sy1 - wy0, sx0 - wx0 : sx1 - wx0] = z[sy0 - y : sy1 - y, sx0 - x : sx1 - x]
             mask[sy0 - wy0 : sy1 - wy0, sx0 - wx0 : sx1 - wx0] = True
-        figures = {"reset": 0, "correction_kept": 0, "to_changes": None, "round_changes": [], "texels": 0}
+        figures = {"reset": 0, "uncorrected": 0, "to_changes": None, "round_changes": [], "texels": 0}
         if mask.all():
             result = known_z
         else:
@@ -893,7 +895,7 @@ def _synthesize_tiles(
             free = int((~mask).sum())
             figures = {
                 "reset": info["reset"],
-                "correction_kept": info["correction_kept"],
+                "uncorrected": info["uncorrected"],
                 "to_changes": info["to_changes"],
                 "round_changes": info["round_changes"],
                 "texels": free,
@@ -941,7 +943,7 @@ def _synthesize_tiles(
         "to_changes": to_changes,
         "round_changes": round_changes,
         "reset": int(sum(r["reset"] for r in results)),
-        "correction_kept": int(sum(r["correction_kept"] for r in results)),
+        "uncorrected": int(sum(r["uncorrected"] for r in results)),
         "tiles": len(tiling),
     }
     return info, used, int(sum(r["outside"] for r in results))
@@ -1194,9 +1196,9 @@ def enlarge(
                     f"{KEEP_MARGIN:g} standard errors on it), so the result is Texture Optimization's"
                     + (" with the correction learned on the border" if plan.correction else "")
                 )
-        if info["correction_kept"]:
+        if info["uncorrected"]:
             warnings.append(
-                f"{info['correction_kept']} texels that the correction learned on the held-out border would have "
+                f"{info['uncorrected']} texels that the correction learned on the held-out border would have "
                 "taken out of the sample's appearance (not finite, or beyond the sample's range) kept Texture "
                 "Optimization's value"
             )
@@ -1264,7 +1266,7 @@ def enlarge(
                 "blend": blend,
                 "round_changes": info["round_changes"],
                 "texels_reset": info["reset"],
-                "texels_uncorrected": info["correction_kept"],
+                "texels_uncorrected": info["uncorrected"],
                 "texels_outside_sample": outside_count,
                 "self_estimate": self_estimate,
                 "estimated_abrdf_rmse": None if estimate is None else float(estimate),
@@ -1288,7 +1290,7 @@ def enlarge(
         "correction": correction,
         "blend": blend,
         "texels_reset": info["reset"],
-        "texels_uncorrected": info["correction_kept"],
+        "texels_uncorrected": info["uncorrected"],
         "texels_outside_sample": outside_count,
         "estimated_abrdf_rmse": None if estimate is None else float(estimate),
         "self_estimate": self_estimate,
