@@ -51,6 +51,14 @@ def run_btfdome(*args):
     return seconds, peak_kb / 1024.0, json.loads(proc.stdout)
 
 
+def compress_sample(d, at, side, *options):
+    """`btfdome compress` of d/truth.zarr's side x side texels at (at, at), k = 64, into d/sample.btf."""
+    region = f"{at},{at},{side},{side}"
+    return run_btfdome(
+        "compress", d / "truth.zarr", "--components", 64, "--region", region, "--out", d / "sample.btf", *options
+    )
+
+
 def machine():
     """One line naming the machine the figures were measured on."""
     return f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"

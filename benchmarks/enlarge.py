@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _measure import machine, run_btfdome, scratch_folder, table  # noqa: E402
+from _measure import compress_sample, machine, run_btfdome, scratch_folder, table  # noqa: E402
 from acquisition.measurement import Measurement  # noqa: E402
 from synthesis.baselines import guided_nn, tile, write_eigen_textures  # noqa: E402
 from synthesis.btf import CompressedBTF  # noqa: E402
@@ -63,17 +63,7 @@ def prepare_material(d, family, config, sampling):
         "--overwrite",
     )
     run_btfdome("compress", d / "truth.zarr", "--components", 64, "--out", d / "ref.btf", "--overwrite")
-    run_btfdome(
-        "compress",
-        d / "truth.zarr",
-        "--components",
-        64,
-        "--region",
-        f"{at},{at},{n},{n}",
-        "--out",
-        d / "sample.btf",
-        "--overwrite",
-    )
+    compress_sample(d, at, n, "--overwrite")
     truth = Measurement(d / "truth.zarr")
     e_ref = abrdf_rmse(CompressedBTF(d / "ref.btf"), truth, progress=False)["abrdf_rmse"]
     return truth, CompressedBTF(d / "sample.btf"), e_ref

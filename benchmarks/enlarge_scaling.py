@@ -51,7 +51,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _measure import _CHILD, machine, run_btfdome, scratch_folder, table, trees_to_compare  # noqa: E402
+from _measure import _CHILD, compress_sample, machine, run_btfdome, scratch_folder, table, trees_to_compare  # noqa: E402
 from acquisition.measurement import Measurement  # noqa: E402
 
 SAMPLE = 256
@@ -107,16 +107,7 @@ def make_inputs(d, n, at, sample):
     run_btfdome(
         "material", "--family", FAMILY, "--size", f"{n}x{n}", "--sampling", "dome1-13", "--out", d / "truth.zarr"
     )
-    run_btfdome(
-        "compress",
-        d / "truth.zarr",
-        "--components",
-        64,
-        "--region",
-        f"{at},{at},{sample},{sample}",
-        "--out",
-        d / "sample.btf",
-    )
+    compress_sample(d, at, sample)
     run_btfdome("constraints", d / "truth.zarr", "--kind", "random10", "--seed", 1, "--out", d / "c")
 
 
