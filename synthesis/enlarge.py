@@ -147,6 +147,9 @@ PLACEMENT_MIN_CORRELATION, PLACEMENT_MARGIN = 0.5, 0.2
 OUTSIDE_RANGE_FACTOR = 1.0
 #: Largest log radiance U z the clipping box allows: exp of it stays far below float32's largest (3.4e38).
 MAX_LOG_RADIANCE = 60.0
+#: The bound the sample's own range may reach when no wider box meets MAX_LOG_RADIANCE: exp(80) = 5.5e34
+#: is still finite in float32 (which overflows above exp(88.7)).
+FLOAT32_LOG_LIMIT = 80.0
 #: `tile` auto: tiles above this many output texels (below, the whole output in memory: the tested
 #: reference). Measured in docs/benchmarks.md: 1024x1024 in memory peaks near 4 GB.
 AUTO_TILE_TEXELS = 1024 * 1024
@@ -241,7 +244,10 @@ def error_covariance(e):
 def finite_box(U, z_sample, factor=OUTSIDE_RANGE_FACTOR, max_log=MAX_LOG_RADIANCE):
     """Per-component bounds (low (k,), high (k,)): the sample's range widened by `factor` times its width on
     each side, narrowed (towards the range itself) until every row of U (.., k) gives |U z| <= `max_log` in
-    the box, so exp(U z) is finite for every z in it."""
+    the box, so exp(U z) is finite for every z in it. The range itself (the sample's texels are pinned, so
+    the box must hold them) is accepted up to FLOAT32_LOG_LIMIT: the box's corners combine every
+    component's extreme, so their bound lies far above the sample's own radiance (a 32x32 metal sample at
+    the full dome1: 60.2 against its texels' 9.8)."""
     rows = np.asarray(U, np.float64).reshape(-1, U.shape[-1])
     flat = np.asarray(z_sample, np.float64).reshape(-1, rows.shape[1])
     low, high = flat.min(axis=0), flat.max(axis=0)
@@ -250,9 +256,17 @@ def finite_box(U, z_sample, factor=OUTSIDE_RANGE_FACTOR, max_log=MAX_LOG_RADIANC
         bound = np.abs(rows @ ((lo + hi) / 2)) + np.abs(rows) @ ((hi - lo) / 2)
         if bound.max(initial=0.0) <= max_log:
             return lo, hi
+    if bound.max() <= FLOAT32_LOG_LIMIT:
+        return lo, hi
+    own = max(float(np.abs(flat[s : s + DECODE_BATCH] @ rows.T).max()) for s in range(0, len(flat), DECODE_BATCH))
+    if own > max_log:
+        raise InputError(
+            f"the sample's own radiance reaches exp({own:.0f}): its eigen-textures are damaged; compress the "
+            "sample again"
+        )
     raise InputError(
-        f"the sample's own radiance reaches exp({bound.max():.0f}): its eigen-textures are damaged; "
-        "compress the sample again"
+        f"the sample's eigen-texture ranges allow radiance up to exp({bound.max():.0f}), beyond float32 (its own "
+        f"texels reach exp({own:.0f})): compress the sample with fewer components"
     )
 
 

@@ -12,7 +12,14 @@ from synthesis.baselines import tile
 from synthesis.btf import BTFWriter, CompressedBTF
 from synthesis.constraint_model import ConstraintModel
 from synthesis.constraints import ConstraintSet, extract_constraints
-from synthesis.enlarge import EnlargeParams, enlarge, texels_outside_sample
+from synthesis.enlarge import (
+    FLOAT32_LOG_LIMIT,
+    MAX_LOG_RADIANCE,
+    EnlargeParams,
+    enlarge,
+    finite_box,
+    texels_outside_sample,
+)
 from synthesis.evaluate import abrdf_rmse
 from synthesis.statistical import PSParams, SampleStatistics, impose_statistics, statistics_distance
 from synthesis.texture_optimization import TOParams, free_patches, grid_positions, schedule, texture_optimization
@@ -336,3 +343,26 @@ def test_select_final_vote_copies_sample_texels(tmp_path, small_sample, random10
     assert dist.max() < 1e-8
     with pytest.raises(InputError, match="mean, select"):
         _enlarge(small_sample, random10, tmp_path / "x", final_vote="median")
+
+
+@pytest.mark.parametrize("corner_bound", [0.5 * MAX_LOG_RADIANCE, 0.5 * (MAX_LOG_RADIANCE + FLOAT32_LOG_LIMIT)])
+def test_the_finite_box_holds_a_sample_whose_range_corners_exceed_the_limit_but_whose_texels_do_not(corner_bound):
+    # 64 texels, each extreme in one component only (radiance exp(+-c)); the box's corners reach exp(64 c)
+    k = 64
+    c = corner_bound / k
+    U = np.ones((1, 1, 1, k))
+    z = np.concatenate([c * np.eye(k), -c * np.eye(k)]).reshape(2, k, k)
+    low, high = finite_box(U, z)
+    assert np.all(low <= -c) and np.all(high >= c)  # the sample's own texels are inside it
+    assert np.abs(U.reshape(-1, k)).sum() * np.maximum(np.abs(low), np.abs(high)).max() <= FLOAT32_LOG_LIMIT
+
+
+def test_the_finite_box_refuses_a_damaged_sample_and_one_too_wide_for_float32():
+    k = 64
+    c = 1.5 * FLOAT32_LOG_LIMIT / k
+    U = np.ones((1, 1, 1, k))
+    spread = np.concatenate([c * np.eye(k), -c * np.eye(k)])
+    with pytest.raises(InputError, match="beyond float32 .* compress the sample with fewer components"):
+        finite_box(U, spread)
+    with pytest.raises(InputError, match="its eigen-textures are damaged"):
+        finite_box(U, np.concatenate([spread, np.full((1, k), c)]))
