@@ -25,8 +25,8 @@ __all__ = [
     "fit_correction",
 ]
 
-#: The neighbourhood's radius: 3 x 3 texels (chosen on wood, leather and carpet: the 1 x 1 and 5 x 5 ones
-#: gained less on four of their six rows, docs/method.md).
+#: The neighbourhood's radius: 3 x 3 texels (chosen on wood, leather and carpet: the 1 x 1 one gained less
+#: on five of their six rows, the 5 x 5 one on four and as much on a fifth, docs/method.md).
 RADIUS = 1
 #: Ridge weights tried, relative to the mean diagonal of the features' Gram matrix.
 RIDGE_GRID = (1e-4, 1e-3, 1e-2, 1e-1, 1.0)
