@@ -86,8 +86,9 @@ def choose_eps(measurement, region):
     return EPS_RELATIVE * mean
 
 
-def exact_svd(L, k):
+def exact_svd(L, k, done=lambda step: None):
     """Truncated SVD of an in-memory matrix: U (rows, k), S (k,), SV = S V^T (k, cols), float64.
+    `done(step)` is called after each of its two steps ("Gram matrix", "eigenvectors"), for progress.
 
     From the Gram matrix of the shorter side (L L^T or L^T L, float64) and its k leading eigenvectors
     (LAPACK's subset driver): the k components numpy's full SVD gives (tested against it), without the
@@ -97,9 +98,11 @@ def exact_svd(L, k):
     A = np.asarray(L, np.float64)
     wide = A.shape[0] <= A.shape[1]
     G = A @ A.T if wide else A.T @ A
+    done("Gram matrix")
     n = len(G)
     k = min(k, n)
     values, vectors = scipy.linalg.eigh(G, subset_by_index=(n - k, n - 1))
+    done("eigenvectors")
     order = np.argsort(values)[::-1]
     S = np.sqrt(np.maximum(values[order], 0.0))
     vectors = vectors[:, order]
@@ -333,8 +336,15 @@ def compress(
             L[:, t.y - region.y : t.y - region.y + t.h, t.x - region.x : t.x - region.x + t.w] = block.reshape(
                 n_rows, t.h, t.w
             )
-        U, S, SV = exact_svd(L.reshape(n_rows, n_cols), components)
-        error = texel_errors(L.reshape(n_rows, n_cols), U.astype(np.float32), SV)
+        with progress_bar(total=3, desc="compress: exact SVD", enabled=progress, unit="step") as bar:
+
+            def done(step):
+                bar.update()
+                bar.set_postfix_str(f"{step} done")
+
+            U, S, SV = exact_svd(L.reshape(n_rows, n_cols), components, done)
+            error = texel_errors(L.reshape(n_rows, n_cols), U.astype(np.float32), SV)
+            done("texel errors")
         del L
     else:
         U, S = _randomized_svd(stream, n_rows, components, oversample, power_iterations, seed)

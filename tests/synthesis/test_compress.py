@@ -65,6 +65,16 @@ def test_streaming_randomized_svd_matches_numpy_exact_svd(tmp_path, rng, dome13)
         assert np.abs(rec - L).max() < 1e-3 * np.abs(L).max()
 
 
+def test_the_exact_svd_shows_its_steps_on_the_progress_bar(tmp_path, rng, dome13, monkeypatch, capsys):
+    m, _ = _low_rank_measurement(tmp_path / "m.zarr", rng, dome13[:3])
+    monkeypatch.setenv("BTFDOME_PROGRESS", "1")
+    compress(m, tmp_path / "e.btf", components=4, method="exact", eps=0.01)
+    err = capsys.readouterr().err
+    assert "compress: exact SVD" in err and "3/3" in err, err
+    for step in ("Gram matrix done", "eigenvectors done", "texel errors done"):
+        assert step in err, err
+
+
 def test_error_decreases_as_k_grows_and_k64_is_well_below_the_signal(tmp_path, wood_measurement):
     errors = []
     for k in (1, 4, 16, 64):
