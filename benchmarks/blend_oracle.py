@@ -7,12 +7,15 @@ such updates on the simulated truth itself (an oracle no method has): z_true = U
 truth in the sample's basis, and K (with an offset) by least squares of z_true - x0 on features of r,
 cross-fitted (fitted on the upper half of the output's synthesized texels, scored on the lower half,
 and back), so that no texel is scored with weights fitted on it. Features: r at the texel; r in its
-3x3 and 5x5 neighbourhoods; r 5x5 with x0's 8 leading components 3x3 (local context). Rows: ABRDF
+3x3 and 5x5 neighbourhoods; r 5x5 with x0's 8 leading components 3x3 (local context). Beyond linear
+updates, "knn" oracles take the mean of z_true - x0 over the KNN_NEIGHBOURS texels of the other half
+nearest in the standardized features (a nonparametric regression: any smooth function of the features,
+not only a linear one, within what that many neighbours resolve). Rows: ABRDF
 RMSE (Eq. 11) of `to`, `full` and each oracle, each as a ratio to `to`, and the blur measure; "basis
 floor" is z_true itself outside the sample (the sample's basis, no synthesis error).
 
-If even the oracle stays above 0.95 x `to`, no per-texel (or 5x5) linear stage 3 fed with these
-photographs can meet the must-show: the gain has to come from the synthesis (stage 1) itself.
+If even the oracles stay above 0.95 x `to`, no per-texel (or 5x5) stage 3 fed with these photographs,
+linear or not, can meet the must-show: the gain has to come from the synthesis (stage 1) itself.
 Usage: python benchmarks/blend_oracle.py [--config 128:256] [--families wood,...] [--sampling dome1-13]
        [--kinds top,random10] [--out DIR]
 """
@@ -38,6 +41,10 @@ from synthesis.evaluate import abrdf_rmse, blur_measure  # noqa: E402
 
 #: Texel rows of the truth read at once when projecting it onto the sample's basis.
 STRIP_ROWS = 32
+#: Neighbours averaged by the nonparametric ("knn") oracles.
+KNN_NEIGHBOURS = 16
+#: Texels of one half whose nearest neighbours in the other half are searched at once.
+KNN_CHUNK = 1024
 
 
 def truth_in_basis(truth, sample):
@@ -68,12 +75,39 @@ def cross_fitted_update(x0, z_true, features, synthesized):
     H, W = synthesized.shape
     F = np.concatenate([features, np.ones((H, W, 1))], axis=2)
     out = x0.copy()
-    upper = np.zeros((H, W), bool)
-    upper[: H // 2] = True
-    for fit, apply in ((upper, ~upper), (~upper, upper)):
-        fit, apply = fit & synthesized, apply & synthesized
+    for fit, apply in _halves(synthesized):
         K, *_ = np.linalg.lstsq(F[fit], (z_true - x0)[fit], rcond=None)
         out[apply] = x0[apply] + F[apply] @ K
+    return out
+
+
+def _halves(synthesized):
+    """The synthesized texels (H, W) bool split into upper and lower halves: ((fit, apply), (fit, apply))."""
+    upper = np.zeros(synthesized.shape, bool)
+    upper[: synthesized.shape[0] // 2] = True
+    return ((upper & synthesized, ~upper & synthesized), (~upper & synthesized, upper & synthesized))
+
+
+def knn_update(x0, z_true, features, synthesized, neighbours=KNN_NEIGHBOURS):
+    """x0 + the mean of z_true - x0 over the `neighbours` texels of the other half nearest in `features`
+    (each standardized on the fitting half) on the synthesized texels; elsewhere x0. Shapes as in
+    `cross_fitted_update`."""
+    out = x0.copy()
+    for fit, apply in _halves(synthesized):
+        F = features[fit]
+        mean, std = F.mean(axis=0), F.std(axis=0)
+        std = np.where(std > 0, std, 1.0)
+        F = ((F - mean) / std).astype(np.float32)
+        A = ((features[apply] - mean) / std).astype(np.float32)
+        target = (z_true - x0)[fit]
+        f2 = (F * F).sum(axis=1)
+        step = np.empty((len(A), x0.shape[2]))
+        for i in range(0, len(A), KNN_CHUNK):
+            a = A[i : i + KNN_CHUNK]
+            d2 = f2[None, :] - 2.0 * (a @ F.T)  # |a|^2 is the same for every candidate of a row
+            nearest = np.argpartition(d2, neighbours, axis=1)[:, :neighbours]
+            step[i : i + len(a)] = target[nearest].mean(axis=1)
+        out[apply] = x0[apply] + step
     return out
 
 
@@ -109,15 +143,18 @@ def main():
             model = ConstraintModel(sample.U, sample.view_dirs, sample.light_dirs, sample.eps, cset)
             b, valid = model.targets(cset)
             r = np.where(valid, b - model.evaluate(x0.reshape(-1, x0.shape[2])).reshape(b.shape), 0.0)
+            r3, context = neighbourhood(r, 1), neighbourhood(x0[..., :8], 1)
             candidates = {
                 "to": x0,
                 "full": results["full"],
                 "oracle r": cross_fitted_update(x0, z_true, r, synthesized),
-                "oracle r 3x3": cross_fitted_update(x0, z_true, neighbourhood(r, 1), synthesized),
+                "oracle r 3x3": cross_fitted_update(x0, z_true, r3, synthesized),
                 "oracle r 5x5": cross_fitted_update(x0, z_true, neighbourhood(r, 2), synthesized),
                 "oracle r 5x5, x0 3x3": cross_fitted_update(
-                    x0, z_true, np.concatenate([neighbourhood(r, 2), neighbourhood(x0[..., :8], 1)], 2), synthesized
+                    x0, z_true, np.concatenate([neighbourhood(r, 2), context], 2), synthesized
                 ),
+                "knn r 3x3": knn_update(x0, z_true, r3, synthesized),
+                "knn r 3x3, x0 3x3": knn_update(x0, z_true, np.concatenate([r3, context], 2), synthesized),
                 "basis floor": np.where(synthesized[..., None], z_true, x0),
             }
             cells, base = [], None
