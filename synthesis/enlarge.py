@@ -142,6 +142,10 @@ MAX_LAMBDA, MAX_BLEND_WEIGHT, MAX_BLEND_NOISE = 1e9, 1e6, 100.0
 #: chosen on wood and leather: right placements 0.995-0.999, shifted ones at most 0.10, another material's
 #: photographs at most 0.12; the held-out families' right placements 0.965-1.000).
 PLACEMENT_MIN_CORRELATION, PLACEMENT_MARGIN = 0.5, 0.2
+#: A photograph whose level over the sample's texels (`photo_levels`) differs from what the sample predicts
+#: by more than this factor either way is not taken or calibrated like the measurement, or not of its
+#: constraint's directions, and the run warns (good photographs measured 0.954-1.046: docs/method.md).
+PHOTO_LEVEL_FACTOR = 1.5
 #: A result texel with an eigen-texture component beyond the sample's range [min, max] by more than this
 #: times the range's width has left the sample's appearance (e.g. an exact blend amplifying photo noise).
 OUTSIDE_RANGE_FACTOR = 1.0
@@ -295,19 +299,18 @@ class _Problem:
         self.c_sample = model.evaluate(z.reshape(-1, k)).reshape(h, w, model.m).astype(np.float32)
         own = self.c_sample if inside is None else model.evaluate(z.reshape(-1, k), inside).reshape(h, w, model.m)
         self.valid = valid.copy()
-        if noise_setting == AUTO:
-            self.noise = blend_noise_from_residuals(
-                _region(photos, at, (h, w)).reshape(-1, model.m),
-                own.reshape(-1, model.m),
-                _region(valid, at, (h, w)).reshape(-1, model.m),
-            )
-        else:
-            self.noise = np.full(model.m, float(noise_setting))
-        self.sample_error = sample_errors(
+        # the photographs, the sample's own values and their validity at the sample's texels: (h w, m) each
+        here = (
             _region(photos, at, (h, w)).reshape(-1, model.m),
             own.reshape(-1, model.m),
             _region(valid, at, (h, w)).reshape(-1, model.m),
-        ).reshape(h, w)
+        )
+        if noise_setting == AUTO:
+            self.noise = blend_noise_from_residuals(*here)
+        else:
+            self.noise = np.full(model.m, float(noise_setting))
+        self.sample_error = sample_errors(*here).reshape(h, w)
+        self.levels = photo_levels(*here)
         _pin(self.valid, np.ones(self.c_sample.shape, bool), at)
         self.targets = photos.copy()
         _pin(self.targets, own, at)
@@ -363,6 +366,20 @@ class _TileProblem:
 
     def free(self):
         return ~self.mask.ravel()
+
+
+def photo_levels(photo, model_value, valid):
+    """Per constraint (m / 3,): the median over the sample's texels and the constraint's three rows of log
+    photograph (n, m) minus the model's log value of the sample there (n, m), where `valid` (n, m); NaN
+    where none is valid. exp of it is the photograph's level relative to the sample: 1 for a photograph
+    taken and calibrated like the measurement."""
+    diff = np.where(valid, np.asarray(photo, np.float64) - model_value, np.nan).reshape(len(photo), -1, 3)
+    levels = np.full(diff.shape[1], np.nan)
+    for i in range(diff.shape[1]):
+        seen = diff[:, i][np.isfinite(diff[:, i])]
+        if seen.size:
+            levels[i] = np.median(seen)
+    return levels
 
 
 def sample_errors(photo, model_value, valid):
@@ -568,6 +585,20 @@ def _check_placement(model, cset, photos, valid, c_sample, size, sample_at):
             f"the photographs match the sample at {best_at[0]},{best_at[1]} (correlation {found['best']:.2f}) "
             f"much better than at --sample-at {x},{y} ({found['at']:.2f}): is --sample-at right?"
         )
+    return out
+
+
+def _level_warnings(levels, cset):
+    """One warning per constraint whose photograph's level (log, per constraint) lies beyond
+    PHOTO_LEVEL_FACTOR of the sample's prediction."""
+    out = []
+    for i, d in enumerate(levels):
+        if np.isfinite(d) and abs(d) > np.log(PHOTO_LEVEL_FACTOR):
+            out.append(
+                f"constraint {i} ({cset.constraints[i].describe()}): its photograph is {np.exp(d):.3g} times as "
+                "bright as the sample predicts at the sample's texels; is it exposed and calibrated like the "
+                "measurement, and of the directions its constraint names? (it misleads the synthesis)"
+            )
     return out
 
 
@@ -1055,9 +1086,11 @@ def enlarge(
                 f"is {ring} texels, the narrowest (a multiple of the coarsest level's factor {step})"
             )
         if min(h, w) - 2 * ring < patch:
+            smaller = "a smaller --holdout, or " if ring > step else ""
             raise InputError(
                 f"the sample ({w}x{h} texels) is too small to hold out a border of {ring} texels and keep a "
-                f"sample of at least --patch ({patch}) texels inside it; use a smaller --holdout, or --holdout 0"
+                f"sample of at least --patch ({patch}) texels inside it (the border is at least {step} texels); "
+                f"use {smaller}--holdout 0 (no self-estimate), or a smaller --patch"
             )
         train = np.ascontiguousarray(z[ring : h - ring, ring : w - ring])
         ho_to = ho_first(train) if model.per_texel else ho_photos
@@ -1096,6 +1129,8 @@ def enlarge(
     if placement["warning"]:
         warnings.append(placement["warning"])
     del placement["warning"]
+    placement["levels"] = [float(np.exp(d)) if np.isfinite(d) else None for d in main.levels]
+    warnings.extend(_level_warnings(main.levels, cset))
     # The sample's own error per texel (h, w): its compression error at every direction where `btfdome
     # compress` measured it, else its residual at the photographs' rows (a few directions only)
     measured = None if btf.compression_error is None else np.asarray(btf.compression_error[:], np.float64)

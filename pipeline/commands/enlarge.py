@@ -3,6 +3,7 @@ import contextlib
 import sys
 
 from btfcore.errors import InputError
+from btfcore.storage import check_output_path
 from pipeline.commands.common import add_output, position_type, positive_int, seed, size_type
 from synthesis.btf import CompressedBTF
 from synthesis.constraints import read_constraint_set, windowed_constraint_set
@@ -227,6 +228,7 @@ def _no_round(result):
 
 def run(args):
     params = params_from(args)
+    check_output_path(args.out, args.overwrite)  # before the tiles' scratch copy of the photographs
     with contextlib.ExitStack() as stack:
         if params.tile_for(args.size):
             # in tiles: the constraint images in a chunked scratch store, each tile reads its window

@@ -12,8 +12,9 @@ import zarr
 
 from acquisition.measurement import Measurement
 from btfcore.directions import to_theta_phi
-from btfcore.images import write_exr
+from btfcore.images import read_exr, write_exr
 from pipeline.cli import main
+from pipeline.commands import enlarge as enlarge_command
 from tests.cli_helpers import assert_one_line_error, run, run_json
 
 
@@ -518,7 +519,52 @@ def test_enlarge_warns_when_the_photographs_do_not_show_the_sample_where_it_is_p
     ]
     other = enlarge("leather", "12,12")
     assert other["placement"]["best"] < 0.5
-    assert len(other["warnings"]) == 1 and "do not show the sample at --sample-at 12,12" in other["warnings"][0]
+    assert "do not show the sample at --sample-at 12,12" in other["warnings"][0]
+    # leather is darker than wood: its photograph's level warns too
+    assert other["warnings"][1:] == [w for w in other["warnings"][1:] if w.startswith("constraint 0 (")]
+
+
+def test_enlarge_warns_of_a_photograph_whose_level_disagrees_with_the_sample(tmp_path, capsys):
+    run_json(
+        capsys, "material", "--family", "wood", "--size", "48x48", "--sampling", "dome1-13", "--out", tmp_path / "m"
+    )
+    run_json(
+        capsys, "compress", tmp_path / "m", "--components", "16", "--region", "12,12,24,24", "--out", tmp_path / "s"
+    )
+    run_json(capsys, "constraints", tmp_path / "m", "--kind", "random10", "--out", tmp_path / "good")
+    shutil.copytree(tmp_path / "good", tmp_path / "bad")
+    entries = json.loads((tmp_path / "bad" / "constraints.json").read_text())["constraints"]
+    image = read_exr(tmp_path / "good" / entries[3]["image"])
+    write_exr(tmp_path / "bad" / entries[3]["image"], image * 1e6, overwrite=True)  # another exposure's units
+    write_exr(tmp_path / "bad" / entries[7]["image"], np.zeros_like(image), overwrite=True)  # a black frame
+
+    def enlarge(cset):
+        args = ("enlarge", tmp_path / "s", tmp_path / cset, "--size", "48x48", "--sample-at", "12,12")
+        return run_json(capsys, *args, "--stages", "to", "--out", tmp_path / "r.btf", "--overwrite")
+
+    good = enlarge("good")
+    assert good["warnings"] == []
+    assert all(abs(v - 1) < 0.01 for v in good["placement"]["levels"]), good["placement"]["levels"]
+    bad = enlarge("bad")
+    levels = bad["placement"]["levels"]
+    assert levels[3] == pytest.approx(1e6, rel=0.01) and levels[7] < 0.1
+    assert [w.split(" (")[0] for w in bad["warnings"]] == ["constraint 3", "constraint 7"], bad["warnings"]
+    assert f"is {levels[3]:.3g} times as bright as the sample predicts" in bad["warnings"][0]
+
+
+def test_enlarge_in_tiles_refuses_an_existing_output_before_copying_the_photographs(
+    tmp_path, capsys, stores, monkeypatch
+):
+    assert main(["constraints", str(stores / "m.zarr"), "--kind", "top", "--out", str(tmp_path / "c")]) == 0
+    capsys.readouterr()
+    (tmp_path / "r.btf").mkdir()
+
+    def copy(*_):
+        raise AssertionError("the photographs were copied into the tiles' scratch store first")
+
+    monkeypatch.setattr(enlarge_command, "windowed_constraint_set", copy)
+    args = (stores / "m.btf", tmp_path / "c", "--size", "40x32", "--sample-at", "0,0", "--tile", "32")
+    assert_one_line_error(capsys, "enlarge", *args, "--out", tmp_path / "r.btf", match="already exists")
 
 
 def test_render_outside_the_btfs_directions_warns_that_it_extrapolates(tmp_path, capsys, stores):

@@ -224,8 +224,11 @@ def test_the_self_estimate_is_reported_and_near_the_true_error(tmp_path, small_s
     assert r0["estimated_abrdf_rmse"] is None and r0["self_estimate"] is None
     with pytest.raises(InputError, match="measured on the held-out border"):
         _enlarge(small_sample, random10, tmp_path / "x", holdout=0.0)
-    with pytest.raises(InputError, match="too small to hold out"):
+    with pytest.raises(InputError, match="too small to hold out.*use a smaller --holdout, or --holdout 0"):
         _enlarge(small_sample, random10, tmp_path / "x", holdout=0.25, patch=40, halo=40)
+    h = small_sample.height
+    with pytest.raises(InputError, match=r"at least 4 texels\); use --holdout 0 \(no self-estimate\), or a smaller"):
+        _enlarge(small_sample, random10, tmp_path / "x", holdout=0.01, patch=h - 7, halo=h)  # the narrowest border
     assert not (tmp_path / "x").exists()
 
 
