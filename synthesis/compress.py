@@ -20,6 +20,7 @@ Each pass maps a function over the tiles, on local threads or, given a
 per-tile results are summed in tile order either way.
 """
 
+import logging
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -35,6 +36,8 @@ from btfcore.errors import DataError, InputError
 from btfcore.progress import progress_bar
 from synthesis.btf import BTFWriter
 from synthesis.distributed import ordered_map
+
+log = logging.getLogger(__name__)
 
 __all__ = [
     "compress",
@@ -325,6 +328,14 @@ def compress(
         )
     if method == "auto":
         method = "exact" if n_rows * n_cols * 4 <= EXACT_MAX_BYTES else "randomized"
+        log.info(
+            "the %d x %d log matrix is %.0f MB in float32: %s SVD (exact up to %.0f MB)",
+            n_rows,
+            n_cols,
+            n_rows * n_cols * 4 / 2**20,
+            method,
+            EXACT_MAX_BYTES / 2**20,
+        )
     workers = workers or min(2, os.cpu_count() or 1)
     executor = f"local threads ({workers})" if client is None else f"dask.distributed ({client.scheduler.address})"
     tile = _tile_shape(n_rows, measurement.tile, block_bytes)
@@ -350,6 +361,14 @@ def compress(
         U, S = _randomized_svd(stream, n_rows, components, oversample, power_iterations, seed)
 
     U32 = U.astype(np.float32)
+    log.info(
+        "eps %.3g, %d components; singular values %.4g .. %.4g (the last %.2g of the first)",
+        eps,
+        components,
+        S[0],
+        S[-1],
+        S[-1] / S[0] if S[0] > 0 else 0.0,
+    )
     provenance = {
         "stage": "compress",
         "source": str(measurement.path),

@@ -50,6 +50,7 @@ photographs guide the nearest-neighbour search (measured in docs/method.md:
 emphasis 16 beats 1 on every constraint kind).
 """
 
+import logging
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -75,6 +76,8 @@ from synthesis.placement import placement_correlation, search_window
 from synthesis.self_estimate import photo_contrast, regression_outside
 from synthesis.statistical import PSParams, SampleStatistics, impose_statistics
 from synthesis.texture_optimization import TOParams, sample_passes, texture_optimization
+
+log = logging.getLogger(__name__)
 
 __all__ = [
     "enlarge",
@@ -495,7 +498,7 @@ def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=
                     settings["rcond"],
                 )
                 new_err[test] = settings["errors"](rows[test], band[1][test])
-            if not _keep_round(err, new_err, band[0], settings["to_params"].patch):
+            if not _keep_round(err, new_err, band[0], settings["to_params"].patch, f"round {r + 1}"):
                 break  # the held-out border shows no gain beyond its own noise: stop before this round
             err = new_err
         weights = settings["weights"](result, after, band, None) if plan is None else plan.rounds[r]
@@ -529,7 +532,7 @@ def _learn_correction(problem, model, result, band, err, settings):
     K, ridge, cross = fit_correction(r, rows, cols, truth - x, first)
     new = _within_box(x + cross, x, problem.box)[0]
     new_err = settings["errors"](new, truth)
-    if not _keep_round(err, new_err, mask, settings["to_params"].patch):
+    if not _keep_round(err, new_err, mask, settings["to_params"].patch, f"the correction (ridge {ridge:.3g})"):
         return None, err
     result[mask] = new
     return {"K": K, "ridge": ridge}, new_err
@@ -630,11 +633,21 @@ def band_gain(err, new_err, mask, block):
     return float(d[mask].mean()), float(means.std(ddof=1) / np.sqrt(len(means)))
 
 
-def _keep_round(err, new_err, mask, block):
+def _keep_round(err, new_err, mask, block, step):
     """Whether the held-out texels' errors (n,) before a round (`err`) and after it (`new_err`) show a gain
-    larger than KEEP_MARGIN times its standard error (`band_gain`)."""
+    larger than KEEP_MARGIN times its standard error (`band_gain`); `step` names it for the log."""
     gain, se = band_gain(err, new_err, mask, block)
-    return gain > KEEP_MARGIN * se
+    keep = gain > KEEP_MARGIN * se
+    log.info(
+        "held-out border: %s changes the mean ABRDF RMSE %.4g -> %.4g (gain %.3g, %.1f standard errors): %s",
+        step,
+        float(np.mean(err)),
+        float(np.mean(new_err)),
+        gain,
+        gain / se if se > 0 else float("inf"),
+        "kept" if keep else f"not kept (needs {KEEP_MARGIN:g})",
+    )
+    return keep
 
 
 def _blend(problem, model, before, after, select, weights, rcond):
@@ -1092,6 +1105,14 @@ def enlarge(
                 f"sample of at least --patch ({patch}) texels inside it (the border is at least {step} texels); "
                 f"use {smaller}--holdout 0 (no self-estimate), or a smaller --patch"
             )
+        log.info(
+            "held-out border: %d texels wide (%d of the sample's %d texels), synthesized from the %dx%d inside",
+            ring,
+            h * w - (h - 2 * ring) * (w - 2 * ring),
+            h * w,
+            w - 2 * ring,
+            h - 2 * ring,
+        )
         train = np.ascontiguousarray(z[ring : h - ring, ring : w - ring])
         ho_to = ho_first(train) if model.per_texel else ho_photos
         problem = _Problem(model, train, (ring, ring), ho_photos, ho_valid, ho_to, blend_noise, ho_texels, box)
@@ -1130,6 +1151,18 @@ def enlarge(
         warnings.append(placement["warning"])
     del placement["warning"]
     placement["levels"] = [float(np.exp(d)) if np.isfinite(d) else None for d in main.levels]
+    log.info(
+        "placement: correlation %s at --sample-at (best %s at %s); photographs' levels relative to the sample %s",
+        *(f"{v:.3f}" if v is not None else "-" for v in (placement["correlation"], placement["best"])),
+        placement["best_at"],
+        ", ".join(f"{v:.3f}" if v is not None else "-" for v in placement["levels"]),
+    )
+    log.info(
+        "blend noise per photograph row (%s): %.3g .. %.3g (log radiance)",
+        "from the sample's residuals" if blend_noise == AUTO else "given",
+        float(main.noise.min()),
+        float(main.noise.max()),
+    )
     warnings.extend(_level_warnings(main.levels, cset))
     # The sample's own error per texel (h, w): its compression error at every direction where `btfdome
     # compress` measured it, else its residual at the photographs' rows (a few directions only)
@@ -1239,6 +1272,15 @@ def enlarge(
             outside, slope = regression_outside(total, x_held, x_outside)
             n_in, n_all = h * w, size[0] * size[1]
             estimate = (n_in * sample_error.mean() + (n_all - n_in) * outside) / n_all
+            log.info(
+                "self-estimate: the border's total error %.4g, carried outside by the photographs' contrast "
+                "(slope %.3g) %.4g; with the sample's own %.4g: %.4g over the whole output",
+                float(total.mean()),
+                slope,
+                outside,
+                float(sample_error.mean()),
+                estimate,
+            )
             if stages == "full" and not plan.rounds:
                 notes.append(
                     "the held-out border was best without the blend (its first round gained less than "

@@ -41,3 +41,28 @@ def test_verbose_before_or_after_the_command_shows_the_module_loggers(tmp_path, 
     assert "btfdome: INFO: calibration.sections: no charuco board in" in capsys.readouterr().err
     assert main(args) == 2  # the next command without -v is quiet again
     assert "calibration.sections" not in capsys.readouterr().err
+
+
+def test_verbose_compress_and_enlarge_say_what_they_decide(tmp_path, capsys):
+    def btfdome(*args):
+        assert main([str(a) for a in args]) == 0
+        return capsys.readouterr().err
+
+    btfdome("material", "--family", "wood", "--size", "48x48", "--sampling", "dome1-13", "--out", tmp_path / "m")
+    btfdome("constraints", tmp_path / "m", "--kind", "random10", "--out", tmp_path / "c")
+    region = ("--components", "16", "--region", "12,12,24,24", "--out", tmp_path / "s.btf")
+    err = btfdome("-v", "compress", tmp_path / "m", *region)
+    assert "btfdome: INFO: synthesis.compress: the 507 x 576 log matrix is 1 MB in float32: exact SVD" in err, err
+    assert "synthesis.compress: eps " in err and "16 components; singular values" in err, err
+    enlarge = ("enlarge", tmp_path / "s.btf", tmp_path / "c", "--size", "48x48", "--sample-at", "12,12")
+    err = btfdome("-v", *enlarge, "--out", tmp_path / "r.btf")
+    for decision in (
+        "held-out border: 4 texels wide (320 of the sample's 576 texels), synthesized from the 16x16 inside",
+        "placement: correlation ",
+        "blend noise per photograph row (from the sample's residuals): ",
+        "held-out border: the correction (ridge ",
+        "held-out border: round 1 changes the mean ABRDF RMSE ",
+        "self-estimate: the border's total error ",
+    ):
+        assert f"btfdome: INFO: synthesis.enlarge: {decision}" in err, err
+    assert "synthesis.enlarge" not in btfdome(*enlarge, "--out", tmp_path / "q.btf")
