@@ -75,4 +75,26 @@ def damaged_store_message(exc):
     if not inside:
         return None
     first = str(exc).splitlines()[0] if str(exc) else "no message"
-    return f"a data store could not be read, it is damaged or incomplete ({type(exc).__name__}: {first})"
+    where = _store_being_read(exc)
+    what = "a data store" if where is None else where
+    return f"{what} could not be read, it is damaged or incomplete ({type(exc).__name__}: {first})"
+
+
+def _store_being_read(exc):
+    """The path of the zarr array or group whose reading raised `exc` (or an exception it arose from), from
+    the `store_path` of the zarr objects in its traceback's frames (the innermost); None if none is found."""
+    found = None
+    while exc is not None:
+        tb = exc.__traceback__
+        while tb is not None:
+            for value in list(tb.tb_frame.f_locals.values()):
+                store_path = getattr(value, "store_path", None)
+                root = getattr(getattr(store_path, "store", None), "root", None)
+                if root is not None:
+                    sub = str(getattr(store_path, "path", "") or "")
+                    found = f"{root}/{sub}" if sub else str(root)
+            tb = tb.tb_next
+        if found is not None:
+            return found
+        exc = exc.__context__
+    return None

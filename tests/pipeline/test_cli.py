@@ -235,7 +235,14 @@ def test_damaged_stores_unwritable_outputs_and_memory_exit_2(tmp_path, capsys, s
     chunk = next(p for p in sorted((damaged / "radiance" / "c").rglob("*")) if p.is_file())
     chunk.write_bytes(chunk.read_bytes()[:10])
     assert_one_line_error(
-        capsys, "compress", damaged, "--components", "4", "--out", tmp_path / "x.btf", match="damaged or incomplete"
+        capsys,
+        "compress",
+        damaged,
+        "--components",
+        "4",
+        "--out",
+        tmp_path / "x.btf",
+        match=f"{damaged}/radiance could not be read, it is damaged or incomplete",
     )
     chunk.unlink()  # zarr would read a missing chunk as zeros
     assert_one_line_error(
@@ -258,6 +265,18 @@ def test_damaged_stores_unwritable_outputs_and_memory_exit_2(tmp_path, capsys, s
     assert_one_line_error(capsys, "info", btf, match="no valid 'eps' attribute (a positive number), found 'x'")
     (damaged / "radiance" / "zarr.json").write_text("garbage")
     assert_one_line_error(capsys, "info", damaged, match="damaged or incomplete (JSONDecodeError")
+    truncated = tmp_path / "truncated.btf"  # of two inputs, the message names the damaged one
+    shutil.copytree(stores / "m.btf", truncated)
+    chunk = next(p for p in sorted((truncated / "SV" / "c").rglob("*")) if p.is_file())
+    chunk.write_bytes(chunk.read_bytes()[:10])
+    assert_one_line_error(
+        capsys,
+        "evaluate",
+        stores / "m.btf",
+        "--reference",
+        truncated,
+        match=f"{truncated}/SV could not be read, it is damaged or incomplete",
+    )
     assert_one_line_error(
         capsys,
         "material",
