@@ -27,6 +27,7 @@ __all__ = [
     "fsync_dir",
     "check_output_path",
     "check_output_is_not_an_input",
+    "check_output_is_not_inside_a_store",
     "temporary_sibling",
     "OUTPUT_MARKERS",
 ]
@@ -170,6 +171,19 @@ def check_output_is_not_an_input(out, inputs):
         if os.path.samefile(path, out) or path.resolve().is_relative_to(resolved):
             raise InputError(
                 f"--out {out} is also the input {name} ({value}): --overwrite would replace it; choose another output"
+            )
+
+
+def check_output_is_not_inside_a_store(out, inputs):
+    """Raise `InputError` when `out` lies inside one of `inputs` ({name: path}) that is a zarr store (a
+    folder with zarr.json): writing there adds a foreign group to the input store."""
+    resolved = Path(out).resolve()
+    for name, value in inputs.items():
+        path = Path(value)
+        if (path / "zarr.json").is_file() and resolved != path.resolve() and resolved.is_relative_to(path.resolve()):
+            raise InputError(
+                f"--out {out} lies inside the input {name} ({value}), a data store: writing there would change "
+                "it; choose an output outside it"
             )
 
 

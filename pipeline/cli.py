@@ -17,7 +17,7 @@ import threading
 from btfcore import __version__
 from btfcore.errors import BtfdomeError, damaged_store_message
 from btfcore.jsonable import jsonable
-from btfcore.storage import check_output_is_not_an_input
+from btfcore.storage import check_output_is_not_an_input, check_output_is_not_inside_a_store
 from pipeline.commands import COMMANDS, command
 from pipeline.commands.common import add_verbose
 
@@ -125,6 +125,8 @@ def main(argv=None):
     handling_sigterm = _main_thread()
     previous = signal.signal(signal.SIGTERM, _terminate) if handling_sigterm else None
     try:
+        if getattr(args, "out", None):
+            check_output_is_not_inside_a_store(args.out, _inputs(args))
         if getattr(args, "overwrite", False) and getattr(args, "out", None):
             check_output_is_not_an_input(args.out, _inputs(args))
         result, summary = args.run(args)

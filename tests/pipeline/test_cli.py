@@ -358,6 +358,10 @@ def test_overwrite_never_replaces_an_input(tmp_path, capsys):
     for source, out in ((m, m), (tmp_path / "link.zarr", m), (m, tmp_path / "link.zarr"), (m / "radiance", m)):
         assert_one_line_error(capsys, "compress", source, "--out", out, "--overwrite", match="is also the input")
     assert_one_line_error(capsys, "export", b, "--out", b, "--overwrite", match="is also the input btf")
+    for out in (m / "x.btf", m / "radiance" / "y.btf"):  # nor writes inside one, with --overwrite or without
+        assert_one_line_error(capsys, "compress", m, "--out", out, match="lies inside the input measurement")
+    assert_one_line_error(capsys, "export", b, "--out", b / "e.btf", match="lies inside the input btf")
+    assert not (m / "x.btf").exists() and not (b / "e.btf").exists()
     assert run_json(capsys, "info", m)["kind"] == "measurement"
     assert run_json(capsys, "info", b)["kind"] == "compressed BTF"
     run_json(capsys, "compress", m, "--components", "4", "--out", b, "--overwrite")  # an earlier output: replaced
