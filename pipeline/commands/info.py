@@ -1,3 +1,4 @@
+import json
 from pathlib import Path
 
 import numpy as np
@@ -6,19 +7,26 @@ from acquisition.session import CaptureSession
 from btfcore.errors import FormatError, InputError
 from calibration.calibfile import read_calibration_json
 from pipeline.runner import read_run_record
-from synthesis.btf import CompressedBTF, open_source
+from synthesis.btf import UBO_SIGNATURE, CompressedBTF, open_source
 from synthesis.constraints import read_constraint_set
+from synthesis.ubo2014 import UBO2014File
 
-HELP = "describe anything btfdome writes: a measurement, a compressed BTF, a session, a run, constraints"
+HELP = (
+    "describe anything btfdome writes: a measurement, a compressed BTF, a UBO2014 file, a session, a run or demo "
+    "folder, constraints, a calibration"
+)
 EXAMPLES = """examples:
   btfdome info wood.zarr
   btfdome info wood.btf --json
   btfdome info sessions/wood-s1        # capture session: plan, status, verified shots
-  btfdome info wood.run                # btfdome run / demo folder: the stages and their state
+  btfdome info wood.run                # btfdome run folder (or its run.json): the stages and their state
+  btfdome info demo-out                # btfdome demo folder: its material, errors and stages
+  btfdome info wood-ubo.btf            # UBO2014 (DFMF) file from btfdome export
   btfdome info random10/               # constraint set
   btfdome info calibration.json        # which sections it holds
 
-A session's journal is verified as a resume verifies it (every file's checksum)."""
+A session's journal is verified as a resume verifies it (every file's checksum); a store's chunk files are
+counted (a missing one is reported: zarr would read it as zeros)."""
 
 
 def add_arguments(p):
@@ -26,7 +34,13 @@ def add_arguments(p):
 
 
 def _store(path):
-    s = open_source(path, check_chunks=False)  # metadata only: no need to walk every chunk
+    damaged = None
+    try:
+        s = open_source(path)  # counts the chunk files (about 0.1 s per 10,000)
+    except FormatError as e:
+        if "chunks of" not in str(e):
+            raise
+        damaged, s = str(e), open_source(path, check_chunks=False)  # describe it, and say what is missing
     kind = "compressed BTF" if isinstance(s, CompressedBTF) else "measurement"
     result = {
         "path": str(path),
@@ -47,7 +61,46 @@ def _store(path):
             result["compression_abrdf_rmse"] = error
             extra += f", compression error {error:.4g} (ABRDF RMSE)"
     summary = f"{path}: {kind}, {s.width}x{s.height} texels, {len(s.view_dirs)} views x {len(s.light_dirs)} lights"
-    return result, summary + extra
+    result["damaged"] = damaged
+    return result, summary + extra + ("" if damaged is None else f"\n  DAMAGED: {damaged}")
+
+
+def _ubo2014(path):
+    f = UBO2014File(path)
+    result = {
+        "path": str(path),
+        "kind": "UBO2014 file",
+        "size": [f.width, f.height],
+        "views": len(f.view_dirs),
+        "lights": len(f.light_dirs),
+        "color_model": f.color_model,
+        "components": [c.k for c in f.channels],
+    }
+    summary = (
+        f"{path}: UBO2014 (DFMF) file, {f.width}x{f.height} texels, {len(f.view_dirs)} views x "
+        f"{len(f.light_dirs)} lights, colour model {f.color_model}, components {'/'.join(str(c.k) for c in f.channels)}"
+        f" per channel ('btfdome import {path.name} --out NAME.btf' converts it)"
+    )
+    return result, summary
+
+
+def _demo(path):
+    try:
+        summary = json.loads((path / "summary.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        raise FormatError(f"{path}/summary.json is not a btfdome demo summary") from None
+    result, lines = _run(path / "run")
+    errors = summary.get("errors", {})
+    result.update(kind="demo", family=summary.get("family"), demo_size=summary.get("size"), errors=errors)
+    e_ref = summary.get("E_ref")
+    head = f"{path}: demo folder ({summary.get('family')}, size {summary.get('size')}), report {path / 'report.html'}"
+    rows = [
+        f"  {name:10s} ABRDF RMSE {e['abrdf_rmse']:.5f}"
+        + (f" ({e['abrdf_rmse'] / e_ref:.2f} x E_ref)" if e_ref else "")
+        for name, e in errors.items()
+        if isinstance(e, dict) and "abrdf_rmse" in e
+    ]
+    return result, "\n".join([head, *rows, lines])
 
 
 def _session(path):
@@ -112,9 +165,16 @@ def run(args):
         ("session.json", _session),
         ("run.json", _run),
         ("constraints.json", _constraints),
+        ("summary.json", _demo),
     ):
         if path.is_dir() and (path / marker).is_file():
             return describe(path)
+    if path.is_file() and path.name == "run.json":
+        return _run(path.parent)
+    if path.is_file():
+        with open(path, "rb") as f:
+            if f.read(len(UBO_SIGNATURE)) == UBO_SIGNATURE:
+                return _ubo2014(path)
     if path.is_file() and path.suffix == ".json":
         try:
             return _calibration(path)
