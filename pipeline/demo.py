@@ -23,11 +23,12 @@ from functools import partial
 from pathlib import Path
 
 from btfcore.directions import dome1_geometry
+from btfcore.errors import InputError
 from btfcore.storage import write_atomic
 from pipeline.dome_run import dome_stages
 from pipeline.runner import Runner, Stage, read_run_record
 
-__all__ = ["DemoSize", "DEMO_SIZES", "DEFAULT_DEMO_SIZE", "run_demo", "DEMO_SAMPLING"]
+__all__ = ["DemoSize", "DEMO_SIZES", "DEFAULT_DEMO_SIZE", "run_demo", "check_demo_folder", "DEMO_SAMPLING"]
 
 DEMO_SAMPLING = "dome1-13"
 FLAT_RADIANCE = 0.5
@@ -306,13 +307,53 @@ def _demo_stages(config, setup_folder, title):
     ]
 
 
+def _what_it_holds(folder):
+    """A few words on what `folder` (not empty, no demo) holds: its btfdome kind when a marker file or a zarr
+    store's format attribute tells it cheaply, else its first entries."""
+    for marker, kind in (
+        ("session.json", "a capture session"),
+        ("run.json", "a btfdome run folder"),
+        ("constraints.json", "a constraint set"),
+    ):
+        if (folder / marker).is_file():
+            return kind
+    try:
+        import zarr
+
+        fmt = zarr.open_group(str(folder), mode="r").attrs.get("format")
+    except Exception:
+        fmt = None
+    kinds = {"btfdome.measurement": "a btfdome measurement", "btfdome.btf": "a compressed BTF"}
+    if fmt:
+        return kinds.get(fmt, f"a zarr store of format {fmt!r}")
+    names = sorted(p.name for p in folder.iterdir())
+    return f"{len(names)} entries ({', '.join(names[:3])}{', ...' if len(names) > 3 else ''})"
+
+
+def check_demo_folder(out):
+    """Refuse (`InputError`, one line) a folder `out` that the demo must not write into: a file, or a folder
+    that holds something else (not empty, no demo's setup record). Made before any stage runs."""
+    out = Path(out)
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise InputError(f"--out {out} is a file; choose a new or empty folder for the demo")
+    if not any(out.iterdir()):
+        return
+    if not (out / "setup" / "run.json").is_file():
+        raise InputError(
+            f"--out {out} holds {_what_it_holds(out)}, not a demo; choose a new or empty folder for the demo"
+        )
+
+
 def run_demo(out, family="wood", size=DEFAULT_DEMO_SIZE, seed=1, force=None, log=None):
-    """Run (or resume) the demo in folder `out`; returns the summary also written to DIR/summary.json."""
+    """Run (or resume) the demo in folder `out` (refused first, as `check_demo_folder` says); returns the
+    summary also written to DIR/summary.json."""
     out = Path(out)
     demo_size = DEMO_SIZES[size]
-    setup = Runner(
-        out / "setup", _setup_stages(family, demo_size, seed), {"family": family, "size": size, "seed": seed}, log=log
-    )
+    setup_config = {"family": family, "size": size, "seed": seed}
+    check_demo_folder(out)
+    setup = Runner(out / "setup", _setup_stages(family, demo_size, seed), setup_config, log=log)
     setup.run()
     config = _config(out / "run", demo_size, setup)
     dome = config["dome"]

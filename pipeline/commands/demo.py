@@ -19,7 +19,12 @@ paper (256x256 from 128x128, 2 brackets, as the paper's Fig. 3c; the default, ab
 
 
 def add_arguments(p):
-    p.add_argument("--out", required=True, help="folder for the demo (created; resumed if it holds a demo)")
+    p.add_argument(
+        "--out",
+        required=True,
+        help="folder for the demo: new, empty, or one that holds a demo of the same --family, --size and --seed "
+        "(resumed); anything else is refused",
+    )
     p.add_argument("--family", choices=list(FAMILIES), default="wood", help="material family (default wood)")
     p.add_argument(
         "--size",
