@@ -307,6 +307,10 @@ def _demo_stages(config, setup_folder, title):
     ]
 
 
+#: The demo's sessions of the simulated dome (the flat field's, the capture's), by their first file.
+_SESSIONS = ("setup/flat/session.json", "run/session/session.json")
+
+
 def _what_it_holds(folder):
     """A few words on what `folder` (not empty, no demo) holds: its btfdome kind when a marker file or a zarr
     store's format attribute tells it cheaply, else its first entries."""
@@ -330,9 +334,12 @@ def _what_it_holds(folder):
     return f"{len(names)} entries ({', '.join(names[:3])}{', ...' if len(names) > 3 else ''})"
 
 
-def check_demo_folder(out):
-    """Refuse (`InputError`, one line) a folder `out` that the demo must not write into: a file, or a folder
-    that holds something else (not empty, no demo's setup record). Made before any stage runs."""
+def check_demo_folder(out, setup_config):
+    """Refuse (`InputError`, one line) a folder `out` that the demo with `setup_config` ({family, size, seed})
+    must not write into: a file, a folder that holds something else, or a demo of another family, size or
+    seed whose simulated dome has shot (its sessions hold the old material's shots, which every later stage
+    would mix with the new truth). Made before any stage runs, so that a refused demo has replaced nothing;
+    a damaged run record is refused here too. A new or empty folder, or a demo of the same values, passes."""
     out = Path(out)
     if not out.exists():
         return
@@ -344,6 +351,17 @@ def check_demo_folder(out):
         raise InputError(
             f"--out {out} holds {_what_it_holds(out)}, not a demo; choose a new or empty folder for the demo"
         )
+    before = read_run_record(out / "setup" / "run.json")["config"]
+    if (out / "run" / "run.json").is_file():
+        read_run_record(out / "run" / "run.json")
+    changed = [key for key in setup_config if before.get(key) != setup_config[key]]
+    if changed and any((out / session).is_file() for session in _SESSIONS):
+        was = " ".join(f"--{key} {before.get(key)}" for key in changed)
+        now = " ".join(f"--{key} {setup_config[key]}" for key in changed)
+        raise InputError(
+            f"--out {out} holds the demo of {was} with the shots of its simulated dome; {now} needs new shots: "
+            f"choose another --out (or remove {out} to start over)"
+        )
 
 
 def run_demo(out, family="wood", size=DEFAULT_DEMO_SIZE, seed=1, force=None, log=None):
@@ -352,7 +370,7 @@ def run_demo(out, family="wood", size=DEFAULT_DEMO_SIZE, seed=1, force=None, log
     out = Path(out)
     demo_size = DEMO_SIZES[size]
     setup_config = {"family": family, "size": size, "seed": seed}
-    check_demo_folder(out)
+    check_demo_folder(out, setup_config)
     setup = Runner(out / "setup", _setup_stages(family, demo_size, seed), setup_config, log=log)
     setup.run()
     config = _config(out / "run", demo_size, setup)

@@ -1,5 +1,6 @@
-"""What `btfdome demo --out DIR` refuses before any stage runs: a folder that holds something else. Every
-stage is replaced by one that fails the test, so nothing here renders or captures."""
+"""What `btfdome demo --out DIR` refuses before any stage runs: a folder that holds something else, and a
+demo of another family, size or seed whose simulated dome has shot (its shots would be mixed with the new
+truth). Every stage is replaced by one that fails the test, so nothing here renders or captures."""
 
 import pytest
 import zarr
@@ -30,6 +31,17 @@ def _tree(folder):
     return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
+def _demo_with_shots(out, family="wood", size="tiny", seed=1):
+    """A demo folder as a tiny demo leaves it, in what the check reads: the setup's run record and the
+    sessions of the flat field and of the capture."""
+    Runner(out / "setup", [], {"family": family, "size": size, "seed": seed}, log=lambda line: None)
+    Runner(out / "run", [], {"dome": {"brackets": 1}}, log=lambda line: None)
+    for session in ("setup/flat", "run/session"):
+        (out / session).mkdir(parents=True)
+        (out / session / "session.json").write_text("{}")
+    return _tree(out)
+
+
 def test_a_folder_that_holds_something_else_is_refused_in_one_line(tmp_path, capsys):
     store = tmp_path / "wood.zarr"
     zarr.open_group(str(store), mode="w").attrs["format"] = "btfdome.measurement"
@@ -53,6 +65,35 @@ def test_a_new_or_empty_folder_and_a_demo_of_the_same_values_are_run(tmp_path):
     for out in (tmp_path / "new", tmp_path / "empty"):
         with pytest.raises(_StageRan, match="_truth"):
             run_demo(out, size="tiny")
-    Runner(tmp_path / "demo" / "setup", [], {"family": "wood", "size": "tiny", "seed": 1}, log=lambda line: None)
+    _demo_with_shots(tmp_path / "demo")
     with pytest.raises(_StageRan, match="_truth"):  # no truth on disk: the setup's first stage is done again
         run_demo(tmp_path / "demo", "wood", "tiny", 1)
+
+
+@pytest.mark.parametrize(
+    "change, expected",
+    [
+        (
+            {"family": "leather"},
+            "holds the demo of --family wood with the shots of its simulated dome; "
+            "--family leather needs new shots: choose another --out",
+        ),
+        ({"size": "small"}, "holds the demo of --size tiny with the shots of its simulated dome; --size small"),
+        ({"seed": 2, "family": "carpet"}, "holds the demo of --family wood --seed 1 with"),
+    ],
+    ids=["family", "size", "seed-and-family"],
+)
+def test_another_material_on_a_demo_that_has_shot_is_refused_before_any_stage(tmp_path, change, expected):
+    out = tmp_path / "demo"
+    before = _demo_with_shots(out)
+    with pytest.raises(InputError, match=expected.replace("(", r"\(")) as refused:
+        run_demo(out, **{"family": "wood", "size": "tiny", "seed": 1, **change})
+    assert "\n" not in str(refused.value)
+    assert _tree(out) == before  # nothing replaced, not even the setup's record
+
+
+def test_another_material_before_the_dome_has_shot_redoes_the_setup(tmp_path):
+    out = tmp_path / "demo"
+    Runner(out / "setup", [], {"family": "wood", "size": "tiny", "seed": 1}, log=lambda line: None)
+    with pytest.raises(_StageRan, match="_truth"):
+        run_demo(out, "leather", "tiny", 1)
