@@ -19,6 +19,7 @@ at a time, so it is for pictures and checks, not for production rendering
 (seconds per megapixel in docs/benchmarks.md).
 """
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -201,6 +202,20 @@ def scene_dict(btf_path, scene, view_dir, light_dir, *, width, height, spp=1, ti
     }
 
 
+def scene_error_reason(exc):
+    """The reason in one line of Mitsuba's error on loading a scene file: without the parser's source
+    location ("[parser.cpp:1087] "), and of a plugin that raised in Python the last line of its traceback."""
+    text = re.sub(r"^\[[\w.]+:\d+\]\s*", "", str(exc).strip())
+    text = re.sub(r"^Parsing of XML file \".*?\" failed:\s*", "", text)
+    if text.startswith("Found unused parameters") and "$btf=" in text:
+        return 'it never uses $btf, the BTF given to the command (<string name="filename" value="$btf"/>)'
+    if "Traceback (most recent call last)" in text:
+        head, _, trace = text.partition("Traceback (most recent call last)")
+        last = [line.strip() for line in trace.splitlines() if line.strip()][-1]
+        text = f"{head.strip()} {last}"
+    return " ".join(line.strip() for line in text.splitlines() if line.strip())
+
+
 def render_mitsuba(btf_path, scene, view_dir, light_dir, *, width, height, spp=None, tiles_per_uv=1.0, work_dir=None):
     """Render with Mitsuba: `scene` plane, sphere, cloth or a scene .xml file (which may use the
     `btfdome_btf` plugin; view, light and size are then the file's). `spp` None: the scene's own (1 for
@@ -210,7 +225,12 @@ def render_mitsuba(btf_path, scene, view_dir, light_dir, *, width, height, spp=N
         if not Path(scene).is_file():
             raise InputError(f"{scene}: no such scene file")
         # The scene names the BTF as $btf (a <default name="btf" .../> in the file), set to `btf_path` here.
-        loaded = mi.load_file(str(scene), btf=str(Path(btf_path).resolve()))
+        try:
+            loaded = mi.load_file(str(scene), btf=str(Path(btf_path).resolve()))
+        except RuntimeError as e:  # Mitsuba's parser: malformed XML, an unknown element or plugin, ...
+            raise InputError(
+                f"cannot load the Mitsuba scene {scene}: {scene_error_reason(e)}; fix the scene file"
+            ) from None
     else:
         loaded = mi.load_dict(
             scene_dict(

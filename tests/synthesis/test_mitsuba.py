@@ -95,6 +95,18 @@ def test_the_render_command_with_mitsuba(small_btf, tmp_path, capsys):
     )
 
 
+def test_a_bad_scene_file_is_one_line_naming_it_and_the_parsers_reason(small_btf, tmp_path, capsys):
+    args = ("render", small_btf.path, "--renderer", "mitsuba", "--out", tmp_path / "s.png")
+    bad = tmp_path / "bad.xml"
+    bad.write_text('<scene version="3.0.0"><bogus/>')
+    assert_one_line_error(capsys, *args, "--scene", bad, match=f"Mitsuba scene {bad}: Start-end tags mismatch")
+    bad.write_text('<scene version="3.0.0"><bogus/></scene>')
+    assert_one_line_error(capsys, *args, "--scene", bad, match="unsupported XML element: <bogus>")
+    bad.write_text('<scene version="3.0.0"><shape type="sphere"/></scene>')
+    assert_one_line_error(capsys, *args, "--scene", bad, match="never uses $btf")
+    assert not (tmp_path / "s.png").exists()
+
+
 def test_uv_coordinates_map_to_texels_with_v_up_and_repeats(small_btf):
     lookup = mitsuba_bsdf.BTFLookup(small_btf.path, tiles_per_uv=2.0)
     h, w = small_btf.height, small_btf.width
