@@ -15,7 +15,7 @@ EXAMPLES = """examples:
   btfdome render wood.btf --view 0,0 --light 75,90 --out grazing.png
   btfdome render wood.zarr --view 45,0 --light 30,180 --out img.exr --json
   btfdome render wood.btf --renderer mitsuba --scene sphere --view 45,0 --light 30,180 --size 256x256 --out s.png
-  btfdome render wood.btf --renderer mitsuba --scene docs/mitsuba-cloth.xml --out cloth.png
+  btfdome render wood.btf --renderer mitsuba --scene docs/mitsuba/sphere.xml --out sphere.png
 
 Angles are THETA,PHI in degrees in the sample frame (theta from the normal).
 --renderer mitsuba (pip install mitsuba; CPU scalar_rgb) renders a compressed BTF with the btfdome_btf

@@ -2,8 +2,10 @@
 
 import json
 import os
+import re
 import shutil
 import signal
+from pathlib import Path
 
 import numpy as np
 import psutil
@@ -349,6 +351,17 @@ def test_no_command_and_help(capsys):
         main(["compress", "--help"])
     assert e.value.code == 0
     assert "examples:" in capsys.readouterr().out
+
+
+def test_the_files_the_help_texts_name_exist(monkeypatch):
+    from pipeline.cli import build_parser
+
+    monkeypatch.setenv("COLUMNS", "1000")  # no path wrapped at a hyphen
+    root = Path(__file__).resolve().parents[2]
+    commands = next(a for a in build_parser()._actions if a.dest == "command").choices
+    for name, parser in commands.items():
+        for path in re.findall(r"\bdocs/[\w./-]*\w", parser.format_help()):
+            assert (root / path).exists(), f"btfdome {name} --help names {path}, which does not exist"
 
 
 def test_constraints_and_enlarge_commands(tmp_path, capsys):
