@@ -123,8 +123,9 @@ def _remove_stale_temporaries(path):
 
 
 #: Files at the top of a folder that mark it as something btfdome wrote (a zarr store: a measurement or a
-#: compressed BTF; a constraint set; a viewer site), so that --overwrite may replace it.
-OUTPUT_MARKERS = ("zarr.json", "constraints.json", "btfdome-site.json")
+#: compressed BTF; a constraint set; a viewer site; the outside photographs of `btfdome photograph`), so that
+#: --overwrite may replace it.
+OUTPUT_MARKERS = ("zarr.json", "constraints.json", "btfdome-site.json", "outside.json")
 
 
 def check_output_path(path, overwrite=False):

@@ -4,7 +4,7 @@ from pathlib import Path
 from acquisition.measurement import Measurement
 from btfcore.errors import InputError
 from btfcore.storage import atomic_output, check_output_path, write_atomic
-from pipeline.commands.common import positive_int, region_type, seed, size_type
+from pipeline.commands.common import add_output, positive_int, region_type, seed, size_type
 from pipeline.outside_photos import crop_measurement, photograph_sample
 from simulators.outside import DISTANCE_FACTOR
 
@@ -40,19 +40,19 @@ def add_arguments(p):
     )
     p.add_argument("--seed", type=seed, default=0, help="seed of the pairs, poses and sensor noise (default 0)")
     p.add_argument("--sample-truth", type=region_type, metavar="X,Y,W,H", help="also write this region's truth")
-    p.add_argument("--out", required=True, help="folder to create")
+    add_output(p, "folder to create")
 
 
 def run(args):
     out = Path(args.out)
-    check_output_path(out)
+    check_output_path(out, args.overwrite)
     if not args.distance > 1:
         raise InputError(f"--distance must be above 1 board side, got {args.distance:g}")
     truth = Measurement(args.truth)
     if args.sample_truth is not None:
         args.sample_truth.check_inside(truth.height, truth.width, f"the large sample {args.truth}")
     h, w = args.camera_size
-    with atomic_output(out) as tmp:
+    with atomic_output(out, overwrite=args.overwrite) as tmp:
         tmp.mkdir()
         photos = photograph_sample(
             args.truth,

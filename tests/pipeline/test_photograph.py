@@ -25,7 +25,14 @@ def test_photograph_writes_photos_boards_the_sample_truth_and_what_rectify_needs
     assert json.loads((out / "outside.json").read_text()) == r
     truth, crop = Measurement(large), Measurement(out / "sample-truth.zarr")
     np.testing.assert_array_equal(np.asarray(crop.radiance[:]), np.asarray(truth.radiance[:, :, 12:28, 8:24]))
-    assert_one_line_error(capsys, *args, "--out", out, match="already exists")
+    assert_one_line_error(
+        capsys, *args, "--out", out, match="already exists; choose another output or pass --overwrite"
+    )
+    again = run_json(capsys, *args[:-2], "--board-photos", "3", "--out", out, "--overwrite")  # the advice works
+    assert len(again["calibration_photos"]) == 3 and not (out / "sample-truth.zarr").exists()
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "notes.txt").write_text("mine")
+    assert_one_line_error(capsys, *args, "--out", tmp_path / "mine", "--overwrite", match="btfdome did not write")
     assert_one_line_error(
         capsys, "photograph", large, "--sample-truth", "30,30,16,16", "--out", tmp_path / "o2", match="region"
     )
