@@ -28,6 +28,7 @@ __all__ = [
     "check_output_path",
     "check_output_is_not_an_input",
     "temporary_sibling",
+    "final_path",
     "OUTPUT_MARKERS",
 ]
 
@@ -40,6 +41,14 @@ def temporary_sibling(path):
     """A hidden sibling `.NAME.partial-HOST-PID-XXXXXXXX` of `path` to write before renaming into place."""
     path = Path(path)
     return path.with_name(f".{path.name}.partial-{_HOST}-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+
+
+def final_path(path):
+    """`path` with each temporary sibling in it (`temporary_sibling`) named as the output it becomes: the
+    path a user gave, for messages (ro/.x.zarr.partial-HOST-PID-XXXXXXXX/radiance -> ro/x.zarr/radiance)."""
+    path = Path(path)
+    parts = [m["name"] if (m := _TEMPORARY.match(part)) else part for part in path.parts]
+    return Path(*parts) if parts else path
 
 
 def _libc_syncfs():
@@ -138,6 +147,8 @@ def check_output_path(path, overwrite=False):
     resolved = path.resolve()
     if path.name in ("", ".", "..") or Path.cwd().resolve().is_relative_to(resolved):
         raise InputError(f"cannot write {path}: it is the current folder or one above it; name a new output")
+    if path.parent.exists() and not path.parent.is_dir():
+        raise InputError(f"cannot write {path}: {path.parent} is a file, not a folder; choose an output in a folder")
     if not path.parent.is_dir():
         raise InputError(f"cannot write {path}: folder {path.parent} does not exist; create it first")
     if path.exists() or path.is_symlink():

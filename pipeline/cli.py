@@ -6,6 +6,7 @@ line on stderr when the input is wrong.
 """
 
 import argparse
+import errno
 import json
 import logging
 import os
@@ -13,11 +14,12 @@ import re
 import signal
 import sys
 import threading
+from pathlib import Path
 
 from btfcore import __version__
 from btfcore.errors import BtfdomeError, damaged_store_message
 from btfcore.jsonable import jsonable
-from btfcore.storage import check_output_is_not_an_input
+from btfcore.storage import check_output_is_not_an_input, final_path
 from pipeline.commands import COMMANDS, command
 from pipeline.commands.common import add_verbose
 
@@ -135,8 +137,7 @@ def main(argv=None):
         print(f"btfdome {args.command}: interrupted; {kept}", file=sys.stderr)
         return EXIT_INTERRUPTED
     except OSError as e:  # the file system's word: no space, no permission, a path that cannot be made
-        where = f": {e.filename}" + (f" -> {e.filename2}" if e.filename2 else "") if e.filename else ""
-        return _fail(args, f"{e.strerror or e}{where}")
+        return _fail(args, _os_error_message(args, e))
     except MemoryError:
         return _fail(
             args, "not enough memory for this input; give a smaller size or region, or use a machine with more memory"
@@ -166,6 +167,34 @@ def _inputs(args):
             if isinstance(v, str):
                 inputs[name if not isinstance(value, list) else f"{name} {i + 1}"] = v
     return inputs
+
+
+#: What to do when the file system refuses to write an output, by errno.
+_WRITE_ADVICE = {
+    errno.ENOSPC: "free some space or choose an {option} on another disk",
+    errno.EDQUOT: "free some of your quota or choose an {option} on another disk",
+    errno.EFBIG: "the file system limits the size of a file; choose an {option} on another file system",
+}
+
+
+def _os_error_message(args, e):
+    """The one line for an OSError: when it concerns the command's output (also through the temporary it is
+    written to first), `cannot write OUT (reason): what to do`, naming the user's own path; else the
+    file system's reason and the paths (temporaries named as the outputs they become)."""
+    names = [final_path(os.fsdecode(f)) for f in (e.filename, e.filename2) if f is not None and not isinstance(f, int)]
+    reason = e.strerror or str(e)
+    for option in ("out", "export"):
+        out = getattr(args, option, None)
+        # a full disk at a flush or write names no file: the output is what was being written
+        if isinstance(out, str) and (any(_inside(n, out) for n in names) or not names and e.errno in _WRITE_ADVICE):
+            advice = _WRITE_ADVICE.get(e.errno, "choose an {option} in a folder you can write to")
+            return f"cannot write {out} ({reason}): {advice.format(option='--' + option)}"
+    return reason + (f": {' -> '.join(str(n) for n in names)}" if names else "")
+
+
+def _inside(path, folder):
+    """Whether `path` is `folder` or lies in it (as the paths are written, relative to the current folder)."""
+    return Path(os.path.abspath(path)).is_relative_to(os.path.abspath(folder))
 
 
 def _fail(args, message):

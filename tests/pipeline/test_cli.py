@@ -1,5 +1,6 @@
 """The command line: results as JSON, and exit code 2 with one line for every user mistake."""
 
+import errno
 import json
 import os
 import re
@@ -268,7 +269,7 @@ def test_damaged_stores_unwritable_outputs_and_memory_exit_2(tmp_path, capsys, s
         "8x8",
         "--out",
         "/proc/btfdome-test",
-        match="No such file or directory: /proc/",
+        match="cannot write /proc/btfdome-test (No such file or directory): choose an --out in a folder you can",
     )
     assert_one_line_error(
         capsys,
@@ -291,6 +292,59 @@ def test_damaged_stores_unwritable_outputs_and_memory_exit_2(tmp_path, capsys, s
         capsys, "material", "--family", "wood", "--size", "8x8", "--out", tmp_path / "x.zarr", match="not enough memory"
     )
     assert not (tmp_path / "x.btf").exists() and not (tmp_path / "x.zarr").exists()
+
+
+def test_an_unwritable_output_is_named_as_the_user_gave_it_with_what_to_do(tmp_path, capsys, stores, monkeypatch):
+    from btfcore.storage import temporary_sibling
+
+    m, b = stores / "m.zarr", stores / "m.btf"
+    advice = "choose an --out in a folder you can write to"
+    for argv, out in (
+        (("material", "--family", "wood", "--size", "8x8"), "/proc/x.zarr"),
+        (("compress", m, "--components", "2"), "/proc/x.btf"),
+        (("render", b), "/proc/x.png"),
+        (("export", b), "/proc/e.btf"),
+    ):
+        assert_one_line_error(
+            capsys, *argv, "--out", out, match=f"cannot write {out} (No such file or directory): {advice}"
+        )
+    assert_one_line_error(capsys, "view", b, "--export", "/proc/site", match="cannot write /proc/site (No such file")
+    (tmp_path / "somefile.txt").write_text("")
+    assert_one_line_error(
+        capsys, "export", b, "--out", tmp_path / "somefile.txt" / "e.btf", match="is a file, not a folder"
+    )
+    code, _, err = run(capsys, "export", b, "--out", "/proc/e.btf")
+    assert code == 2 and "partial" not in err, err  # never the temporary it writes first
+
+    out = tmp_path / "ro" / "x.zarr"
+    out.parent.mkdir()
+    for number, match in (
+        (errno.EROFS, f"cannot write {out} (Read-only file system): {advice}"),
+        (errno.EACCES, f"cannot write {out} (Permission denied): {advice}"),
+        (errno.ENOSPC, f"cannot write {out} (No space left on device): free some space or choose an --out on another"),
+    ):
+
+        def refused(*a, number=number, **k):  # the file system's refusal as a write inside the temporary raises it
+            raise OSError(number, os.strerror(number), str(temporary_sibling(out) / "radiance" / "zarr.json"))
+
+        monkeypatch.setattr("pipeline.commands.material.render_measurement", refused)
+        assert_one_line_error(capsys, "material", "--family", "wood", "--size", "8x8", "--out", out, match=match)
+
+    def full(*a, **k):  # a flush (fsync) names no file
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr("pipeline.commands.material.render_measurement", full)
+    assert_one_line_error(
+        capsys,
+        "material",
+        "--family",
+        "wood",
+        "--size",
+        "8x8",
+        "--out",
+        out,
+        match=f"cannot write {out} (No space left",
+    )
 
 
 def test_temporaries_of_killed_processes_are_removed(tmp_path, capsys):
