@@ -118,6 +118,8 @@ def read_constraint_set(folder, store=None):
     folder = Path(folder)
     keep = (lambda name, a: a) if store is None else _scratch_array(zarr.open_group(str(store), mode="w-"))
     index = folder / "constraints.json"
+    if not folder.exists():
+        raise InputError(f"{folder}: no such file or folder")
     if not index.is_file():
         raise InputError(f"{folder} is not a constraint set (no constraints.json); make one with btfdome constraints")
     try:

@@ -418,6 +418,19 @@ def test_the_files_the_help_texts_name_exist(monkeypatch):
             assert (root / path).exists(), f"btfdome {name} --help names {path}, which does not exist"
 
 
+def test_a_missing_constraint_set_is_no_such_file_as_a_missing_sample(tmp_path, capsys, stores):
+    args = ("--size", "64x64", "--sample-at", "16,16", "--out", tmp_path / "w.btf")
+    missing = tmp_path / "nonexist"
+    assert_one_line_error(
+        capsys, "enlarge", stores / "m.btf", missing, *args, match=f"{missing}: no such file or folder"
+    )
+    missing.mkdir()  # a folder that is there but holds no set keeps its own advice
+    assert_one_line_error(
+        capsys, "enlarge", stores / "m.btf", missing, *args, match="make one with btfdome constraints"
+    )
+    assert not (tmp_path / "w.btf").exists()
+
+
 def test_constraints_and_enlarge_commands(tmp_path, capsys):
     assert (
         main(
