@@ -225,6 +225,8 @@ def _check_nominal(nominal, sampling_name):
 
 def load_run_config(path):
     path = Path(path)
+    if path.is_dir():
+        raise InputError(f"{path} is a folder, not a configuration file (a TOML file: see docs/run.md)")
     if not path.is_file():
         raise InputError(f"{path}: no such configuration file")
     try:

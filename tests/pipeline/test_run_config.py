@@ -4,6 +4,7 @@ import pytest
 
 from btfcore.errors import InputError
 from pipeline.run_config import check_run_config
+from tests.cli_helpers import assert_one_line_error
 
 
 def _document(tmp_path, **changes):
@@ -57,3 +58,11 @@ def test_a_good_configuration_resolves_paths_and_a_relative_port(tmp_path):
 def test_values_a_stage_would_refuse_are_refused_before_the_run(tmp_path, changes, message):
     with pytest.raises(InputError, match=message):
         check_run_config(_document(tmp_path, **changes), tmp_path)
+
+
+def test_run_on_a_folder_says_it_is_a_folder_not_a_missing_file(tmp_path, capsys):
+    folder = tmp_path / "wood.zarr"
+    folder.mkdir()
+    match = f"{folder} is a folder, not a configuration file (a TOML file: see docs/run.md)"
+    assert_one_line_error(capsys, "run", folder, match=match)
+    assert_one_line_error(capsys, "run", tmp_path / "absent.toml", match="no such configuration file")
