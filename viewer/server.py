@@ -6,6 +6,7 @@ paths made at start (the page's files and each BTF's data; no file system path i
 refuses a request whose Host header is not the address it serves (403: a DNS-rebinding page cannot read it).
 """
 
+import errno
 import json
 import logging
 import socket
@@ -58,6 +59,14 @@ def site_files(prepared):
     return files
 
 
+def _bind_advice(error):
+    """What to do when binding host:port failed: an address that does not resolve or is not this machine's
+    is the --host's fault; a port in use or not allowed (below 1024 without privileges) the --port's."""
+    if isinstance(error, socket.gaierror) or error.errno == errno.EADDRNOTAVAIL:
+        return "give a --host that is an address of this machine (127.0.0.1, or 0.0.0.0 for every address)"
+    return "choose another --port"
+
+
 class ViewerServer:
     """A threaded HTTP server for `files` ({relative path: (content type, bytes)}) on host:port
     (port 0: a free one). Use `serve_forever()` in the foreground or `start()` / `close()` in tests."""
@@ -69,7 +78,7 @@ class ViewerServer:
         try:
             self._httpd = ThreadingHTTPServer((host, port), handler)
         except OSError as e:
-            raise InputError(f"cannot serve on {host}:{port} ({e.strerror or e}); choose another --port") from None
+            raise InputError(f"cannot serve on {host}:{port} ({e.strerror or e}); {_bind_advice(e)}") from None
         self._httpd.daemon_threads = True
         self.host, self.port = host, self._httpd.server_address[1]
         handler.allowed_hosts = {f"{name}:{self.port}" for name in _names_of(host)}

@@ -38,6 +38,8 @@ def add_arguments(p):
 
 
 def run(args):
+    if args.overwrite and not args.export:
+        raise InputError("--overwrite belongs to --export (it replaces an existing DIR); serving writes nothing")
     if not 0 <= args.port <= 65535:
         raise InputError(f"--port must be between 0 and 65535, got {args.port}")
     if any(is_site(path) for path in args.btfs):

@@ -140,6 +140,19 @@ def test_port_in_use_is_one_line_error(capsys, server, wood_btf):
     )
 
 
+@pytest.mark.parametrize("host", ["999.1.1.1", "no-such-host.invalid", "8.8.8.8"])
+def test_a_host_that_is_not_this_machines_says_to_change_the_host(capsys, wood_btf, host):
+    match = f"cannot serve on {host}:0"
+    assert_one_line_error(capsys, "view", wood_btf, "--no-browser", "--port", 0, "--host", host, match=match)
+    assert_one_line_error(capsys, "view", wood_btf, "--no-browser", "--host", host, match="give a --host that is")
+
+
+def test_overwrite_without_export_is_refused(capsys, wood_btf):
+    assert_one_line_error(
+        capsys, "view", wood_btf, "--no-browser", "--overwrite", match="--overwrite belongs to --export"
+    )
+
+
 def test_wildcard_host_still_refuses_foreign_names(prepared):
     """--host 0.0.0.0 answers this machine's names and addresses, and still not a rebinding page's."""
     with ViewerServer(site_files(prepared), host="0.0.0.0") as s:
