@@ -52,6 +52,8 @@ class CompressedBTF:
 
     def __init__(self, path, check_chunks=True):
         self.path = Path(path)
+        if hint := _ubo2014_hint(self.path):
+            raise FormatError(f"{self.path} is not a btfdome compressed BTF{hint}")
         group = open_group_checked(self.path, BTF_FORMAT, BTF_VERSION, "btfdome compressed BTF")
         try:
             self.U = np.asarray(group["U"][:], dtype=np.float32)
@@ -216,9 +218,16 @@ def open_source(path, check_chunks=True):
         return Measurement(path, check_chunks)
     if fmt == BTF_FORMAT:
         return CompressedBTF(path, check_chunks)
-    hint = ""
-    if path.is_file():
+    raise FormatError(f"{path} is neither a btfdome measurement nor a compressed BTF{_ubo2014_hint(path)}")
+
+
+def _ubo2014_hint(path):
+    """' (it is a UBO2014 file: ... converts it)' when `path` is a file that begins with the UBO2014 DFMF
+    signature, else ''."""
+    try:
         with open(path, "rb") as f:
             if f.read(len(UBO_SIGNATURE)) == UBO_SIGNATURE:
-                hint = f" (it is a UBO2014 file: 'btfdome import {path.name} --out NAME.btf' converts it)"
-    raise FormatError(f"{path} is neither a btfdome measurement nor a compressed BTF{hint}")
+                return f" (it is a UBO2014 file: 'btfdome import {path.name} --out NAME.btf' converts it)"
+    except OSError:  # a folder, or not there: not a UBO2014 file
+        pass
+    return ""

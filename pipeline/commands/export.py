@@ -1,3 +1,4 @@
+from btfcore.errors import InputError
 from pipeline.commands.common import add_output, positive_int, seed
 from synthesis.btf import CompressedBTF
 from synthesis.ubo2014 import COLOR_MODELS, DEFAULT_EXPORT_MODEL, DTYPES, EXPORT_MODELS, LOG_RGB, export_ubo2014
@@ -33,7 +34,7 @@ def add_arguments(p):
         help="DFMF colour model: 11 (default, as the Bonn database), 0 (linear RGB), 12 (log RGB, exact)",
     )
     p.add_argument("--components", type=positive_int, help="re-fit (models 11, 0): components per channel")
-    p.add_argument("--seed", type=seed, default=0, help="re-fit: seed of the randomized SVD (default 0)")
+    p.add_argument("--seed", type=seed, help="re-fit (models 11, 0): seed of the randomized SVD (default 0)")
     p.add_argument(
         "--dtype",
         choices=tuple(DTYPES),
@@ -44,13 +45,17 @@ def add_arguments(p):
 
 
 def run(args):
+    if args.color_model == LOG_RGB and args.seed is not None:
+        raise InputError(
+            "--seed applies only to a re-fit (colour models 11 and 0); model 12 writes the BTF's factors as they are"
+        )
     stats = export_ubo2014(
         CompressedBTF(args.btf),
         args.out,
         color_model=args.color_model,
         components=args.components,
         dtype=args.dtype,
-        seed=args.seed,
+        seed=0 if args.seed is None else args.seed,
         overwrite=args.overwrite,
     )
     result = {"out": args.out, "format": args.format, **stats}

@@ -1,7 +1,12 @@
 from pathlib import Path
 
+import zarr
+
 from acquisition.folder_import import import_image_folder
+from acquisition.measurement import MEASUREMENT_FORMAT
+from btfcore.errors import InputError
 from pipeline.commands.common import add_output, positive_int, seed
+from synthesis.btf import BTF_FORMAT
 from synthesis.distributed import connect
 from synthesis.ubo2014 import import_ubo2014
 
@@ -29,9 +34,18 @@ def add_arguments(p):
     add_output(p, "measurement store (from a folder) or compressed BTF store (from a .btf file) to write")
 
 
+#: The stores btfdome writes, by their `format` attribute: already in btfdome's formats, nothing to import.
+_OWN_FORMATS = {MEASUREMENT_FORMAT: "measurement", BTF_FORMAT: "compressed BTF"}
+
+
 def run(args):
     if Path(args.source).is_file():
         return _run_ubo2014(args)
+    if what := _OWN_FORMATS.get(_store_format(args.source)):
+        raise InputError(
+            f"{args.source} is already a btfdome {what}; import is not needed: give it to the other commands "
+            f"as it is (btfdome info {args.source})"
+        )
     nv, nl, h, w = import_image_folder(
         args.source, args.out, texel_pitch_mm=args.texel_pitch_mm, overwrite=args.overwrite
     )
@@ -55,3 +69,13 @@ def _run_ubo2014(args):
         f"k = {stats['components']} ({stats['mode']}, colour model {stats['color_model']} "
         f"{stats['color_model_name']})"
     )
+
+
+def _store_format(path):
+    """The `format` attribute of the zarr group at `path`, or None (no group there)."""
+    if not (Path(path) / "zarr.json").is_file():
+        return None
+    try:
+        return zarr.open_group(str(path), mode="r").attrs.get("format")
+    except Exception:  # a damaged store: the folder import says what is missing
+        return None

@@ -376,6 +376,13 @@ def test_export_and_import_commands(tmp_path, wood_btf, capsys):
         capsys, "import", tmp_path / "w.ubo", "--out", tmp_path / "s.btf", "--components", "3"
     )
     assert "model 12 keeps" in _cli_error(capsys, *args, "--components", "3", "--out", tmp_path / "x.ubo")
+    assert "--seed applies only to a re-fit" in _cli_error(capsys, *args, "--seed", "3", "--out", tmp_path / "x.ubo")
+    assert "it is a UBO2014 file: 'btfdome import w.ubo" in _cli_error(
+        capsys, "export", tmp_path / "w.ubo", "--out", tmp_path / "x.ubo"
+    )
+    err = _cli_error(capsys, "import", wood_btf.path, "--out", tmp_path / "i.btf")
+    assert "is already a btfdome compressed BTF; import is not needed" in err, err
+    assert not (tmp_path / "x.ubo").exists() and not (tmp_path / "i.btf").exists()
 
 
 def test_the_default_export_is_colour_model_11_and_prints_its_error(tmp_path, wood_btf, capsys):
