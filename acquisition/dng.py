@@ -79,7 +79,8 @@ def _check(mosaic, cfa, black_level, white_level, exposure_s, color_matrix, as_s
     if mosaic.dtype != np.uint16 or mosaic.ndim != 2:
         raise InputError(f"a DNG wants a uint16 (H, W) mosaic, got {mosaic.dtype} {mosaic.shape}")
     if min(mosaic.shape) < MIN_DNG_SIDE:
-        raise InputError(f"a DNG mosaic needs a height and width of at least {MIN_DNG_SIDE}, got {mosaic.shape}")
+        h, w = mosaic.shape  # reported as WxH, as --camera-size is written
+        raise InputError(f"a DNG mosaic needs a width and height of at least {MIN_DNG_SIDE} pixels, got {w}x{h}")
     if cfa not in CFA_PATTERNS:
         raise InputError(f"unknown CFA pattern '{cfa}'; choose one of {', '.join(CFA_PATTERNS)}")
     black = _black_levels(black_level)

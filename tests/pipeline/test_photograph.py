@@ -37,3 +37,12 @@ def test_photograph_writes_photos_boards_the_sample_truth_and_what_rectify_needs
         capsys, "photograph", large, "--sample-truth", "30,30,16,16", "--out", tmp_path / "o2", match="region"
     )
     assert not (tmp_path / "o2").exists()
+
+
+def test_a_camera_too_small_for_a_dng_is_reported_as_written_wxh(tmp_path, capsys):
+    large = tmp_path / "large.zarr"
+    assert main(["material", "--family", "wood", "--size", "16x16", "--sampling", "dome1-13", "--out", str(large)]) == 0
+    capsys.readouterr()
+    args = ("photograph", large, "--kind", "top", "--board-photos", "1", "--out", tmp_path / "o")
+    assert_one_line_error(capsys, *args, "--camera-size", "30x10", match="at least 22 pixels, got 30x10")
+    assert not (tmp_path / "o").exists()
