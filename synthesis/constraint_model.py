@@ -57,10 +57,13 @@ class ConstraintModel:
         self.texel_rows = []  # (row offset, constraint index, (vi, vw, li, lw) each (H W, 3)) for exact ones
         missing = []
         for i, c in enumerate(cset.constraints):
-            if not views.covers(c.view, COVER_TOLERANCE_DEG):
-                missing.append(f"constraint {i} ({c.describe()}): its view")
-            if c.light is not None and not lights.covers(c.light, COVER_TOLERANCE_DEG):
-                missing.append(f"constraint {i} ({c.describe()}): its light")
+            uncovered = [
+                what
+                for what, direction, sampling in (("view", c.view, views), ("light", c.light, lights))
+                if direction is not None and not sampling.covers(direction, COVER_TOLERANCE_DEG)
+            ]
+            if uncovered:  # one entry per constraint, naming its view, its light or both
+                missing.append(f"constraint {i} ({c.describe()}): its {' and '.join(uncovered)}")
             vi, vw = views.interpolation_weights(c.view)
             rows_v = np.tensordot(vw, U[vi], axes=1)  # (n_lights, 3, k)
             if c.kind == "direction":

@@ -114,6 +114,10 @@ def test_uncovered_directions_are_named(small_sample):
     cset = ConstraintSet((64, 64), [Constraint("direction", from_theta_phi(0, 0), image, from_theta_phi(70, 10))])
     with pytest.raises(InputError, match=r"does not cover constraint 0 \(direction view 0.0,0.0 light 70.0,10.0\)"):
         ConstraintModel(small_sample.U, small_sample.view_dirs, small_sample.light_dirs, small_sample.eps, cset)
+    both = ConstraintSet((64, 64), [Constraint("direction", from_theta_phi(75, 0), image, from_theta_phi(70, 10))])
+    with pytest.raises(InputError) as e:
+        ConstraintModel(small_sample.U, small_sample.view_dirs, small_sample.light_dirs, small_sample.eps, both)
+    assert str(e.value).count("constraint 0") == 1 and "): its view and light" in str(e.value), str(e.value)
     inside = ConstraintSet((64, 64), [Constraint("direction", from_theta_phi(15, 40), image, from_theta_phi(20, 0))])
     model = ConstraintModel(small_sample.U, small_sample.view_dirs, small_sample.light_dirs, small_sample.eps, inside)
     assert model.m == 3
