@@ -155,10 +155,10 @@ def read_constraint_set(folder, store=None):
         image = read_exr(image_path)
         if image.shape[:2] != size:
             raise DataError(
-                f"{image_path.name} is {image.shape[1]}x{image.shape[0]} texels but the constraint set "
+                f"{image_path} is {image.shape[1]}x{image.shape[0]} texels but the constraint set "
                 f"is {size[1]}x{size[0]}; every constraint image must be on the set's grid"
             )
-        check_radiance(image, image_path.name)
+        check_radiance(image, str(image_path))
         image = keep(f"c{i}", image)
         mask = None
         if e.get("mask"):

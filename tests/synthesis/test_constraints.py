@@ -1,10 +1,12 @@
 import json
+import re
 
 import numpy as np
 import pytest
 
 from btfcore.directions import from_theta_phi
 from btfcore.errors import DataError, FormatError, InputError
+from btfcore.images import read_exr, write_exr
 from synthesis.constraint_model import ConstraintModel
 from synthesis.constraints import (
     Constraint,
@@ -66,9 +68,16 @@ def test_bad_constraint_folders(tmp_path, large_truth):
         (tmp_path / "c" / "constraints.json").write_text(json.dumps(bad))
         with pytest.raises(FormatError, match="must be a unit vector"):
             read_constraint_set(tmp_path / "c")
+    image = tmp_path / "c" / meta["constraints"][0]["image"]
+    (tmp_path / "c" / "constraints.json").write_text(json.dumps(meta))
+    pixels = read_exr(image)
+    pixels[0, 0, 0] = np.nan
+    write_exr(image, pixels, overwrite=True)
+    with pytest.raises(DataError, match=f"^{re.escape(str(image))}: 1 values are NaN"):  # the image with its folder
+        read_constraint_set(tmp_path / "c")
     meta["size"] = [32, 64]
     (tmp_path / "c" / "constraints.json").write_text(json.dumps(meta))
-    with pytest.raises(DataError, match="on the set's grid"):
+    with pytest.raises(DataError, match=f"^{re.escape(str(image))} is .* on the set's grid"):
         read_constraint_set(tmp_path / "c")
     meta["constraints"][0]["kind"] = "sideways"
     (tmp_path / "c" / "constraints.json").write_text(json.dumps(meta))
