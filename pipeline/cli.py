@@ -42,6 +42,16 @@ class _Parser(argparse.ArgumentParser):
             message += f"; a value that begins with '-' is written {option[1]}=VALUE"
         raise _UsageError(self.prog, message)
 
+    def parse_args(self, args=None, namespace=None):
+        # argparse reports arguments no parser took on the main parser ("see btfdome --help"); the
+        # subcommand's help is the one that lists the options it takes
+        args, extras = self.parse_known_args(args, namespace)
+        if extras:
+            command = getattr(args, "command", None)
+            prog = f"{self.prog} {command}" if command else self.prog
+            raise _UsageError(prog, f"unrecognized arguments: {' '.join(extras)}")
+        return args
+
 
 def build_parser(argv=None):
     """The parser of every subcommand; with `argv` (the arguments it will parse) that name one, of that one only

@@ -407,6 +407,12 @@ def test_no_command_and_help(capsys):
     assert "examples:" in capsys.readouterr().out
 
 
+def test_an_unknown_option_points_to_the_help_of_its_command(capsys, stores):
+    match = "btfdome info: error: unrecognized arguments: --bogus (see btfdome info --help)"
+    assert_one_line_error(capsys, "info", stores / "m.btf", "--bogus", match=match)
+    assert_one_line_error(capsys, "--bogus", match="error: unrecognized arguments: --bogus (see btfdome --help)")
+
+
 def test_the_files_the_help_texts_name_exist(monkeypatch):
     from pipeline.cli import build_parser
 
