@@ -118,6 +118,8 @@ def read_constraint_set(folder, store=None):
     folder = Path(folder)
     keep = (lambda name, a: a) if store is None else _scratch_array(zarr.open_group(str(store), mode="w-"))
     index = folder / "constraints.json"
+    if not folder.exists():
+        raise InputError(f"{folder}: no such file or folder")
     if not index.is_file():
         raise InputError(f"{folder} is not a constraint set (no constraints.json); make one with btfdome constraints")
     try:
@@ -153,10 +155,10 @@ def read_constraint_set(folder, store=None):
         image = read_exr(image_path)
         if image.shape[:2] != size:
             raise DataError(
-                f"{image_path.name} is {image.shape[1]}x{image.shape[0]} texels but the constraint set "
+                f"{image_path} is {image.shape[1]}x{image.shape[0]} texels but the constraint set "
                 f"is {size[1]}x{size[0]}; every constraint image must be on the set's grid"
             )
-        check_radiance(image, image_path.name)
+        check_radiance(image, str(image_path))
         image = keep(f"c{i}", image)
         mask = None
         if e.get("mask"):

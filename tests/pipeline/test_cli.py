@@ -1,9 +1,12 @@
 """The command line: results as JSON, and exit code 2 with one line for every user mistake."""
 
+import errno
 import json
 import os
+import re
 import shutil
 import signal
+from pathlib import Path
 
 import numpy as np
 import psutil
@@ -286,7 +289,7 @@ def test_damaged_stores_unwritable_outputs_and_memory_exit_2(tmp_path, capsys, s
         "8x8",
         "--out",
         "/proc/btfdome-test",
-        match="No such file or directory: /proc/",
+        match="cannot write /proc/btfdome-test (No such file or directory): choose an --out in a folder you can",
     )
     assert_one_line_error(
         capsys,
@@ -309,6 +312,59 @@ def test_damaged_stores_unwritable_outputs_and_memory_exit_2(tmp_path, capsys, s
         capsys, "material", "--family", "wood", "--size", "8x8", "--out", tmp_path / "x.zarr", match="not enough memory"
     )
     assert not (tmp_path / "x.btf").exists() and not (tmp_path / "x.zarr").exists()
+
+
+def test_an_unwritable_output_is_named_as_the_user_gave_it_with_what_to_do(tmp_path, capsys, stores, monkeypatch):
+    from btfcore.storage import temporary_sibling
+
+    m, b = stores / "m.zarr", stores / "m.btf"
+    advice = "choose an --out in a folder you can write to"
+    for argv, out in (
+        (("material", "--family", "wood", "--size", "8x8"), "/proc/x.zarr"),
+        (("compress", m, "--components", "2"), "/proc/x.btf"),
+        (("render", b), "/proc/x.png"),
+        (("export", b), "/proc/e.btf"),
+    ):
+        assert_one_line_error(
+            capsys, *argv, "--out", out, match=f"cannot write {out} (No such file or directory): {advice}"
+        )
+    assert_one_line_error(capsys, "view", b, "--export", "/proc/site", match="cannot write /proc/site (No such file")
+    (tmp_path / "somefile.txt").write_text("")
+    assert_one_line_error(
+        capsys, "export", b, "--out", tmp_path / "somefile.txt" / "e.btf", match="is a file, not a folder"
+    )
+    code, _, err = run(capsys, "export", b, "--out", "/proc/e.btf")
+    assert code == 2 and "partial" not in err, err  # never the temporary it writes first
+
+    out = tmp_path / "ro" / "x.zarr"
+    out.parent.mkdir()
+    for number, match in (
+        (errno.EROFS, f"cannot write {out} (Read-only file system): {advice}"),
+        (errno.EACCES, f"cannot write {out} (Permission denied): {advice}"),
+        (errno.ENOSPC, f"cannot write {out} (No space left on device): free some space or choose an --out on another"),
+    ):
+
+        def refused(*a, number=number, **k):  # the file system's refusal as a write inside the temporary raises it
+            raise OSError(number, os.strerror(number), str(temporary_sibling(out) / "radiance" / "zarr.json"))
+
+        monkeypatch.setattr("pipeline.commands.material.render_measurement", refused)
+        assert_one_line_error(capsys, "material", "--family", "wood", "--size", "8x8", "--out", out, match=match)
+
+    def full(*a, **k):  # a flush (fsync) names no file
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr("pipeline.commands.material.render_measurement", full)
+    assert_one_line_error(
+        capsys,
+        "material",
+        "--family",
+        "wood",
+        "--size",
+        "8x8",
+        "--out",
+        out,
+        match=f"cannot write {out} (No space left",
+    )
 
 
 def test_temporaries_of_killed_processes_are_removed(tmp_path, capsys):
@@ -373,6 +429,36 @@ def test_no_command_and_help(capsys):
         main(["compress", "--help"])
     assert e.value.code == 0
     assert "examples:" in capsys.readouterr().out
+
+
+def test_an_unknown_option_points_to_the_help_of_its_command(capsys, stores):
+    match = "btfdome info: error: unrecognized arguments: --bogus (see btfdome info --help)"
+    assert_one_line_error(capsys, "info", stores / "m.btf", "--bogus", match=match)
+    assert_one_line_error(capsys, "--bogus", match="error: unrecognized arguments: --bogus (see btfdome --help)")
+
+
+def test_the_files_the_help_texts_name_exist(monkeypatch):
+    from pipeline.cli import build_parser
+
+    monkeypatch.setenv("COLUMNS", "1000")  # no path wrapped at a hyphen
+    root = Path(__file__).resolve().parents[2]
+    commands = next(a for a in build_parser()._actions if a.dest == "command").choices
+    for name, parser in commands.items():
+        for path in re.findall(r"\bdocs/[\w./-]*\w", parser.format_help()):
+            assert (root / path).exists(), f"btfdome {name} --help names {path}, which does not exist"
+
+
+def test_a_missing_constraint_set_is_no_such_file_as_a_missing_sample(tmp_path, capsys, stores):
+    args = ("--size", "64x64", "--sample-at", "16,16", "--out", tmp_path / "w.btf")
+    missing = tmp_path / "nonexist"
+    assert_one_line_error(
+        capsys, "enlarge", stores / "m.btf", missing, *args, match=f"{missing}: no such file or folder"
+    )
+    missing.mkdir()  # a folder that is there but holds no set keeps its own advice
+    assert_one_line_error(
+        capsys, "enlarge", stores / "m.btf", missing, *args, match="make one with btfdome constraints"
+    )
+    assert not (tmp_path / "w.btf").exists()
 
 
 def test_constraints_and_enlarge_commands(tmp_path, capsys):
