@@ -371,7 +371,11 @@ def test_export_and_import_commands(tmp_path, wood_btf, capsys):
     out = json.loads(capsys.readouterr().out)
     assert out["mode"] == "exact" and out["components"] == wood_btf.components
     assert "already exists" in _cli_error(capsys, "export", wood_btf.path, "--out", tmp_path / "w.ubo")
-    assert "it is a UBO2014 file: 'btfdome import w.ubo" in _cli_error(capsys, "info", tmp_path / "w.ubo")
+    assert main(["info", str(tmp_path / "w.ubo")]) == 0  # info describes it, and how to import it
+    assert "UBO2014 (DFMF) file" in capsys.readouterr().out
+    assert "it is a UBO2014 file: 'btfdome import w.ubo" in _cli_error(
+        capsys, "render", tmp_path / "w.ubo", "--out", tmp_path / "r.png"
+    )
     assert "re-fit" in _cli_error(
         capsys, "import", tmp_path / "w.ubo", "--out", tmp_path / "s.btf", "--components", "3"
     )
