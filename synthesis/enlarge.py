@@ -70,7 +70,6 @@ from synthesis.btf import DEFAULT_TILE, BTFWriter
 from synthesis.constraint_model import ConstraintModel
 from synthesis.constraints import ConstraintSet
 from synthesis.correction import RADIUS, corrected, fit_correction, residual_map
-from synthesis.evaluate import EigenTextureImages, blur_between
 from synthesis.nearest import one_blas_thread
 from synthesis.opencl import BACKENDS, backend_nearest
 from synthesis.placement import placement_correlation, search_window
@@ -442,14 +441,12 @@ def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=
         "reset": 0,
         "uncorrected": 0,
         "band": {},
-        "band_blur": {},
         "band_errors": None,
     }
     err = None
     if band is not None:
         err = settings["errors"](result[band[0]], band[1])
         info["band"]["to"] = float(err.mean())
-        info["band_blur"]["to"] = _band_blur(result, band, settings)
         info["band_errors"] = err
     if stages == "to":
         return result, info, _Plan(None, [])
@@ -471,7 +468,6 @@ def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=
         correction, err = _learn_correction(problem, model, result, band, err, settings)
         if correction is not None:
             info["band"]["correction"] = float(err.mean())
-            info["band_blur"]["correction"] = _band_blur(result, band, settings)
     else:
         correction = plan.correction
         if correction is not None:
@@ -520,18 +516,8 @@ def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=
         keep("to+ps", _pinned(problem, impose_statistics(result, stats, progress=False)))
     if band is not None:
         info["band"]["full"] = float(err.mean())
-        info["band_blur"]["full"] = _band_blur(result, band, settings)
-        log.info("held-out border: blur measure %s", ", ".join(f"{k} {v:.3f}" for k, v in info["band_blur"].items()))
     info["band_errors"] = err
     return result, info, _Plan(correction, used)
-
-
-def _band_blur(result, band, settings):
-    """The blur measure (`synthesis.evaluate.blur_between`) of the border problem's `result` (h, w, k)
-    against the sample it holds out: `result` with the band's texels set to their truth."""
-    truth = result.copy()
-    truth[band[0]] = band[1]
-    return settings["blur"](result, truth)
 
 
 def _learn_correction(problem, model, result, band, err, settings):
@@ -1093,9 +1079,6 @@ def enlarge(
         "tolerance": p.tolerance,
         "rcond": blend_rcond,
         "errors": lambda a, b: abrdf_errors(btf.U, btf.eps, a, b),
-        "blur": lambda a, b: blur_between(
-            *(EigenTextureImages(x, btf.U, btf.eps, btf.view_dirs, btf.light_dirs) for x in (a, b))
-        ),
         "weights": _weights_rule(alpha, beta, blend_prior),
     }
     warnings, notes = [], []
@@ -1329,7 +1312,6 @@ def enlarge(
                 "holdout": holdout,
                 "border_texels": int(ring),
                 "held_out_abrdf_rmse": held["band"],
-                "held_out_blur": held["band_blur"],
                 "sample_abrdf_rmse": float(sample_error.mean()),
                 "sample_error_from": sample_error_from,
                 "held_out_total_abrdf_rmse": float(total.mean()),

@@ -11,14 +11,11 @@ from acquisition.measurement import Region
 from btfcore.directions import from_theta_phi
 from btfcore.errors import DataError, InputError
 from btfcore.progress import progress_bar
-from synthesis.btf import from_log
 from synthesis.render import LUMA, render_flat
 
 __all__ = [
     "abrdf_rmse",
     "blur_measure",
-    "blur_between",
-    "EigenTextureImages",
     "radial_log_spectrum",
     "check_same_directions",
     "reference_offset",
@@ -115,17 +112,6 @@ def radial_log_spectrum(image):
     return np.log10(sums / counts + 1e-30)
 
 
-def _spectral_difference(render, render_ref, pairs):
-    """The mean over `pairs` of the RMS difference of the radial log power spectra of render(v, l) and
-    render_ref(v, l) (each (H, W, 3) radiance for direction vectors v, l)."""
-    scores = []
-    for view, light in pairs:
-        v, l = from_theta_phi(*view), from_theta_phi(*light)
-        a, b = radial_log_spectrum(render(v, l)), radial_log_spectrum(render_ref(v, l))
-        scores.append(np.sqrt(np.mean((a - b) ** 2)))
-    return float(np.mean(scores))
-
-
 def blur_measure(result, reference, pairs=BLUR_PAIRS):
     """RMS difference of the radial log power spectra of renders (decades), averaged over `pairs`.
 
@@ -134,27 +120,10 @@ def blur_measure(result, reference, pairs=BLUR_PAIRS):
     """
     check_same_directions(result, reference, result.path.name, reference.path.name)
     ox, oy = reference_offset(result, reference)
-    return _spectral_difference(
-        lambda v, l: render_flat(result, v, l),
-        lambda v, l: render_flat(reference, v, l)[oy : oy + result.height, ox : ox + result.width],
-        pairs,
-    )
-
-
-def blur_between(a, b, pairs=BLUR_PAIRS):
-    """`blur_measure` of two render sources of the same texels and directions (e.g. `EigenTextureImages`)."""
-    return _spectral_difference(lambda v, l: render_flat(a, v, l), lambda v, l: render_flat(b, v, l), pairs)
-
-
-class EigenTextureImages:
-    """In-memory eigen-textures z (H, W, k) with the BTF's U (n_views, n_lights, 3, k), eps and directions,
-    as a source `render_flat` reads: image(v, l) = exp(U[v, l] z) - eps, (H, W, 3) float32."""
-
-    def __init__(self, z, U, eps, view_dirs, light_dirs):
-        self.z, self.U, self.eps = z, U, eps
-        self.view_dirs, self.light_dirs = view_dirs, light_dirs
-        self.height, self.width = z.shape[:2]
-
-    def image(self, view, light):
-        u = np.asarray(self.U[view, light], np.float32)
-        return from_log(np.asarray(self.z, np.float32) @ u.T, self.eps).astype(np.float32)
+    scores = []
+    for view, light in pairs:
+        v, l = from_theta_phi(*view), from_theta_phi(*light)
+        a = render_flat(result, v, l)
+        b = render_flat(reference, v, l)[oy : oy + result.height, ox : ox + result.width]
+        scores.append(np.sqrt(np.mean((radial_log_spectrum(a) - radial_log_spectrum(b)) ** 2)))
+    return float(np.mean(scores))

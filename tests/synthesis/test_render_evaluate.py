@@ -127,21 +127,3 @@ def test_blur_measure_is_zero_for_itself_and_grows_with_blur(tmp_path, wood_meas
     # one tile an image (the renders read whole images): 8-texel tiles made this test write 8112 chunk files
     blurry = _store(tmp_path / "b.zarr", data, wood_measurement.view_dirs, tile=max(data.shape[2:4]))
     assert blur_measure(blurry, wood_measurement) > 0.3
-
-
-#: In-memory eigen-textures against the same written as a BTF: float32 rendering, the same spectra.
-EIGEN_BLUR_ATOL = 1e-6
-
-
-def test_blur_between_in_memory_eigen_textures_is_blur_measure_of_them_written(tmp_path, wood_measurement, rng):
-    from synthesis.baselines import write_eigen_textures
-    from synthesis.evaluate import EigenTextureImages, blur_between, blur_measure
-
-    compress(wood_measurement, tmp_path / "w.btf", components=8, progress=False)
-    sample = CompressedBTF(tmp_path / "w.btf")
-    z = np.asarray(sample.SV[:], np.float32).transpose(1, 2, 0)
-    noisy = z + rng.normal(0, 0.05, z.shape).astype(np.float32)
-    written = write_eigen_textures(tmp_path / "n.btf", sample, noisy)
-    in_memory = [EigenTextureImages(a, sample.U, sample.eps, sample.view_dirs, sample.light_dirs) for a in (noisy, z)]
-    assert blur_between(*in_memory) == pytest.approx(blur_measure(written, sample), abs=EIGEN_BLUR_ATOL)
-    assert blur_between(in_memory[1], in_memory[1]) == 0.0 and blur_between(*in_memory) > 0.001
