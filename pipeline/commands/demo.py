@@ -15,7 +15,7 @@ whole sample from outside the dome (top and nine random view/light pairs) and th
 enlargement; evaluation against the truth. Writes DIR/report.html (with its PNG files) and
 DIR/summary.json. Killed or interrupted? Run the same command again: it resumes.
 Sizes: tiny (64x64 from 32x32, one exposure), small (128x128 from 64x64, 3 brackets),
-paper (256x256 from 128x128, 2 brackets, as the paper's Fig. 3c; the default, about 8 minutes on 2 cores)."""
+paper (256x256 from 128x128, 2 brackets, as the paper's Fig. 3c; the default, about 4.5 minutes on 2 cores)."""
 
 
 def add_arguments(p):

@@ -1,5 +1,6 @@
 import sys
 import tempfile
+from pathlib import Path
 
 import numpy as np
 
@@ -97,6 +98,8 @@ def _outside_samplings(args):
 def run(args):
     if args.exposure is not None and not args.exposure > 0:
         raise InputError(f"--exposure must be positive, got {args.exposure}")
+    if args.exposure is not None and Path(args.out).suffix.lower() == ".exr":
+        raise InputError("--exposure belongs to a .png output; an .exr keeps the linear radiance unscaled")
     warnings = _outside_samplings(args)
     if args.renderer == "mitsuba":
         image = _render_mitsuba(args)

@@ -676,6 +676,12 @@ def test_enlarge_in_tiles_refuses_an_existing_output_before_copying_the_photogra
     assert_one_line_error(capsys, "enlarge", *args, "--out", tmp_path / "r.btf", match="already exists")
 
 
+def test_render_refuses_an_exposure_for_an_exr_that_it_would_ignore(tmp_path, capsys, stores):
+    args = ("render", stores / "m.btf", "--exposure", "2", "--out", tmp_path / "r.exr")
+    assert_one_line_error(capsys, *args, match="--exposure belongs to a .png output")
+    assert not (tmp_path / "r.exr").exists()
+
+
 def test_render_outside_the_btfs_directions_warns_that_it_extrapolates(tmp_path, capsys, stores):
     inside = run_json(
         capsys, "render", stores / "m.btf", "--view", "0,0", "--light", "30,15", "--out", tmp_path / "a.png"
