@@ -160,8 +160,9 @@ def _camera(args):
         f"{r['out']}: camera from {r['views_used']} of {r['images']} images, RMS {r['rms_px']:.3f} px",
         f"  fx {r['fx']:.1f} +- {std['fx']:.1f}, fy {r['fy']:.1f} +- {std['fy']:.1f}, "
         f"cx {r['cx']:.1f} +- {std['cx']:.1f}, cy {r['cy']:.1f} +- {std['cy']:.1f} px",
-        f"  per view RMS {r['view_rms_px_range'][0]:.3f} .. {r['view_rms_px_range'][1]:.3f} px; "
-        f"{r['points_rejected']} outlier points dropped",
+        f"  per view RMS {r['view_rms_px_range'][0]:.3f} .. {r['view_rms_px_range'][1]:.3f} px over every "
+        f"detected point (the fit's RMS above leaves out the {r['points_rejected']} outlier points dropped"
+        " and the rejected views)",
     ]
     if r["cross_validation_px"]:
         cv = r["cross_validation_px"]
