@@ -13,7 +13,7 @@ from synthesis.ubo2014 import UBO2014File
 
 HELP = (
     "describe anything btfdome writes: a measurement, a compressed BTF, a UBO2014 file, a session, a run or demo "
-    "folder, constraints, a calibration"
+    "folder, constraints, outside photographs, a calibration"
 )
 EXAMPLES = """examples:
   btfdome info wood.zarr
@@ -22,6 +22,7 @@ EXAMPLES = """examples:
   btfdome info wood.run                # btfdome run folder (or its run.json): the stages and their state
   btfdome info demo-out                # btfdome demo folder: its material, errors and stages
   btfdome info wood-ubo.btf            # UBO2014 (DFMF) file from btfdome export
+  btfdome info outside                 # the photographs of btfdome photograph
   btfdome info random10/               # constraint set
   btfdome info calibration.json        # which sections it holds
 
@@ -103,6 +104,28 @@ def _demo(path):
     return result, "\n".join([head, *rows, lines])
 
 
+def _outside_photos(path):
+    try:
+        photos = json.loads((path / "outside.json").read_text())
+        result = {
+            "path": str(path),
+            "kind": "outside photographs",
+            "photos": len(photos["photos"]),
+            "board_photos": len(photos["calibration_photos"]),
+            "nominal": photos["nominal"],
+            "holder": photos["holder"],
+            "sample_truth": photos.get("sample_truth"),
+            "sample_at": photos.get("sample_at"),
+        }
+    except (OSError, json.JSONDecodeError, KeyError, TypeError):
+        raise FormatError(f"{path}/outside.json is not the record of btfdome photograph") from None
+    truth = "" if result["sample_truth"] is None else f", the sample's truth at {result['sample_at']}"
+    return result, (
+        f"{path}: outside photographs (btfdome photograph), {result['photos']} constraint photos at "
+        f"{', '.join(result['nominal'])}, {result['board_photos']} board photos{truth}"
+    )
+
+
 def _session(path):
     session = CaptureSession.resume(path, lock=False)
     plan, meta = session.plan, session.meta
@@ -166,6 +189,7 @@ def run(args):
         ("run.json", _run),
         ("constraints.json", _constraints),
         ("summary.json", _demo),
+        ("outside.json", _outside_photos),
     ):
         if path.is_dir() and (path / marker).is_file():
             return describe(path)

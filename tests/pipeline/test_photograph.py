@@ -23,6 +23,13 @@ def test_photograph_writes_photos_boards_the_sample_truth_and_what_rectify_needs
         assert path.startswith(str(out))
         check_raw(path)  # raises on a file LibRaw cannot decode
     assert json.loads((out / "outside.json").read_text()) == r
+    info = run_json(capsys, "info", out)
+    assert (info["kind"], info["photos"], info["board_photos"], info["sample_at"]) == (
+        "outside photographs",
+        10,
+        2,
+        [8, 12],
+    )
     truth, crop = Measurement(large), Measurement(out / "sample-truth.zarr")
     np.testing.assert_array_equal(np.asarray(crop.radiance[:]), np.asarray(truth.radiance[:, :, 12:28, 8:24]))
     assert_one_line_error(
