@@ -280,28 +280,16 @@ def test_damaged_stores_unwritable_outputs_and_memory_exit_2(tmp_path, capsys, s
         truncated,
         match=f"{truncated}/SV could not be read, it is damaged or incomplete",
     )
+    material = ("material", "--family", "wood", "--size", "8x8")
     assert_one_line_error(
         capsys,
-        "material",
-        "--family",
-        "wood",
-        "--size",
-        "8x8",
+        *material,
         "--out",
         "/proc/btfdome-test",
         match="cannot write /proc/btfdome-test (No such file or directory): choose an --out in a folder you can",
     )
     assert_one_line_error(
-        capsys,
-        "material",
-        "--family",
-        "wood",
-        "--size",
-        "8x8",
-        "--seed=-1",
-        "--out",
-        tmp_path / "x.zarr",
-        match="seed -1 must be 0 or more",
+        capsys, *material, "--seed=-1", "--out", tmp_path / "x.zarr", match="seed -1 must be 0 or more"
     )
 
     def out_of_memory(*a, **k):
@@ -354,17 +342,8 @@ def test_an_unwritable_output_is_named_as_the_user_gave_it_with_what_to_do(tmp_p
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
     monkeypatch.setattr("pipeline.commands.material.render_measurement", full)
-    assert_one_line_error(
-        capsys,
-        "material",
-        "--family",
-        "wood",
-        "--size",
-        "8x8",
-        "--out",
-        out,
-        match=f"cannot write {out} (No space left",
-    )
+    material = ("material", "--family", "wood", "--size", "8x8")
+    assert_one_line_error(capsys, *material, "--out", out, match=f"cannot write {out} (No space left")
 
 
 def test_temporaries_of_killed_processes_are_removed(tmp_path, capsys):
