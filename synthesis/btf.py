@@ -34,7 +34,16 @@ from btfcore.storage import atomic_output
 #: The first bytes of a UBO2014 (DFMF) file (`synthesis.ubo2014` reads and writes them).
 UBO_SIGNATURE = b"!DFMF08FCR"
 
-__all__ = ["BTF_FORMAT", "BTF_VERSION", "UBO_SIGNATURE", "CompressedBTF", "BTFWriter", "open_source", "from_log"]
+__all__ = [
+    "BTF_FORMAT",
+    "BTF_VERSION",
+    "UBO_SIGNATURE",
+    "is_ubo2014_file",
+    "CompressedBTF",
+    "BTFWriter",
+    "open_source",
+    "from_log",
+]
 
 BTF_FORMAT = "btfdome.btf"
 BTF_VERSION = 1
@@ -221,13 +230,17 @@ def open_source(path, check_chunks=True):
     raise FormatError(f"{path} is neither a btfdome measurement nor a compressed BTF{_ubo2014_hint(path)}")
 
 
-def _ubo2014_hint(path):
-    """' (it is a UBO2014 file: ... converts it)' when `path` is a file that begins with the UBO2014 DFMF
-    signature, else ''."""
+def is_ubo2014_file(path):
+    """Whether `path` is a file that begins with the UBO2014 DFMF signature."""
     try:
         with open(path, "rb") as f:
-            if f.read(len(UBO_SIGNATURE)) == UBO_SIGNATURE:
-                return f" (it is a UBO2014 file: 'btfdome import {path.name} --out NAME.btf' converts it)"
+            return f.read(len(UBO_SIGNATURE)) == UBO_SIGNATURE
     except OSError:  # a folder, or not there: not a UBO2014 file
-        pass
+        return False
+
+
+def _ubo2014_hint(path):
+    """' (it is a UBO2014 file: ... converts it)' when `path` is one (`is_ubo2014_file`), else ''."""
+    if is_ubo2014_file(path):
+        return f" (it is a UBO2014 file: 'btfdome import {Path(path).name} --out NAME.btf' converts it)"
     return ""

@@ -7,7 +7,7 @@ from acquisition.session import CaptureSession
 from btfcore.errors import FormatError, InputError
 from calibration.calibfile import read_calibration_json
 from pipeline.runner import read_run_record
-from synthesis.btf import UBO_SIGNATURE, CompressedBTF, open_source
+from synthesis.btf import CompressedBTF, is_ubo2014_file, open_source
 from synthesis.constraints import read_constraint_set
 from synthesis.ubo2014 import UBO2014File
 
@@ -195,10 +195,8 @@ def run(args):
             return describe(path)
     if path.is_file() and path.name == "run.json":
         return _run(path.parent)
-    if path.is_file():
-        with open(path, "rb") as f:
-            if f.read(len(UBO_SIGNATURE)) == UBO_SIGNATURE:
-                return _ubo2014(path)
+    if is_ubo2014_file(path):
+        return _ubo2014(path)
     if path.is_file() and path.suffix == ".json":
         try:
             return _calibration(path)
