@@ -16,9 +16,11 @@ process, for seconds and peak memory (reported for `full`); `tile` and
 `guided-nn` are the baselines of benchmarks/baselines.py.
 Usage: python benchmarks/enlarge.py [--configs 128:256,256:512] [--families wood,...,metal]
        [--sampling dome1-13|dome1-25|dome1] [--kinds top,random10,mean] [--stages to,full]
+       [--out DIR --keep]
 """
 
 import argparse
+import json
 import shutil
 import sys
 from datetime import date
@@ -46,9 +48,15 @@ def _score(btf, truth):
 def prepare_material(d, family, config, sampling):
     """Render `family` at the output size into d/truth.zarr, compress all of it (E_ref) and its centre (the
     measured sample, d/sample.btf, k = 64). config = (sample side, output side). Returns (truth
-    Measurement, sample CompressedBTF, E_ref)."""
+    Measurement, sample CompressedBTF, E_ref). Inputs a --keep run left in d (d/inputs.json says which)
+    are reused."""
     n, N = config
     at = (N - n) // 2
+    record = d / "inputs.json"
+    made = {"family": family, "config": [n, N], "sampling": sampling}
+    if record.exists() and {k: v for k, v in json.loads(record.read_text()).items() if k != "e_ref"} == made:
+        return Measurement(d / "truth.zarr"), CompressedBTF(d / "sample.btf"), json.loads(record.read_text())["e_ref"]
+    record.unlink(missing_ok=True)
     d.mkdir(parents=True, exist_ok=True)
     run_btfdome(
         "material",
@@ -66,6 +74,7 @@ def prepare_material(d, family, config, sampling):
     compress_sample(d, at, n, "--overwrite")
     truth = Measurement(d / "truth.zarr")
     e_ref = abrdf_rmse(CompressedBTF(d / "ref.btf"), truth, progress=False)["abrdf_rmse"]
+    record.write_text(json.dumps({**made, "e_ref": e_ref}))
     return truth, CompressedBTF(d / "sample.btf"), e_ref
 
 
@@ -77,6 +86,7 @@ def main():
     ap.add_argument("--kinds", default=",".join(KINDS), help="constraint sets")
     ap.add_argument("--stages", default=",".join(STAGES), help="enlarge stages to run (full always last)")
     ap.add_argument("--out", default=None, help="scratch folder (default: a temporary one)")
+    ap.add_argument("--keep", action="store_true", help="keep each material's inputs in --out, reused by later runs")
     ap.add_argument("--enlarge-args", default="", help="more arguments for btfdome enlarge, e.g. '--final-vote select'")
     args = ap.parse_args()
     extra = args.enlarge_args.split()
@@ -87,7 +97,7 @@ def main():
         n, N = (int(v) for v in config.split(":"))
         at = (N - n) // 2
         for family in args.families.split(","):
-            d = scratch / f"{family}-{N}"
+            d = scratch / f"{family}-{n}-in-{N}-{args.sampling}"
             truth, sample, e_ref = prepare_material(d, family, (n, N), args.sampling)
             z = np.asarray(sample.SV[:]).transpose(1, 2, 0)
             e_tile, b_tile = _score(
@@ -143,7 +153,8 @@ def main():
                     ]
                 )
                 print(" | ".join(rows[-1]), file=sys.stderr, flush=True)
-            shutil.rmtree(d, ignore_errors=True)
+            if not args.keep:
+                shutil.rmtree(d, ignore_errors=True)
     print(
         f"enlarge, {date.today()}, {machine()}; sampling {args.sampling}; enlarge arguments: "
         f"{' '.join(extra) or 'defaults'}; cells: ABRDF RMSE (x E_ref) / blur measure; estimated: "

@@ -1,4 +1,4 @@
-"""A linear correction of Texture Optimization's result learned on the held-out border (docs/method.md).
+"""Corrections of Texture Optimization's result learned on the held-out border (docs/method.md).
 
 After Texture Optimization every texel's eigen-texture vector x (k,) leaves a residual against the
 photographs, r = b - g(x) (m,: log photograph minus the constraint model's value, 0 where a row is not
@@ -9,10 +9,22 @@ assumed) to the gain the border shows, with the neighbours' residuals, which car
 few constraint rows cannot (measured in docs/benchmarks.md: the blend oracle). The ridge weight is
 chosen by cross-fitting on the border's two halves, from a fixed grid, by the error in z.
 
-Shapes: residual maps (H, W, m) float32; features of n texels (n, 9 m); K (9 m + 1, k) float64.
+The nearest-neighbour correction (`NeighbourCorrection`) is its nonparametric counterpart: x plus the mean
+error z_true - x of the border texels nearest in standardized features [r's 3 x 3 neighbourhood, the
+3 x 3 neighbourhood of x's LEADING leading components]. With x among the features it learns what a linear
+map of the residual cannot: where Texture Optimization copied which kind of patch, and what the photographs
+then say about it (measured on the top rows, docs/benchmarks.md: the blend oracle's `knn`). The number of
+neighbours is chosen by cross-fitting on the border's halves, from a fixed grid, by the error in z.
+
+Shapes: residual maps (H, W, m) float32; features of n texels (n, 9 m); K (9 m + 1, k) float64;
+nearest-neighbour features (n, 9 (m + LEADING)) float32.
 """
 
+from typing import NamedTuple
+
 import numpy as np
+
+from synthesis.nearest import k_nearest_numpy
 
 __all__ = [
     "RADIUS",
@@ -23,6 +35,12 @@ __all__ = [
     "correction_of",
     "corrected",
     "fit_correction",
+    "LEADING",
+    "NEIGHBOUR_GRID",
+    "neighbour_features",
+    "NeighbourCorrection",
+    "fit_neighbour_correction",
+    "MAX_CANDIDATES",
 ]
 
 #: The neighbourhood's radius: 3 x 3 texels (chosen on wood, leather and carpet: the 1 x 1 one gained less
@@ -30,6 +48,13 @@ __all__ = [
 RADIUS = 1
 #: Ridge weights tried, relative to the mean diagonal of the features' Gram matrix.
 RIDGE_GRID = (1e-4, 1e-3, 1e-2, 1e-1, 1.0)
+#: x's leading components in the nearest-neighbour correction's features, and the numbers of nearest border
+#: texels tried (chosen on the blend oracle's wood, leather and carpet top rows at dome1-13, docs/benchmarks.md).
+LEADING = 8
+NEIGHBOUR_GRID = (4, 8, 16, 32)
+#: At most this many border texels are searched (every j-th in raster order beyond it): the search's cost per
+#: output texel is then bounded whatever the sample's size (docs/benchmarks.md).
+MAX_CANDIDATES = 8192
 #: Texels per batch when gathering features (memory: batch x 9 m x 8 bytes).
 BATCH = 4096
 
@@ -125,3 +150,79 @@ def fit_correction(r, rows, cols, Y, first, grid=RIDGE_GRID):
             sel = half[s : s + BATCH]
             cross[s : s + BATCH][sel] = correction_of(F[sel], Ks[h])
     return ridge_solve(G[0] + G[1], B[0] + B[1], lam), lam, cross
+
+
+def neighbour_features(r, x, rows, cols):
+    """(n, 9 (m + LEADING)) float32: the 3 x 3 neighbourhoods of the residuals r (H, W, m) and of the
+    LEADING leading components of x (H, W, k) at the texels (rows, cols) (n,), as `neighbourhood_features`."""
+    lead = x[..., :LEADING]
+    return np.concatenate(
+        [neighbourhood_features(r, rows, cols), neighbourhood_features(lead, rows, cols)], axis=1
+    ).astype(np.float32)
+
+
+class NeighbourCorrection(NamedTuple):
+    """The border's texels in standardized features (`features` (M, f) float32, standardized by
+    (F - centre) / scale, both (f,)), their errors z_true - x (M, k) float32 and the number of them averaged."""
+
+    centre: np.ndarray
+    scale: np.ndarray
+    features: np.ndarray
+    errors: np.ndarray
+    neighbours: int
+
+    def standardized(self, F):
+        """F (n, f) in the border's standardized features, float32."""
+        return ((F - self.centre) / self.scale).astype(np.float32)
+
+    def __call__(self, F):
+        """The correction (n, k) float64 of texels with features F (n, f): the mean error of their
+        `neighbours` nearest border texels."""
+        idx, _ = k_nearest_numpy(self.standardized(F), self.features, self.neighbours)
+        return self.errors[idx].mean(axis=1, dtype=np.float64)
+
+    def corrected(self, x, r, xmap, rows, cols):
+        """x (n, k) of the texels (rows, cols) plus their correction, from the residual map r (H, W, m) and
+        the eigen-textures xmap (H, W, k), in batches of BATCH texels."""
+        out = np.array(x, np.float64)
+        for s in range(0, len(out), BATCH):
+            out[s : s + BATCH] += self(neighbour_features(r, xmap, rows[s : s + BATCH], cols[s : s + BATCH]))
+        return out
+
+
+def fit_neighbour_correction(r, x, rows, cols, Y, first, grid=NEIGHBOUR_GRID, max_candidates=None):
+    """The nearest-neighbour correction learned on the border: its texels (rows, cols) (n,) with residual
+    map r (H, W, m) and eigen-textures x (H, W, k), their errors Y (n, k) = z_true - x, `first` (n,) bool its
+    first half. Returns (the `NeighbourCorrection` of the border's texels, its number of neighbours, the
+    cross-fitted corrections (n, k): each half's from the other half's texels); the number from `grid` (at
+    most the smaller half's size) with the least cross-fitted squared error in z. The texels searched, of
+    all n or of a half, are `strided` to at most `max_candidates` (default MAX_CANDIDATES). Features
+    standardized by the mean and standard deviation over all n texels (a constant feature: scale 1)."""
+    cap = MAX_CANDIDATES if max_candidates is None else max_candidates
+    F = np.concatenate(
+        [neighbour_features(r, x, rows[s : s + BATCH], cols[s : s + BATCH]) for s in range(0, len(rows), BATCH)]
+    )
+    centre = F.mean(axis=0, dtype=np.float64).astype(np.float32)
+    spread = F.std(axis=0, dtype=np.float64)
+    scale = np.where(spread > 0, spread, 1.0).astype(np.float32)
+    S = ((F - centre) / scale).astype(np.float32)
+    halves = [np.flatnonzero(first), np.flatnonzero(~np.asarray(first, bool))]
+    fits = [strided(h, cap) for h in halves]
+    smaller = min(len(f) for f in fits)
+    grid = [g for g in grid if g <= smaller] or [smaller]
+    cross = {g: np.empty(Y.shape) for g in grid}
+    for test, fit in ((halves[0], fits[1]), (halves[1], fits[0])):
+        for s in range(0, len(test), BATCH):
+            part = test[s : s + BATCH]
+            idx, _ = k_nearest_numpy(S[part], S[fit], max(grid))
+            ahead = np.cumsum(Y[fit][idx], axis=1)  # ahead[:, j]: the sum over the j + 1 nearest
+            for g in grid:
+                cross[g][part] = ahead[:, g - 1] / g
+    best = min(grid, key=lambda g: float(((cross[g] - Y) ** 2).sum()))
+    keep = strided(np.arange(len(S)), cap)
+    return NeighbourCorrection(centre, scale, S[keep], Y[keep].astype(np.float32), best), best, cross[best]
+
+
+def strided(indices, cap):
+    """`indices` (n,), every ceil(n / cap)-th from the first: at most `cap` of them, spread over all."""
+    return indices[:: -(-len(indices) // cap)] if len(indices) > cap else indices

@@ -69,7 +69,7 @@ from synthesis.blend import constrained_blend
 from synthesis.btf import DEFAULT_TILE, BTFWriter
 from synthesis.constraint_model import ConstraintModel
 from synthesis.constraints import ConstraintSet
-from synthesis.correction import RADIUS, corrected, fit_correction, residual_map
+from synthesis.correction import LEADING, RADIUS, corrected, fit_correction, fit_neighbour_correction, residual_map
 from synthesis.nearest import one_blas_thread
 from synthesis.opencl import BACKENDS, backend_nearest
 from synthesis.placement import placement_correlation, search_window
@@ -398,7 +398,7 @@ def sample_errors(photo, model_value, valid):
 
 class _Plan(NamedTuple):
     """What stages `full` does after Texture Optimization: the correction learned on the held-out border
-    ({"K": (f + 1, k), "ridge": weight}, or None: none) and per round of Statistical Synthesis and blend
+    (`_learn_correction`'s dict, or None: none) and per round of Statistical Synthesis and blend
     the weights (alpha, beta, prior)."""
 
     correction: object
@@ -471,7 +471,7 @@ def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=
     else:
         correction = plan.correction
         if correction is not None:
-            info["uncorrected"] = _apply_correction(problem, model, result, free, correction["K"])
+            info["uncorrected"] = _apply_correction(problem, model, result, free, correction)
     if correction is not None and keep is not None:
         # stages to+ps: Statistical Synthesis of Texture Optimization's result, not of the corrected one
         keep("to+ps", _pinned(problem, impose_statistics(to_result, stats, progress=False)))
@@ -521,33 +521,62 @@ def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=
 
 
 def _learn_correction(problem, model, result, band, err, settings):
-    """Fit the correction (`synthesis.correction`) on the held-out border of `result` (H, W, k) with band
-    errors `err` (n,); kept when its cross-fitted gain on the border passes `_keep_round`: then the
-    border's texels of `result` become their cross-fitted corrections (in place). Returns ({"K", "ridge"}
-    or None, the border's errors after it)."""
+    """Fit both corrections (`synthesis.correction`: the linear one and the nearest-neighbour one) on the
+    held-out border of `result` (H, W, k) with band errors `err` (n,); the one with the smaller cross-fitted
+    mean error on the border is kept when its gain passes `_keep_round`: then the border's texels of
+    `result` become their cross-fitted corrections (in place). Returns ({"kind": "linear", "K", "ridge"} or
+    {"kind": "neighbours", "model", "neighbours"}, or None; the border's errors after it)."""
     mask, truth, first = band
     rows, cols = np.nonzero(mask)
     x = result[mask].astype(np.float64)
     r = residual_map(model, result, problem.targets, problem.valid, problem.texels)
     K, ridge, cross = fit_correction(r, rows, cols, truth - x, first)
-    new = _within_box(x + cross, x, problem.box)[0]
+    nn, neighbours, nn_cross = fit_neighbour_correction(r, result, rows, cols, truth - x, first)
+    options = [
+        ({"kind": "linear", "K": K, "ridge": ridge}, f"the linear correction (ridge {ridge:.3g})", cross),
+        (
+            {"kind": "neighbours", "model": nn, "neighbours": neighbours},
+            f"the nearest-neighbour correction ({neighbours} neighbours)",
+            nn_cross,
+        ),
+    ]
+    tried = []
+    for correction, name, c in options:
+        new = _within_box(x + c, x, problem.box)[0]
+        tried.append((float(settings["errors"](new, truth).mean()), correction, name, new))
+        log.info("held-out border: %s, cross-fitted: mean ABRDF RMSE %.4g", name, tried[-1][0])
+    _, correction, name, new = min(tried, key=lambda t: t[0])
     new_err = settings["errors"](new, truth)
-    if not _keep_round(err, new_err, mask, settings["to_params"].patch, f"the correction (ridge {ridge:.3g})"):
+    if not _keep_round(err, new_err, mask, settings["to_params"].patch, name):
         return None, err
     result[mask] = new
-    return {"K": K, "ridge": ridge}, new_err
+    return correction, new_err
 
 
-def _apply_correction(problem, model, result, free, K):
-    """Add the correction K to the free texels (flat bool (H W,)) of `result` (H, W, k) in place; a texel
-    it takes out of the box (or to a non-finite value) keeps its value. Returns the number kept so."""
+def _apply_correction(problem, model, result, free, correction):
+    """Add the border's correction (`_learn_correction`'s) to the free texels (flat bool (H W,)) of
+    `result` (H, W, k) in place; a texel it takes out of the box (or to a non-finite value) keeps its
+    value. Returns the number kept so."""
     H, W, k = result.shape
     rows, cols = np.divmod(np.flatnonzero(free), W)
     r = residual_map(model, result, problem.targets, problem.valid, problem.texels)
     x = result[rows, cols].astype(np.float64)
-    new, reset = _within_box(corrected(x, r, K, rows, cols), x, problem.box)
+    if correction["kind"] == "linear":
+        new = corrected(x, r, correction["K"], rows, cols)
+    else:
+        new = correction["model"].corrected(x, r, result, rows, cols)
+    new, reset = _within_box(new, x, problem.box)
     result[rows, cols] = new
     return reset
+
+
+def _correction_record(correction):
+    """The correction's description for the result and the provenance (JSON), or None."""
+    if correction is None:
+        return None
+    if correction["kind"] == "linear":
+        return {"kind": "linear", "ridge": correction["ridge"], "radius": RADIUS}
+    return {"kind": "neighbours", "neighbours": correction["neighbours"], "radius": RADIUS, "leading": LEADING}
 
 
 def _within_box(x, fallback, box):
@@ -1305,7 +1334,7 @@ def enlarge(
                 )
             )
         rounds = [{"alpha": a, "beta": b, "prior": "sample" if p is None else blend_prior} for a, b, p in used.rounds]
-        correction = None if used.correction is None else {"ridge": used.correction["ridge"], "radius": RADIUS}
+        correction = _correction_record(used.correction)
         self_estimate = None
         if held is not None:
             self_estimate = {

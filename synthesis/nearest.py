@@ -7,7 +7,9 @@ minimum only: exact, and bounded in memory by `block` x n_candidates
 floats per worker. The blocks are shared by one worker thread per core,
 each with one BLAS thread: these thin products (inner dimension d + 1) gain
 nothing from BLAS's own threads, and the argmin is one thread. Its cost
-does not depend on the data.
+does not depend on the data. `k_nearest_numpy`: the same blocks with an
+argpartition for the k nearest (the border's nearest-neighbour correction,
+`synthesis.correction`).
 
 `nearest_kdtree`: the same answer from a k-d tree (scipy's cKDTree, exact
 search, float64 distances). Its cost grows with the distance from a query
@@ -28,7 +30,15 @@ from contextlib import contextmanager
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-__all__ = ["nearest_numpy", "nearest_kdtree", "nearest_reference", "search_workers", "one_blas_thread"]
+__all__ = [
+    "nearest_numpy",
+    "k_nearest_numpy",
+    "nearest_kdtree",
+    "nearest_reference",
+    "k_nearest_reference",
+    "search_workers",
+    "one_blas_thread",
+]
 
 #: Queries per block: the distance buffer holds block x n_candidates float32 (64 x 30,000: 7.7 MB, in
 #: cache; 64 and 128 were fastest on the E-steps of docs/benchmarks.md, 256 is 25% slower).
@@ -65,6 +75,45 @@ def search_workers():
 def nearest_numpy(queries, candidates, block=DEFAULT_BLOCK, workers=None):
     """Index (n,) of the nearest candidate (M, d) to each query (n, d), and its squared distance (n,) float32;
     on `workers` threads (default `search_workers()`), the same result for any number."""
+    n = len(queries)
+    idx = np.empty(n, np.int64)
+    dist = np.empty(n, np.float32)
+
+    def take(out, start):
+        best = np.argmin(out, axis=1)
+        idx[start : start + len(out)] = best
+        dist[start : start + len(out)] = out[np.arange(len(out)), best]
+
+    q = _blocked_distances(queries, candidates, block, workers, take)
+    dist += np.einsum("nd,nd->n", q, q)
+    return idx, np.maximum(dist, 0.0)
+
+
+def k_nearest_numpy(queries, candidates, k, block=DEFAULT_BLOCK, workers=None):
+    """Indices (n, k) of the k nearest candidates (M, d), M >= k, to each query (n, d), nearest first, and
+    their squared distances (n, k) float32: `nearest_numpy`'s blocked products, an argpartition per block."""
+    n = len(queries)
+    if not 1 <= k <= len(candidates):
+        raise ValueError(f"k = {k} nearest of {len(candidates)} candidates")
+    idx = np.empty((n, k), np.int64)
+    dist = np.empty((n, k), np.float32)
+
+    def take(out, start):
+        part = np.argpartition(out, k - 1, axis=1)[:, :k] if k < out.shape[1] else np.argsort(out, axis=1)
+        d = np.take_along_axis(out, part, axis=1)
+        order = np.argsort(d, axis=1, kind="stable")
+        idx[start : start + len(out)] = np.take_along_axis(part, order, axis=1)
+        dist[start : start + len(out)] = np.take_along_axis(d, order, axis=1)
+
+    q = _blocked_distances(queries, candidates, block, workers, take)
+    dist += np.einsum("nd,nd->n", q, q)[:, None]
+    return idx, np.maximum(dist, 0.0)
+
+
+def _blocked_distances(queries, candidates, block, workers, take):
+    """Call take(out, start) with |c|^2 - 2 q.c (b, M) float32 for each block of b <= `block` queries from
+    `start`, the blocks shared by `workers` threads (each with one BLAS thread); returns the queries as
+    float32 (n, d) for the caller to add |q|^2."""
     q = np.ascontiguousarray(queries, np.float32)
     c = np.ascontiguousarray(candidates, np.float32)
     n, d = q.shape
@@ -75,17 +124,13 @@ def nearest_numpy(queries, candidates, block=DEFAULT_BLOCK, workers=None):
     right = np.empty((d + 1, len(c)), np.float32)
     right[:d] = c.T
     right[d] = np.einsum("md,md->m", c, c)
-    idx = np.empty(n, np.int64)
-    dist = np.empty(n, np.float32)
 
     def search(starts):
         buf = np.empty((min(block, n), len(c)), np.float32)
         for start in starts:
             out = buf[: min(block, n - start)]
             np.matmul(left[start : start + block], right, out=out)
-            best = np.argmin(out, axis=1)
-            idx[start : start + len(out)] = best
-            dist[start : start + len(out)] = out[np.arange(len(out)), best]
+            take(out, start)
 
     starts = range(0, n, block)
     workers = min(len(starts), search_workers() if workers is None else workers)
@@ -95,8 +140,7 @@ def nearest_numpy(queries, candidates, block=DEFAULT_BLOCK, workers=None):
         runs = [starts[len(starts) * i // workers : len(starts) * (i + 1) // workers] for i in range(workers)]
         with one_blas_thread(), ThreadPoolExecutor(workers) as pool:
             list(pool.map(search, runs))
-    dist += np.einsum("nd,nd->n", q, q)
-    return idx, np.maximum(dist, 0.0)
+    return q
 
 
 def nearest_kdtree(queries, candidates):
@@ -111,6 +155,12 @@ def nearest_kdtree(queries, candidates):
 
 def nearest_reference(queries, candidates):
     """Plain reference: full distance matrix in float64."""
+    idx, dist = k_nearest_reference(queries, candidates, 1)
+    return idx[:, 0], dist[:, 0]
+
+
+def k_nearest_reference(queries, candidates, k):
+    """Plain reference: the k nearest (n, k) by a stable sort of the full distance matrix in float64."""
     d = ((np.asarray(queries, np.float64)[:, None, :] - np.asarray(candidates, np.float64)[None]) ** 2).sum(-1)
-    best = np.argmin(d, axis=1)
-    return best, d[np.arange(len(d)), best]
+    idx = np.argsort(d, axis=1, kind="stable")[:, :k]
+    return idx, np.take_along_axis(d, idx, axis=1)

@@ -4,7 +4,7 @@ import pytest
 from synthesis.blend import constrained_blend
 from synthesis.constraint_model import ConstraintModel
 from synthesis.constraints import extract_constraints
-from synthesis.nearest import nearest_kdtree, nearest_numpy, nearest_reference
+from synthesis.nearest import k_nearest_numpy, k_nearest_reference, nearest_kdtree, nearest_numpy, nearest_reference
 
 #: Issue 3: after the blend every texel meets its direction constraints to this relative residual.
 RELATIVE_RESIDUAL = 1e-4
@@ -84,6 +84,30 @@ def test_blocked_search_on_worker_threads_is_the_one_threads_result(rng, workers
     ref_idx, ref_dist = nearest_reference(q, c)
     np.testing.assert_array_equal(many[0], ref_idx)
     np.testing.assert_allclose(many[1], ref_dist, rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.parametrize("block, workers, k", [(1, 1, 5), (7, 2, 1), (64, 3, 16), (64, 2, 301)])
+def test_k_nearest_search_matches_the_plain_reference(rng, block, workers, k):
+    """The k nearest in order, every distance to float32 rounding; the same index wherever the next
+    distance in the reference's order is not a near-tie (k = all candidates: the sort, not a partition)."""
+    q = rng.normal(size=(97, 12)).astype(np.float32)
+    c = rng.normal(size=(301, 12)).astype(np.float32)
+    idx, dist = k_nearest_numpy(q, c, k, block=block, workers=workers)
+    ref_idx, ref_dist = k_nearest_reference(q, c, k)
+    assert idx.shape == dist.shape == (97, k) and idx.dtype == np.int64 and dist.dtype == np.float32
+    np.testing.assert_allclose(dist, ref_dist, rtol=DISTANCE_RTOL, atol=DISTANCE_RTOL)
+    full = k_nearest_reference(q, c, min(k + 1, len(c)))[1]
+    gaps = np.diff(np.concatenate([full, np.full((len(q), 1), np.inf)], axis=1)[:, : k + 1], axis=1)
+    gaps = np.minimum(gaps, np.concatenate([np.full((len(q), 1), np.inf), gaps[:, :-1]], axis=1))
+    clear = gaps > DISTANCE_RTOL * np.maximum(ref_dist, 1.0)
+    assert clear.mean() > 0.99
+    np.testing.assert_array_equal(idx[clear], ref_idx[clear])
+    np.testing.assert_array_equal(idx[:, 0], nearest_numpy(q, c, block=block, workers=workers)[0])
+
+
+def test_k_nearest_search_refuses_more_neighbours_than_candidates(rng):
+    with pytest.raises(ValueError, match="nearest of 3 candidates"):
+        k_nearest_numpy(rng.normal(size=(2, 4)), rng.normal(size=(3, 4)), 4)
 
 
 @pytest.mark.parametrize("decay", [1.0, 0.8])

@@ -8,10 +8,13 @@ from synthesis import correction
 from synthesis.constraint_model import ConstraintModel
 from synthesis.constraints import Constraint, ConstraintSet
 from synthesis.correction import (
+    LEADING,
     RADIUS,
     corrected,
     correction_of,
     fit_correction,
+    fit_neighbour_correction,
+    neighbour_features,
     neighbourhood_features,
     residual_map,
     ridge_solve,
@@ -120,3 +123,70 @@ def test_the_residual_map_is_the_photographs_minus_the_model(rng, small_sample, 
     expected = targets.reshape(-1, model.m) - model.evaluate(x.reshape(-1, x.shape[-1]))
     expected = np.where(valid.reshape(-1, model.m), expected, 0.0).reshape(H, W, model.m)
     np.testing.assert_allclose(residual_map(model, x, targets, valid), expected, rtol=1e-5, atol=1e-5)
+
+
+def _neighbour_features_reference(r, x):
+    """Every texel's nearest-neighbour features (H, W, 9 (m + LEADING)) float64, by np.pad 'reflect'."""
+    return np.concatenate([_neighbourhood_reference(r, RADIUS), _neighbourhood_reference(x[..., :LEADING], RADIUS)], 2)
+
+
+def test_neighbour_features_are_the_residuals_and_the_leading_components_neighbourhoods(rng):
+    r, x = rng.normal(size=(6, 7, 3)).astype(np.float32), rng.normal(size=(6, 7, LEADING + 3)).astype(np.float32)
+    rows, cols = np.divmod(rng.permutation(42)[:13], 7)
+    F = neighbour_features(r, x, rows, cols)
+    assert F.dtype == np.float32 and F.shape == (13, 9 * (3 + LEADING))
+    np.testing.assert_array_equal(F, _neighbour_features_reference(r, x)[rows, cols])
+
+
+def test_fit_neighbour_correction_is_the_cross_fitted_mean_of_the_nearest_errors(rng, monkeypatch):
+    """Against brute force in float64: standardized features, each half's texels corrected by the mean error
+    of their g nearest among every j-th texel of the other half (at most max_candidates), g from the grid
+    by the squared error; the fitted correction searches every j-th of all texels. Errors that depend on
+    x nonlinearly (its sign, the left and right halves of the texels differing in kind), which the
+    nearest-neighbour correction must recover."""
+    monkeypatch.setattr(correction, "BATCH", 11)  # batches that split both halves
+    H, W, m, k = 14, 12, 2, 3
+    r = rng.normal(size=(H, W, m)).astype(np.float32)
+    side = np.where(np.arange(W) < W // 2, 1.0, -1.0)[None, :, None]  # left and right differ in kind
+    x = (side * rng.normal(size=LEADING + 2) + 0.3 * rng.normal(size=(H, W, LEADING + 2))).astype(np.float32)
+    x[..., 1] = 0.0  # a constant feature: scale 1, not a division by 0
+    rows, cols = np.divmod(np.flatnonzero(rng.random(H * W) < 0.8), W)
+    Y = np.sign(x[rows, cols, :k]) + 0.1 * rng.normal(size=(len(rows), k))
+    first = rows < H // 2
+    grid, cap = (1, 3, 6), 40
+    model, best, cross = fit_neighbour_correction(r, x, rows, cols, Y, first, grid, max_candidates=cap)
+
+    F = _neighbour_features_reference(r, x)[rows, cols]
+    spread = F.std(axis=0)
+    S = (F - F.mean(axis=0)) / np.where(spread > 0, spread, 1.0)
+
+    def nearest_mean(test, fit, g):
+        d = ((S[test][:, None] - S[fit][None]) ** 2).sum(-1)
+        return Y[fit][np.argsort(d, axis=1, kind="stable")[:, :g]].mean(axis=1)
+
+    halves = [np.flatnonzero(first), np.flatnonzero(~first)]
+    fits = [h[:: -(-len(h) // cap)] for h in halves]
+    expected = {}
+    for g in grid:
+        expected[g] = np.empty(Y.shape)
+        expected[g][halves[0]] = nearest_mean(halves[0], fits[1], g)
+        expected[g][halves[1]] = nearest_mean(halves[1], fits[0], g)
+    want = min(grid, key=lambda g: ((expected[g] - Y) ** 2).sum())
+    assert best == want == model.neighbours
+    np.testing.assert_allclose(cross, expected[want], rtol=REFERENCE_RTOL, atol=1e-6)
+    assert ((cross - Y) ** 2).mean() < 0.5 * (Y**2).mean()  # the sign is learned
+
+    keep = np.arange(len(rows))[:: -(-len(rows) // cap)]
+    assert len(model.features) == len(keep) <= cap
+    new_r, new_x = (
+        rng.normal(size=(5, 4, m)).astype(np.float32),
+        rng.normal(size=(5, 4, LEADING + 2)).astype(np.float32),
+    )
+    qr, qc = np.divmod(np.arange(20), 4)
+    Fq = (_neighbour_features_reference(new_r, new_x)[qr, qc] - F.mean(axis=0)) / np.where(spread > 0, spread, 1.0)
+    d = ((Fq[:, None] - S[keep][None]) ** 2).sum(-1)
+    want_correction = Y[keep][np.argsort(d, axis=1, kind="stable")[:, :want]].mean(axis=1)
+    base = rng.normal(size=(20, k))
+    np.testing.assert_allclose(
+        model.corrected(base, new_r, new_x, qr, qc), base + want_correction, rtol=1e-5, atol=1e-5
+    )
