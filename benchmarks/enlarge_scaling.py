@@ -1,7 +1,7 @@
 """Benchmark: how `btfdome enlarge --stages full` scales with the output size, optionally against older code.
 
 One 256x256 sample (k = 64, the centre of a simulated wood measurement at
-dome1-13) enlarged with random10 constraints to 512x512 and to 1024x1024
+dome1-13) enlarged with random10 constraints (`--kind`) to 512x512 and to 1024x1024
 (each output size has its own simulated truth for the constraints). Each
 result's average ABRDF RMSE against that truth is reported.
 Targets: 512x512 in at most 60 s and 4 GB peak (issue 3); with `--compare`,
@@ -34,6 +34,7 @@ exact search slows down with the distance to the nearest patch (measured in
 docs/benchmarks.md: such tiles 1.5 to 2.3 times slower). The copies' seams are the
 only texels unlike the material.
 Usage: python benchmarks/enlarge_scaling.py [--sizes 512,1024] [--sample 256] [--tile auto] [--compare REF]
+       [--kind random10|top|...]
 """
 
 import argparse
@@ -100,29 +101,29 @@ def run_enlarge(code_root, args):
     return seconds, usage.ru_utime + usage.ru_stime, peak_kb / 1024.0, tree.peak_mb, json.loads(stdout)
 
 
-def make_inputs(d, n, at, sample):
-    """Truth (n x n), the sample x sample sample at `at` compressed at k = 64, random10 constraints, in `d`."""
+def make_inputs(d, n, at, sample, kind):
+    """Truth (n x n), the sample x sample sample at `at` compressed at k = 64, `kind` constraints, in `d`."""
     if n > TRUTH_MAX:
-        return make_inputs_without_truth(d, n, at, sample)
+        return make_inputs_without_truth(d, n, at, sample, kind)
     run_btfdome(
         "material", "--family", FAMILY, "--size", f"{n}x{n}", "--sampling", "dome1-13", "--out", d / "truth.zarr"
     )
     compress_sample(d, at, sample)
-    run_btfdome("constraints", d / "truth.zarr", "--kind", "random10", "--seed", 1, "--out", d / "c")
+    run_btfdome("constraints", d / "truth.zarr", "--kind", kind, "--seed", 1, "--out", d / "c")
 
 
-def make_inputs_without_truth(d, n, at, sample):
-    """The inputs of a BASE x BASE output (made in `d`'s sibling folder BASE, or kept there from an earlier
+def make_inputs_without_truth(d, n, at, sample, kind):
+    """The inputs of a BASE x BASE output (made in `d`'s sibling folder BASE-kind, or kept there from an earlier
     run with --keep) grown to n x n: every constraint image repeated periodically (numpy's wrap padding)
     so that the BASE image, with the sample in its centre, lies at the centre; the sample is BASE's."""
     from synthesis.constraints import ConstraintSet, read_constraint_set, write_constraint_set
 
-    base = d.parent / str(BASE)
+    base = d.parent / f"{BASE}-{kind}"
     base_at = (BASE - sample) // 2
     if not (base / "sample.btf").exists():
         shutil.rmtree(base, ignore_errors=True)
         base.mkdir(parents=True)
-        make_inputs(base, BASE, base_at, sample)
+        make_inputs(base, BASE, base_at, sample, kind)
     small = read_constraint_set(base / "c")
     before, after = at - base_at, n - BASE - (at - base_at)
     grown = (
@@ -141,6 +142,7 @@ def main():
     ap.add_argument("--sample", type=int, default=SAMPLE, help=f"sample side in texels (default {SAMPLE})")
     ap.add_argument("--tile", default=None, help="btfdome enlarge --tile values to run, e.g. 0,512 (default: its own)")
     ap.add_argument("--scheduler", default=None, help="btfdome enlarge --scheduler for tiled runs")
+    ap.add_argument("--kind", default="random10", help="constraint set (btfdome constraints --kind)")
     ap.add_argument("--keep", action="store_true", help="keep the inputs (in --out) for another run")
     args = ap.parse_args()
     from synthesis.btf import CompressedBTF
@@ -151,12 +153,12 @@ def main():
     rows, first, per_texel = [], {}, {}
     with trees_to_compare(ROOT, args.compare, "btfdome-ref-") as codes:
         for n in (int(v) for v in args.sizes.split(",")):
-            d = scratch / str(n)
+            d = scratch / f"{n}-{args.kind}"
             at = (n - args.sample) // 2
             if not (args.keep and (d / "sample.btf").exists()):
                 shutil.rmtree(d, ignore_errors=True)
                 d.mkdir(parents=True)
-                make_inputs(d, n, at, args.sample)
+                make_inputs(d, n, at, args.sample, args.kind)
             truth = Measurement(d / "truth.zarr") if (d / "truth.zarr").exists() else None
             base = None
             for name, root in codes:
@@ -205,7 +207,7 @@ def main():
                 shutil.rmtree(d, ignore_errors=True)
     print(
         f"enlarge_scaling, {date.today()}, {machine()}, load average {os.getloadavg()[0]:.1f}; "
-        f"sample {args.sample}x{args.sample}, k=64, random10, full"
+        f"sample {args.sample}x{args.sample}, k=64, {args.kind}, full"
     )
     print(
         table(
