@@ -25,8 +25,8 @@ from pathlib import Path
 from btfcore.directions import dome1_geometry
 from btfcore.errors import InputError
 from btfcore.storage import write_atomic
-from pipeline.dome_run import dome_stages
-from pipeline.runner import Runner, Stage, read_run_record
+from pipeline.dome_run import dome_stages, stage_names
+from pipeline.runner import Runner, Stage, check_force, read_run_record
 
 __all__ = ["DemoSize", "DEMO_SIZES", "DEFAULT_DEMO_SIZE", "run_demo", "check_demo_folder", "DEMO_SAMPLING"]
 
@@ -292,7 +292,7 @@ def _report(setup_folder, title, r):
     return {"files": [str(f) for f in files] + [str(site)], "errors": errors}
 
 
-def _demo_stages(config, setup_folder, title):
+def _demo_stages(setup_folder, title):
     """The demo's own stages after the run's, each in a child process of its own."""
     return [
         Stage(
@@ -365,10 +365,18 @@ def check_demo_folder(out, setup_config):
 
 
 def run_demo(out, family="wood", size=DEFAULT_DEMO_SIZE, seed=1, force=None, log=None):
-    """Run (or resume) the demo in folder `out` (refused first, as `check_demo_folder` says); returns the
-    summary also written to DIR/summary.json."""
+    """Run (or resume) the demo in folder `out` (refused first: a `force` that names none of the run's
+    stages, and what `check_demo_folder` says); returns the summary also written to DIR/summary.json."""
     out = Path(out)
     demo_size = DEMO_SIZES[size]
+    title = (
+        f"btfdome demo: {family}, {demo_size.large}x{demo_size.large} texels from its "
+        f"{demo_size.sample}x{demo_size.sample} centre measured on the simulated dome ({DEMO_SAMPLING})"
+    )
+    own_stages = _demo_stages(out / "setup", title)
+    # The run's stages are built from the setup's results, but their names are known now (the demo always
+    # evaluates against its truth): an unknown --force is refused before the setup spends minutes.
+    check_force(force, stage_names(evaluate=True) + tuple(s.name for s in own_stages))
     setup_config = {"family": family, "size": size, "seed": seed}
     check_demo_folder(out, setup_config)
     setup = Runner(out / "setup", _setup_stages(family, demo_size, seed), setup_config, log=log)
@@ -392,11 +400,7 @@ def run_demo(out, family="wood", size=DEFAULT_DEMO_SIZE, seed=1, force=None, log
         ),
     }
     stages = [replaced.get(s.name, lambda s: s)(s) for s in dome_stages(config)]
-    title = (
-        f"btfdome demo: {family}, {demo_size.large}x{demo_size.large} texels from its "
-        f"{demo_size.sample}x{demo_size.sample} centre measured on the simulated dome ({DEMO_SAMPLING})"
-    )
-    runner = Runner(out / "run", stages + _demo_stages(config, setup.folder, title), config, force=force, log=log)
+    runner = Runner(out / "run", stages + own_stages, config, force=force, log=log)
     records = runner.run()
     scores = records["scores"]["result"]
     summary = {

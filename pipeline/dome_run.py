@@ -27,7 +27,7 @@ from pathlib import Path
 from btfcore.errors import InputError
 from pipeline.runner import Stage
 
-__all__ = ["dome_stages", "holder_spec", "capture_params", "enlarge_result"]
+__all__ = ["dome_stages", "stage_names", "holder_spec", "capture_params", "enlarge_result"]
 
 
 def holder_spec(board):
@@ -51,7 +51,7 @@ def capture_params(dome, plan="measurement"):
     )
 
 
-def _capture(config):
+def _capture(name, config):
     d = config["dome"]
     params = capture_params(d)
 
@@ -63,7 +63,7 @@ def _capture(config):
         return capture(params, d["port"], d["drop_dir"], session, resume=resume)[0]
 
     return Stage(
-        "capture",
+        name,
         run,
         ("session",),
         "capturing the sample in the dome (resumes a started session)",
@@ -97,7 +97,7 @@ def _checked(camera, config):
     return camera
 
 
-def _calibrate_dome(config):
+def _calibrate_dome(name, config):
     def run(runner):
         from calibration.sections import camera_section, pose_section
 
@@ -111,7 +111,7 @@ def _calibrate_dome(config):
         return {"camera": camera, "pose": pose}
 
     return Stage(
-        "calibrate-dome",
+        name,
         run,
         ("dome-calibration.json",),
         "calibrating the dome cameras from the holder's markers",
@@ -119,7 +119,7 @@ def _calibrate_dome(config):
     )
 
 
-def _assemble(config):
+def _assemble(name, config):
     s, f, h = config["sample"], config["flatfield"], config["holder"]
 
     def run(runner):
@@ -139,12 +139,10 @@ def _assemble(config):
             overwrite=True,
         )
 
-    return Stage(
-        "assemble", run, ("sample.zarr",), "assembling the measurement", inputs=("flatfield", "holder", "sample")
-    )
+    return Stage(name, run, ("sample.zarr",), "assembling the measurement", inputs=("flatfield", "holder", "sample"))
 
 
-def _compress(config):
+def _compress(name, config):
     def run(runner):
         from acquisition.measurement import Measurement
         from synthesis.compress import compress
@@ -158,10 +156,10 @@ def _compress(config):
         )
         return {"out": out, **stats}
 
-    return Stage("compress", run, ("sample.btf",), "compressing the sample", inputs=("synthesis.components",))
+    return Stage(name, run, ("sample.btf",), "compressing the sample", inputs=("synthesis.components",))
 
 
-def _calibrate_photos(config):
+def _calibrate_photos(name, config):
     c = config["constraints"]
 
     def run(runner):
@@ -173,7 +171,7 @@ def _calibrate_photos(config):
         return _checked(camera_section(c["calibration_photos"], holder_spec(c["holder"]), out), config)
 
     return Stage(
-        "calibrate-photos",
+        name,
         run,
         ("photo-calibration.json",),
         "calibrating the outside camera",
@@ -181,7 +179,7 @@ def _calibrate_photos(config):
     )
 
 
-def _rectify(config):
+def _rectify(name, config):
     c = config["constraints"]
 
     def run(runner):
@@ -208,7 +206,7 @@ def _rectify(config):
         )
 
     return Stage(
-        "rectify",
+        name,
         run,
         ("constraints",),
         "rectifying the constraint photos",
@@ -257,7 +255,7 @@ def enlarge_result(config, sample, constraints, out, stages, snapshots=None):
     return result
 
 
-def _enlarge(config):
+def _enlarge(name, config):
     def run(runner):
         return enlarge_result(
             config,
@@ -268,7 +266,7 @@ def _enlarge(config):
         )
 
     return Stage(
-        "enlarge",
+        name,
         run,
         ("result.btf",),
         "synthesizing the whole sample's BTF",
@@ -276,14 +274,34 @@ def _enlarge(config):
     )
 
 
-def _evaluate(config):
+def _evaluate(name, config):
     def run(runner):
         from synthesis.btf import open_source
         from synthesis.evaluate import abrdf_rmse
 
         return abrdf_rmse(open_source(runner.path("result.btf")), open_source(config["evaluation"]["truth"]))
 
-    return Stage("evaluate", run, (), "evaluating against the truth", inputs=("evaluation",))
+    return Stage(name, run, (), "evaluating against the truth", inputs=("evaluation",))
+
+
+#: The run's stages in order: the name each is known by (in run.json, the report and `--force`) and the
+#: function that builds it from the configuration (with that name). `evaluate` runs only when the
+#: configuration's [evaluation] names a truth.
+_BUILDERS = {
+    "capture": _capture,
+    "calibrate-dome": _calibrate_dome,
+    "assemble": _assemble,
+    "compress": _compress,
+    "calibrate-photos": _calibrate_photos,
+    "rectify": _rectify,
+    "enlarge": _enlarge,
+    "evaluate": _evaluate,
+}
+
+
+def stage_names(evaluate=True):
+    """The names of a run's stages in order, without `evaluate` unless `evaluate` (a truth is configured)."""
+    return tuple(name for name in _BUILDERS if evaluate or name != "evaluate")
 
 
 def dome_stages(config):
@@ -297,19 +315,8 @@ def dome_stages(config):
 def _run_stage(name, config, context):
     """Run the stage `name` of the configuration's stages (in the child process: a stage's own function is
     a closure, which does not travel there; its configuration does)."""
-    return next(s for s in _stages(config) if s.name == name).run(context)
+    return _BUILDERS[name](name, config).run(context)
 
 
 def _stages(config):
-    stages = [
-        _capture(config),
-        _calibrate_dome(config),
-        _assemble(config),
-        _compress(config),
-        _calibrate_photos(config),
-        _rectify(config),
-        _enlarge(config),
-    ]
-    if config["evaluation"]["truth"]:
-        stages.append(_evaluate(config))
-    return stages
+    return [_BUILDERS[name](name, config) for name in stage_names(bool(config["evaluation"]["truth"]))]

@@ -25,7 +25,16 @@ from btfcore.memory import PeakMemory
 from btfcore.storage import write_atomic
 from pipeline.child import run_in_child
 
-__all__ = ["Stage", "Runner", "RunContext", "RUN_FORMAT", "RUN_VERSION", "read_run_record", "cpu_seconds"]
+__all__ = [
+    "Stage",
+    "Runner",
+    "RunContext",
+    "RUN_FORMAT",
+    "RUN_VERSION",
+    "read_run_record",
+    "check_force",
+    "cpu_seconds",
+]
 
 RUN_FORMAT = "btfdome.run"
 RUN_VERSION = 1
@@ -74,6 +83,12 @@ def _log_to_stderr(line):
     print(line, file=sys.stderr, flush=True)
 
 
+def check_force(force, names):
+    """Refuse (`InputError`, one line naming the stages) a `force` that is none of the stage `names`."""
+    if force is not None and force not in names:
+        raise InputError(f"--force {force}: no such stage; the stages are {', '.join(names)}")
+
+
 def read_run_record(path):
     """The checked contents of a run folder's `run.json` (`FormatError` when damaged or of a newer version)."""
     try:
@@ -111,9 +126,7 @@ class Runner:
     def __post_init__(self):
         self.log = self.log or _log_to_stderr
         self.folder = Path(self.folder)
-        names = [s.name for s in self.stages]
-        if self.force is not None and self.force not in names:
-            raise InputError(f"--force {self.force}: no such stage; the stages are {', '.join(names)}")
+        check_force(self.force, [s.name for s in self.stages])
         self._state_path = self.folder / "run.json"
         if self._state_path.exists():
             self.records = read_run_record(self._state_path)["stages"]

@@ -10,6 +10,7 @@ from btfcore.errors import InputError
 from pipeline.cli import main
 from pipeline.demo import run_demo
 from pipeline.runner import Runner
+from tests.cli_helpers import assert_one_line_error
 
 
 class _StageRan(Exception):
@@ -97,3 +98,17 @@ def test_another_material_before_the_dome_has_shot_redoes_the_setup(tmp_path):
     Runner(out / "setup", [], {"family": "wood", "size": "tiny", "seed": 1}, log=lambda line: None)
     with pytest.raises(_StageRan, match="_truth"):
         run_demo(out, "leather", "tiny", 1)
+
+
+def test_an_unknown_force_stage_is_refused_in_one_line_before_the_setup_runs(tmp_path, capsys):
+    out = tmp_path / "demo"
+    stages = "capture, calibrate-dome, assemble, compress, calibrate-photos, rectify, enlarge, evaluate, baseline, "
+    assert_one_line_error(
+        capsys,
+        *("demo", "--out", out, "--size", "tiny", "--force", "enlarj"),
+        match=f"--force enlarj: no such stage; the stages are {stages}scores, report",
+    )
+    assert not out.exists()  # no setup stage ran, not even its run record was written
+    for stage in ("capture", "evaluate", "report"):  # the run's and the demo's own stages pass the check
+        with pytest.raises(_StageRan, match="_truth"):
+            run_demo(out, size="tiny", force=stage)

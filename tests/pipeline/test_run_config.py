@@ -3,6 +3,7 @@
 import pytest
 
 from btfcore.errors import InputError
+from pipeline.dome_run import dome_stages, stage_names
 from pipeline.run_config import check_run_config
 from tests.cli_helpers import assert_one_line_error
 
@@ -30,6 +31,16 @@ def _document(tmp_path, **changes):
     for section, values in changes.items():
         document[section] = {**document[section], **values}
     return document
+
+
+def test_the_stage_names_that_force_takes_are_the_runs_stages_in_order(tmp_path):
+    (tmp_path / "truth.zarr").mkdir()
+    for document, evaluate in (
+        (_document(tmp_path), False),
+        ({**_document(tmp_path), "evaluation": {"truth": "truth.zarr"}}, True),
+    ):
+        names = tuple(s.name for s in dome_stages(check_run_config(document, tmp_path)))
+        assert names == stage_names(evaluate) and names[-1] == ("evaluate" if evaluate else "enlarge")
 
 
 def test_a_good_configuration_resolves_paths_and_a_relative_port(tmp_path):
