@@ -1,14 +1,14 @@
 from pathlib import Path
 
 from pipeline.child import run_in_child
-from pipeline.dome_run import dome_stages
+from pipeline.dome_run import dome_stages, stage_names
 from pipeline.report import run_figures, run_warnings, write_run_report
 from pipeline.run_config import load_run_config
 from pipeline.runner import Runner
 
 INTERRUPTED = "the finished stages and the capture's verified shots are kept; run the same command again to go on"
 HELP = "run every stage from the dome to a finished BTF from a configuration file, resumably"
-EXAMPLES = """examples:
+EXAMPLES = f"""examples:
   btfdome run wood.toml                      # stages into wood.run/
   btfdome run wood.toml --out /data/runs/wood
   btfdome run wood.toml --force enlarge      # redo enlarge (and what follows)
@@ -28,7 +28,7 @@ A real dome session, step by step (docs/run.md has a complete configuration file
   5. Look at RUN/report.html: the result's figures (its estimated error), renders of the sample and the
      result, the constraint photos beside the result at their nominal view and light, the stages' time
      and memory, the calibrations; the figures are printed at the end too.
-Stages: capture, calibrate-dome, assemble, compress, calibrate-photos, rectify, enlarge, evaluate."""
+Stages: {", ".join(stage_names())} (evaluate: with [evaluation] truth)."""
 
 
 def add_arguments(p):
