@@ -338,8 +338,9 @@ def check_demo_folder(out, setup_config):
     """Refuse (`InputError`, one line) a folder `out` that the demo with `setup_config` ({family, size, seed})
     must not write into: a file, a folder that holds something else, or a demo of another family, size or
     seed whose simulated dome has shot (its sessions hold the old material's shots, which every later stage
-    would mix with the new truth). Made before any stage runs, so that a refused demo has replaced nothing;
-    a damaged run record is refused here too. A new or empty folder, or a demo of the same values, passes."""
+    would mix with the new truth), or a demo whose setup's record is gone (it held those values). Made before
+    any stage runs, so that a refused demo has replaced nothing; a damaged run record is refused here too. A
+    new or empty folder, or a demo of the same values, passes."""
     out = Path(out)
     if not out.exists():
         return
@@ -348,6 +349,15 @@ def check_demo_folder(out, setup_config):
     if not any(out.iterdir()):
         return
     if not (out / "setup" / "run.json").is_file():
+        if (out / "run" / "run.json").is_file():
+            read_run_record(out / "run" / "run.json")
+            missing = "setup/run.json" if (out / "setup").is_dir() else "setup/"
+            found = ", ".join(name for name in ("run/", "report.html", "summary.json") if (out / name).exists())
+            raise InputError(
+                f"--out {out} holds a demo ({found}) whose {missing} is missing: it recorded the --family, --size "
+                f"and --seed of the material its shots show; put it back, choose another --out, or remove {out} "
+                "to start over"
+            )
         raise InputError(
             f"--out {out} holds {_what_it_holds(out)}, not a demo; choose a new or empty folder for the demo"
         )

@@ -1,6 +1,9 @@
-"""What `btfdome demo --out DIR` refuses before any stage runs: a folder that holds something else, and a
-demo of another family, size or seed whose simulated dome has shot (its shots would be mixed with the new
-truth). Every stage is replaced by one that fails the test, so nothing here renders or captures."""
+"""What `btfdome demo --out DIR` refuses before any stage runs: a folder that holds something else, a demo
+of another family, size or seed whose simulated dome has shot (its shots would be mixed with the new
+truth), a demo whose setup is gone, and an unknown --force stage. Every stage is replaced by one that fails
+the test, so nothing here renders or captures."""
+
+import shutil
 
 import pytest
 import zarr
@@ -112,3 +115,28 @@ def test_an_unknown_force_stage_is_refused_in_one_line_before_the_setup_runs(tmp
     for stage in ("capture", "evaluate", "report"):  # the run's and the demo's own stages pass the check
         with pytest.raises(_StageRan, match="_truth"):
             run_demo(out, size="tiny", force=stage)
+
+
+@pytest.mark.parametrize(
+    "damage, missing",
+    [
+        ("setup", "whose setup/ is missing"),
+        ("setup/run.json", "whose setup/run.json is missing"),
+    ],
+)
+def test_a_demo_that_lost_its_setup_is_refused_saying_what_is_missing(tmp_path, capsys, damage, missing):
+    out = tmp_path / "demo"
+    _demo_with_shots(out)
+    (out / "report.html").write_text("<html></html>")
+    if (out / damage).is_dir():
+        shutil.rmtree(out / damage)
+    else:
+        (out / damage).unlink()
+    before = _tree(out)
+    assert_one_line_error(
+        capsys,
+        *("demo", "--out", out, "--size", "tiny"),
+        match=f"--out {out} holds a demo (run/, report.html) {missing}: it recorded the --family, --size and "
+        f"--seed of the material its shots show; put it back, choose another --out, or remove {out} to start over",
+    )
+    assert _tree(out) == before
