@@ -29,6 +29,7 @@ constraint operator (per-texel rows of U, `synthesis.constraint_model`) instead
 of correcting the photo. Method and figures: docs/reprojection.md.
 """
 
+import logging
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -72,6 +73,8 @@ MAX_DEVIATION_DEG = 15.0
 MIN_SCALE_FRACTION = 0.5
 #: Texels per batch when evaluating the BTF at per-texel directions (bounds memory at (batch, 3, k)).
 _BATCH = 16384
+
+log = logging.getLogger(__name__)
 
 
 class SampleBTFModel:
@@ -243,9 +246,34 @@ def rectify_photo(
     scale = _scale(values[rows, cols], predicted, region_valid)
     values *= scale
     if correction == "first-order":
-        values *= model.mean_at(view_n, light_n) / np.maximum(model.mean_at(views, lights), 1e-12)
+        gain = model.mean_at(view_n, light_n) / np.maximum(model.mean_at(views, lights), 1e-12)
+        values *= gain
+        corrected = f"first-order correction, gains {gain[valid].min():.3f} .. {gain[valid].max():.3f}"
     elif correction not in CORRECTIONS:
         raise InputError(f"unknown correction '{correction}'; choose one of {', '.join(CORRECTIONS)}")
+    else:
+        corrected = "uncorrected" + (
+            " (synthesis uses each texel's directions)" if correction == EXACT_CORRECTION else ""
+        )
+    if isinstance(light_position, str):
+        light = "a flash at the camera"
+    else:
+        light = f"a point light at {', '.join(f'{v:.3f}' for v in position)} m"
+    log.info(
+        "%s: camera at %s, %.0f mm from the sample's centre; %s; radiometric scale %s from %.0f%% of the measured "
+        "sample's texels; invalid: %.1f%% saturated or outside the photo, %.1f%% further than %g degrees from "
+        "the nominal; %s",
+        path.name,
+        _describe(camera.centre),
+        1000 * float(np.linalg.norm(camera.centre)),
+        light,
+        " ".join(f"{v:.4g}" for v in scale),
+        100 * region_valid.mean(),
+        100 * (~rectified.valid).mean(),
+        100 * (rectified.valid & ~near).mean(),
+        max_deviation_deg,
+        corrected,
+    )
     image = np.where(valid[..., None], np.maximum(values, 0.0), 0.0).astype(np.float32)
     constraint = Constraint(
         "direction", view_n, image, light_n, valid, views.astype(np.float32), lights.astype(np.float32)

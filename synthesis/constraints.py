@@ -22,6 +22,7 @@ memory does not grow with the set's size (docs/method.md, "Large outputs").
 """
 
 import json
+import logging
 import shutil
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -60,6 +61,7 @@ TOP_TOLERANCE_DEG = 0.5
 RANDOM_PAIRS = 9
 #: Optional per-texel direction maps of a constraint (`Constraint` fields and constraints.json keys).
 _ACTUAL_KEYS = ("actual_view", "actual_light")
+log = logging.getLogger(__name__)
 #: Chunk side (texels) of the scratch store of `windowed_constraint_set`: a 544x544 window reads 9 to 16
 #: chunks of 0.75 MB (float RGB).
 SCRATCH_CHUNK = 256
@@ -272,6 +274,7 @@ def extract_constraints(measurement, kind, seed=0, progress=True):
         for l in progress_bar(range(m.n_lights), desc="mean image", enabled=progress, unit="light"):
             total += m.image(tv, l)
         c = Constraint("mean", m.view_dirs[tv], (total / m.n_lights).astype(np.float32))
+        log.info("mean: the mean of %s's %d light images at its top view (view %d)", m.path.name, m.n_lights, tv)
         return ConstraintSet((m.height, m.width), [c], provenance)
     tl = _top_index(m.light_dirs, "light", m.path)
     pairs = [(tv, tl)]
@@ -282,6 +285,19 @@ def extract_constraints(measurement, kind, seed=0, progress=True):
         rng = np.random.default_rng(seed)
         others = [p for p in rng.permutation(n_pairs) if p != tv * m.n_lights + tl][:RANDOM_PAIRS]
         pairs += [(int(p) // m.n_lights, int(p) % m.n_lights) for p in others]
+        log.info(
+            "random10: top (view %d, light %d), then %d of the other %d (view, light) pairs of %s drawn with "
+            "seed %d: %s",
+            tv,
+            tl,
+            RANDOM_PAIRS,
+            n_pairs - 1,
+            m.path.name,
+            seed,
+            ", ".join(f"view {v} light {l}" for v, l in pairs[1:]),
+        )
+    else:
+        log.info("top: %s's view %d and light %d (the poles)", m.path.name, tv, tl)
     constraints = [
         Constraint("direction", m.view_dirs[v], np.asarray(m.image(v, l), np.float32), m.light_dirs[l])
         for v, l in pairs

@@ -5,21 +5,54 @@ over the view sampling times those over the light sampling, applied to the
 linear radiance images (at most 3 x 3 images per pixel).
 """
 
+import logging
 from pathlib import Path
 
 import numpy as np
 
-from btfcore.directions import Sampling
+from btfcore.directions import Sampling, to_theta_phi
 from btfcore.errors import InputError
 from btfcore.images import write_exr, write_png
 
-__all__ = ["render_flat", "render_cylinder", "tonemap", "auto_exposure", "save_render", "srgb_encode", "LUMA"]
+__all__ = [
+    "render_flat",
+    "render_cylinder",
+    "describe_directions",
+    "tonemap",
+    "auto_exposure",
+    "save_render",
+    "srgb_encode",
+    "LUMA",
+]
 
 #: The auto exposure maps this percentile of the luminance to `_AUTO_WHITE`.
 _AUTO_PERCENTILE = 99.0
 _AUTO_WHITE = 0.9
 #: Rec. 709 luminance weights of linear RGB.
 LUMA = np.array([0.2126, 0.7152, 0.0722], np.float32)
+
+log = logging.getLogger(__name__)
+
+
+def _angles(direction):
+    theta, phi = to_theta_phi(np.asarray(direction, np.float64))
+    return f"{float(theta):.1f},{float(phi):.1f}"
+
+
+def _blend(what, direction, dirs):
+    """How `direction` is made of the sampled `dirs`: one of them, or which ones with which weights."""
+    indices, weights = Sampling.from_directions(f"{what}s", dirs).interpolation_weights(direction)
+    used = [(int(i), float(w)) for i, w in zip(indices, weights) if w > 0]
+    if len(used) == 1:
+        return f"{what} {_angles(direction)}: the source's {what} {used[0][0]} ({_angles(dirs[used[0][0]])})"
+    parts = ", ".join(f"{i} ({_angles(dirs[i])}) x {w:.3f}" for i, w in used)
+    return f"{what} {_angles(direction)}: interpolated between the source's {what}s {parts}"
+
+
+def describe_directions(source, view_dir, light_dir):
+    """One line on how `render_flat(source, view_dir, light_dir)` makes its image: for the view and the light,
+    the source's sampled direction it is, or those it interpolates between with their weights."""
+    return f"{_blend('view', view_dir, source.view_dirs)}; {_blend('light', light_dir, source.light_dirs)}"
 
 
 def render_flat(source, view_dir, light_dir):
@@ -93,10 +126,16 @@ def srgb_encode(linear):
     return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055)
 
 
+def _auto_exposure(image):
+    """(exposure, level): the scale that maps `level`, the 99th percentile of the luminance, to 0.9 (1 when
+    the level is 0)."""
+    level = float(np.percentile(image @ LUMA, _AUTO_PERCENTILE))
+    return (_AUTO_WHITE / level if level > 0 else 1.0), level
+
+
 def auto_exposure(image):
     """Scale that maps the 99th percentile of the luminance to 0.9 (1 for a black image)."""
-    level = float(np.percentile(image @ LUMA, _AUTO_PERCENTILE))
-    return _AUTO_WHITE / level if level > 0 else 1.0
+    return _auto_exposure(image)[0]
 
 
 def tonemap(image, exposure=None):
@@ -112,7 +151,13 @@ def save_render(path, image, exposure=None, overwrite=False):
         write_exr(path, image, overwrite=overwrite)
         return 1.0
     if suffix == ".png":
-        exposure = auto_exposure(image) if exposure is None else exposure
+        if exposure is None:
+            exposure, level = _auto_exposure(image)
+            how = f"automatic: the luminance's {_AUTO_PERCENTILE:g}th percentile, {level:.4g}, to {_AUTO_WHITE:g}"
+        else:
+            how = "as given"
+        clipped = float((np.asarray(image, np.float32) * exposure > 1.0).any(axis=-1).mean())
+        log.info("exposure %.4g (%s): %.1f%% of the pixels clip at white", exposure, how, 100 * clipped)
         write_png(path, tonemap(image, exposure), overwrite=overwrite)
         return exposure
     raise InputError(f"{path}: unknown image type '{suffix}'; use .png (tone-mapped) or .exr (linear)")

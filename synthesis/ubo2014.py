@@ -26,6 +26,7 @@ by the three channels):
   (lossy factors) is clipped to 0.
 """
 
+import logging
 import math
 import re
 import struct
@@ -36,6 +37,7 @@ import numpy as np
 
 from acquisition.measurement import Region, tiles
 from btfcore import __version__
+from btfcore.directions import to_theta_phi
 from btfcore.errors import DataError, FormatError, InputError
 from btfcore.progress import progress_bar
 from btfcore.storage import atomic_output
@@ -58,6 +60,7 @@ __all__ = [
 ]
 
 SIGNATURE = UBO_SIGNATURE
+log = logging.getLogger(__name__)
 #: eps of the colour models with a log, fixed by the Bonn readers (not stored in the file).
 DRR_EPS = 1e-5
 #: Colour models we decode: number -> name as in Bonn's btflib.
@@ -523,6 +526,14 @@ def _export_log_rgb(btf, out, dtype, overwrite, progress):
     nv, nl, _, k = btf.U.shape
     H, W = btf.height, btf.width
     header = _file_header(btf, _xml(btf, btf.eps), LOG_RGB, k)
+    log.info(
+        "colour model 12: the BTF's U (per channel) and its SV (as every channel's SxV) as they are, k = %d; "
+        "its eps %.3g goes into the XML (readers that fix eps at %g see the radiance plus %.3g)",
+        k,
+        btf.eps,
+        DRR_EPS,
+        btf.eps - DRR_EPS,
+    )
     band_rows = max(1, _BAND_VALUES // (k * W))
     sq_norms = np.zeros(k)
     max_abs = float(np.abs(btf.U).max())
@@ -569,7 +580,29 @@ def _export_refit(btf, out, model, k, dtype, seed, overwrite, progress):
         rgb = np.moveaxis(block, -1, 0).reshape(3, nv * nl, -1)
         return encode_color_model(rgb, model)
 
+    if model == 11:
+        encoding = f"log luminance (eps {DRR_EPS:g}, as the Bonn readers fix it) and chroma ratios U/Y, V/Y"
+    else:
+        encoding = "linear RGB"
+    log.info(
+        "colour model %d: the BTF (k = %d, eps %.3g) decoded to linear RGB tile by tile, encoded as %s, each "
+        "channel re-fitted to k = %d (randomized SVD, seed %d)",
+        model,
+        btf.components,
+        btf.eps,
+        encoding,
+        k,
+        seed,
+    )
     U, S, tiles, projections = factorize_channels(btf, transform, k, seed=seed, progress=progress)
+    for name, s in zip("YUV" if model == 11 else "RGB", S):
+        log.info(
+            "re-fit, channel %s: singular values %.4g .. %.4g (the last %.2g of the first)",
+            name,
+            s[0],
+            s[-1],
+            s[-1] / s[0] if s[0] > 0 else 0.0,
+        )
     placeholder = _format_error(0.0)
     xml = _xml(btf, DRR_EPS, f' refit_rms="{placeholder}" refit_worst_image_rms="{placeholder}"')
     header = _file_header(btf, xml, model, k)
@@ -611,6 +644,11 @@ def _export_refit(btf, out, model, k, dtype, seed, overwrite, progress):
     }
 
 
+def _describe(direction):
+    theta, phi = to_theta_phi(direction)
+    return f"{float(theta):.1f},{float(phi):.1f}"
+
+
 def _format_error(value):
     """Fixed-width text of an error, so that the XML string can be patched in place."""
     return f"{value:.6e}"
@@ -629,6 +667,15 @@ def _refit_errors(btf, path, tiles, progress):
         ref += (truth**2).sum(axis=(2, 3, 4))
         peak = max(peak, float(truth.max()))
     per_image = np.sqrt(err / np.maximum(ref, np.finfo(float).tiny))
+    v, l = np.unravel_index(int(np.argmax(per_image)), per_image.shape)
+    log.info(
+        "re-fit error per image: median %.3f%%; the worst image is view %d (%s), light %d (%s)",
+        100 * float(np.median(per_image)),
+        v,
+        _describe(btf.view_dirs[v]),
+        l,
+        _describe(btf.light_dirs[l]),
+    )
     return {
         "refit_rms": float(np.sqrt(err.sum() / max(ref.sum(), np.finfo(float).tiny))),
         "refit_worst_image_rms": float(per_image.max()),

@@ -1,3 +1,4 @@
+import logging
 import sys
 import tempfile
 from pathlib import Path
@@ -9,7 +10,7 @@ from btfcore.errors import DataError, InputError
 from pipeline.commands.common import add_output, direction_type, positive_int
 from synthesis.btf import CompressedBTF, open_source
 from synthesis.constraint_model import COVER_TOLERANCE_DEG
-from synthesis.render import render_flat, save_render
+from synthesis.render import describe_directions, render_flat, save_render
 
 HELP = "render a measurement or compressed BTF as a flat sample, or on a mesh with Mitsuba 3"
 EXAMPLES = """examples:
@@ -26,6 +27,8 @@ scene .xml that uses the plugin (<bsdf type="btfdome_btf"><string name="filename
 <float name="tiles_per_uv" value="2"/></bsdf>; --view, --light and --size are then the scene's own)."""
 
 RENDERERS = ("builtin", "mitsuba")
+
+log = logging.getLogger(__name__)
 
 
 def add_arguments(p):
@@ -108,7 +111,9 @@ def run(args):
             raise InputError(
                 "--scene and --size belong to --renderer mitsuba; the builtin renderer draws the flat sample"
             )
-        image = render_flat(open_source(args.source), args.view, args.light)
+        source = open_source(args.source)
+        log.info("%s", describe_directions(source, args.view, args.light))
+        image = render_flat(source, args.view, args.light)
     if not np.isfinite(image).all():
         raise DataError(
             f"{args.source}: the image at this view and light holds NaN or infinite radiance; fix the source data"

@@ -67,3 +67,51 @@ def test_verbose_compress_and_enlarge_say_what_they_decide(tmp_path, capsys):
     ):
         assert f"btfdome: INFO: synthesis.enlarge: {decision}" in err, err
     assert "synthesis.enlarge" not in btfdome(*enlarge, "--out", tmp_path / "q.btf")
+
+
+def test_verbose_constraints_export_render_and_rectify_say_what_they_decide(tmp_path, capsys):
+    def btfdome(*args):
+        assert main([str(a) for a in args]) == 0
+        return capsys.readouterr().err
+
+    m, s = tmp_path / "m", tmp_path / "s.btf"
+    btfdome("material", "--family", "wood", "--size", "40x40", "--sampling", "dome1-13", "--out", m)
+    btfdome("compress", m, "--components", "16", "--region", "12,12,16,16", "--out", s)
+    err = btfdome("-v", "constraints", m, "--kind", "random10", "--seed", "3", "--out", tmp_path / "c")
+    decision = "random10: top (view 0, light 0), then 9 of the other 168 (view, light) pairs of m drawn with seed 3: "
+    assert f"btfdome: INFO: synthesis.constraints: {decision}view " in err, err
+    err = btfdome("-v", "export", s, "--out", tmp_path / "x.btf")
+    for decision in (
+        "colour model 11: the BTF (k = 16, eps ",
+        "re-fit, channel Y: singular values ",
+        "re-fit error per image: median ",
+    ):
+        assert f"btfdome: INFO: synthesis.ubo2014: {decision}" in err, err
+    err = btfdome("-v", "export", s, "--color-model", "12", "--out", tmp_path / "x12.btf")
+    assert "synthesis.ubo2014: colour model 12: the BTF's U (per channel) and its SV" in err, err
+    err = btfdome("-v", "render", s, "--view", "30,0", "--light", "0,0", "--out", tmp_path / "r.png")
+    directions = (
+        "view 30.0,0.0: interpolated between the source's views 12 (30.0,345.0) x 0.500, 1 (30.0,15.0) x 0.500; "
+        "light 0.0,0.0: the source's light 0 (0.0,0.0)"
+    )
+    assert f"btfdome: INFO: pipeline.commands.render: {directions}\n" in err, err
+    assert "btfdome: INFO: synthesis.render: exposure " in err and "(automatic: the luminance's 99th" in err, err
+    outside = tmp_path / "outside"
+    btfdome("photograph", m, "--kind", "top", "--board-photos", "4", "--camera-size", "640x480", "--out", outside)
+    board = ("--squares", "10x10", "--square-mm", "2", "--marker-mm", "1.5")
+    btfdome("calibrate", "camera", outside / "board", *board, "--out", tmp_path / "cal.json")
+    rectify = ["rectify", "--photo-list", outside / "photos" / "photos.json", "--calibration", tmp_path / "cal.json"]
+    rectify += ["--sample", s, "--texels", "40x40", *board, "--sample-at", "12,12"]
+    err = btfdome("-v", *rectify, "--out", tmp_path / "r")
+    for part in (
+        "btfdome: INFO: reprojection.photos: photo00.dng: camera at ",
+        "mm from the sample's centre; a flash at the camera; radiometric scale ",
+        "invalid: 0.0% saturated or outside the photo, ",
+        "first-order correction, gains ",
+    ):
+        assert part in err, err
+    quiet = btfdome(*rectify, "--out", tmp_path / "q")
+    quiet += btfdome("render", s, "--out", tmp_path / "q.png") + btfdome("export", s, "--out", tmp_path / "q.btf")
+    quiet += btfdome("constraints", m, "--kind", "top", "--out", tmp_path / "qc")
+    for module in ("reprojection.photos", "synthesis.render", "synthesis.ubo2014", "synthesis.constraints", "commands"):
+        assert module not in quiet, quiet
