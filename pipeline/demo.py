@@ -25,8 +25,8 @@ from pathlib import Path
 from btfcore.directions import dome1_geometry
 from btfcore.errors import InputError
 from btfcore.storage import write_atomic
-from pipeline.dome_run import dome_stages
-from pipeline.runner import Runner, Stage, read_run_record
+from pipeline.dome_run import dome_stages, stage_names
+from pipeline.runner import Runner, Stage, check_force, read_run_record
 
 __all__ = ["DemoSize", "DEMO_SIZES", "DEFAULT_DEMO_SIZE", "run_demo", "check_demo_folder", "DEMO_SAMPLING"]
 
@@ -292,7 +292,7 @@ def _report(setup_folder, title, r):
     return {"files": [str(f) for f in files] + [str(site)], "errors": errors}
 
 
-def _demo_stages(config, setup_folder, title):
+def _demo_stages(setup_folder, title):
     """The demo's own stages after the run's, each in a child process of its own."""
     return [
         Stage(
@@ -338,8 +338,9 @@ def check_demo_folder(out, setup_config):
     """Refuse (`InputError`, one line) a folder `out` that the demo with `setup_config` ({family, size, seed})
     must not write into: a file, a folder that holds something else, or a demo of another family, size or
     seed whose simulated dome has shot (its sessions hold the old material's shots, which every later stage
-    would mix with the new truth). Made before any stage runs, so that a refused demo has replaced nothing;
-    a damaged run record is refused here too. A new or empty folder, or a demo of the same values, passes."""
+    would mix with the new truth), or a demo whose setup's record is gone (it held those values). Made before
+    any stage runs, so that a refused demo has replaced nothing; a damaged run record is refused here too. A
+    new or empty folder, or a demo of the same values, passes."""
     out = Path(out)
     if not out.exists():
         return
@@ -348,6 +349,15 @@ def check_demo_folder(out, setup_config):
     if not any(out.iterdir()):
         return
     if not (out / "setup" / "run.json").is_file():
+        if (out / "run" / "run.json").is_file():
+            read_run_record(out / "run" / "run.json")
+            missing = "setup/run.json" if (out / "setup").is_dir() else "setup/"
+            found = ", ".join(name for name in ("run/", "report.html", "summary.json") if (out / name).exists())
+            raise InputError(
+                f"--out {out} holds a demo ({found}) whose {missing} is missing: it recorded the --family, --size "
+                f"and --seed of the material its shots show; put it back, choose another --out, or remove {out} "
+                "to start over"
+            )
         raise InputError(
             f"--out {out} holds {_what_it_holds(out)}, not a demo; choose a new or empty folder for the demo"
         )
@@ -365,10 +375,18 @@ def check_demo_folder(out, setup_config):
 
 
 def run_demo(out, family="wood", size=DEFAULT_DEMO_SIZE, seed=1, force=None, log=None):
-    """Run (or resume) the demo in folder `out` (refused first, as `check_demo_folder` says); returns the
-    summary also written to DIR/summary.json."""
+    """Run (or resume) the demo in folder `out` (refused first: a `force` that names none of the run's
+    stages, and what `check_demo_folder` says); returns the summary also written to DIR/summary.json."""
     out = Path(out)
     demo_size = DEMO_SIZES[size]
+    title = (
+        f"btfdome demo: {family}, {demo_size.large}x{demo_size.large} texels from its "
+        f"{demo_size.sample}x{demo_size.sample} centre measured on the simulated dome ({DEMO_SAMPLING})"
+    )
+    own_stages = _demo_stages(out / "setup", title)
+    # The run's stages are built from the setup's results, but their names are known now (the demo always
+    # evaluates against its truth): an unknown --force is refused before the setup spends minutes.
+    check_force(force, stage_names(evaluate=True) + tuple(s.name for s in own_stages))
     setup_config = {"family": family, "size": size, "seed": seed}
     check_demo_folder(out, setup_config)
     setup = Runner(out / "setup", _setup_stages(family, demo_size, seed), setup_config, log=log)
@@ -392,11 +410,7 @@ def run_demo(out, family="wood", size=DEFAULT_DEMO_SIZE, seed=1, force=None, log
         ),
     }
     stages = [replaced.get(s.name, lambda s: s)(s) for s in dome_stages(config)]
-    title = (
-        f"btfdome demo: {family}, {demo_size.large}x{demo_size.large} texels from its "
-        f"{demo_size.sample}x{demo_size.sample} centre measured on the simulated dome ({DEMO_SAMPLING})"
-    )
-    runner = Runner(out / "run", stages + _demo_stages(config, setup.folder, title), config, force=force, log=log)
+    runner = Runner(out / "run", stages + own_stages, config, force=force, log=log)
     records = runner.run()
     scores = records["scores"]["result"]
     summary = {
