@@ -30,6 +30,7 @@ from btfcore.storage import write_atomic
 from pipeline.runner import read_run_record
 from synthesis.btf import CompressedBTF, open_source
 from synthesis.constraints import read_constraint_set
+from synthesis.correction import describe_correction
 from synthesis.render import LUMA, auto_exposure, render_cylinder, render_flat, tonemap
 
 __all__ = [
@@ -301,7 +302,11 @@ def run_figures(records):
             )
         )
     if enlarge is not None:
-        corrected = ", the correction learned on the held-out border" if enlarge.get("correction") else ""
+        corrected = (
+            f", the {describe_correction(enlarge['correction'])} learned on the held-out border"
+            if enlarge.get("correction")
+            else ""
+        )
         rounds = len(enlarge.get("round_changes", []))
         rows.append(("enlargement", f"stages {enlarge['stages']}{corrected}, {rounds} rounds"))
     return rows

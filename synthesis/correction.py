@@ -41,6 +41,7 @@ __all__ = [
     "NeighbourCorrection",
     "fit_neighbour_correction",
     "MAX_CANDIDATES",
+    "describe_correction",
 ]
 
 #: The neighbourhood's radius: 3 x 3 texels (chosen on wood, leather and carpet: the 1 x 1 one gained less
@@ -226,3 +227,12 @@ def fit_neighbour_correction(r, x, rows, cols, Y, first, grid=NEIGHBOUR_GRID, ma
 def strided(indices, cap):
     """`indices` (n,), every ceil(n / cap)-th from the first: at most `cap` of them, spread over all."""
     return indices[:: -(-len(indices) // cap)] if len(indices) > cap else indices
+
+
+def describe_correction(record):
+    """'linear correction' or 'nearest-neighbour correction (g neighbours)' for a correction's record in an
+    enlarged BTF's provenance (docs/formats.md); records written before the nearest-neighbour correction
+    existed have no "kind" and were linear."""
+    if record.get("kind", "linear") == "linear":
+        return "linear correction"
+    return f"nearest-neighbour correction ({record['neighbours']} neighbours)"

@@ -7,6 +7,7 @@ from btfcore.storage import check_output_path
 from pipeline.commands.common import add_output, position_type, positive_int, seed, size_type
 from synthesis.btf import CompressedBTF
 from synthesis.constraints import read_constraint_set, windowed_constraint_set
+from synthesis.correction import describe_correction
 from synthesis.enlarge import (
     AUTO,
     AUTO_TILE_TEXELS,
@@ -52,7 +53,7 @@ def add_arguments(p):
         choices=STAGES,
         default="full",
         help="to (Texture Optimization), to+ps (then Statistical Synthesis once) or full (default: "
-        "then the correction learned on the held-out border and rounds of Statistical Synthesis and "
+        "then the correction learned on the held-out border (linear or nearest-neighbour) and rounds of Statistical Synthesis and "
         "constrained blend, each where the border gains)",
     )
     p.add_argument("--backend", choices=BACKENDS, default="auto", help="compute backend (default auto)")
@@ -252,12 +253,11 @@ def run(args):
     h, w = args.size
     estimate = r["estimated_abrdf_rmse"]
     stages = r["stages"]
+    corrected = f" with the border's {describe_correction(r['correction'])}" if r["correction"] else ""
     if _no_round(r):
-        stages += "; no blend round kept: Texture Optimization's result" + (
-            " with the border's correction" if r["correction"] else ""
-        )
+        stages += "; no blend round kept: Texture Optimization's result" + corrected
     elif r["stages"] == "full" and r["correction"]:
-        stages += "; with the border's correction"
+        stages += ";" + corrected
     return (
         r,
         f"wrote {args.out}: {w}x{h} texels ({stages}) in {r['seconds']:.1f} s, peak {r['peak_rss_mb']:.0f} MB"

@@ -6,6 +6,7 @@ import pytest
 
 from pipeline.cli import main
 from synthesis.btf import CompressedBTF
+from synthesis.correction import describe_correction
 from tests.cli_helpers import assert_one_line_error, run_json
 
 
@@ -70,13 +71,13 @@ def test_the_summary_line_says_when_full_kept_no_round(setup, capsys):
         assert main([str(a) for a in _enlarge(setup, *options, "--out", setup / "f.btf", "--overwrite")]) == 0
         out = capsys.readouterr().out
         provenance = CompressedBTF(setup / "f.btf").provenance
-        rounds, corrected = provenance["round_changes"], provenance["correction"] is not None
+        rounds, correction = provenance["round_changes"], provenance["correction"]
         assert kept is None or bool(rounds) == kept
-        said = "(full; no blend round kept: Texture Optimization's result" + (
-            " with the border's correction)" if corrected else ")"
-        )
+        corrected = "" if correction is None else f" with the border's {describe_correction(correction)}"
+        said = f"(full; no blend round kept: Texture Optimization's result{corrected})"
         assert (said in out) == (not rounds), out
-        assert ("with the border's correction" in out) == corrected, out
+        assert ("with the border's" in out) == (correction is not None), out
+        assert correction is None or correction["kind"] in ("linear", "neighbours")
 
 
 @pytest.mark.parametrize(

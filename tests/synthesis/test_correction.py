@@ -12,6 +12,7 @@ from synthesis.correction import (
     RADIUS,
     corrected,
     correction_of,
+    describe_correction,
     fit_correction,
     fit_neighbour_correction,
     neighbour_features,
@@ -190,3 +191,11 @@ def test_fit_neighbour_correction_is_the_cross_fitted_mean_of_the_nearest_errors
     np.testing.assert_allclose(
         model.corrected(base, new_r, new_x, qr, qc), base + want_correction, rtol=1e-5, atol=1e-5
     )
+
+
+def test_a_correction_record_is_described_by_its_kind():
+    assert describe_correction({"kind": "neighbours", "neighbours": 16, "radius": 1, "leading": LEADING}) == (
+        "nearest-neighbour correction (16 neighbours)"
+    )
+    assert describe_correction({"kind": "linear", "ridge": 0.1, "radius": 1}) == "linear correction"
+    assert describe_correction({"ridge": 0.1, "radius": 1}) == "linear correction"  # written before the kinds
