@@ -76,11 +76,26 @@ def _border_steps(path):
     return dx[away, TILE - 1].mean() / dx[away].mean(), dy[TILE - 1, away].mean() / dy[:, away].mean()
 
 
-def test_tiled_and_in_memory_agree_and_dask_threads_equal_one_after_the_other(tmp_path, setup):
+@pytest.fixture(scope="module")
+def top_set(setup):
+    return extract_constraints(setup[0], "top", progress=False)
+
+
+@pytest.mark.parametrize("kind, correction", [("random10", "linear"), ("top", "neighbours")])
+def test_tiled_and_in_memory_agree_and_dask_threads_equal_one_after_the_other(
+    tmp_path, setup, top_set, kind, correction
+):
+    """With either correction (the border of this material picks the linear one with random10 and the
+    nearest-neighbour one with top: both are applied tile by tile here). With top alone Texture
+    Optimization's own tiles step more across their borders than SEAM_FACTOR allows (measured 1.27 against
+    0.96 in memory, row steps): there the seams are compared with Texture Optimization's tiles' instead, so
+    that the correction adds no seam of its own."""
     truth, sample, cset = setup
+    cset = cset if kind == "random10" else top_set
     errors, runs = {}, {}
-    for name, tile, scheduler in (("memory", 0, None), ("tiles", TILE, None), ("dask", TILE, "threads")):
-        params = EnlargeParams(tile=tile, halo=HALO)
+    runs_ = [("memory", 0, None, "full"), ("tiles", TILE, None, "full"), ("dask", TILE, "threads", "full")]
+    for name, tile, scheduler, stages in runs_ + ([("to-tiles", TILE, None, "to")] if kind == "top" else []):
+        params = EnlargeParams(tile=tile, halo=HALO, stages=stages)
         runs[name] = enlarge(
             sample,
             cset,
@@ -92,14 +107,16 @@ def test_tiled_and_in_memory_agree_and_dask_threads_equal_one_after_the_other(tm
             progress=False,
         )
         errors[name] = abrdf_rmse(CompressedBTF(tmp_path / f"{name}.btf"), truth, progress=False)["abrdf_rmse"]
+    assert runs["memory"]["correction"]["kind"] == runs["tiles"]["correction"]["kind"] == correction
     print(
-        f"96x96 leather random10, ABRDF RMSE: in memory {errors['memory']:.5f}, 48x48 tiles {errors['tiles']:.5f} "
+        f"96x96 leather {kind}, ABRDF RMSE: in memory {errors['memory']:.5f}, 48x48 tiles {errors['tiles']:.5f} "
         f"({100 * (errors['tiles'] / errors['memory'] - 1):+.2f}%)"
     )
     assert runs["memory"]["tiles"] == 0 and runs["tiles"]["tiles"] == 4
-    seams = {name: _border_steps(tmp_path / f"{name}.btf") for name in ("memory", "tiles")}
+    seams = {name: _border_steps(tmp_path / f"{name}.btf") for name in runs if name != "dask"}
     print(f"step across the tiles' borders / mean step (column, row): {seams}")
-    assert all(t <= SEAM_FACTOR * m for t, m in zip(seams["tiles"], seams["memory"]))
+    against = seams["memory"] if kind == "random10" else seams["to-tiles"]
+    assert all(t <= SEAM_FACTOR * m for t, m in zip(seams["tiles"], against))
     assert abs(errors["tiles"] - errors["memory"]) <= TILED_RMSE_TOLERANCE * errors["memory"]
     # the self-estimate comes from the sample alone: the same either way
     assert runs["tiles"]["estimated_abrdf_rmse"] == runs["memory"]["estimated_abrdf_rmse"]
