@@ -40,6 +40,7 @@ __all__ = [
     "neighbour_features",
     "NeighbourCorrection",
     "fit_neighbour_correction",
+    "feature_scales",
     "MAX_CANDIDATES",
     "describe_correction",
 ]
@@ -154,8 +155,9 @@ def fit_correction(r, rows, cols, Y, first, grid=RIDGE_GRID):
 
 
 def neighbour_features(r, x, rows, cols):
-    """(n, 9 (m + LEADING)) float32: the 3 x 3 neighbourhoods of the residuals r (H, W, m) and of the
-    LEADING leading components of x (H, W, k) at the texels (rows, cols) (n,), as `neighbourhood_features`."""
+    """(n, 9 (m + min(LEADING, k))) float32: the 3 x 3 neighbourhoods of the residuals r (H, W, m) and of
+    the LEADING leading components of x (H, W, k) at the texels (rows, cols) (n,), as
+    `neighbourhood_features`."""
     lead = x[..., :LEADING]
     return np.concatenate(
         [neighbourhood_features(r, rows, cols), neighbourhood_features(lead, rows, cols)], axis=1
@@ -198,30 +200,62 @@ def fit_neighbour_correction(r, x, rows, cols, Y, first, grid=NEIGHBOUR_GRID, ma
     cross-fitted corrections (n, k): each half's from the other half's texels); the number from `grid` (at
     most the smaller half's size) with the least cross-fitted squared error in z. The texels searched, of
     all n or of a half, are `strided` to at most `max_candidates` (default MAX_CANDIDATES). Features
-    standardized by the mean and standard deviation over all n texels (a constant feature: scale 1)."""
+    standardized by `feature_scales`. Features in batches: memory O(n max(grid)) int32 indices beside Y."""
     cap = MAX_CANDIDATES if max_candidates is None else max_candidates
-    F = np.concatenate(
-        [neighbour_features(r, x, rows[s : s + BATCH], cols[s : s + BATCH]) for s in range(0, len(rows), BATCH)]
-    )
-    centre = F.mean(axis=0, dtype=np.float64).astype(np.float32)
-    spread = F.std(axis=0, dtype=np.float64)
-    scale = np.where(spread > 0, spread, 1.0).astype(np.float32)
-    S = ((F - centre) / scale).astype(np.float32)
+    centre, scale = feature_scales(r, x, rows, cols)
+
+    def standardized(at):
+        return ((neighbour_features(r, x, rows[at], cols[at]) - centre) / scale).astype(np.float32)
+
     halves = [np.flatnonzero(first), np.flatnonzero(~np.asarray(first, bool))]
+    if not all(len(h) for h in halves):
+        raise ValueError("the border's two halves must both hold texels")
     fits = [strided(h, cap) for h in halves]
     smaller = min(len(f) for f in fits)
     grid = [g for g in grid if g <= smaller] or [smaller]
-    cross = {g: np.empty(Y.shape) for g in grid}
+    nearest = np.empty((len(rows), max(grid)), np.int32)  # each texel's nearest of the other half, in order
+    sse = dict.fromkeys(grid, 0.0)
     for test, fit in ((halves[0], fits[1]), (halves[1], fits[0])):
+        candidates = standardized(fit)
         for s in range(0, len(test), BATCH):
             part = test[s : s + BATCH]
-            idx, _ = k_nearest_numpy(S[part], S[fit], max(grid))
-            ahead = np.cumsum(Y[fit][idx], axis=1)  # ahead[:, j]: the sum over the j + 1 nearest
+            idx, _ = k_nearest_numpy(standardized(part), candidates, max(grid))
+            nearest[part] = fit[idx]
+            ahead = np.cumsum(Y[fit[idx]], axis=1)  # ahead[:, j]: the sum over the j + 1 nearest
             for g in grid:
-                cross[g][part] = ahead[:, g - 1] / g
-    best = min(grid, key=lambda g: float(((cross[g] - Y) ** 2).sum()))
-    keep = strided(np.arange(len(S)), cap)
-    return NeighbourCorrection(centre, scale, S[keep], Y[keep].astype(np.float32), best), best, cross[best]
+                sse[g] += float(((ahead[:, g - 1] / g - Y[part]) ** 2).sum())
+    best = min(grid, key=sse.get)
+    cross = np.empty(Y.shape)
+    for s in range(0, len(rows), BATCH):
+        cross[s : s + BATCH] = np.cumsum(Y[nearest[s : s + BATCH, :best]], axis=1)[:, -1] / best
+    keep = strided(np.arange(len(rows)), cap)
+    return NeighbourCorrection(centre, scale, standardized(keep), Y[keep].astype(np.float32), best), best, cross
+
+
+def feature_scales(r, x, rows, cols):
+    """(centre, scale) (f,) float32 of the nearest-neighbour features of the border's texels (rows, cols):
+    each column's mean and standard deviation over them, in float64, in batches; a residual column's over
+    the texels where it is not 0 only (0: its photograph row is not valid there), so that a photograph
+    valid at few border texels is not magnified where it is valid outside. A column without spread (or
+    without a valid texel) gets scale 1."""
+    m = r.shape[-1]
+    residual = np.arange(9 * (m + min(LEADING, x.shape[-1]))) < 9 * m
+
+    def batches():  # (features float64, which of them count) per batch of texels
+        for s in range(0, len(rows), BATCH):
+            F = neighbour_features(r, x, rows[s : s + BATCH], cols[s : s + BATCH]).astype(np.float64)
+            yield F, (F != 0) | ~residual
+
+    count, total = np.zeros(len(residual)), np.zeros(len(residual))
+    for F, use in batches():
+        count += use.sum(axis=0)
+        total += np.where(use, F, 0.0).sum(axis=0)
+    centre = total / np.maximum(count, 1)
+    square = np.zeros(len(residual))
+    for F, use in batches():
+        square += np.where(use, (F - centre) ** 2, 0.0).sum(axis=0)
+    spread = np.sqrt(square / np.maximum(count, 1))
+    return centre.astype(np.float32), np.where(spread > 0, spread, 1.0).astype(np.float32)
 
 
 def strided(indices, cap):

@@ -525,7 +525,7 @@ def _learn_correction(problem, model, result, band, err, settings):
     held-out border of `result` (H, W, k) with band errors `err` (n,); the one with the smaller cross-fitted
     mean error on the border is kept when its gain passes `_keep_round`: then the border's texels of
     `result` become their cross-fitted corrections (in place). Returns ({"kind": "linear", "K", "ridge"} or
-    {"kind": "neighbours", "model", "neighbours"}, or None; the border's errors after it)."""
+    {"kind": "neighbours", "model", "neighbours", "leading"}, or None; the border's errors after it)."""
     mask, truth, first = band
     rows, cols = np.nonzero(mask)
     x = result[mask].astype(np.float64)
@@ -535,7 +535,7 @@ def _learn_correction(problem, model, result, band, err, settings):
     options = [
         ({"kind": "linear", "K": K, "ridge": ridge}, f"the linear correction (ridge {ridge:.3g})", cross),
         (
-            {"kind": "neighbours", "model": nn, "neighbours": neighbours},
+            {"kind": "neighbours", "model": nn, "neighbours": neighbours, "leading": min(LEADING, result.shape[-1])},
             f"the nearest-neighbour correction ({neighbours} neighbours)",
             nn_cross,
         ),
@@ -576,7 +576,12 @@ def _correction_record(correction):
         return None
     if correction["kind"] == "linear":
         return {"kind": "linear", "ridge": correction["ridge"], "radius": RADIUS}
-    return {"kind": "neighbours", "neighbours": correction["neighbours"], "radius": RADIUS, "leading": LEADING}
+    return {
+        "kind": "neighbours",
+        "neighbours": correction["neighbours"],
+        "radius": RADIUS,
+        "leading": correction["leading"],
+    }
 
 
 def _within_box(x, fallback, box):

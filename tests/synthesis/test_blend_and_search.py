@@ -86,10 +86,11 @@ def test_blocked_search_on_worker_threads_is_the_one_threads_result(rng, workers
     np.testing.assert_allclose(many[1], ref_dist, rtol=1e-4, atol=1e-4)
 
 
-@pytest.mark.parametrize("block, workers, k", [(1, 1, 5), (7, 2, 1), (64, 3, 16), (64, 2, 301)])
+@pytest.mark.parametrize("block, workers, k", [(1, 1, 5), (7, 2, 1), (64, 3, 16), (64, 2, 100), (64, 2, 301)])
 def test_k_nearest_search_matches_the_plain_reference(rng, block, workers, k):
     """The k nearest in order, every distance to float32 rounding; the same index wherever the next
-    distance in the reference's order is not a near-tie (k = all candidates: the sort, not a partition)."""
+    distance in the reference's order is not a near-tie (k = 100: numpy's argpartition leaves them unsorted;
+    k = all candidates: the sort, not a partition)."""
     q = rng.normal(size=(97, 12)).astype(np.float32)
     c = rng.normal(size=(301, 12)).astype(np.float32)
     idx, dist = k_nearest_numpy(q, c, k, block=block, workers=workers)

@@ -139,58 +139,99 @@ def test_neighbour_features_are_the_residuals_and_the_leading_components_neighbo
     np.testing.assert_array_equal(F, _neighbour_features_reference(r, x)[rows, cols])
 
 
-def test_fit_neighbour_correction_is_the_cross_fitted_mean_of_the_nearest_errors(rng, monkeypatch):
-    """Against brute force in float64: standardized features, each half's texels corrected by the mean error
-    of their g nearest among every j-th texel of the other half (at most max_candidates), g from the grid
-    by the squared error; the fitted correction searches every j-th of all texels. Errors that depend on
-    x nonlinearly (its sign, the left and right halves of the texels differing in kind), which the
-    nearest-neighbour correction must recover."""
+def _scales_reference(F, m):
+    """Each column's mean and standard deviation (float64) over the rows of F (n, f), a residual column's
+    (the first 9 m) over its non-zero rows only; no spread: scale 1."""
+    centre, spread = np.zeros(F.shape[1]), np.zeros(F.shape[1])
+    for j in range(F.shape[1]):
+        column = F[:, j][F[:, j] != 0] if j < 9 * m else F[:, j]
+        if len(column):
+            centre[j], spread[j] = column.mean(), column.std()
+    return centre, np.where(spread > 0, spread, 1.0)
+
+
+def test_feature_scales_count_a_residual_only_where_its_row_is_valid(rng, monkeypatch):
+    monkeypatch.setattr(correction, "BATCH", 7)
+    r = rng.normal(size=(9, 8, 3)).astype(np.float32)
+    r[..., 0] = np.where(rng.random((9, 8)) < 0.9, 0.0, 5.0 * r[..., 0])  # valid at a tenth, 5x wider there
+    r[..., 2] = 0.0  # valid nowhere
+    x = rng.normal(size=(9, 8, 5)).astype(np.float32)  # fewer components than LEADING
+    rows, cols = np.divmod(rng.permutation(72)[:50], 8)
+    centre, scale = correction.feature_scales(r, x, rows, cols)
+    want_centre, want_scale = _scales_reference(_neighbour_features_reference(r, x)[rows, cols], 3)
+    assert centre.shape == scale.shape == (9 * (3 + 5),)
+    np.testing.assert_allclose(centre, want_centre, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(scale, want_scale, rtol=1e-6)
+    assert scale[0] > 2.0 and np.all(scale[2::3][:9] == 1.0)
+
+
+@pytest.mark.parametrize(
+    "grid, cap, split",
+    [((1, 3, 6), 40, 7), ((2, 5, 200), 1000, 7), ((50, 60), 1000, 2)],
+    ids=["strided", "a g beyond the half", "every g beyond the smaller half"],
+)
+def test_fit_neighbour_correction_is_the_cross_fitted_mean_of_the_nearest_errors(rng, monkeypatch, grid, cap, split):
+    """Against brute force in float64: standardized features (`_scales_reference`; a photograph row valid
+    at a few texels), each half's texels corrected by the mean error of their g nearest among every j-th
+    texel of the other half (at most `cap`), g from the grid (those at most the smaller half's size; none:
+    its size) by the squared error; the fitted correction searches every j-th of all texels. Errors that
+    depend on x nonlinearly (its sign, the left and right halves of the texels differing in kind), which
+    the nearest-neighbour correction must recover."""
     monkeypatch.setattr(correction, "BATCH", 11)  # batches that split both halves
     H, W, m, k = 14, 12, 2, 3
     r = rng.normal(size=(H, W, m)).astype(np.float32)
+    r[..., 1] = np.where(rng.random((H, W)) < 0.8, 0.0, r[..., 1])
     side = np.where(np.arange(W) < W // 2, 1.0, -1.0)[None, :, None]  # left and right differ in kind
     x = (side * rng.normal(size=LEADING + 2) + 0.3 * rng.normal(size=(H, W, LEADING + 2))).astype(np.float32)
     x[..., 1] = 0.0  # a constant feature: scale 1, not a division by 0
     rows, cols = np.divmod(np.flatnonzero(rng.random(H * W) < 0.8), W)
     Y = np.sign(x[rows, cols, :k]) + 0.1 * rng.normal(size=(len(rows), k))
-    first = rows < H // 2
-    grid, cap = (1, 3, 6), 40
+    first = rows < split
     model, best, cross = fit_neighbour_correction(r, x, rows, cols, Y, first, grid, max_candidates=cap)
 
     F = _neighbour_features_reference(r, x)[rows, cols]
-    spread = F.std(axis=0)
-    S = (F - F.mean(axis=0)) / np.where(spread > 0, spread, 1.0)
+    centre, scale = _scales_reference(F, m)
+    S = (F - centre) / scale
 
     def nearest_mean(test, fit, g):
         d = ((S[test][:, None] - S[fit][None]) ** 2).sum(-1)
         return Y[fit][np.argsort(d, axis=1, kind="stable")[:, :g]].mean(axis=1)
 
     halves = [np.flatnonzero(first), np.flatnonzero(~first)]
-    fits = [h[:: -(-len(h) // cap)] for h in halves]
+    fits = [h[:: -(-len(h) // cap)] if len(h) > cap else h for h in halves]
+    smaller = min(len(f) for f in fits)
     expected = {}
-    for g in grid:
+    for g in [g for g in grid if g <= smaller] or [smaller]:
         expected[g] = np.empty(Y.shape)
         expected[g][halves[0]] = nearest_mean(halves[0], fits[1], g)
         expected[g][halves[1]] = nearest_mean(halves[1], fits[0], g)
-    want = min(grid, key=lambda g: ((expected[g] - Y) ** 2).sum())
+    want = min(expected, key=lambda g: ((expected[g] - Y) ** 2).sum())
     assert best == want == model.neighbours
     np.testing.assert_allclose(cross, expected[want], rtol=REFERENCE_RTOL, atol=1e-6)
-    assert ((cross - Y) ** 2).mean() < 0.5 * (Y**2).mean()  # the sign is learned
+    if split == 7:
+        assert ((cross - Y) ** 2).mean() < 0.5 * (Y**2).mean()  # the sign is learned
 
-    keep = np.arange(len(rows))[:: -(-len(rows) // cap)]
+    keep = np.arange(len(rows))[:: -(-len(rows) // cap)] if len(rows) > cap else np.arange(len(rows))
     assert len(model.features) == len(keep) <= cap
     new_r, new_x = (
         rng.normal(size=(5, 4, m)).astype(np.float32),
         rng.normal(size=(5, 4, LEADING + 2)).astype(np.float32),
     )
     qr, qc = np.divmod(np.arange(20), 4)
-    Fq = (_neighbour_features_reference(new_r, new_x)[qr, qc] - F.mean(axis=0)) / np.where(spread > 0, spread, 1.0)
+    Fq = (_neighbour_features_reference(new_r, new_x)[qr, qc] - centre) / scale
     d = ((Fq[:, None] - S[keep][None]) ** 2).sum(-1)
     want_correction = Y[keep][np.argsort(d, axis=1, kind="stable")[:, :want]].mean(axis=1)
     base = rng.normal(size=(20, k))
     np.testing.assert_allclose(
         model.corrected(base, new_r, new_x, qr, qc), base + want_correction, rtol=1e-5, atol=1e-5
     )
+
+
+def test_fit_neighbour_correction_refuses_an_empty_half(rng):
+    r, x = rng.normal(size=(4, 4, 1)).astype(np.float32), rng.normal(size=(4, 4, 8)).astype(np.float32)
+    rows, cols = np.divmod(np.arange(16), 4)
+    with pytest.raises(ValueError, match="two halves"):
+        fit_neighbour_correction(r, x, rows, cols, rng.normal(size=(16, 2)), np.ones(16, bool))
 
 
 def test_a_correction_record_is_described_by_its_kind():
