@@ -30,6 +30,7 @@ __all__ = [
     "RADIUS",
     "RIDGE_GRID",
     "residual_map",
+    "model_values",
     "neighbourhood_features",
     "ridge_solve",
     "correction_of",
@@ -64,14 +65,18 @@ BATCH = 4096
 def residual_map(model, x, targets, valid, texels=None):
     """r (H, W, m) float32: log targets (H, W, m) minus the model's values of x (H, W, k), 0 where not
     `valid`; `texels` (H W,) flat indices for the per-texel operator, or None."""
+    return np.where(valid, targets - model_values(model, x, texels), 0.0).astype(np.float32)
+
+
+def model_values(model, x, texels=None):
+    """(H, W, m) float64: the constraint model's log values of x (H, W, k), in batches of BATCH texels;
+    `texels` as in `residual_map`."""
     H, W, k = x.shape
-    r = np.empty((H, W, model.m), np.float32)
-    flat = x.reshape(-1, k)
-    out = r.reshape(-1, model.m)
+    out = np.empty((H, W, model.m))
+    flat, rows = x.reshape(-1, k), out.reshape(-1, model.m)
     for s in range(0, H * W, BATCH):
-        part = None if texels is None else texels[s : s + BATCH]
-        out[s : s + BATCH] = targets.reshape(-1, model.m)[s : s + BATCH] - model.evaluate(flat[s : s + BATCH], part)
-    return np.where(valid, r, np.float32(0.0))
+        rows[s : s + BATCH] = model.evaluate(flat[s : s + BATCH], None if texels is None else texels[s : s + BATCH])
+    return out
 
 
 def neighbourhood_features(r, rows, cols, radius=RADIUS):

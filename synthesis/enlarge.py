@@ -69,7 +69,16 @@ from synthesis.blend import constrained_blend
 from synthesis.btf import DEFAULT_TILE, BTFWriter
 from synthesis.constraint_model import ConstraintModel
 from synthesis.constraints import ConstraintSet
-from synthesis.correction import LEADING, RADIUS, corrected, fit_correction, fit_neighbour_correction, residual_map
+from synthesis.correction import (
+    LEADING,
+    RADIUS,
+    corrected,
+    fit_correction,
+    fit_neighbour_correction,
+    model_values,
+    residual_map,
+)
+from synthesis.evaluate import high_frequency_change
 from synthesis.nearest import one_blas_thread
 from synthesis.opencl import BACKENDS, backend_nearest
 from synthesis.placement import placement_correlation, search_window
@@ -447,7 +456,7 @@ def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=
     if band is not None:
         err = settings["errors"](result[band[0]], band[1])
         info["band"]["to"] = float(err.mean())
-        info["band_errors"] = err
+        info["band_errors"] = info["band_to_errors"] = err
     if stages == "to":
         return result, info, _Plan(None, [])
     if keep is not None:
@@ -471,7 +480,16 @@ def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=
     else:
         correction = plan.correction
         if correction is not None:
+            before = result.copy()
             info["uncorrected"] = _apply_correction(problem, model, result, free, correction)
+            change = _sharpness_change(problem, model, before, result)
+            info["sharpness_change"] = change
+            if change < 0:
+                # a blurrier output: Texture Optimization's result, without the rounds learned after the correction
+                info["uncorrected"], info["sharpness_refused"] = 0, 1
+                if keep is not None:
+                    keep("to+ps", _pinned(problem, impose_statistics(before, stats, progress=False)))
+                return before, info, _Plan(None, [])
     if correction is not None and keep is not None:
         # stages to+ps: Statistical Synthesis of Texture Optimization's result, not of the corrected one
         keep("to+ps", _pinned(problem, impose_statistics(to_result, stats, progress=False)))
@@ -568,6 +586,22 @@ def _apply_correction(problem, model, result, free, correction):
     new, reset = _within_box(new, x, problem.box)
     result[rows, cols] = new
     return reset
+
+
+def _sharpness_change(problem, model, before, after):
+    """`synthesis.evaluate.high_frequency_change` of the output's log values at the photographs' rows
+    (the constraint model's, (H, W, m)) from `before` to `after` (H, W, k): negative where the step lowered
+    their power at wavelengths of 2 to 4 texels (docs/method.md, "The sharpness rule")."""
+    change = high_frequency_change(
+        model_values(model, before, problem.texels), model_values(model, after, problem.texels)
+    )
+    log.info(
+        "sharpness: the correction changes the output's high-frequency power at the photographs' directions "
+        "by %+.4f decades: %s",
+        change,
+        "applied" if change >= 0 else "not applied (it would blur the output)",
+    )
+    return change
 
 
 def _correction_record(correction):
@@ -988,6 +1022,7 @@ def _synthesize_tiles(
             figures = {
                 "reset": info["reset"],
                 "uncorrected": info["uncorrected"],
+                "sharpness_refused": info.get("sharpness_refused", 0),
                 "to_changes": info["to_changes"],
                 "round_changes": info["round_changes"],
                 "texels": free,
@@ -1029,13 +1064,20 @@ def _synthesize_tiles(
         mean_over_tiles([(r["round_changes"][j], r["texels"]) for r in synthesized if len(r["round_changes"]) > j])
         for j in range(n_rounds)
     ]
-    used = max((r["used"] for r in synthesized), key=lambda u: len(u.rounds), default=_Plan(None, []))
+    # what the tiles did: the plan of a tile that applied the correction (the sharpness rule refuses it per tile)
+    used = max(
+        (r["used"] for r in synthesized),
+        key=lambda u: (u.correction is not None, len(u.rounds)),
+        default=_Plan(None, []),
+    )
     info = {
         "weight": weight,
         "to_changes": to_changes,
         "round_changes": round_changes,
         "reset": int(sum(r["reset"] for r in results)),
         "uncorrected": int(sum(r["uncorrected"] for r in results)),
+        "sharpness_refused": int(sum(r.get("sharpness_refused", 0) for r in results)),
+        "synthesized_tiles": len(synthesized),
         "tiles": len(tiling),
     }
     return info, used, int(sum(r["outside"] for r in results))
@@ -1287,7 +1329,9 @@ def enlarge(
             _, held, plan = band_job.result()
             # the sample's own error adds to the held-out synthesis error (against the sample's z), texel by texel
             own = sample_error.ravel()[held_texels]
-            total = np.sqrt(held["band_errors"] ** 2 + own**2)
+            # an output that refused the correction (the sharpness rule) is Texture Optimization's: so its estimate
+            refused = info.get("sharpness_refused", 0) == info.get("synthesized_tiles", 1) > 0
+            total = np.sqrt(held["band_to_errors" if refused else "band_errors"] ** 2 + own**2)
             # carried to the outside by its regression on the photographs' local contrast (synthesis.self_estimate)
             # (the whole output's photographs are in memory already without tiles, else read strip by strip)
             contrast = photo_contrast(
@@ -1315,12 +1359,19 @@ def enlarge(
                 float(sample_error.mean()),
                 estimate,
             )
-            if stages == "full" and not plan.rounds:
+            if stages == "full" and not plan.rounds and not info.get("sharpness_refused"):
                 notes.append(
                     "the held-out border was best without the blend (its first round gained less than "
                     f"{KEEP_MARGIN:g} standard errors on it), so the result is Texture Optimization's"
                     + (" with the correction learned on the border" if plan.correction else "")
                 )
+        if info.get("sharpness_refused"):
+            where = f"in {info['sharpness_refused']} of {info['synthesized_tiles']} tiles " if tile else ""
+            notes.append(
+                f"the correction learned on the held-out border was not applied {where}(it would have lowered the "
+                "output's high-frequency power at the photographs' directions: blur, docs/method.md \"The "
+                "sharpness rule\"); the result is Texture Optimization's there"
+            )
         if info["uncorrected"]:
             warnings.append(
                 f"{info['uncorrected']} texels that the correction learned on the held-out border would have "
@@ -1340,6 +1391,12 @@ def enlarge(
             )
         rounds = [{"alpha": a, "beta": b, "prior": "sample" if p is None else blend_prior} for a, b, p in used.rounds]
         correction = _correction_record(used.correction)
+        if correction is not None and tile:
+            correction["refused_tiles"] = info["sharpness_refused"]
+        sharpness = {
+            "change_decades": info.get("sharpness_change"),
+            "refused": bool(info.get("sharpness_refused")),
+        }
         self_estimate = None
         if held is not None:
             self_estimate = {
@@ -1388,6 +1445,7 @@ def enlarge(
                     "backend": backend_name,
                 },
                 "correction": correction,
+                "sharpness": sharpness,
                 "blend": blend,
                 "round_changes": info["round_changes"],
                 "texels_reset": info["reset"],
@@ -1413,6 +1471,7 @@ def enlarge(
         "tile": tile,
         "tiles": info["tiles"] if tile else 0,
         "correction": correction,
+        "sharpness": sharpness,
         "blend": blend,
         "texels_reset": info["reset"],
         "texels_uncorrected": info["uncorrected"],

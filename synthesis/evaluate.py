@@ -17,6 +17,8 @@ __all__ = [
     "abrdf_rmse",
     "blur_measure",
     "radial_log_spectrum",
+    "radial_log_power",
+    "high_frequency_change",
     "check_same_directions",
     "reference_offset",
     "DIRECTION_TOLERANCE_DEG",
@@ -100,16 +102,31 @@ BLUR_PAIRS = (((0, 0), (0, 0)), ((0, 0), (30, 15)), ((30, 15), (30, 195)))
 
 def radial_log_spectrum(image):
     """Radially averaged log power spectrum of the luminance of (H, W, 3): one value per integer radius."""
-    lum = np.asarray(image, np.float64) @ LUMA.astype(np.float64)
-    lum = lum - lum.mean()
-    power = np.abs(np.fft.fftshift(np.fft.fft2(lum))) ** 2
-    h, w = lum.shape
+    return radial_log_power(np.asarray(image, np.float64) @ LUMA.astype(np.float64))
+
+
+def radial_log_power(plane):
+    """log10 of the radially averaged power spectrum of `plane` (H, W), its mean removed: one value per
+    integer radius 1 .. min(H, W) // 2 - 1 (frequency radius / min(H, W) cycles per texel)."""
+    plane = np.asarray(plane, np.float64)
+    plane = plane - plane.mean()
+    power = np.abs(np.fft.fftshift(np.fft.fft2(plane))) ** 2
+    h, w = plane.shape
     yy, xx = np.indices((h, w))
     r = np.hypot(yy - h // 2, xx - w // 2).astype(int)
     n = min(h, w) // 2
     sums = np.bincount(r.ravel(), power.ravel(), minlength=n)[1:n]
     counts = np.bincount(r.ravel(), minlength=n)[1:n]
     return np.log10(sums / counts + 1e-30)
+
+
+def high_frequency_change(before, after):
+    """How much a step changed the high-frequency power of images (H, W, c): the mean over the c channels
+    and over the upper half of the radii (wavelengths 2 to 4 texels) of log10 power after minus before
+    (decades); negative where the step blurred them."""
+    deltas = [radial_log_power(after[..., j]) - radial_log_power(before[..., j]) for j in range(before.shape[-1])]
+    upper = len(deltas[0]) // 2
+    return float(np.mean([d[upper:].mean() for d in deltas]))
 
 
 def blur_measure(result, reference, pairs=BLUR_PAIRS):

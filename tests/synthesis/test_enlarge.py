@@ -369,3 +369,45 @@ def test_the_finite_box_refuses_a_damaged_sample_and_one_too_wide_for_float32():
         finite_box(U, spread)
     with pytest.raises(InputError, match="its eigen-textures are damaged"):
         finite_box(U, np.concatenate([spread, np.full((1, k), c)]))
+
+
+def test_the_sharpness_rule_measures_the_photographs_rows_high_frequencies(small_sample, random10, rng):
+    """`_sharpness_change` of eigen-textures before and after a step: 0 for no change, negative for a
+    blurred copy (a 3 x 3 box filter of the texture), positive for added fine detail."""
+    from scipy.ndimage import uniform_filter
+
+    from synthesis.enlarge import _sharpness_change
+
+    model = ConstraintModel(small_sample.U, small_sample.view_dirs, small_sample.light_dirs, small_sample.eps, random10)
+    problem = type("P", (), {"texels": None})()  # the in-memory problem's per-texel operator: none
+    z = np.asarray(small_sample.SV[:], np.float32).transpose(1, 2, 0)
+    x = np.concatenate([z, z[::-1], z[:, ::-1]], axis=0)[:, : z.shape[1]].copy()
+    blurred = uniform_filter(x, size=(3, 3, 1), mode="mirror").astype(np.float32)
+    detail = (x + 0.05 * x.std(axis=(0, 1)) * rng.normal(size=x.shape)).astype(np.float32)
+    assert _sharpness_change(problem, model, x, x.copy()) == 0.0
+    assert _sharpness_change(problem, model, x, blurred) < 0.0 < _sharpness_change(problem, model, x, detail)
+
+
+def test_a_correction_refused_by_the_sharpness_rule_leaves_texture_optimizations_result(
+    tmp_path, small_sample, random10, to_run, monkeypatch
+):
+    """Where the rule refuses the correction (forced here: this material's correction sharpens), `full` is
+    Texture Optimization's result bit for bit, with its self-estimate, no correction and no round, and says
+    so; in tiles likewise, counted per tile."""
+    r = _enlarge(small_sample, random10, tmp_path / "kept.btf")
+    assert r["correction"] is not None and r["sharpness"]["change_decades"] >= 0 and not r["sharpness"]["refused"]
+    monkeypatch.setattr(synthesis.enlarge, "high_frequency_change", lambda before, after: -1.0)
+    for side in (0, LARGE[0] // 2):
+        out = tmp_path / f"refused-{side}.btf"
+        r = _enlarge(small_sample, random10, out, tile=side, halo=8)
+        assert r["sharpness"]["refused"] and r["correction"] is None and r["round_changes"] == []
+        assert any("was not applied" in n and "sharpness rule" in n for n in r["notes"]), r["notes"]
+        assert CompressedBTF(out).provenance["sharpness"] == r["sharpness"]
+        if side == 0:
+            to_path, to_result = to_run
+            np.testing.assert_array_equal(
+                np.asarray(CompressedBTF(out).SV[:]), np.asarray(CompressedBTF(to_path).SV[:])
+            )
+            assert r["estimated_abrdf_rmse"] == to_result["estimated_abrdf_rmse"]
+        else:
+            assert "in 4 of 4 tiles" in " ".join(r["notes"])

@@ -127,3 +127,26 @@ def test_blur_measure_is_zero_for_itself_and_grows_with_blur(tmp_path, wood_meas
     # one tile an image (the renders read whole images): 8-texel tiles made this test write 8112 chunk files
     blurry = _store(tmp_path / "b.zarr", data, wood_measurement.view_dirs, tile=max(data.shape[2:4]))
     assert blur_measure(blurry, wood_measurement) > 0.3
+
+
+def test_high_frequency_change_is_the_upper_radii_log_power_difference(rng):
+    """Against a plain per-pixel loop over the radii: the mean over channels and the upper half of the radii
+    of log10 radially averaged power after minus before (means removed)."""
+    from synthesis.evaluate import high_frequency_change
+
+    def log_power(plane):
+        f = np.fft.fftshift(np.fft.fft2(plane - plane.mean()))
+        h, w = plane.shape
+        n = min(h, w) // 2
+        sums, counts = np.zeros(n), np.zeros(n)
+        for y in range(h):
+            for x in range(w):
+                r = int(np.hypot(y - h // 2, x - w // 2))
+                if r < n:
+                    sums[r] += abs(f[y, x]) ** 2
+                    counts[r] += 1
+        return np.log10(sums[1:] / counts[1:] + 1e-30)
+
+    before, after = rng.normal(size=(20, 24, 2)), rng.normal(size=(20, 24, 2))
+    want = np.mean([(log_power(after[..., j]) - log_power(before[..., j]))[9 // 2 :].mean() for j in range(2)])
+    assert high_frequency_change(before, after) == pytest.approx(want, rel=1e-10)
