@@ -78,7 +78,7 @@ from synthesis.correction import (
     model_values,
     residual_map,
 )
-from synthesis.evaluate import high_frequency_change
+from synthesis.evaluate import spectrum_distance
 from synthesis.nearest import one_blas_thread
 from synthesis.opencl import BACKENDS, backend_nearest
 from synthesis.placement import placement_correlation, search_window
@@ -482,9 +482,9 @@ def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=
         if correction is not None:
             before = result.copy()
             info["uncorrected"] = _apply_correction(problem, model, result, free, correction)
-            change = _sharpness_change(problem, model, before, result)
-            info["sharpness_change"] = change
-            if change < 0:
+            blur = _photo_blur(problem, model, before, result)
+            info["photo_blur"] = list(blur)
+            if blur[1] > blur[0]:
                 # a blurrier output: Texture Optimization's result, without the rounds learned after the correction
                 info["uncorrected"], info["sharpness_refused"] = 0, 1
                 if keep is not None:
@@ -588,20 +588,20 @@ def _apply_correction(problem, model, result, free, correction):
     return reset
 
 
-def _sharpness_change(problem, model, before, after):
-    """`synthesis.evaluate.high_frequency_change` of the output's log values at the photographs' rows
-    (the constraint model's, (H, W, m)) from `before` to `after` (H, W, k): negative where the step lowered
-    their power at wavelengths of 2 to 4 texels (docs/method.md, "The sharpness rule")."""
-    change = high_frequency_change(
-        model_values(model, before, problem.texels), model_values(model, after, problem.texels)
-    )
+def _photo_blur(problem, model, before, after):
+    """The blur measure of the output against its photographs, before and after a step: the
+    `spectrum_distance` of the constraint model's log values of `before` and of `after` (H, W, k) at the
+    photographs' rows from the log photographs (their valid texels; elsewhere `before`'s values, in both)
+    (docs/method.md, "The sharpness rule"). Returns (before's, after's) in decades."""
+    values = model_values(model, before, problem.texels)
+    photos = np.where(problem.valid, problem.targets, values)
+    blur = (spectrum_distance(values, photos), spectrum_distance(model_values(model, after, problem.texels), photos))
     log.info(
-        "sharpness: the correction changes the output's high-frequency power at the photographs' directions "
-        "by %+.4f decades: %s",
-        change,
-        "applied" if change >= 0 else "not applied (it would blur the output)",
+        "sharpness: the correction changes the output's blur measure against the photographs %.4f -> %.4f decades: %s",
+        *blur,
+        "applied" if blur[1] <= blur[0] else "not applied (it would blur the output)",
     )
-    return change
+    return blur
 
 
 def _correction_record(correction):
@@ -1368,9 +1368,9 @@ def enlarge(
         if info.get("sharpness_refused"):
             where = f"in {info['sharpness_refused']} of {info['synthesized_tiles']} tiles " if tile else ""
             notes.append(
-                f"the correction learned on the held-out border was not applied {where}(it would have lowered the "
-                "output's high-frequency power at the photographs' directions: blur, docs/method.md \"The "
-                "sharpness rule\"); the result is Texture Optimization's there"
+                f"the correction learned on the held-out border was not applied {where}(it would have moved the "
+                "output's power spectrum at the photographs' directions away from the photographs': blur, "
+                'docs/method.md "The sharpness rule"); the result is Texture Optimization\'s there'
             )
         if info["uncorrected"]:
             warnings.append(
@@ -1394,7 +1394,7 @@ def enlarge(
         if correction is not None and tile:
             correction["refused_tiles"] = info["sharpness_refused"]
         sharpness = {
-            "change_decades": info.get("sharpness_change"),
+            "photo_blur_before_after": info.get("photo_blur"),
             "refused": bool(info.get("sharpness_refused")),
         }
         self_estimate = None

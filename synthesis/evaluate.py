@@ -18,7 +18,7 @@ __all__ = [
     "blur_measure",
     "radial_log_spectrum",
     "radial_log_power",
-    "high_frequency_change",
+    "spectrum_distance",
     "check_same_directions",
     "reference_offset",
     "DIRECTION_TOLERANCE_DEG",
@@ -120,13 +120,13 @@ def radial_log_power(plane):
     return np.log10(sums / counts + 1e-30)
 
 
-def high_frequency_change(before, after):
-    """How much a step changed the high-frequency power of images (H, W, c): the mean over the c channels
-    and over the upper half of the radii (wavelengths 2 to 4 texels) of log10 power after minus before
-    (decades); negative where the step blurred them."""
-    deltas = [radial_log_power(after[..., j]) - radial_log_power(before[..., j]) for j in range(before.shape[-1])]
-    upper = len(deltas[0]) // 2
-    return float(np.mean([d[upper:].mean() for d in deltas]))
+def spectrum_distance(images, reference):
+    """The blur measure's distance between images and a reference, both (H, W, c): the RMS over the c
+    channels and the radii of the difference of their radially averaged log10 power spectra (decades)."""
+    squares = [
+        (radial_log_power(images[..., j]) - radial_log_power(reference[..., j])) ** 2 for j in range(images.shape[-1])
+    ]
+    return float(np.sqrt(np.mean(squares)))
 
 
 def blur_measure(result, reference, pairs=BLUR_PAIRS):
@@ -142,5 +142,6 @@ def blur_measure(result, reference, pairs=BLUR_PAIRS):
         v, l = from_theta_phi(*view), from_theta_phi(*light)
         a = render_flat(result, v, l)
         b = render_flat(reference, v, l)[oy : oy + result.height, ox : ox + result.width]
-        scores.append(np.sqrt(np.mean((radial_log_spectrum(a) - radial_log_spectrum(b)) ** 2)))
+        luma = LUMA.astype(np.float64)
+        scores.append(spectrum_distance((a @ luma)[..., None], (b @ luma)[..., None]))
     return float(np.mean(scores))

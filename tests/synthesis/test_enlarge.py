@@ -371,32 +371,41 @@ def test_the_finite_box_refuses_a_damaged_sample_and_one_too_wide_for_float32():
         finite_box(U, np.concatenate([spread, np.full((1, k), c)]))
 
 
-def test_the_sharpness_rule_measures_the_photographs_rows_high_frequencies(small_sample, random10, rng):
-    """`_sharpness_change` of eigen-textures before and after a step: 0 for no change, negative for a
-    blurred copy (a 3 x 3 box filter of the texture), positive for added fine detail."""
+def test_the_sharpness_rule_measures_the_blur_against_the_photographs(small_sample, random10, rng):
+    """`_photo_blur` of eigen-textures before and after a step, against photographs that are the model's
+    values of a sharp texture: 0 before, more after a 3 x 3 box blur of it or after noise on it; a texel
+    whose photograph row is not valid takes the before value."""
     from scipy.ndimage import uniform_filter
 
-    from synthesis.enlarge import _sharpness_change
+    from synthesis.correction import model_values
+    from synthesis.enlarge import _photo_blur
 
     model = ConstraintModel(small_sample.U, small_sample.view_dirs, small_sample.light_dirs, small_sample.eps, random10)
-    problem = type("P", (), {"texels": None})()  # the in-memory problem's per-texel operator: none
     z = np.asarray(small_sample.SV[:], np.float32).transpose(1, 2, 0)
     x = np.concatenate([z, z[::-1], z[:, ::-1]], axis=0)[:, : z.shape[1]].copy()
+    valid = np.ones(x.shape[:2] + (model.m,), bool)
+    valid[:3] = False
+    problem = type("P", (), {"texels": None, "targets": model_values(model, x), "valid": valid})()
     blurred = uniform_filter(x, size=(3, 3, 1), mode="mirror").astype(np.float32)
-    detail = (x + 0.05 * x.std(axis=(0, 1)) * rng.normal(size=x.shape)).astype(np.float32)
-    assert _sharpness_change(problem, model, x, x.copy()) == 0.0
-    assert _sharpness_change(problem, model, x, blurred) < 0.0 < _sharpness_change(problem, model, x, detail)
+    noisy = (x + 0.05 * x.std(axis=(0, 1)) * rng.normal(size=x.shape)).astype(np.float32)
+    assert _photo_blur(problem, model, x, x.copy()) == (0.0, 0.0)
+    before, after = _photo_blur(problem, model, x, blurred)
+    assert before == 0.0 < after
+    assert _photo_blur(problem, model, blurred, x)[1] < _photo_blur(problem, model, blurred, x)[0]
+    assert _photo_blur(problem, model, x, noisy)[1] > 0.0
 
 
 def test_a_correction_refused_by_the_sharpness_rule_leaves_texture_optimizations_result(
     tmp_path, small_sample, random10, to_run, monkeypatch
 ):
-    """Where the rule refuses the correction (forced here: this material's correction sharpens), `full` is
+    """Where the rule refuses the correction (forced here: this material's correction passes it), `full` is
     Texture Optimization's result bit for bit, with its self-estimate, no correction and no round, and says
     so; in tiles likewise, counted per tile."""
     r = _enlarge(small_sample, random10, tmp_path / "kept.btf")
-    assert r["correction"] is not None and r["sharpness"]["change_decades"] >= 0 and not r["sharpness"]["refused"]
-    monkeypatch.setattr(synthesis.enlarge, "high_frequency_change", lambda before, after: -1.0)
+    blur = r["sharpness"]["photo_blur_before_after"]
+    assert r["correction"] is not None and blur[1] <= blur[0] and not r["sharpness"]["refused"]
+    calls = iter(range(10**6))
+    monkeypatch.setattr(synthesis.enlarge, "spectrum_distance", lambda images, reference: float(next(calls) % 2))
     for side in (0, LARGE[0] // 2):
         out = tmp_path / f"refused-{side}.btf"
         r = _enlarge(small_sample, random10, out, tile=side, halo=8)

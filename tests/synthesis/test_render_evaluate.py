@@ -129,10 +129,10 @@ def test_blur_measure_is_zero_for_itself_and_grows_with_blur(tmp_path, wood_meas
     assert blur_measure(blurry, wood_measurement) > 0.3
 
 
-def test_high_frequency_change_is_the_upper_radii_log_power_difference(rng):
-    """Against a plain per-pixel loop over the radii: the mean over channels and the upper half of the radii
-    of log10 radially averaged power after minus before (means removed)."""
-    from synthesis.evaluate import high_frequency_change
+def test_spectrum_distance_is_the_rms_log_power_difference(rng):
+    """Against a plain per-pixel loop over the radii: the RMS over channels and radii of the difference of
+    log10 radially averaged power spectra (means removed)."""
+    from synthesis.evaluate import spectrum_distance
 
     def log_power(plane):
         f = np.fft.fftshift(np.fft.fft2(plane - plane.mean()))
@@ -147,6 +147,7 @@ def test_high_frequency_change_is_the_upper_radii_log_power_difference(rng):
                     counts[r] += 1
         return np.log10(sums[1:] / counts[1:] + 1e-30)
 
-    before, after = rng.normal(size=(20, 24, 2)), rng.normal(size=(20, 24, 2))
-    want = np.mean([(log_power(after[..., j]) - log_power(before[..., j]))[9 // 2 :].mean() for j in range(2)])
-    assert high_frequency_change(before, after) == pytest.approx(want, rel=1e-10)
+    images, reference = rng.normal(size=(20, 24, 2)), rng.normal(size=(20, 24, 2))
+    want = np.sqrt(np.mean([(log_power(images[..., j]) - log_power(reference[..., j])) ** 2 for j in range(2)]))
+    assert spectrum_distance(images, reference) == pytest.approx(want, rel=1e-10)
+    assert spectrum_distance(reference, reference) == 0.0
