@@ -16,6 +16,10 @@ map of the residual cannot: where Texture Optimization copied which kind of patc
 then say about it (measured on the top rows, docs/benchmarks.md: the blend oracle's `knn`). The number of
 neighbours is chosen by cross-fitting on the border's halves, from a fixed grid, by the error in z.
 
+The two are combined, w linear + (1 - w) nearest-neighbour, with w from LINEAR_WEIGHTS chosen by their
+cross-fitted predictions' error on the border (`synthesis.enlarge`): stacking (Wolpert 1992, Breiman 1996),
+which pays where the two err differently (measured in docs/benchmarks.md).
+
 Shapes: residual maps (H, W, m) float32; features of n texels (n, 9 m); K (9 m + 1, k) float64;
 nearest-neighbour features (n, 9 (m + LEADING)) float32.
 """
@@ -30,6 +34,7 @@ __all__ = [
     "RADIUS",
     "RIDGE_GRID",
     "residual_map",
+    "residual_of",
     "model_values",
     "neighbourhood_features",
     "ridge_solve",
@@ -43,6 +48,7 @@ __all__ = [
     "fit_neighbour_correction",
     "feature_scales",
     "MAX_CANDIDATES",
+    "LINEAR_WEIGHTS",
     "describe_correction",
 ]
 
@@ -58,6 +64,9 @@ NEIGHBOUR_GRID = (4, 8, 16, 32)
 #: At most this many border texels are searched (every j-th in raster order beyond it): the search's cost per
 #: output texel is then bounded whatever the sample's size (docs/benchmarks.md).
 MAX_CANDIDATES = 8192
+#: Weights w of the linear correction tried in the combination w linear + (1 - w) nearest-neighbour: 0 and 1
+#: are either alone.
+LINEAR_WEIGHTS = (0.0, 0.25, 0.5, 0.75, 1.0)
 #: Texels per batch when gathering features (memory: batch x 9 m x 8 bytes).
 BATCH = 4096
 
@@ -65,7 +74,12 @@ BATCH = 4096
 def residual_map(model, x, targets, valid, texels=None):
     """r (H, W, m) float32: log targets (H, W, m) minus the model's values of x (H, W, k), 0 where not
     `valid`; `texels` (H W,) flat indices for the per-texel operator, or None."""
-    return np.where(valid, targets - model_values(model, x, texels), 0.0).astype(np.float32)
+    return residual_of(model_values(model, x, texels), targets, valid)
+
+
+def residual_of(values, targets, valid):
+    """r (H, W, m) float32: log targets minus the model's log `values` (both (H, W, m)), 0 where not `valid`."""
+    return np.where(valid, targets - values, 0.0).astype(np.float32)
 
 
 def model_values(model, x, texels=None):
@@ -269,9 +283,14 @@ def strided(indices, cap):
 
 
 def describe_correction(record):
-    """'linear correction' or 'nearest-neighbour correction (g neighbours)' for a correction's record in an
-    enlarged BTF's provenance (docs/formats.md); records written before the nearest-neighbour correction
-    existed have no "kind" and were linear."""
-    if record.get("kind", "linear") == "linear":
+    """'linear correction', 'nearest-neighbour correction (g neighbours)' or 'combined correction (w linear,
+    1 - w nearest-neighbour with g neighbours)' for a correction's record in an enlarged BTF's provenance
+    (docs/formats.md); records written before the nearest-neighbour correction existed have no "kind" and
+    were linear."""
+    kind = record.get("kind", "linear")
+    if kind == "linear":
         return "linear correction"
-    return f"nearest-neighbour correction ({record['neighbours']} neighbours)"
+    if kind == "neighbours":
+        return f"nearest-neighbour correction ({record['neighbours']} neighbours)"
+    w = record["linear_weight"]
+    return f"combined correction ({w:g} linear, {1 - w:g} nearest-neighbour with {record['neighbours']} neighbours)"

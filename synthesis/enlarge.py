@@ -71,12 +71,15 @@ from synthesis.constraint_model import ConstraintModel
 from synthesis.constraints import ConstraintSet
 from synthesis.correction import (
     LEADING,
+    LINEAR_WEIGHTS,
     RADIUS,
     corrected,
+    describe_correction,
     fit_correction,
     fit_neighbour_correction,
     model_values,
     residual_map,
+    residual_of,
 )
 from synthesis.evaluate import spectrum_distance
 from synthesis.nearest import one_blas_thread
@@ -481,8 +484,9 @@ def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=
         correction = plan.correction
         if correction is not None:
             before = result.copy()
-            info["uncorrected"] = _apply_correction(problem, model, result, free, correction)
-            blur = _photo_blur(problem, model, before, result)
+            values = model_values(model, before, problem.texels)
+            info["uncorrected"] = _apply_correction(problem, result, free, correction, values)
+            blur = _photo_blur(problem, model, values, result)
             info["photo_blur"] = list(blur)
             if blur[1] > blur[0]:
                 # a blurrier output: Texture Optimization's result, without the rounds learned after the correction
@@ -540,60 +544,77 @@ def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=
 
 def _learn_correction(problem, model, result, band, err, settings):
     """Fit both corrections (`synthesis.correction`: the linear one and the nearest-neighbour one) on the
-    held-out border of `result` (H, W, k) with band errors `err` (n,); the one with the smaller cross-fitted
-    mean error on the border is kept when its gain passes `_keep_round`: then the border's texels of
-    `result` become their cross-fitted corrections (in place). Returns ({"kind": "linear", "K", "ridge"} or
-    {"kind": "neighbours", "model", "neighbours", "leading"}, or None; the border's errors after it)."""
+    held-out border of `result` (H, W, k) with band errors `err` (n,) and combine them: w linear + (1 - w)
+    nearest-neighbour, w from LINEAR_WEIGHTS (0 and 1: either alone) with the smallest cross-fitted mean
+    error on the border (stacking: the weight of two cross-fitted predictors chosen on their predictions).
+    It is kept when its gain passes `_keep_round`: then the border's texels of `result` become their
+    cross-fitted corrections (in place). Returns ({"linear_weight": w, "K", "ridge", "model", "neighbours",
+    "leading"}: "K" None when w is 0, "model" None when w is 1; or None; the border's errors after it)."""
     mask, truth, first = band
     rows, cols = np.nonzero(mask)
     x = result[mask].astype(np.float64)
     r = residual_map(model, result, problem.targets, problem.valid, problem.texels)
     K, ridge, cross = fit_correction(r, rows, cols, truth - x, first)
     nn, neighbours, nn_cross = fit_neighbour_correction(r, result, rows, cols, truth - x, first)
-    options = [
-        ({"kind": "linear", "K": K, "ridge": ridge}, f"the linear correction (ridge {ridge:.3g})", cross),
-        (
-            {"kind": "neighbours", "model": nn, "neighbours": neighbours, "leading": min(LEADING, result.shape[-1])},
-            f"the nearest-neighbour correction ({neighbours} neighbours)",
-            nn_cross,
-        ),
-    ]
     tried = []
-    for correction, name, c in options:
-        new = _within_box(x + c, x, problem.box)[0]
-        tried.append((float(settings["errors"](new, truth).mean()), correction, name, new))
-        log.info("held-out border: %s, cross-fitted: mean ABRDF RMSE %.4g", name, tried[-1][0])
-    _, correction, name, new = min(tried, key=lambda t: t[0])
-    new_err = settings["errors"](new, truth)
+    for w in LINEAR_WEIGHTS:
+        new = _within_box(x + _combined(w, lambda: cross, lambda: nn_cross), x, problem.box)[0]
+        tried.append((settings["errors"](new, truth), w, new))
+    correction = {
+        "K": K,
+        "ridge": ridge,
+        "model": nn,
+        "neighbours": neighbours,
+        "leading": min(LEADING, result.shape[-1]),
+    }
+    for e, w, _ in tried:
+        log.info(
+            "held-out border: %g x the linear correction (ridge %.3g) + %g x the nearest-neighbour one (%d "
+            "neighbours), cross-fitted: mean ABRDF RMSE %.4g",
+            *(w, ridge, 1 - w, neighbours, float(e.mean())),
+        )
+    new_err, w, new = min(tried, key=lambda t: float(t[0].mean()))
+    correction.update(linear_weight=w, K=K if w > 0 else None, model=nn if w < 1 else None)
+    name = "the " + describe_correction(_correction_record(correction))
     if not _keep_round(err, new_err, mask, settings["to_params"].patch, name):
         return None, err
     result[mask] = new
     return correction, new_err
 
 
-def _apply_correction(problem, model, result, free, correction):
+def _combined(w, linear, neighbours):
+    """w linear() + (1 - w) neighbours() of two corrections given as functions: only the one of weight 1
+    computed (and returned as it is) when w is 1 or 0."""
+    if w == 1:
+        return linear()
+    if w == 0:
+        return neighbours()
+    return w * linear() + (1 - w) * neighbours()
+
+
+def _apply_correction(problem, result, free, correction, values):
     """Add the border's correction (`_learn_correction`'s) to the free texels (flat bool (H W,)) of
-    `result` (H, W, k) in place; a texel it takes out of the box (or to a non-finite value) keeps its
-    value. Returns the number kept so."""
+    `result` (H, W, k) in place, from the constraint model's log values of `result` `values` (H, W, m); a
+    texel it takes out of the box (or to a non-finite value) keeps its value. Returns the number kept so."""
     H, W, k = result.shape
     rows, cols = np.divmod(np.flatnonzero(free), W)
-    r = residual_map(model, result, problem.targets, problem.valid, problem.texels)
+    r = residual_of(values, problem.targets, problem.valid)
     x = result[rows, cols].astype(np.float64)
-    if correction["kind"] == "linear":
-        new = corrected(x, r, correction["K"], rows, cols)
-    else:
-        new = correction["model"].corrected(x, r, result, rows, cols)
+    new = _combined(
+        correction["linear_weight"],
+        lambda: corrected(x, r, correction["K"], rows, cols),
+        lambda: correction["model"].corrected(x, r, result, rows, cols),
+    )
     new, reset = _within_box(new, x, problem.box)
     result[rows, cols] = new
     return reset
 
 
-def _photo_blur(problem, model, before, after):
+def _photo_blur(problem, model, values, after):
     """The blur measure of the output against its photographs, before and after a step: the
-    `spectrum_distance` of the constraint model's log values of `before` and of `after` (H, W, k) at the
-    photographs' rows from the log photographs (their valid texels; elsewhere `before`'s values, in both)
-    (docs/method.md, "The sharpness rule"). Returns (before's, after's) in decades."""
-    values = model_values(model, before, problem.texels)
+    `spectrum_distance` of the constraint model's log values at the photographs' rows of the output before
+    (`values` (H, W, m)) and of `after` (H, W, k) from the log photographs (their valid texels; elsewhere
+    `values`, in both) (docs/method.md, "The sharpness rule"). Returns (before's, after's) in decades."""
     photos = np.where(problem.valid, problem.targets, values)
     blur = (spectrum_distance(values, photos), spectrum_distance(model_values(model, after, problem.texels), photos))
     log.info(
@@ -605,17 +626,17 @@ def _photo_blur(problem, model, before, after):
 
 
 def _correction_record(correction):
-    """The correction's description for the result and the provenance (JSON), or None."""
+    """The correction's description for the result and the provenance (JSON; docs/formats.md), or None."""
     if correction is None:
         return None
-    if correction["kind"] == "linear":
-        return {"kind": "linear", "ridge": correction["ridge"], "radius": RADIUS}
-    return {
-        "kind": "neighbours",
-        "neighbours": correction["neighbours"],
-        "radius": RADIUS,
-        "leading": correction["leading"],
-    }
+    w = correction["linear_weight"]
+    linear = {"ridge": correction["ridge"], "radius": RADIUS}
+    neighbours = {"neighbours": correction["neighbours"], "radius": RADIUS, "leading": correction["leading"]}
+    if w == 1:
+        return {"kind": "linear", **linear}
+    if w == 0:
+        return {"kind": "neighbours", **neighbours}
+    return {"kind": "combined", "linear_weight": w, **linear, **neighbours}
 
 
 def _within_box(x, fallback, box):

@@ -53,8 +53,8 @@ def add_arguments(p):
         choices=STAGES,
         default="full",
         help="to (Texture Optimization), to+ps (then Statistical Synthesis once) or full (default: "
-        "then the correction learned on the held-out border (linear or nearest-neighbour) and rounds of "
-        "Statistical Synthesis and constrained blend, each where the border gains)",
+        "then the correction learned on the held-out border (linear, nearest-neighbour or a weighted sum "
+        "of both) and rounds of Statistical Synthesis and constrained blend, each where the border gains)",
     )
     p.add_argument("--backend", choices=BACKENDS, default="auto", help="compute backend (default auto)")
     p.add_argument("--lambda", dest="lambda_", type=float, default=20000.0, help="control weight (default 20000)")

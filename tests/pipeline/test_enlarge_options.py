@@ -77,7 +77,7 @@ def test_the_summary_line_says_when_full_kept_no_round(setup, capsys):
         said = f"(full; no blend round kept: Texture Optimization's result{corrected})"
         assert (said in out) == (not rounds), out
         assert ("with the border's" in out) == (correction is not None), out
-        assert correction is None or correction["kind"] in ("linear", "neighbours")
+        assert correction is None or correction["kind"] in ("linear", "neighbours", "combined")
 
 
 @pytest.mark.parametrize(

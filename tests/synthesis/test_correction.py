@@ -240,3 +240,6 @@ def test_a_correction_record_is_described_by_its_kind():
     )
     assert describe_correction({"kind": "linear", "ridge": 0.1, "radius": 1}) == "linear correction"
     assert describe_correction({"ridge": 0.1, "radius": 1}) == "linear correction"  # written before the kinds
+    combined = {"kind": "combined", "linear_weight": 0.25, "ridge": 0.1, "neighbours": 8, "radius": 1, "leading": 8}
+    want = "combined correction (0.25 linear, 0.75 nearest-neighbour with 8 neighbours)"
+    assert describe_correction(combined) == want

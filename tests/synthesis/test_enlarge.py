@@ -372,9 +372,9 @@ def test_the_finite_box_refuses_a_damaged_sample_and_one_too_wide_for_float32():
 
 
 def test_the_sharpness_rule_measures_the_blur_against_the_photographs(small_sample, random10, rng):
-    """`_photo_blur` of eigen-textures before and after a step, against photographs that are the model's
-    values of a sharp texture: 0 before, more after a 3 x 3 box blur of it or after noise on it; a texel
-    whose photograph row is not valid takes the before value."""
+    """`_photo_blur` of a step (the model's values before it, eigen-textures after it), against photographs
+    that are the model's values of a sharp texture: 0 before, more after a 3 x 3 box blur of it or after
+    noise on it; a texel whose photograph row is not valid takes the before value."""
     from scipy.ndimage import uniform_filter
 
     from synthesis.correction import model_values
@@ -388,11 +388,12 @@ def test_the_sharpness_rule_measures_the_blur_against_the_photographs(small_samp
     problem = type("P", (), {"texels": None, "targets": model_values(model, x), "valid": valid})()
     blurred = uniform_filter(x, size=(3, 3, 1), mode="mirror").astype(np.float32)
     noisy = (x + 0.05 * x.std(axis=(0, 1)) * rng.normal(size=x.shape)).astype(np.float32)
-    assert _photo_blur(problem, model, x, x.copy()) == (0.0, 0.0)
-    before, after = _photo_blur(problem, model, x, blurred)
+    sharp, blurry = model_values(model, x), model_values(model, blurred)
+    assert _photo_blur(problem, model, sharp, x.copy()) == (0.0, 0.0)
+    before, after = _photo_blur(problem, model, sharp, blurred)
     assert before == 0.0 < after
-    assert _photo_blur(problem, model, blurred, x)[1] < _photo_blur(problem, model, blurred, x)[0]
-    assert _photo_blur(problem, model, x, noisy)[1] > 0.0
+    assert _photo_blur(problem, model, blurry, x)[1] < _photo_blur(problem, model, blurry, x)[0]
+    assert _photo_blur(problem, model, sharp, noisy)[1] > 0.0
 
 
 def test_a_correction_refused_by_the_sharpness_rule_leaves_texture_optimizations_result(
@@ -420,3 +421,27 @@ def test_a_correction_refused_by_the_sharpness_rule_leaves_texture_optimizations
             assert r["estimated_abrdf_rmse"] == to_result["estimated_abrdf_rmse"]
         else:
             assert "in 4 of 4 tiles" in " ".join(r["notes"])
+
+
+def test_the_border_weighs_the_two_corrections_by_their_cross_fitted_error(
+    tmp_path, small_sample, random10, monkeypatch
+):
+    """The correction is w linear + (1 - w) nearest-neighbour, w chosen on the border: its cross-fitted
+    border error is at most that of either alone (forced by LINEAR_WEIGHTS (1,) and (0,), on the same
+    Texture Optimization result), and the record names the weight chosen. On this material (random10) the
+    combination 0.75 linear gains 3% on the linear correction alone, the nearest-neighbour one loses 13%."""
+    from synthesis.correction import LINEAR_WEIGHTS
+
+    held, records = {}, {}
+    for name, weights in (("linear", (1.0,)), ("neighbours", (0.0,)), ("combined", LINEAR_WEIGHTS)):
+        monkeypatch.setattr(synthesis.enlarge, "LINEAR_WEIGHTS", weights)
+        r = _enlarge(small_sample, random10, tmp_path / f"{name}.btf")
+        held[name], records[name] = r["self_estimate"]["held_out_abrdf_rmse"], r["correction"]
+    print({n: (h["correction"], records[n]) for n, h in held.items()})
+    assert held["linear"]["to"] == held["neighbours"]["to"] == held["combined"]["to"]
+    assert records["linear"]["kind"] == "linear" and records["neighbours"]["kind"] == "neighbours"
+    assert held["combined"]["correction"] < min(held["linear"]["correction"], held["neighbours"]["correction"])
+    record = records["combined"]
+    assert record["kind"] == "combined" and 0 < record["linear_weight"] < 1
+    assert record["linear_weight"] in LINEAR_WEIGHTS
+    assert CompressedBTF(tmp_path / "combined.btf").provenance["correction"] == record

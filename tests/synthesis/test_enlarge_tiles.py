@@ -81,15 +81,13 @@ def top_set(setup):
     return extract_constraints(setup[0], "top", progress=False)
 
 
-@pytest.mark.parametrize("kind, correction", [("random10", "linear"), ("top", "neighbours")])
-def test_tiled_and_in_memory_agree_and_dask_threads_equal_one_after_the_other(
-    tmp_path, setup, top_set, kind, correction
-):
-    """With either correction (the border of this material picks the linear one with random10 and the
-    nearest-neighbour one with top: both are applied tile by tile here). With top alone Texture
-    Optimization's own tiles step more across their borders than SEAM_FACTOR allows (measured 1.27 against
-    0.96 in memory, row steps): there the seams are compared with Texture Optimization's tiles' instead, so
-    that the correction adds no seam of its own."""
+@pytest.mark.parametrize("kind", ["random10", "top"])
+def test_tiled_and_in_memory_agree_and_dask_threads_equal_one_after_the_other(tmp_path, setup, top_set, kind):
+    """With both corrections (the border of this material combines them with either set: 0.75 linear with
+    random10, 0.25 with top, both applied tile by tile here). With top alone Texture Optimization's own
+    tiles step more across their borders than SEAM_FACTOR allows (measured 1.27 against 0.96 in memory,
+    row steps): there the seams are compared with Texture Optimization's tiles' instead, so that the
+    correction adds no seam of its own."""
     truth, sample, cset = setup
     cset = cset if kind == "random10" else top_set
     errors, runs = {}, {}
@@ -107,7 +105,8 @@ def test_tiled_and_in_memory_agree_and_dask_threads_equal_one_after_the_other(
             progress=False,
         )
         errors[name] = abrdf_rmse(CompressedBTF(tmp_path / f"{name}.btf"), truth, progress=False)["abrdf_rmse"]
-    assert runs["memory"]["correction"]["kind"] == runs["tiles"]["correction"]["kind"] == correction
+    assert runs["memory"]["correction"]["kind"] == "combined"
+    assert runs["tiles"]["correction"] == {**runs["memory"]["correction"], "refused_tiles": 0}
     print(
         f"96x96 leather {kind}, ABRDF RMSE: in memory {errors['memory']:.5f}, 48x48 tiles {errors['tiles']:.5f} "
         f"({100 * (errors['tiles'] / errors['memory'] - 1):+.2f}%)"
