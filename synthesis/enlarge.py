@@ -556,25 +556,26 @@ def _learn_correction(problem, model, result, band, err, settings):
     r = residual_map(model, result, problem.targets, problem.valid, problem.texels)
     K, ridge, cross = fit_correction(r, rows, cols, truth - x, first)
     nn, neighbours, nn_cross = fit_neighbour_correction(r, result, rows, cols, truth - x, first)
-    tried = []
+    best = None  # (errors (n,), w, the border's corrected x (n, k)) of the least mean error so far
     for w in LINEAR_WEIGHTS:
         new = _within_box(x + _combined(w, lambda: cross, lambda: nn_cross), x, problem.box)[0]
-        tried.append((settings["errors"](new, truth), w, new))
-    correction = {
-        "K": K,
-        "ridge": ridge,
-        "model": nn,
-        "neighbours": neighbours,
-        "leading": min(LEADING, result.shape[-1]),
-    }
-    for e, w, _ in tried:
+        e = settings["errors"](new, truth)
         log.info(
             "held-out border: %g x the linear correction (ridge %.3g) + %g x the nearest-neighbour one (%d "
             "neighbours), cross-fitted: mean ABRDF RMSE %.4g",
             *(w, ridge, 1 - w, neighbours, float(e.mean())),
         )
-    new_err, w, new = min(tried, key=lambda t: float(t[0].mean()))
-    correction.update(linear_weight=w, K=K if w > 0 else None, model=nn if w < 1 else None)
+        if best is None or e.mean() < best[0].mean():
+            best = (e, w, new)
+    new_err, w, new = best
+    correction = {
+        "linear_weight": w,
+        "K": K if w > 0 else None,
+        "ridge": ridge,
+        "model": nn if w < 1 else None,
+        "neighbours": neighbours,
+        "leading": min(LEADING, result.shape[-1]),
+    }
     name = "the " + describe_correction(_correction_record(correction))
     if not _keep_round(err, new_err, mask, settings["to_params"].patch, name):
         return None, err
