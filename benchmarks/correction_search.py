@@ -5,7 +5,9 @@ the border's texels, at most MAX_CANDIDATES of them: `k_nearest_numpy` (blocked 
 argpartition per block, on every core). Timed on seeded random features at the sizes of a 256x256 sample's
 border (28,672 texels: capped to 7,168, every 4th) and of the cap (8,192), against `nearest_numpy` (Texture
 Optimization's one-nearest search, an argmin per block) on the same inputs, for one photograph (top, m = 3)
-and ten (random10, m = 30). The cost does not depend on the data: random features time it as real ones.
+and ten (random10, m = 30), in all 9 (m + LEADING) dimensions and in as many principal components as
+VARIANCE_KEPT and 95% kept on the design rows (PRINCIPAL, docs/benchmarks.md). The cost does not depend on
+the data: random features time it as real ones.
 Usage: python benchmarks/correction_search.py [--queries 196608] [--repeat 3]
 """
 
@@ -20,6 +22,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _measure import machine, table  # noqa: E402
 from synthesis.correction import LEADING, MAX_CANDIDATES, NEIGHBOUR_GRID  # noqa: E402
 from synthesis.nearest import k_nearest_numpy, nearest_numpy  # noqa: E402
+
+#: Principal components the search ran in on the design rows (128 in 256, eighteenth session): the middle of
+#: their range at VARIANCE_KEPT = 0.99 (top 71-86, random10 156-221) and at 0.95 (47-60, 98-128).
+PRINCIPAL = {"top": (80, 52), "random10": (200, 110)}
 
 
 def best_of(repeat, f):
@@ -40,9 +46,13 @@ def main():
     rng = np.random.default_rng(0)
     rows = []
     for name, m in (("top", 3), ("random10", 30)):
-        d = 9 * (m + LEADING)
-        q = rng.normal(size=(args.queries, d)).astype(np.float32)
-        for candidates in (28672 // 4, MAX_CANDIDATES):
+        full = 9 * (m + LEADING)
+        for d, candidates in (
+            (full, 28672 // 4),
+            (full, MAX_CANDIDATES),
+            *((d, MAX_CANDIDATES) for d in PRINCIPAL[name]),
+        ):
+            q = rng.normal(size=(args.queries, d)).astype(np.float32)
             c = rng.normal(size=(candidates, d)).astype(np.float32)
             k = best_of(args.repeat, lambda q=q, c=c: k_nearest_numpy(q, c, max(NEIGHBOUR_GRID)))
             one = best_of(args.repeat, lambda q=q, c=c: nearest_numpy(q, c))

@@ -14,14 +14,16 @@ error z_true - x of the border texels nearest in standardized features [r's 3 x 
 3 x 3 neighbourhood of x's LEADING leading components]. With x among the features it learns what a linear
 map of the residual cannot: where Texture Optimization copied which kind of patch, and what the photographs
 then say about it (measured on the top rows, docs/benchmarks.md: the blend oracle's `knn`). The number of
-neighbours is chosen by cross-fitting on the border's halves, from a fixed grid, by the error in z.
+neighbours is chosen by cross-fitting on the border's halves, from a fixed grid, by the error in z. It
+searches in the border's leading principal components of the standardized features (VARIANCE_KEPT of
+their variance): the same neighbours' mean error for a fraction of the distances' cost (docs/benchmarks.md).
 
 The two are combined, w linear + (1 - w) nearest-neighbour, with w from LINEAR_WEIGHTS chosen by their
 cross-fitted predictions' error on the border (`synthesis.enlarge`): stacking (Wolpert 1992, Breiman 1996),
 which pays where the two err differently (measured in docs/benchmarks.md).
 
 Shapes: residual maps (H, W, m) float32; features of n texels (n, 9 m); K (9 m + 1, k) float64;
-nearest-neighbour features (n, 9 (m + LEADING)) float32.
+nearest-neighbour features (n, f = 9 (m + LEADING)) float32, their principal coordinates (n, d <= f) float32.
 """
 
 from typing import NamedTuple
@@ -47,6 +49,9 @@ __all__ = [
     "NeighbourCorrection",
     "fit_neighbour_correction",
     "feature_scales",
+    "principal_basis",
+    "feature_covariance",
+    "VARIANCE_KEPT",
     "MAX_CANDIDATES",
     "LINEAR_WEIGHTS",
     "describe_correction",
@@ -64,6 +69,9 @@ NEIGHBOUR_GRID = (4, 8, 16, 32)
 #: At most this many border texels are searched (every j-th in raster order beyond it): the search's cost per
 #: output texel is then bounded whatever the sample's size (docs/benchmarks.md).
 MAX_CANDIDATES = 8192
+#: The nearest-neighbour search runs in the fewest leading principal components of the border's standardized
+#: features that hold this fraction of their variance (chosen on wood, leather and carpet, docs/benchmarks.md).
+VARIANCE_KEPT = 0.99
 #: Weights w of the linear correction tried in the combination w linear + (1 - w) nearest-neighbour: 0 and 1
 #: are either alone.
 LINEAR_WEIGHTS = (0.0, 0.25, 0.5, 0.75, 1.0)
@@ -184,23 +192,24 @@ def neighbour_features(r, x, rows, cols):
 
 
 class NeighbourCorrection(NamedTuple):
-    """The border's texels in standardized features (`features` (M, f) float32, standardized by
-    (F - centre) / scale, both (f,)), their errors z_true - x (M, k) float32 and the number of them averaged."""
+    """The border's texels in principal coordinates (`features` (M, d) float32: (F - centre) / scale, both
+    (f,), times `basis` (f, d)), their errors z_true - x (M, k) float32 and the number of them averaged."""
 
     centre: np.ndarray
     scale: np.ndarray
+    basis: np.ndarray
     features: np.ndarray
     errors: np.ndarray
     neighbours: int
 
-    def standardized(self, F):
-        """F (n, f) in the border's standardized features, float32."""
-        return ((F - self.centre) / self.scale).astype(np.float32)
+    def coordinates(self, F):
+        """Features F (n, f) in the border's principal coordinates (n, d) float32."""
+        return ((F - self.centre) / self.scale).astype(np.float32) @ self.basis
 
     def __call__(self, F):
         """The correction (n, k) float64 of texels with features F (n, f): the mean error of their
         `neighbours` nearest border texels."""
-        idx, _ = k_nearest_numpy(self.standardized(F), self.features, self.neighbours)
+        idx, _ = k_nearest_numpy(self.coordinates(F), self.features, self.neighbours)
         return self.errors[idx].mean(axis=1, dtype=np.float64)
 
     def corrected(self, x, r, xmap, rows, cols):
@@ -212,19 +221,27 @@ class NeighbourCorrection(NamedTuple):
         return out
 
 
-def fit_neighbour_correction(r, x, rows, cols, Y, first, grid=NEIGHBOUR_GRID, max_candidates=None):
+def fit_neighbour_correction(r, x, rows, cols, Y, first, grid=NEIGHBOUR_GRID, max_candidates=None, variance=None):
     """The nearest-neighbour correction learned on the border: its texels (rows, cols) (n,) with residual
     map r (H, W, m) and eigen-textures x (H, W, k), their errors Y (n, k) = z_true - x, `first` (n,) bool its
     first half. Returns (the `NeighbourCorrection` of the border's texels, its number of neighbours, the
     cross-fitted corrections (n, k): each half's from the other half's texels); the number from `grid` (at
     most the smaller half's size) with the least cross-fitted squared error in z. The texels searched, of
     all n or of a half, are `strided` to at most `max_candidates` (default MAX_CANDIDATES). Features
-    standardized by `feature_scales`. Features in batches: memory O(n max(grid)) int32 indices beside Y."""
+    standardized by `feature_scales` and searched in the `principal_basis` of all n texels' at `variance`
+    (default VARIANCE_KEPT). Features in batches: memory O(n max(grid)) int32 indices beside Y."""
     cap = MAX_CANDIDATES if max_candidates is None else max_candidates
     centre, scale = feature_scales(r, x, rows, cols)
 
     def standardized(at):
         return ((neighbour_features(r, x, rows[at], cols[at]) - centre) / scale).astype(np.float32)
+
+    basis = principal_basis(
+        feature_covariance(standardized, len(rows)), VARIANCE_KEPT if variance is None else variance
+    )
+
+    def coordinates(at):
+        return standardized(at) @ basis
 
     halves = [np.flatnonzero(first), np.flatnonzero(~np.asarray(first, bool))]
     if not all(len(h) for h in halves):
@@ -235,10 +252,10 @@ def fit_neighbour_correction(r, x, rows, cols, Y, first, grid=NEIGHBOUR_GRID, ma
     nearest = np.empty((len(rows), max(grid)), np.int32)  # each texel's nearest of the other half, in order
     sse = dict.fromkeys(grid, 0.0)
     for test, fit in ((halves[0], fits[1]), (halves[1], fits[0])):
-        candidates = standardized(fit)
+        candidates = coordinates(fit)
         for s in range(0, len(test), BATCH):
             part = test[s : s + BATCH]
-            idx, _ = k_nearest_numpy(standardized(part), candidates, max(grid))
+            idx, _ = k_nearest_numpy(coordinates(part), candidates, max(grid))
             nearest[part] = fit[idx]
             ahead = np.cumsum(Y[fit[idx]], axis=1)  # ahead[:, j]: the sum over the j + 1 nearest
             for g in grid:
@@ -248,7 +265,8 @@ def fit_neighbour_correction(r, x, rows, cols, Y, first, grid=NEIGHBOUR_GRID, ma
     for s in range(0, len(rows), BATCH):
         cross[s : s + BATCH] = np.cumsum(Y[nearest[s : s + BATCH, :best]], axis=1)[:, -1] / best
     keep = strided(np.arange(len(rows)), cap)
-    return NeighbourCorrection(centre, scale, standardized(keep), Y[keep].astype(np.float32), best), best, cross
+    model = NeighbourCorrection(centre, scale, basis, coordinates(keep), Y[keep].astype(np.float32), best)
+    return model, best, cross
 
 
 def feature_scales(r, x, rows, cols):
@@ -275,6 +293,29 @@ def feature_scales(r, x, rows, cols):
         square += np.where(use, (F - centre) ** 2, 0.0).sum(axis=0)
     spread = np.sqrt(square / np.maximum(count, 1))
     return centre.astype(np.float32), np.where(spread > 0, spread, 1.0).astype(np.float32)
+
+
+def principal_basis(covariance, variance):
+    """(f, d) float32: the leading eigenvectors of a `covariance` (f, f), the fewest d whose eigenvalues hold
+    at least the fraction `variance` (0 < variance <= 1) of their sum; at least one. Distances in
+    coordinates (F - centre) @ basis are those of F less the variance left out."""
+    if not 0 < variance <= 1:
+        raise ValueError(f"the variance kept must be in (0, 1], not {variance}")
+    values, vectors = np.linalg.eigh(np.asarray(covariance, np.float64))
+    held = np.cumsum(np.maximum(values[::-1], 0.0))
+    d = 1 + int(np.searchsorted(held, variance * held[-1] * (1 - 1e-12)))
+    return np.ascontiguousarray(vectors[:, ::-1][:, : min(d, len(values))], np.float32)
+
+
+def feature_covariance(standardized, n):
+    """(f, f) float64: the covariance of the features `standardized(at)` (len(at), f) of the texels 0..n-1,
+    from batches of BATCH."""
+    total, gram = 0.0, 0.0
+    for s in range(0, n, BATCH):
+        S = standardized(np.arange(s, min(s + BATCH, n))).astype(np.float64)
+        total, gram = total + S.sum(axis=0), gram + S.T @ S
+    mean = total / n
+    return gram / n - np.outer(mean, mean)
 
 
 def strided(indices, cap):

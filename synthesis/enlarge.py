@@ -73,6 +73,7 @@ from synthesis.correction import (
     LEADING,
     LINEAR_WEIGHTS,
     RADIUS,
+    VARIANCE_KEPT,
     corrected,
     describe_correction,
     fit_correction,
@@ -549,13 +550,19 @@ def _learn_correction(problem, model, result, band, err, settings):
     error on the border (stacking: the weight of two cross-fitted predictors chosen on their predictions).
     It is kept when its gain passes `_keep_round`: then the border's texels of `result` become their
     cross-fitted corrections (in place). Returns ({"linear_weight": w, "K", "ridge", "model", "neighbours",
-    "leading"}: "K" None when w is 0, "model" None when w is 1; or None; the border's errors after it)."""
+    "leading", "dimensions"}: "K" None when w is 0, "model" None when w is 1, "dimensions" the principal
+    components the nearest-neighbour search runs in; or None; the border's errors after it)."""
     mask, truth, first = band
     rows, cols = np.nonzero(mask)
     x = result[mask].astype(np.float64)
     r = residual_map(model, result, problem.targets, problem.valid, problem.texels)
     K, ridge, cross = fit_correction(r, rows, cols, truth - x, first)
     nn, neighbours, nn_cross = fit_neighbour_correction(r, result, rows, cols, truth - x, first)
+    log.info(
+        "held-out border: the nearest-neighbour search in %d principal components of its %d features (%g%% of "
+        "their variance)",
+        *(*nn.basis.shape[::-1], 100 * VARIANCE_KEPT),
+    )
     best = None  # (errors (n,), w, the border's corrected x (n, k)) of the least mean error so far
     for w in LINEAR_WEIGHTS:
         new = _within_box(x + _combined(w, lambda: cross, lambda: nn_cross), x, problem.box)[0]
@@ -575,6 +582,7 @@ def _learn_correction(problem, model, result, band, err, settings):
         "model": nn if w < 1 else None,
         "neighbours": neighbours,
         "leading": min(LEADING, result.shape[-1]),
+        "dimensions": nn.basis.shape[1],
     }
     name = "the " + describe_correction(_correction_record(correction))
     if not _keep_round(err, new_err, mask, settings["to_params"].patch, name):
@@ -632,7 +640,7 @@ def _correction_record(correction):
         return None
     w = correction["linear_weight"]
     linear = {"ridge": correction["ridge"], "radius": RADIUS}
-    neighbours = {"neighbours": correction["neighbours"], "radius": RADIUS, "leading": correction["leading"]}
+    neighbours = {key: correction[key] for key in ("neighbours", "leading", "dimensions")} | {"radius": RADIUS}
     if w == 1:
         return {"kind": "linear", **linear}
     if w == 0:

@@ -17,12 +17,15 @@ from synthesis.correction import (
     fit_neighbour_correction,
     neighbour_features,
     neighbourhood_features,
+    principal_basis,
     residual_map,
     ridge_solve,
 )
 
 #: float64 arithmetic in a different order (Gram matrices and batches against one least-squares solve).
 REFERENCE_RTOL = 1e-8
+#: float32 principal coordinates against float64 ones (the projector P P^T, entry by entry).
+PROJECTOR_ATOL = 1e-5
 
 
 def _neighbourhood_reference(r, radius):
@@ -165,18 +168,57 @@ def test_feature_scales_count_a_residual_only_where_its_row_is_valid(rng, monkey
     assert scale[0] > 2.0 and np.all(scale[2::3][:9] == 1.0)
 
 
+def _principal_reference(S, variance):
+    """The leading right singular vectors (f, d) of S (n, f) centred, float64: the fewest whose squared
+    singular values hold the fraction `variance` of their sum."""
+    _, sv, vt = np.linalg.svd(S - S.mean(axis=0), full_matrices=False)
+    share = np.cumsum(sv**2) / (sv**2).sum()
+    return vt[: 1 + int(np.sum(share < variance - 1e-12))].T
+
+
+@pytest.mark.parametrize("variance", [0.5, 0.9, 0.999])
+def test_principal_basis_is_the_leading_singular_subspace(rng, variance):
+    S = rng.normal(size=(300, 12)) * np.geomspace(4.0, 0.1, 12) + rng.normal(size=12)  # distinct variances
+    basis, want = principal_basis(np.cov(S, rowvar=False), variance), _principal_reference(S, variance)
+    assert basis.dtype == np.float32 and basis.shape == want.shape and basis.shape[1] < 12
+    np.testing.assert_allclose(basis @ basis.T, want @ want.T, atol=PROJECTOR_ATOL)
+
+
+def test_principal_basis_of_rank_deficient_features_is_their_rank_at_all_the_variance(rng):
+    C = np.cov(rng.normal(size=(200, 3)) @ rng.normal(size=(3, 10)), rowvar=False)  # rank 3
+    assert principal_basis(C, 1.0).shape == (10, 3)
+    assert principal_basis(np.zeros((4, 4)), 1.0).shape == (4, 1)  # no variance at all: one component
+    with pytest.raises(ValueError, match="variance kept"):
+        principal_basis(C, 0.0)
+
+
+def test_feature_covariance_gathers_the_batches(rng, monkeypatch):
+    monkeypatch.setattr(correction, "BATCH", 7)
+    S = rng.normal(size=(30, 4)) + 5.0
+    np.testing.assert_allclose(
+        correction.feature_covariance(lambda at: S[at].astype(np.float32), 30),
+        np.cov(S.astype(np.float32), rowvar=False, bias=True),
+        rtol=1e-6,
+        atol=1e-8,
+    )
+
+
 @pytest.mark.parametrize(
-    "grid, cap, split",
-    [((1, 3, 6), 40, 7), ((2, 5, 200), 1000, 7), ((50, 60), 1000, 2)],
-    ids=["strided", "a g beyond the half", "every g beyond the smaller half"],
+    "grid, cap, split, variance",
+    [((1, 3, 6), 40, 7, 1.0), ((2, 5, 200), 1000, 7, 1.0), ((50, 60), 1000, 2, 1.0), ((1, 3, 6), 40, 7, 0.8)],
+    ids=["strided", "a g beyond the half", "every g beyond the smaller half", "in principal components"],
 )
-def test_fit_neighbour_correction_is_the_cross_fitted_mean_of_the_nearest_errors(rng, monkeypatch, grid, cap, split):
+def test_fit_neighbour_correction_is_the_cross_fitted_mean_of_the_nearest_errors(
+    rng, monkeypatch, grid, cap, split, variance
+):
     """Against brute force in float64: standardized features (`_scales_reference`; a photograph row valid
-    at a few texels), each half's texels corrected by the mean error of their g nearest among every j-th
-    texel of the other half (at most `cap`), g from the grid (those at most the smaller half's size; none:
-    its size) by the squared error; the fitted correction searches every j-th of all texels. Errors that
-    depend on x nonlinearly (its sign, the left and right halves of the texels differing in kind), which
-    the nearest-neighbour correction must recover."""
+    at a few texels) in the principal components of all texels' (`_principal_reference`; all of the
+    variance: the features themselves, whose distances the rotation keeps), each half's texels corrected
+    by the mean error of their g nearest among every j-th texel of the other half (at most `cap`), g from
+    the grid (those at most the smaller half's size; none: its size) by the squared error; the fitted
+    correction searches every j-th of all texels. Errors that depend on x nonlinearly (its sign, the left
+    and right halves of the texels differing in kind), which the nearest-neighbour correction must
+    recover."""
     monkeypatch.setattr(correction, "BATCH", 11)  # batches that split both halves
     H, W, m, k = 14, 12, 2, 3
     r = rng.normal(size=(H, W, m)).astype(np.float32)
@@ -187,11 +229,16 @@ def test_fit_neighbour_correction_is_the_cross_fitted_mean_of_the_nearest_errors
     rows, cols = np.divmod(np.flatnonzero(rng.random(H * W) < 0.8), W)
     Y = np.sign(x[rows, cols, :k]) + 0.1 * rng.normal(size=(len(rows), k))
     first = rows < split
-    model, best, cross = fit_neighbour_correction(r, x, rows, cols, Y, first, grid, max_candidates=cap)
+    model, best, cross = fit_neighbour_correction(r, x, rows, cols, Y, first, grid, cap, variance)
 
     F = _neighbour_features_reference(r, x)[rows, cols]
     centre, scale = _scales_reference(F, m)
-    S = (F - centre) / scale
+    keep = np.arange(len(rows))[:: -(-len(rows) // cap)] if len(rows) > cap else np.arange(len(rows))
+    P = np.eye(F.shape[1]) if variance == 1 else _principal_reference((F - centre) / scale, variance)
+    S = (F - centre) / scale @ P
+    if variance < 1:
+        assert model.basis.shape[1] < F.shape[1]
+        np.testing.assert_allclose(model.basis @ model.basis.T, P @ P.T, atol=PROJECTOR_ATOL)
 
     def nearest_mean(test, fit, g):
         d = ((S[test][:, None] - S[fit][None]) ** 2).sum(-1)
@@ -208,17 +255,16 @@ def test_fit_neighbour_correction_is_the_cross_fitted_mean_of_the_nearest_errors
     want = min(expected, key=lambda g: ((expected[g] - Y) ** 2).sum())
     assert best == want == model.neighbours
     np.testing.assert_allclose(cross, expected[want], rtol=REFERENCE_RTOL, atol=1e-6)
-    if split == 7:
+    if split == 7 and variance == 1:  # (the components left out at 0.8 hold the texel's own sign)
         assert ((cross - Y) ** 2).mean() < 0.5 * (Y**2).mean()  # the sign is learned
 
-    keep = np.arange(len(rows))[:: -(-len(rows) // cap)] if len(rows) > cap else np.arange(len(rows))
     assert len(model.features) == len(keep) <= cap
     new_r, new_x = (
         rng.normal(size=(5, 4, m)).astype(np.float32),
         rng.normal(size=(5, 4, LEADING + 2)).astype(np.float32),
     )
     qr, qc = np.divmod(np.arange(20), 4)
-    Fq = (_neighbour_features_reference(new_r, new_x)[qr, qc] - centre) / scale
+    Fq = (_neighbour_features_reference(new_r, new_x)[qr, qc] - centre) / scale @ P
     d = ((Fq[:, None] - S[keep][None]) ** 2).sum(-1)
     want_correction = Y[keep][np.argsort(d, axis=1, kind="stable")[:, :want]].mean(axis=1)
     base = rng.normal(size=(20, k))
