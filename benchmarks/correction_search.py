@@ -24,8 +24,8 @@ from synthesis.correction import LEADING, MAX_CANDIDATES, NEIGHBOUR_GRID  # noqa
 from synthesis.nearest import k_nearest_numpy, nearest_numpy  # noqa: E402
 
 #: Principal components the search ran in on the design rows (128 in 256, eighteenth session): the middle of
-#: their range at VARIANCE_KEPT = 0.99 (top 71-86, random10 156-221) and at 0.95 (47-60, 98-128).
-PRINCIPAL = {"top": (80, 52), "random10": (200, 110)}
+#: their range at VARIANCE_KEPT = 0.99 (top 71-86, random10 156-226) and at 0.95 (47-60, 98-143).
+PRINCIPAL = {"top": (80, 52), "random10": (190, 120)}
 
 
 def best_of(repeat, f):

@@ -22,8 +22,9 @@ FILE_TIMEOUT_S = "2"
 COMMAND_TIMEOUT_S = "0.2"
 #: The tests with missed triggers and a reset: each miss costs one file timeout and a reset up to
 #: `LATE_WAIT_TIMEOUTS` of them (36 s of the fault test at 2 s), and a file that still comes later only adds a
-#: reshoot, which those tests allow.
-FAULT_FILE_TIMEOUT_S = "1"
+#: reshoot, which those tests allow. Not 1 s: with four busy processes beside it on 2 cores the fault test
+#: then gave up ("no camera delivered any file in 4 passes"; 2026-12-17, reproduced), at 2 s it passed.
+FAULT_FILE_TIMEOUT_S = "2"
 
 
 @pytest.fixture(scope="module")
