@@ -26,6 +26,8 @@ from synthesis.correction import (
 REFERENCE_RTOL = 1e-8
 #: float32 principal coordinates against float64 ones (the projector P P^T, entry by entry).
 PROJECTOR_ATOL = 1e-5
+#: A covariance gathered from float32 batches against numpy's of the same float32 values in one piece.
+COVARIANCE_RTOL = 1e-6
 
 
 def _neighbourhood_reference(r, radius):
@@ -198,8 +200,7 @@ def test_feature_covariance_gathers_the_batches(rng, monkeypatch):
     np.testing.assert_allclose(
         correction.feature_covariance(lambda at: S[at].astype(np.float32), 30),
         np.cov(S.astype(np.float32), rowvar=False, bias=True),
-        rtol=1e-6,
-        atol=1e-8,
+        rtol=COVARIANCE_RTOL,
     )
 
 
