@@ -500,7 +500,7 @@ def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=
         keep("to+ps", _pinned(problem, impose_statistics(to_result, stats, progress=False)))
         keep = None
     rounds = settings["max_rounds"] if plan is None else len(plan.rounds)
-    used = []
+    used, ever_reset = [], None  # ever_reset: the free texels a blend round reset, (n free,) bool
     flat_band = None if band is None else band[0].ravel()
     for r in progress_bar(range(rounds), desc="PS + blend rounds", enabled=progress and rounds > 0, unit="round"):
         after = impose_statistics(result, stats, progress=False)
@@ -529,7 +529,8 @@ def _synthesize(problem, model, stages, settings, plan, nearest, progress, band=
         new = result.copy()
         new.reshape(-1, k)[free] = blended
         problem.pin(new)
-        info["reset"] += reset
+        ever_reset = reset if ever_reset is None else ever_reset | reset
+        info["reset"] = int(ever_reset.sum())  # texels reset in any round, each once
         used.append(weights)
         info["round_changes"].append(float(np.abs(new - result).mean() / max(np.abs(result).mean(), 1e-12)))
         result = new
@@ -559,8 +560,9 @@ def _learn_correction(problem, model, result, band, err, settings):
     K, ridge, cross = fit_correction(r, rows, cols, truth - x, first)
     nn, neighbours, nn_cross = fit_neighbour_correction(r, result, rows, cols, truth - x, first)
     log.info(
-        "held-out border: the nearest-neighbour search in %d principal components of its %d features (%g%% of "
-        "their variance)",
+        "held-out border: the nearest-neighbour correction searches the border's texels in %d principal "
+        "components of their %d features (3 x 3 residuals and leading eigen-texture components; %g%% of the "
+        "variance)",
         *(*nn.basis.shape[::-1], 100 * VARIANCE_KEPT),
     )
     best = None  # (errors (n,), w, the border's corrected x (n, k)) of the least mean error so far
@@ -616,7 +618,7 @@ def _apply_correction(problem, result, free, correction, values):
     )
     new, reset = _within_box(new, x, problem.box)
     result[rows, cols] = new
-    return reset
+    return int(reset.sum())
 
 
 def _photo_blur(problem, model, values, after):
@@ -650,11 +652,11 @@ def _correction_record(correction):
 
 def _within_box(x, fallback, box):
     """x (n, k) with the rows that are not finite or leave `box` (low (k,), high (k,)) set to `fallback`'s;
-    and their number."""
+    and which they were, (n,) bool."""
     low, high = box
     bad = ~np.isfinite(x).all(axis=1) | np.any((x < low) | (x > high), axis=1)
     x[bad] = fallback[bad]
-    return x, int(bad.sum())
+    return x, bad
 
 
 def _check_placement(model, cset, photos, valid, c_sample, size, sample_at):
@@ -751,7 +753,7 @@ def _keep_round(err, new_err, mask, block, step):
 def _blend(problem, model, before, after, select, weights, rcond):
     """The constrained blend of before and after (H, W, k) at the texels `select` (flat bool, None: all):
     rows (n, k) float64, with texels that are not finite or left the sample's range by more than
-    OUTSIDE_RANGE_FACTOR reset to x0; returns them and the number reset."""
+    OUTSIDE_RANGE_FACTOR reset to x0; returns them and which were reset, (n,) bool."""
     alpha, beta, prior = weights
     k = before.shape[-1]
     pick = (lambda a: a.reshape(-1, a.shape[-1])) if select is None else (lambda a: a.reshape(-1, a.shape[-1])[select])
@@ -846,9 +848,14 @@ class EnlargeParams:
             if not ok:
                 raise InputError(message)
         if self.holdout == 0 and self.stages == "full" and (a == b == AUTO or self.blend_prior == "held-out"):
+            needs = (
+                ("--alpha or --beta as a number", a == b == AUTO),
+                ("--blend-prior sample", self.blend_prior == "held-out"),
+            )
+            give = " and ".join(what for what, needed in needs if needed)
             raise InputError(
                 "--alpha auto, --beta auto and --blend-prior held-out are measured on the held-out border: with "
-                "--holdout 0 give --alpha or --beta as a number and --blend-prior sample"
+                f"--holdout 0 give {give}"
             )
         if not 0 <= self.seed:
             raise InputError(f"seed {self.seed} must be 0 or more")
@@ -1188,11 +1195,19 @@ def enlarge(
         "weights": _weights_rule(alpha, beta, blend_prior),
     }
     warnings, notes = [], []
+    if z.shape[2] >= z.shape[0] * z.shape[1] and stages == "full" and blend_noise == AUTO:
+        notes.append(
+            f"the sample's {z.shape[2]} components are as many as its {z.shape[0] * z.shape[1]} texels or more: "
+            "they reproduce it exactly, so its residuals cannot measure the photographs' noise (the blend noise "
+            f"'auto' stays at its floor {MIN_AUTO_NOISE:g}, close to the exact blend); compress the sample with "
+            "fewer components than texels"
+        )
     unused = p.unused_options()
     if unused:
+        one = len(unused) == 1
         notes.append(
-            f"{', '.join(unused)}: only --stages full uses them (its rounds of Statistical Synthesis and blend); "
-            f"they have no effect with --stages {stages}"
+            f"{', '.join(unused)}: only --stages full uses {'it' if one else 'them'} (its rounds of Statistical "
+            f"Synthesis and blend); {'it has' if one else 'they have'} no effect with --stages {stages}"
         )
     estimate, held, band_job = None, None, None
     if holdout > 0:
@@ -1391,8 +1406,8 @@ def enlarge(
             )
             if stages == "full" and not plan.rounds and not info.get("sharpness_refused"):
                 notes.append(
-                    "the held-out border was best without the blend (its first round gained less than "
-                    f"{KEEP_MARGIN:g} standard errors on it), so the result is Texture Optimization's"
+                    "the held-out border was best without the blend (its first round did not lower the border's "
+                    f"error by {KEEP_MARGIN:g} standard errors), so the result is Texture Optimization's"
                     + (" with the correction learned on the border" if plan.correction else "")
                 )
         if info.get("sharpness_refused"):
@@ -1400,7 +1415,8 @@ def enlarge(
             notes.append(
                 f"the correction learned on the held-out border was not applied {where}(it would have moved the "
                 "output's power spectrum at the photographs' directions away from the photographs': blur, "
-                'docs/method.md "The sharpness rule"); the result is Texture Optimization\'s there'
+                'docs/method.md "The sharpness rule"); the result is Texture Optimization\'s'
+                + (" there" if tile else "")
             )
         if info["uncorrected"]:
             warnings.append(

@@ -98,7 +98,7 @@ class _Features:
         self.patch = patch
         pixels = sample.reshape(-1, sample.shape[2]).astype(np.float64)
         mean = pixels.mean(axis=0)
-        cov = np.cov(pixels - mean, rowvar=False)
+        cov = np.cov(pixels - mean, rowvar=False, bias=True)  # bias: one texel (a 4x4 sample at 1/4) gives 0
         self.mean = mean.astype(np.float32)
         vals, vecs = np.linalg.eigh(cov)
         self.channels = vecs[:, np.argsort(vals)[::-1][: params.channel_dims]].astype(np.float32)
@@ -114,7 +114,7 @@ class _Features:
         pick = rng.choice(len(vectors), min(len(vectors), params.pca_samples), replace=False)
         sub = vectors[pick].astype(np.float64)
         self.patch_mean = sub.mean(axis=0)
-        cov = np.cov(sub - self.patch_mean, rowvar=False)
+        cov = np.cov(sub - self.patch_mean, rowvar=False, bias=True)  # the same eigenvectors; one patch: 0
         dims = min(params.pca_dims, len(cov))
         # Only the leading eigenvectors (LAPACK's subset driver): their signs do not change distances.
         vals, vecs = scipy.linalg.eigh(cov, subset_by_index=(len(cov) - dims, len(cov) - 1))
@@ -341,8 +341,11 @@ def texture_optimization(
         _keep(X, S, sy, sx, kept)
         changes = []
         scale = np.abs(X).mean()
-        for it in progress_bar(
-            range(iterations), desc=f"TO at 1/{level} scale, {patch}x{patch}", enabled=progress, unit="it"
+        for it in progress_bar(  # no free patch (an output the sample covers): nothing to synthesize
+            range(iterations if len(gy) else 0),
+            desc=f"TO at 1/{level} scale, {patch}x{patch}",
+            enabled=progress,
+            unit="it",
         ):
             idx, dist = nearest(feats.queries(X, gy, gx), feats.candidates)
             weights = (dist + 1e-6) ** ((params.robust_r - 2.0) / 2.0)

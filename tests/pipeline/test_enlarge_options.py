@@ -83,7 +83,8 @@ def test_the_summary_line_says_when_full_kept_no_round(setup, capsys):
 @pytest.mark.parametrize(
     "options, match",
     [
-        (("--holdout", "0"), "measured on the held-out border"),
+        (("--holdout", "0"), "--holdout 0 give --alpha or --beta as a number and --blend-prior sample"),
+        (("--holdout", "0", "--alpha", "1"), "measured on the held-out border: with --holdout 0 give --blend-prior"),
         (("--holdout", "0.4"), "--holdout must lie in 0..0.25, got 0.4"),
         (("--holdout", "nan"), "--holdout must lie in 0..0.25, got nan"),
         (("--blend-noise", "loud"), "expected a number or 'auto'"),
@@ -106,6 +107,8 @@ def test_blend_options_below_full_and_a_border_narrower_than_a_step_are_noted(se
     r = run_json(capsys, *argv, "--overwrite")
     assert any(n.startswith("--alpha, --max-rounds: only --stages full uses them") for n in r["notes"]), r["notes"]
     assert not any("--holdout" in n for n in r["notes"])
+    r = run_json(capsys, *_enlarge(setup, "--stages", "to", "--alpha", "2", "--out", setup / "n.btf", "--overwrite"))
+    assert any(n.startswith("--alpha: only --stages full uses it (") for n in r["notes"]), r["notes"]
     # the defaults given explicitly are no news
     r = run_json(capsys, *_enlarge(setup, "--stages", "to", "--alpha", "auto", "--out", setup / "n.btf", "--overwrite"))
     assert r["notes"] == []
@@ -115,3 +118,18 @@ def test_blend_options_below_full_and_a_border_narrower_than_a_step_are_noted(se
     )
     assert r["self_estimate"]["border_texels"] == 4
     assert any("--holdout 0.01 is 0.24 texels" in n and "border is 4 texels" in n for n in r["notes"]), r["notes"]
+
+
+def test_a_sample_of_4x4_texels_and_as_many_components_enlarges_and_says_what_its_fit_means(setup, capsys):
+    """A 4x4 sample is one texel at Texture Optimization's 1/4 level (its patch covariance was NaN: a
+    traceback); its 16 components fit its 16 texels exactly, which the run notes; a texel the blend rounds
+    reset is counted once, so never more than the output's free texels."""
+    tiny = ["--components", "16", "--region", "22,22,4,4", "--out", str(setup / "s4.btf")]
+    assert main(["compress", str(setup / "big.zarr"), *tiny]) == 0
+    argv = ["enlarge", setup / "s4.btf", setup / "random10", "--size", "48x48", "--sample-at", "22,22"]
+    exact = ("--holdout", "0", "--alpha", "1", "--blend-prior", "sample", "--out", setup / "r4.btf")
+    capsys.readouterr()
+    r = run_json(capsys, *argv, *exact, "--overwrite")
+    assert _finite(setup / "r4.btf")
+    assert any("16 components are as many as its 16 texels" in n for n in r["notes"]), r["notes"]
+    assert 0 <= r["texels_reset"] <= 48 * 48 - 16

@@ -60,7 +60,7 @@ def test_verbose_compress_and_enlarge_say_what_they_decide(tmp_path, capsys):
         "held-out border: 4 texels wide (320 of the sample's 576 texels), synthesized from the 16x16 inside",
         "placement: correlation ",
         "blend noise per photograph row (from the sample's residuals): ",
-        "held-out border: the nearest-neighbour search in ",
+        "held-out border: the nearest-neighbour correction searches the border's texels in ",
         "held-out border: 1 x the linear correction (ridge ",
         "held-out border: 0.5 x the linear correction (ridge ",
         "held-out border: 0 x the linear correction (ridge ",
