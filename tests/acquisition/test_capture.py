@@ -25,6 +25,10 @@ COMMAND_TIMEOUT_S = "0.2"
 #: reshoot, which those tests allow. Not 1 s: with four busy processes beside it on 2 cores the fault test
 #: then gave up ("no camera delivered any file in 4 passes"; 2026-12-17, reproduced), at 2 s it passed.
 FAULT_FILE_TIMEOUT_S = "2"
+#: Passes those tests allow (the default is 4): under load a camera whose file comes after the timeout sits
+#: out the pass, and at 2 s with a benchmark beside the suite cam009 did so in 4 passes in a row ("delivered
+#: no usable file in 4 passes", 2026-12-17). Alone, the fault test needs 2; more passes cost nothing then.
+FAULT_OPTIONS = ("--file-timeout", FAULT_FILE_TIMEOUT_S, "--max-attempts", "8")
 
 
 @pytest.fixture(scope="module")
@@ -92,7 +96,7 @@ def _check_complete(session, n=N_SHOTS):
 def test_full_plan_with_faults_journals_every_shot_once(source, tmp_path, capsys):
     faults = DomeFaults(garble=0.05, miss=0.02, reset=6, truncate=(40,), seed=11)
     with SimulatedDome(source, tmp_path / "drop", faults) as dome:
-        assert main(_args(dome, tmp_path / "drop", tmp_path / "s", "--file-timeout", FAULT_FILE_TIMEOUT_S)) == 0
+        assert main(_args(dome, tmp_path / "drop", tmp_path / "s", *FAULT_OPTIONS)) == 0
         stats = dome.stats()
     result = json.loads(capsys.readouterr().out)
     _check_complete(tmp_path / "s")
@@ -134,11 +138,10 @@ def test_a_capture_after_one_with_the_wrong_drop_folder_fires_every_shot(source,
 
 
 def test_sigkill_in_the_middle_then_resume(source, tmp_path, capsys):
-    fault_timeout = ("--file-timeout", FAULT_FILE_TIMEOUT_S)
     with SimulatedDome(source, tmp_path / "drop", DomeFaults(miss=0.02, seed=3)) as dome:
         session = tmp_path / "s"
         child = subprocess.Popen(
-            [sys.executable, "-m", "pipeline.cli", *_args(dome, tmp_path / "drop", session, *fault_timeout)],
+            [sys.executable, "-m", "pipeline.cli", *_args(dome, tmp_path / "drop", session, *FAULT_OPTIONS)],
             stdout=subprocess.DEVNULL,
             stderr=subprocess.PIPE,
         )
@@ -154,7 +157,7 @@ def test_sigkill_in_the_middle_then_resume(source, tmp_path, capsys):
         child.stderr.close()
         done_before = len(_journal(session))
         assert 60 <= done_before < N_SHOTS
-        assert main(_args(dome, tmp_path / "drop", session, "--resume", *fault_timeout)) == 0
+        assert main(_args(dome, tmp_path / "drop", session, "--resume", *FAULT_OPTIONS)) == 0
     result = json.loads(capsys.readouterr().out)
     entries = _check_complete(session)
     assert result["skipped"] == done_before and result["shots"] == N_SHOTS - done_before
