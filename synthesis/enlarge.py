@@ -173,9 +173,11 @@ FLOAT32_LOG_LIMIT = 80.0
 #: `tile` auto: tiles above this many output texels (below, the whole output in memory: the tested
 #: reference). Measured in docs/benchmarks.md: 1024x1024 in memory peaks near 4 GB.
 AUTO_TILE_TEXELS = 1024 * 1024
-#: Tile size (texels) of `tile` auto, and the halo of finished texels a tile is pinned to: at least the
-#: patch at the coarsest level (8 x 8 at 1/4 is 32 texels), docs/method.md.
-DEFAULT_TILE_SIZE, DEFAULT_HALO = 512, 32
+#: Tile size (texels) of `tile` auto.
+DEFAULT_TILE_SIZE = 512
+#: `halo` auto: the finished texels a tile is pinned to are the patch at the coarsest level, 1/4
+#: (an 8 x 8 patch there spans 32 texels), docs/method.md.
+HALO_PATCHES = 4
 #: Tiles are multiples of this, so that the output's chunks (at most DEFAULT_TILE) never straddle two tiles.
 TILE_MULTIPLE = 16
 #: dask schedulers that run the tiles as tasks (`enlarge(scheduler=...)`, `btfdome enlarge --scheduler`).
@@ -795,8 +797,9 @@ class EnlargeParams:
     #: `AUTO` (tiles of DEFAULT_TILE_SIZE above AUTO_TILE_TEXELS output texels), 0 (the whole output in
     #: memory) or the tile size in texels (a multiple of TILE_MULTIPLE, at least 4 x `patch`)
     tile: object = AUTO
-    #: texels of the finished neighbours above and left of a tile that its synthesis is pinned to
-    halo: int = DEFAULT_HALO
+    #: texels of the finished neighbours above and left of a tile that its synthesis is pinned to, or
+    #: `AUTO` (HALO_PATCHES x `patch`); `halo_texels` says which
+    halo: object = AUTO
 
     def __post_init__(self):
         if self.final_vote not in FINAL_VOTES:
@@ -869,11 +872,16 @@ class EnlargeParams:
                 f"--tile must be 'auto', 0 (the whole output in memory) or a multiple of {TILE_MULTIPLE} of at "
                 f"least 4 x --patch ({4 * patch}) texels, got {tile}"
             )
-        if isinstance(self.halo, bool) or not isinstance(self.halo, (int, np.integer)) or self.halo < patch:
+        halo = self.halo
+        if halo != AUTO and (isinstance(halo, bool) or not isinstance(halo, (int, np.integer)) or halo < patch):
             raise InputError(
-                f"--halo must be a whole number of at least --patch ({patch}) texels, got {self.halo}"
-                + (" (the default): give --halo with --patch" if self.halo == DEFAULT_HALO else "")
+                f"--halo must be 'auto' or a whole number of at least --patch ({patch}) texels, got {halo}"
             )
+
+    @property
+    def halo_texels(self):
+        """The halo in texels: the given one, or HALO_PATCHES x `patch` for `AUTO`."""
+        return HALO_PATCHES * self.patch if self.halo == AUTO else int(self.halo)
 
     def unused_options(self):
         """The blend's options given other than their defaults that `stages` below `full` does not use,
@@ -1344,7 +1352,7 @@ def enlarge(
     writer = writer_of(out, provenance)
     with writer:
         if tile:
-            tiling = _Tiling(size, tile, p.halo)
+            tiling = _Tiling(size, tile, p.halo_texels)
             info, used, outside_count = _synthesize_tiles(
                 tiling,
                 btf,
@@ -1500,7 +1508,7 @@ def enlarge(
                 "self_estimate": self_estimate,
                 "estimated_abrdf_rmse": None if estimate is None else float(estimate),
                 "placement": placement,
-                "tiling": {"tile": tile, "halo": p.halo, "tiles": info["tiles"]} if tile else None,
+                "tiling": {"tile": tile, "halo": p.halo_texels, "tiles": info["tiles"]} if tile else None,
                 "btfdome_version": __version__,
             }
         )

@@ -12,13 +12,13 @@ from synthesis.enlarge import (
     AUTO,
     AUTO_TILE_TEXELS,
     BACKENDS,
-    DEFAULT_HALO,
     DEFAULT_HOLDOUT,
     DEFAULT_MAX_ROUNDS,
     DEFAULT_REFINE_PATCHES,
     DEFAULT_TILE_SIZE,
     DEFAULT_TOLERANCE,
     FINAL_VOTES,
+    HALO_PATCHES,
     MAX_HOLDOUT,
     PRIORS,
     SCHEDULERS,
@@ -141,10 +141,10 @@ def add_arguments(p):
     )
     p.add_argument(
         "--halo",
-        type=positive_int,
-        default=DEFAULT_HALO,
-        help="texels of the finished neighbours above and left of a tile kept in its synthesis "
-        f"(default {DEFAULT_HALO})",
+        type=_halo,
+        default=AUTO,
+        help="texels of the finished neighbours above and left of a tile kept in its synthesis, at least "
+        f"--patch (default auto: {HALO_PATCHES} x --patch, the patch at the coarsest level 1/4)",
     )
     p.add_argument(
         "--scheduler",
@@ -172,6 +172,12 @@ def _tile(text):
         return int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number of texels, 0 or 'auto', got '{text}'") from None
+
+
+def _halo(text):
+    if text.strip().lower() == AUTO:
+        return AUTO
+    return positive_int(text)
 
 
 def _auto_or_number(text):

@@ -20,7 +20,7 @@ from synthesis.constraints import (
     windowed_constraint_set,
     write_constraint_set,
 )
-from synthesis.enlarge import EnlargeParams, _Tiling, crop_constraints, enlarge
+from synthesis.enlarge import HALO_PATCHES, EnlargeParams, _Tiling, crop_constraints, enlarge
 from synthesis.evaluate import abrdf_rmse
 from tests.cli_helpers import assert_one_line_error, run_json
 
@@ -238,12 +238,20 @@ def test_a_tiled_run_from_the_folder_does_not_hold_the_constraint_images(tmp_pat
         (dict(tile=40), "--tile must be 'auto', 0"),
         (dict(tile=16), "at least 4 x --patch (32)"),
         (dict(tile="big"), "--tile must be"),
-        (dict(halo=4), "--halo must be a whole number of at least --patch (8) texels, got 4"),
+        (dict(halo=4), "--halo must be 'auto' or a whole number of at least --patch (8) texels, got 4"),
     ],
 )
 def test_bad_tiling_is_refused(options, match):
     with pytest.raises(InputError, match=match.replace("(", r"\(").replace(")", r"\)")):
         EnlargeParams(**options)
+
+
+def test_the_auto_halo_is_the_patch_at_the_coarsest_level_and_asks_nothing_of_a_larger_patch():
+    """`--patch 64` alone is a valid request (a newcomer's trial was told to give --halo for an output
+    that is not even tiled): the halo follows the patch unless it is given."""
+    assert EnlargeParams().halo_texels == HALO_PATCHES * 8
+    assert EnlargeParams(patch=64, refine_patches=()).halo_texels == HALO_PATCHES * 64
+    assert EnlargeParams(patch=64, refine_patches=(), halo=64).halo_texels == 64
 
 
 def test_the_command_line_in_tiles_reads_windows_and_gives_what_the_whole_set_gives(tmp_path, setup, capsys):
