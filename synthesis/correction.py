@@ -324,14 +324,16 @@ def strided(indices, cap):
 
 
 def describe_correction(record):
-    """'linear correction', 'nearest-neighbour correction (g neighbours)' or 'combined correction (w linear,
-    1 - w nearest-neighbour with g neighbours)' for a correction's record in an enlarged BTF's provenance
-    (docs/formats.md); records written before the nearest-neighbour correction existed have no "kind" and
-    were linear."""
+    """'linear correction', 'nearest-neighbour correction (the mean error of the g most similar border
+    texels)' or 'combined correction (w linear, 1 - w nearest-neighbour: the mean error of the g most similar
+    border texels)' for a correction's record in an enlarged BTF's provenance (docs/formats.md); records
+    written before the nearest-neighbour correction existed have no "kind" and were linear. "Similar" in the
+    features, not near on the texel grid (a 3 x 3 neighbourhood of a texel is the features' `radius` 1)."""
     kind = record.get("kind", "linear")
     if kind == "linear":
         return "linear correction"
+    nearest = f"the mean error of the {record['neighbours']} most similar border texels"
     if kind == "neighbours":
-        return f"nearest-neighbour correction ({record['neighbours']} neighbours)"
+        return f"nearest-neighbour correction ({nearest})"
     w = record["linear_weight"]
-    return f"combined correction ({w:g} linear, {1 - w:g} nearest-neighbour with {record['neighbours']} neighbours)"
+    return f"combined correction ({w:g} linear, {1 - w:g} nearest-neighbour: {nearest})"

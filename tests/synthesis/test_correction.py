@@ -283,10 +283,12 @@ def test_fit_neighbour_correction_refuses_an_empty_half(rng):
 
 def test_a_correction_record_is_described_by_its_kind():
     assert describe_correction({"kind": "neighbours", "neighbours": 16, "radius": 1, "leading": LEADING}) == (
-        "nearest-neighbour correction (16 neighbours)"
+        "nearest-neighbour correction (the mean error of the 16 most similar border texels)"
     )
     assert describe_correction({"kind": "linear", "ridge": 0.1, "radius": 1}) == "linear correction"
     assert describe_correction({"ridge": 0.1, "radius": 1}) == "linear correction"  # written before the kinds
     combined = {"kind": "combined", "linear_weight": 0.25, "ridge": 0.1, "neighbours": 8, "radius": 1, "leading": 8}
-    want = "combined correction (0.25 linear, 0.75 nearest-neighbour with 8 neighbours)"
+    want = (
+        "combined correction (0.25 linear, 0.75 nearest-neighbour: the mean error of the 8 most similar border texels)"
+    )
     assert describe_correction(combined) == want
