@@ -308,6 +308,9 @@ class _Problem:
         flat indices into the constraint set's grid (per-texel operator) or None; `box` (low, high) (k,) bounds
     a blended texel may not leave."""
 
+    #: what the log calls this synthesis beside the whole output's (a tile's names it)
+    name = ""
+
     def __init__(self, model, z, at, photos, valid, to_targets, noise_setting, texels, box):
         h, w, k = z.shape
         self.z, self.at, self.box = z, at, box
@@ -354,10 +357,11 @@ class _TileProblem:
     (H, W, m), `texels` as for `_Problem` (into the window's grid), and the texels that are kept: `mask`
     (H, W) bool with their values `known_z` (H, W, k) (finished neighbours and the sample's part in the
     window). The known texels' targets are their own constraint values, as the sample's are in
-    `_Problem`. `noise` (m,) and `box` are the whole output's, from the sample."""
+    `_Problem`. `noise` (m,) and `box` are the whole output's, from the sample; `name` the tile's, for the
+    log."""
 
-    def __init__(self, model, z, c_sample, photos, valid, to_targets, noise, texels, box, known_z, mask, rng):
-        self.z, self.c_sample, self.at, self.box = z, c_sample, None, box
+    def __init__(self, model, z, c_sample, photos, valid, to_targets, noise, texels, box, known_z, mask, rng, name):
+        self.z, self.c_sample, self.at, self.box, self.name = z, c_sample, None, box, name
         self.size = photos.shape[:2]
         self.texels, self.noise, self.rng = texels, noise, rng
         self.known_z, self.mask = known_z, mask
@@ -631,7 +635,9 @@ def _photo_blur(problem, model, values, after):
     photos = np.where(problem.valid, problem.targets, values)
     blur = (spectrum_distance(values, photos), spectrum_distance(model_values(model, after, problem.texels), photos))
     log.info(
-        "sharpness: the correction changes the output's blur measure against the photographs %.4f -> %.4f decades: %s",
+        "sharpness%s: the correction changes the output's blur measure against the photographs %.4f -> %.4f "
+        "decades: %s",
+        f" ({problem.name})" if problem.name else "",
         *blur,
         "applied" if blur[1] <= blur[0] else "not applied (it would blur the output)",
     )
@@ -1061,6 +1067,7 @@ def _synthesize_tiles(
                 known_z,
                 mask,
                 np.random.default_rng([params.seed, i]),
+                f"tile {i + 1} of {len(tiling)}: rows {y0}-{y1 - 1}, columns {x0}-{x1 - 1}",
             )
             result, info, used = _synthesize(problem, tmodel, stages, shared, plan, nearest, False)
             free = int((~mask).sum())
@@ -1404,10 +1411,16 @@ def enlarge(
             n_in, n_all = h * w, size[0] * size[1]
             estimate = (n_in * sample_error.mean() + (n_all - n_in) * outside) / n_all
             log.info(
-                "self-estimate: the border's total error %.4g, carried outside by the photographs' contrast "
-                "(slope %.3g) %.4g; with the sample's own %.4g: %.4g over the whole output",
+                "self-estimate: the held-out border's error is %.4g (its synthesis against the sample, with "
+                "the sample's compression error); the photographs' local contrast is %.4g there and %.4g "
+                "outside, and on the border the error %s %.3g per unit of contrast (least squares), so the "
+                "outside's is estimated at %.4g; with the sample's own error %.4g on its texels: %.4g over the "
+                "whole output",
                 float(total.mean()),
-                slope,
+                float(x_held.mean()),
+                x_outside,
+                "rises" if slope >= 0 else "falls",
+                abs(slope),
                 outside,
                 float(sample_error.mean()),
                 estimate,

@@ -65,7 +65,7 @@ def test_verbose_compress_and_enlarge_say_what_they_decide(tmp_path, capsys):
         "held-out border: 0.5 x the linear correction (ridge ",
         "held-out border: 0 x the linear correction (ridge ",
         "held-out border: round 1 changes the mean ABRDF RMSE ",
-        "self-estimate: the border's total error ",
+        "self-estimate: the held-out border's error is ",
     ):
         assert f"btfdome: INFO: synthesis.enlarge: {decision}" in err, err
     assert "synthesis.enlarge" not in btfdome(*enlarge, "--out", tmp_path / "q.btf")

@@ -2,6 +2,7 @@
 tolerance, memory that does not grow with the output, and dask tasks that give the same result."""
 
 import contextlib
+import logging
 import tracemalloc
 from dataclasses import replace
 
@@ -82,7 +83,7 @@ def top_set(setup):
 
 
 @pytest.mark.parametrize("kind", ["random10", "top"])
-def test_tiled_and_in_memory_agree_and_dask_threads_equal_one_after_the_other(tmp_path, setup, top_set, kind):
+def test_tiled_and_in_memory_agree_and_dask_threads_equal_one_after_the_other(tmp_path, setup, top_set, kind, caplog):
     """With both corrections (the border of this material combines them with either set: 0.75 linear with
     random10, 0.25 with top, both applied tile by tile here). With top alone Texture Optimization's own
     tiles step more across their borders than SEAM_FACTOR allows (measured 1.27 against 0.96 in memory,
@@ -90,20 +91,23 @@ def test_tiled_and_in_memory_agree_and_dask_threads_equal_one_after_the_other(tm
     correction adds no seam of its own."""
     truth, sample, cset = setup
     cset = cset if kind == "random10" else top_set
-    errors, runs = {}, {}
+    errors, runs, logged = {}, {}, {}
     runs_ = [("memory", 0, None, "full"), ("tiles", TILE, None, "full"), ("dask", TILE, "threads", "full")]
     for name, tile, scheduler, stages in runs_ + ([("to-tiles", TILE, None, "to")] if kind == "top" else []):
         params = EnlargeParams(tile=tile, halo=HALO, stages=stages)
-        runs[name] = enlarge(
-            sample,
-            cset,
-            tmp_path / f"{name}.btf",
-            size=OUT,
-            sample_at=AT,
-            params=params,
-            scheduler=scheduler,
-            progress=False,
-        )
+        caplog.clear()
+        with caplog.at_level(logging.INFO, logger="synthesis.enlarge"):
+            runs[name] = enlarge(
+                sample,
+                cset,
+                tmp_path / f"{name}.btf",
+                size=OUT,
+                sample_at=AT,
+                params=params,
+                scheduler=scheduler,
+                progress=False,
+            )
+        logged[name] = [r.getMessage() for r in caplog.records if r.getMessage().startswith("sharpness")]
         errors[name] = abrdf_rmse(CompressedBTF(tmp_path / f"{name}.btf"), truth, progress=False)["abrdf_rmse"]
     assert runs["memory"]["correction"]["kind"] == "combined"
     assert runs["tiles"]["correction"] == {**runs["memory"]["correction"], "refused_tiles": 0}
@@ -112,6 +116,13 @@ def test_tiled_and_in_memory_agree_and_dask_threads_equal_one_after_the_other(tm
         f"({100 * (errors['tiles'] / errors['memory'] - 1):+.2f}%)"
     )
     assert runs["memory"]["tiles"] == 0 and runs["tiles"]["tiles"] == 4
+    # the sharpness rule's line names the tile it judged (one per tile; the output's own without a name)
+    assert [line.split(":")[0] for line in logged["memory"]] == ["sharpness"]
+    named = sorted(line.split(")")[0] for line in logged["tiles"])
+    assert named == [
+        f"sharpness (tile {i} of 4: rows {r}-{r + 47}, columns {c}-{c + 47}"
+        for i, (r, c) in enumerate([(0, 0), (0, 48), (48, 0), (48, 48)], 1)
+    ], logged["tiles"]
     seams = {name: _border_steps(tmp_path / f"{name}.btf") for name in runs if name != "dask"}
     print(f"step across the tiles' borders / mean step (column, row): {seams}")
     against = seams["memory"] if kind == "random10" else seams["to-tiles"]
