@@ -26,6 +26,9 @@ from pipeline.commands.common import add_verbose
 __all__ = ["main", "build_parser"]
 
 EXIT_OK, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 2, 130
+#: The reader of standard output went away (`btfdome info X | head`): the shell's status of a command that
+#: SIGPIPE ended, 128 + 13, without a traceback (the command's work is done; only its report was cut).
+EXIT_BROKEN_PIPE = 141
 
 
 class _UsageError(Exception):
@@ -144,6 +147,8 @@ def main(argv=None):
         result, summary = args.run(args)
     except BtfdomeError as e:
         return _fail(args, e)
+    except BrokenPipeError:
+        return _stdout_gone()
     except KeyboardInterrupt:
         kept = getattr(command(args.command), "INTERRUPTED", "no partial output was left behind")
         print(f"btfdome {args.command}: interrupted; {kept}", file=sys.stderr)
@@ -163,11 +168,20 @@ def main(argv=None):
     finally:
         if handling_sigterm:
             signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
-    if args.json:
-        print(json.dumps(jsonable(result)))
-    else:
-        print(summary)
+    try:
+        print(json.dumps(jsonable(result)) if args.json else summary, flush=True)
+    except BrokenPipeError:
+        return _stdout_gone()
     return EXIT_OK
+
+
+def _stdout_gone():
+    """Standard output's reader has closed it: point stdout at /dev/null (so that the interpreter's last
+    flush at exit raises nothing) and return EXIT_BROKEN_PIPE."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+    os.close(devnull)
+    return EXIT_BROKEN_PIPE
 
 
 def _inputs(args):

@@ -6,6 +6,8 @@ import os
 import re
 import shutil
 import signal
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +18,7 @@ import zarr
 from acquisition.measurement import Measurement
 from btfcore.directions import to_theta_phi
 from btfcore.images import read_exr, write_exr
-from pipeline.cli import main
+from pipeline.cli import EXIT_BROKEN_PIPE, main
 from pipeline.commands import enlarge as enlarge_command
 from tests.cli_helpers import assert_one_line_error, run, run_json
 
@@ -400,6 +402,24 @@ def test_overwrite_never_replaces_an_input(tmp_path, capsys):
     assert run_json(capsys, "info", m)["kind"] == "measurement"
     assert run_json(capsys, "info", b)["kind"] == "compressed BTF"
     run_json(capsys, "compress", m, "--components", "4", "--out", b, "--overwrite")  # an earlier output: replaced
+
+
+def test_a_reader_that_closes_standard_output_ends_the_command_without_a_traceback(stores):
+    """`btfdome info X | true`: the summary meets a closed pipe (a newcomer's trial saw BrokenPipeError's
+    traceback and exit 1); the command ends with the shell's SIGPIPE status and nothing on stderr."""
+    read, write = os.pipe()
+    os.close(read)
+    try:
+        done = subprocess.run(
+            [sys.executable, "-m", "pipeline.cli", "info", str(stores / "m.btf")],
+            stdout=write,
+            stderr=subprocess.PIPE,
+            text=True,
+            cwd=Path(__file__).parents[2],
+        )
+    finally:
+        os.close(write)
+    assert (done.returncode, done.stderr) == (EXIT_BROKEN_PIPE, "")
 
 
 def test_no_command_and_help(capsys):
