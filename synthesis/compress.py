@@ -373,6 +373,7 @@ def compress(
         "stage": "compress",
         "source": str(measurement.path),
         "source_provenance": measurement.provenance,
+        "source_size": [measurement.height, measurement.width],
         "method": method,
         "components": components,
         "eps": eps,

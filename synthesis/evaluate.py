@@ -46,18 +46,41 @@ def check_same_directions(a, b, what_a, what_b):
             )
 
 
+def _origin(source):
+    """Where a BTF source's texels come from: (the measurement's provenance or None, (x, y) of its texel
+    (0, 0) there, that measurement's (H, W) or None). A measurement is its own origin; a compressed BTF
+    records its source region, the source's provenance and (since the size was recorded) its size."""
+    src = source.attrs.get("source_region")
+    if src is None or (src[3], src[2]) != (source.height, source.width):
+        return (source.provenance or None), (0, 0), (source.height, source.width)
+    made = source.provenance
+    size = made.get("source_size")
+    return made.get("source_provenance") or None, (src[0], src[1]), None if size is None else tuple(size)
+
+
 def reference_offset(result, reference):
-    """(x, y) of `result`'s texel (0, 0) in `reference`: (0, 0) if equal in size, else its source region."""
+    """(x, y) of `result`'s texel (0, 0) in `reference`: (0, 0) if equal in size, else the difference of
+    their positions in the measurement both come from (`_origin`: the same provenance and size where both
+    are known; a region of another measurement is not compared)."""
     if (result.height, result.width) == (reference.height, reference.width):
         return 0, 0
-    src = result.attrs.get("source_region")
-    if src and (src[3], src[2]) == (result.height, result.width):
-        Region(*src).check_inside(reference.height, reference.width, "the reference")
-        return src[0], src[1]
-    raise InputError(
-        f"{result.path.name} is {result.width}x{result.height} texels but the reference "
-        f"{reference.path.name} is {reference.width}x{reference.height}; they do not cover the same texels"
-    )
+    names = f"{result.path.name} ({result.width}x{result.height} texels) and the reference {reference.path.name} "
+    names += f"({reference.width}x{reference.height})"
+    (made, (x, y), size), (ref_made, (rx, ry), ref_size) = _origin(result), _origin(reference)
+    if (x, y, size) == (0, 0, (result.height, result.width)) and ref_size == (reference.height, reference.width):
+        raise InputError(f"{names} do not cover the same texels")
+    if (made and ref_made and made != ref_made) or (size and ref_size and size != ref_size):
+        raise InputError(
+            f"{names} come from different measurements; give the measurement {result.path.name} was compressed "
+            f"from ({result.provenance.get('source', 'its provenance names it')}), or a reference of its size"
+        )
+    ox, oy = x - rx, y - ry
+    if ox < 0 or oy < 0 or ox + result.width > reference.width or oy + result.height > reference.height:
+        raise InputError(
+            f"{names}: the reference does not hold the texels {x},{y},{result.width},{result.height} of the "
+            "measurement the BTF was compressed from; give that measurement"
+        )
+    return ox, oy
 
 
 def abrdf_rmse(result, reference, region=None, progress=True):

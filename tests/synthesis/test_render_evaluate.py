@@ -23,10 +23,10 @@ def _eq11_reference(a, b):
     return per_texel.mean()
 
 
-def _store(path, data, dirs, tile=8):
+def _store(path, data, dirs, tile=8, provenance=None):
     """A measurement of `data` (n_views, n_lights, H, W, 3); 8-texel tiles by default, so that small stores have
     several."""
-    with MeasurementWriter(path, dirs, dirs, data.shape[2:4], tile=tile) as w:
+    with MeasurementWriter(path, dirs, dirs, data.shape[2:4], tile=tile, provenance=provenance) as w:
         for v in range(len(dirs)):
             w.write_view(v, data[v])
     return Measurement(path)
@@ -59,6 +59,29 @@ def test_evaluation_refuses_what_cannot_be_compared(tmp_path, rng, dome13):
         abrdf_rmse(small, ma, progress=False)
     with pytest.raises(InputError, match="outside"):
         abrdf_rmse(ma, ma, Region(4, 4, 8, 8), progress=False)
+
+
+def test_a_region_btf_is_compared_only_with_the_measurement_it_came_from(tmp_path, rng, dome13):
+    """A BTF compressed from a region is compared with that region of its source, or of a BTF compressed
+    from the same source; another measurement (other provenance, or another size) is refused, not compared
+    with its corner (a newcomer's trial: 32x32 wood against 64x64 leather gave a number, exit 0)."""
+    dirs = dome13[:3]
+    a = rng.random((3, 3, 16, 16, 3), dtype=np.float32)
+    source = _store(tmp_path / "a.zarr", a, dirs, provenance={"family": "a"})
+    other = _store(tmp_path / "b.zarr", a[::-1], dirs, provenance={"family": "b"})
+    larger = _store(tmp_path / "c.zarr", np.tile(a, (1, 1, 2, 1, 1)), dirs, provenance={"family": "a"})
+    compress(source, tmp_path / "r.btf", components=4, region=Region(4, 6, 8, 5), progress=False)
+    compress(source, tmp_path / "w.btf", components=4, progress=False)
+    part, whole = CompressedBTF(tmp_path / "r.btf"), CompressedBTF(tmp_path / "w.btf")
+    assert CompressedBTF(tmp_path / "r.btf").provenance["source_size"] == [16, 16]
+    rec = part.read_region(Region(0, 0, 8, 5)).astype(np.float64)
+    expected = _eq11_reference(rec, a[:, :, 6:11, 4:12])
+    assert abrdf_rmse(part, source, progress=False)["abrdf_rmse"] == pytest.approx(expected, rel=RMSE_RTOL)
+    near = _eq11_reference(rec, np.asarray(whole.read_region(Region(4, 6, 8, 5)), np.float64))
+    assert abrdf_rmse(part, whole, progress=False)["abrdf_rmse"] == pytest.approx(near, rel=RMSE_RTOL)
+    for reference in (other, larger):
+        with pytest.raises(InputError, match="come from different measurements; give the measurement r.btf"):
+            abrdf_rmse(part, reference, progress=False)
 
 
 def test_measurement_and_compressed_btf_render_alike(tmp_path, wood_measurement):
