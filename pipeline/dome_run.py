@@ -191,7 +191,7 @@ def _rectify(name, config):
         grid = TexelGrid(height, width, config["sample"]["pitch_mm"])
         nominals = [parse_view_light(text) for text in c["nominal"]]
         lights = [p if p == FLASH else tuple(p) for p in c["light_positions"]]
-        return rectify_photos(
+        result = rectify_photos(
             c["photos"],
             nominals,
             runner.path("photo-calibration.json"),
@@ -204,6 +204,9 @@ def _rectify(name, config):
             correction=c["correction"],
             overwrite=True,
         )
+        for warning in result["warnings"]:
+            print(f"btfdome rectify: warning: {warning}", file=sys.stderr)
+        return result
 
     return Stage(
         name,

@@ -50,6 +50,7 @@ from reprojection.rectify import light_directions, rectify, view_directions
 from synthesis.btf import CompressedBTF, from_log
 from synthesis.constraint_model import COVER_TOLERANCE_DEG, EXACT_CORRECTION
 from synthesis.constraints import Constraint, ConstraintSet, write_constraint_set
+from synthesis.placement import best_placement, check_placement, placement_scores, search_window
 
 __all__ = [
     "CORRECTIONS",
@@ -71,6 +72,8 @@ FLASH = "flash"
 MAX_DEVIATION_DEG = 15.0
 #: The radiometric scale needs at least this share of the sample's texels valid in the photo.
 MIN_SCALE_FRACTION = 0.5
+#: Radiance below this is taken as this in the placement check's logarithms (black texels, round-off).
+_LOG_FLOOR = 1e-6
 #: Texels per batch when evaluating the BTF at per-texel directions (bounds memory at (batch, 3, k)).
 _BATCH = 16384
 
@@ -142,10 +145,12 @@ class SampleBTFModel:
 
 @dataclass(frozen=True)
 class PhotoResult:
-    """One rectified photo: `constraint` (a `Constraint` at the nominal directions) and `facts` (dict)."""
+    """One rectified photo: `constraint` (a `Constraint` at the nominal directions), `facts` (dict) and
+    `placement` (its `placement_scores` around the sample, which the set's check adds up)."""
 
     constraint: Constraint
     facts: dict
+    placement: tuple = None
 
 
 def _board(board):
@@ -245,6 +250,7 @@ def rectify_photo(
     predicted = model.radiance_at(views[rows, cols], lights[rows, cols])
     scale = _scale(values[rows, cols], predicted, region_valid)
     values *= scale
+    placement = _placement_scores(values, valid, predicted, grid, sample_region)
     if correction == "first-order":
         gain = model.mean_at(view_n, light_n) / np.maximum(model.mean_at(views, lights), 1e-12)
         values *= gain
@@ -294,8 +300,73 @@ def rectify_photo(
         "view_deviation_deg": [float(dev_view.min()), float(dev_view.max())],
         "light_deviation_deg": [float(dev_light.min()), float(dev_light.max())],
         "inside_sampling_fraction": model.inside_fraction(views, lights),
+        "placement_correlation": best_placement(placement, _window_at(grid, sample_region)[1])["at"],
     }
-    return PhotoResult(constraint, facts)
+    return PhotoResult(constraint, facts, placement)
+
+
+def _board_scale_warning(calibration, spec):
+    """A warning (None if none) where the holder board `spec` has the layout of the board the camera was
+    calibrated on (kind, squares, dictionary, marker to square ratio) but another square size: most likely
+    the same board with a mistyped --square-mm, which rectifies every photo at another scale (the placement
+    check misses it on strongly oriented texture: wood at 5/3 the size still correlates 0.64)."""
+    known = ((calibration.document.get("camera") or {}).get("board")) or {}
+    recorded = known.get("square_mm")
+    if not recorded or abs(recorded / spec.square_mm - 1) <= 1e-6:
+        return None
+    same_layout = (
+        known.get("kind") == spec.kind
+        and list(known.get("squares") or []) == list(spec.squares)
+        and known.get("dictionary") == spec.dictionary
+        and (known.get("marker_mm") is None) == (spec.marker_mm is None)
+        and (spec.marker_mm is None or abs(known["marker_mm"] / recorded - spec.marker_mm / spec.square_mm) < 1e-6)
+    )
+    if not same_layout:
+        return None
+    marker = "" if spec.marker_mm is None else f" --marker-mm {known['marker_mm']:g}"
+    return (
+        f"the holder board here has {spec.square_mm:g} mm squares, but {calibration.path.name}'s camera was "
+        f"calibrated on a board of the same layout ({spec.squares[0]}x{spec.squares[1]} squares, "
+        f"{spec.dictionary}) with {recorded:g} mm squares: if it is the same board, give --square-mm "
+        f"{recorded:g}{marker} (another square size rectifies the photos at another scale)"
+    )
+
+
+def _window_at(grid, sample_region):
+    """The placement search's window around the sample, (row slice, column slice) of `grid`, and the
+    sample's (x, y) in it."""
+    rows, cols = search_window(grid.shape, (sample_region.h, sample_region.w), (sample_region.x, sample_region.y))
+    return (rows, cols), (sample_region.x - cols.start, sample_region.y - rows.start)
+
+
+def _placement_scores(values, valid, predicted, grid, sample_region):
+    """`placement_scores` of the sample's `predicted` radiance (h, w, 3) in the rectified photo `values`
+    (H, W, 3) (valid (H, W)), in log radiance, within one sample size around `sample_region`: a wrong
+    --sample-at, board or pitch rectifies another part of the photo onto the sample's texels (and the
+    radiometric scale fitted there is wrong too)."""
+    (rows, cols), _ = _window_at(grid, sample_region)
+    log_of = lambda a: np.log(np.maximum(a, _LOG_FLOOR))
+    return placement_scores(
+        log_of(values[rows, cols]), np.repeat(valid[rows, cols, None], 3, axis=2), log_of(predicted)
+    )
+
+
+def _check_set_placement(scores, grid, sample_region, names):
+    """`check_placement` of all the photos' `placement_scores` added up (their rows weighted by the
+    sample's variance in them, as `btfdome enlarge` weighs a set's rows; a single glossy photo's low
+    correlation does not decide)."""
+    (rows, cols), at = _window_at(grid, sample_region)
+    scores = [s for s in scores if s is not None]
+    total = None if not scores else (sum(s[0] for s in scores), sum(s[1] for s in scores), scores[0][2])
+    what = names[0] if len(names) == 1 else f"the {len(names)} rectified photos"
+    return check_placement(
+        best_placement(total, at),
+        (sample_region.h, sample_region.w),
+        (sample_region.x, sample_region.y),
+        (cols.start, rows.start),
+        what,
+        "check --sample-at, the holder board (--squares, --square-mm) and the texel pitch",
+    )
 
 
 def rectify_photos(
@@ -358,6 +429,7 @@ def rectify_photos(
         )
     intrinsics = geometric.Intrinsics(calibration.camera_matrix, calibration.distortion, calibration.image_size)
     spec = _board(board)
+    board_warning = _board_scale_warning(calibration, spec)
     board_mm = (spec.squares[0] * spec.square_mm, spec.squares[1] * spec.square_mm)
     if grid.cols * grid.pitch_mm > board_mm[0] or grid.rows * grid.pitch_mm > board_mm[1]:
         raise InputError(
@@ -375,7 +447,7 @@ def rectify_photos(
                 f"photo {i + 1} ({photo_paths[i].name}): nominal {_describe(view)}/{_describe(light)} "
                 f"is not covered by the sample BTF's directions; use a measured view and light"
             )
-    facts = []
+    facts, scores = [], []
 
     def constraints():
         # One photo's constraint at a time: the writer stores each before the next photo is rectified.
@@ -395,7 +467,9 @@ def rectify_photos(
                 max_deviation_deg=max_deviation_deg,
             )
             facts.append(result.facts)
+            scores.append(result.placement)
             yield result.constraint
+        provenance["placement"] = _check_set_placement(scores, grid, region, [f["photo"] for f in facts])
 
     provenance = {
         "stage": "rectify",
@@ -415,5 +489,7 @@ def rectify_photos(
         "constraints": len(facts),
         "correction": correction,
         "photos": facts,
+        "placement": provenance["placement"],
+        "warnings": [w for w in (board_warning, provenance["placement"]["warning"]) if w],
         "seconds": time.perf_counter() - start,
     }

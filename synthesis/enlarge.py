@@ -85,7 +85,7 @@ from synthesis.correction import (
 from synthesis.evaluate import spectrum_distance
 from synthesis.nearest import one_blas_thread
 from synthesis.opencl import BACKENDS, backend_nearest
-from synthesis.placement import placement_correlation, search_window
+from synthesis.placement import check_placement, placement_correlation, search_window
 from synthesis.self_estimate import photo_contrast, regression_outside
 from synthesis.statistical import PSParams, SampleStatistics, impose_statistics
 from synthesis.texture_optimization import TOParams, sample_passes, texture_optimization
@@ -153,11 +153,6 @@ MIN_AUTO_ALPHA = 1e-3
 #: Bounds on the weights (beyond them float32 arithmetic overflows; nothing useful lies there): lambda
 #: (20000 by default), alpha and beta (their ratio is what matters), the photos' noise in log radiance.
 MAX_LAMBDA, MAX_BLEND_WEIGHT, MAX_BLEND_NOISE = 1e9, 1e6, 100.0
-#: The photographs must correlate at least this much with the sample somewhere near --sample-at, and no
-#: other placement near it may beat --sample-at by more than the margin, or the run warns (`_check_placement`;
-#: chosen on wood and leather: right placements 0.995-0.999, shifted ones at most 0.10, another material's
-#: photographs at most 0.12; the held-out families' right placements 0.965-1.000).
-PLACEMENT_MIN_CORRELATION, PLACEMENT_MARGIN = 0.5, 0.2
 #: A photograph whose level over the sample's texels (`photo_levels`) differs from what the sample predicts
 #: by more than this factor either way is not taken or calibrated like the measurement, or not of its
 #: constraint's directions, and the run warns (good photographs measured 0.954-1.046: docs/method.md).
@@ -668,35 +663,18 @@ def _within_box(x, fallback, box):
 
 
 def _check_placement(model, cset, photos, valid, c_sample, size, sample_at):
-    """The photographs' agreement with the sample at `sample_at` (`synthesis.placement`), searched within
-    one sample size around it: {"correlation", "best", "best_at"} and a "warning" (None if they agree).
-    `photos`, `valid`: the whole output's log photographs, or None (tiles): the window is read then."""
-    h, w = c_sample.shape[:2]
-    rows, cols = search_window(size, (h, w), sample_at)
+    """The photographs' agreement with the sample at `sample_at` (`synthesis.placement.check_placement`),
+    searched within one sample size around it. `photos`, `valid`: the whole output's log photographs, or
+    None (tiles): the window is read then."""
+    rows, cols = search_window(size, c_sample.shape[:2], sample_at)
     if photos is None:
         photos, valid = model.targets(crop_constraints(cset, (rows, cols)))
     else:
         photos, valid = photos[rows, cols], valid[rows, cols]
     x, y = sample_at
     found = placement_correlation(photos, valid, c_sample, (x - cols.start, y - rows.start))
-    out = {"correlation": found["at"], "best": found["best"], "best_at": None, "warning": None}
-    if found["at"] is None:
-        return out  # the sample shows no texture in the photographs' rows: nothing to compare
-    best_at = (found["best_at"][0] + cols.start, found["best_at"][1] + rows.start)
-    out["best_at"] = list(best_at)
-    near = max(abs(best_at[0] - x), abs(best_at[1] - y)) <= found["factor"]
-    if found["best"] < PLACEMENT_MIN_CORRELATION:
-        out["warning"] = (
-            f"the photographs do not show the sample at --sample-at {x},{y} or near it (correlation "
-            f"{found['at']:.2f}, at most {found['best']:.2f} within {w}x{h} texels of it): are they of this "
-            "material, rectified with this sample?"
-        )
-    elif not near and found["best"] - found["at"] > PLACEMENT_MARGIN:
-        out["warning"] = (
-            f"the photographs match the sample at {best_at[0]},{best_at[1]} (correlation {found['best']:.2f}) "
-            f"much better than at --sample-at {x},{y} ({found['at']:.2f}): is --sample-at right?"
-        )
-    return out
+    advice = "are they of this material, rectified with this sample?"
+    return check_placement(found, c_sample.shape[:2], sample_at, (cols.start, rows.start), "the photographs", advice)
 
 
 def _level_warnings(levels, cset):

@@ -1,5 +1,6 @@
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from btfcore.errors import FormatError, InputError
@@ -148,4 +149,6 @@ def run(args):
         f"{f['light_deviation_deg'][1]:.1f} deg"
         for f in result["photos"]
     ]
+    for warning in result["warnings"]:
+        print(f"btfdome rectify: warning: {warning}", file=sys.stderr)
     return result, "\n".join(lines)

@@ -627,7 +627,7 @@ def test_enlarge_warns_when_the_photographs_do_not_show_the_sample_where_it_is_p
     ]
     other = enlarge("leather", "12,12")
     assert other["placement"]["best"] < 0.5
-    assert "do not show the sample at --sample-at 12,12" in other["warnings"][0]
+    assert "the sample does not appear in the photographs at --sample-at 12,12" in other["warnings"][0]
     # leather is darker than wood: its photograph's level warns too
     assert other["warnings"][1:] == [w for w in other["warnings"][1:] if w.startswith("constraint 0 (")]
 

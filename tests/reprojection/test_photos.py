@@ -30,6 +30,8 @@ PAIRS = [(0, 0), (3, 9), (5, 0)]
 #: rectifier without its footprint inset (whole-texel sub-samples) gives 0.087 / 0.086 / 0.058 (0.077).
 CORRECTED_MEAN_RTOL = 0.075
 CORRECTED_MAX_RTOL = 0.085
+#: A --square-mm (and --marker-mm) this many times the holder's: the rectified photos must be warned of.
+SCALE_ERROR = 1.3
 #: The first-order correction must remove at least this share of the mean error left without it.
 MIN_IMPROVEMENT = 0.2
 #: Board photos for `btfdome calibrate camera`.
@@ -310,6 +312,33 @@ def test_constraint_set_is_accepted_by_enlarge(setup, tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["stages"] == "to"
     big = CompressedBTF(tmp_path / "big.btf")
     assert (big.height, big.width) == LARGE
+
+
+def test_a_wrong_sample_position_or_board_size_is_warned_of(setup, tmp_path, capsys):
+    """The rectified photos must show the sample where --sample-at puts it: a wrong position, or a wrong
+    --square-mm (the photos rectified at another scale) on the board the camera was calibrated on, wrote a
+    plausible set with a wrong radiometric scale and exit 0 without a word (a newcomer's trial). The
+    fixture's own (right) sets agree."""
+    for right in ("first-order", "far-first-order"):
+        found = read_constraint_set(setup["tmp"] / right).provenance["placement"]
+        assert found["warning"] is None and found["best_at"] == list(AT), found
+    args = _rectify_args(setup, setup["shots"], tmp_path / "shifted", "--json")
+    args[args.index("--sample-at") + 1] = "0,0"
+    capsys.readouterr()
+    assert main(args) == 0
+    out = capsys.readouterr()
+    found = json.loads(out.out)["placement"]
+    assert found["best_at"] == list(AT), found
+    assert "the sample matches the 3 rectified photos at 16,16" in found["warning"], found
+    assert "much better than at --sample-at 0,0" in found["warning"], found
+    assert f"btfdome rectify: warning: {found['warning']}" in out.err
+    h = setup["holder"]
+    args = _rectify_args(setup, setup["shots"], tmp_path / "scaled", "--json")
+    args[args.index("--square-mm") + 1] = str(h.square_mm * SCALE_ERROR)
+    args[args.index("--marker-mm") + 1] = str(h.marker_mm * SCALE_ERROR)
+    assert main(args) == 0
+    warnings = json.loads(capsys.readouterr().out)["warnings"]
+    assert f"if it is the same board, give --square-mm {h.square_mm:g} --marker-mm {h.marker_mm:g}" in warnings[0]
 
 
 def _expect_bad_input(capsys, argv, words, out):
