@@ -4,6 +4,8 @@ Each is raised with a message that says what is wrong and what to do; the
 command line prints it as one line and exits with code 2.
 """
 
+import asyncio
+import concurrent.futures
 import traceback
 
 __all__ = [
@@ -18,6 +20,7 @@ __all__ = [
     "CameraError",
     "StorageError",
     "damaged_store_message",
+    "settle_abandoned_reads",
 ]
 
 
@@ -63,6 +66,29 @@ class StorageError(BtfdomeError):
 
 #: Libraries that read and write the zarr stores: an exception raised inside them means a damaged store.
 STORE_LIBRARIES = ("zarr", "numcodecs")
+
+
+def settle_abandoned_reads(timeout_s=5.0):
+    """After a failed read of a store: zarr 3 reads chunks as asyncio tasks on its IO thread's loop, and the
+    failed read leaves its sibling tasks pending; destroyed at exit, each printed a traceback or "Task was
+    destroyed but it is pending!" (hundreds of lines after the one-line error). Cancel them and wait (at
+    most `timeout_s`) until they are done."""
+    from zarr.core import sync
+
+    loop = sync.loop[0]
+    if loop is None or loop.is_closed() or not loop.is_running():
+        return
+
+    async def cancel_the_others():
+        others = [t for t in asyncio.all_tasks() if t is not asyncio.current_task()]
+        for task in others:
+            task.cancel()
+        await asyncio.gather(*others, return_exceptions=True)
+
+    try:
+        asyncio.run_coroutine_threadsafe(cancel_the_others(), loop).result(timeout_s)
+    except concurrent.futures.TimeoutError:
+        pass  # a read stuck in the file system: exit regardless
 
 
 def damaged_store_message(exc):

@@ -25,7 +25,7 @@ import threading
 import traceback
 from pathlib import Path
 
-from btfcore.errors import BtfdomeError, FormatError, damaged_store_message
+from btfcore.errors import BtfdomeError, FormatError, damaged_store_message, settle_abandoned_reads
 from btfcore.jsonable import jsonable
 
 __all__ = ["run_in_child"]
@@ -149,6 +149,7 @@ def _child_main():
         answer = pickle.dumps(("ok", jsonable(function(*args)), None))
     except BaseException as e:  # everything, KeyboardInterrupt and SystemExit too, goes back to the parent
         answer = pickle.dumps(("error", _portable(e), traceback.format_exc()))
+        settle_abandoned_reads()
     with os.fdopen(write_fd, "wb") as out:
         out.write(answer)
 

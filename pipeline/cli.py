@@ -17,7 +17,7 @@ import threading
 from pathlib import Path
 
 from btfcore import __version__
-from btfcore.errors import BtfdomeError, damaged_store_message
+from btfcore.errors import BtfdomeError, damaged_store_message, settle_abandoned_reads
 from btfcore.jsonable import jsonable
 from btfcore.storage import check_output_is_not_an_input, check_output_is_not_inside_a_store, final_path
 from pipeline.commands import COMMANDS, command
@@ -164,6 +164,7 @@ def main(argv=None):
         message = damaged_store_message(e)
         if message is None or os.environ.get("BTFDOME_DEBUG"):
             raise
+        settle_abandoned_reads()
         return _fail(args, message)
     finally:
         if handling_sigterm:

@@ -422,6 +422,35 @@ def test_a_reader_that_closes_standard_output_ends_the_command_without_a_traceba
     assert (done.returncode, done.stderr) == (EXIT_BROKEN_PIPE, "")
 
 
+def test_a_damaged_chunk_is_one_line_however_many_reads_were_in_flight(tmp_path, capsys):
+    """zarr reads a store's chunks as concurrent asyncio tasks: a damaged one left its siblings pending,
+    and the process printed hundreds of lines of them at exit after the one-line error (a newcomer's
+    trial; 0 to 550 lines from run to run, so three runs)."""
+    store = tmp_path / "m.zarr"
+    run_json(capsys, "material", "--family", "wood", "--size", "64x64", "--sampling", "dome1-13", "--out", store)
+    chunk = sorted(p for p in (store / "radiance").rglob("*") if p.is_file() and p.name != "zarr.json")[4]
+    chunk.write_bytes(chunk.read_bytes()[:100])
+    for run_ in range(3):
+        done = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "pipeline.cli",
+                "compress",
+                str(store),
+                "--components",
+                "8",
+                "--out",
+                str(tmp_path / "t.btf"),
+            ],
+            capture_output=True,
+            text=True,
+            cwd=Path(__file__).parents[2],
+        )
+        assert done.returncode == 2 and len(done.stderr.splitlines()) == 1, done.stderr[:2000]
+        assert "m.zarr/radiance could not be read, it is damaged or incomplete" in done.stderr
+
+
 def test_no_command_and_help(capsys):
     assert main([]) == 2
     with pytest.raises(SystemExit) as e:
