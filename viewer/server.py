@@ -19,7 +19,16 @@ import psutil
 from btfcore.errors import InputError
 from viewer.data import resolve
 
-__all__ = ["STATIC_FILES", "SITE_INDEX", "SITE_FORMAT", "SITE_VERSION", "site_files", "ViewerServer"]
+__all__ = [
+    "GEOMETRIES",
+    "DEFAULT_GEOMETRY",
+    "STATIC_FILES",
+    "SITE_INDEX",
+    "SITE_FORMAT",
+    "SITE_VERSION",
+    "site_files",
+    "ViewerServer",
+]
 
 _logger = logging.getLogger(__name__)
 
@@ -32,16 +41,20 @@ STATIC_FILES = {
 }
 #: The site's index: format, version and per BTF its name, header and data files.
 SITE_INDEX = "btfdome-site.json"
+#: The objects the page draws the BTF on (viewer.js's GEOMETRIES), and the one it opens with by default.
+GEOMETRIES = ("plane", "sphere", "cylinder", "cloth", "texels")
+DEFAULT_GEOMETRY = "plane"
 SITE_FORMAT = "btfdome.viewer-site"
 SITE_VERSION = 1
 BINARY_TYPE = "application/octet-stream"
 JSON_TYPE = "application/json"
 
 
-def site_files(prepared):
+def site_files(prepared, geometry=DEFAULT_GEOMETRY):
     """{relative path: (content type, bytes or `viewer.data.Deferred`)} of the whole site for a list of
     `PreparedBTF`: the page's files,
-    `btfdome-site.json` (the list of BTFs and their files) and `btf/<i>/meta.json` and `btf/<i>/<file>` for each."""
+    `btfdome-site.json` (the list of BTFs and their files, and the `geometry` the page opens with where its
+    URL names none) and `btf/<i>/meta.json` and `btf/<i>/<file>` for each."""
     static = resources.files("viewer") / "static"
     files = {name: (kind, (static / name).read_bytes()) for name, kind in STATIC_FILES.items()}
     index = {
@@ -50,6 +63,7 @@ def site_files(prepared):
         "btfs": [
             {"name": p.name, "meta": f"btf/{i}/meta.json", "files": sorted(p.files)} for i, p in enumerate(prepared)
         ],
+        "opening": {"geometry": geometry},
     }
     files[SITE_INDEX] = (JSON_TYPE, json.dumps(index).encode())
     for i, p in enumerate(prepared):

@@ -7,15 +7,25 @@ from pathlib import Path
 from btfcore.errors import FormatError
 from btfcore.storage import atomic_output
 from viewer.data import resolve
-from viewer.server import BINARY_TYPE, JSON_TYPE, SITE_FORMAT, SITE_INDEX, SITE_VERSION, STATIC_FILES, site_files
+from viewer.server import (
+    BINARY_TYPE,
+    DEFAULT_GEOMETRY,
+    JSON_TYPE,
+    SITE_FORMAT,
+    SITE_INDEX,
+    SITE_VERSION,
+    STATIC_FILES,
+    site_files,
+)
 
 __all__ = ["export_site", "read_site", "is_site"]
 
 
-def export_site(prepared, out, overwrite=False):
-    """Write the site of `prepared` (list of `PreparedBTF`) to the folder `out`, atomically; returns
-    {"out", "files", "bytes"}. The page uses relative URLs only, so the folder works at any address."""
-    files = site_files(prepared)
+def export_site(prepared, out, overwrite=False, geometry=DEFAULT_GEOMETRY):
+    """Write the site of `prepared` (list of `PreparedBTF`) to the folder `out`, atomically, its page
+    opening on `geometry` where the URL names none; returns {"out", "files", "bytes"}. The page uses
+    relative URLs only, so the folder works at any address."""
+    files = site_files(prepared, geometry)
     with atomic_output(out, overwrite, remove_stale=True) as tmp:
         for name, (_, data) in files.items():
             target = Path(tmp) / name

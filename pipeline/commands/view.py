@@ -4,7 +4,7 @@ import webbrowser
 
 from btfcore.errors import InputError
 from viewer import ViewerServer, export_site, is_site, prepare, read_site, site_files
-from viewer.server import SITE_INDEX
+from viewer.server import DEFAULT_GEOMETRY, GEOMETRIES, SITE_INDEX
 
 HELP = "look at compressed BTFs in the browser: relit and turned in real time (WebGL2)"
 EXAMPLES = """examples:
@@ -18,8 +18,6 @@ The server binds 127.0.0.1 (see --host), serves only the page and these BTFs, an
 The page's URL holds its state: ?view=THETA,PHI&light=THETA,PHI&geometry=plane&exposure=E&btf=0
 (docs/viewer.md lists every parameter)."""
 
-GEOMETRIES = ("plane", "sphere", "cylinder", "cloth", "texels")
-
 
 def add_arguments(p):
     p.add_argument(
@@ -31,7 +29,12 @@ def add_arguments(p):
         default="127.0.0.1",
         help="address to bind (default 127.0.0.1, this machine only; 0.0.0.0 exposes the BTFs to the network)",
     )
-    p.add_argument("--geometry", choices=GEOMETRIES, default="plane", help="object the page opens with")
+    p.add_argument(
+        "--geometry",
+        choices=GEOMETRIES,
+        default=DEFAULT_GEOMETRY,
+        help="object the page opens with (an exported site opens with it too)",
+    )
     p.add_argument("--no-browser", action="store_true", help="do not open a browser, only print the address")
     p.add_argument("--export", metavar="DIR", help="write a static site (HTML, JS, data) to DIR instead of serving")
     p.add_argument("--overwrite", action="store_true", help="with --export: replace an existing DIR")
@@ -51,10 +54,10 @@ def run(args):
         prepared = [prepare(path) for path in args.btfs]
         names = [p.name for p in prepared]
         if args.export:
-            stats = export_site(prepared, args.export, overwrite=args.overwrite)
+            stats = export_site(prepared, args.export, overwrite=args.overwrite, geometry=args.geometry)
             summary = f"wrote {args.export}: {stats['files']} files, {stats['bytes'] / 1e6:.1f} MB; open index.html"
             return stats, summary + f" through a web server (btfdome view {args.export}, or any static server)"
-        files = site_files(prepared)
+        files = site_files(prepared, args.geometry)
     server = ViewerServer(files, host=args.host, port=args.port)
     url = f"{server.url}?geometry={args.geometry}"
     print(f"btfdome view: serving {len(names)} BTF(s) at {url} (Ctrl-C stops)", file=sys.stderr, flush=True)

@@ -259,6 +259,13 @@ def test_static_export_shows_the_same(driver, server, page, prepared, tmp_path):
         driver.get(f"http://127.0.0.1:{httpd.server_address[1]}/index.html{query}")
         wait_ready(driver)
         np.testing.assert_array_equal(canvas_pixels(driver), live)
+        # `btfdome view --export --geometry sphere`: the page opens on the sphere where its URL names none
+        # (the option was ignored for exports: a newcomer's trial)
+        sphere = page("?geometry=sphere&view=20,30&light=40,100&exposure=2&btf=0")
+        export_site(prepared, tmp_path / "site", overwrite=True, geometry="sphere")
+        driver.get(f"http://127.0.0.1:{httpd.server_address[1]}/index.html?view=20,30&light=40,100&exposure=2&btf=0")
+        wait_ready(driver)
+        np.testing.assert_array_equal(canvas_pixels(driver), sphere)
     finally:
         httpd.shutdown()
         httpd.server_close()

@@ -180,9 +180,11 @@ def test_export_writes_the_site(capsys, wood_btf, wood_btf_k4, tmp_path):
         "wood.btf",
         "wood-k4.btf",
     ]
+    assert json.loads((out / "btfdome-site.json").read_text())["opening"] == {"geometry": "plane"}
     assert_one_line_error(capsys, "view", wood_btf, "--export", out, match="exists")
-    run_json(capsys, "view", wood_btf, "--export", out, "--overwrite")
+    run_json(capsys, "view", wood_btf, "--export", out, "--overwrite", "--geometry", "cloth")
     assert not (out / "btf" / "1").exists()
+    assert json.loads((out / "btfdome-site.json").read_text())["opening"] == {"geometry": "cloth"}
 
 
 def test_an_exported_site_is_served_again_as_it_is(capsys, prepared, tmp_path, wood_btf):

@@ -17,7 +17,7 @@ window.btfdomeTiming = {};
 
 const el = (id) => document.getElementById(id);
 
-function parseState() {
+function parseState(opening = {}) {
   const q = new URLSearchParams(location.search);
   const pair = (name, dflt) => {
     const v = (q.get(name) || dflt).split(",").map(Number);
@@ -37,7 +37,7 @@ function parseState() {
   return {
     view: pair("view", "30,0"),
     light: pair("light", "45,90"),
-    geometry: choice("geometry", GEOMETRIES, "plane"),
+    geometry: choice("geometry", GEOMETRIES, opening.geometry || "plane"),
     exposure: q.get("exposure") || "",
     btf: num("btf", 0),
     compare: choice("compare", COMPARE, "none"),
@@ -647,9 +647,10 @@ function fail(e) {
 
 async function main() {
   try {
-    const state = parseState();
-    const index = (await (await fetch("btfdome-site.json")).json()).btfs;
-    const viewer = new Viewer(index);
+    const site = await (await fetch("btfdome-site.json")).json();
+    const opening = site.opening || {};  // what the page opens with where the URL does not say
+    const state = parseState(opening);
+    const viewer = new Viewer(site.btfs);
     window.btfdomeViewer = viewer;
     const redraw = bindControls(viewer, state);
     await viewer.load(state, 0);
@@ -658,7 +659,7 @@ async function main() {
     window.btfdomeSet = (search) => {
       window.btfdomeReady = false;
       history.replaceState(null, "", search);
-      try { Object.assign(state, parseState()); } catch (e) { fail(e); return; }
+      try { Object.assign(state, parseState(opening)); } catch (e) { fail(e); return; }
       redraw();
     };
   } catch (e) {
