@@ -7,7 +7,8 @@ last three fields are the direction). Relight requires the count line and
 accepts at most 1000 lights; we read files with or without it, and always
 write it. Directions are as written (not normalized; Relight refuses a norm
 below 1e-4, so do we), in the frame of the photos: x right, y up, z towards
-the camera, which is our sample frame for a camera above the sample.
+the camera, which is our sample frame for a camera above the sample; a
+direction with z < 0 (a light below the sample) is refused, naming its line.
 
 `.dome` (Relight `src/dome.cpp`, `Dome::toJson`): a JSON object with
 `label`, `notes`, `imageWidth` and `domeDiameter` (mm), `verticalOffset`,
@@ -35,6 +36,8 @@ __all__ = ["LightFile", "read_lp", "write_lp", "read_dome", "write_dome", "read_
 
 #: Relight refuses a direction shorter than this ("too close to the origin").
 MIN_NORM = 1e-4
+#: Why a light with z < 0 is refused (z points towards the camera above the sample).
+BELOW = "z < 0: a light lies above the sample, z towards the camera"
 #: Relight's upper bound on the count line.
 MAX_LIGHTS = 1000
 #: Relight's light configurations, in its order.
@@ -98,6 +101,8 @@ def read_lp(path):
         d = [float(found.group(a)) for a in "xyz"]
         if not all(math.isfinite(v) for v in d) or math.hypot(*d) < MIN_NORM:
             raise _error(path, no, f"the direction {line.split()[-3:]} is not a direction (length below {MIN_NORM:g})")
+        if d[2] < 0:
+            raise _error(path, no, f"the direction {line.split()[-3:]} points below the sample plane ({BELOW})")
         directions.append(d)
         names.append(found.group("name"))
     if count is not None and count != len(directions):
@@ -212,6 +217,8 @@ def read_dome(path):
     for i, d in enumerate(directions):
         if np.linalg.norm(d) < MIN_NORM:
             raise _error(path, _element_line(text, "directions", i), f"directions[{i}] has length below {MIN_NORM:g}")
+        if d[2] < 0:
+            raise _error(path, _element_line(text, "directions", i), f"directions[{i}] points below ({BELOW})")
     positions = {"spherical": spherical, "lights3d": lights3d}.get(config)
     dome = {
         "label": obj.get("label", ""),

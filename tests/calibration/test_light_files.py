@@ -60,8 +60,18 @@ def test_lp_variants_labs_write(tmp_path, text, names):
         ("0\n", 1, "1 to 1000"),
         ("2\na.jpg 0 0 1\n0 1 0\n", 3, "give all or none"),
         ("2\na.jpg 0 0 1\nb.jpg 0 x 1\n", 3, "three numbers"),
+        ("2\na.jpg 0 0 -1\nb.jpg 0.5 0 0.866\n", 2, "points below the sample plane"),
     ],
-    ids=["short-line", "count-mismatch", "zero-direction", "bad-count", "zero-count", "mixed-names", "not-a-number"],
+    ids=[
+        "short-line",
+        "count-mismatch",
+        "zero-direction",
+        "bad-count",
+        "zero-count",
+        "mixed-names",
+        "not-a-number",
+        "below",
+    ],
 )
 def test_a_malformed_lp_file_exits_2_naming_the_line(tmp_path, capsys, text, line, words):
     (tmp_path / "bad.lp").write_text(text)
@@ -123,8 +133,9 @@ def test_a_relight_dome_file_reads(tmp_path):
         ('{\n  "directions": [\n    {"x": 0, "y": 0, "z": 1}\n    {"x": 1, "y": 0, "z": 0}\n  ]\n}\n', 4),
         ('{\n  "lightConfiguration": "laser",\n  "directions": [{"x": 0, "y": 0, "z": 1}]\n}\n', 2),
         ('{\n  "directions": [\n    {"x": 0, "y": 0, "z": 1},\n    {"x": 0, "y": 0, "z": 0}\n  ]\n}\n', 4),
+        ('{\n  "directions": [\n    {"x": 0, "y": 0, "z": 1},\n    {"x": 0, "y": 0.1, "z": -1}\n  ]\n}\n', 4),
     ],
-    ids=["missing-z", "json-syntax", "configuration", "zero-direction"],
+    ids=["missing-z", "json-syntax", "configuration", "zero-direction", "below"],
 )
 def test_a_malformed_dome_file_exits_2_naming_the_line(tmp_path, capsys, text, line):
     (tmp_path / "bad.dome").write_text(text)
