@@ -10,7 +10,7 @@ import re
 from pathlib import Path
 
 from acquisition.image_files import read_image
-from acquisition.measurement import MeasurementWriter
+from acquisition.measurement import MeasurementWriter, check_directions
 from btfcore.errors import DataError, FormatError, InputError
 from btfcore.progress import progress_bar
 
@@ -32,7 +32,10 @@ def _read_directions(folder):
         views = lights = None
     if not all(isinstance(d, list) and d and all(isinstance(v, list) for v in d) for d in (views, lights)):
         raise FormatError(f'{path}: must be an object with "views" and "lights" lists of [x, y, z]')
-    return views, lights
+    try:  # named here, in the file that holds them, not in the store they would go to
+        return check_directions(views, "views", path), check_directions(lights, "lights", path)
+    except ValueError:  # rows of other lengths than 3
+        raise FormatError(f'{path}: must be an object with "views" and "lights" lists of [x, y, z]') from None
 
 
 def _find_images(folder, n_views, n_lights):

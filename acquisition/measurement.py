@@ -32,6 +32,7 @@ __all__ = [
     "EVERY_CHUNK_STORED",
     "STORE_EVERY_CHUNK",
     "check_radiance",
+    "check_directions",
     "tiles",
 ]
 
@@ -109,7 +110,9 @@ def check_radiance(values, where):
         )
 
 
-def _check_directions(dirs, what, where):
+def check_directions(dirs, what, where):
+    """`dirs` as an (n, 3) float64 array of unit vectors above the surface; `DataError` naming `where`
+    (the file or store they come from) and `what` otherwise."""
     dirs = np.asarray(dirs, dtype=np.float64)
     if dirs.ndim != 2 or dirs.shape[1] != 3 or len(dirs) == 0:
         raise DataError(f"{where}: {what} must be a non-empty list of [x, y, z], got shape {dirs.shape}")
@@ -180,8 +183,8 @@ class Measurement:
         group = open_group_checked(self.path, MEASUREMENT_FORMAT, MEASUREMENT_VERSION, "btfdome measurement")
         try:
             self.radiance = group["radiance"]
-            self.view_dirs = _check_directions(group["view_dirs"][:], "view_dirs", self.path)
-            self.light_dirs = _check_directions(group["light_dirs"][:], "light_dirs", self.path)
+            self.view_dirs = check_directions(group["view_dirs"][:], "view_dirs", self.path)
+            self.light_dirs = check_directions(group["light_dirs"][:], "light_dirs", self.path)
         except KeyError as e:
             raise FormatError(f"{self.path}: measurement is missing the array {e}") from None
         self.attrs = dict(group.attrs)
@@ -257,8 +260,8 @@ class MeasurementWriter:
         overwrite=False,
     ):
         self.path = Path(path)
-        self.view_dirs = _check_directions(view_dirs, "view directions", self.path)
-        self.light_dirs = _check_directions(light_dirs, "light directions", self.path)
+        self.view_dirs = check_directions(view_dirs, "view directions", self.path)
+        self.light_dirs = check_directions(light_dirs, "light directions", self.path)
         height, width = (int(v) for v in size)
         if height <= 0 or width <= 0:
             raise InputError(f"{self.path}: measurement size must be positive, got {width}x{height}")

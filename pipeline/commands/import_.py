@@ -27,9 +27,9 @@ models (e.g. 11, the UBO2014 database's) are decoded and re-fitted with
 
 def add_arguments(p):
     p.add_argument("source", help="folder of images and directions.json, or a UBO2014 .btf file")
-    p.add_argument("--texel-pitch-mm", type=float, default=1.0, help="folder: size of one texel in mm (default 1)")
+    p.add_argument("--texel-pitch-mm", type=float, help="folder: size of one texel in mm (default 1)")
     p.add_argument("--components", type=positive_int, help="UBO2014 re-fit: number of components k")
-    p.add_argument("--seed", type=seed, default=0, help="UBO2014 re-fit: seed of the randomized SVD (default 0)")
+    p.add_argument("--seed", type=seed, help="UBO2014 re-fit: seed of the randomized SVD (default 0)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="UBO2014 re-fit: dask.distributed scheduler to run on")
     add_output(p, "measurement store (from a folder) or compressed BTF store (from a .btf file) to write")
 
@@ -38,8 +38,21 @@ def add_arguments(p):
 _OWN_FORMATS = {MEASUREMENT_FORMAT: "measurement", BTF_FORMAT: "compressed BTF"}
 
 
+#: Options that apply to one kind of source only: (flag, its argparse name).
+_FOLDER_OPTIONS = (("--texel-pitch-mm", "texel_pitch_mm"),)
+_UBO2014_OPTIONS = (("--components", "components"), ("--seed", "seed"), ("--scheduler", "scheduler"))
+
+
 def run(args):
-    if Path(args.source).is_file():
+    is_file = Path(args.source).is_file()
+    misplaced = [
+        flag for flag, name in (_FOLDER_OPTIONS if is_file else _UBO2014_OPTIONS) if getattr(args, name) is not None
+    ]
+    if misplaced:
+        source, kind = ("a UBO2014 file", "a folder of images") if is_file else ("a folder", "a UBO2014 file's re-fit")
+        verb = "applies" if len(misplaced) == 1 else "apply"
+        raise InputError(f"{', '.join(misplaced)} {verb} only to {kind}; {args.source} is {source}: leave it out")
+    if is_file:
         return _run_ubo2014(args)
     if what := _OWN_FORMATS.get(_store_format(args.source)):
         raise InputError(
@@ -47,7 +60,10 @@ def run(args):
             f"as it is (btfdome info {args.source})"
         )
     nv, nl, h, w = import_image_folder(
-        args.source, args.out, texel_pitch_mm=args.texel_pitch_mm, overwrite=args.overwrite
+        args.source,
+        args.out,
+        texel_pitch_mm=1.0 if args.texel_pitch_mm is None else args.texel_pitch_mm,
+        overwrite=args.overwrite,
     )
     result = {"out": args.out, "views": nv, "lights": nl, "size": [w, h]}
     return result, f"wrote {args.out}: {w}x{h} texels, {nv} views x {nl} lights"
@@ -58,10 +74,15 @@ def _run_ubo2014(args):
     if args.scheduler:
         with connect(args.scheduler) as client:
             stats = import_ubo2014(
-                args.source, args.out, compress_options={"seed": args.seed, "client": client}, **options
+                args.source,
+                args.out,
+                compress_options={"seed": 0 if args.seed is None else args.seed, "client": client},
+                **options,
             )
     else:
-        stats = import_ubo2014(args.source, args.out, compress_options={"seed": args.seed}, **options)
+        stats = import_ubo2014(
+            args.source, args.out, compress_options={"seed": 0 if args.seed is None else args.seed}, **options
+        )
     w, h = stats["size"]
     result = {"out": args.out, "format": "ubo2014", **stats}
     return result, (

@@ -97,6 +97,15 @@ def test_import_command(tmp_path, capsys, rng):
             write_exr(folder / f"v{v:03d}_l{l:03d}.exr", rng.random((6, 9, 3), dtype=np.float32))
     r = run_json(capsys, "import", folder, "--out", tmp_path / "m.zarr")
     assert r == {"out": str(tmp_path / "m.zarr"), "views": 2, "lights": 2, "size": [9, 6]}
+    # options of a UBO2014 re-fit are refused for a folder, not ignored (a newcomer's trial)
+    for option in (["--components", "8"], ["--seed", "0"], ["--seed", "1", "--scheduler", "x"]):
+        match = "apply only" if len(option) > 2 else "applies only to a UBO2014 file's re-fit"
+        assert_one_line_error(capsys, "import", folder, *option, "--out", tmp_path / "o.zarr", match=match)
+    # a bad direction is named in directions.json, not in the store it would have gone to
+    (folder / "directions.json").write_text(json.dumps({"views": dirs, "lights": [[0, 0, 1], [0.6, 0, -0.8]]}))
+    match = "scan/directions.json: lights[1] points below the surface"
+    assert_one_line_error(capsys, "import", folder, "--out", tmp_path / "o.zarr", match=match)
+    (folder / "directions.json").write_text(json.dumps({"views": dirs, "lights": dirs}))
     (folder / "v001_l001.exr").unlink()
     assert_one_line_error(capsys, "import", folder, "--out", tmp_path / "n.zarr", match="missing")
     assert not (tmp_path / "n.zarr").exists()

@@ -379,6 +379,9 @@ def test_export_and_import_commands(tmp_path, wood_btf, capsys):
     assert "re-fit" in _cli_error(
         capsys, "import", tmp_path / "w.ubo", "--out", tmp_path / "s.btf", "--components", "3"
     )
+    assert "--texel-pitch-mm applies only to a folder of images" in _cli_error(
+        capsys, "import", tmp_path / "w.ubo", "--out", tmp_path / "s.btf", "--texel-pitch-mm", "0.5"
+    )
     assert "model 12 keeps" in _cli_error(capsys, *args, "--components", "3", "--out", tmp_path / "x.ubo")
     assert "--seed applies only to a re-fit" in _cli_error(capsys, *args, "--seed", "3", "--out", tmp_path / "x.ubo")
     assert "it is a UBO2014 file: 'btfdome import w.ubo" in _cli_error(
