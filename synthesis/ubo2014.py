@@ -85,6 +85,9 @@ _HEADER_VERSION = 4
 #: Fixed part of the meta-data header: size, version, three 80-byte strings, ppmm, RGB scale factors.
 _META = struct.Struct("<II80s80s80sf3f")
 _XML_EPS = re.compile(rb'<btfdome\b[^>]*\beps="([^"]+)"')
+#: The colour space btfdome wrote into the XML; files from elsewhere do not say (linear RGB of unknown primaries).
+_XML_COLOR_SPACE = re.compile(rb'<btfdome\b[^>]*\bcolor_space="([^"]+)"')
+UNKNOWN_COLOR_SPACE = "linear-rgb"
 #: Values per band when streaming SxV (4 MB of float32).
 _BAND_VALUES = 1 << 20
 
@@ -308,11 +311,12 @@ class UBO2014File:
             raise FormatError(f"{self.path}: {_unsupported_model_message(self.color_model)}")
         found = _XML_EPS.search(self.xml)
         self.eps = float(found.group(1)) if found else DRR_EPS
+        found = _XML_COLOR_SPACE.search(self.xml)
+        self.color_space = found.group(1).decode("utf-8", "replace") if found else UNKNOWN_COLOR_SPACE
 
     n_views = property(lambda self: len(self.view_dirs))
     n_lights = property(lambda self: len(self.light_dirs))
     texel_pitch_mm = property(lambda self: 1.0 / self.ppmm if self.ppmm > 0 else None)
-    color_space = "linear-rgb"
 
     @property
     def provenance(self):

@@ -370,6 +370,8 @@ def test_export_and_import_commands(tmp_path, wood_btf, capsys):
     assert main(["import", str(tmp_path / "w.ubo"), "--out", str(tmp_path / "r.btf"), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["mode"] == "exact" and out["components"] == wood_btf.components
+    # the colour space btfdome wrote into the file's XML comes back (it came back as "linear-rgb")
+    assert CompressedBTF(tmp_path / "r.btf").color_space == wood_btf.color_space == "linear-rec709"
     assert "already exists" in _cli_error(capsys, "export", wood_btf.path, "--out", tmp_path / "w.ubo")
     assert main(["info", str(tmp_path / "w.ubo")]) == 0  # info describes it, and how to import it
     assert "UBO2014 (DFMF) file" in capsys.readouterr().out
