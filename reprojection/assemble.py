@@ -39,6 +39,9 @@ __all__ = [
 
 #: Texels saturated in every exposure (or outside a photo) beyond this fraction of an image are an error.
 MAX_INVALID_FRACTION = 0.01
+#: Rings of squares that stay free around the sample on the holder board (a ChArUco corner is found from the
+#: markers on both sides of it, docs/run.md): the sample's texels lie inside them.
+FREE_RINGS = 2
 #: Gains below this fraction of a camera's median gain mark texels the flat field did not light.
 _MIN_RELATIVE_GAIN = 0.05
 
@@ -70,7 +73,16 @@ class SampleLayout:
         if not square_mm > 0:
             raise InputError(f"--square-mm must be positive, got {square_mm}")
         rows, cols = texels
-        return cls(TexelGrid(rows, cols, pitch_mm), (squares[1] * square_mm, squares[0] * square_mm), square_mm)
+        layout = cls(TexelGrid(rows, cols, pitch_mm), (squares[1] * square_mm, squares[0] * square_mm), square_mm)
+        free_w, free_h = ((n - 2 * FREE_RINGS) * square_mm for n in (squares[1], squares[0]))
+        if cols * pitch_mm > free_w or rows * pitch_mm > free_h:
+            raise InputError(
+                f"a sample of {cols * pitch_mm:g} x {rows * pitch_mm:g} mm covers the outer {FREE_RINGS} rings of "
+                f"the board's {squares[1]}x{squares[0]} squares (inside them {max(free_w, 0):g} x "
+                f"{max(free_h, 0):g} mm): the texels would show the holder around the sample; check --texels "
+                "and --pitch-mm (the sample's own size), or the board"
+            )
+        return layout
 
 
 def dome_cameras_from_calibration(calibration, camera_indices):

@@ -63,6 +63,7 @@ def test_a_good_configuration_resolves_paths_and_a_relative_port(tmp_path):
         ({"dome": {"sampling": "dome7"}}, "dome7"),
         ({"dome": {"command_timeout_s": 0.0}}, "command-timeout must be positive"),
         ({"sample": {"texels": [64, 200]}}, "does not fit on a board"),
+        ({"sample": {"texels": [64, 120]}}, "covers the outer 2 rings of the board's"),
         ({"holder": {"square_mm": -1.0}}, "square"),
     ],
 )
