@@ -260,6 +260,8 @@ def write_dome(path, directions, *, dome=None, overwrite=False):
 
 def read_light_file(path):
     """A `.lp` or `.dome` file by its suffix."""
+    if Path(path).is_dir():
+        raise InputError(f"{path} is a folder; give a Relight .lp or .dome light file")
     suffix = Path(path).suffix.lower()
     if suffix == ".lp":
         return read_lp(path)

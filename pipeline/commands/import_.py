@@ -44,6 +44,8 @@ _UBO2014_OPTIONS = (("--components", "components"), ("--seed", "seed"), ("--sche
 
 
 def run(args):
+    if not Path(args.source).exists():
+        raise InputError(f"{args.source}: no such file or folder (a folder of images, or a UBO2014 .btf file)")
     is_file = Path(args.source).is_file()
     misplaced = [
         flag for flag, name in (_FOLDER_OPTIONS if is_file else _UBO2014_OPTIONS) if getattr(args, name) is not None

@@ -10,10 +10,12 @@ from pipeline.runner import read_run_record
 from synthesis.btf import CompressedBTF, is_ubo2014_file, open_source
 from synthesis.constraints import read_constraint_set
 from synthesis.ubo2014 import UBO2014File
+from viewer.server import SITE_INDEX
+from viewer.site import read_site
 
 HELP = (
     "describe anything btfdome writes: a measurement, a compressed BTF, a UBO2014 file, a session, a run or demo "
-    "folder, constraints, outside photographs, a calibration"
+    "folder, constraints, outside photographs, a viewer site, a calibration"
 )
 EXAMPLES = """examples:
   btfdome info wood.zarr
@@ -126,6 +128,24 @@ def _outside_photos(path):
     )
 
 
+def _viewer_site(path):
+    files = read_site(path)
+    names = [b["name"] for b in json.loads(files[SITE_INDEX][1])["btfs"]]
+    size = sum(len(data) for _, data in files.values())
+    result = {"path": str(path), "kind": "viewer site", "btfs": names, "files": len(files), "bytes": size}
+    return result, (
+        f"{path}: viewer site (btfdome view --export) of {len(names)} BTF(s) ({', '.join(names)}), {len(files)} "
+        f"files, {size / 1e6:.1f} MB; serve it with btfdome view {path}"
+    )
+
+
+#: What `btfdome info` describes, for the message about anything else.
+KINDS = (
+    "measurements and compressed BTFs (zarr), UBO2014 .btf files, capture sessions, runs, constraint sets, "
+    "demo folders, outside photographs, viewer sites and calibration .json files"
+)
+
+
 def _session(path):
     session = CaptureSession.resume(path, lock=False)
     plan, meta = session.plan, session.meta
@@ -190,6 +210,7 @@ def run(args):
         ("constraints.json", _constraints),
         ("summary.json", _demo),
         ("outside.json", _outside_photos),
+        (SITE_INDEX, _viewer_site),
     ):
         if path.is_dir() and (path / marker).is_file():
             return describe(path)
@@ -202,4 +223,6 @@ def run(args):
             return _calibration(path)
         except FormatError:
             raise FormatError(f"{path} is not a btfdome calibration file") from None
+    if path.is_file():
+        raise FormatError(f"{path} is a file of no kind btfdome info describes ({KINDS})")
     return _store(path)

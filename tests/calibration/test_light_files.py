@@ -81,6 +81,14 @@ def test_a_malformed_lp_file_exits_2_naming_the_line(tmp_path, capsys, text, lin
     assert_one_line_error(capsys, "calibrate", "lights-file", bad, "--out", tmp_path / "c.json", match=f"line {line}")
 
 
+def test_a_folder_or_a_missing_source_is_named_for_what_it_is(tmp_path, capsys):
+    (tmp_path / "lights").mkdir()
+    out = tmp_path / "c.json"
+    assert_one_line_error(capsys, "calibrate", "lights-file", tmp_path / "lights", "--out", out, match="is a folder")
+    match = "nope.btf: no such file or folder"
+    assert_one_line_error(capsys, "import", tmp_path / "nope.btf", "--out", tmp_path / "x", match=match)
+
+
 def test_dome_write_then_read_is_exact(tmp_path, directions, rng):
     dome = {
         "label": "Dome I",

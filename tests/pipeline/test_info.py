@@ -56,6 +56,17 @@ def test_info_on_something_else_is_one_line(tmp_path, capsys):
     (tmp_path / "folder").mkdir()
     assert_one_line_error(capsys, "info", tmp_path / "folder", match="neither a btfdome measurement")
     assert_one_line_error(capsys, "info", tmp_path / "nothing", match="no such file or folder")
+    (tmp_path / "photo.dng").write_bytes(b"II*\x00")
+    assert_one_line_error(capsys, "info", tmp_path / "photo.dng", match="is a file of no kind btfdome info describes")
+
+
+def test_info_on_a_viewer_site_names_its_btfs_and_how_to_serve_it(material, tmp_path, capsys):
+    run_json(capsys, "compress", material / "m.zarr", "--components", "4", "--out", tmp_path / "m.btf")
+    run_json(capsys, "view", tmp_path / "m.btf", "--export", tmp_path / "site")
+    r = run_json(capsys, "info", tmp_path / "site")
+    assert r["kind"] == "viewer site" and r["btfs"] == ["m.btf"] and r["files"] > 3
+    assert main(["info", str(tmp_path / "site")]) == 0
+    assert f"serve it with btfdome view {tmp_path / 'site'}" in capsys.readouterr().out
 
 
 def test_info_on_a_demo_folder_names_its_material_and_errors(tmp_path, capsys):
