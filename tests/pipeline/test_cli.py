@@ -439,7 +439,7 @@ def test_a_damaged_chunk_is_one_line_however_many_reads_were_in_flight(tmp_path,
     run_json(capsys, "material", "--family", "wood", "--size", "64x64", "--sampling", "dome1-13", "--out", store)
     chunk = sorted(p for p in (store / "radiance").rglob("*") if p.is_file() and p.name != "zarr.json")[4]
     chunk.write_bytes(chunk.read_bytes()[:100])
-    for run_ in range(3):
+    for _ in range(3):
         done = subprocess.run(
             [
                 sys.executable,
