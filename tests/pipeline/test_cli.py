@@ -660,7 +660,7 @@ def test_enlarge_warns_when_the_photographs_do_not_show_the_sample_where_it_is_p
     moved = enlarge("wood", "4,20")
     assert moved["placement"]["best_at"] == [12, 12]
     assert moved["warnings"] == [
-        f"the photographs match the sample at 12,12 (correlation {moved['placement']['best']:.2f}) much better "
+        f"the sample matches the photographs at 12,12 (correlation {moved['placement']['best']:.2f}) much better "
         f"than at --sample-at 4,20 ({moved['placement']['correlation']:.2f}): is --sample-at right?"
     ]
     other = enlarge("leather", "12,12")

@@ -385,7 +385,7 @@ def test_the_sharpness_rule_measures_the_blur_against_the_photographs(small_samp
     x = np.concatenate([z, z[::-1], z[:, ::-1]], axis=0)[:, : z.shape[1]].copy()
     valid = np.ones(x.shape[:2] + (model.m,), bool)
     valid[:3] = False
-    problem = type("P", (), {"texels": None, "targets": model_values(model, x), "valid": valid})()
+    problem = type("P", (), {"texels": None, "targets": model_values(model, x), "valid": valid, "name": ""})()
     blurred = uniform_filter(x, size=(3, 3, 1), mode="mirror").astype(np.float32)
     noisy = (x + 0.05 * x.std(axis=(0, 1)) * rng.normal(size=x.shape)).astype(np.float32)
     sharp, blurry = model_values(model, x), model_values(model, blurred)
