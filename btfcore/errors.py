@@ -6,6 +6,7 @@ command line prints it as one line and exits with code 2.
 
 import asyncio
 import concurrent.futures
+import sys
 import traceback
 
 __all__ = [
@@ -73,9 +74,8 @@ def settle_abandoned_reads(timeout_s=5.0):
     failed read leaves its sibling tasks pending; destroyed at exit, each printed a traceback or "Task was
     destroyed but it is pending!" (hundreds of lines after the one-line error). Cancel them and wait (at
     most `timeout_s`) until they are done."""
-    from zarr.core import sync
-
-    loop = sync.loop[0]
+    sync = sys.modules.get("zarr.core.sync")  # not imported: no store was read, nothing is pending
+    loop = None if sync is None else sync.loop[0]
     if loop is None or loop.is_closed() or not loop.is_running():
         return
 
